@@ -1,0 +1,136 @@
+"""Config -> (Spec, Params) with validation (bad input fails early, one clear line).
+
+Hydra composes a DictConfig; this module unpacks it into plain Python numbers before
+anything is traced, checks every field, and raises ConfigError naming the key, the
+bad value and what is allowed.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax.types import Params, Spec
+from nats_jax.world import N_BANDS, fov_table, make_grid
+
+
+class ConfigError(ValueError):
+    """Bad configuration value; str() is one line: key, value, what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        super().__init__(f"invalid config: {key}={value!r}; allowed: {allowed}")
+        self.key, self.value, self.allowed = key, value, allowed
+
+
+def _get(cfg: Mapping, dotted: str, default=None):
+    node: Any = cfg
+    for part in dotted.split("."):
+        if node is None or part not in node:
+            return default
+        node = node[part]
+    return node
+
+
+def _num(cfg, key, default, kind=float):
+    v = _get(cfg, key, default)
+    try:
+        if isinstance(v, bool) or (kind is int and float(v) != int(v)):
+            raise TypeError
+        return kind(v)
+    except (TypeError, ValueError):
+        raise ConfigError(key, v, "an integer" if kind is int else "a number") from None
+
+
+def _check(ok: bool, key: str, value, allowed: str):
+    if not ok:
+        raise ConfigError(key, value, allowed)
+
+
+def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params]:
+    """Validated (Spec, Params) from a (Dict)Config with the keys of conf/config.yaml."""
+    n1 = _num(cfg, "grid.n1", 16, int)
+    n2 = _num(cfg, "grid.n2", 16, int)
+    _check(n1 >= 1, "grid.n1", n1, "an integer >= 1")
+    _check(n2 >= 1, "grid.n2", n2, "an integer >= 1")
+    M = n1 * n2
+    cell_size = _num(cfg, "grid.cell_size", 1.0)
+    _check(cell_size > 0, "grid.cell_size", cell_size, "a number > 0")
+    if not fov_table(make_grid(n1, n2)).any_valid.any():
+        raise ConfigError("grid.n1", n1, f"a grid with at least one valid action "
+                          f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)")
+    start = _num(cfg, "grid.start_cell", 0, int)
+    _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
+
+    k = _num(cfg, "k", 5, int)
+    _check(0 <= k <= M, "k", k, f"an integer in [0, M={M}]")
+    J = _num(cfg, "J", 4, int)
+    _check(J >= 1, "J", J, "an integer >= 1")
+    T = _num(cfg, "T", 128, int)
+    _check(T >= J, "T", T, f"an integer >= J={J}")
+    trials = _num(cfg, "trials", 40, int)
+    _check(trials >= 1, "trials", trials, "an integer >= 1")
+    _num(cfg, "seed", 0, int)
+
+    policy = _get(cfg, "policy.name", _get(cfg, "policy", "nats"))
+    if policies is not None:
+        _check(policy in policies, "policy", policy, ", ".join(policies))
+
+    mode = _get(cfg, "sim.mode", "async")
+    _check(mode in ("async", "sync"), "sim.mode", mode, "async, sync")
+    jitter = _num(cfg, "sim.jitter", 0.5)
+    _check(0 <= jitter < 1, "sim.jitter", jitter, "a number in [0, 1)")
+    latency = _num(cfg, "sim.latency", 0.0)
+    _check(latency >= 0, "sim.latency", latency, "a number >= 0")
+    p_drop = _num(cfg, "sim.p_drop", 0.0)
+    _check(0 <= p_drop <= 1, "sim.p_drop", p_drop, "a number in [0, 1]")
+
+    sigma2 = _num(cfg, "noise.sigma2", 0.005)
+    _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
+    scale = _get(cfg, "noise.band_scale", [1.0, 4.0, 9.0])
+    try:
+        scale = [float(x) for x in scale]
+    except (TypeError, ValueError):
+        raise ConfigError("noise.band_scale", scale, f"a list of {N_BANDS} numbers > 0") from None
+    _check(len(scale) == N_BANDS and min(scale) > 0, "noise.band_scale", scale,
+           f"a list of {N_BANDS} numbers > 0")
+    model = _get(cfg, "noise.model", "one_sided")
+    _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
+    mu_s = _num(cfg, "mu_s", 1.0)
+    _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
+
+    a = _num(cfg, "sbl.a", 0.1)
+    _check(a > 0, "sbl.a", a, "a number > 0")
+    b = _num(cfg, "sbl.b", 1.0)
+    _check(b >= 0, "sbl.b", b, "a number >= 0")
+    gamma0 = _num(cfg, "sbl.gamma0", 1e8)
+    _check(gamma0 > 0, "sbl.gamma0", gamma0, "a number > 0")
+    em_iters = _num(cfg, "sbl.em_iters", 30, int)
+    _check(em_iters >= 0, "sbl.em_iters", em_iters, "an integer >= 0")
+    binarize = _get(cfg, "sbl.binarize", True)
+    _check(isinstance(binarize, bool), "sbl.binarize", binarize, "true, false")
+    alpha = _num(cfg, "reward.alpha", 0.0)
+    _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
+    precision = _get(cfg, "precision", "float32")
+    _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
+
+    spec = Spec(n1=n1, n2=n2, J=J, T=T, policy=policy, mode=mode, em_iters=em_iters,
+                binarize=binarize, one_sided=model == "one_sided", cell_size=cell_size,
+                start_cell=start)
+    params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
+                         gamma0=gamma0, alpha=alpha, jitter=jitter, latency=latency,
+                         p_drop=p_drop)
+    return spec, params
+
+
+def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.1, b=1.0,
+                gamma0=1e8, alpha=0.0, jitter=0.5, latency=0.0, p_drop=0.0) -> Params:
+    """Traced parameters as arrays of the current default float dtype (set x64 first)."""
+    f = jnp.result_type(float)
+    num = lambda x: jnp.asarray(x, f)  # noqa: E731
+    return Params(k=jnp.asarray(k, jnp.int32), mu_s=num(mu_s), sigma2=num(sigma2),
+                  band_scale=num(np.asarray(band_scale, float)), a=num(a), b=num(b),
+                  gamma0=num(gamma0), alpha=num(alpha), jitter=num(jitter),
+                  latency=num(latency), p_drop=num(p_drop))

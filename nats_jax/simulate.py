@@ -1,0 +1,344 @@
+"""Asynchronous multi-agent event loop with masked updates (DESIGN 6) and metrics (DESIGN 8).
+
+One trial is a pure function of its key: `init` draws the signal and the agents'
+first decisions (all at time 0, no data), then `step` is scanned over events. Every
+trial of a cell runs as one `jit(vmap(...))` program; the host loops over chunks of
+events only to report progress.
+
+Async (default): event e completes the task of the agent with the earliest finish
+time (ties: lowest index). Its measurement is visible to itself at once and to agent
+i at finish + latency unless dropped (probability p_drop, per receiver). The agent
+then decides from the data visible to it now, until T tasks have been started.
+
+Sync: a round completes every agent's task; all wait for the slowest and for the
+round's data to arrive (round end = last finish + latency), then the agents decide
+together, each from the data that reached it (drops still apply). Agents 0..r-1 take
+the last r tasks when fewer than J remain.
+
+Metrics are recorded after every completed measurement, in completion order (ties in
+a sync round by agent index), from the pooled data of all agents: DESIGN 8.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax.policies import make_policy
+from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.world import Grid, make_grid, observe, sample_signal
+
+
+class State(NamedTuple):
+    """Per-trial carry. J agents, T measurements, Q slots, M cells."""
+
+    key: jax.Array  # trial key
+    beta: jax.Array  # (M,) true signal
+    finish: jax.Array  # (J,) finish time of the current task (inf: idle for good)
+    action: jax.Array  # int32 (J,) current task's action index
+    pos: jax.Array  # int32 (J,) cell the agent stands on (where it last sensed from)
+    count: jax.Array  # int32 (J,) decisions made by each agent
+    travel: jax.Array  # (J,) metres travelled so far
+    started: jax.Array  # int32 () tasks started
+    done: jax.Array  # int32 () measurements completed
+    cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
+    w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
+    wy: jax.Array  # (T, Q) history: y/s per slot
+    arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
+    prec: jax.Array  # (M,) pooled sufficient statistics of all completed measurements
+    hy: jax.Array  # (M,)
+    rx_prec: jax.Array  # (J, M) statistics each agent has received, delivery taken as
+    rx_hy: jax.Array  # (J, M)   instantaneous: exact whenever latency is 0, and in sync mode
+
+
+class Record(NamedTuple):
+    """Per-measurement outputs, in completion order (leading axis T)."""
+
+    full: jax.Array  # bool: estimated support equals the true support
+    partial: jax.Array  # float: fraction of cells right
+    agent: jax.Array  # int32: who completed it
+    action: jax.Array  # int32: its action index
+    time: jax.Array  # float: completion time
+    travel: jax.Array  # (J,) metres travelled per agent so far
+
+
+def _scatter(M, cells, vals):
+    """Sum vals into M cells; index M (invalid slot) is dropped."""
+    return jnp.zeros(M + 1, vals.dtype).at[cells.reshape(-1)].add(vals.reshape(-1))[:M]
+
+
+class Simulator:
+    """Builds the pure per-trial functions for one static spec and policy."""
+
+    def __init__(self, spec: Spec, grid: Grid | None = None, visibility=None):
+        self.spec = spec
+        self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
+        self.policy: Policy = make_policy(spec, self.grid, visibility)
+        tab = self.policy.table
+        self._cells = jnp.asarray(tab.cells)
+        self._band = jnp.asarray(tab.band)
+        self._valid = jnp.asarray(tab.valid)
+        self._pos = jnp.asarray(tab.pos)
+        self._xy = jnp.asarray(self.grid.xy)
+
+    # ---- pieces -----------------------------------------------------------------
+    def _visible(self, s: State, agent, now, params: Params):
+        """Sufficient statistics of the measurements that reached `agent` by `now`.
+
+        With latency 0 that is the running per-agent sum `rx_*` (O(M)); otherwise it is
+        summed from the history over T x Q slots. `latency` is not batched over trials,
+        so this cond stays a real branch under vmap.
+        """
+
+        def from_history():
+            seen = (s.arrival[:, agent] <= now)[:, None]
+            return (_scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
+                    _scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)))
+
+        return jax.lax.cond(params.latency > 0, from_history,
+                            lambda: (s.rx_prec[agent], s.rx_hy[agent]))
+
+    def _deliver(self, s: State, cells, w, wy, arr):
+        """Adds completed measurements (leading axis n) to the pooled statistics and to
+        every receiver that is not dropped (arrival < inf). Returns (state, dprec, dhy)
+        with the per-measurement contributions (n, M)."""
+        M = self.spec.M
+        got = jnp.isfinite(arr)  # (n, J)
+        cells = cells.reshape(-1, cells.shape[-1])
+        dp = jax.vmap(lambda c, v: _scatter(M, c, v))(cells, w.reshape(cells.shape))
+        dh = jax.vmap(lambda c, v: _scatter(M, c, v))(cells, wy.reshape(cells.shape))
+        got = got.reshape(-1, got.shape[-1]).astype(dp.dtype)
+        return s._replace(rx_prec=s.rx_prec + got.T @ dp, rx_hy=s.rx_hy + got.T @ dh), dp, dh
+
+    def _decide(self, key, prec, hy, s: State, agent, params: Params):
+        """Decision of one agent; returns (action, metres to its position, duration)."""
+        kd, kt = jax.random.split(key)
+        view = View(prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent])
+        a = self.policy.decide(kd, view, params)
+        dist = jnp.linalg.norm(self._xy[self._pos[a]] - self._xy[s.pos[agent]])
+        dur = 1.0 + params.jitter * jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
+        return a, dist, dur
+
+    def _measure(self, key, s: State, agent, now, params: Params):
+        """Completes `agent`'s task at `now`: its readings and their arrival times."""
+        ko, kp = jax.random.split(key)
+        a = s.action[agent]
+        cells, valid = self._cells[a], self._valid[a]
+        band = self._band[a]
+        y = observe(ko, s.beta, cells, valid, params.band_var[band], params.mu_s,
+                    one_sided=self.spec.one_sided)
+        w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
+        J = self.spec.J
+        dropped = jax.random.uniform(kp, (J,)) < params.p_drop
+        arr = jnp.where(dropped, jnp.inf, now + params.latency)
+        arr = arr.at[agent].set(now)
+        return cells, w, w * y, arr
+
+    def _record(self, s: State, prec, hy, agent, now, params: Params) -> Record:
+        est = self.policy.estimate(prec, hy, params)
+        right = est == (s.beta > 0)
+        return Record(full=jnp.all(right), partial=jnp.mean(right), agent=agent,
+                      action=s.action[agent], time=now, travel=s.travel)
+
+    # ---- trial ------------------------------------------------------------------
+    def init(self, key, params: Params) -> State:
+        """Signal, empty history and every agent's first decision at time 0."""
+        spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
+        Qn = self._cells.shape[1]
+        ftype = jnp.result_type(float)
+        beta = sample_signal(jax.random.fold_in(key, 0), M, params.k, params.mu_s)
+        s = State(
+            key=key, beta=beta,
+            finish=jnp.zeros(J, ftype), action=jnp.zeros(J, jnp.int32),
+            pos=jnp.full(J, spec.start_cell, jnp.int32), count=jnp.zeros(J, jnp.int32),
+            travel=jnp.zeros(J, ftype), started=jnp.int32(J), done=jnp.int32(0),
+            cells=jnp.full((T, Qn), M, jnp.int32), w=jnp.zeros((T, Qn), ftype),
+            wy=jnp.zeros((T, Qn), ftype), arrival=jnp.full((T, J), jnp.inf, ftype),
+            prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
+            rx_prec=jnp.zeros((J, M), ftype), rx_hy=jnp.zeros((J, M), ftype),
+        )
+        keys = jax.random.split(jax.random.fold_in(key, 1), J)
+        zeros = jnp.zeros(M, ftype)
+        a, dist, dur = jax.vmap(lambda k_, j: self._decide(k_, zeros, zeros, s, j, params))(
+            keys, jnp.arange(J))
+        return s._replace(action=a, finish=dur, travel=dist, count=jnp.ones(J, jnp.int32))
+
+    def step_async(self, s: State, params: Params):
+        """One event: the earliest finisher completes, the metrics are recorded, and it
+        decides its next task from what it sees (if tasks remain)."""
+        M, T = self.spec.M, self.spec.T
+        key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
+        km, kd = jax.random.split(key)
+        i = jnp.argmin(s.finish)  # ties: lowest index
+        now = s.finish[i]
+        cells, w, wy, arr = self._measure(km, s, i, now, params)
+        e = s.done
+        s, dp, dh = self._deliver(s, cells[None], w[None], wy[None], arr[None])
+        s = s._replace(
+            cells=s.cells.at[e].set(cells), w=s.w.at[e].set(w), wy=s.wy.at[e].set(wy),
+            arrival=s.arrival.at[e].set(arr), prec=s.prec + dp[0], hy=s.hy + dh[0],
+            pos=s.pos.at[i].set(self._pos[s.action[i]]), done=e + 1,
+        )
+        rec = self._record(s, s.prec, s.hy, i, now, params)
+
+        prec_i, hy_i = self._visible(s, i, now, params)
+        a, dist, dur = self._decide(kd, prec_i, hy_i, s, i, params)
+        go = s.started < T
+        s = s._replace(
+            action=s.action.at[i].set(jnp.where(go, a, s.action[i])),
+            finish=s.finish.at[i].set(jnp.where(go, now + dur, jnp.inf)),
+            travel=s.travel.at[i].add(jnp.where(go, dist, 0.0)),
+            count=s.count.at[i].add(go.astype(jnp.int32)),
+            started=s.started + go.astype(jnp.int32),
+        )
+        return s, rec
+
+    def step_sync(self, s: State, params: Params):
+        """One round: all running tasks complete (recorded in finish order), then the
+        agents that still have tasks to start decide together at the round end."""
+        M, J, T = self.spec.M, self.spec.J, self.spec.T
+        key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
+        km, kd = jax.random.split(key)
+        order = jnp.argsort(s.finish, stable=True)  # idle agents (inf) last
+        running = jnp.isfinite(s.finish[order])
+        n_run = jnp.sum(running)
+        R = jnp.max(jnp.where(jnp.isfinite(s.finish), s.finish, -jnp.inf)) + params.latency
+        cells, w, wy, arr = jax.vmap(
+            lambda k_, j: self._measure(k_, s, j, s.finish[j], params))(
+            jax.random.split(km, J), order)
+        w = jnp.where(running[:, None], w, 0.0)
+        wy = jnp.where(running[:, None], wy, 0.0)
+        rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
+        s, dprec, dhy = self._deliver(s, cells, w, wy, arr)
+        # Pooled statistics after each completion of the round, for the metrics.
+        cum_prec = s.prec + jnp.cumsum(dprec, axis=0)
+        cum_hy = s.hy + jnp.cumsum(dhy, axis=0)
+        new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
+        s = s._replace(
+            cells=s.cells.at[rows].set(cells, mode="drop"),
+            w=s.w.at[rows].set(w, mode="drop"), wy=s.wy.at[rows].set(wy, mode="drop"),
+            arrival=s.arrival.at[rows].set(arr, mode="drop"),
+            prec=cum_prec[-1], hy=cum_hy[-1], pos=s.pos.at[order].set(new_pos),
+            done=s.done + n_run,
+        )
+        rec = jax.vmap(lambda p, h, j: self._record(s, p, h, j, s.finish[j], params))(
+            cum_prec, cum_hy, order)
+
+        agents = jnp.arange(J)
+        go = s.started + agents < T
+
+        # Everything not dropped has arrived by the round end: the received sums are exact.
+        a, dist, dur = jax.vmap(lambda k_, j: self._decide(k_, s.rx_prec[j], s.rx_hy[j], s, j, params))(
+            jax.random.split(kd, J), agents)
+        s = s._replace(
+            action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
+            travel=s.travel + jnp.where(go, dist, 0.0), count=s.count + go,
+            started=s.started + jnp.sum(go),
+        )
+        return s, rec
+
+    def step(self, s: State, params: Params):
+        return self.step_async(s, params) if self.spec.mode == "async" else self.step_sync(s, params)
+
+    def finish_records(self, rec: Record) -> Record:
+        """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order."""
+        if self.spec.mode == "sync":
+            rec = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), rec)
+        return jax.tree.map(lambda x: x[: self.spec.T], rec)
+
+    def run_trial(self, key, params: Params) -> Record:
+        """Whole trial in one scan (reference path; the driver chunks it for progress)."""
+        s = self.init(key, params)
+        _, rec = jax.lax.scan(lambda c, _: self.step(c, params), s, None, length=n_steps(self.spec))
+        return self.finish_records(rec)
+
+
+def trial_keys(seed: int, trials: int, start: int = 0):
+    """Trial i uses fold_in(PRNGKey(seed), i): adding trials never changes existing ones."""
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(start, start + trials))
+
+
+def n_steps(spec: Spec) -> int:
+    """Scan steps per trial: T events (async) or ceil(T / J) rounds (sync)."""
+    return spec.T if spec.mode == "async" else -(-spec.T // spec.J)
+
+
+def chunk_length(n: int, pieces: int = 8) -> int:
+    """Scan steps per host call: the largest divisor of n that is at most n / pieces
+    (so progress is reported about `pieces` times), or n when no divisor is that fine."""
+    best = max(d for d in range(1, max(1, n // pieces) + 1) if n % d == 0)
+    return best if best * 4 * pieces >= n else n
+
+
+TRACES: collections.Counter = collections.Counter()  # spec -> times the event step was traced
+
+
+class Program(NamedTuple):
+    sim: Simulator
+    init: Callable  # compiled: (keys (trials, 2), params) -> State batch
+    run: Callable  # compiled: (State batch, params) -> (State batch, Record chunk)
+    chunk: int  # scan steps per `run` call
+    compile_s: float  # wall time spent tracing and compiling init and run
+
+
+_PROGRAMS: dict = {}
+
+
+def program(spec: Spec, trials: int, params: Params) -> Program:
+    """Compiled (init, run) for one spec and batch size. Cached on (spec, trials, x64):
+    a change of any traced number (k, sigma2, alpha, ...) reuses the same program."""
+    cache_key = (spec, trials, bool(jax.config.jax_enable_x64))
+    if cache_key in _PROGRAMS:
+        return _PROGRAMS[cache_key]
+    sim = Simulator(spec)
+    chunk = chunk_length(n_steps(spec))
+
+    def run_chunk(s, p):
+        TRACES[spec] += 1
+        return jax.lax.scan(lambda c, _: sim.step(c, p), s, None, length=chunk)
+
+    t0 = time.perf_counter()
+    keys = trial_keys(0, trials)
+    init_fn = jax.jit(jax.vmap(sim.init, in_axes=(0, None)))
+    init = init_fn.lower(keys, params).compile()
+    state = jax.eval_shape(init_fn, keys, params)
+    run = jax.jit(jax.vmap(run_chunk, in_axes=(0, None))).lower(state, params).compile()
+    prog = Program(sim, init, run, chunk, time.perf_counter() - t0)
+    _PROGRAMS[cache_key] = prog
+    return prog
+
+
+class CellResult(NamedTuple):
+    records: Record  # leaves (trials, T, ...)
+    compile_s: float  # tracing + compilation (0 when the program was cached)
+    run_s: float  # execution wall time, compiled program, blocked until ready
+    decisions: int  # trials * T
+
+
+def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None) -> CellResult:
+    """Runs every trial of one cell as one compiled program, chunked over events.
+
+    progress(done_steps, total_steps) is called on the host between chunks.
+    """
+    fresh = (spec, trials, bool(jax.config.jax_enable_x64)) not in _PROGRAMS
+    prog = program(spec, trials, params)
+    n = n_steps(spec)
+    t0 = time.perf_counter()
+    state = prog.init(trial_keys(seed, trials), params)
+    out = []
+    for c in range(n // prog.chunk):
+        state, rec = prog.run(state, params)
+        out.append(rec)
+        if progress is not None:
+            jax.block_until_ready(rec)
+            progress((c + 1) * prog.chunk, n)
+    rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *out)
+    rec = jax.block_until_ready(jax.vmap(prog.sim.finish_records)(rec))
+    return CellResult(rec, prog.compile_s if fresh else 0.0, time.perf_counter() - t0,
+                      trials * spec.T)

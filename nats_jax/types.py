@@ -1,0 +1,79 @@
+"""Plain pytrees shared across modules: static spec, traced parameters, policy interface."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import jax
+
+from nats_jax.world import ActionTable
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """Everything that fixes shapes or program structure (static, hashable).
+
+    Changing any field compiles a new program; numbers that only change values live
+    in `Params` instead.
+    """
+
+    n1: int = 16
+    n2: int = 16
+    J: int = 4
+    T: int = 128
+    policy: str = "nats"
+    mode: str = "async"  # "async" | "sync"
+    em_iters: int = 30
+    binarize: bool = True
+    one_sided: bool = True  # noise model: one-sided clipped (True) or plain gaussian
+    cell_size: float = 1.0
+    start_cell: int = 0  # where every agent stands at time 0
+
+    @property
+    def M(self) -> int:
+        return self.n1 * self.n2
+
+
+class Params(NamedTuple):
+    """Traced numbers: a sweep over any of them reuses the compiled program."""
+
+    k: jax.Array  # int32 (): number of targets
+    mu_s: jax.Array  # (): target signal
+    sigma2: jax.Array  # (): band-0 noise variance
+    band_scale: jax.Array  # (B,): world variance of band b is sigma2 * band_scale[b]
+    a: jax.Array  # (): InvGamma shape of the SBL hyperprior
+    b: jax.Array  # (): InvGamma scale
+    gamma0: jax.Array  # (): initial prior variance
+    alpha: jax.Array  # (): travel weight in the NATS score
+    jitter: jax.Array  # (): task duration 1 + U(-jitter, jitter)
+    latency: jax.Array  # (): delay before others see a measurement
+    p_drop: jax.Array  # (): probability a measurement never reaches another agent
+
+    @property
+    def band_var(self):
+        return self.sigma2 * self.band_scale
+
+
+class View(NamedTuple):
+    """What one deciding agent knows: its visible sufficient statistics and its state."""
+
+    prec: jax.Array  # (M,) sum of 1/s over visible readings per cell (belief variances)
+    hy: jax.Array  # (M,) sum of y/s
+    pos: jax.Array  # int32 (): cell the agent stands on
+    agent: jax.Array  # int32 (): agent index j
+    count: jax.Array  # int32 (): decisions this agent made before this one
+
+
+class Policy(NamedTuple):
+    """A policy is a table of candidate actions plus pure functions.
+
+    decide(key, view, params) -> int32 () action index into `table`.
+    estimate(prec, hy, params) -> bool (M,) declared support from pooled statistics.
+    belief_var(params) -> (B,) band variances the belief assumes (weights 1/s).
+    """
+
+    table: ActionTable
+    decide: Callable
+    estimate: Callable
+    belief_var: Callable

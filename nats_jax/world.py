@@ -1,0 +1,139 @@
+"""The world: grid geometry, the action table, the sparse signal and the sensor (DESIGN 2).
+
+Geometry is static: it depends only on the grid shape (and, later, a visibility
+matrix), so it is built once in NumPy and closed over by the compiled program.
+Everything numeric (k, noise level, band scales) is traced.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Q = 12  # slots per field of view
+N_BANDS = 3  # depth bands (slot rows 1, 2, 3)
+
+# Field-of-view offsets for d = north (+h): rows at distance 1, 2, 3 with 2, 4, 6 cells.
+_DL_NORTH = np.array([-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2])
+_DH_NORTH = np.array([1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3])
+SLOT_BAND = np.array([0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 2, 2])  # band = row - 1
+SLOT_DEPTH = SLOT_BAND + 1  # distance of the slot's row from the agent, in cells
+
+
+def fov_offsets(d: int) -> tuple[np.ndarray, np.ndarray]:
+    """(dl, dh) offsets of the 12 slots for direction d in {0: N, 1: E, 2: S, 3: W}.
+
+    East, south and west are the north pattern rotated clockwise by 90, 180, 270 degrees:
+    (dl, dh) -> (dh, -dl) per quarter turn.
+    """
+    dl, dh = _DL_NORTH, _DH_NORTH
+    for _ in range(d):
+        dl, dh = dh, -dl
+    return dl.copy(), dh.copy()
+
+
+class ActionTable(NamedTuple):
+    """Static description of a policy's candidate actions (A actions, Q slots each).
+
+    cells: int32 (A, Q)   sensed cell per slot; invalid slots hold M (a dummy cell).
+    band:  int32 (A, Q)   depth band per slot (0..N_BANDS-1).
+    valid: bool  (A, Q)   slot inside the grid and visible.
+    any_valid: bool (A,)  at least one valid slot; invalid actions are never chosen.
+    pos:   int32 (A,)     cell the agent stands on for this action.
+    """
+
+    cells: np.ndarray
+    band: np.ndarray
+    valid: np.ndarray
+    any_valid: np.ndarray
+    pos: np.ndarray
+
+
+class Grid(NamedTuple):
+    """Static grid description. `xy` (M, 2) holds cell-centre coordinates in metres."""
+
+    n1: int  # columns (index l)
+    n2: int  # rows (index h)
+    cell_size: float
+    xy: np.ndarray  # float (M, 2): (x = l * cell_size, y = h * cell_size)
+
+    @property
+    def M(self) -> int:
+        return self.n1 * self.n2
+
+
+def make_grid(n1: int, n2: int, cell_size: float = 1.0) -> Grid:
+    h, l = np.divmod(np.arange(n1 * n2), n1)
+    xy = np.stack([l, h], axis=-1).astype(np.float64) * cell_size
+    return Grid(n1=n1, n2=n2, cell_size=float(cell_size), xy=xy)
+
+
+def fov_table(grid: Grid, visibility: np.ndarray | None = None) -> ActionTable:
+    """The 4*M pyramid field-of-view actions, a = (h*n1 + l)*4 + d.
+
+    visibility: optional bool (M, M) matrix vis[p, c] (observer cell p sees cell c);
+    a slot is valid iff its cell is inside the grid and visible from the action's cell.
+    """
+    n1, n2, M = grid.n1, grid.n2, grid.M
+    p = np.arange(M)
+    h, l = np.divmod(p, n1)
+    cells = np.empty((M, 4, Q), np.int64)
+    valid = np.empty((M, 4, Q), bool)
+    for d in range(4):
+        dl, dh = fov_offsets(d)
+        hh = h[:, None] + dh[None, :]
+        ll = l[:, None] + dl[None, :]
+        inside = (hh >= 0) & (hh < n2) & (ll >= 0) & (ll < n1)
+        c = np.where(inside, hh * n1 + ll, M)
+        if visibility is not None:
+            vis = np.asarray(visibility, bool)
+            inside &= vis[p[:, None], np.minimum(c, M - 1)]
+            c = np.where(inside, c, M)
+        cells[:, d], valid[:, d] = c, inside
+    cells = cells.reshape(4 * M, Q).astype(np.int32)
+    valid = valid.reshape(4 * M, Q)
+    band = np.broadcast_to(SLOT_BAND, (4 * M, Q)).astype(np.int32)
+    pos = np.repeat(p, 4).astype(np.int32)
+    return ActionTable(cells, band, valid, valid.any(axis=1), pos)
+
+
+def point_table(grid: Grid) -> ActionTable:
+    """M point-sensing actions: action m senses cell m alone at band 0 from cell m."""
+    M = grid.M
+    cells = np.full((M, Q), M, np.int32)
+    cells[:, 0] = np.arange(M)
+    valid = np.zeros((M, Q), bool)
+    valid[:, 0] = True
+    band = np.zeros((M, Q), np.int32)
+    return ActionTable(cells, band, valid, valid.any(axis=1), np.arange(M, dtype=np.int32))
+
+
+def sample_signal(key: jax.Array, M: int, k, mu_s) -> jax.Array:
+    """k-sparse signal (M,): exactly k cells, uniform without replacement, hold mu_s.
+
+    k may be traced (a sweep over k reuses one compile): the k cells are those with
+    the k smallest of M iid uniforms.
+    """
+    u = jax.random.uniform(key, (M,))
+    rank = jnp.argsort(jnp.argsort(u))
+    return jnp.where(rank < k, mu_s, 0.0).astype(jnp.result_type(float))
+
+
+def observe(key: jax.Array, beta: jax.Array, cells: jax.Array, valid: jax.Array, var: jax.Array,
+            mu_s, one_sided: bool = True) -> jax.Array:
+    """Readings y (Q,) of one action. Invalid slots read 0 (they carry no weight).
+
+    one_sided: y = clip(beta_c + e, 0, mu_s), e = +|n| where beta_c = 0 and -|n| where
+    beta_c > 0, n ~ N(0, var): a detector's confidence falls short of the truth.
+    Otherwise plain Gaussian y = beta_c + n, unclipped.
+    """
+    b = jnp.append(beta, 0.0)[cells]
+    n = jnp.sqrt(var) * jax.random.normal(key, cells.shape, dtype=b.dtype)
+    if one_sided:
+        y = jnp.clip(b + jnp.where(b > 0, -1.0, 1.0) * jnp.abs(n), 0.0, mu_s)
+    else:
+        y = b + n
+    return jnp.where(valid, y, 0.0)
