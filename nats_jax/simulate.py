@@ -75,10 +75,11 @@ def _scatter(M, cells, vals):
 class Simulator:
     """Builds the pure per-trial functions for one static spec and policy."""
 
-    def __init__(self, spec: Spec, grid: Grid | None = None, visibility=None):
+    def __init__(self, spec: Spec, grid: Grid | None = None, visibility=None,
+                 policy: Policy | None = None):
         self.spec = spec
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
-        self.policy: Policy = make_policy(spec, self.grid, visibility)
+        self.policy: Policy = policy or make_policy(spec, self.grid, visibility)
         tab = self.policy.table
         self._cells = jnp.asarray(tab.cells)
         self._band = jnp.asarray(tab.band)

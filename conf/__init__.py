@@ -1,0 +1,1 @@
+"""Hydra configs of nats_jax (installed as the package `nats_jax.conf`)."""

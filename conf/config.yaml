@@ -1,0 +1,52 @@
+# Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005).
+defaults:
+  - policy: nats
+  - _self_
+
+k: 5            # number of targets (0 <= k <= M)
+J: 4            # agents
+T: 128          # measurements per trial, all agents together (T >= J)
+trials: 40      # seeded trials; trial i uses fold_in(PRNGKey(seed), i)
+seed: 0
+mu_s: 1.0       # target signal
+precision: float32   # float32 | float64
+
+grid:
+  n1: 16        # columns (index l)
+  n2: 16        # rows (index h)
+  cell_size: 1.0     # metres per cell (travel)
+  start_cell: 0      # cell every agent stands on at time 0
+
+noise:
+  model: one_sided   # one_sided (clipped, detector-like) | gaussian
+  sigma2: 0.005      # band-0 noise variance
+  band_scale: [1.0, 4.0, 9.0]   # band b variance = sigma2 * band_scale[b]
+
+sim:
+  mode: async        # async | sync
+  jitter: 0.5        # task duration 1 + U(-jitter, jitter), jitter in [0, 1)
+  latency: 0.0       # others see a measurement this long after it completes
+  p_drop: 0.0        # probability a measurement never reaches another agent
+
+sbl:
+  a: 0.1             # InvGamma(a, b) hyperprior on the prior variances
+  b: 1.0
+  gamma0: 1.0e8      # EM starts from gamma = gamma0
+  em_iters: 30
+  binarize: true     # post-process Thompson samples to {0, mu_s}
+
+reward:
+  alpha: 0.0         # travel weight; 0 = no travel term
+
+report_T: [32, 48, 64, 96, 128]   # recovery printed at these T (those <= T)
+thresholds: [0.5, 0.7]            # time to mean full recovery > threshold
+progress: true                    # progress bar on runs longer than ~2 s
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,1 @@
+"""Config group `policy`: one file per policy module in nats_jax/policies/."""

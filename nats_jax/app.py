@@ -1,0 +1,137 @@
+"""Hydra app `nats-sim`: runs one sweep cell (all trials, all agents, one compiled
+program) and writes results.npz, summary.json and recovery.png in the run directory."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+CONFIG_PATH = "pkg://nats_jax.conf"
+
+
+def _fail(msg: str):
+    print(f"nats-sim: error: {msg}", file=sys.stderr)
+    sys.exit(2)
+
+
+def run(cfg: DictConfig, out_dir: str) -> dict:
+    """Validates cfg, runs the cell, writes the outputs into out_dir; returns the summary."""
+    import logging
+
+    for name in ("jax._src.xla_bridge", "matplotlib"):  # backend probes, font cache
+        logging.getLogger(name).setLevel(logging.WARNING)
+    import jax
+
+    from nats_jax import config as config_mod
+    from nats_jax.policies import available
+
+    # Settings are explicit per job: a worker process may have run another job before.
+    jax.config.update("jax_enable_x64", cfg.get("precision", "float32") == "float64")
+    try:
+        spec, params = config_mod.build(cfg, policies=available())
+    except config_mod.ConfigError as e:
+        _fail(str(e))
+
+    import numpy as np
+
+    from nats_jax import metrics, plots, store
+    from nats_jax.simulate import run_cell
+
+    trials, seed = int(cfg.trials), int(cfg.seed)
+    bar = _progress(cfg.get("progress", True), f"{spec.policy} k={int(cfg.k)} J={spec.J}")
+    res = run_cell(spec, params, seed, trials, progress=bar)
+    if bar is not None:
+        bar.close()
+    rec = jax.tree.map(np.asarray, res.records)
+    full, partial = rec.full.astype(bool), rec.partial.astype(float)
+    mean, se = metrics.mean_se(full)
+    p_mean, p_se = metrics.mean_se(partial)
+
+    summary = {
+        "cell": {"policy": spec.policy, "k": int(cfg.k), "J": spec.J, "T": spec.T,
+                 "grid": [spec.n1, spec.n2], "sigma2": float(cfg.noise.sigma2),
+                 "trials": trials, "seed": seed, "mode": spec.mode},
+        "full_recovery_at": {str(t): float(mean[t - 1]) for t in cfg.report_T if t <= spec.T},
+        "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in cfg.report_T
+                                if t <= spec.T},
+        "time_to_threshold": [metrics.time_to_threshold(full, float(thr), spec.J)
+                              for thr in cfg.thresholds],
+        "decisions_per_s": res.decisions / res.run_s,
+        "compile_s": res.compile_s,
+        "run_s": res.run_s,
+        "jax": jax.__version__,
+        "device": str(jax.devices()[0]),
+        "precision": cfg.get("precision", "float32"),
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
+    store.save_npz(os.path.join(out_dir, "results.npz"), full_recovery=full,
+                   partial_recovery=partial, agent=rec.agent, action=rec.action, time=rec.time,
+                   travel=rec.travel, full_mean=mean, full_se=se, partial_mean=p_mean,
+                   partial_se=p_se)
+    store.save_json(os.path.join(out_dir, "summary.json"), summary)
+    plots.recovery_figure(
+        {spec.policy: (mean, se)},
+        f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={spec.J}, "
+        f"sigma2={float(cfg.noise.sigma2):g}, {trials} trials",
+        os.path.join(out_dir, "recovery.png"), J=spec.J)
+    _print_summary(summary, out_dir)
+    return summary
+
+
+def _progress(enabled: bool, desc: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=None, desc=desc, unit="step", delay=2.0, file=sys.stderr, leave=False)
+
+    def update(done: int, total: int):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    update.close = bar.close
+    return update
+
+
+def _print_summary(s: dict, out_dir: str):
+    c = s["cell"]
+    print(f"{c['policy']} on {c['grid'][0]}x{c['grid'][1]}, k={c['k']}, J={c['J']}, "
+          f"sigma2={c['sigma2']:g}, T={c['T']}, {c['trials']} trials, seed {c['seed']}")
+    print("  mean full recovery: " + ", ".join(
+        f"T={t}: {v:.3f}" for t, v in s["full_recovery_at"].items()))
+    for tt in s["time_to_threshold"]:
+        if tt["T"] is None:
+            print(f"  recovery > {tt['threshold']}: not reached within T={c['T']}")
+        else:
+            band = f"[{tt['T_early']}, {tt['T_late'] if tt['T_late'] else '>' + str(c['T'])}]"
+            print(f"  recovery > {tt['threshold']}: T={tt['T']} (SE band {band}), "
+                  f"time T/J={tt['time']:.2f}")
+    print(f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
+          f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)")
+    print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")
+
+
+@hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    run(cfg, HydraConfig.get().runtime.output_dir)
+
+
+def _check_policy_override(argv: list[str]):
+    """An unknown `policy=` fails here with one line instead of Hydra's composition error."""
+    from nats_jax.policies import available
+
+    for arg in argv:
+        key, eq, value = arg.lstrip("+~").partition("=")
+        if eq and key == "policy" and value not in available():
+            _fail(f"invalid config: policy={value!r}; allowed: {', '.join(available())}")
+
+
+def cli():
+    _check_policy_override(sys.argv[1:])
+    main()

@@ -1,0 +1,32 @@
+"""Recovery metrics over trials (DESIGN 8)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def mean_se(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard error over trials (axis 0) of a (trials, T) array."""
+    x = np.asarray(x, dtype=float)
+    n = x.shape[0]
+    se = x.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(x.shape[1:])
+    return x.mean(axis=0), se
+
+
+def first_above(curve: np.ndarray, thr: float) -> int | None:
+    """First t (1-based measurement count) with curve[t-1] > thr, or None."""
+    idx = np.flatnonzero(np.asarray(curve) > thr)
+    return int(idx[0]) + 1 if idx.size else None
+
+
+def time_to_threshold(full: np.ndarray, thr: float, J: int) -> dict:
+    """Time to mean full recovery > thr, as measurements T and as time T/J.
+
+    The standard-error band is where the band edges cross: `T_early` uses mean + se,
+    `T_late` mean - se (None where never crossed).
+    """
+    mean, se = mean_se(full)
+    t, lo, hi = first_above(mean, thr), first_above(mean + se, thr), first_above(mean - se, thr)
+    per = lambda v: None if v is None else v / J  # noqa: E731
+    return {"threshold": thr, "T": t, "T_early": lo, "T_late": hi,
+            "time": per(t), "time_early": per(lo), "time_late": per(hi)}
