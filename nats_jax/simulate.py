@@ -143,7 +143,7 @@ class Simulator:
     def _record(self, s: State, prec, hy, agent, now, params: Params) -> Record:
         est = self.policy.estimate(prec, hy, params)
         right = est == (s.beta > 0)
-        return Record(full=jnp.all(right), partial=jnp.mean(right), agent=agent,
+        return Record(full=jnp.all(right), partial=jnp.mean(right.astype(s.beta.dtype)), agent=agent,
                       action=s.action[agent], time=now, travel=s.travel)
 
     # ---- trial ------------------------------------------------------------------
@@ -207,7 +207,7 @@ class Simulator:
         km, kd = jax.random.split(key)
         order = jnp.argsort(s.finish, stable=True)  # idle agents (inf) last
         running = jnp.isfinite(s.finish[order])
-        n_run = jnp.sum(running)
+        n_run = jnp.sum(running, dtype=jnp.int32)
         R = jnp.max(jnp.where(jnp.isfinite(s.finish), s.finish, -jnp.inf)) + params.latency
         cells, w, wy, arr = jax.vmap(
             lambda k_, j: self._measure(k_, s, j, s.finish[j], params))(
@@ -239,7 +239,7 @@ class Simulator:
         s = s._replace(
             action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
             travel=s.travel + jnp.where(go, dist, 0.0), count=s.count + go,
-            started=s.started + jnp.sum(go),
+            started=s.started + jnp.sum(go, dtype=jnp.int32),
         )
         return s, rec
 

@@ -1,0 +1,43 @@
+"""IG: information-greedy over the field-of-view actions (DESIGN 5).
+
+Score of action a: 0.5 log det(I + S_a^-1 X_a V X_a^T), which for one-hot rows and
+the diagonal SBL posterior variance V (Gamma from EM on the agent's visible data) is
+sum over valid slots q of 0.5 log(1 + V_{c_q} / s_q), s_q the belief's band variance.
+The per-(cell, band) terms form an (M, B) table summed over each view by
+`reward.make_view_sum`. Argmax over valid actions, ties to the lowest index.
+Deterministic: the key is unused, so agents with identical data choose identical
+actions (the duplication the paper reports). Travel (alpha) is a NATS score term
+and is ignored here. SBL belief and estimate.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from nats_jax import reward, sbl
+from nats_jax.policies.nats import sbl_estimate
+from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.world import Grid, N_BANDS, fov_table
+
+
+def gain_table(var, band_var):
+    """(M, B) information of one reading of each cell in each band: 0.5 log(1 + V/s)."""
+    return 0.5 * jnp.log1p(var[:, None] / band_var[None, :])
+
+
+def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    table = fov_table(grid, visibility)
+    view_sum = reward.make_view_sum(table, grid.M, N_BANDS)
+    valid = jnp.asarray(table.any_valid)
+
+    def belief_var(params: Params):
+        return params.band_var
+
+    def decide(key, view: View, params: Params):
+        _, var, _ = sbl.posterior_diag(view.prec, view.hy, a=params.a, b=params.b,
+                                       gamma0=params.gamma0, em_iters=spec.em_iters)
+        ig = view_sum(gain_table(var, belief_var(params)))
+        return jnp.argmax(jnp.where(valid, ig, -jnp.inf)).astype(jnp.int32)
+
+    return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
+                  belief_var=belief_var)

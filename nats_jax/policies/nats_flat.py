@@ -1,0 +1,13 @@
+"""NATS with a noise-unaware belief (DESIGN 5): the belief weights every reading with
+the band-0 variance, while the world keeps its depth-aware noise. Everything else is
+`nats` (`nats.make(..., flat_noise=True)`)."""
+
+from __future__ import annotations
+
+from nats_jax.policies import nats
+from nats_jax.types import Policy, Spec
+from nats_jax.world import Grid
+
+
+def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    return nats.make(spec, grid, visibility, flat_noise=True)

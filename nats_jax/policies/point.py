@@ -1,0 +1,46 @@
+"""Point: exhaustive point sensing in boustrophedon order (DESIGN 5).
+
+Actions are `world.point_table`: action m stands on cell m and senses it alone, at
+band 0 (variance sigma2 * band_scale[0]). The visit order is boustrophedon: row h = 0
+left to right (l ascending), row 1 right to left, and so on. Agent j's n-th decision
+(View.agent = j, View.count = n decisions it made before) senses
+order[(j + n * J) mod M], so agent j takes every J-th cell starting at j and wraps.
+Deterministic: key and data are unused. When all J agents make the same number of
+decisions (sync mode, or async with jitter 0) the first M measurements sense every
+cell exactly once; with async jitter an agent that runs ahead takes its next cell of
+its own sub-sequence, so coverage within M is then only approximate.
+
+Point sensing stands on the sensed cell, so a visibility matrix (occlusion) does not
+restrict it and is ignored. SBL belief and estimate.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax.policies.nats import sbl_estimate
+from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.world import Grid, point_table
+
+
+def boustrophedon(n1: int, n2: int) -> np.ndarray:
+    """int32 (M,): cell indices row by row, even rows l ascending, odd rows descending."""
+    rows = np.arange(n1 * n2).reshape(n2, n1)
+    rows[1::2] = rows[1::2, ::-1]
+    return rows.reshape(-1).astype(np.int32)
+
+
+def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    table = point_table(grid)  # action m senses cell m
+    order = jnp.asarray(boustrophedon(grid.n1, grid.n2))
+    M, J = grid.M, spec.J
+
+    def belief_var(params: Params):
+        return params.band_var  # only band 0 is ever used
+
+    def decide(key, view: View, params: Params):
+        return order[(view.agent + view.count * J) % M].astype(jnp.int32)
+
+    return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
+                  belief_var=belief_var)

@@ -1,0 +1,119 @@
+"""RSI: Region Sensing Index (Ma, Garnett, Schneider, AAAI 2017), per agent (DESIGN 5).
+
+Modelling choices (DESIGN 5 leaves these open; each is tested):
+
+1. One-target belief. RSI's belief is over the location of ONE not-yet-declared
+   target, uniform a priori over the cells not declared. The likelihood of "that
+   target is at m" is Gaussian with the belief's (depth-aware) band variances: cell m
+   holds lam = mu_s, every other undeclared cell 0, every declared cell lam. Relative
+   to "cell m empty", the data enter only through the sufficient statistics:
+       l_m = lam * hy_m - lam^2 / 2 * prec_m,   pi_m = softmax over undeclared m of l.
+   With one-hot readings the declared cells' readings (explained by lam under every
+   remaining hypothesis) are the same factor for all hypotheses, so "accounting for
+   a declared target's signal in the likelihood" is exactly excluding the cell from
+   the hypotheses. Other undeclared targets are ignored (taken as 0): that is RSI's
+   single-target approximation, the reason the paper gives for its drop at k = 5.
+   The world's one-sided clipped noise is not what this belief assumes.
+
+2. Declarations. While fewer than k cells are declared and max pi > 1 - ERR
+   (ERR = 0.05) over the undeclared cells, the argmax (ties: lowest index) is
+   declared and pi is recomputed over the rest. Each step removes the largest l, so
+   the loop equals: sort l descending (stable), and with the reverse cumulative
+   log-sum-exp S_j of the sorted scores declare the first n cells, n = min(k, the
+   number of leading j with l_(j) - S_j > log(1 - ERR)). That is a pure, loop-free
+   function of (prec, hy, k), recomputed from scratch at every decision and for the
+   estimate, so a declaration that later data contradict is withdrawn. k is traced.
+
+3. Information gain of a view. DESIGN 5's closed form, with p1 = sum of pi over the
+   view's valid cells, p0 = 1 - p1, lam = mu_s, sigma = sqrt(sigma2) (band 0):
+       IG = -p0 log(p0 phi(0) + p1 phi(lam/sigma)) - p1 log(p0 phi(lam/sigma) + p1 phi(0)).
+   The view is scored as one region; depth enters through the posterior (the band
+   weights of prec and hy), not through sigma. Evaluated in log space
+   (logaddexp of log p + log phi) so that phi(lam/sigma) ~ 1e-44, below float32's
+   normal range, and p in {0, 1} give no NaN (0 log 0 = 0). Argmax over valid actions,
+   ties to the lowest index; deterministic (key unused).
+
+4. After k declarations (or with k = 0) the decision rule goes on unchanged with the
+   belief over a hypothetical further target among the undeclared cells; the estimate
+   no longer changes unless data withdraw a declaration. If every cell is declared
+   (k = M) pi is all 0, every IG is 0 and the lowest valid action is taken.
+
+5. Multi-agent extension: each agent runs single-agent RSI on the data visible to it;
+   there is no coordination and no randomness, so agents with the same data duplicate
+   each other's actions (all J agents take the same first action).
+
+6. Travel (alpha) is a NATS score term and is ignored.
+
+Estimate (DESIGN 8 "each policy's own"): the declared set from pooled statistics.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax import reward
+from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.world import Grid, fov_table
+
+ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
+
+
+def scores(prec, hy, mu_s):
+    """(M,) log-likelihood ratio l_m of "the target is at m" against "cell m is empty"."""
+    return mu_s * hy - 0.5 * mu_s**2 * prec
+
+
+def declared(prec, hy, params: Params, err: float = ERR):
+    """bool (M,): cells declared as targets (choice 2 of the module docstring)."""
+    l = scores(prec, hy, params.mu_s)
+    order = jnp.argsort(-l, stable=True)  # greedy declaration order, ties lowest index
+    ls = l[order]
+    rest = jax.lax.cumlogsumexp(ls, reverse=True)  # log sum over the not yet declared
+    ok = ls - rest > jnp.log1p(-err)
+    n = jnp.minimum(jnp.sum(jnp.cumprod(ok.astype(jnp.int32))), params.k)
+    rank = jnp.zeros(l.shape, jnp.int32).at[order].set(jnp.arange(l.shape[0], dtype=jnp.int32))
+    return rank < n
+
+
+def location_posterior(prec, hy, params: Params, err: float = ERR):
+    """(M,) pi: posterior of the next target's location over the undeclared cells."""
+    l = scores(prec, hy, params.mu_s)
+    out = declared(prec, hy, params, err)
+    top = jnp.max(jnp.where(out, -jnp.inf, l))
+    e = jnp.where(out, 0.0, jnp.exp(l - jnp.where(jnp.isfinite(top), top, 0.0)))
+    return e / jnp.maximum(jnp.sum(e), jnp.finfo(e.dtype).tiny)
+
+
+def info_gain(p1, lam, sigma):
+    """DESIGN 5 closed-form information gain of a region with prior mass p1 (any shape)."""
+    p1 = jnp.clip(p1, 0.0, 1.0)
+    p0 = 1.0 - p1
+    lphi0 = -0.5 * jnp.log(2.0 * jnp.pi)
+    lphir = lphi0 - 0.5 * (lam / sigma) ** 2
+    lp0, lp1 = jnp.log(p0), jnp.log(p1)  # -inf at p = 0 is fine inside logaddexp
+    t0 = jnp.logaddexp(lp0 + lphi0, lp1 + lphir)
+    t1 = jnp.logaddexp(lp0 + lphir, lp1 + lphi0)
+    return -jnp.where(p0 > 0, p0 * t0, 0.0) - jnp.where(p1 > 0, p1 * t1, 0.0)
+
+
+def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    table = fov_table(grid, visibility)
+    M = grid.M
+    # The view's mass ignores bands: sum pi over the valid cells (a one-band table).
+    view_mass = reward.make_view_sum(table._replace(band=np.zeros_like(table.band)), M, 1)
+    valid = jnp.asarray(table.any_valid)
+
+    def belief_var(params: Params):
+        return params.band_var
+
+    def decide(key, view: View, params: Params):
+        pi = location_posterior(view.prec, view.hy, params)
+        ig = info_gain(view_mass(pi[:, None]), params.mu_s, jnp.sqrt(params.sigma2))
+        return jnp.argmax(jnp.where(valid, ig, -jnp.inf)).astype(jnp.int32)
+
+    def estimate(prec, hy, params: Params):
+        return declared(prec, hy, params)
+
+    return Policy(table=table, decide=decide, estimate=estimate, belief_var=belief_var)

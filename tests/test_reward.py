@@ -1,0 +1,319 @@
+"""Tests for nats_jax/reward.py: the exact expected posterior error L(a) of NATS (DESIGN 4),
+its band-table / view-sum evaluation and the action choice."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nats_jax import reward, world
+
+N1, N2 = 6, 5  # small grid: M = 30, A = 120
+M = N1 * N2
+BAND_VAR = np.array([0.05, 0.2, 0.45])  # sigma2 * (1, 4, 9) with sigma2 = 0.05
+N_MC = 100_000  # Monte-Carlo draws per action
+
+
+@pytest.fixture
+def x64():
+    """Run a test in float64 and restore the previous setting afterwards."""
+    old = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_x64", old)
+
+
+def _diag_state(seed=0):
+    """Fixed gamma, statistics (prec, hy) and a binary Thompson sample beta_t on M cells."""
+    rng = np.random.default_rng(seed)
+    gamma = rng.uniform(0.05, 1.0, M)
+    prec = np.where(rng.random(M) < 0.5, 0.0, rng.choice(1.0 / BAND_VAR, M))
+    hy = prec * rng.uniform(-0.2, 1.0, M)
+    beta_t = np.zeros(M)
+    beta_t[rng.choice(M, 3, replace=False)] = 1.0
+    return beta_t, prec, hy, gamma
+
+
+def _table(visibility=None):
+    return world.fov_table(world.make_grid(N1, N2), visibility=visibility)
+
+
+# Hand-picked actions on the 6x5 grid: partial views near corners/edges, a full-ish
+# interior view and one action with no valid slot at all (top-right corner facing N).
+ACTIONS = [0, 61, 71, 102, 4 * 7 + 0, (4 * N1 + 5) * 4 + 0]
+
+
+# ---------------------------------------------------------------- diagonal L(a)
+
+
+def _mc_diag(rng, beta_t, prec, hy, gamma, c, s, n):
+    """Monte-Carlo squared error of the updated mean with Gamma fixed (independent code).
+
+    y_q ~ N(beta_t[c_q], s_q); mu'_m = (hy_m + sum_{q: c_q = m} y_q/s_q)
+    / (1/gamma_m + prec_m + sum_{q: c_q = m} 1/s_q).
+    """
+    y = beta_t[c] + np.sqrt(s) * rng.normal(size=(n, len(c)))
+    num = np.tile(hy, (n, 1))
+    den = 1.0 / gamma + prec
+    den = den.copy()
+    for q in range(len(c)):
+        num[:, c[q]] += y[:, q] / s[q]
+        den[c[q]] += 1.0 / s[q]
+    mu1 = num / den
+    return np.sum((beta_t - mu1) ** 2, axis=1)
+
+
+def test_expected_mse_diag_matches_monte_carlo():
+    beta_t, prec, hy, gamma = _diag_state(0)
+    t = _table()
+    var = BAND_VAR[t.band]
+    L = np.asarray(reward.expected_mse_diag(beta_t, prec, hy, gamma, t.cells, t.valid, var),
+                   np.float64)
+    assert L.shape == (4 * M,)
+    cur = float(reward.current_error(beta_t, prec, hy, gamma))
+    np.testing.assert_allclose(cur, np.sum((beta_t - hy / (1 / gamma + prec)) ** 2), rtol=1e-5)
+    rng = np.random.default_rng(1)
+    P = 1.0 / gamma + prec
+
+    def trace_diag(a):  # sum over the view of Var(mu'_c) = (1/s)/(P_c + 1/s)^2
+        v = t.valid[a]
+        w = 1.0 / BAND_VAR[t.band[a][v]]
+        return np.sum(w / (P[t.cells[a][v]] + w) ** 2)
+
+    for a in ACTIONS:
+        v = t.valid[a]
+        c = t.cells[a][v]
+        s = BAND_VAR[t.band[a][v]]
+        err = _mc_diag(rng, beta_t, prec, hy, gamma, c, s, N_MC)
+        se = err.std() / np.sqrt(N_MC)
+        # Tolerance: 6 Monte-Carlo standard errors plus float32 slack 1e-5 * L.
+        assert abs(err.mean() - L[a]) < 6 * se + 1e-5 * L[a], (a, err.mean(), L[a], se)
+        if v.any():
+            # The test has teeth: the action's effect |L - cur| and the variance term
+            # trace(Cov mu') are each several tolerances wide.
+            assert abs(cur - L[a]) > 3 * 6 * se, (a, cur, L[a], se)
+            assert trace_diag(a) > 5 * 6 * se, (a, trace_diag(a), se)
+        else:
+            assert L[a] == pytest.approx(cur, rel=1e-6)
+
+
+def test_expected_mse_diag_per_slot_variances():
+    """Any per-slot variances (not only band variances) follow the same exact formula."""
+    beta_t, prec, hy, gamma = _diag_state(2)
+    rng = np.random.default_rng(3)
+    cells = np.array([[3, 9, 15, 21, M, M], [0, 1, 2, 28, 29, 14]], np.int32)
+    valid = cells < M
+    var = rng.uniform(0.01, 2.0, cells.shape)
+    L = np.asarray(reward.expected_mse_diag(beta_t, prec, hy, gamma, cells, valid, var),
+                   np.float64)
+    for a in range(2):
+        c, s = cells[a][valid[a]], var[a][valid[a]]
+        err = _mc_diag(rng, beta_t, prec, hy, gamma, c, s, N_MC)
+        se = err.std() / np.sqrt(N_MC)
+        assert abs(err.mean() - L[a]) < 6 * se + 1e-5 * L[a], (a, err.mean(), L[a], se)
+
+
+# ---------------------------------------------------------------- dense L(a)
+
+
+def _one_hot_X(t):
+    A, Q = t.cells.shape
+    X = np.zeros((A, Q, M))
+    a_idx, q_idx = np.nonzero(t.valid)
+    X[a_idx, q_idx, t.cells[a_idx, q_idx]] = 1.0
+    return X
+
+
+@pytest.mark.parametrize("occluded", [False, True])
+def test_expected_mse_dense_equals_diag_on_one_hot(x64, occluded):
+    beta_t, prec, hy, gamma = _diag_state(4)
+    vis = np.random.default_rng(5).random((M, M)) < 0.6 if occluded else None
+    t = _table(vis)
+    P = 1.0 / gamma + prec
+    mu, cov = hy / P, np.diag(1.0 / P)
+    var = BAND_VAR[t.band]
+    # Invalid slots get a nonsense variance: a zero row must ignore it.
+    var = np.where(t.valid, var, -3.0)
+    X = _one_hot_X(t)
+    Ld = np.asarray(reward.expected_mse_diag(beta_t, prec, hy, gamma, t.cells, t.valid, var))
+    Lf = np.asarray(reward.expected_mse_dense(beta_t, mu, cov, X, var))
+    assert Lf.dtype == np.float64
+    # float64, two exact formulas for the same quantity: rtol 1e-9.
+    np.testing.assert_allclose(Lf, Ld, rtol=1e-9)
+    assert np.all(np.isfinite(Lf))
+    assert np.ptp(Ld) > 0.1  # actions really differ
+
+
+def test_expected_mse_dense_matches_monte_carlo(x64):
+    rng = np.random.default_rng(6)
+    Md, Qd = 8, 3
+    X0 = rng.normal(size=(6, Md))
+    gamma = rng.uniform(0.3, 1.5, Md)
+    Lam = np.diag(1.0 / gamma) + X0.T @ X0 / 0.3  # current posterior precision, Gamma fixed
+    cov = np.linalg.inv(Lam)
+    mu = cov @ (X0.T @ rng.normal(size=6) / 0.3)
+    beta_t = np.zeros(Md)
+    beta_t[[2, 6]] = 1.0
+    X = rng.normal(size=(4, Qd, Md))
+    X[1, 2] = 0.0  # one zero (invalid) row
+    X[3] = 0.0  # an action with no information at all
+    var = rng.uniform(0.05, 0.5, (4, Qd))
+    L = np.asarray(reward.expected_mse_dense(beta_t, mu, cov, X, var))
+    for a in range(4):
+        keep = np.any(X[a] != 0, axis=1)
+        Xa, s = X[a][keep], var[a][keep]
+        Lam1 = Lam + Xa.T @ (Xa / s[:, None])
+        cov1 = np.linalg.inv(Lam1)
+        y = Xa @ beta_t + np.sqrt(s) * rng.normal(size=(N_MC, len(s)))
+        mu1 = (Lam @ mu + (y / s) @ Xa) @ cov1.T  # (N, Md) updated posterior means
+        err = np.sum((beta_t - mu1) ** 2, axis=1)
+        if not keep.any():
+            np.testing.assert_allclose(L[a], np.sum((beta_t - mu) ** 2), rtol=1e-10)
+            continue
+        se = err.std() / np.sqrt(N_MC)
+        # Tolerance: 6 Monte-Carlo standard errors.
+        assert abs(err.mean() - L[a]) < 6 * se, (a, err.mean(), L[a], se)
+        # Teeth: the action's effect and trace(Cov mu') = trace(V' X^T S^-1 X V') are
+        # each several tolerances wide.
+        assert abs(np.sum((beta_t - mu) ** 2) - L[a]) > 3 * 6 * se
+        assert np.trace(cov1 @ Xa.T @ (Xa / s[:, None]) @ cov1) > 5 * 6 * se
+
+
+# ---------------------------------------------------------------- band table + view sum
+
+
+def test_delta_table_formula():
+    beta_t, prec, hy, gamma = _diag_state(7)
+    D = np.asarray(reward.delta_table(beta_t, prec, hy, gamma, jnp.asarray(BAND_VAR)), np.float64)
+    assert D.shape == (M, 3)
+    P = 1.0 / gamma + prec
+    cur = (beta_t - hy / P) ** 2
+    s = BAND_VAR[None, :]
+    bt, h, Pm = beta_t[:, None], hy[:, None], P[:, None]
+    exp = (bt - (h + bt / s) / (Pm + 1 / s)) ** 2 + (1 / s) / (Pm + 1 / s) ** 2 - cur[:, None]
+    # float32 table vs float64 DESIGN formula: atol 1e-5 (entries are O(1)).
+    np.testing.assert_allclose(D, exp, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("gather", [False, True])
+@pytest.mark.parametrize("occluded", [False, True])
+def test_view_sum_equals_expected_mse_diag(monkeypatch, gather, occluded):
+    if gather:
+        monkeypatch.setattr(reward, "DENSE_VIEW_LIMIT", 0)  # force the gather branch
+    vis = np.random.default_rng(8).random((M, M)) < 0.6 if occluded else None
+    t = _table(vis)
+    view_sum = reward.make_view_sum(t, M, 3)
+    # Confirm which branch was built (dense product closes over W, gather over idx).
+    free = view_sum.__code__.co_freevars
+    assert ("idx" in free) == gather and ("W" in free) == (not gather)
+
+    band_var = jnp.asarray(BAND_VAR, jnp.float32)
+    states = [_diag_state(s) for s in (9, 10, 11)]
+    Ls = []
+    for beta_t, prec, hy, gamma in states:
+        args = [jnp.asarray(x, jnp.float32) for x in (beta_t, prec, hy, gamma)]
+        delta = reward.delta_table(*args, band_var)
+        cur = reward.current_error(*args)
+        L_view = np.asarray(cur + view_sum(delta))
+        L_diag = np.asarray(reward.expected_mse_diag(*args, t.cells, t.valid, band_var[t.band]))
+        assert L_view.shape == (4 * M,)
+        # float32, summation order differs: rtol 1e-5, atol 1e-5.
+        np.testing.assert_allclose(L_view, L_diag, rtol=1e-5, atol=1e-5)
+        # Actions without a valid slot score exactly the current error.
+        np.testing.assert_allclose(L_view[~t.any_valid], float(cur), rtol=1e-6)
+        Ls.append(L_view)
+    # Under jit + vmap over trials the view sum gives the same numbers.
+    deltas = jnp.stack([reward.delta_table(*[jnp.asarray(x, jnp.float32) for x in st], band_var)
+                        for st in states])
+    curs = jnp.stack([reward.current_error(*[jnp.asarray(x, jnp.float32) for x in st])
+                      for st in states])
+    Lv = np.asarray(jax.jit(jax.vmap(view_sum))(deltas) + curs[:, None])
+    np.testing.assert_allclose(Lv, np.stack(Ls), rtol=1e-5, atol=1e-5)
+
+
+# ---------------------------------------------------------------- choose
+
+
+def _np_choose(L, dist, valid, alpha):
+    """Reference: argmax over valid of -L/mean_valid(L) - alpha*dist/mean_valid(dist)."""
+    L, dist, valid = (np.asarray(x, np.float64) for x in (L, dist, valid))
+    valid = valid.astype(bool)
+    score = -L / L[valid].mean()
+    if alpha:
+        score = score - alpha * dist / dist[valid].mean()
+    return int(np.argmax(np.where(valid, score, -np.inf)))
+
+
+def test_choose_only_valid():
+    L = jnp.array([3.0, 0.1, 2.0, 0.5, 1.0])
+    valid = jnp.array([True, False, True, False, True])
+    dist = jnp.zeros(5)
+    assert int(reward.choose(L, dist, valid, 0.0)) == 4  # best valid, not the global 1
+    assert int(reward.choose(L, dist, jnp.ones(5, bool), 0.0)) == 1
+
+
+def test_choose_ties_lowest_index():
+    L = jnp.array([2.0, 1.0, 3.0, 1.0, 1.0])
+    dist = jnp.array([0.0, 1.0, 2.0, 1.0, 1.0])
+    assert int(reward.choose(L, dist, jnp.ones(5, bool), 0.0)) == 1
+    dist = jnp.array([1.0, 1.0, 2.0, 1.0, 1.0])
+    assert int(reward.choose(L, dist, jnp.ones(5, bool), 0.7)) == 1  # ties in both terms
+    valid = jnp.array([True, False, True, True, True])
+    assert int(reward.choose(L, dist, valid, 0.0)) == 3
+    # All equal -> the lowest valid index.
+    assert int(reward.choose(jnp.ones(5), dist, valid, 0.0)) == 0
+
+
+def test_choose_alpha_zero_ignores_distance():
+    L = jnp.array([1.0, 1.1, 3.0])
+    dist = jnp.array([1e6, 1.0, 0.0])
+    assert int(reward.choose(L, dist, jnp.ones(3, bool), 0.0)) == 0
+    # The same case with alpha > 0 moves away from the far action (formula by hand:
+    # mean L = 1.7, mean dist = 11/3; scores -1.952, -0.783, -1.765 -> action 1).
+    dist2 = jnp.array([10.0, 1.0, 0.0])
+    assert int(reward.choose(L, dist2, jnp.ones(3, bool), 0.5)) == 1
+    assert int(reward.choose(L, dist2, jnp.ones(3, bool), 0.0)) == 0
+
+
+def test_choose_means_over_valid_only():
+    # Valid means: mL = 1.5, md = 0.5 -> scores -0.667 - 2 = -2.667, -1.333 -> action 1.
+    # Were the invalid action (L = 0, dist = 1000) included in the means, action 0 would win.
+    L = jnp.array([1.0, 2.0, 0.0])
+    dist = jnp.array([1.0, 0.0, 1000.0])
+    valid = jnp.array([True, True, False])
+    assert _np_choose(L, dist, valid, 1.0) == 1
+    assert int(reward.choose(L, dist, valid, 1.0)) == 1
+
+
+def test_choose_matches_formula_random():
+    rng = np.random.default_rng(12)
+    f = jax.jit(reward.choose)  # alpha traced: one compile for all alphas
+    n_diff = 0
+    for i in range(200):
+        A = 40
+        L = rng.uniform(0.1, 5.0, A)
+        dist = rng.uniform(0.0, 20.0, A)
+        valid = rng.random(A) < 0.7
+        valid[rng.integers(A)] = True
+        alpha = float(rng.choice([0.0, 0.1, 0.5, 1.0, 3.0]))
+        got = int(f(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(valid), alpha))
+        assert got == _np_choose(L, dist, valid, alpha), i
+        assert valid[got]
+        n_diff += got != _np_choose(L, dist, valid, 0.0)
+    assert n_diff > 20  # the travel term really changed many decisions
+
+
+def test_choose_zero_distances_no_nan():
+    L = jnp.array([2.0, 0.5, 1.0, 0.7])
+    valid = jnp.array([True, True, True, False])
+    # All distances 0 (agent cannot move or all candidates are at its cell): no 0/0.
+    assert int(reward.choose(L, jnp.zeros(4), valid, 1.0)) == 1
+    # Only the valid distances are 0; an invalid one is not.
+    assert int(reward.choose(L, jnp.array([0.0, 0.0, 0.0, 5.0]), valid, 1.0)) == 1
+    # All errors 0: the travel term decides (nearest valid action).
+    got = reward.choose(jnp.zeros(4), jnp.array([3.0, 2.0, 1.0, 0.0]), valid, 1.0)
+    assert int(got) == 2

@@ -1,0 +1,207 @@
+"""Event-loop semantics (DESIGN 6) on tiny hand-traceable cells, determinism, retracing,
+precision (DESIGN 9)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nats_jax import simulate
+from nats_jax.config import make_params
+from nats_jax.policies.nats import sbl_estimate
+from nats_jax.simulate import Simulator, run_cell, trial_keys
+from nats_jax.types import Policy, Spec
+from nats_jax.world import make_grid, point_table
+
+
+def probe_policy(spec: Spec):
+    """Point-sensing policy whose action index is the number of readings it can see.
+
+    Each point reading adds 1/s0 to the visible precision, so round(sum(prec) * s0) is
+    the count of visible measurements; recorded actions then reveal what every
+    decision saw.
+    """
+    grid = make_grid(spec.n1, spec.n2)
+    table = point_table(grid)
+
+    def belief_var(params):
+        return params.band_var
+
+    def decide(key, view, params):
+        n = jnp.round(jnp.sum(view.prec) * params.band_var[0]).astype(jnp.int32)
+        return jnp.minimum(n, grid.M - 1)
+
+    return Policy(table, decide, sbl_estimate(spec, belief_var), belief_var)
+
+
+def run_probe(spec: Spec, params, seed=0, trials=3):
+    """Runs the probe through the simulator; returns (records, final states) as numpy."""
+    sim = Simulator(spec, policy=probe_policy(spec))
+
+    def trial(key):
+        s = sim.init(key, params)
+        s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
+                              length=simulate.n_steps(spec))
+        return sim.finish_records(rec), s
+
+    rec, state = jax.jit(jax.vmap(trial))(trial_keys(seed, trials))
+    return jax.tree.map(np.asarray, rec), jax.tree.map(np.asarray, state)
+
+
+def expected_seen(rec, arrival, i, e, now):
+    """Independent count: measurements completed by event e that reached agent i by now."""
+    return int(np.sum(arrival[: e + 1, i] <= now))
+
+
+def decisions_from_records(rec_agent, rec_action, J):
+    """For each agent, the actions of its completed tasks in order (its decisions 0, 1, ...)."""
+    return {j: rec_action[rec_agent == j] for j in range(J)}
+
+
+def test_async_no_jitter_round_robin():
+    """jitter 0: every task lasts 1, ties go to the lowest index: agents complete in order
+    0..J-1 at t = 1, then again at t = 2, and each sees everything completed before it."""
+    spec = Spec(n1=6, n2=5, J=3, T=9)
+    rec, _ = run_probe(spec, make_params(k=2, jitter=0.0), trials=1)
+    np.testing.assert_array_equal(rec.agent[0], [0, 1, 2] * 3)
+    np.testing.assert_allclose(rec.time[0], [1, 1, 1, 2, 2, 2, 3, 3, 3])
+    # Decision 0 of everyone at time 0 sees nothing; the decision after completion e
+    # (event index e, 0-based) sees e + 1 readings (latency 0, no drops).
+    np.testing.assert_array_equal(rec.action[0], [0, 0, 0, 1, 2, 3, 4, 5, 6])
+
+
+def test_async_jitter_earliest_finisher_and_visibility():
+    """With jitter, the completing agent is always the earliest finisher; with latency 0
+    each decision sees every completed measurement."""
+    spec = Spec(n1=6, n2=5, J=4, T=20)
+    rec, st = run_probe(spec, make_params(k=2, jitter=0.5), trials=4)
+    for b in range(4):
+        t, ag, act = rec.time[b], rec.agent[b], rec.action[b]
+        assert np.all(np.diff(t) >= 0)
+        assert len(t) == spec.T
+        # Task durations are within [1 - jitter, 1 + jitter].
+        for j in range(spec.J):
+            tj = np.concatenate([[0.0], t[ag == j]])
+            assert np.all((np.diff(tj) >= 0.5 - 1e-6) & (np.diff(tj) <= 1.5 + 1e-6))
+        # The agent's n-th task (n >= 1) was chosen at its (n-1)-th completion, event e:
+        # it saw e + 1 readings.
+        for j in range(spec.J):
+            events = np.flatnonzero(ag == j)
+            np.testing.assert_array_equal(act[events[1:]], events[:-1] + 1)
+            assert act[events[0]] == 0
+        # Arrivals: own at completion time, others at the same time (latency 0).
+        np.testing.assert_allclose(st.arrival[b], np.repeat(t[:, None], spec.J, 1))
+
+
+def test_async_latency_and_drops():
+    """Latency L: others see a measurement at finish + L; drops: never. Each decision's
+    count of visible readings is checked against an independent count from arrivals."""
+    spec = Spec(n1=6, n2=5, J=3, T=24)
+    params = make_params(k=2, jitter=0.3, latency=0.7, p_drop=0.3)
+    rec, st = run_probe(spec, params, trials=6)
+    n_drop = n_other = 0
+    for b in range(6):
+        t, ag, act, arr = rec.time[b], rec.agent[b], rec.action[b], st.arrival[b]
+        for e in range(spec.T):
+            i = ag[e]
+            assert arr[e, i] == t[e]  # own data at once
+            others = np.delete(arr[e], i)
+            dropped = np.isinf(others)
+            np.testing.assert_allclose(others[~dropped], t[e] + 0.7, rtol=1e-6)
+            n_drop += dropped.sum()
+            n_other += others.size
+        for j in range(spec.J):
+            events = np.flatnonzero(ag == j)
+            for prev, nxt in zip(events[:-1], events[1:]):
+                assert act[nxt] == expected_seen(rec, arr, j, prev, t[prev])
+    # Drop frequency: 6*24*2 = 288 Bernoulli(0.3) draws, SE 0.027; 5 SE tolerance.
+    assert abs(n_drop / n_other - 0.3) < 5 * np.sqrt(0.3 * 0.7 / n_other)
+
+
+def test_async_latency_changes_what_is_seen():
+    """Hand trace, J = 2, jitter 0, latency 0.5: at t = 1 agent 0 completes and sees only
+    its own reading; agent 1 completes at t = 1 and sees only its own too (agent 0's
+    arrives at 1.5); at t = 2 each sees its two own readings plus the other's first."""
+    spec = Spec(n1=6, n2=5, J=2, T=6)
+    rec, _ = run_probe(spec, make_params(k=1, jitter=0.0, latency=0.5), trials=1)
+    np.testing.assert_array_equal(rec.agent[0], [0, 1, 0, 1, 0, 1])
+    # actions of tasks completed: [decision at t=0] x2, then counts seen at t = 1, 1, 2, 2
+    np.testing.assert_array_equal(rec.action[0], [0, 0, 1, 1, 3, 3])
+
+
+def test_sync_rounds():
+    """Sync: all agents finish their round, the round's records come in finish order, and
+    every decision of round r sees all r*J readings."""
+    spec = Spec(n1=6, n2=5, J=3, T=12, mode="sync")
+    rec, _ = run_probe(spec, make_params(k=2, jitter=0.5), trials=3)
+    for b in range(3):
+        t, ag, act = rec.time[b], rec.agent[b], rec.action[b]
+        for r in range(4):
+            sl = slice(3 * r, 3 * r + 3)
+            assert sorted(ag[sl]) == [0, 1, 2]
+            assert np.all(np.diff(t[sl]) >= 0)
+            np.testing.assert_array_equal(act[sl], 3 * r)
+        # Rounds do not overlap: next round starts after the slowest of the last.
+        assert np.all(t[3:6].min() > t[0:3].max())
+
+
+def test_sync_partial_last_round_and_drops():
+    """T not a multiple of J: agents 0..r-1 take the remaining r tasks. With drops, a
+    round-end decision sees its own readings plus the others' that were not dropped."""
+    spec = Spec(n1=6, n2=5, J=3, T=8, mode="sync")
+    rec, st = run_probe(spec, make_params(k=2, jitter=0.5, p_drop=0.5), trials=4)
+    for b in range(4):
+        ag, act, arr = rec.agent[b], rec.action[b], st.arrival[b]
+        assert sorted(ag[6:8]) == [0, 1]
+        for r in range(1, 3):
+            for j in range(3) if r < 2 else range(2):
+                e = 3 * r + int(np.flatnonzero(ag[3 * r:3 * r + 3] == j)[0])
+                assert act[e] == np.sum(np.isfinite(arr[: 3 * r, j]))
+
+
+def test_determinism_and_adding_trials():
+    spec = Spec(n1=8, n2=6, J=2, T=16)
+    params = make_params(k=2)
+    a = run_cell(spec, params, seed=3, trials=3).records
+    b = run_cell(spec, params, seed=3, trials=3).records
+    c = run_cell(spec, params, seed=3, trials=5).records
+    d = run_cell(spec, params, seed=4, trials=3).records
+    for x, y, z in zip(a, b, c):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(z)[:3])
+    assert not np.array_equal(np.asarray(a.action), np.asarray(d.action))
+
+
+def test_no_retrace_when_numbers_change():
+    """k, sigma2, alpha, a, b, jitter, latency and p_drop are traced: one trace per spec."""
+    spec = Spec(n1=7, n2=6, J=2, T=8)
+    run_cell(spec, make_params(k=1), seed=0, trials=2)
+    n = simulate.TRACES[spec]
+    assert n >= 1
+    for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0}, {"a": 0.2, "b": 0.5},
+               {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2}, {"band_scale": (1.0, 2.0, 3.0)}):
+        run_cell(spec, make_params(**kw), seed=1, trials=2)
+    assert simulate.TRACES[spec] == n
+
+
+@pytest.fixture
+def x64():
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", False)
+
+
+def test_float64_agrees_with_float32(x64):
+    """Trajectories may part on near-ties of the argmax, so agreement is statistical:
+    mean partial recovery curves over 48 trials within 0.04 everywhere (SE of a curve
+    point here is below 0.01), final full recovery within 0.15."""
+    spec = Spec(n1=8, n2=8, J=2, T=40)
+    r64 = run_cell(spec, make_params(k=2), seed=0, trials=48).records
+    assert np.asarray(r64.partial).dtype == np.float64
+    jax.config.update("jax_enable_x64", False)
+    r32 = run_cell(spec, make_params(k=2), seed=0, trials=48).records
+    assert np.asarray(r32.partial).dtype == np.float32
+    p64, p32 = np.asarray(r64.partial).mean(0), np.asarray(r32.partial).mean(0)
+    assert np.max(np.abs(p64 - p32)) < 0.04
+    f64, f32 = np.asarray(r64.full)[:, -1].mean(), np.asarray(r32.full)[:, -1].mean()
+    assert abs(f64 - f32) < 0.15
