@@ -2,6 +2,7 @@
 defaults:
   - policy: nats
   - _self_
+  - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
 
 k: 5            # number of targets (0 <= k <= M)
 J: 4            # agents
@@ -41,6 +42,10 @@ reward:
 report_T: [32, 48, 64, 96, 128]   # recovery printed at these T (those <= T)
 thresholds: [0.5, 0.7]            # time to mean full recovery > threshold
 progress: true                    # progress bar on runs longer than ~2 s
+aggregate:                        # figure drawn when a multirun is aggregated
+  kind: curves                    # curves | agents | sparsity
+  threshold: 0.7
+  title: ""
 
 hydra:
   run:

@@ -62,8 +62,7 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         "decisions_per_s": res.decisions / res.run_s,
         "compile_s": res.compile_s,
         "run_s": res.run_s,
-        "jax": jax.__version__,
-        "device": str(jax.devices()[0]),
+        "provenance": store.provenance(),
         "precision": cfg.get("precision", "float32"),
         "config": OmegaConf.to_container(cfg, resolve=True),
     }

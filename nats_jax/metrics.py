@@ -19,14 +19,19 @@ def first_above(curve: np.ndarray, thr: float) -> int | None:
     return int(idx[0]) + 1 if idx.size else None
 
 
-def time_to_threshold(full: np.ndarray, thr: float, J: int) -> dict:
-    """Time to mean full recovery > thr, as measurements T and as time T/J.
+def crossing(mean: np.ndarray, se: np.ndarray, thr: float, J: int) -> dict:
+    """Time to mean full recovery > thr, as measurements T and as time T/J, from a
+    mean curve and its standard error (T,).
 
     The standard-error band is where the band edges cross: `T_early` uses mean + se,
     `T_late` mean - se (None where never crossed).
     """
-    mean, se = mean_se(full)
     t, lo, hi = first_above(mean, thr), first_above(mean + se, thr), first_above(mean - se, thr)
     per = lambda v: None if v is None else v / J  # noqa: E731
     return {"threshold": thr, "T": t, "T_early": lo, "T_late": hi,
             "time": per(t), "time_early": per(lo), "time_late": per(hi)}
+
+
+def time_to_threshold(full: np.ndarray, thr: float, J: int) -> dict:
+    """`crossing` of the mean full-recovery curve of a (trials, T) array."""
+    return crossing(*mean_se(full), thr, J)

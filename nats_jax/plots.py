@@ -32,3 +32,92 @@ def recovery_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+# One colour and label per policy, the same in every figure.
+STYLE = {
+    "nats": ("NATS", "tab:blue"), "nats_flat": ("NATS (noise-unaware)", "tab:cyan"),
+    "rsi": ("RSI", "tab:red"), "bints": ("BinTS", "tab:purple"), "ig": ("IG", "tab:orange"),
+    "point": ("Point", "tab:gray"), "rnd": ("Rnd", "tab:green"),
+}
+
+
+def _style(policy: str):
+    return STYLE.get(policy, (policy, None))
+
+
+def _order(policies):
+    known = [p for p in STYLE if p in policies]
+    return known + sorted(p for p in policies if p not in STYLE)
+
+
+def _save(fig, base: str):
+    for ext in ("png", "pdf"):
+        fig.savefig(f"{base}.{ext}")
+    plt.close(fig)
+
+
+def curves_figure(table: list[dict], base: str, title: str = ""):
+    """Full recovery against measurements T (left) and time T/J (right), mean with a
+    standard-error band, one line per policy. Writes base.png and base.pdf."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.9), dpi=120, sharey=True)
+    policies = _order({r["policy"] for r in table})
+    for pol in policies:
+        rs = sorted((r for r in table if r["policy"] == pol), key=lambda r: r["T"])
+        label, color = _style(pol)
+        mean = np.array([r["mean"] for r in rs])
+        se = np.array([r["se"] for r in rs])
+        for ax, x in zip(axes, (np.array([r["T"] for r in rs]), np.array([r["time"] for r in rs]))):
+            (line,) = ax.plot(x, mean, label=label, color=color)
+            ax.fill_between(x, np.clip(mean - se, 0, 1), np.clip(mean + se, 0, 1),
+                            color=line.get_color(), alpha=0.2, linewidth=0)
+    axes[0].set_xlabel("number of measurements T")
+    axes[1].set_xlabel("time T/J")
+    axes[0].set_ylabel("full recovery rate")
+    for ax in axes:
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[1].legend(loc="lower right", fontsize=8)
+    n = table[0]["n"] if table else 0
+    fig.suptitle(f"{title} ({n} trials, mean and standard error)".strip(), fontsize=10)
+    fig.tight_layout()
+    _save(fig, base)
+
+
+def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
+    """Time T/J to reach mean full recovery > threshold against x ("J" or "k"), one line
+    per policy; the bars span the standard-error band of the crossing. Cells where a
+    policy never reached the threshold are left out and listed under the plot."""
+    fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
+    missing = []
+    thr = thr_rows[0]["threshold"] if thr_rows else None
+    for pol in _order({r["policy"] for r in thr_rows}):
+        rs = sorted((r for r in thr_rows if r["policy"] == pol), key=lambda r: r[x])
+        label, color = _style(pol)
+        got = [r for r in rs if r["time"] is not None]
+        never = [r[x] for r in rs if r["time"] is None]
+        if never:
+            missing.append(f"{label} ({x} = {', '.join(str(v) for v in never)})")
+        if not got:
+            continue
+        xs = np.array([r[x] for r in got], float)
+        ys = np.array([r["time"] for r in got])
+        lo = np.array([r["time_early"] for r in got])
+        hi = np.array([r["time_late"] if r["time_late"] is not None else r["T_max"] / r["J"]
+                       for r in got])
+        ax.errorbar(xs, ys, yerr=[ys - lo, hi - ys], marker="o", ms=4, capsize=3,
+                    label=label, color=color)
+    if x == "J":
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("number of agents J")
+    else:
+        ax.set_xlabel("number of targets k")
+    ax.set_ylabel(f"time T/J to full recovery > {thr}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if missing:
+        fig.text(0.01, 0.01, "never reached within T: " + "; ".join(missing), fontsize=7,
+                 wrap=True)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.06 if missing else 0, 1, 1))
+    _save(fig, base)

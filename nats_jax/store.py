@@ -40,3 +40,32 @@ def _plain(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     raise TypeError(f"not JSON serializable: {type(x)}")
+
+
+def atomic_text(path: str, text: str):
+    _atomic(path, lambda f: f.write(text.encode()))
+
+
+def provenance() -> dict:
+    """Code and runtime identity of a result: package version, git revision of the source
+    tree if it is a checkout (with `.dirty` for uncommitted changes), jax, device."""
+    import subprocess
+
+    import jax
+
+    from nats_jax import __version__
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    rev = dirty = None
+    try:
+        rev = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10).stdout.strip() or None
+        if rev:
+            dirty = bool(subprocess.run(["git", "-C", here, "status", "--porcelain",
+                                         "--untracked-files=no"], capture_output=True, text=True,
+                                        timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    code = __version__ + (f"+g{rev[:10]}" + (".dirty" if dirty else "") if rev else "")
+    return {"code": code, "package": __version__, "git_rev": rev, "git_dirty": dirty,
+            "jax": jax.__version__, "device": str(jax.devices()[0])}

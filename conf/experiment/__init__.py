@@ -1,0 +1,1 @@
+"""Config group `experiment`: sweeps reproducing the paper's figures (`experiment=NAME`)."""

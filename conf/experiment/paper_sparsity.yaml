@@ -1,0 +1,22 @@
+# @package _global_
+# Paper, section "Synthetic data", figure "J=4, recovery >= 0.5": time T/J to reach mean
+# full recovery 0.5 against sparsity k, per policy, 40 trials.
+defaults:
+  - _sweep
+  - _self_
+
+J: 4
+T: 192
+trials: 40
+aggregate:
+  kind: sparsity
+  threshold: 0.5
+  title: "16x16, J=4: time to full recovery > 0.5"
+
+hydra:
+  sweep:
+    dir: multirun/paper_sparsity
+  sweeper:
+    params:
+      policy: nats,rnd,point,ig,bints,rsi,nats_flat
+      k: 1,2,3,4,5,6,8,10

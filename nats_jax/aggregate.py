@@ -1,0 +1,194 @@
+"""Aggregation: collect the jobs of a sweep into one tidy table and draw its figure.
+
+    python -m nats_jax.aggregate DIR [DIR ...] [--out OUT] [--kind curves|agents|sparsity]
+                                 [--threshold 0.7] [--allow-mixed]
+
+Every job folder holds `results.npz` and `summary.json` (written atomically by the
+app). The table `table.csv` has one row per policy x cell x T with mean, standard
+error and trial count of full recovery (and partial recovery); `thresholds.csv` one
+row per policy x cell x threshold. Jobs must come from the same code version and
+agree on every setting that is not a cell coordinate, unless `--allow-mixed`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+from typing import Iterable
+
+import numpy as np
+
+from nats_jax import metrics
+
+# Cell coordinates: config keys a sweep may vary; each becomes a table column.
+CELL_KEYS = {
+    "policy": "policy.name", "n1": "grid.n1", "n2": "grid.n2", "k": "k", "J": "J",
+    "sigma2": "noise.sigma2", "band_scale": "noise.band_scale", "noise_model": "noise.model",
+    "mode": "sim.mode", "jitter": "sim.jitter", "latency": "sim.latency",
+    "p_drop": "sim.p_drop", "alpha": "reward.alpha", "mu_s": "mu_s",
+}
+# Settings that change reporting only, never results.
+REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume")
+THRESHOLDS = (0.5, 0.7)
+
+
+class AggregateError(ValueError):
+    """Jobs that cannot be put in one table (mixed versions or settings, duplicates)."""
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, v in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(v, dict):
+            out.update(_flat(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def _cell_value(v):
+    return "-".join(f"{x:g}" for x in v) if isinstance(v, list) else v
+
+
+def find_jobs(dirs: Iterable[str]) -> list[str]:
+    """Job folders (holding both summary.json and results.npz) under the given folders."""
+    found = []
+    for top in dirs:
+        if not os.path.isdir(top):
+            raise AggregateError(f"no such folder: {top}")
+        for root, _, files in os.walk(top):
+            if "summary.json" in files and "results.npz" in files:
+                found.append(root)
+    return sorted(found)
+
+
+def load_jobs(dirs: Iterable[str], allow_mixed: bool = False) -> list[dict]:
+    """[{path, cell: {column: value}, summary, results}], checked for consistency."""
+    jobs = []
+    for path in find_jobs(dirs):
+        with open(os.path.join(path, "summary.json")) as f:
+            summary = json.load(f)
+        flat = _flat(summary["config"])
+        cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
+        rest = {k: v for k, v in flat.items()
+                if k not in CELL_KEYS.values() and k.split(".")[0] not in REPORT_ONLY}
+        rest["code version"] = summary.get("provenance", {}).get("code")
+        jobs.append({"path": path, "cell": cell, "rest": rest, "summary": summary})
+    if not jobs:
+        raise AggregateError(f"no job results (summary.json + results.npz) under {list(dirs)}")
+
+    seen = {}
+    for job in jobs:
+        key = tuple(job["cell"].values())
+        if key in seen:
+            raise AggregateError(f"cell {job['cell']} appears twice: {seen[key]} and {job['path']}")
+        seen[key] = job["path"]
+    if not allow_mixed:
+        ref = jobs[0]
+        for job in jobs[1:]:
+            diff = sorted(k for k in set(ref["rest"]) | set(job["rest"])
+                          if ref["rest"].get(k) != job["rest"].get(k))
+            if diff:
+                shown = "; ".join(f"{k}: {ref['rest'].get(k)!r} in {ref['path']} vs "
+                                  f"{job['rest'].get(k)!r} in {job['path']}" for k in diff[:3])
+                raise AggregateError(f"jobs differ in settings that are not cell coordinates "
+                                     f"({shown}); pass --allow-mixed to aggregate anyway")
+    return jobs
+
+
+def rows(jobs: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(per-T rows, per-threshold rows) for the tidy tables."""
+    per_t, per_thr = [], []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], "results.npz")) as r:
+            full, partial = r["full_recovery"], r["partial_recovery"]
+        mean, se = metrics.mean_se(full)
+        p_mean, p_se = metrics.mean_se(partial)
+        n, J = full.shape[0], int(job["cell"]["J"])
+        for t in range(full.shape[1]):
+            per_t.append({**job["cell"], "T": t + 1, "time": (t + 1) / J, "mean": mean[t],
+                          "se": se[t], "n": n, "partial_mean": p_mean[t], "partial_se": p_se[t]})
+        for thr in THRESHOLDS:
+            per_thr.append({**job["cell"], **metrics.crossing(mean, se, thr, J), "n": n,
+                            "T_max": full.shape[1]})
+    return per_t, per_thr
+
+
+def write_csv(path: str, table: list[dict]):
+    from nats_jax.store import atomic_text
+
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(table[0]))
+    w.writeheader()
+    for row in table:
+        w.writerow({k: ("" if v is None else v) for k, v in row.items()})
+    atomic_text(path, buf.getvalue())
+
+
+def read_csv(path: str) -> list[dict]:
+    """Rows of a table written by `write_csv`, numbers parsed, blanks as None."""
+
+    def parse(v: str):
+        if v == "":
+            return None
+        for kind in (int, float):
+            try:
+                return kind(v)
+            except ValueError:
+                pass
+        return v
+
+    with open(path, newline="") as f:
+        return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def aggregate(dirs: list[str], out: str, kind: str = "curves", threshold: float = 0.7,
+              allow_mixed: bool = False, title: str = "") -> dict:
+    """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out."""
+    from nats_jax import plots
+
+    jobs = load_jobs(dirs, allow_mixed)
+    per_t, per_thr = rows(jobs)
+    os.makedirs(out, exist_ok=True)
+    write_csv(os.path.join(out, "table.csv"), per_t)
+    write_csv(os.path.join(out, "thresholds.csv"), per_thr)
+    base = os.path.join(out, "figure")
+    if kind == "curves":
+        plots.curves_figure(per_t, base, title=title)
+    elif kind in ("agents", "sparsity"):
+        x = "J" if kind == "agents" else "k"
+        plots.threshold_figure([r for r in per_thr if r["threshold"] == threshold], x, base,
+                               title=title)
+    else:
+        raise AggregateError(f"unknown figure kind {kind!r}; allowed: curves, agents, sparsity")
+    return {"jobs": len(jobs), "rows": len(per_t), "table": os.path.join(out, "table.csv"),
+            "figure": base + ".png"}
+
+
+def main(argv: list[str] | None = None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dirs", nargs="+")
+    ap.add_argument("--out", default=None, help="default: the first folder")
+    ap.add_argument("--kind", default="curves", choices=["curves", "agents", "sparsity"])
+    ap.add_argument("--threshold", type=float, default=0.7, choices=THRESHOLDS)
+    ap.add_argument("--title", default="")
+    ap.add_argument("--allow-mixed", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        info = aggregate(args.dirs, args.out or args.dirs[0], args.kind, args.threshold,
+                         args.allow_mixed, args.title)
+    except AggregateError as e:
+        print(f"aggregate: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(f"aggregated {info['jobs']} jobs into {info['table']} ({info['rows']} rows); "
+          f"figure {info['figure']}")
+
+
+if __name__ == "__main__":
+    main()

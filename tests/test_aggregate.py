@@ -1,0 +1,106 @@
+"""The aggregation step on fixture job outputs (hand-made summary.json + results.npz)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from nats_jax import aggregate as agg
+
+
+def base_config(**cell):
+    cfg = {"k": 5, "J": 4, "T": 6, "trials": 3, "seed": 0, "mu_s": 1.0,
+           "precision": "float32", "policy": {"name": "nats"},
+           "grid": {"n1": 16, "n2": 16, "cell_size": 1.0, "start_cell": 0},
+           "noise": {"model": "one_sided", "sigma2": 0.005, "band_scale": [1.0, 4.0, 9.0]},
+           "sim": {"mode": "async", "jitter": 0.5, "latency": 0.0, "p_drop": 0.0},
+           "sbl": {"a": 0.1, "b": 1.0, "gamma0": 1e8, "em_iters": 30, "binarize": True},
+           "reward": {"alpha": 0.0}, "progress": False}
+    for key, v in cell.items():
+        node = cfg
+        *path, last = key.split(".")
+        for p in path:
+            node = node[p]
+        node[last] = v
+    return cfg
+
+
+def write_job(path, full, code="0.1.0+gabc", **cell):
+    os.makedirs(path, exist_ok=True)
+    full = np.asarray(full, bool)
+    cfg = base_config(**cell)
+    with open(os.path.join(path, "summary.json"), "w") as f:
+        json.dump({"config": cfg, "provenance": {"code": code}}, f)
+    np.savez(os.path.join(path, "results.npz"), full_recovery=full,
+             partial_recovery=full.astype(float) * 0.5 + 0.5)
+
+
+FULL_A = [[0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1]]  # 3 trials, T = 6
+FULL_B = [[0, 0, 0, 0, 0, 1], [0, 0, 0, 0, 0, 0], [0, 0, 0, 1, 1, 1]]
+
+
+def test_table_values_and_figure(tmp_path):
+    write_job(tmp_path / "a", FULL_A, **{"policy.name": "nats"})
+    write_job(tmp_path / "b", FULL_B, **{"policy.name": "rnd"})
+    # A half-written job (no results.npz) is not a job.
+    os.makedirs(tmp_path / "partial")
+    (tmp_path / "partial" / "summary.json").write_text("{}")
+    info = agg.aggregate([str(tmp_path)], str(tmp_path / "out"), kind="curves")
+    assert info["jobs"] == 2
+    rows = agg.read_csv(str(tmp_path / "out" / "table.csv"))
+    assert len(rows) == 2 * 6
+    nats = sorted((r for r in rows if r["policy"] == "nats"), key=lambda r: r["T"])
+    a = np.array(FULL_A, float)
+    np.testing.assert_allclose([r["mean"] for r in nats], a.mean(0))
+    np.testing.assert_allclose([r["se"] for r in nats], a.std(0, ddof=1) / np.sqrt(3))
+    assert all(r["n"] == 3 for r in nats)
+    assert [r["time"] for r in nats] == [t / 4 for t in range(1, 7)]
+    assert nats[0]["k"] == 5 and nats[0]["J"] == 4 and nats[0]["band_scale"] == "1-4-9"
+    thr = agg.read_csv(str(tmp_path / "out" / "thresholds.csv"))
+    r = next(r for r in thr if r["policy"] == "nats" and r["threshold"] == 0.5)
+    assert r["T"] == 3  # mean at T = 3 is 2/3 > 0.5, at T = 2 it is 1/3
+    r = next(r for r in thr if r["policy"] == "rnd" and r["threshold"] == 0.7)
+    assert r["T"] is None and r["time"] is None  # never reached: blank, not a number
+    for ext in ("png", "pdf"):
+        assert (tmp_path / "out" / f"figure.{ext}").stat().st_size > 5000
+
+
+@pytest.mark.parametrize("kind,x", [("agents", "J"), ("sparsity", "k")])
+def test_threshold_figures(tmp_path, kind, x):
+    for v in (1, 2, 4):
+        write_job(tmp_path / f"n{v}", FULL_A, **{x: v})
+        write_job(tmp_path / f"r{v}", FULL_B, **{x: v, "policy.name": "rnd"})
+    info = agg.aggregate([str(tmp_path)], str(tmp_path), kind=kind, threshold=0.7)
+    assert info["jobs"] == 6
+    assert (tmp_path / "figure.png").stat().st_size > 5000
+
+
+def test_refuses_mixed_versions_and_settings(tmp_path):
+    write_job(tmp_path / "a", FULL_A, code="0.1.0+g111")
+    write_job(tmp_path / "b", FULL_B, code="0.1.0+g222", **{"k": 3})
+    with pytest.raises(agg.AggregateError, match="code version"):
+        agg.load_jobs([str(tmp_path)])
+    assert len(agg.load_jobs([str(tmp_path)], allow_mixed=True)) == 2
+
+    write_job(tmp_path / "c", FULL_A, code="0.1.0+g111", **{"k": 4, "trials": 200})
+    os.remove(tmp_path / "b" / "summary.json")
+    with pytest.raises(agg.AggregateError, match="trials"):
+        agg.load_jobs([str(tmp_path)])
+
+
+def test_refuses_duplicate_cells_and_reads_several_folders(tmp_path):
+    write_job(tmp_path / "local" / "a", FULL_A)
+    write_job(tmp_path / "slurm" / "b", FULL_B, **{"k": 1})
+    assert len(agg.load_jobs([str(tmp_path / "local"), str(tmp_path / "slurm")])) == 2
+    write_job(tmp_path / "slurm" / "c", FULL_B)  # same cell as local/a
+    with pytest.raises(agg.AggregateError, match="twice"):
+        agg.load_jobs([str(tmp_path)])
+
+
+def test_cli_error_is_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        agg.main([str(tmp_path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no job results" in err[0]
