@@ -22,6 +22,7 @@ from typing import Iterable
 import numpy as np
 
 from nats_jax import metrics
+from nats_jax.store import REPORT_ONLY, atomic_text
 
 # Cell coordinates: config keys a sweep may vary; each becomes a table column.
 CELL_KEYS = {
@@ -30,8 +31,6 @@ CELL_KEYS = {
     "mode": "sim.mode", "jitter": "sim.jitter", "latency": "sim.latency",
     "p_drop": "sim.p_drop", "alpha": "reward.alpha", "mu_s": "mu_s",
 }
-# Settings that change reporting only, never results.
-REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume")
 THRESHOLDS = (0.5, 0.7)
 
 
@@ -119,8 +118,6 @@ def rows(jobs: list[dict]) -> tuple[list[dict], list[dict]]:
 
 
 def write_csv(path: str, table: list[dict]):
-    from nats_jax.store import atomic_text
-
     import io
 
     buf = io.StringIO()

@@ -40,6 +40,12 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     from nats_jax import metrics, plots, store
     from nats_jax.simulate import run_cell
 
+    done = store.complete_result(out_dir, OmegaConf.to_container(cfg, resolve=True))
+    if done is not None and cfg.get("resume", True):
+        print(f"{spec.policy} k={int(cfg.k)} J={spec.J}: complete result in {out_dir}, "
+              f"skipped (resume=false reruns it)")
+        return done
+
     trials, seed = int(cfg.trials), int(cfg.seed)
     bar = _progress(cfg.get("progress", True), f"{spec.policy} k={int(cfg.k)} J={spec.J}")
     res = run_cell(spec, params, seed, trials, progress=bar)

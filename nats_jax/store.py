@@ -69,3 +69,28 @@ def provenance() -> dict:
     code = __version__ + (f"+g{rev[:10]}" + (".dirty" if dirty else "") if rev else "")
     return {"code": code, "package": __version__, "git_rev": rev, "git_dirty": dirty,
             "jax": jax.__version__, "device": str(jax.devices()[0])}
+
+
+# Config keys that change reporting only: a result stays valid when they differ.
+REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume")
+
+
+def result_identity(config: dict) -> dict:
+    return {k: v for k, v in config.items() if k not in REPORT_ONLY}
+
+
+def complete_result(out_dir: str, config: dict) -> dict | None:
+    """The summary of a complete earlier result in out_dir for the same config and code
+    version, else None. Complete means both files exist; each was renamed into place
+    whole, and summary.json is written last."""
+    spath, rpath = os.path.join(out_dir, "summary.json"), os.path.join(out_dir, "results.npz")
+    if not (os.path.exists(spath) and os.path.exists(rpath)):
+        return None
+    try:
+        with open(spath) as f:
+            summary = json.load(f)
+    except (OSError, ValueError):
+        return None
+    same_cfg = result_identity(summary.get("config", {})) == result_identity(config)
+    same_code = summary.get("provenance", {}).get("code") == provenance()["code"]
+    return summary if same_cfg and same_code else None

@@ -16,23 +16,25 @@ import numpy as np
 Q = 12  # slots per field of view
 N_BANDS = 3  # depth bands (slot rows 1, 2, 3)
 
-# Field-of-view offsets for d = north (+h): rows at distance 1, 2, 3 with 2, 4, 6 cells.
-_DL_NORTH = np.array([-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2])
-_DH_NORTH = np.array([1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3])
+# Field-of-view slot offsets (dl, dh) per direction, exactly as DESIGN 2 lists them:
+# rows at distance 1, 2, 3 with 2, 4, 6 cells. East and west are north turned by a
+# quarter; south is north turned by a half with each row listed left to right.
+_DL_N = [-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2]
+_DH_N = [1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3]
+_FOV = {
+    0: (_DL_N, _DH_N),  # north (+h)
+    1: (_DH_N, [-x for x in _DL_N]),  # east (+l)
+    2: ([0, 1, -1, 0, 1, 2, -2, -1, 0, 1, 2, 3], [-x for x in _DH_N]),  # south (-h)
+    3: ([-x for x in _DH_N], _DL_N),  # west (-l)
+}
 SLOT_BAND = np.array([0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 2, 2])  # band = row - 1
 SLOT_DEPTH = SLOT_BAND + 1  # distance of the slot's row from the agent, in cells
 
 
 def fov_offsets(d: int) -> tuple[np.ndarray, np.ndarray]:
-    """(dl, dh) offsets of the 12 slots for direction d in {0: N, 1: E, 2: S, 3: W}.
-
-    East, south and west are the north pattern rotated clockwise by 90, 180, 270 degrees:
-    (dl, dh) -> (dh, -dl) per quarter turn.
-    """
-    dl, dh = _DL_NORTH, _DH_NORTH
-    for _ in range(d):
-        dl, dh = dh, -dl
-    return dl.copy(), dh.copy()
+    """(dl, dh) offsets of the 12 slots for direction d in {0: N, 1: E, 2: S, 3: W}."""
+    dl, dh = _FOV[d]
+    return np.array(dl), np.array(dh)
 
 
 class ActionTable(NamedTuple):

@@ -54,10 +54,8 @@ def test_fov_table_shapes_and_valid_count(n1, n2):
 
 @pytest.mark.parametrize("n1,n2", [(6, 5), (5, 3)])
 def test_fov_table_matches_design_offsets_everywhere(n1, n2):
-    """Every action a = (h*n1 + l)*4 + d: pos, and per-row cell sets from the literal offsets.
-
-    Within a row all slots share a band, so the test compares each row's set of cells.
-    """
+    """Every action a = (h*n1 + l)*4 + d: pos, per-row cell sets from the literal offsets,
+    and slot by slot the exact order DESIGN lists (which noise draw goes with which cell)."""
     grid = world.make_grid(n1, n2)
     M = grid.M
     t = world.fov_table(grid)
@@ -72,6 +70,12 @@ def test_fov_table_matches_design_offsets_everywhere(n1, n2):
                     assert set(c[v].tolist()) == exp, (h, l, d)
                     assert len(c[v]) == len(exp)  # no duplicated cells
                     assert np.all(c[~v] == M)  # invalid slots point at the dummy cell
+                dl, dh = DESIGN_OFFSETS[d]
+                for q in range(world.Q):
+                    hh, ll = h + dh[q], l + dl[q]
+                    inside = 0 <= hh < n2 and 0 <= ll < n1
+                    assert t.valid[a, q] == inside
+                    assert t.cells[a, q] == (hh * n1 + ll if inside else M), (h, l, d, q)
 
 
 def test_fov_table_hand_checked_actions():
