@@ -67,6 +67,12 @@ class Record(NamedTuple):
     travel: jax.Array  # (J,) metres travelled per agent so far
 
 
+def _per_agent_uniform(key, J):
+    """U(0, 1) per agent j from fold_in(key, j): agent j's draw does not depend on J, so
+    padding the agent axis leaves every real agent's randomness unchanged."""
+    return jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(key, j)))(jnp.arange(J))
+
+
 def _scatter(M, cells, vals):
     """Sum vals into M cells; index M (invalid slot) is dropped."""
     return jnp.zeros(M + 1, vals.dtype).at[cells.reshape(-1)].add(vals.reshape(-1))[:M]
@@ -135,7 +141,7 @@ class Simulator:
                     one_sided=self.spec.one_sided)
         w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
         J = self.spec.J
-        dropped = jax.random.uniform(kp, (J,)) < params.p_drop
+        dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
         arr = arr.at[agent].set(now)
         return cells, w, w * y, arr
@@ -163,10 +169,11 @@ class Simulator:
             prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
             rx_prec=jnp.zeros((J, M), ftype), rx_hy=jnp.zeros((J, M), ftype),
         )
-        keys = jax.random.split(jax.random.fold_in(key, 1), J)
+        k0 = jax.random.fold_in(key, 1)
         zeros = jnp.zeros(M, ftype)
-        a, dist, dur = jax.vmap(lambda k_, j: self._decide(k_, zeros, zeros, s, j, params))(
-            keys, jnp.arange(J))
+        a, dist, dur = jax.vmap(
+            lambda j: self._decide(jax.random.fold_in(k0, j), zeros, zeros, s, j, params))(
+            jnp.arange(J))
         return s._replace(action=a, finish=dur, travel=dist, count=jnp.ones(J, jnp.int32))
 
     def step_async(self, s: State, params: Params):
@@ -210,8 +217,8 @@ class Simulator:
         n_run = jnp.sum(running, dtype=jnp.int32)
         R = jnp.max(jnp.where(jnp.isfinite(s.finish), s.finish, -jnp.inf)) + params.latency
         cells, w, wy, arr = jax.vmap(
-            lambda k_, j: self._measure(k_, s, j, s.finish[j], params))(
-            jax.random.split(km, J), order)
+            lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params))(
+            order)
         w = jnp.where(running[:, None], w, 0.0)
         wy = jnp.where(running[:, None], wy, 0.0)
         rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
@@ -234,8 +241,8 @@ class Simulator:
         go = s.started + agents < T
 
         # Everything not dropped has arrived by the round end: the received sums are exact.
-        a, dist, dur = jax.vmap(lambda k_, j: self._decide(k_, s.rx_prec[j], s.rx_hy[j], s, j, params))(
-            jax.random.split(kd, J), agents)
+        a, dist, dur = jax.vmap(lambda j: self._decide(
+            jax.random.fold_in(kd, j), s.rx_prec[j], s.rx_hy[j], s, j, params))(agents)
         s = s._replace(
             action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
             travel=s.travel + jnp.where(go, dist, 0.0), count=s.count + go,

@@ -17,12 +17,12 @@ Modelling choices (DESIGN 5 leaves these open; each is tested):
 
 2. Declarations. While fewer than k cells are declared and max pi > 1 - ERR
    (ERR = 0.05) over the undeclared cells, the argmax (ties: lowest index) is
-   declared and pi is recomputed over the rest. Each step removes the largest l, so
-   the loop equals: sort l descending (stable), and with the reverse cumulative
-   log-sum-exp S_j of the sorted scores declare the first n cells, n = min(k, the
-   number of leading j with l_(j) - S_j > log(1 - ERR)). That is a pure, loop-free
-   function of (prec, hy, k), recomputed from scratch at every decision and for the
-   estimate, so a declaration that later data contradict is withdrawn. k is traced.
+   declared and pi is recomputed over the rest. The declared set is a pure function
+   of (prec, hy, k), recomputed from scratch by a `lax.while_loop` (at most k + 1
+   steps of O(M)) at every decision and for the estimate, so a declaration that later
+   data contradict is withdrawn. k is traced. (An equivalent loop-free form, a stable
+   descending sort of l and a reverse cumulative log-sum-exp, was 5x slower on CPU:
+   XLA's batched sort dominates.)
 
 3. Information gain of a view. DESIGN 5's closed form, with p1 = sum of pi over the
    view's valid cells, p0 = 1 - p1, lam = mu_s, sigma = sqrt(sigma2) (band 0):
@@ -66,15 +66,30 @@ def scores(prec, hy, mu_s):
 
 
 def declared(prec, hy, params: Params, err: float = ERR):
-    """bool (M,): cells declared as targets (choice 2 of the module docstring)."""
+    """bool (M,): cells declared as targets (choice 2 of the module docstring).
+
+    The DESIGN loop itself: while fewer than k are declared and the largest posterior
+    over the undeclared cells exceeds 1 - err, declare its argmax. A `lax.while_loop`
+    (O(M) per step) that stops after at most min(k, M) + 1 steps; under vmap it runs
+    until every trial of the batch has stopped, finished trials standing still.
+    """
     l = scores(prec, hy, params.mu_s)
-    order = jnp.argsort(-l, stable=True)  # greedy declaration order, ties lowest index
-    ls = l[order]
-    rest = jax.lax.cumlogsumexp(ls, reverse=True)  # log sum over the not yet declared
-    ok = ls - rest > jnp.log1p(-err)
-    n = jnp.minimum(jnp.sum(jnp.cumprod(ok.astype(jnp.int32))), params.k)
-    rank = jnp.zeros(l.shape, jnp.int32).at[order].set(jnp.arange(l.shape[0], dtype=jnp.int32))
-    return rank < n
+    M = l.shape[-1]
+    log_keep = jnp.log1p(-err)
+
+    def step(carry):
+        out, n, _ = carry
+        lm = jnp.where(out, -jnp.inf, l)
+        j = jnp.argmax(lm)  # ties: lowest index
+        top = lm[j]
+        # log max pi = top - logsumexp(lm), with top as the shift (top is finite here).
+        lse = top + jnp.log(jnp.sum(jnp.exp(lm - jnp.where(jnp.isfinite(top), top, 0.0))))
+        ok = (n < params.k) & (n < M) & (top - lse > log_keep)
+        return out | (ok & (jnp.arange(M) == j)), n + ok.astype(jnp.int32), ok
+
+    out0 = jnp.zeros(l.shape, bool)
+    out, _, _ = jax.lax.while_loop(lambda c: c[2], step, (out0, jnp.int32(0), jnp.bool_(True)))
+    return out
 
 
 def location_posterior(prec, hy, params: Params, err: float = ERR):
