@@ -121,16 +121,20 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
                 start_cell=start)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
                          gamma0=gamma0, alpha=alpha, jitter=jitter, latency=latency,
-                         p_drop=p_drop)
+                         p_drop=p_drop, n_agents=J)
     return spec, params
 
 
 def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.1, b=1.0,
-                gamma0=1e8, alpha=0.0, jitter=0.5, latency=0.0, p_drop=0.0) -> Params:
-    """Traced parameters as arrays of the current default float dtype (set x64 first)."""
+                gamma0=1e8, alpha=0.0, jitter=0.5, latency=0.0, p_drop=0.0,
+                n_agents=None) -> Params:
+    """Traced parameters as arrays of the current default float dtype (set x64 first).
+
+    n_agents None means every one of the spec's J agent slots takes part."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(k=jnp.asarray(k, jnp.int32), mu_s=num(mu_s), sigma2=num(sigma2),
                   band_scale=num(np.asarray(band_scale, float)), a=num(a), b=num(b),
                   gamma0=num(gamma0), alpha=num(alpha), jitter=num(jitter),
-                  latency=num(latency), p_drop=num(p_drop))
+                  latency=num(latency), p_drop=num(p_drop),
+                  n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32))

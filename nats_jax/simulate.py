@@ -163,7 +163,7 @@ class Simulator:
             key=key, beta=beta,
             finish=jnp.zeros(J, ftype), action=jnp.zeros(J, jnp.int32),
             pos=jnp.full(J, spec.start_cell, jnp.int32), count=jnp.zeros(J, jnp.int32),
-            travel=jnp.zeros(J, ftype), started=jnp.int32(J), done=jnp.int32(0),
+            travel=jnp.zeros(J, ftype), started=jnp.int32(0), done=jnp.int32(0),
             cells=jnp.full((T, Qn), M, jnp.int32), w=jnp.zeros((T, Qn), ftype),
             wy=jnp.zeros((T, Qn), ftype), arrival=jnp.full((T, J), jnp.inf, ftype),
             prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
@@ -174,7 +174,10 @@ class Simulator:
         a, dist, dur = jax.vmap(
             lambda j: self._decide(jax.random.fold_in(k0, j), zeros, zeros, s, j, params))(
             jnp.arange(J))
-        return s._replace(action=a, finish=dur, travel=dist, count=jnp.ones(J, jnp.int32))
+        active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
+        return s._replace(action=a, finish=jnp.where(active, dur, jnp.inf),
+                          travel=jnp.where(active, dist, 0.0), count=active.astype(jnp.int32),
+                          started=jnp.sum(active, dtype=jnp.int32))
 
     def step_async(self, s: State, params: Params):
         """One event: the earliest finisher completes, the metrics are recorded, and it
@@ -238,7 +241,7 @@ class Simulator:
             cum_prec, cum_hy, order)
 
         agents = jnp.arange(J)
-        go = s.started + agents < T
+        go = (agents < params.n_agents) & (s.started + agents < T)
 
         # Everything not dropped has arrived by the round end: the received sums are exact.
         a, dist, dur = jax.vmap(lambda j: self._decide(
@@ -254,9 +257,13 @@ class Simulator:
         return self.step_async(s, params) if self.spec.mode == "async" else self.step_sync(s, params)
 
     def finish_records(self, rec: Record) -> Record:
-        """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order."""
+        """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order.
+
+        Sync rounds hold J slots each, idle ones (time inf) last; they are dropped."""
         if self.spec.mode == "sync":
             rec = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), rec)
+            keep = jnp.argsort(~jnp.isfinite(rec.time), stable=True)[: self.spec.T]
+            return jax.tree.map(lambda x: x[keep], rec)
         return jax.tree.map(lambda x: x[: self.spec.T], rec)
 
     def run_trial(self, key, params: Params) -> Record:
@@ -273,8 +280,9 @@ def trial_keys(seed: int, trials: int, start: int = 0):
 
 
 def n_steps(spec: Spec) -> int:
-    """Scan steps per trial: T events (async) or ceil(T / J) rounds (sync)."""
-    return spec.T if spec.mode == "async" else -(-spec.T // spec.J)
+    """Scan steps per trial: T events (async) or ceil(T / J_min) rounds (sync), J_min
+    the fewest agents of any cell sharing the program (extra rounds do nothing)."""
+    return spec.T if spec.mode == "async" else -(-spec.T // (spec.J_min or spec.J))
 
 
 def chunk_length(n: int, pieces: int = 8) -> int:

@@ -29,6 +29,8 @@ class Spec:
     one_sided: bool = True  # noise model: one-sided clipped (True) or plain gaussian
     cell_size: float = 1.0
     start_cell: int = 0  # where every agent stands at time 0
+    J_min: int = 0  # sync mode with padded agents: fewest active agents of any cell run
+    #                 by this program (sets the number of rounds); 0 means J
 
     @property
     def M(self) -> int:
@@ -49,6 +51,8 @@ class Params(NamedTuple):
     jitter: jax.Array  # (): task duration 1 + U(-jitter, jitter)
     latency: jax.Array  # (): delay before others see a measurement
     p_drop: jax.Array  # (): probability a measurement never reaches another agent
+    n_agents: jax.Array  # int32 (): agents taking part, the first n_agents of the J slots
+    #                      (J is padded to a sweep's largest J so one program serves all)
 
     @property
     def band_var(self):

@@ -205,3 +205,18 @@ def test_float64_agrees_with_float32(x64):
     assert np.max(np.abs(p64 - p32)) < 0.04
     f64, f32 = np.asarray(r64.full)[:, -1].mean(), np.asarray(r32.full)[:, -1].mean()
     assert abs(f64 - f32) < 0.15
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+def test_agent_padding_is_exact(mode):
+    """J = 3 run in a program padded to 8 agent slots (n_agents = 3) gives the same
+    arrays as the unpadded J = 3 program."""
+    base = Spec(n1=7, n2=6, J=3, T=14, mode=mode)
+    padded = Spec(n1=7, n2=6, J=8, T=14, mode=mode, J_min=3)
+    params = make_params(k=2, latency=0.3, p_drop=0.2)
+    a = run_cell(base, params, seed=5, trials=4).records
+    b = run_cell(padded, params._replace(n_agents=jnp.int32(3)), seed=5, trials=4).records
+    for name in ("full", "partial", "agent", "action", "time"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+    np.testing.assert_array_equal(np.asarray(a.travel), np.asarray(b.travel)[..., :3])
+    assert np.all(np.asarray(b.travel)[..., 3:] == 0)

@@ -13,7 +13,11 @@ Modelling choices (DESIGN 5 leaves these open; each is tested):
    a declared target's signal in the likelihood" is exactly excluding the cell from
    the hypotheses. Other undeclared targets are ignored (taken as 0): that is RSI's
    single-target approximation, the reason the paper gives for its drop at k = 5.
-   The world's one-sided clipped noise is not what this belief assumes.
+   The world's one-sided clipped noise is not what this belief assumes. A consequence
+   of the one-target model: two undeclared cells with comparable evidence share the
+   posterior (pi ~ 1/2 each), so neither is declared until further readings separate
+   their scores by log(19); the information gain, largest at p1 = 1/2, sends the agents
+   back to them.
 
 2. Declarations. While fewer than k cells are declared and max pi > 1 - ERR
    (ERR = 0.05) over the undeclared cells, the argmax (ties: lowest index) is
@@ -21,17 +25,17 @@ Modelling choices (DESIGN 5 leaves these open; each is tested):
    of (prec, hy, k), recomputed from scratch by a `lax.while_loop` (at most k + 1
    steps of O(M)) at every decision and for the estimate, so a declaration that later
    data contradict is withdrawn. k is traced. (An equivalent loop-free form, a stable
-   descending sort of l and a reverse cumulative log-sum-exp, was 5x slower on CPU:
+   descending sort of l and a reverse cumulative log-sum-exp, was 4x slower on CPU:
    XLA's batched sort dominates.)
 
 3. Information gain of a view. DESIGN 5's closed form, with p1 = sum of pi over the
    view's valid cells, p0 = 1 - p1, lam = mu_s, sigma = sqrt(sigma2) (band 0):
        IG = -p0 log(p0 phi(0) + p1 phi(lam/sigma)) - p1 log(p0 phi(lam/sigma) + p1 phi(0)).
    The view is scored as one region; depth enters through the posterior (the band
-   weights of prec and hy), not through sigma. Evaluated in log space
-   (logaddexp of log p + log phi) so that phi(lam/sigma) ~ 1e-44, below float32's
-   normal range, and p in {0, 1} give no NaN (0 log 0 = 0). Argmax over valid actions,
-   ties to the lowest index; deterministic (key unused).
+   weights of prec and hy), not through sigma. phi(lam/sigma) ~ 1e-44 at the defaults
+   (below float32's normal range) and p in {0, 1} are handled without inf or NaN
+   (see `info_gain`). Argmax over valid actions, ties to the lowest index;
+   deterministic (key unused).
 
 4. After k declarations (or with k = 0) the decision rule goes on unchanged with the
    belief over a hypothetical further target among the undeclared cells; the estimate
@@ -102,15 +106,22 @@ def location_posterior(prec, hy, params: Params, err: float = ERR):
 
 
 def info_gain(p1, lam, sigma):
-    """DESIGN 5 closed-form information gain of a region with prior mass p1 (any shape)."""
+    """DESIGN 5 closed-form information gain of a region with prior mass p1 (any shape).
+
+    Linear-space mixture densities, each floored at the smallest normal float before
+    the log: phi(lam/sigma) may underflow (1e-44 at the defaults), and a log term only
+    meets the floor when its weight p0 or p1 is 0 (0 log 0 = 0), so the floor never
+    changes a result, while p in {0, 1} and flushed denormals give no inf or NaN.
+    Two logs per view (a log-space form with logaddexp was the bulk of a decision).
+    """
     p1 = jnp.clip(p1, 0.0, 1.0)
     p0 = 1.0 - p1
-    lphi0 = -0.5 * jnp.log(2.0 * jnp.pi)
-    lphir = lphi0 - 0.5 * (lam / sigma) ** 2
-    lp0, lp1 = jnp.log(p0), jnp.log(p1)  # -inf at p = 0 is fine inside logaddexp
-    t0 = jnp.logaddexp(lp0 + lphi0, lp1 + lphir)
-    t1 = jnp.logaddexp(lp0 + lphir, lp1 + lphi0)
-    return -jnp.where(p0 > 0, p0 * t0, 0.0) - jnp.where(p1 > 0, p1 * t1, 0.0)
+    phi0 = 1.0 / jnp.sqrt(2.0 * jnp.pi)
+    phir = phi0 * jnp.exp(-0.5 * (lam / sigma) ** 2)
+    tiny = jnp.finfo(p1.dtype).tiny
+    t0 = jnp.log(jnp.maximum(p0 * phi0 + p1 * phir, tiny))
+    t1 = jnp.log(jnp.maximum(p0 * phir + p1 * phi0, tiny))
+    return -p0 * t0 - p1 * t1
 
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
