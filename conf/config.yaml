@@ -3,6 +3,7 @@ defaults:
   - policy: nats
   - _self_
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
+  - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
 
 k: 5            # number of targets (0 <= k <= M)
 J: 4            # agents
@@ -28,6 +29,9 @@ sim:
   jitter: 0.5        # task duration 1 + U(-jitter, jitter), jitter in [0, 1)
   latency: 0.0       # others see a measurement this long after it completes
   p_drop: 0.0        # probability a measurement never reaches another agent
+  J_max: null        # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
+                     # compiles once (results identical to the unpadded run)
+  memory_mb: 4096    # device memory bound: bigger cells run in chunks of trials
 
 sbl:
   a: 0.1             # InvGamma(a, b) hyperprior on the prior variances

@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+
+from hydra_plugins.nats_jax_launcher import nats_local
 
 CONFIG_PATH = "pkg://nats_jax.conf"
 
@@ -40,34 +43,41 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     from nats_jax import metrics, plots, store
     from nats_jax.simulate import run_cell
 
-    done = store.complete_result(out_dir, OmegaConf.to_container(cfg, resolve=True))
+    from nats_jax import batch
+
+    container = OmegaConf.to_container(cfg, resolve=True)
+    J, name = int(cfg.J), f"{spec.policy} k={int(cfg.k)} J={int(cfg.J)}"
+    done = store.complete_result(out_dir, container)
     if done is not None and cfg.get("resume", True):
-        print(f"{spec.policy} k={int(cfg.k)} J={spec.J}: complete result in {out_dir}, "
-              f"skipped (resume=false reruns it)")
+        print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
         return done
 
     trials, seed = int(cfg.trials), int(cfg.seed)
-    bar = _progress(cfg.get("progress", True), f"{spec.policy} k={int(cfg.k)} J={spec.J}")
-    res = run_cell(spec, params, seed, trials, progress=bar)
-    if bar is not None:
-        bar.close()
+    t_wall = time.perf_counter()
+    res = batch.take(container)  # computed already by the batching launcher?
+    if res is None:
+        bar = _progress(cfg.get("progress", True), name)
+        res = run_cell(spec, params, seed, trials, progress=bar, memory_mb=float(cfg.sim.memory_mb))
+        if bar is not None:
+            bar.close()
     rec = jax.tree.map(np.asarray, res.records)
     full, partial = rec.full.astype(bool), rec.partial.astype(float)
     mean, se = metrics.mean_se(full)
     p_mean, p_se = metrics.mean_se(partial)
 
     summary = {
-        "cell": {"policy": spec.policy, "k": int(cfg.k), "J": spec.J, "T": spec.T,
+        "cell": {"policy": spec.policy, "k": int(cfg.k), "J": J, "T": spec.T,
                  "grid": [spec.n1, spec.n2], "sigma2": float(cfg.noise.sigma2),
                  "trials": trials, "seed": seed, "mode": spec.mode},
         "full_recovery_at": {str(t): float(mean[t - 1]) for t in cfg.report_T if t <= spec.T},
         "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in cfg.report_T
                                 if t <= spec.T},
-        "time_to_threshold": [metrics.time_to_threshold(full, float(thr), spec.J)
+        "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
                               for thr in cfg.thresholds],
         "decisions_per_s": res.decisions / res.run_s,
         "compile_s": res.compile_s,
         "run_s": res.run_s,
+        "wall_s": time.perf_counter() - t_wall,
         "provenance": store.provenance(),
         "precision": cfg.get("precision", "float32"),
         "config": OmegaConf.to_container(cfg, resolve=True),
@@ -79,9 +89,9 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     store.save_json(os.path.join(out_dir, "summary.json"), summary)
     plots.recovery_figure(
         {spec.policy: (mean, se)},
-        f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={spec.J}, "
+        f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={J}, "
         f"sigma2={float(cfg.noise.sigma2):g}, {trials} trials",
-        os.path.join(out_dir, "recovery.png"), J=spec.J)
+        os.path.join(out_dir, "recovery.png"), J=J)
     _print_summary(summary, out_dir)
     return summary
 
@@ -139,4 +149,5 @@ def _check_policy_override(argv: list[str]):
 
 def cli():
     _check_policy_override(sys.argv[1:])
+    nats_local.register()
     main()

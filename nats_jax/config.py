@@ -86,6 +86,12 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     _check(latency >= 0, "sim.latency", latency, "a number >= 0")
     p_drop = _num(cfg, "sim.p_drop", 0.0)
     _check(0 <= p_drop <= 1, "sim.p_drop", p_drop, "a number in [0, 1]")
+    J_max = _get(cfg, "sim.J_max", None)
+    if J_max is not None:
+        J_max = _num(cfg, "sim.J_max", None, int)
+        _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
+    memory_mb = _num(cfg, "sim.memory_mb", 4096.0)
+    _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
 
     sigma2 = _num(cfg, "noise.sigma2", 0.005)
     _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
@@ -116,7 +122,10 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     precision = _get(cfg, "precision", "float32")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
 
-    spec = Spec(n1=n1, n2=n2, J=J, T=T, policy=policy, mode=mode, em_iters=em_iters,
+    # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
+    # program (sync rounds would pay for the idle slots, so sync is never padded).
+    slots = J_max if (J_max is not None and mode == "async") else J
+    spec = Spec(n1=n1, n2=n2, J=slots, T=T, policy=policy, mode=mode, em_iters=em_iters,
                 binarize=binarize, one_sided=model == "one_sided", cell_size=cell_size,
                 start_cell=start)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,

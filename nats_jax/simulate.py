@@ -296,9 +296,12 @@ TRACES: collections.Counter = collections.Counter()  # spec -> times the event s
 
 
 class Program(NamedTuple):
+    """Compiled programs for `cells` cells x `trials` trials of one spec."""
+
     sim: Simulator
-    init: Callable  # compiled: (keys (trials, 2), params) -> State batch
-    run: Callable  # compiled: (State batch, params) -> (State batch, Record chunk)
+    init: Callable  # (keys (cells, trials, 2), params (cells, ...)) -> State batch
+    run: Callable  # (State batch, params) -> (State batch, Record chunk (cells, trials, chunk..))
+    finish: Callable  # (Record (cells, trials, n_steps, ...)) -> Record (cells, trials, T, ...)
     chunk: int  # scan steps per `run` call
     compile_s: float  # wall time spent tracing and compiling init and run
 
@@ -306,12 +309,19 @@ class Program(NamedTuple):
 _PROGRAMS: dict = {}
 
 
-def program(spec: Spec, trials: int, params: Params) -> Program:
-    """Compiled (init, run) for one spec and batch size. Cached on (spec, trials, x64):
-    a change of any traced number (k, sigma2, alpha, ...) reuses the same program."""
-    cache_key = (spec, trials, bool(jax.config.jax_enable_x64))
-    if cache_key in _PROGRAMS:
-        return _PROGRAMS[cache_key]
+def _cache_key(spec: Spec, cells: int, trials: int):
+    return (spec, cells, trials, bool(jax.config.jax_enable_x64))
+
+
+def program(spec: Spec, cells: int, trials: int, params: Params) -> Program:
+    """Compiled (init, run) for one spec and batch shape; params batched over cells.
+
+    Cached on (spec, cells, trials, x64): a change of any traced number (k, sigma2,
+    alpha, n_agents, ...) reuses the same program.
+    """
+    key = _cache_key(spec, cells, trials)
+    if key in _PROGRAMS:
+        return _PROGRAMS[key]
     sim = Simulator(spec)
     chunk = chunk_length(n_steps(spec))
 
@@ -319,42 +329,90 @@ def program(spec: Spec, trials: int, params: Params) -> Program:
         TRACES[spec] += 1
         return jax.lax.scan(lambda c, _: sim.step(c, p), s, None, length=chunk)
 
+    def batched(f):  # over trials (params shared), then over cells
+        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, 0))
+
     t0 = time.perf_counter()
-    keys = trial_keys(0, trials)
-    init_fn = jax.jit(jax.vmap(sim.init, in_axes=(0, None)))
+    keys = jnp.stack([trial_keys(0, trials)] * cells)
+    init_fn = jax.jit(batched(sim.init))
     init = init_fn.lower(keys, params).compile()
     state = jax.eval_shape(init_fn, keys, params)
-    run = jax.jit(jax.vmap(run_chunk, in_axes=(0, None))).lower(state, params).compile()
-    prog = Program(sim, init, run, chunk, time.perf_counter() - t0)
-    _PROGRAMS[cache_key] = prog
+    run = jax.jit(batched(run_chunk)).lower(state, params).compile()
+    finish = jax.jit(jax.vmap(jax.vmap(sim.finish_records)))
+    prog = Program(sim, init, run, finish, chunk, time.perf_counter() - t0)
+    _PROGRAMS[key] = prog
     return prog
 
 
+def bytes_per_trial(spec: Spec, params: Params) -> int:
+    """Rough device memory one trial needs at once: its state twice (the scan carry is
+    updated out of place at chunk boundaries), its records, and per-decision temporaries
+    over the A candidate actions."""
+    sim = Simulator(spec)
+    state = jax.eval_shape(sim.init, jax.random.PRNGKey(0), params)
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa
+    isz = jnp.dtype(jnp.result_type(float)).itemsize
+    rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
+    return 2 * nbytes(state) + rec + 16 * sim.policy.table.cells.shape[0] * isz
+
+
 class CellResult(NamedTuple):
-    records: Record  # leaves (trials, T, ...)
-    compile_s: float  # tracing + compilation (0 when the program was cached)
-    run_s: float  # execution wall time, compiled program, blocked until ready
+    records: Record  # numpy leaves (trials, T, ...); travel (trials, T, n_agents)
+    compile_s: float  # tracing + compilation, this cell's share (0 when cached)
+    run_s: float  # execution wall time, this cell's share of its batch
     decisions: int  # trials * T
 
 
-def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None) -> CellResult:
-    """Runs every trial of one cell as one compiled program, chunked over events.
+def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
+              progress=None, memory_mb: float | None = None) -> list[CellResult]:
+    """Runs every trial of several cells that share `spec` as one compiled program
+    (vmap over cells, vmap over trials, scan over events).
 
-    progress(done_steps, total_steps) is called on the host between chunks.
+    Trials run in chunks when the whole batch would need more than `memory_mb` of
+    device memory (estimated by `bytes_per_trial`); trial i keeps its key
+    fold_in(PRNGKey(seed), i), so chunked and unchunked runs give identical arrays.
+    progress(done, total) is called on the host between chunks.
     """
-    fresh = (spec, trials, bool(jax.config.jax_enable_x64)) not in _PROGRAMS
-    prog = program(spec, trials, params)
+    cells = len(params)
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    per_chunk = trials
+    if memory_mb is not None:
+        fit = int(memory_mb * 2**20 // (cells * bytes_per_trial(spec, params[0])))
+        per_chunk = max(1, min(trials, fit))
+    fresh = _cache_key(spec, cells, per_chunk) not in _PROGRAMS
+    prog = program(spec, cells, per_chunk, stacked)
     n = n_steps(spec)
+    n_trial_chunks = -(-trials // per_chunk)
+    total, done = n_trial_chunks * (n // prog.chunk), 0
     t0 = time.perf_counter()
-    state = prog.init(trial_keys(seed, trials), params)
-    out = []
-    for c in range(n // prog.chunk):
-        state, rec = prog.run(state, params)
-        out.append(rec)
-        if progress is not None:
-            jax.block_until_ready(rec)
-            progress((c + 1) * prog.chunk, n)
-    rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *out)
-    rec = jax.block_until_ready(jax.vmap(prog.sim.finish_records)(rec))
-    return CellResult(rec, prog.compile_s if fresh else 0.0, time.perf_counter() - t0,
-                      trials * spec.T)
+    parts = []
+    for start in range(0, trials, per_chunk):
+        # The last chunk is filled up with trials past the end, then cut.
+        keys = jnp.stack([trial_keys(seed, per_chunk, start) for seed in seeds])
+        state = prog.init(keys, stacked)
+        out = []
+        for _ in range(n // prog.chunk):
+            state, rec = prog.run(state, stacked)
+            out.append(rec)
+            done += 1
+            if progress is not None:
+                jax.block_until_ready(rec)
+                progress(done, total)
+        rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
+        rec = jax.tree.map(np.asarray, prog.finish(rec))
+        parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
+    rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+    run_s = time.perf_counter() - t0
+    results = []
+    for c in range(cells):
+        r = jax.tree.map(lambda x: x[c], rec)
+        r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
+        results.append(CellResult(r, prog.compile_s / cells if fresh else 0.0, run_s / cells,
+                                  trials * spec.T))
+    return results
+
+
+def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
+             memory_mb: float | None = None) -> CellResult:
+    """Runs every trial of one cell (see `run_cells`)."""
+    return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]

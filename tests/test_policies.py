@@ -145,6 +145,11 @@ def test_point_decide_follows_boustrophedon_per_agent():
             # point actions sense exactly one cell, at band 0, from that cell
             assert pol.table.valid[a].sum() == 1 and pol.table.band[a, 0] == 0
             assert pol.table.cells[a, 0] == a == pol.table.pos[a]
+    # With a padded agent axis the stride is the number of agents taking part.
+    p1 = make_params(n_agents=1)
+    for n in range(M + 2):
+        assert int(decide(jax.random.PRNGKey(0), _view(*_random_stats(rng, 0)[:2], count=n), p1)) \
+            == order[n % M]
 
 
 @pytest.mark.parametrize("mode", ["async", "sync"])
@@ -246,6 +251,36 @@ def test_bints_posterior_equals_bayes_rule():
     est = np.asarray(make_policy(_spec("bints"), GRID).estimate(
         jnp.asarray(prec, jnp.float32), jnp.asarray(hy, jnp.float32), p))
     assert (est == (pi_hand > 0.5)).all()
+
+
+def test_bints_decide_minimizes_expected_misclassifications():
+    """Decision = argmin over valid views of the expected error count (NumPy, per slot,
+    from the DESIGN 5 formulas) for the Thompson sample the key draws."""
+    from scipy.stats import norm
+
+    pol = make_policy(_spec("bints"), GRID)
+    table = pol.table
+    decide = jax.jit(pol.decide)
+    rng = np.random.default_rng(29)
+    p = make_params(k=3)
+    for trial in range(6):
+        prec, hy, _ = _random_stats(rng, 10 * trial)
+        key = jax.random.PRNGKey(trial)
+        lo = np.asarray(bints.log_odds(jnp.asarray(prec), jnp.asarray(hy), p, M), float)
+        bt = np.asarray(jax.random.bernoulli(key, jax.nn.sigmoid(jnp.asarray(lo, jnp.float32))))
+        map_ = lo > 0
+        c = np.where(table.valid, table.cells, 0)
+        s = BAND_VAR[table.band]
+        th = 0.5 - s * lo[c]
+        err = np.where(bt[c], norm.cdf((th - 1.0) / np.sqrt(s)), norm.sf(th / np.sqrt(s)))
+        inside = np.zeros((table.cells.shape[0], M + 1), bool)  # column M: invalid slots
+        np.put_along_axis(inside, np.where(table.valid, table.cells, M), True, axis=1)
+        outside = np.where(inside[:, :M], 0, (bt != map_)[None, :]).sum(axis=1)
+        L = outside + np.where(table.valid, err, 0.0).sum(axis=1)
+        L = np.where(table.any_valid, L, np.inf)
+        a = int(decide(key, _view(prec, hy), p))
+        assert table.any_valid[a]
+        assert L[a] <= L.min() + 1e-4, (trial, L[a], L.min())
 
 
 @pytest.mark.parametrize("k", [0, M])

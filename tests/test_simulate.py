@@ -220,3 +220,21 @@ def test_agent_padding_is_exact(mode):
         np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
     np.testing.assert_array_equal(np.asarray(a.travel), np.asarray(b.travel)[..., :3])
     assert np.all(np.asarray(b.travel)[..., 3:] == 0)
+
+
+def test_chunked_and_batched_equal_plain():
+    """Trial chunks forced by a tiny memory bound, and several cells batched into one
+    program (vmap over cells), give the same arrays as one plain run per cell."""
+    spec = Spec(n1=7, n2=6, J=2, T=10)
+    cells = [make_params(k=1, sigma2=0.005), make_params(k=3, sigma2=0.02)]
+    plain = [run_cell(spec, p, seed=s, trials=5).records for p, s in zip(cells, (0, 9))]
+    per_trial = simulate.bytes_per_trial(spec, cells[0])
+    chunked = run_cell(spec, cells[0], seed=0, trials=5, memory_mb=2.5 * per_trial / 2**20)
+    batched = simulate.run_cells(spec, cells, [0, 9], trials=5)
+    for x, y in zip(plain[0], chunked.records):
+        np.testing.assert_array_equal(x, y)
+    for ref, got in zip(plain, batched):
+        for x, y in zip(ref, got.records):
+            np.testing.assert_array_equal(x, y)
+    # The bound really chunked: programs of 2 trials exist for this spec.
+    assert simulate._cache_key(spec, 1, 2) in simulate._PROGRAMS

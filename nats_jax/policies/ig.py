@@ -4,7 +4,9 @@ Score of action a: 0.5 log det(I + S_a^-1 X_a V X_a^T), which for one-hot rows a
 the diagonal SBL posterior variance V (Gamma from EM on the agent's visible data) is
 sum over valid slots q of 0.5 log(1 + V_{c_q} / s_q), s_q the belief's band variance.
 The per-(cell, band) terms form an (M, B) table summed over each view by
-`reward.make_view_sum`. Argmax over valid actions, ties to the lowest index.
+`reward.make_view_sum`. Argmax over valid actions, ties to the lowest index (float
+ties: views tied in exact arithmetic, e.g. unread cells in another slot order, can
+differ in the last bit of their float32 sums, and then that bit decides).
 Deterministic: the key is unused, so agents with identical data choose identical
 actions (the duplication the paper reports). Travel (alpha) is a NATS score term
 and is ignored here. SBL belief and estimate.

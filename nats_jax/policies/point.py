@@ -4,7 +4,9 @@ Actions are `world.point_table`: action m stands on cell m and senses it alone, 
 band 0 (variance sigma2 * band_scale[0]). The visit order is boustrophedon: row h = 0
 left to right (l ascending), row 1 right to left, and so on. Agent j's n-th decision
 (View.agent = j, View.count = n decisions it made before) senses
-order[(j + n * J) mod M], so agent j takes every J-th cell starting at j and wraps.
+order[(j + n * J) mod M], so agent j takes every J-th cell starting at j and wraps;
+J is the number of agents taking part, min(Spec.J, Params.n_agents), so a program
+whose agent axis is padded for a sweep over J keeps the stride of the real team.
 Deterministic: key and data are unused. When all J agents make the same number of
 decisions (sync mode, or async with jitter 0) the first M measurements sense every
 cell exactly once; with async jitter an agent that runs ahead takes its next cell of
@@ -40,7 +42,10 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
         return params.band_var  # only band 0 is ever used
 
     def decide(key, view: View, params: Params):
-        return order[(view.agent + view.count * J) % M].astype(jnp.int32)
+        # The stride is the number of agents taking part: J slots, of which only the
+        # first n_agents are active when the agent axis is padded (Params.n_agents).
+        n = jnp.minimum(J, params.n_agents)
+        return order[(view.agent + view.count * n) % M].astype(jnp.int32)
 
     return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
                   belief_var=belief_var)

@@ -35,12 +35,15 @@ Modelling choices (DESIGN 5 leaves these open; each is tested):
    weights of prec and hy), not through sigma. phi(lam/sigma) ~ 1e-44 at the defaults
    (below float32's normal range) and p in {0, 1} are handled without inf or NaN
    (see `info_gain`). Argmax over valid actions, ties to the lowest index;
-   deterministic (key unused).
+   deterministic (key unused). Ties are float ties: views tied in exact arithmetic
+   (the same pi values in another order) can differ in the last bit of their float32
+   sums, and then that bit decides.
 
 4. After k declarations (or with k = 0) the decision rule goes on unchanged with the
    belief over a hypothetical further target among the undeclared cells; the estimate
    no longer changes unless data withdraw a declaration. If every cell is declared
-   (k = M) pi is all 0, every IG is 0 and the lowest valid action is taken.
+   (k = M) pi is all 0, every view has the IG of p1 = 0 and the lowest valid action
+   is taken.
 
 5. Multi-agent extension: each agent runs single-agent RSI on the data visible to it;
    there is no coordination and no randomness, so agents with the same data duplicate
