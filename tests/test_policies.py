@@ -247,7 +247,8 @@ def test_bints_posterior_equals_bayes_rule():
                                     jnp.asarray(hy, jnp.float32), p, M))
     np.testing.assert_allclose(pi, pi_hand, rtol=2e-4, atol=1e-6)
     # the cases span confident and uncertain cells on both sides of 1/2
-    assert (pi_hand < 0.01).any() and (pi_hand > 0.99).any() and ((pi_hand > 0.2) & (pi_hand < 0.8)).sum() > 3
+    assert (pi_hand < 0.01).any() and (pi_hand > 0.99).any()
+    assert ((pi_hand > 0.2) & (pi_hand < 0.8)).sum() > 3
     est = np.asarray(make_policy(_spec("bints"), GRID).estimate(
         jnp.asarray(prec, jnp.float32), jnp.asarray(hy, jnp.float32), p))
     assert (est == (pi_hand > 0.5)).all()

@@ -10,7 +10,6 @@ own results from the batch, and reports `cell i/N`. Set `hydra.launcher.batch=fa
 to run cells one by one (programs are still reused across cells of one shape).
 """
 
-from __future__ import annotations
 
 import copy
 import logging
@@ -76,7 +75,8 @@ class NatsLocalLauncher(Launcher):
             HydraConfig.instance().set_config(saved)
         return pending
 
-    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+    def launch(self, job_overrides: Sequence[Sequence[str]],
+               initial_job_idx: int) -> Sequence[JobReturn]:
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)

@@ -112,9 +112,10 @@ def info_gain(p1, lam, sigma):
     """DESIGN 5 closed-form information gain of a region with prior mass p1 (any shape).
 
     Linear-space mixture densities, each floored at the smallest normal float before
-    the log: phi(lam/sigma) may underflow (1e-44 at the defaults), and a log term only
-    meets the floor when its weight p0 or p1 is 0 (0 log 0 = 0), so the floor never
-    changes a result, while p in {0, 1} and flushed denormals give no inf or NaN.
+    the log: phi(lam/sigma) may underflow (1e-44 at the defaults), and a density only
+    meets the floor when its weight p0 or p1 is 0 or itself below float32's normal
+    range, so the floor changes a result by less than 1e-35, while p in {0, 1} and
+    flushed denormals give no inf or NaN (0 log 0 = 0).
     Two logs per view (a log-space form with logaddexp was the bulk of a decision).
     """
     p1 = jnp.clip(p1, 0.0, 1.0)
