@@ -45,10 +45,11 @@ def plan(configs: list[dict]) -> list[tuple]:
             continue
         pad = spec.mode == "async"
         key = (dataclasses.replace(spec, J=0) if pad else spec, int(cfg["trials"]),
-               cfg.get("precision", "float32"), float(cfg["sim"]["memory_mb"]))
+               cfg.get("precision", "float32"), float(cfg["sim"]["memory_mb"]),
+               float(cfg["sim"]["latency"]))  # shared by a batch: see simulate.CELL_AXES
         groups.setdefault(key, []).append((cfg, spec))
     out = []
-    for (_, trials, precision, memory_mb), members in groups.items():
+    for (_, trials, precision, memory_mb, _), members in groups.items():
         spec = dataclasses.replace(members[0][1], J=max(m[1].J for m in members))
         out.append((spec, trials, precision, memory_mb, [m[0] for m in members]))
     return out

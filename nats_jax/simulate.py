@@ -308,6 +308,19 @@ class Program(NamedTuple):
 
 _PROGRAMS: dict = {}
 
+# Params batched over cells, except latency: it selects a branch (`_visible`), and a
+# branch on a batched value would run both sides. Cells batched together share it.
+CELL_AXES = Params(**{f: 0 for f in Params._fields})._replace(latency=None)
+
+
+def stack_params(params: list[Params]) -> Params:
+    """Cell-batched params (leading axis = cells; latency shared, see CELL_AXES)."""
+    lat = {float(p.latency) for p in params}
+    if len(lat) > 1:
+        raise ValueError(f"cells batched into one program must share sim.latency; got {lat}")
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    return stacked._replace(latency=params[0].latency)
+
 
 def _cache_key(spec: Spec, cells: int, trials: int):
     return (spec, cells, trials, bool(jax.config.jax_enable_x64))
@@ -330,7 +343,7 @@ def program(spec: Spec, cells: int, trials: int, params: Params) -> Program:
         return jax.lax.scan(lambda c, _: sim.step(c, p), s, None, length=chunk)
 
     def batched(f):  # over trials (params shared), then over cells
-        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, 0))
+        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
 
     t0 = time.perf_counter()
     keys = jnp.stack([trial_keys(0, trials)] * cells)
@@ -374,7 +387,7 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
     progress(done, total) is called on the host between chunks.
     """
     cells = len(params)
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    stacked = stack_params(params)
     per_chunk = trials
     if memory_mb is not None:
         fit = int(memory_mb * 2**20 // (cells * bytes_per_trial(spec, params[0])))

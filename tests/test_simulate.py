@@ -226,7 +226,8 @@ def test_chunked_and_batched_equal_plain():
     """Trial chunks forced by a tiny memory bound, and several cells batched into one
     program (vmap over cells), give the same arrays as one plain run per cell."""
     spec = Spec(n1=7, n2=6, J=2, T=10)
-    cells = [make_params(k=1, sigma2=0.005), make_params(k=3, sigma2=0.02)]
+    cells = [make_params(k=1, sigma2=0.005, latency=0.4),
+             make_params(k=3, sigma2=0.02, latency=0.4, p_drop=0.3)]
     plain = [run_cell(spec, p, seed=s, trials=5).records for p, s in zip(cells, (0, 9))]
     per_trial = simulate.bytes_per_trial(spec, cells[0])
     chunked = run_cell(spec, cells[0], seed=0, trials=5, memory_mb=2.5 * per_trial / 2**20)
@@ -238,3 +239,9 @@ def test_chunked_and_batched_equal_plain():
             np.testing.assert_array_equal(x, y)
     # The bound really chunked: programs of 2 trials exist for this spec.
     assert simulate._cache_key(spec, 1, 2) in simulate._PROGRAMS
+
+
+def test_batched_cells_must_share_latency():
+    spec = Spec(n1=7, n2=6, J=2, T=10)
+    with pytest.raises(ValueError, match="latency"):
+        simulate.run_cells(spec, [make_params(latency=0.0), make_params(latency=0.5)], [0, 0], 2)
