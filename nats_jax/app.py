@@ -143,8 +143,11 @@ def _check_policy_override(argv: list[str]):
 
     for arg in argv:
         key, eq, value = arg.lstrip("+~").partition("=")
-        if eq and key == "policy" and value not in available():
-            _fail(f"invalid config: policy={value!r}; allowed: {', '.join(available())}")
+        if not eq or key != "policy" or "(" in value:  # leave sweep functions to Hydra
+            continue
+        for v in value.split(","):  # a multirun sweeps a comma-separated list
+            if v not in available():
+                _fail(f"invalid config: policy={v!r}; allowed: {', '.join(available())}")
 
 
 def cli():
