@@ -47,6 +47,7 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
     container = OmegaConf.to_container(cfg, resolve=True)
     J, name = int(cfg.J), f"{spec.policy} k={int(cfg.k)} J={int(cfg.J)}"
+    store.remove_stale_temporaries(out_dir)
     done = store.complete_result(out_dir, container)
     if done is not None and cfg.get("resume", True):
         print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")

@@ -69,7 +69,9 @@ def precompute(configs: list[dict], log=print) -> dict:
         jax.config.update("jax_enable_x64", precision == "float64")
         params = [config_mod.build(cfg)[1] for cfg in members]  # dtypes follow x64
         desc = f"batch {g + 1}/{len(groups)}: {len(members)} cells of {spec.policy}"
-        bar = tqdm(total=None, desc=desc, unit="chunk", delay=2.0, file=sys.stderr, leave=False)
+        show = all(cfg.get("progress", True) for cfg in members)
+        bar = tqdm(total=None, desc=desc, unit="chunk", delay=2.0, file=sys.stderr,
+                   leave=False, disable=not show)
 
         def progress(done, total):
             bar.total, bar.n = total, done

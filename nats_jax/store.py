@@ -42,6 +42,16 @@ def _plain(x):
     raise TypeError(f"not JSON serializable: {type(x)}")
 
 
+def remove_stale_temporaries(folder: str) -> int:
+    """Deletes `.tmp-*` files a killed job left in its own folder; returns how many."""
+    if not os.path.isdir(folder):
+        return 0
+    stale = [f for f in os.listdir(folder) if f.startswith(".tmp-")]
+    for f in stale:
+        os.unlink(os.path.join(folder, f))
+    return len(stale)
+
+
 def atomic_text(path: str, text: str):
     _atomic(path, lambda f: f.write(text.encode()))
 

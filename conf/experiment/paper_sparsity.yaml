@@ -6,7 +6,7 @@ defaults:
   - _self_
 
 J: 4
-T: 192
+T: 320
 trials: 40
 aggregate:
   kind: sparsity

@@ -1,0 +1,123 @@
+"""Multiruns through each launcher on a tiny grid, aggregation, and kill-then-resume."""
+
+import importlib.util
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from nats_jax import aggregate as agg
+
+ENV = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
+TINY = ["T=10", "trials=3", "grid.n1=6", "grid.n2=5", "progress=false"]
+SWEEP = ["k=1,2", "J=2,3", "noise.sigma2=0.005,0.02", "sim.J_max=3"]
+AGG = "+hydra.callbacks.aggregate._target_=nats_jax.sweep.Aggregate"
+
+
+def cmd(sweep_dir, *args):
+    return [sys.executable, "-m", "nats_jax", "-m", *args, *TINY, f"hydra.sweep.dir={sweep_dir}"]
+
+
+def run(sweep_dir, *args, timeout=600):
+    r = subprocess.run(cmd(sweep_dir, *args), capture_output=True, text=True, env=ENV,
+                       timeout=timeout)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def check_sweep(sweep_dir):
+    """Every cell of k x J x sigma2 present exactly once, aggregated into one table."""
+    jobs = agg.load_jobs([str(sweep_dir)])
+    cells = sorted((j["cell"]["k"], j["cell"]["J"], j["cell"]["sigma2"]) for j in jobs)
+    assert cells == sorted(itertools.product([1, 2], [2, 3], [0.005, 0.02]))
+    rows = agg.read_csv(str(sweep_dir / "table.csv"))
+    assert len(rows) == 8 * 10
+    assert (sweep_dir / "figure.png").exists()
+    assert not list(sweep_dir.rglob(".tmp-*"))
+
+
+def plugin(name):
+    return importlib.util.find_spec(f"hydra_plugins.{name}") is not None
+
+
+def test_local_batched_launcher_matches_unbatched(tmp_path):
+    """The default launcher batches the 8 cells into one program (J padded to 3); the
+    arrays equal those of running the cells one by one."""
+    r = run(tmp_path / "b", *SWEEP, AGG)
+    assert "8 cells in 1 programs" in r.stdout + r.stderr
+    check_sweep(tmp_path / "b")
+    run(tmp_path / "u", *SWEEP, "hydra.launcher.batch=false")
+    for i in range(8):
+        a = np.load(tmp_path / "b" / str(i) / "results.npz")
+        b = np.load(tmp_path / "u" / str(i) / "results.npz")
+        for key in ("full_recovery", "partial_recovery", "action", "time", "travel"):
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+@pytest.mark.skipif(not plugin("hydra_joblib_launcher"),
+                    reason="hydra-joblib-launcher not installed (extra: nats_jax[joblib])")
+def test_joblib_launcher(tmp_path):
+    run(tmp_path, *SWEEP, AGG, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    check_sweep(tmp_path)
+
+
+@pytest.mark.skipif(not plugin("hydra_joblib_launcher"),
+                    reason="hydra-joblib-launcher not installed (extra: nats_jax[joblib])")
+def test_jax_settings_do_not_leak_between_jobs_of_one_worker(tmp_path):
+    """One joblib worker runs a float64 job then a float32 job: each sets x64 itself."""
+    run(tmp_path, "precision=float64,float32", "hydra/launcher=joblib", "hydra.launcher.n_jobs=1")
+    dtypes = {}
+    for i in range(2):
+        r = np.load(tmp_path / str(i) / "results.npz")
+        dtypes[i] = r["time"].dtype
+    assert dtypes == {0: np.float64, 1: np.float32}
+
+
+@pytest.mark.skipif(not plugin("hydra_submitit_launcher"),
+                    reason="hydra-submitit-launcher not installed (extra: nats_jax[submitit])")
+def test_submitit_local_launcher(tmp_path):
+    run(tmp_path, *SWEEP, AGG, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10")
+    check_sweep(tmp_path)
+
+
+@pytest.mark.skipif(not plugin("hydra_ray_launcher"),
+                    reason="hydra-ray-launcher not installed (extra: nats_jax[ray])")
+def test_ray_launcher_local_cluster(tmp_path):
+    run(tmp_path, *SWEEP, AGG, "hydra/launcher=ray", "hydra.launcher.ray.init.num_cpus=2",
+        "+hydra.launcher.ray.init.include_dashboard=false", timeout=900)
+    check_sweep(tmp_path)
+
+
+def test_killed_sweep_resumes(tmp_path):
+    """Kill a one-by-one multirun once its first cell is written (the next is running),
+    then run it again: every cell ends present exactly once, complete cells are skipped,
+    and no partial files remain."""
+    args = ["k=1,2,3,4", "J=2", "trials=16", "T=24", "hydra.launcher.batch=false"]
+    proc = subprocess.Popen(cmd(tmp_path, *args), env=ENV, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 300
+    while not (tmp_path / "0" / "summary.json").exists():
+        assert proc.poll() is None and time.time() < deadline, "first cell never finished"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = [i for i in range(4) if (tmp_path / str(i) / "summary.json").exists()]
+    assert 0 in done_before and len(done_before) < 4  # killed mid-sweep
+    mtime0 = (tmp_path / "0" / "results.npz").stat().st_mtime_ns
+
+    r = run(tmp_path, *args, AGG)
+    assert r.stdout.count("skipped") == len(done_before)
+    assert (tmp_path / "0" / "results.npz").stat().st_mtime_ns == mtime0  # not rerun
+    jobs = agg.load_jobs([str(tmp_path)])  # raises on a cell present twice
+    assert sorted(j["cell"]["k"] for j in jobs) == [1, 2, 3, 4]
+    assert not list(tmp_path.rglob(".tmp-*"))
+
+    # resume=false reruns everything.
+    r = run(tmp_path, *args, "resume=false")
+    assert "skipped" not in r.stdout
+    assert (tmp_path / "0" / "results.npz").stat().st_mtime_ns != mtime0
