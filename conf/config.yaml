@@ -29,6 +29,11 @@ sim:
   jitter: 0.5        # task duration 1 + U(-jitter, jitter), jitter in [0, 1)
   latency: 0.0       # others see a measurement this long after it completes
   p_drop: 0.0        # probability a measurement never reaches another agent
+  sense_time: 1.0    # base task duration
+  speed: null        # metres per time unit; null = travel takes no time (durations
+                     # are sense_time * (1 + U(-jitter, jitter)) + distance / speed)
+  fail_rate: 0.0     # agents fail for good at Exponential(fail_rate) times (0: never)
+  fail_times: []     # or at configured times, agents 0, 1, ... (null: never)
   J_max: null        # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
                      # compiles once (results identical to the unpadded run)
   memory_mb: 4096    # device memory bound: bigger cells run in chunks of trials

@@ -90,6 +90,21 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     if J_max is not None:
         J_max = _num(cfg, "sim.J_max", None, int)
         _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
+    sense_time = _num(cfg, "sim.sense_time", 1.0)
+    _check(sense_time > 0, "sim.sense_time", sense_time, "a number > 0")
+    speed = _get(cfg, "sim.speed", None)
+    if speed is not None:
+        speed = _num(cfg, "sim.speed", None)
+        _check(speed > 0, "sim.speed", speed, "null (travel takes no time) or a number > 0")
+    fail_rate = _num(cfg, "sim.fail_rate", 0.0)
+    _check(fail_rate >= 0, "sim.fail_rate", fail_rate, "a number >= 0")
+    fail_times = _get(cfg, "sim.fail_times", None) or []
+    try:
+        fail_times = [None if t is None else float(t) for t in fail_times]
+    except (TypeError, ValueError):
+        raise ConfigError("sim.fail_times", fail_times, "a list of times or nulls") from None
+    _check(len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
+           "sim.fail_times", fail_times, f"at most J={J} times >= 0 (null: never fails)")
     memory_mb = _num(cfg, "sim.memory_mb", 4096.0)
     _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
 
@@ -130,20 +145,28 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
                 start_cell=start)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
                          gamma0=gamma0, alpha=alpha, jitter=jitter, latency=latency,
-                         p_drop=p_drop, n_agents=J)
+                         p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
+                         fail_rate=fail_rate, fail_times=fail_times)
     return spec, params
 
 
 def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.1, b=1.0,
                 gamma0=1e8, alpha=0.0, jitter=0.5, latency=0.0, p_drop=0.0,
-                n_agents=None) -> Params:
+                n_agents=None, sense_time=1.0, speed=None, fail_rate=0.0,
+                fail_times=()) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first).
 
-    n_agents None means every one of the spec's J agent slots takes part."""
+    n_agents None means every one of the spec's J agent slots takes part; speed None
+    means travel takes no time; fail_times lists agents 0, 1, ...'s failure times
+    (None or inf: never)."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(k=jnp.asarray(k, jnp.int32), mu_s=num(mu_s), sigma2=num(sigma2),
                   band_scale=num(np.asarray(band_scale, float)), a=num(a), b=num(b),
                   gamma0=num(gamma0), alpha=num(alpha), jitter=num(jitter),
                   latency=num(latency), p_drop=num(p_drop),
-                  n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32))
+                  n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32),
+                  sense_time=num(sense_time), inv_speed=num(0.0 if not speed else 1.0 / speed),
+                  fail_rate=num(fail_rate),
+                  fail_times=num(np.array([np.inf if t is None else t for t in fail_times],
+                                          dtype=float).reshape(-1)))

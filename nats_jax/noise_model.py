@@ -72,6 +72,8 @@ __all__ = [
 
 _LOG2 = math.log(2.0)
 _LOG_2PI = math.log(2.0 * math.pi)
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)  # read the process umask once, at import
 
 
 # ---------------------------------------------------------------------------------------
@@ -131,13 +133,19 @@ def _pow(d, power):
 def variance(params: VarianceParams, d) -> jax.Array:
     """var(d) of the curve at distances ``d`` (metres, any shape)."""
     d = jnp.asarray(d, jnp.result_type(float))
-    lf, ls, lp = (jnp.asarray(x, d.dtype) for x in params)
+    return _variance(tuple(jnp.asarray(x, d.dtype) for x in params), d)
+
+
+@jax.jit
+def _variance(theta, d):
+    lf, ls, lp = theta
     return jnp.exp(lf) + jnp.exp(ls) * _pow(d, jnp.exp(lp))
 
 
 # ---------------------------------------------------------------------------------------
 # Likelihood
 # ---------------------------------------------------------------------------------------
+@jax.jit
 def _log_prob_var(var, c, mu_s):
     """Per-sample log likelihood of confidences c given variances var (mixed measure:
     Lebesgue on (0, mu_s] plus a unit atom at 0)."""
@@ -165,7 +173,11 @@ def confidence_moments(params: VarianceParams, d, mu_s: float = 1.0):
 
     With clipping negligible (var << mu_s**2) these are the half-normal values
     ``mu_s - sqrt(2 var / pi)`` and ``sqrt(var (1 - 2/pi))``."""
-    var = variance(params, d)
+    return _moments(variance(params, d), jnp.asarray(mu_s, jnp.result_type(float)))
+
+
+@jax.jit
+def _moments(var, mu_s):
     s = jnp.sqrt(var)
     a = mu_s / s
     phi = jnp.exp(-0.5 * a * a) / math.sqrt(2 * math.pi)
@@ -376,7 +388,8 @@ def load_samples(path, mu_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         for fields in reader:
-            if not fields or all(not x.strip() for x in fields) or fields[0].lstrip().startswith("#"):
+            blank = all(not x.strip() for x in fields)
+            if blank or fields[0].lstrip().startswith("#"):
                 continue
             rows.append((reader.line_num, [x.strip() for x in fields]))
     if not rows:
@@ -393,7 +406,8 @@ def load_samples(path, mu_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         if missing:
             raise ValueError(f"{path}: line {first_line}: header lacks column(s) "
                              f"{', '.join(missing)} (found: {', '.join(first)})")
-        width, i_d, i_c, data = len(names), names.index("distance"), names.index("confidence"), rows[1:]
+        width, data = len(names), rows[1:]
+        i_d, i_c = names.index("distance"), names.index("confidence")
         if not data:
             raise ValueError(f"{path}: empty file: a header but no samples")
     d = np.empty(len(data))
@@ -424,6 +438,11 @@ def save_samples(path, d, c, mu_s: float = 1.0) -> None:
             fh.writelines(f"{a:.17g},{b:.17g}\n" for a, b in zip(d, c))
             fh.flush()
             os.fsync(fh.fileno())
+        try:  # mkstemp makes the file 0600; give it the mode open() would
+            mode = os.stat(path).st_mode & 0o7777 if os.path.exists(path) else 0o666 & ~_UMASK
+            os.chmod(tmp, mode)
+        except OSError:
+            pass
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -436,8 +455,9 @@ def generate_samples(seed: int, n: int, curve: VarianceParams | Callable,
                      mu_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """n synthetic samples: d ~ U(d_range), c = clip(mu_s - |n|, 0, mu_s), n ~ N(0, var(d)).
 
-    ``curve`` is VarianceParams or any callable d -> var(d) (NumPy in, array out).
-    NumPy's PCG64 generator seeded with ``seed``: the same seed gives the same samples."""
+    ``curve`` is VarianceParams (evaluated in float64 NumPy) or any callable
+    d -> var(d) (NumPy in, array out).  NumPy's PCG64 generator seeded with ``seed``: the
+    same seed gives the same samples."""
     lo, hi = (float(x) for x in d_range)
     if not (0 <= lo <= hi and math.isfinite(hi)):
         raise ValueError(f"generate_samples: d_range must satisfy 0 <= lo <= hi, got {d_range!r}")
@@ -445,8 +465,10 @@ def generate_samples(seed: int, n: int, curve: VarianceParams | Callable,
         raise ValueError(f"generate_samples: n must be >= 0, got {n}")
     rng = np.random.default_rng(seed)
     d = rng.uniform(lo, hi, size=n)
-    var_fn = (lambda x: variance(curve, x)) if isinstance(curve, VarianceParams) else curve
-    var = np.asarray(var_fn(d), np.float64)
+    if isinstance(curve, VarianceParams):  # float64 NumPy: samples do not depend on JAX
+        var = curve.floor + curve.scale * d ** curve.power
+    else:
+        var = np.asarray(curve(d), np.float64)
     if var.shape != d.shape or not np.all(np.isfinite(var) & (var >= 0)):
         raise ValueError("generate_samples: the curve must give a finite variance >= 0 at "
                          "every distance")

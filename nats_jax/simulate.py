@@ -8,7 +8,10 @@ events only to report progress.
 Async (default): event e completes the task of the agent with the earliest finish
 time (ties: lowest index). Its measurement is visible to itself at once and to agent
 i at finish + latency unless dropped (probability p_drop, per receiver). The agent
-then decides from the data visible to it now, until T tasks have been started.
+then decides from the data visible to it now, until T measurements are done or under
+way. Travel timing (speed) makes durations sense_time * (1 + U(-jitter, jitter)) +
+distance / speed. Failures: an agent stops for good at its failure time; a task that
+would end after it is lost, and the others carry on.
 
 Sync: a round completes every agent's task; all wait for the slowest and for the
 round's data to arrive (round end = last finish + latency), then the agents decide
@@ -43,8 +46,9 @@ class State(NamedTuple):
     action: jax.Array  # int32 (J,) current task's action index
     pos: jax.Array  # int32 (J,) cell the agent stands on (where it last sensed from)
     count: jax.Array  # int32 (J,) decisions made by each agent
-    travel: jax.Array  # (J,) metres travelled so far
-    started: jax.Array  # int32 () tasks started
+    travel: jax.Array  # (J,) metres travelled so far (completed tasks)
+    leg: jax.Array  # (J,) metres of the current task's move, counted when it completes
+    fail: jax.Array  # (J,) time the agent stops for good (inf: never)
     done: jax.Array  # int32 () measurements completed
     cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
     w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
@@ -128,7 +132,8 @@ class Simulator:
         view = View(prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent])
         a = self.policy.decide(kd, view, params)
         dist = jnp.linalg.norm(self._xy[self._pos[a]] - self._xy[s.pos[agent]])
-        dur = 1.0 + params.jitter * jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
+        u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
+        dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
         return a, dist, dur
 
     def _measure(self, key, s: State, agent, now, params: Params):
@@ -146,11 +151,28 @@ class Simulator:
         arr = arr.at[agent].set(now)
         return cells, w, w * y, arr
 
-    def _record(self, s: State, prec, hy, agent, now, params: Params) -> Record:
+    def _record(self, s: State, prec, hy, agent, now, params: Params, valid=True) -> Record:
+        """Metrics of the pooled data after a completion; an event with no completion
+        (every agent has failed) repeats them with agent -1 and time inf."""
         est = self.policy.estimate(prec, hy, params)
         right = est == (s.beta > 0)
-        return Record(full=jnp.all(right), partial=jnp.mean(right.astype(s.beta.dtype)), agent=agent,
-                      action=s.action[agent], time=now, travel=s.travel)
+        return Record(full=jnp.all(right), partial=jnp.mean(right.astype(s.beta.dtype)),
+                      agent=jnp.where(valid, agent, -1),
+                      action=jnp.where(valid, s.action[agent], -1),
+                      time=jnp.where(valid, now, jnp.inf), travel=s.travel)
+
+    def _failure_times(self, key, params: Params):
+        """(J,) configured failure times (padded with inf), each capped by an
+        exponential draw of rate fail_rate (rate 0: never)."""
+        J = self.spec.J
+        n = params.fail_times.shape[0]
+        configured = jnp.full(J, jnp.inf, params.fail_times.dtype).at[:n].set(
+            params.fail_times[:J])
+        u = _per_agent_uniform(key, J)
+        sampled = jnp.where(params.fail_rate > 0,
+                            -jnp.log1p(-u) / jnp.where(params.fail_rate > 0, params.fail_rate, 1.0),
+                            jnp.inf)
+        return jnp.minimum(configured, sampled)
 
     # ---- trial ------------------------------------------------------------------
     def init(self, key, params: Params) -> State:
@@ -163,7 +185,9 @@ class Simulator:
             key=key, beta=beta,
             finish=jnp.zeros(J, ftype), action=jnp.zeros(J, jnp.int32),
             pos=jnp.full(J, spec.start_cell, jnp.int32), count=jnp.zeros(J, jnp.int32),
-            travel=jnp.zeros(J, ftype), started=jnp.int32(0), done=jnp.int32(0),
+            travel=jnp.zeros(J, ftype), leg=jnp.zeros(J, ftype),
+            fail=self._failure_times(jax.random.fold_in(key, 3), params).astype(ftype),
+            done=jnp.int32(0),
             cells=jnp.full((T, Qn), M, jnp.int32), w=jnp.zeros((T, Qn), ftype),
             wy=jnp.zeros((T, Qn), ftype), arrival=jnp.full((T, J), jnp.inf, ftype),
             prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
@@ -176,36 +200,48 @@ class Simulator:
             jnp.arange(J))
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
         return s._replace(action=a, finish=jnp.where(active, dur, jnp.inf),
-                          travel=jnp.where(active, dist, 0.0), count=active.astype(jnp.int32),
-                          started=jnp.sum(active, dtype=jnp.int32))
+                          leg=jnp.where(active, dist, 0.0), count=active.astype(jnp.int32))
 
     def step_async(self, s: State, params: Params):
         """One event: the earliest finisher completes, the metrics are recorded, and it
-        decides its next task from what it sees (if tasks remain)."""
-        M, T = self.spec.M, self.spec.T
+        decides its next task from what it sees (if tasks remain).
+
+        A task that would end after its agent's failure time never completes, and the
+        agent stops for good; the other agents go on until T measurements are done.
+        When every agent has failed, the remaining events are empty (see `_record`)."""
+        T = self.spec.T
         key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
         km, kd = jax.random.split(key)
-        i = jnp.argmin(s.finish)  # ties: lowest index
-        now = s.finish[i]
+        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail)
+        eff = jnp.where(completes, s.finish, jnp.inf)
+        i = jnp.argmin(eff)  # ties: lowest index
+        valid = completes[i]
+        now = eff[i]
         cells, w, wy, arr = self._measure(km, s, i, now, params)
-        e = s.done
+        w, wy = jnp.where(valid, w, 0.0), jnp.where(valid, wy, 0.0)
+        arr = jnp.where(valid, arr, jnp.inf)
+        e = jnp.where(valid, s.done, T)  # row T: write dropped
         s, dp, dh = self._deliver(s, cells[None], w[None], wy[None], arr[None])
         s = s._replace(
-            cells=s.cells.at[e].set(cells), w=s.w.at[e].set(w), wy=s.wy.at[e].set(wy),
-            arrival=s.arrival.at[e].set(arr), prec=s.prec + dp[0], hy=s.hy + dh[0],
-            pos=s.pos.at[i].set(self._pos[s.action[i]]), done=e + 1,
+            cells=s.cells.at[e].set(cells, mode="drop"), w=s.w.at[e].set(w, mode="drop"),
+            wy=s.wy.at[e].set(wy, mode="drop"), arrival=s.arrival.at[e].set(arr, mode="drop"),
+            prec=s.prec + dp[0], hy=s.hy + dh[0],
+            pos=s.pos.at[i].set(jnp.where(valid, self._pos[s.action[i]], s.pos[i])),
+            travel=s.travel.at[i].add(jnp.where(valid, s.leg[i], 0.0)),
+            done=s.done + valid.astype(jnp.int32),
         )
-        rec = self._record(s, s.prec, s.hy, i, now, params)
+        rec = self._record(s, s.prec, s.hy, i, now, params, valid)
 
         prec_i, hy_i = self._visible(s, i, now, params)
         a, dist, dur = self._decide(kd, prec_i, hy_i, s, i, params)
-        go = s.started < T
+        in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
+        go = valid & (s.done + in_flight < T) & (now < s.fail[i])
         s = s._replace(
             action=s.action.at[i].set(jnp.where(go, a, s.action[i])),
-            finish=s.finish.at[i].set(jnp.where(go, now + dur, jnp.inf)),
-            travel=s.travel.at[i].add(jnp.where(go, dist, 0.0)),
+            finish=s.finish.at[i].set(jnp.where(go, now + dur, jnp.where(valid, jnp.inf,
+                                                                          s.finish[i]))),
+            leg=s.leg.at[i].set(jnp.where(go, dist, 0.0)),
             count=s.count.at[i].add(go.astype(jnp.int32)),
-            started=s.started + go.astype(jnp.int32),
         )
         return s, rec
 
@@ -215,10 +251,12 @@ class Simulator:
         M, J, T = self.spec.M, self.spec.J, self.spec.T
         key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
         km, kd = jax.random.split(key)
-        order = jnp.argsort(s.finish, stable=True)  # idle agents (inf) last
-        running = jnp.isfinite(s.finish[order])
+        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail)  # failed tasks are lost
+        eff = jnp.where(completes, s.finish, jnp.inf)
+        order = jnp.argsort(eff, stable=True)  # idle or failed agents last
+        running = completes[order]
         n_run = jnp.sum(running, dtype=jnp.int32)
-        R = jnp.max(jnp.where(jnp.isfinite(s.finish), s.finish, -jnp.inf)) + params.latency
+        R = jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
         cells, w, wy, arr = jax.vmap(
             lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params))(
             order)
@@ -230,26 +268,28 @@ class Simulator:
         cum_prec = s.prec + jnp.cumsum(dprec, axis=0)
         cum_hy = s.hy + jnp.cumsum(dhy, axis=0)
         new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
+        arr = jnp.where(running[:, None], arr, jnp.inf)
         s = s._replace(
             cells=s.cells.at[rows].set(cells, mode="drop"),
             w=s.w.at[rows].set(w, mode="drop"), wy=s.wy.at[rows].set(wy, mode="drop"),
             arrival=s.arrival.at[rows].set(arr, mode="drop"),
             prec=cum_prec[-1], hy=cum_hy[-1], pos=s.pos.at[order].set(new_pos),
-            done=s.done + n_run,
+            travel=s.travel + jnp.where(completes, s.leg, 0.0), done=s.done + n_run,
         )
-        rec = jax.vmap(lambda p, h, j: self._record(s, p, h, j, s.finish[j], params))(
-            cum_prec, cum_hy, order)
+        rec = jax.vmap(lambda p, h, j, v: self._record(s, p, h, j, s.finish[j], params, v))(
+            cum_prec, cum_hy, order, running)
 
         agents = jnp.arange(J)
-        go = (agents < params.n_agents) & (s.started + agents < T)
+        alive = (agents < params.n_agents) & (s.fail > R) & (n_run > 0)
+        rank = jnp.cumsum(alive) - 1  # the first remaining tasks go to the lowest indices
+        go = alive & (s.done + rank < T)
 
         # Everything not dropped has arrived by the round end: the received sums are exact.
         a, dist, dur = jax.vmap(lambda j: self._decide(
             jax.random.fold_in(kd, j), s.rx_prec[j], s.rx_hy[j], s, j, params))(agents)
         s = s._replace(
             action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
-            travel=s.travel + jnp.where(go, dist, 0.0), count=s.count + go,
-            started=s.started + jnp.sum(go, dtype=jnp.int32),
+            leg=jnp.where(go, dist, 0.0), count=s.count + go,
         )
         return s, rec
 
@@ -318,6 +358,9 @@ def stack_params(params: list[Params]) -> Params:
     lat = {float(p.latency) for p in params}
     if len(lat) > 1:
         raise ValueError(f"cells batched into one program must share sim.latency; got {lat}")
+    n = max(p.fail_times.shape[0] for p in params)  # pad failure lists to one length
+    params = [p._replace(fail_times=jnp.pad(p.fail_times, (0, n - p.fail_times.shape[0]),
+                                            constant_values=jnp.inf)) for p in params]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
     return stacked._replace(latency=params[0].latency)
 

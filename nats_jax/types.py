@@ -53,6 +53,10 @@ class Params(NamedTuple):
     p_drop: jax.Array  # (): probability a measurement never reaches another agent
     n_agents: jax.Array  # int32 (): agents taking part, the first n_agents of the J slots
     #                      (J is padded to a sweep's largest J so one program serves all)
+    sense_time: jax.Array  # (): base task duration (scaled by the jitter)
+    inv_speed: jax.Array  # (): 1/speed, time per metre of travel (0: travel takes no time)
+    fail_rate: jax.Array  # (): agents fail at Exponential(fail_rate) times (0: never)
+    fail_times: jax.Array  # (F,) configured failure time of agents 0..F-1 (inf: never)
 
     @property
     def band_var(self):

@@ -88,7 +88,7 @@ def test_submitit_local_launcher(tmp_path):
 @pytest.mark.skipif(not plugin("hydra_ray_launcher"),
                     reason="hydra-ray-launcher not installed (extra: nats_jax[ray])")
 def test_ray_launcher_local_cluster(tmp_path):
-    run(tmp_path, *SWEEP, AGG, "hydra/launcher=ray", "hydra.launcher.ray.init.num_cpus=2",
+    run(tmp_path, *SWEEP, AGG, "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
         "+hydra.launcher.ray.init.include_dashboard=false", timeout=900)
     check_sweep(tmp_path)
 

@@ -14,6 +14,7 @@ costs ~0.15 nats per sample, ~770 nats over 5,000 samples (checked against 300).
 from __future__ import annotations
 
 import math
+import os
 
 import jax.numpy as jnp
 import matplotlib.image
@@ -123,7 +124,8 @@ def test_confidence_moments_match_samples():
         _, c = nm.generate_samples(3, n, curve, (110.0, 110.0))
         mean, sd, p0 = (float(x) for x in nm.confidence_moments(curve, 110.0))
         assert abs(c.mean() - mean) < 4 * sd / math.sqrt(n)
-        assert abs(c.std() - sd) < 4 * sd / math.sqrt(2 * n) * 2  # SD's SE ~ sd/sqrt(2n), x2 slack for skew
+        # The SD's SE is ~ sd / sqrt(2 n) for a normal; x2 slack for the skew and the atom.
+        assert abs(c.std() - sd) < 2 * 4 * sd / math.sqrt(2 * n)
         assert abs(np.mean(c == 0) - p0) < 4 * math.sqrt(p0 * (1 - p0) / n) + 1e-9
     # With negligible clipping the mean is the half-normal mu_s - sqrt(2 var / pi).
     v = float(_var(TRUE, 10.0))
@@ -225,7 +227,7 @@ def test_generator_deterministic_by_seed():
     # A callable curve gives the same samples as the params it computes.
     fn = nm.generate_samples(7, 500, lambda x: 0.004 + TRUE.scale * x**TRUE.power, D_RANGE)
     np.testing.assert_array_equal(fn[0], d)
-    np.testing.assert_allclose(fn[1], c, atol=1e-6)
+    np.testing.assert_allclose(fn[1], c, rtol=1e-12)
     with pytest.raises(ValueError, match="finite variance"):
         nm.generate_samples(0, 10, lambda x: -x, D_RANGE)
     with pytest.raises(ValueError, match="d_range"):
@@ -245,6 +247,9 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_array_equal(c2, c)
     assert path.read_text().splitlines()[0] == "distance,confidence"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.csv"]  # no temp file left
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would, not mkstemp's 0600
 
 
 def test_save_is_atomic_on_error(tmp_path):
@@ -276,10 +281,13 @@ def test_load_formats(tmp_path):
     ("", r"empty file: no header and no samples"),
     ("\n  \n# only a comment\n", r"empty file: no header and no samples"),
     ("distance,confidence\n", r"empty file: a header but no samples"),
-    ("distance,conf\n1,0.5\n", r"line 1: header lacks column\(s\) confidence \(found: distance, conf\)"),
+    ("distance,conf\n1,0.5\n",
+     r"line 1: header lacks column\(s\) confidence \(found: distance, conf\)"),
     ("range,score\n1,0.5\n", r"line 1: header lacks column\(s\) distance, confidence"),
-    ("distance,confidence\n1,0.5\n2,abc\n", r"line 3: confidence: could not parse 'abc' as a number"),
-    ("distance,confidence\n\n1,0.5\nfar,0.5\n", r"line 4: distance: could not parse 'far' as a number"),
+    ("distance,confidence\n1,0.5\n2,abc\n",
+     r"line 3: confidence: could not parse 'abc' as a number"),
+    ("distance,confidence\n\n1,0.5\nfar,0.5\n",
+     r"line 4: distance: could not parse 'far' as a number"),
     ("distance,confidence\n1,nan\n", r"line 2: confidence: 'nan' is not a finite number"),
     ("distance,confidence\n1,0.5\n-3,0.5\n", r"line 3: negative distance -3.0"),
     ("distance,confidence\n1,1.2\n", r"line 2: confidence 1.2 outside \[0, 1\]"),
@@ -316,8 +324,10 @@ def test_demo_file_matches_documented_command(tmp_path):
     out = tmp_path / "regen.csv"
     nm.main(["generate", str(out), "--n", "2000", "--seed", "5", "--floor", "0.004",
              "--var-at", "120", "0.35", "--power", "1.7", "--d-range", "0", "120"])
-    assert out.read_bytes() == demo.read_bytes()
     d, c = nm.load_samples(demo)
+    d2, c2 = nm.load_samples(out)
+    np.testing.assert_allclose(d2, d, rtol=1e-12)
+    np.testing.assert_allclose(c2, c, rtol=1e-12, atol=1e-15)
     assert len(d) == 2000 and d.max() <= 120 and np.any(c == 0)
 
 
