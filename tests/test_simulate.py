@@ -245,3 +245,50 @@ def test_batched_cells_must_share_latency():
     spec = Spec(n1=7, n2=6, J=2, T=10)
     with pytest.raises(ValueError, match="latency"):
         simulate.run_cells(spec, [make_params(latency=0.0), make_params(latency=0.5)], [0, 0], 2)
+
+
+def test_agent_failures_others_carry_on():
+    """J = 3, jitter 0, agent 2 fails at 0.5 (before its first task ends at 1), agent 0
+    at 2.5 (its task ending at 3 is lost). Agent 1 carries on until T = 8 measurements."""
+    spec = Spec(n1=6, n2=5, J=3, T=8)
+    rec, st = run_probe(spec, make_params(k=1, jitter=0.0, fail_times=[2.5, None, 0.5]),
+                        trials=2)
+    for b in range(2):
+        np.testing.assert_array_equal(rec.agent[b], [0, 1, 0, 1, 1, 1, 1, 1])
+        np.testing.assert_allclose(rec.time[b], [1, 1, 2, 2, 3, 4, 5, 6])
+        # Agent 1's decisions saw every completed measurement (latency 0).
+        np.testing.assert_array_equal(rec.action[b][[3, 4, 5, 6, 7]], [2, 4, 5, 6, 7])
+
+
+def test_all_agents_fail_leaves_empty_events():
+    """Both agents fail early: after the last completion the events are empty (agent -1,
+    time inf) and the metrics stay those of the data gathered."""
+    spec = Spec(n1=6, n2=5, J=2, T=6)
+    rec, _ = run_probe(spec, make_params(k=1, jitter=0.0, fail_times=[1.5, 0.5]), trials=2)
+    np.testing.assert_array_equal(rec.agent[0], [0, -1, -1, -1, -1, -1])
+    assert np.isfinite(rec.time[0][0]) and np.all(np.isinf(rec.time[0][1:]))
+    assert np.all(rec.partial[:, 1:] == rec.partial[:, :1])
+    assert np.all(np.isfinite(rec.partial))
+
+
+def test_sampled_failures_with_sync_mode():
+    """Exponential failure times (rate 0.3) in sync mode: runs, metrics finite, and no
+    agent completes a task after its failure time."""
+    spec = Spec(n1=6, n2=5, J=3, T=12, mode="sync")
+    rec, st = run_probe(spec, make_params(k=1, jitter=0.5, fail_rate=0.3), trials=8)
+    assert np.all(np.isfinite(rec.partial))
+    for b in range(8):
+        ok = rec.agent[b] >= 0
+        assert np.all(rec.time[b][ok] <= st.fail[b][rec.agent[b][ok]])
+    assert np.isfinite(st.fail).all() and (st.fail > 0).all()
+
+
+def test_travel_on_a_hand_traced_path():
+    """Point sensing, one agent, 3 x 2 grid of 2 m cells from cell 0: the boustrophedon
+    path 0, 1, 2, 5, 4, 3 has legs 0, 2, 2, 2, 2, 2 m. With speed 1 and jitter 0 a task
+    takes 1 + leg: completions at 1, 4, 7, 10, 13, 16."""
+    spec = Spec(n1=3, n2=2, J=1, T=6, policy="point", cell_size=2.0)
+    rec = run_cell(spec, make_params(k=1, jitter=0.0, speed=1.0), seed=0, trials=1).records
+    np.testing.assert_array_equal(rec.action[0], [0, 1, 2, 5, 4, 3])
+    np.testing.assert_allclose(rec.travel[0, :, 0], [0, 2, 4, 6, 8, 10])
+    np.testing.assert_allclose(rec.time[0], [1, 4, 7, 10, 13, 16])
