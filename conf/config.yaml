@@ -1,6 +1,7 @@
 # Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005).
 defaults:
   - policy: nats
+  - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
   - _self_
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
@@ -19,10 +20,14 @@ grid:
   cell_size: 1.0     # metres per cell (travel)
   start_cell: 0      # cell every agent stands on at time 0
 
-noise:
-  model: one_sided   # one_sided (clipped, detector-like) | gaussian
-  sigma2: 0.005      # band-0 noise variance
-  band_scale: [1.0, 4.0, 9.0]   # band b variance = sigma2 * band_scale[b]
+terrain:             # occlusion by a height map (DESIGN 2); none = open ground
+  kind: none         # none | generated | file
+  path: null         # file: .npy (metres) or GeoTIFF (extra nats_jax[geotiff])
+  seed: 0            # generated: seeded spectral terrain
+  relief_m: 21.0     # generated: max - min height (the paper's field: 21 m)
+  fine_size: 5.0     # metres per fine pixel; grid.cell_size / fine_size an integer
+  observer_height: 2.0
+  visible_fraction: 0.5   # a slot is valid if at least this much of its cell is in sight
 
 sim:
   mode: async        # async | sync

@@ -68,13 +68,15 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
     summary = {
         "cell": {"policy": spec.policy, "k": int(cfg.k), "J": J, "T": spec.T,
-                 "grid": [spec.n1, spec.n2], "sigma2": float(cfg.noise.sigma2),
+                 "grid": [spec.n1, spec.n2], "sigma2": float(params.sigma2),
                  "trials": trials, "seed": seed, "mode": spec.mode},
         "full_recovery_at": {str(t): float(mean[t - 1]) for t in cfg.report_T if t <= spec.T},
         "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in cfg.report_T
                                 if t <= spec.T},
         "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
                               for thr in cfg.thresholds],
+        "band_variances": [float(v) for v in np.asarray(params.band_var)],
+        "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
         "decisions_per_s": res.decisions / res.run_s,
         "compile_s": res.compile_s,
         "run_s": res.run_s,
@@ -91,8 +93,16 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     plots.recovery_figure(
         {spec.policy: (mean, se)},
         f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={J}, "
-        f"sigma2={float(cfg.noise.sigma2):g}, {trials} trials",
+        f"sigma2={float(params.sigma2):g}, {trials} trials",
         os.path.join(out_dir, "recovery.png"), J=J)
+    if cfg.noise.get("samples"):
+        from nats_jax import noise_model
+
+        path = config_mod.samples_path(cfg.noise.samples)
+        d, c = noise_model.load_samples(path, float(cfg.mu_s))
+        fitted, _ = noise_model.fit(d, c, float(cfg.mu_s))
+        noise_model.plot_fit(d, c, fitted, os.path.join(out_dir, "noise_fit.png"),
+                             mu_s=float(cfg.mu_s))
     _print_summary(summary, out_dir)
     return summary
 
@@ -126,6 +136,10 @@ def _print_summary(s: dict, out_dir: str):
             band = f"[{tt['T_early']}, {tt['T_late'] if tt['T_late'] else '>' + str(c['T'])}]"
             print(f"  recovery > {tt['threshold']}: T={tt['T']} (SE band {band}), "
                   f"time T/J={tt['time']:.2f}")
+    tr = s["travel_until_recovery"]
+    if tr["found"]:
+        print(f"  metres per agent until full recovery: {tr['mean']:.1f} (SE {tr['se']:.1f}), "
+              f"{tr['found']}/{tr['trials']} trials recovered")
     print(f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
           f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)")
     print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")

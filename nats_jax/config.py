@@ -7,13 +7,15 @@ bad value and what is allowed.
 
 from __future__ import annotations
 
+import functools
+import os
 from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.types import Params, Spec
+from nats_jax.types import Params, Spec, TerrainSpec
 from nats_jax.world import N_BANDS, fov_table, make_grid
 
 
@@ -108,19 +110,35 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     memory_mb = _num(cfg, "sim.memory_mb", 4096.0)
     _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
 
-    sigma2 = _num(cfg, "noise.sigma2", 0.005)
-    _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
-    scale = _get(cfg, "noise.band_scale", [1.0, 4.0, 9.0])
-    try:
-        scale = [float(x) for x in scale]
-    except (TypeError, ValueError):
-        raise ConfigError("noise.band_scale", scale, f"a list of {N_BANDS} numbers > 0") from None
-    _check(len(scale) == N_BANDS and min(scale) > 0, "noise.band_scale", scale,
-           f"a list of {N_BANDS} numbers > 0")
-    model = _get(cfg, "noise.model", "one_sided")
-    _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
     mu_s = _num(cfg, "mu_s", 1.0)
     _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
+    samples = _get(cfg, "noise.samples", None)
+    if samples:
+        path = samples_path(samples)
+        _check(path is not None, "noise.samples", samples,
+               "a CSV file of distance,confidence samples (relative to the working folder "
+               "or the repository)")
+        from nats_jax import noise_model
+
+        try:
+            sigma2, scale = noise_model.to_sigma2_band_scale(fitted_band_variances(
+                path, cell_size, mu_s))
+        except ValueError as e:
+            raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
+    else:
+        sigma2 = _num(cfg, "noise.sigma2", 0.005)
+        _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
+        scale = _get(cfg, "noise.band_scale", [1.0, 4.0, 9.0])
+        try:
+            scale = [float(x) for x in scale]
+        except (TypeError, ValueError):
+            raise ConfigError("noise.band_scale", scale,
+                              f"a list of {N_BANDS} numbers > 0") from None
+        _check(len(scale) == N_BANDS and min(scale) > 0, "noise.band_scale", scale,
+               f"a list of {N_BANDS} numbers > 0")
+    model = _get(cfg, "noise.model", "one_sided")
+    _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
+    terrain = _terrain(cfg, n1, n2, cell_size)
 
     a = _num(cfg, "sbl.a", 0.1)
     _check(a > 0, "sbl.a", a, "a number > 0")
@@ -142,12 +160,56 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     slots = J_max if (J_max is not None and mode == "async") else J
     spec = Spec(n1=n1, n2=n2, J=slots, T=T, policy=policy, mode=mode, em_iters=em_iters,
                 binarize=binarize, one_sided=model == "one_sided", cell_size=cell_size,
-                start_cell=start)
+                start_cell=start, terrain=terrain)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
                          gamma0=gamma0, alpha=alpha, jitter=jitter, latency=latency,
                          p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
                          fail_rate=fail_rate, fail_times=fail_times)
     return spec, params
+
+
+def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
+    kind = _get(cfg, "terrain.kind", "none")
+    _check(kind in ("none", "generated", "file"), "terrain.kind", kind, "none, generated, file")
+    if kind == "none":
+        return None
+    fine = _num(cfg, "terrain.fine_size", 5.0)
+    ratio = cell_size / fine if fine > 0 else 0
+    _check(fine > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio,
+           "terrain.fine_size", fine, f"a number > 0 dividing grid.cell_size={cell_size:g}")
+    path = _get(cfg, "terrain.path", None)
+    if kind == "file":
+        _check(path is not None and os.path.exists(str(path)), "terrain.path", path,
+               "an existing .npy or GeoTIFF height map")
+    height = _num(cfg, "terrain.observer_height", 2.0)
+    _check(height >= 0, "terrain.observer_height", height, "a number >= 0")
+    frac = _num(cfg, "terrain.visible_fraction", 0.5)
+    _check(0 < frac <= 1, "terrain.visible_fraction", frac, "a number in (0, 1]")
+    relief = _num(cfg, "terrain.relief_m", 21.0)
+    _check(relief >= 0, "terrain.relief_m", relief, "a number >= 0")
+    return TerrainSpec(kind=kind, n1=n1, n2=n2, cell_size=cell_size, fine_size=fine,
+                       seed=_num(cfg, "terrain.seed", 0, int), relief_m=relief,
+                       path=None if path is None else os.path.abspath(str(path)),
+                       observer_height=height, visible_fraction=frac)
+
+
+def samples_path(name: str) -> str | None:
+    """A samples file given relative to the working folder or to the repository."""
+    for base in (os.getcwd(), os.path.dirname(os.path.dirname(os.path.abspath(__file__)))):
+        path = os.path.join(base, str(name))
+        if os.path.isfile(path):
+            return os.path.abspath(path)
+    return None
+
+
+@functools.lru_cache(maxsize=8)
+def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[float, ...]:
+    """Band variances from the depth-noise curve fitted to a samples file (DESIGN 7)."""
+    from nats_jax import noise_model
+
+    d, c = noise_model.load_samples(path, mu_s)
+    params, _ = noise_model.fit(d, c, mu_s)
+    return tuple(float(v) for v in noise_model.band_variances(params, cell_size))
 
 
 def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.1, b=1.0,

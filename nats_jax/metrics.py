@@ -35,3 +35,20 @@ def crossing(mean: np.ndarray, se: np.ndarray, thr: float, J: int) -> dict:
 def time_to_threshold(full: np.ndarray, thr: float, J: int) -> dict:
     """`crossing` of the mean full-recovery curve of a (trials, T) array."""
     return crossing(*mean_se(full), thr, J)
+
+
+def travel_until_recovery(full: np.ndarray, travel: np.ndarray) -> dict:
+    """Metres travelled per agent until the first full recovery (DESIGN 8).
+
+    full (trials, T) bool, travel (trials, T, J) cumulative metres per agent. Per trial,
+    the mean over agents at the first t with full recovery; trials never recovered are
+    left out and counted. Returns mean, standard error, found and trials.
+    """
+    full = np.asarray(full, bool)
+    hit = full.any(axis=1)
+    first = np.argmax(full, axis=1)
+    per_trial = np.asarray(travel)[np.arange(full.shape[0]), first].mean(axis=-1)[hit]
+    n = int(hit.sum())
+    return {"mean": float(per_trial.mean()) if n else None,
+            "se": float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
+            "found": n, "trials": int(full.shape[0])}

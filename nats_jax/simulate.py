@@ -89,6 +89,10 @@ class Simulator:
                  policy: Policy | None = None):
         self.spec = spec
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
+        if visibility is None and spec.terrain is not None:
+            from nats_jax.terrain import for_spec
+
+            visibility = for_spec(spec.terrain)[1]
         self.policy: Policy = policy or make_policy(spec, self.grid, visibility)
         tab = self.policy.table
         self._cells = jnp.asarray(tab.cells)

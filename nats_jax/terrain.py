@@ -337,3 +337,25 @@ def visibility_matrix(terrain: Terrain, observer_height: float = 2.0, visible_fr
         frac = visibility_fraction(terrain, observer_height, **kw)
         store.save_npz(path, fraction=np.asarray(frac, np.float32), key=np.array(key))
     return np.asarray(frac) >= visible_fraction
+
+
+# ---------------------------------------------------------------- from a config
+
+
+@functools.lru_cache(maxsize=8)
+def for_spec(tspec) -> tuple[Terrain, np.ndarray]:
+    """(Terrain, bool (M, M) visibility) of a `types.TerrainSpec` (cached in-process and
+    on disk): a generated map of the grid's size, or a loaded one (cropped to whole cells)."""
+    factor = int(round(tspec.cell_size / tspec.fine_size))
+    if tspec.kind == "generated":
+        heights = generate_height_map(tspec.seed, (tspec.n2 * factor, tspec.n1 * factor),
+                                      relief_m=tspec.relief_m)
+    else:
+        heights = load_height_map(tspec.path)
+    terrain = make_terrain(heights, tspec.cell_size, tspec.fine_size, crop=True)
+    if (terrain.n1, terrain.n2) != (tspec.n1, tspec.n2):
+        raise ValueError(f"terrain.path {tspec.path}: height map {heights.shape} at "
+                         f"fine_size {tspec.fine_size} m gives a {terrain.n1} x {terrain.n2} grid "
+                         f"of {tspec.cell_size} m cells; grid.n1 x grid.n2 is {tspec.n1} x {tspec.n2}")
+    vis = visibility_matrix(terrain, tspec.observer_height, tspec.visible_fraction)
+    return terrain, vis

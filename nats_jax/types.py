@@ -11,6 +11,23 @@ from nats_jax.world import ActionTable
 
 
 @dataclasses.dataclass(frozen=True)
+class TerrainSpec:
+    """Where the height map comes from and how visibility is judged (static: it fixes
+    the action table's validity mask)."""
+
+    kind: str  # "generated" | "file"
+    n1: int
+    n2: int
+    cell_size: float  # metres per coarse cell
+    fine_size: float = 5.0  # metres per fine pixel (cell_size / fine_size an integer)
+    seed: int = 0  # generated maps
+    relief_m: float = 21.0  # generated maps: max - min height
+    path: str | None = None  # .npy or GeoTIFF
+    observer_height: float = 2.0
+    visible_fraction: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
 class Spec:
     """Everything that fixes shapes or program structure (static, hashable).
 
@@ -29,6 +46,7 @@ class Spec:
     one_sided: bool = True  # noise model: one-sided clipped (True) or plain gaussian
     cell_size: float = 1.0
     start_cell: int = 0  # where every agent stands at time 0
+    terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible
     J_min: int = 0  # sync mode with padded agents: fewest active agents of any cell run
     #                 by this program (sets the number of rounds); 0 means J
 

@@ -17,7 +17,7 @@ t1=$(( ($(date +%s%N) - start) / 1000000 ))
 start=$(date +%s%N)
 for k in 1 3 5; do for J in 2 4 8; do for s in 0.005 0.01 0.02; do
   "$PY" -m nats_jax k=$k J=$J noise.sigma2=$s "${common[@]}" \
-    hydra.run.dir="$out/separate/k=$k,J=$J,s=$s" > /dev/null
+    hydra.run.dir="$out/separate/k${k}_J${J}_s${s}" > /dev/null
 done; done; done
 t2=$(( ($(date +%s%N) - start) / 1000000 ))
 echo "batched local launcher: $((t1 / 1000)).$(( (t1 % 1000) / 100 )) s wall"
