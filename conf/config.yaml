@@ -56,6 +56,7 @@ reward:
 report_T: [32, 48, 64, 96, 128]   # recovery printed at these T (those <= T)
 thresholds: [0.5, 0.7]            # time to mean full recovery > threshold
 progress: true                    # progress bar on runs longer than ~2 s
+render: false                     # also write episode.gif (or .mp4) and episode.png of trial 0
 resume: true                      # skip when the run folder holds a complete result of the
                                   # same config and code version; false reruns (--force)
 aggregate:                        # figure drawn when a multirun is aggregated

@@ -1,12 +1,13 @@
 """Aggregation: collect the jobs of a sweep into one tidy table and draw its figure.
 
-    python -m nats_jax.aggregate DIR [DIR ...] [--out OUT] [--kind curves|agents|sparsity]
+    python -m nats_jax.aggregate DIR [DIR ...] [--out OUT] [--kind KIND]
                                  [--threshold 0.7] [--allow-mixed]
 
 Every job folder holds `results.npz` and `summary.json` (written atomically by the
 app). The table `table.csv` has one row per policy x cell x T with mean, standard
 error and trial count of full recovery (and partial recovery); `thresholds.csv` one
-row per policy x cell x threshold. Jobs must come from the same code version and
+row per policy x cell x threshold; kind `travel` adds travel.csv (metres per agent
+until located) and `budget` budget.csv (targets located by a travel budget). Jobs must come from the same code version and
 agree on every setting that is not a cell coordinate, unless `--allow-mixed`.
 """
 
@@ -32,6 +33,7 @@ CELL_KEYS = {
     "p_drop": "sim.p_drop", "alpha": "reward.alpha", "mu_s": "mu_s",
 }
 THRESHOLDS = (0.5, 0.7)
+KINDS = ("curves", "agents", "sparsity", "travel", "budget")
 
 
 class AggregateError(ValueError):
@@ -117,6 +119,34 @@ def rows(jobs: list[dict]) -> tuple[list[dict], list[dict]]:
     return per_t, per_thr
 
 
+def travel_rows(jobs: list[dict]) -> list[dict]:
+    """One row per job: metres per agent until the first full recovery (mean, SE)."""
+    out = []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], "results.npz")) as r:
+            tr = metrics.travel_until_recovery(r["full_recovery"], r["travel"])
+        out.append({**job["cell"], "travel_mean": tr["mean"], "travel_se": tr["se"],
+                    "found": tr["found"], "trials": tr["trials"]})
+    return out
+
+
+def budget_rows(jobs: list[dict], step: float) -> list[dict]:
+    """Rows per job x travel budget (0, step, 2 step, ... up to the longest travel):
+    targets located within the budget, mean and SE over trials."""
+    loaded = []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], "results.npz")) as r:
+            loaded.append((job, r["found"], r["travel"]))
+    top = max(float(t.mean(axis=-1).max()) for _, _, t in loaded)
+    budgets = np.arange(0.0, top + step, step)
+    out = []
+    for job, found, travel in loaded:
+        mean, se = metrics.found_by_budget(found, travel, budgets)
+        out += [{**job["cell"], "budget_m": b, "found_mean": m, "found_se": e,
+                 "n": found.shape[0]} for b, m, e in zip(budgets, mean, se)]
+    return out
+
+
 def write_csv(path: str, table: list[dict]):
     import io
 
@@ -158,12 +188,20 @@ def aggregate(dirs: list[str], out: str, kind: str = "curves", threshold: float 
     base = os.path.join(out, "figure")
     if kind == "curves":
         plots.curves_figure(per_t, base, title=title)
+    elif kind == "travel":
+        travel = travel_rows(jobs)
+        write_csv(os.path.join(out, "travel.csv"), travel)
+        plots.travel_figure(travel, base, title=title)
+    elif kind == "budget":
+        budget = budget_rows(jobs, step=50.0)
+        write_csv(os.path.join(out, "budget.csv"), budget)
+        plots.budget_figure(budget, base, title=title)
     elif kind in ("agents", "sparsity"):
         x = "J" if kind == "agents" else "k"
         plots.threshold_figure([r for r in per_thr if r["threshold"] == threshold], x, base,
                                title=title)
     else:
-        raise AggregateError(f"unknown figure kind {kind!r}; allowed: curves, agents, sparsity")
+        raise AggregateError(f"unknown figure kind {kind!r}; allowed: {', '.join(KINDS)}")
     return {"jobs": len(jobs), "rows": len(per_t), "table": os.path.join(out, "table.csv"),
             "figure": base + ".png"}
 
@@ -172,7 +210,7 @@ def main(argv: list[str] | None = None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dirs", nargs="+")
     ap.add_argument("--out", default=None, help="default: the first folder")
-    ap.add_argument("--kind", default="curves", choices=["curves", "agents", "sparsity"])
+    ap.add_argument("--kind", default="curves", choices=KINDS)
     ap.add_argument("--threshold", type=float, default=0.7, choices=THRESHOLDS)
     ap.add_argument("--title", default="")
     ap.add_argument("--allow-mixed", action="store_true")

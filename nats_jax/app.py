@@ -85,7 +85,7 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         "precision": cfg.get("precision", "float32"),
         "config": OmegaConf.to_container(cfg, resolve=True),
     }
-    store.save_npz(os.path.join(out_dir, "results.npz"), full_recovery=full,
+    store.save_npz(os.path.join(out_dir, "results.npz"), full_recovery=full, found=rec.found,
                    partial_recovery=partial, agent=rec.agent, action=rec.action, time=rec.time,
                    travel=rec.travel, full_mean=mean, full_se=se, partial_mean=p_mean,
                    partial_se=p_se)
@@ -103,8 +103,31 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         fitted, _ = noise_model.fit(d, c, float(cfg.mu_s))
         noise_model.plot_fit(d, c, fitted, os.path.join(out_dir, "noise_fit.png"),
                              mu_s=float(cfg.mu_s))
+    if cfg.get("render", False):
+        _render(spec, params, seed, J, out_dir)
     _print_summary(summary, out_dir)
     return summary
+
+
+def _render(spec, params, seed: int, J: int, out_dir: str):
+    """Animation and final frame of trial 0 (the same episode as in results.npz)."""
+    from nats_jax import render
+    from nats_jax.simulate import trace_trial
+    from nats_jax.world import make_grid
+
+    tr = trace_trial(spec, params, seed, 0)
+    heights = fine = None
+    if spec.terrain is not None:
+        from nats_jax.terrain import for_spec
+
+        terrain = for_spec(spec.terrain)[0]
+        heights, fine = terrain.heights, terrain.fine_size
+    paths = render.render_episode(
+        os.path.join(out_dir, "episode"), grid=make_grid(spec.n1, spec.n2, spec.cell_size),
+        beta=tr.beta, agent=tr.records.agent, action_cells=tr.cells, action_pos=tr.pos,
+        mu=tr.mu, est=tr.est, J=J, heights=heights, fine_size=fine,
+        title=f"{spec.policy}, trial 0")
+    print("  episode: " + ", ".join(paths))
 
 
 def _progress(enabled: bool, desc: str):

@@ -52,3 +52,19 @@ def travel_until_recovery(full: np.ndarray, travel: np.ndarray) -> dict:
     return {"mean": float(per_trial.mean()) if n else None,
             "se": float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
             "found": n, "trials": int(full.shape[0])}
+
+
+def found_by_budget(found: np.ndarray, travel: np.ndarray, budgets) -> tuple[np.ndarray, np.ndarray]:
+    """Targets located within a travel budget: mean and SE over trials (B,).
+
+    found (trials, T) true targets inside the estimate after each measurement, travel
+    (trials, T, J) cumulative metres per agent. For budget b, a trial counts the targets
+    found at its last measurement whose mean travel per agent is at most b (0 before any).
+    """
+    found = np.asarray(found, float)
+    per_agent = np.asarray(travel, float).mean(axis=-1)  # (trials, T)
+    rows = np.arange(found.shape[0])[:, None]
+    n_within = (per_agent[:, :, None] <= np.asarray(budgets, float)).sum(axis=1)  # travel
+    # is cumulative, so the measurements within a budget are a prefix of length n_within.
+    out = np.where(n_within > 0, found[rows, np.maximum(n_within - 1, 0)], 0.0)
+    return mean_se(out)

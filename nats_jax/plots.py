@@ -121,3 +121,42 @@ def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
     ax.set_title(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.06 if missing else 0, 1, 1))
     _save(fig, base)
+
+
+def travel_figure(rows: list[dict], base: str, title: str = ""):
+    """Metres travelled per agent until the target is located: mean and SE per policy."""
+    rows = [r for r in rows if r["travel_mean"] is not None]
+    rows = sorted(rows, key=lambda r: _order([x["policy"] for x in rows]).index(r["policy"]))
+    fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=120)
+    labels = [_style(r["policy"])[0] for r in rows]
+    colors = [_style(r["policy"])[1] for r in rows]
+    means = [r["travel_mean"] for r in rows]
+    ax.bar(labels, means, yerr=[r["travel_se"] or 0 for r in rows], color=colors, capsize=4)
+    for i, r in enumerate(rows):
+        ax.text(i, means[i], f"{means[i]:.0f} m\n{r['found']}/{r['trials']}", ha="center",
+                va="bottom", fontsize=8)
+    ax.set_ylabel("metres per agent until located")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    _save(fig, base)
+
+
+def budget_figure(rows: list[dict], base: str, title: str = ""):
+    """Targets located against the travel budget per agent, mean and SE per policy."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=120)
+    for pol in _order({r["policy"] for r in rows}):
+        rs = sorted((r for r in rows if r["policy"] == pol), key=lambda r: r["budget_m"])
+        label, color = _style(pol)
+        x = np.array([r["budget_m"] for r in rs])
+        m = np.array([r["found_mean"] for r in rs])
+        e = np.array([r["found_se"] for r in rs])
+        (line,) = ax.plot(x, m, label=label, color=color)
+        ax.fill_between(x, m - e, m + e, color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel("travel budget per agent (m)")
+    ax.set_ylabel("targets located")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, base)

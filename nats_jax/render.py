@@ -21,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib import animation  # noqa: E402
+from matplotlib import animation, patheffects  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.colors import LightSource, ListedColormap  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
@@ -194,16 +194,21 @@ def render_episode(prefix, *, grid, beta, agent, action_cells, action_pos, mu, e
     if folder:
         os.makedirs(folder, exist_ok=True)
 
-    fig, update = _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J,
-                                heights, fine_size, title)
+    fig, update, dynamic = _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J,
+                                         heights, fine_size, title)
     written = []
     try:
-        if fmt in ("gif", "mp4"):
-            path = f"{prefix}.{fmt}"
-            if fmt == "gif":
-                writer = animation.PillowWriter(fps=fps)
-            else:
-                writer = animation.FFMpegWriter(fps=fps)
+        if fmt == "gif":
+            path = f"{prefix}.gif"
+            images = _blit_frames(fig, update, dynamic, frames, dpi)
+            # As matplotlib's PillowWriter writes it, from frames drawn by blitting (only
+            # the changing artists are redrawn over a cached background).
+            images[0].save(path, save_all=True, append_images=images[1:],
+                           duration=max(1, int(round(1000.0 / float(fps)))), loop=0)
+            written.append(path)
+        elif fmt == "mp4":
+            path = f"{prefix}.mp4"
+            writer = animation.FFMpegWriter(fps=fps)
             with writer.saving(fig, path, dpi):
                 for t in frames:
                     update(int(t))
@@ -218,9 +223,42 @@ def render_episode(prefix, *, grid, beta, agent, action_cells, action_pos, mu, e
     return written
 
 
+def _blit_frames(fig, update, dynamic, frames, dpi):
+    """RGB Pillow images of the frames: the static layers drawn once, the dynamic artists
+    (in z-order) redrawn over that background for each frame."""
+    from PIL import Image  # Pillow is a matplotlib dependency
+
+    fig.set_dpi(dpi)
+    canvas = fig.canvas
+    for a in dynamic:
+        a.set_animated(True)
+    try:
+        canvas.draw()
+        background = canvas.copy_from_bbox(fig.bbox)
+        order = sorted(dynamic, key=lambda a: a.get_zorder())
+        spines = list(fig.axes[0].spines.values())  # back on top of the heat map's edge
+        rgb = []
+        for t in frames:
+            update(int(t))
+            canvas.restore_region(background)
+            for a in order + spines:
+                fig.draw_artist(a)
+            rgb.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+    finally:
+        for a in dynamic:
+            a.set_animated(False)
+    # One palette for every frame (from up to 6 frames spread over the episode),
+    # no dithering: steady colours and small inter-frame differences, so a small file.
+    picks = sorted(set(np.linspace(0, len(rgb) - 1, min(len(rgb), 6)).round().astype(int).tolist()))
+    palette = Image.fromarray(np.concatenate([rgb[i] for i in picks], axis=0), "RGB").quantize(
+        colors=255, method=Image.Quantize.FASTOCTREE)
+    return [Image.fromarray(a, "RGB").quantize(palette=palette, dither=Image.Dither.NONE) for a in rgb]
+
+
 def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size,
                   title):
-    """The figure with every artist made once, and update(t) that sets them to frame t."""
+    """The figure with every artist made once, update(t) that sets them to frame t, and
+    the artists that update changes (or that lie above one that it changes)."""
     n1, n2, cs, M = int(grid.n1), int(grid.n2), float(grid.cell_size), int(grid.M)
     xy = np.asarray(grid.xy, np.float64)
     T = agent.shape[0]
@@ -231,11 +269,13 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
     # bar on the right and the legend below.
     aspect = n2 / n1
     ax_w, ax_h = (6.0, 6.0 * aspect) if aspect <= 1 else (6.0 / aspect, 6.0)
-    ax_w, ax_h = max(ax_w, 2.5), max(ax_h, 2.5)
-    n_leg_rows = 2 if J <= _MAX_LEGEND_AGENTS else 1
-    fig_w, fig_h = ax_w + 1.9, ax_h + 1.35 + 0.3 * n_leg_rows
+    ax_w, ax_h = max(ax_w, 1.0), max(ax_h, 1.0)
+    n_leg_rows = 2
+    content_w = 0.75 + ax_w + 0.2 + 0.18 + 0.8  # tick labels, axes, gap, colour bar, its labels
+    fig_w = max(content_w, 7.2)  # wide enough for the title and the legend
+    fig_h = ax_h + 1.35 + 0.3 * n_leg_rows
     fig = plt.figure(figsize=(fig_w, fig_h))
-    left, bottom = 0.75 / fig_w, (0.55 + 0.3 * n_leg_rows) / fig_h
+    left, bottom = (0.75 + (fig_w - content_w) / 2) / fig_w, (0.55 + 0.3 * n_leg_rows) / fig_h
     ax = fig.add_axes((left, bottom, ax_w / fig_w, ax_h / fig_h))
     cax = fig.add_axes((left + (ax_w + 0.2) / fig_w, bottom, 0.18 / fig_w, ax_h / fig_h))
 
@@ -247,8 +287,9 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         vert_exag = float(np.clip(0.3 * field / span, 1.0, 50.0))  # relief shows on flat-ish fields
         ls = LightSource(azdeg=315, altdeg=45)
         shade = ls.hillshade(heights[::-1], vert_exag=vert_exag, dx=fine_size, dy=fine_size)
-        ax.imshow(shade, cmap="gray", vmin=0, vmax=1, origin="upper", extent=extent,
-                  interpolation="bilinear", alpha=0.9, zorder=0)
+        # vmin < 0 keeps the darkest slopes mid-grey, so the heat map stays readable.
+        ax.imshow(shade, cmap="gray", vmin=-0.7, vmax=1, origin="upper", extent=extent,
+                  interpolation="bilinear", zorder=0)
         H, W = heights.shape
         xs = (np.arange(W) + 0.5) * fine_size - cs / 2
         ys = (np.arange(H) + 0.5) * fine_size - cs / 2
@@ -289,16 +330,18 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         fov.append(pc)
 
     # Declared cells and true targets.
-    declared = PolyCollection([], facecolors="none", edgecolors="red", linewidths=1.8, zorder=6)
+    declared = PolyCollection([], facecolors="none", edgecolors="red", linewidths=1.8, zorder=6,
+                              path_effects=[patheffects.withStroke(linewidth=3.4, foreground="white")])
     ax.add_collection(declared)
     tgt = np.flatnonzero(beta > 0)
-    star_size = float(np.clip(2000.0 * (ax_w / n1) ** 2 / 6.0, 30.0, 220.0))
-    ax.scatter(xy[tgt, 0], xy[tgt, 1], marker="*", s=star_size, c="white", edgecolors="k",
+    cell_pt = 72.0 * ax_w / n1  # one cell's side in points
+    star_size = float(np.clip((0.75 * cell_pt) ** 2, 25.0, 400.0))
+    stars = ax.scatter(xy[tgt, 0], xy[tgt, 1], marker="*", s=star_size, c="white", edgecolors="k",
                linewidths=0.8, zorder=7)
 
     # Tracks and current positions.
-    track_ms = float(np.clip(40.0 * ax_w / max(n1, n2), 1.5, 4.0))
-    cur_ms = float(np.clip(90.0 * ax_w / max(n1, n2), 5.0, 11.0))
+    track_ms = float(np.clip(0.2 * cell_pt, 1.5, 4.0))
+    cur_ms = float(np.clip(0.5 * cell_pt, 4.0, 11.0))
     tracks, heads = [], []
     for j in range(J):
         (tr,) = ax.plot([], [], "-", color=colours[j], linewidth=1.6, marker="o",
@@ -362,4 +405,5 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         head_title.set_text(f"{title}\n{line}" if title else line)
 
     update(0)
-    return fig, update
+    dynamic = [heat, *fov, declared, stars, *tracks, *heads, head_title]
+    return fig, update, dynamic

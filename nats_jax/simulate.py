@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nats_jax import sbl
 from nats_jax.policies import make_policy
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import Grid, make_grid, observe, sample_signal
@@ -65,6 +66,7 @@ class Record(NamedTuple):
 
     full: jax.Array  # bool: estimated support equals the true support
     partial: jax.Array  # float: fraction of cells right
+    found: jax.Array  # int32: true targets inside the estimated support
     agent: jax.Array  # int32: who completed it
     action: jax.Array  # int32: its action index
     time: jax.Array  # float: completion time
@@ -161,6 +163,7 @@ class Simulator:
         est = self.policy.estimate(prec, hy, params)
         right = est == (s.beta > 0)
         return Record(full=jnp.all(right), partial=jnp.mean(right.astype(s.beta.dtype)),
+                      found=jnp.sum(est & (s.beta > 0), dtype=jnp.int32),
                       agent=jnp.where(valid, agent, -1),
                       action=jnp.where(valid, s.action[agent], -1),
                       time=jnp.where(valid, now, jnp.inf), travel=s.travel)
@@ -476,3 +479,40 @@ def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
              memory_mb: float | None = None) -> CellResult:
     """Runs every trial of one cell (see `run_cells`)."""
     return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]
+
+
+class Trace(NamedTuple):
+    """One trial replayed for pictures: per measurement t (completion order)."""
+
+    records: Record  # numpy leaves (T, ...)
+    beta: np.ndarray  # (M,) true signal
+    cells: np.ndarray  # int (T, Q) sensed cells (M: invalid slot)
+    pos: np.ndarray  # int (T,) cell the agent stood on
+    mu: np.ndarray  # (T, M) posterior mean of the pooled data after t
+    est: np.ndarray  # bool (T, M) the policy's declared support after t
+
+
+def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
+    """Re-runs trial `trial` of a cell (same key, so the same episode as in the batch)
+    and rebuilds the pooled posterior after every measurement from its history."""
+    sim = Simulator(spec)
+    key = trial_keys(seed, 1, start=trial)[0]
+
+    def run(key):
+        s = sim.init(key, params)
+        s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
+                              length=n_steps(spec))
+        rec = sim.finish_records(rec)
+        M = spec.M
+        dprec = jax.vmap(lambda c, v: _scatter(M, c, v))(s.cells, s.w)
+        dhy = jax.vmap(lambda c, v: _scatter(M, c, v))(s.cells, s.wy)
+        prec, hy = jnp.cumsum(dprec, axis=0), jnp.cumsum(dhy, axis=0)
+        mu = jax.vmap(lambda p, h: sbl.posterior_diag(
+            p, h, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters)[0])(
+            prec, hy)
+        est = jax.vmap(lambda p, h: sim.policy.estimate(p, h, params))(prec, hy)
+        return rec, s.beta, s.cells, mu, est
+
+    rec, beta, cells, mu, est = jax.tree.map(np.asarray, jax.jit(run)(key))
+    pos = np.asarray(sim.policy.table.pos)[np.maximum(rec.action, 0)]
+    return Trace(rec, beta, cells, pos, mu, est)

@@ -82,7 +82,7 @@ def provenance() -> dict:
 
 
 # Config keys that change reporting only: a result stays valid when they differ.
-REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume")
+REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume", "render")
 
 
 def result_identity(config: dict) -> dict:
