@@ -161,7 +161,8 @@ def _print_summary(s: dict, out_dir: str):
                   f"time T/J={tt['time']:.2f}")
     tr = s["travel_until_recovery"]
     if tr["found"]:
-        print(f"  metres per agent until full recovery: {tr['mean']:.1f} (SE {tr['se']:.1f}), "
+        se = f" (SE {tr['se']:.1f})" if tr["se"] is not None else ""
+        print(f"  metres per agent until full recovery: {tr['mean']:.1f}{se}, "
               f"{tr['found']}/{tr['trials']} trials recovered")
     print(f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
           f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)")

@@ -80,3 +80,31 @@ def test_bad_input(tmp_path, args, key):
     assert f"{key}=" in lines[0] and value.lstrip("-") in lines[0] and "allowed" in lines[0]
     assert "Traceback" not in r.stderr
     assert not (out / "results.npz").exists()
+
+
+def test_field_cell_terrain_fitted_noise_render(tmp_path):
+    """A tiny field cell: generated terrain, noise fitted from the shipped samples, travel
+    timing, alpha = 1, render=true: the band variances are those of the fit, and the
+    episode animation and final frame are valid files."""
+    from nats_jax import noise_model
+
+    out = tmp_path / "o"
+    r = nats_sim("grid.n1=5", "grid.n2=4", "grid.cell_size=30", "terrain.kind=generated",
+                 "terrain.fine_size=10", "noise=fitted",
+                 "noise.samples=data/detector_samples_field.csv", "k=1", "J=2", "T=10",
+                 "trials=3", "reward.alpha=1", "sim.speed=1", "sim.sense_time=10",
+                 "render=true", "progress=false", f"hydra.run.dir={out}",
+                 cwd=os.path.join(os.path.dirname(__file__), ".."))
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    d, c = noise_model.load_samples(os.path.join(os.path.dirname(__file__), "..", "data",
+                                                 "detector_samples_field.csv"))
+    params, _ = noise_model.fit(d, c)
+    np.testing.assert_allclose(summary["band_variances"],
+                               noise_model.band_variances(params, 30.0), rtol=1e-4)
+    assert (out / "episode.gif").read_bytes()[:4] == b"GIF8"
+    assert (out / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "noise_fit.png").stat().st_size > 5000
+    res = np.load(out / "results.npz")
+    # Travel timing: a task lasts sense_time * (1 +- jitter) + metres / speed >= 5.
+    assert np.all(np.diff(res["time"], axis=1) >= 0) and np.all(res["time"][:, 0] >= 5)
