@@ -12,7 +12,7 @@ defaults:
 
 k: 1
 J: 2
-T: 96
+T: 192
 trials: 200
 grid:
   n1: 8
