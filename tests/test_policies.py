@@ -35,16 +35,6 @@ def _spec(policy, T=12, **kw):
     return Spec(n1=N1, n2=N2, J=J, T=T, policy=policy, **kw)
 
 
-@pytest.fixture
-def x64():
-    old = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    try:
-        yield
-    finally:
-        jax.config.update("jax_enable_x64", old)
-
-
 def _boustrophedon_numpy(n1, n2):
     out = []
     for h in range(n2):

@@ -16,17 +16,6 @@ BAND_VAR = np.array([0.05, 0.2, 0.45])  # sigma2 * (1, 4, 9) with sigma2 = 0.05
 N_MC = 100_000  # Monte-Carlo draws per action
 
 
-@pytest.fixture
-def x64():
-    """Run a test in float64 and restore the previous setting afterwards."""
-    old = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    try:
-        yield
-    finally:
-        jax.config.update("jax_enable_x64", old)
-
-
 def _diag_state(seed=0):
     """Fixed gamma, statistics (prec, hy) and a binary Thompson sample beta_t on M cells."""
     rng = np.random.default_rng(seed)

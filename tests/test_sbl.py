@@ -13,17 +13,6 @@ from nats_jax import sbl
 A_HYP, B_HYP = 0.1, 1.0  # DESIGN defaults of the InvGamma hyperprior
 
 
-@pytest.fixture
-def x64():
-    """Run a test in float64 and restore the previous setting afterwards."""
-    old = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    try:
-        yield
-    finally:
-        jax.config.update("jax_enable_x64", old)
-
-
 def _one_hot_stats(rng, M, R, band_var=(0.005, 0.02, 0.045)):
     """Random one-hot readings -> (prec, hy) and the equivalent dense (X, s, y)."""
     c = rng.integers(0, M - 2, R)  # the last two cells are never read (prior only)

@@ -173,22 +173,17 @@ def test_determinism_and_adding_trials():
 
 
 def test_no_retrace_when_numbers_change():
-    """k, sigma2, alpha, a, b, jitter, latency and p_drop are traced: one trace per spec."""
+    """k, sigma2, alpha, a, b, jitter, latency, p_drop, speed, failure rate and the
+    number of active agents are traced: one trace per spec."""
     spec = Spec(n1=7, n2=6, J=2, T=8)
     run_cell(spec, make_params(k=1), seed=0, trials=2)
     n = simulate.TRACES[spec]
     assert n >= 1
     for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0}, {"a": 0.2, "b": 0.5},
-               {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2}, {"band_scale": (1.0, 2.0, 3.0)}):
+               {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2}, {"band_scale": (1.0, 2.0, 3.0)},
+               {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1}, {"n_agents": 1}):
         run_cell(spec, make_params(**kw), seed=1, trials=2)
     assert simulate.TRACES[spec] == n
-
-
-@pytest.fixture
-def x64():
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", False)
 
 
 def test_float64_agrees_with_float32(x64):
