@@ -313,12 +313,6 @@ class Simulator:
             return jax.tree.map(lambda x: x[keep], rec)
         return jax.tree.map(lambda x: x[: self.spec.T], rec)
 
-    def run_trial(self, key, params: Params) -> Record:
-        """Whole trial in one scan (reference path; the driver chunks it for progress)."""
-        s = self.init(key, params)
-        _, rec = jax.lax.scan(lambda c, _: self.step(c, params), s, None, length=n_steps(self.spec))
-        return self.finish_records(rec)
-
 
 def trial_keys(seed: int, trials: int, start: int = 0):
     """Trial i uses fold_in(PRNGKey(seed), i): adding trials never changes existing ones."""

@@ -28,7 +28,6 @@ _FOV = {
     3: ([-x for x in _DH_N], _DL_N),  # west (-l)
 }
 SLOT_BAND = np.array([0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 2, 2])  # band = row - 1
-SLOT_DEPTH = SLOT_BAND + 1  # distance of the slot's row from the agent, in cells
 
 
 def fov_offsets(d: int) -> tuple[np.ndarray, np.ndarray]:
