@@ -99,8 +99,7 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         from nats_jax import noise_model
 
         path = config_mod.samples_path(cfg.noise.samples)
-        d, c = noise_model.load_samples(path, float(cfg.mu_s))
-        fitted, _ = noise_model.fit(d, c, float(cfg.mu_s))
+        d, c, fitted = config_mod.fitted_noise(path, float(cfg.mu_s))
         noise_model.plot_fit(d, c, fitted, os.path.join(out_dir, "noise_fit.png"),
                              mu_s=float(cfg.mu_s))
     if cfg.get("render", False):

@@ -203,12 +203,20 @@ def samples_path(name: str) -> str | None:
 
 
 @functools.lru_cache(maxsize=8)
-def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[float, ...]:
-    """Band variances from the depth-noise curve fitted to a samples file (DESIGN 7)."""
+def fitted_noise(path: str, mu_s: float):
+    """(distances, confidences, fitted curve) of a samples file (DESIGN 7), fitted once
+    per process for all jobs and for the plot."""
     from nats_jax import noise_model
 
     d, c = noise_model.load_samples(path, mu_s)
-    params, _ = noise_model.fit(d, c, mu_s)
+    return d, c, noise_model.fit(d, c, mu_s)[0]
+
+
+def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[float, ...]:
+    """Band variances from the depth-noise curve fitted to a samples file."""
+    from nats_jax import noise_model
+
+    params = fitted_noise(path, mu_s)[2]
     return tuple(float(v) for v in noise_model.band_variances(params, cell_size))
 
 
