@@ -52,6 +52,8 @@ sbl:
 
 reward:
   alpha: 0.0         # travel weight; 0 = no travel term
+  radius: null       # NATS candidates: actions within this many metres of the agent
+                     # (the paper's local action set); null = every action (DESIGN 4)
 
 report_T: [32, 48, 64, 96, 128]   # recovery printed at these T (those <= T)
 thresholds: [0.5, 0.7]            # time to mean full recovery > threshold

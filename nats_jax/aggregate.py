@@ -30,7 +30,8 @@ CELL_KEYS = {
     "policy": "policy.name", "n1": "grid.n1", "n2": "grid.n2", "k": "k", "J": "J",
     "sigma2": "noise.sigma2", "band_scale": "noise.band_scale", "noise_model": "noise.model",
     "mode": "sim.mode", "jitter": "sim.jitter", "latency": "sim.latency",
-    "p_drop": "sim.p_drop", "alpha": "reward.alpha", "mu_s": "mu_s",
+    "p_drop": "sim.p_drop", "alpha": "reward.alpha",
+    "radius": "reward.radius", "mu_s": "mu_s",
 }
 THRESHOLDS = (0.5, 0.7)
 KINDS = ("curves", "agents", "sparsity", "travel", "budget")

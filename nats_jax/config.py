@@ -152,6 +152,10 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     _check(isinstance(binarize, bool), "sbl.binarize", binarize, "true, false")
     alpha = _num(cfg, "reward.alpha", 0.0)
     _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
+    radius = _get(cfg, "reward.radius", None)
+    if radius is not None:
+        radius = _num(cfg, "reward.radius", None)
+        _check(radius >= 0, "reward.radius", radius, "null (all actions) or metres >= 0")
     precision = _get(cfg, "precision", "float32")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
 
@@ -162,7 +166,7 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
                 binarize=binarize, one_sided=model == "one_sided", cell_size=cell_size,
                 start_cell=start, terrain=terrain)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
-                         gamma0=gamma0, alpha=alpha, jitter=jitter, latency=latency,
+                         gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter, latency=latency,
                          p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
                          fail_rate=fail_rate, fail_times=fail_times)
     return spec, params
@@ -221,19 +225,20 @@ def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[flo
 
 
 def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.1, b=1.0,
-                gamma0=1e8, alpha=0.0, jitter=0.5, latency=0.0, p_drop=0.0,
+                gamma0=1e8, alpha=0.0, radius=None, jitter=0.5, latency=0.0, p_drop=0.0,
                 n_agents=None, sense_time=1.0, speed=None, fail_rate=0.0,
                 fail_times=()) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first).
 
     n_agents None means every one of the spec's J agent slots takes part; speed None
-    means travel takes no time; fail_times lists agents 0, 1, ...'s failure times
+    means travel takes no time; radius None means every action is a candidate; fail_times lists agents 0, 1, ...'s failure times
     (None or inf: never)."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(k=jnp.asarray(k, jnp.int32), mu_s=num(mu_s), sigma2=num(sigma2),
                   band_scale=num(np.asarray(band_scale, float)), a=num(a), b=num(b),
-                  gamma0=num(gamma0), alpha=num(alpha), jitter=num(jitter),
+                  gamma0=num(gamma0), alpha=num(alpha),
+                  radius=num(np.inf if radius is None else radius), jitter=num(jitter),
                   latency=num(latency), p_drop=num(p_drop),
                   n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32),
                   sense_time=num(sense_time), inv_speed=num(0.0 if not speed else 1.0 / speed),

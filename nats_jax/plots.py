@@ -143,21 +143,38 @@ def travel_figure(rows: list[dict], base: str, title: str = ""):
     _save(fig, base)
 
 
+def _setting(row: dict) -> str:
+    """Panel label of a cell's travel settings (alpha, radius)."""
+    parts = [f"alpha = {row.get('alpha', 0):g}"]
+    if row.get("radius") is not None:
+        parts.append(f"radius = {row['radius']:g} m")
+    return ", ".join(parts)
+
+
 def budget_figure(rows: list[dict], base: str, title: str = ""):
-    """Targets located against the travel budget per agent, mean and SE per policy."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=120)
-    for pol in _order({r["policy"] for r in rows}):
-        rs = sorted((r for r in rows if r["policy"] == pol), key=lambda r: r["budget_m"])
-        label, color = _style(pol)
-        x = np.array([r["budget_m"] for r in rs])
-        m = np.array([r["found_mean"] for r in rs])
-        e = np.array([r["found_se"] for r in rs])
-        (line,) = ax.plot(x, m, label=label, color=color)
-        ax.fill_between(x, m - e, m + e, color=line.get_color(), alpha=0.2, linewidth=0)
-    ax.set_xlabel("travel budget per agent (m)")
-    ax.set_ylabel("targets located")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=10)
+    """Targets located against the travel budget per agent, mean and SE per policy;
+    one panel per travel setting (alpha, radius) when the cells vary it."""
+    settings = sorted({(r.get("alpha") or 0, r.get("radius") or np.inf) for r in rows})
+    n = len(settings)
+    fig, axes = plt.subplots(1, n, figsize=(5.5 if n == 1 else 4.2 * n, 3.8), dpi=120,
+                             sharey=True, squeeze=False)
+    for ax, (alpha, radius) in zip(axes[0], settings):
+        mine = [r for r in rows
+                if ((r.get("alpha") or 0), (r.get("radius") or np.inf)) == (alpha, radius)]
+        for pol in _order({r["policy"] for r in mine}):
+            rs = sorted((r for r in mine if r["policy"] == pol), key=lambda r: r["budget_m"])
+            label, color = _style(pol)
+            x = np.array([r["budget_m"] for r in rs])
+            m = np.array([r["found_mean"] for r in rs])
+            e = np.array([r["found_se"] for r in rs])
+            (line,) = ax.plot(x, m, label=label, color=color)
+            ax.fill_between(x, m - e, m + e, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_xlabel("travel budget per agent (m)")
+        ax.grid(alpha=0.3)
+        if n > 1:
+            ax.set_title(_setting(mine[0]), fontsize=9)
+    axes[0, 0].set_ylabel("targets located")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     _save(fig, base)

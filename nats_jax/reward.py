@@ -105,15 +105,20 @@ def expected_mse_dense(beta_t, mu, cov, X, var):
     return jax.vmap(one)(X, var)
 
 
-def choose(L, dist, valid, alpha):
-    """argmax over valid actions of -L/mean_valid(L) - alpha * dist/mean_valid(dist).
+def choose(L, dist, valid, alpha, radius=jnp.inf):
+    """argmax over candidates of -L/mean_c(L) - alpha * dist/mean_c(dist).
 
-    Ties go to the lowest action index (argmax returns the first maximum). With
-    alpha = 0 the travel term vanishes; a zero mean (all candidates at distance 0)
-    leaves the term 0 rather than 0/0.
+    Candidates: the valid actions within `radius` metres of the agent (the paper's
+    action set "in a fixed radius surrounding the agent's current location"; inf, the
+    default, keeps every valid action, DESIGN 4), or every valid action when none lies
+    that close. mean_c is the mean over the candidates. Ties go to the lowest action
+    index (argmax returns the first maximum). With alpha = 0 the travel term vanishes;
+    a zero mean (all candidates at distance 0) leaves the term 0 rather than 0/0.
     """
-    n = jnp.maximum(jnp.sum(valid), 1)
-    mL = jnp.sum(jnp.where(valid, L, 0.0)) / n
-    md = jnp.sum(jnp.where(valid, dist, 0.0)) / n
+    near = valid & (dist <= radius)
+    cand = jnp.where(jnp.any(near), near, valid)
+    n = jnp.maximum(jnp.sum(cand), 1)
+    mL = jnp.sum(jnp.where(cand, L, 0.0)) / n
+    md = jnp.sum(jnp.where(cand, dist, 0.0)) / n
     score = -L / jnp.where(mL > 0, mL, 1.0) - alpha * dist / jnp.where(md > 0, md, 1.0)
-    return jnp.argmax(jnp.where(valid, score, -jnp.inf))
+    return jnp.argmax(jnp.where(cand, score, -jnp.inf))

@@ -66,6 +66,7 @@ class Params(NamedTuple):
     b: jax.Array  # (): InvGamma scale
     gamma0: jax.Array  # (): initial prior variance
     alpha: jax.Array  # (): travel weight in the NATS score
+    radius: jax.Array  # (): NATS candidates lie within this many metres of the agent (inf: all)
     jitter: jax.Array  # (): task duration 1 + U(-jitter, jitter)
     latency: jax.Array  # (): delay before others see a measurement
     p_drop: jax.Array  # (): probability a measurement never reaches another agent

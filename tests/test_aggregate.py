@@ -26,14 +26,14 @@ def base_config(**cell):
     return cfg
 
 
-def write_job(path, full, code="0.1.0+gabc", **cell):
+def write_job(path, full, code="0.1.0+gabc", extra=None, **cell):
     os.makedirs(path, exist_ok=True)
     full = np.asarray(full, bool)
     cfg = base_config(**cell)
     with open(os.path.join(path, "summary.json"), "w") as f:
         json.dump({"config": cfg, "provenance": {"code": code}}, f)
     np.savez(os.path.join(path, "results.npz"), full_recovery=full,
-             partial_recovery=full.astype(float) * 0.5 + 0.5)
+             partial_recovery=full.astype(float) * 0.5 + 0.5, **(extra or {}))
 
 
 FULL_A = [[0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1]]  # 3 trials, T = 6
@@ -74,6 +74,40 @@ def test_threshold_figures(tmp_path, kind, x):
     info = agg.aggregate([str(tmp_path)], str(tmp_path), kind=kind, threshold=0.7)
     assert info["jobs"] == 6
     assert (tmp_path / "figure.png").stat().st_size > 5000
+
+
+# Travel per agent (trials, T, J = 2) and targets found (trials, T) for the field kinds.
+TRAVEL = np.cumsum(np.array([[[0, 0], [10, 30], [0, 0], [20, 20], [0, 0], [60, 0]],
+                             [[0, 0], [0, 40], [40, 0], [0, 0], [0, 0], [0, 0]],
+                             [[100, 100], [0, 0], [0, 0], [0, 0], [0, 0], [0, 0]]], float), 1)
+FOUND = np.array([[0, 1, 1, 2, 2, 3], [0, 0, 1, 1, 1, 2], [0, 0, 0, 1, 1, 1]])
+
+
+def test_travel_and_budget_kinds(tmp_path):
+    extra = {"travel": TRAVEL, "found": FOUND}
+    for alpha in (0.1, 1.0):
+        write_job(tmp_path / f"n{alpha}", FULL_A, extra=extra, **{"reward.alpha": alpha})
+        write_job(tmp_path / f"p{alpha}", FULL_B, extra=extra,
+                  **{"reward.alpha": alpha, "policy.name": "point"})
+    agg.aggregate([str(tmp_path)], str(tmp_path / "t"), kind="travel")
+    tr = agg.read_csv(str(tmp_path / "t" / "travel.csv"))
+    r = next(r for r in tr if r["policy"] == "nats" and r["alpha"] == 0.1)
+    # First full recovery at T = 3, 2, 5: mean travel per agent then 20, 20, 100 m.
+    assert r["found"] == 3 and r["trials"] == 3
+    np.testing.assert_allclose(r["travel_mean"], 140 / 3)
+    np.testing.assert_allclose(r["travel_se"], np.std([20, 20, 100], ddof=1) / np.sqrt(3))
+    r = next(r for r in tr if r["policy"] == "point" and r["alpha"] == 1.0)
+    assert r["found"] == 2  # FULL_B's second trial never recovers
+    agg.aggregate([str(tmp_path)], str(tmp_path / "b"), kind="budget")
+    bud = agg.read_csv(str(tmp_path / "b" / "budget.csv"))
+    got = {r["budget_m"]: r["found_mean"] for r in bud
+           if r["policy"] == "nats" and r["alpha"] == 1.0}
+    # Budgets 0, 50, 100 m (up to the longest travel): trial 0 (per-agent travel 0, 20,
+    # 20, 40, 40, 70) finds 0, 2, 3; trial 1 (0, 20, 40, 40, 40, 40) 0, 2, 2; trial 2
+    # (100 from the first measurement on) 0, 0, 1.
+    assert sorted(got) == [0.0, 50.0, 100.0]
+    np.testing.assert_allclose([got[b] for b in sorted(got)], [0, 4 / 3, 2])
+    assert (tmp_path / "b" / "figure.png").stat().st_size > 5000  # one panel per alpha
 
 
 def test_refuses_mixed_versions_and_settings(tmp_path):

@@ -66,6 +66,7 @@ BAD = [
     (["policy=nope"], "policy"),
     (["sim.jitter=1.0"], "sim.jitter"),
     (["sim.jitter=-0.1"], "sim.jitter"),
+    (["reward.radius=-5"], "reward.radius"),
 ]
 
 

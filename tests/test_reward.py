@@ -227,10 +227,13 @@ def test_view_sum_equals_expected_mse_diag(monkeypatch, gather, occluded):
 # ---------------------------------------------------------------- choose
 
 
-def _np_choose(L, dist, valid, alpha):
-    """Reference: argmax over valid of -L/mean_valid(L) - alpha*dist/mean_valid(dist)."""
+def _np_choose(L, dist, valid, alpha, radius=np.inf):
+    """Reference: argmax over valid of -L/mean_valid(L) - alpha*dist/mean_valid(dist),
+    where "valid" narrows to the valid actions within radius when there are any."""
     L, dist, valid = (np.asarray(x, np.float64) for x in (L, dist, valid))
     valid = valid.astype(bool)
+    if (valid & (dist <= radius)).any():
+        valid = valid & (dist <= radius)
     score = -L / L[valid].mean()
     if alpha:
         score = score - alpha * dist / dist[valid].mean()
@@ -294,6 +297,41 @@ def test_choose_matches_formula_random():
         assert valid[got]
         n_diff += got != _np_choose(L, dist, valid, 0.0)
     assert n_diff > 20  # the travel term really changed many decisions
+
+
+def test_choose_radius_limits_candidates_and_means():
+    # All valid: mL = 1.5, md = 1.5 -> scores (alpha 0.5) -0.667 - 0.667, -1.333, -0.667 - 0
+    # ... action 0 has L 1 at 2 m, action 1 L 3 at 2.5 m, action 2 L 0.5 at 10 m.
+    L = jnp.array([1.0, 3.0, 0.5])
+    dist = jnp.array([2.0, 2.5, 10.0])
+    valid = jnp.ones(3, bool)
+    assert int(reward.choose(L, dist, valid, 0.0)) == 2  # unlimited: the best L anywhere
+    assert int(reward.choose(L, dist, valid, 0.0, 5.0)) == 0  # within 5 m: action 0
+    assert int(reward.choose(L, dist, valid, 0.0, 2.0)) == 0  # boundary is inside
+    # Nothing within 1 m: every valid action stays a candidate.
+    assert int(reward.choose(L, dist, valid, 0.0, 1.0)) == 2
+    # The means are taken over the candidates: within 5 m, mL = 2, md = 2.25; scores
+    # -0.5 - a*0.889 and -1.5 - a*1.111, so action 0 for any alpha.
+    assert int(reward.choose(L, dist, valid, 3.0, 5.0)) == 0
+
+
+def test_choose_radius_matches_reference_random():
+    rng = np.random.default_rng(5)
+    f = jax.jit(reward.choose)  # alpha and radius traced
+    n_diff = 0
+    for i in range(200):
+        A = 40
+        L = rng.uniform(0.1, 5.0, A)
+        dist = rng.uniform(0.0, 20.0, A)
+        valid = rng.random(A) < 0.7
+        valid[rng.integers(A)] = True
+        alpha = float(rng.choice([0.0, 0.3, 1.0]))
+        radius = float(rng.choice([0.5, 3.0, 8.0, 15.0, np.inf]))
+        got = int(f(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(valid), alpha, radius))
+        assert got == _np_choose(L, dist, valid, alpha, radius), i
+        assert valid[got]
+        n_diff += got != _np_choose(L, dist, valid, alpha)
+    assert n_diff > 20  # the radius really changed many decisions
 
 
 def test_choose_zero_distances_no_nan():

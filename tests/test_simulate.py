@@ -173,13 +173,13 @@ def test_determinism_and_adding_trials():
 
 
 def test_no_retrace_when_numbers_change():
-    """k, sigma2, alpha, a, b, jitter, latency, p_drop, speed, failure rate and the
+    """k, sigma2, alpha, radius, a, b, jitter, latency, p_drop, speed, failure rate and the
     number of active agents are traced: one trace per spec."""
     spec = Spec(n1=7, n2=6, J=2, T=8)
     run_cell(spec, make_params(k=1), seed=0, trials=2)
     n = simulate.TRACES[spec]
     assert n >= 1
-    for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0}, {"a": 0.2, "b": 0.5},
+    for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0, "radius": 2.0}, {"a": 0.2, "b": 0.5},
                {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2}, {"band_scale": (1.0, 2.0, 3.0)},
                {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1}, {"n_agents": 1}):
         run_cell(spec, make_params(**kw), seed=1, trials=2)
@@ -287,3 +287,19 @@ def test_travel_on_a_hand_traced_path():
     np.testing.assert_array_equal(rec.action[0], [0, 1, 2, 5, 4, 3])
     np.testing.assert_allclose(rec.travel[0, :, 0], [0, 2, 4, 6, 8, 10])
     np.testing.assert_allclose(rec.time[0], [1, 4, 7, 10, 13, 16])
+
+
+def test_radius_bounds_every_leg():
+    """NATS with reward.radius: each move between sensing positions is at most radius
+    (open ground, so the agent's own cell always offers a valid action). Without the
+    radius the same trials make longer legs."""
+    spec = Spec(n1=10, n2=10, J=2, T=40, cell_size=10.0)
+
+    def legs(**kw):
+        tr = np.asarray(run_cell(spec, make_params(k=2, **kw), seed=3, trials=6).records.travel)
+        return np.diff(tr, axis=1)  # (trials, T-1, J): metres added per completed task
+
+    limited, free = legs(radius=15.0), legs()
+    assert limited.max() <= 15.0 + 1e-4
+    assert limited.max() > 0  # the agents do move
+    assert free.max() > 15.0

@@ -50,7 +50,7 @@ def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -
         cur = reward.current_error(bt, view.prec, view.hy, gamma)
         L = cur + view_sum(tab)
         dist = jnp.linalg.norm(act_xy - cell_xy[view.pos], axis=-1)
-        return reward.choose(L, dist, valid, params.alpha).astype(jnp.int32)
+        return reward.choose(L, dist, valid, params.alpha, params.radius).astype(jnp.int32)
 
     return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
                   belief_var=belief_var)
