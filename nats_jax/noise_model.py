@@ -43,7 +43,14 @@ readings at 120 m clipped to 0) was made with::
     python -m nats_jax.noise_model generate data/detector_samples.csv --n 2000 --seed 5 \\
         --floor 0.004 --var-at 120 0.35 --power 1.7 --d-range 0 120
 
-and is fitted (band variances for 30 m cells, and a figure) with::
+The field experiments' file ``data/detector_samples_field.csv`` (a milder curve
+``var(d) = 0.002 + 6.1e-6 * d**2``, noise standard deviation ~0.23 at 90 m) was made
+with::
+
+    python -m nats_jax.noise_model generate data/detector_samples_field.csv --n 2000 \
+        --seed 7 --floor 0.002 --var-at 120 0.09 --power 2 --d-range 0 120
+
+Either file is fitted (band variances for 30 m cells, and a figure) with::
 
     python -m nats_jax.noise_model fit data/detector_samples.csv --cell-size 30 --plot fit.png
 """

@@ -1,7 +1,13 @@
 # @package _global_
-# The paper's six-target field case in simulation: 510 m x 510 m (17 x 17 cells of 30 m),
-# six targets, two agents, alpha = 1, fitted depth-aware noise: targets located against
-# the travel budget per agent.
+# The paper's six-target field case in simulation: 510 m x 510 m (17 x 17 cells of 30 m,
+# generated terrain with 21 m relief), six targets, two agents, travel timing at 1 m per
+# time unit, fitted depth-aware noise: targets located against the travel budget per
+# agent, for NATS, NATS ignoring the depth noise (nats_flat) and exhaustive search
+# (point; it ignores alpha, so its panels agree). The paper runs alpha = 1; under
+# DESIGN's score -L/mean(L) - alpha * dist/mean(dist) the error term spans only about
+# 0.15 of its mean across the actions of a 17 x 17 grid while the travel term spans
+# about 1.8, so alpha = 1 pins the agents near their start: the sweep shows alpha =
+# 0.1, 0.3 and 1 side by side (README, "The field").
 defaults:
   - _sweep
   - override /noise: fitted
@@ -10,7 +16,7 @@ defaults:
 k: 6
 J: 2
 T: 256
-trials: 50
+trials: 100
 grid:
   n1: 17
   n2: 17
@@ -28,7 +34,7 @@ sim:
   jitter: 0.1
 aggregate:
   kind: budget
-  title: "510 m x 510 m terrain, k=6, J=2, alpha=1"
+  title: "510 m x 510 m terrain, k=6, J=2: targets located by travel budget"
 
 hydra:
   sweep:
@@ -36,3 +42,4 @@ hydra:
   sweeper:
     params:
       policy: nats,nats_flat,point
+      reward.alpha: 0.1,0.3,1
