@@ -281,27 +281,8 @@ def test_choose_means_over_valid_only():
     assert int(reward.choose(L, dist, valid, 1.0)) == 1
 
 
-def test_choose_matches_formula_random():
-    rng = np.random.default_rng(12)
-    f = jax.jit(reward.choose)  # alpha traced: one compile for all alphas
-    n_diff = 0
-    for i in range(200):
-        A = 40
-        L = rng.uniform(0.1, 5.0, A)
-        dist = rng.uniform(0.0, 20.0, A)
-        valid = rng.random(A) < 0.7
-        valid[rng.integers(A)] = True
-        alpha = float(rng.choice([0.0, 0.1, 0.5, 1.0, 3.0]))
-        got = int(f(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(valid), alpha))
-        assert got == _np_choose(L, dist, valid, alpha), i
-        assert valid[got]
-        n_diff += got != _np_choose(L, dist, valid, 0.0)
-    assert n_diff > 20  # the travel term really changed many decisions
-
-
 def test_choose_radius_limits_candidates_and_means():
-    # All valid: mL = 1.5, md = 1.5 -> scores (alpha 0.5) -0.667 - 0.667, -1.333, -0.667 - 0
-    # ... action 0 has L 1 at 2 m, action 1 L 3 at 2.5 m, action 2 L 0.5 at 10 m.
+    # Action 0: L 1 at 2 m, action 1: L 3 at 2.5 m, action 2: L 0.5 at 10 m.
     L = jnp.array([1.0, 3.0, 0.5])
     dist = jnp.array([2.0, 2.5, 10.0])
     valid = jnp.ones(3, bool)
@@ -310,28 +291,36 @@ def test_choose_radius_limits_candidates_and_means():
     assert int(reward.choose(L, dist, valid, 0.0, 2.0)) == 0  # boundary is inside
     # Nothing within 1 m: every valid action stays a candidate.
     assert int(reward.choose(L, dist, valid, 0.0, 1.0)) == 2
-    # The means are taken over the candidates: within 5 m, mL = 2, md = 2.25; scores
-    # -0.5 - a*0.889 and -1.5 - a*1.111, so action 0 for any alpha.
-    assert int(reward.choose(L, dist, valid, 3.0, 5.0)) == 0
+    # The means are taken over the candidates. Action 0: L 1 at 0 m, action 1: L 0.5 at
+    # 4 m, action 2 (outside 5 m): L 100 at 100 m; alpha 0.2. Action 1 wins when
+    # 0.5/mL > 0.2 * 4/md: over the candidates mL = 0.75, md = 2 (0.667 > 0.4: action 1);
+    # over all three mL = 33.8, md = 34.7 (0.0148 < 0.0231: action 0).
+    L = jnp.array([1.0, 0.5, 100.0])
+    dist = jnp.array([0.0, 4.0, 100.0])
+    assert int(reward.choose(L, dist, valid, 0.2, 5.0)) == 1
+    assert int(reward.choose(L, dist, valid, 0.2)) == 0
+    assert _np_choose(L, dist, valid, 0.2, 5.0) == 1 and _np_choose(L, dist, valid, 0.2) == 0
 
 
-def test_choose_radius_matches_reference_random():
-    rng = np.random.default_rng(5)
-    f = jax.jit(reward.choose)  # alpha and radius traced
-    n_diff = 0
-    for i in range(200):
+def test_choose_matches_reference_random():
+    rng = np.random.default_rng(12)
+    f = jax.jit(reward.choose)  # alpha and radius traced: one compile for all values
+    moved_by_alpha = moved_by_radius = 0
+    for i in range(300):
         A = 40
         L = rng.uniform(0.1, 5.0, A)
         dist = rng.uniform(0.0, 20.0, A)
         valid = rng.random(A) < 0.7
         valid[rng.integers(A)] = True
-        alpha = float(rng.choice([0.0, 0.3, 1.0]))
-        radius = float(rng.choice([0.5, 3.0, 8.0, 15.0, np.inf]))
+        alpha = float(rng.choice([0.0, 0.1, 0.5, 1.0, 3.0]))
+        radius = float(rng.choice([0.5, 3.0, 8.0, 15.0, np.inf, np.inf]))
         got = int(f(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(valid), alpha, radius))
         assert got == _np_choose(L, dist, valid, alpha, radius), i
         assert valid[got]
-        n_diff += got != _np_choose(L, dist, valid, alpha)
-    assert n_diff > 20  # the radius really changed many decisions
+        moved_by_alpha += _np_choose(L, dist, valid, alpha) != _np_choose(L, dist, valid, 0.0)
+        moved_by_radius += got != _np_choose(L, dist, valid, alpha)
+    assert moved_by_alpha > 20  # the travel term really changed many decisions
+    assert moved_by_radius > 20  # and so did the radius
 
 
 def test_choose_zero_distances_no_nan():
