@@ -166,8 +166,8 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
                 binarize=binarize, one_sided=model == "one_sided", cell_size=cell_size,
                 start_cell=start, terrain=terrain)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
-                         gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter, latency=latency,
-                         p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
+                         gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter,
+                         latency=latency, p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
                          fail_rate=fail_rate, fail_times=fail_times)
     return spec, params
 
@@ -231,8 +231,8 @@ def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.
     """Traced parameters as arrays of the current default float dtype (set x64 first).
 
     n_agents None means every one of the spec's J agent slots takes part; speed None
-    means travel takes no time; radius None means every action is a candidate; fail_times lists agents 0, 1, ...'s failure times
-    (None or inf: never)."""
+    means travel takes no time; radius None means every action is a candidate;
+    fail_times lists agents 0, 1, ...'s failure times (None or inf: never)."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(k=jnp.asarray(k, jnp.int32), mu_s=num(mu_s), sigma2=num(sigma2),

@@ -47,7 +47,7 @@ The field experiments' file ``data/detector_samples_field.csv`` (a milder curve
 ``var(d) = 0.002 + 6.1e-6 * d**2``, noise standard deviation ~0.23 at 90 m) was made
 with::
 
-    python -m nats_jax.noise_model generate data/detector_samples_field.csv --n 2000 \
+    python -m nats_jax.noise_model generate data/detector_samples_field.csv --n 2000 \\
         --seed 7 --floor 0.002 --var-at 120 0.09 --power 2 --d-range 0 120
 
 Either file is fitted (band variances for 30 m cells, and a figure) with::

@@ -143,24 +143,25 @@ def travel_figure(rows: list[dict], base: str, title: str = ""):
     _save(fig, base)
 
 
-def _setting(row: dict) -> str:
-    """Panel label of a cell's travel settings (alpha, radius)."""
-    parts = [f"alpha = {row.get('alpha', 0):g}"]
-    if row.get("radius") is not None:
-        parts.append(f"radius = {row['radius']:g} m")
-    return ", ".join(parts)
+def _setting(row: dict) -> tuple[float, float]:
+    """A cell's travel setting (alpha, radius; a blank radius is unlimited)."""
+    alpha, radius = row.get("alpha"), row.get("radius")
+    return (0.0 if alpha is None else alpha, np.inf if radius is None else radius)
+
+
+def _setting_label(alpha: float, radius: float) -> str:
+    return f"alpha = {alpha:g}" + ("" if np.isinf(radius) else f", radius = {radius:g} m")
 
 
 def budget_figure(rows: list[dict], base: str, title: str = ""):
     """Targets located against the travel budget per agent, mean and SE per policy;
     one panel per travel setting (alpha, radius) when the cells vary it."""
-    settings = sorted({(r.get("alpha") or 0, r.get("radius") or np.inf) for r in rows})
+    settings = sorted({_setting(r) for r in rows})
     n = len(settings)
     fig, axes = plt.subplots(1, n, figsize=(5.5 if n == 1 else 4.2 * n, 3.8), dpi=120,
                              sharey=True, squeeze=False)
-    for ax, (alpha, radius) in zip(axes[0], settings):
-        mine = [r for r in rows
-                if ((r.get("alpha") or 0), (r.get("radius") or np.inf)) == (alpha, radius)]
+    for ax, setting in zip(axes[0], settings):
+        mine = [r for r in rows if _setting(r) == setting]
         for pol in _order({r["policy"] for r in mine}):
             rs = sorted((r for r in mine if r["policy"] == pol), key=lambda r: r["budget_m"])
             label, color = _style(pol)
@@ -172,7 +173,7 @@ def budget_figure(rows: list[dict], base: str, title: str = ""):
         ax.set_xlabel("travel budget per agent (m)")
         ax.grid(alpha=0.3)
         if n > 1:
-            ax.set_title(_setting(mine[0]), fontsize=9)
+            ax.set_title(_setting_label(*setting), fontsize=9)
     axes[0, 0].set_ylabel("targets located")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
