@@ -55,7 +55,7 @@ reward:
   radius: null       # NATS candidates: actions within this many metres of the agent
                      # (the paper's local action set); null = every action (DESIGN 4)
 
-report_T: [32, 48, 64, 96, 128]   # recovery printed at these T (those <= T)
+report_T: null                    # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]            # time to mean full recovery > threshold
 progress: true                    # progress bar on runs longer than ~2 s
 render: false                     # also write episode.gif (or .mp4) and episode.png of trial 0

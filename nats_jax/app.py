@@ -38,26 +38,39 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     except config_mod.ConfigError as e:
         _fail(str(e))
 
-    import numpy as np
-
-    from nats_jax import metrics, plots, store
-    from nats_jax.simulate import run_cell
-
-    from nats_jax import batch
+    from nats_jax import store
 
     container = OmegaConf.to_container(cfg, resolve=True)
-    J, name = int(cfg.J), f"{spec.policy} k={int(cfg.k)} J={int(cfg.J)}"
-    store.remove_stale_temporaries(out_dir)
-    done = store.complete_result(out_dir, container)
-    if done is not None and cfg.get("resume", True):
-        print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
-        return done
+    name = f"{spec.policy} k={int(cfg.k)} J={int(cfg.J)}"
+    # The folder's lock: a second process on the same sweep waits here for the cell
+    # and then finds it complete instead of computing it again.
+    if not store.lock(out_dir, wait=False):
+        print(f"{name}: another process is computing {out_dir}; waiting for it", flush=True)
+        store.lock(out_dir)
+    try:
+        store.remove_stale_temporaries(out_dir)
+        done = store.complete_result(out_dir, container)
+        if done is not None and cfg.resume:
+            print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
+            return done
+        return _compute(cfg, spec, params, container, name, out_dir)
+    finally:
+        store.unlock(out_dir)
 
-    trials, seed = int(cfg.trials), int(cfg.seed)
+
+def _compute(cfg, spec, params, container: dict, name: str, out_dir: str) -> dict:
+    import jax
+    import numpy as np
+
+    from nats_jax import batch, metrics, store
+    from nats_jax import config as config_mod
+    from nats_jax.simulate import run_cell
+
+    J, trials, seed = int(cfg.J), int(cfg.trials), int(cfg.seed)
     t_wall = time.perf_counter()
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
-        bar = _progress(cfg.get("progress", True), name)
+        bar = _progress(cfg.progress, name)
         res = run_cell(spec, params, seed, trials, progress=bar, memory_mb=float(cfg.sim.memory_mb))
         if bar is not None:
             bar.close()
@@ -65,14 +78,14 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     full, partial = rec.full.astype(bool), rec.partial.astype(float)
     mean, se = metrics.mean_se(full)
     p_mean, p_se = metrics.mean_se(partial)
+    report_T = config_mod.report_points(cfg, spec.T)
 
     summary = {
         "cell": {"policy": spec.policy, "k": int(cfg.k), "J": J, "T": spec.T,
                  "grid": [spec.n1, spec.n2], "sigma2": float(params.sigma2),
                  "trials": trials, "seed": seed, "mode": spec.mode},
-        "full_recovery_at": {str(t): float(mean[t - 1]) for t in cfg.report_T if t <= spec.T},
-        "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in cfg.report_T
-                                if t <= spec.T},
+        "full_recovery_at": {str(t): float(mean[t - 1]) for t in report_T},
+        "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in report_T},
         "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
                               for thr in cfg.thresholds],
         "band_variances": [float(v) for v in np.asarray(params.band_var)],
@@ -83,29 +96,43 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         "wall_s": time.perf_counter() - t_wall,
         "provenance": store.provenance(),
         "precision": cfg.get("precision", "float32"),
-        "config": OmegaConf.to_container(cfg, resolve=True),
+        "config": container,
     }
-    store.save_npz(os.path.join(out_dir, "results.npz"), full_recovery=full, found=rec.found,
-                   partial_recovery=partial, agent=rec.agent, action=rec.action, time=rec.time,
-                   travel=rec.travel, full_mean=mean, full_se=se, partial_mean=p_mean,
-                   partial_se=p_se)
-    store.save_json(os.path.join(out_dir, "summary.json"), summary)
-    plots.recovery_figure(
-        {spec.policy: (mean, se)},
-        f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={J}, "
-        f"sigma2={float(params.sigma2):g}, {trials} trials",
-        os.path.join(out_dir, "recovery.png"), J=J)
+    arrays = dict(full_recovery=full, found=rec.found, partial_recovery=partial,
+                  agent=rec.agent, action=rec.action, time=rec.time, travel=rec.travel,
+                  full_mean=mean, full_se=se, partial_mean=p_mean, partial_se=p_se)
+    try:
+        _write(cfg, spec, params, summary, arrays, out_dir)
+    except OSError as e:  # a full disk, a folder made read-only meanwhile, ...
+        store.discard_result(out_dir)
+        _fail(f"cannot write the result in {out_dir}: {e}; nothing was kept")
+    _print_summary(summary, out_dir)
+    return summary
+
+
+def _write(cfg, spec, params, summary: dict, arrays: dict, out_dir: str):
+    """The result files, each atomic; the old summary.json (the commit marker) goes first
+    and the new one comes last, so a result is never half old and half new."""
+    from nats_jax import config as config_mod
+    from nats_jax import plots, store
+
+    J, mean, se = int(cfg.J), arrays["full_mean"], arrays["full_se"]
+    store.discard_result(out_dir)
+    store.save_npz(os.path.join(out_dir, store.RESULTS), **arrays)
+    title = (f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={J}, "
+             f"sigma2={float(params.sigma2):g}, {int(cfg.trials)} trials")
+    store.atomic(os.path.join(out_dir, store.PICTURE),
+                 lambda tmp: plots.recovery_figure({spec.policy: (mean, se)}, title, tmp, J=J))
     if cfg.noise.get("samples"):
         from nats_jax import noise_model
 
         path = config_mod.samples_path(cfg.noise.samples)
         d, c, fitted = config_mod.fitted_noise(path, float(cfg.mu_s))
-        noise_model.plot_fit(d, c, fitted, os.path.join(out_dir, "noise_fit.png"),
-                             mu_s=float(cfg.mu_s))
-    if cfg.get("render", False):
-        _render(spec, params, seed, J, out_dir)
-    _print_summary(summary, out_dir)
-    return summary
+        store.atomic(os.path.join(out_dir, store.NOISE_PICTURE),
+                     lambda tmp: noise_model.plot_fit(d, c, fitted, tmp, mu_s=float(cfg.mu_s)))
+    if cfg.render:
+        _render(spec, params, int(cfg.seed), J, out_dir)
+    store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
 
 
 def _render(spec, params, seed: int, J: int, out_dir: str):
@@ -114,6 +141,8 @@ def _render(spec, params, seed: int, J: int, out_dir: str):
     from nats_jax.simulate import trace_trial
     from nats_jax.world import make_grid
 
+    from nats_jax import store
+
     tr = trace_trial(spec, params, seed, 0)
     heights = fine = None
     if spec.terrain is not None:
@@ -121,11 +150,11 @@ def _render(spec, params, seed: int, J: int, out_dir: str):
 
         terrain = for_spec(spec.terrain)[0]
         heights, fine = terrain.heights, terrain.fine_size
-    paths = render.render_episode(
-        os.path.join(out_dir, "episode"), grid=make_grid(spec.n1, spec.n2, spec.cell_size),
+    paths = store.atomic_files(out_dir, lambda tmp: render.render_episode(
+        os.path.join(tmp, "episode"), grid=make_grid(spec.n1, spec.n2, spec.cell_size),
         beta=tr.beta, agent=tr.records.agent, action_cells=tr.cells, action_pos=tr.pos,
         mu=tr.mu, est=tr.est, J=J, heights=heights, fine_size=fine,
-        title=f"{spec.policy}, trial 0")
+        title=f"{spec.policy}, trial 0"))
     print("  episode: " + ", ".join(paths))
 
 

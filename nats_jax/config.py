@@ -8,7 +8,10 @@ bad value and what is allowed.
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 import os
+from collections.abc import Sequence
 from typing import Any, Mapping
 
 import jax
@@ -36,14 +39,43 @@ def _get(cfg: Mapping, dotted: str, default=None):
     return node
 
 
+INT_MAX = 2**31 - 1  # integers are int32 on the device
+
+
+def _number(v, kind=float):
+    """v as a finite float, or as an int in the int32 range; None if it is not one
+    (bools and strings are not numbers: `resume=maybe` or `'5'` must not pass)."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+        return None
+    if kind is int:
+        return int(v) if v == int(v) and abs(v) <= INT_MAX else None
+    return float(v)
+
+
 def _num(cfg, key, default, kind=float):
     v = _get(cfg, key, default)
-    try:
-        if isinstance(v, bool) or (kind is int and float(v) != int(v)):
-            raise TypeError
-        return kind(v)
-    except (TypeError, ValueError):
-        raise ConfigError(key, v, "an integer" if kind is int else "a number") from None
+    out = _number(v, kind)
+    if out is None:
+        raise ConfigError(key, v, f"an integer in [-{INT_MAX + 1}, {INT_MAX}]" if kind is int
+                          else "a finite number")
+    return out
+
+
+def _list(cfg, key, default, kind, allowed: str) -> list:
+    """A list of numbers of `kind` (see `_number`); None elements stay None."""
+    v = _get(cfg, key, default)
+    if isinstance(v, (str, bytes)) or not isinstance(v, Sequence):
+        raise ConfigError(key, v, allowed)
+    out = [None if x is None else _number(x, kind) for x in v]
+    if any(o is None and x is not None for o, x in zip(out, v)):
+        raise ConfigError(key, list(v), allowed)
+    return out
+
+
+def _bool(cfg, key, default) -> bool:
+    v = _get(cfg, key, default)
+    _check(isinstance(v, bool), key, v, "true, false")
+    return v
 
 
 def _check(ok: bool, key: str, value, allowed: str):
@@ -60,6 +92,14 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     M = n1 * n2
     cell_size = _num(cfg, "grid.cell_size", 1.0)
     _check(cell_size > 0, "grid.cell_size", cell_size, "a number > 0")
+    memory_mb = _num(cfg, "sim.memory_mb", 4096.0)
+    _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
+    # The action table (4 M actions) must exist before the full estimate of
+    # `_check_memory` can be made; this lower bound of it (its per-action temporaries,
+    # 16 floats each, see simulate.bytes_per_trial) keeps a huge grid from allocating.
+    _check(M * 4 * 16 * 4 <= memory_mb * 2**20, "grid.n1", n1,
+           f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
+           f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)")
     if not fov_table(make_grid(n1, n2)).any_valid.any():
         raise ConfigError("grid.n1", n1, f"a grid with at least one valid action "
                           f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)")
@@ -100,15 +140,9 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
         _check(speed > 0, "sim.speed", speed, "null (travel takes no time) or a number > 0")
     fail_rate = _num(cfg, "sim.fail_rate", 0.0)
     _check(fail_rate >= 0, "sim.fail_rate", fail_rate, "a number >= 0")
-    fail_times = _get(cfg, "sim.fail_times", None) or []
-    try:
-        fail_times = [None if t is None else float(t) for t in fail_times]
-    except (TypeError, ValueError):
-        raise ConfigError("sim.fail_times", fail_times, "a list of times or nulls") from None
+    fail_times = _list(cfg, "sim.fail_times", [], float, "a list of finite times or nulls")
     _check(len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
            "sim.fail_times", fail_times, f"at most J={J} times >= 0 (null: never fails)")
-    memory_mb = _num(cfg, "sim.memory_mb", 4096.0)
-    _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
 
     mu_s = _num(cfg, "mu_s", 1.0)
     _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
@@ -121,21 +155,21 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
         from nats_jax import noise_model
 
         try:
-            sigma2, scale = noise_model.to_sigma2_band_scale(fitted_band_variances(
-                path, cell_size, mu_s))
+            band_var = fitted_band_variances(path, cell_size, mu_s)
         except ValueError as e:
             raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
+        # A degenerate sample set (every confidence at mu_s, say) fits no curve.
+        _check(all(math.isfinite(v) and v > 0 for v in band_var), "noise.samples", samples,
+               f"samples whose fitted band variances are finite and > 0 (fitted {band_var} "
+               f"from {path})")
+        sigma2, scale = noise_model.to_sigma2_band_scale(band_var)
     else:
         sigma2 = _num(cfg, "noise.sigma2", 0.005)
         _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
-        scale = _get(cfg, "noise.band_scale", [1.0, 4.0, 9.0])
-        try:
-            scale = [float(x) for x in scale]
-        except (TypeError, ValueError):
-            raise ConfigError("noise.band_scale", scale,
-                              f"a list of {N_BANDS} numbers > 0") from None
-        _check(len(scale) == N_BANDS and min(scale) > 0, "noise.band_scale", scale,
-               f"a list of {N_BANDS} numbers > 0")
+        allowed = f"a list of {N_BANDS} finite numbers > 0"
+        scale = _list(cfg, "noise.band_scale", [1.0, 4.0, 9.0], float, allowed)
+        _check(len(scale) == N_BANDS and all(x is not None and x > 0 for x in scale),
+               "noise.band_scale", scale, allowed)
     model = _get(cfg, "noise.model", "one_sided")
     _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
     terrain = _terrain(cfg, n1, n2, cell_size)
@@ -148,8 +182,7 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     _check(gamma0 > 0, "sbl.gamma0", gamma0, "a number > 0")
     em_iters = _num(cfg, "sbl.em_iters", 30, int)
     _check(em_iters >= 0, "sbl.em_iters", em_iters, "an integer >= 0")
-    binarize = _get(cfg, "sbl.binarize", True)
-    _check(isinstance(binarize, bool), "sbl.binarize", binarize, "true, false")
+    binarize = _bool(cfg, "sbl.binarize", True)
     alpha = _num(cfg, "reward.alpha", 0.0)
     _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
     radius = _get(cfg, "reward.radius", None)
@@ -158,6 +191,7 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
         _check(radius >= 0, "reward.radius", radius, "null (all actions) or metres >= 0")
     precision = _get(cfg, "precision", "float32")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
+    _reporting(cfg, T)
 
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
@@ -169,7 +203,58 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
                          gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter,
                          latency=latency, p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
                          fail_rate=fail_rate, fail_times=fail_times)
+    _check_memory(spec, params, trials, memory_mb)
     return spec, params
+
+
+def report_points(cfg: Mapping, T: int) -> list[int]:
+    """The T at which the summary reports recovery: `report_T`, or by default (null)
+    T/4, 3T/8, T/2, 3T/4 and T (32, 48, 64, 96, 128 for T = 128)."""
+    given = _get(cfg, "report_T", None)
+    if given is not None:
+        return [int(t) for t in given]
+    return sorted({max(1, round(T * f)) for f in (0.25, 0.375, 0.5, 0.75, 1.0)})
+
+
+def _reporting(cfg, T: int):
+    """Keys that change only what is reported or how: checked like the others, so that
+    a bad one fails before the simulation and not after it."""
+    if _get(cfg, "report_T", None) is not None:
+        allowed = f"null or a list of integers in [1, T={T}]"
+        report = _list(cfg, "report_T", None, int, allowed)
+        _check(all(1 <= t <= T for t in report), "report_T", report, allowed)
+    allowed = "a list of numbers in (0, 1)"
+    thresholds = _list(cfg, "thresholds", [0.5, 0.7], float, allowed)
+    _check(all(0 < t < 1 for t in thresholds), "thresholds", thresholds, allowed)
+    for key in ("progress", "resume", "render"):
+        _bool(cfg, key, key != "render")
+    from nats_jax.aggregate import KINDS, THRESHOLDS
+
+    kind = _get(cfg, "aggregate.kind", "curves")
+    _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
+    thr = _num(cfg, "aggregate.threshold", 0.7)
+    _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
+
+
+def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
+    """Refuses a cell that cannot run before anything is compiled: one trial must fit in
+    sim.memory_mb (bigger cells run in chunks of trials, but never less than one), and
+    the records of all trials (kept on the host, about twice while they are written)
+    in the machine's memory."""
+    from nats_jax.simulate import bytes_per_trial
+
+    mb = bytes_per_trial(spec, params) / 2**20
+    _check(mb <= memory_mb, "sim.memory_mb", memory_mb,
+           f"at least {mb:,.0f} MB, what one trial of this cell needs ({spec.n1} x {spec.n2} "
+           f"grid, J={spec.J}, T={spec.T}); or a smaller cell")
+    isz = jnp.dtype(jnp.result_type(float)).itemsize
+    # Record fields per measurement: full (bool), found, agent, action (int32), partial,
+    # time (float) and travel (float per agent).
+    host_mb = 2 * trials * spec.T * (1 + 3 * 4 + (2 + spec.J) * isz) / 2**20
+    machine_mb = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+    _check(host_mb <= machine_mb, "trials", trials,
+           f"a number whose records fit in this machine's {machine_mb:,.0f} MB "
+           f"(these need about {host_mb:,.0f} MB at T={spec.T}, J={spec.J})")
 
 
 def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
@@ -183,8 +268,14 @@ def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
            "terrain.fine_size", fine, f"a number > 0 dividing grid.cell_size={cell_size:g}")
     path = _get(cfg, "terrain.path", None)
     if kind == "file":
-        _check(path is not None and os.path.exists(str(path)), "terrain.path", path,
-               "an existing .npy or GeoTIFF height map")
+        _check(isinstance(path, str) and os.path.isfile(path), "terrain.path", path,
+               "an existing .npy or GeoTIFF height map file")
+        from nats_jax.terrain import file_terrain
+
+        try:
+            file_terrain(os.path.abspath(path), n1, n2, cell_size, fine)
+        except ValueError as e:
+            raise ConfigError("terrain.path", path, f"a valid height map ({e})") from None
     height = _num(cfg, "terrain.observer_height", 2.0)
     _check(height >= 0, "terrain.observer_height", height, "a number >= 0")
     frac = _num(cfg, "terrain.visible_fraction", 0.5)

@@ -310,6 +310,12 @@ def fit(d, c, mu_s: float = 1.0, steps: int = 1500, learning_rate: float = 0.05,
                                    steps=int(steps), learning_rate=float(learning_rate))
     params = _to_metres(theta, d_ref)
     nll = neg_log_likelihood(params, d, c, mu_s)
+    if not (np.all(np.isfinite(params)) and np.isfinite(nll)):
+        # E.g. every confidence at mu_s: the likelihood grows without bound as the
+        # variance shrinks to 0, and the fit runs off to NaN.
+        raise ValueError(f"fit: no finite maximum-likelihood curve for these {len(d)} "
+                         f"samples (fitted {tuple(params)}); they need confidences below "
+                         f"{mu_s:g} at several distances")
     return params, FitInfo(nll=nll, mean_nll=nll / len(d), history=np.asarray(hist),
                            grad_norm=float(gnorm), n=len(d), n_zero=int(np.sum(c == 0)),
                            d_ref=d_ref)

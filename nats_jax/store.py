@@ -1,24 +1,46 @@
-"""Result files, written atomically (temporary file in the same folder, then rename), so a
-killed job never leaves a half-written result."""
+"""The results store: result files written atomically, what makes a result complete, and
+the per-folder lock that keeps two processes from computing one cell twice.
+
+Every file is written to a temporary file in its folder and renamed into place, with the
+mode a plain `open` would give it (the umask applies); summary.json is written last and
+is the commit marker: a folder holds a result once its summary.json exists, and that
+result is complete only if every file it promises loads (`load_result`).
+"""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import shutil
 import tempfile
 
 import numpy as np
 
+SUMMARY, RESULTS, PICTURE, NOISE_PICTURE = ("summary.json", "results.npz", "recovery.png",
+                                            "noise_fit.png")
+TMP = ".tmp-"
+LOCK = ".lock"
 
-def _atomic(path: str, write):
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic(path: str, write):
+    """Writes the file `path` through write(tmp), which writes it under a temporary name
+    in the same folder (same extension, so writers that go by it still work)."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP, suffix=os.path.basename(path))
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
+        write(tmp)
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -26,12 +48,27 @@ def _atomic(path: str, write):
         raise
 
 
+def atomic_files(folder: str, write) -> list[str]:
+    """Writes several files through write(tmp_folder) -> [paths written there], then
+    renames each into `folder`; returns their final paths."""
+    tmp = tempfile.mkdtemp(dir=folder, prefix=TMP)
+    try:
+        out = []
+        for path in write(tmp):
+            os.chmod(path, 0o666 & ~_umask())
+            out.append(os.path.join(folder, os.path.basename(path)))
+            os.replace(path, out[-1])
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def save_npz(path: str, **arrays):
-    _atomic(path, lambda f: np.savez_compressed(f, **arrays))
+    atomic(path, lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def save_json(path: str, obj):
-    _atomic(path, lambda f: f.write(json.dumps(obj, indent=2, default=_plain).encode()))
+    atomic_text(path, json.dumps(obj, indent=2, default=_plain))
 
 
 def _plain(x):
@@ -43,17 +80,34 @@ def _plain(x):
 
 
 def remove_stale_temporaries(folder: str) -> int:
-    """Deletes `.tmp-*` files a killed job left in its own folder; returns how many."""
+    """Deletes the temporary files and folders a killed job left in `folder`; returns
+    how many. Call it only while holding the folder's lock: then no live writer owns one."""
     if not os.path.isdir(folder):
         return 0
-    stale = [f for f in os.listdir(folder) if f.startswith(".tmp-")]
+    stale = [f for f in os.listdir(folder) if f.startswith(TMP)]
     for f in stale:
-        os.unlink(os.path.join(folder, f))
+        path = os.path.join(folder, f)
+        if os.path.isdir(path):
+            shutil.rmtree(path)
+        else:
+            os.unlink(path)
     return len(stale)
 
 
+def discard_result(folder: str):
+    """Removes the result files of `folder`, the commit marker first."""
+    for name in (SUMMARY, RESULTS, PICTURE, NOISE_PICTURE):
+        path = os.path.join(folder, name)
+        if os.path.exists(path):
+            os.unlink(path)
+
+
 def atomic_text(path: str, text: str):
-    _atomic(path, lambda f: f.write(text.encode()))
+    def write(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+
+    atomic(path, write)
 
 
 def provenance() -> dict:
@@ -89,18 +143,92 @@ def result_identity(config: dict) -> dict:
     return {k: v for k, v in config.items() if k not in REPORT_ONLY}
 
 
-def complete_result(out_dir: str, config: dict) -> dict | None:
-    """The summary of a complete earlier result in out_dir for the same config and code
-    version, else None. Complete means both files exist; each was renamed into place
-    whole, and summary.json is written last."""
-    spath, rpath = os.path.join(out_dir, "summary.json"), os.path.join(out_dir, "results.npz")
-    if not (os.path.exists(spath) and os.path.exists(rpath)):
-        return None
+class IncompleteResult(ValueError):
+    """A folder whose result is partial or unreadable; str() is one line naming it."""
+
+
+def load_result(folder: str) -> dict:
+    """The summary of the result in `folder` after checking that every file it promises
+    is there and loads: summary.json parses, results.npz holds every array with the
+    shape of the summary's cell, the picture (and the noise-fit picture of fitted noise)
+    exists. Raises IncompleteResult otherwise."""
+    def bad(why):
+        return IncompleteResult(f"{folder}: {why}")
+
     try:
-        with open(spath) as f:
+        with open(os.path.join(folder, SUMMARY)) as f:
             summary = json.load(f)
-    except (OSError, ValueError):
+        cell = summary["cell"]
+        trials, T, J = int(cell["trials"]), int(cell["T"]), int(cell["J"])
+    except FileNotFoundError:
+        raise bad(f"partial result: no {SUMMARY} (killed while writing, or being written)") from None
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise bad(f"{SUMMARY} is unreadable ({type(e).__name__}: {e})") from None
+    shapes = {"full_recovery": (trials, T), "partial_recovery": (trials, T), "found": (trials, T),
+              "agent": (trials, T), "action": (trials, T), "time": (trials, T),
+              "travel": (trials, T, J), "full_mean": (T,), "full_se": (T,),
+              "partial_mean": (T,), "partial_se": (T,)}
+    try:
+        with np.load(os.path.join(folder, RESULTS), allow_pickle=False) as r:
+            for name, shape in shapes.items():
+                if name not in r.files:
+                    raise bad(f"{RESULTS} lacks the array {name!r}")
+                if r[name].shape != shape:
+                    raise bad(f"{RESULTS}: {name} has shape {r[name].shape}, expected {shape}")
+    except IncompleteResult:
+        raise
+    except Exception as e:  # zip, zlib, pickle and OS errors alike: the file is bad
+        raise bad(f"{RESULTS} is unreadable ({type(e).__name__}: {e})") from None
+    pictures = [PICTURE] + ([NOISE_PICTURE] if (summary.get("config", {}).get("noise") or {})
+                            .get("samples") else [])
+    for name in pictures:
+        if not os.path.isfile(os.path.join(folder, name)):
+            raise bad(f"partial result: no {name}")
+    return summary
+
+
+def complete_result(out_dir: str, config: dict) -> dict | None:
+    """The summary of a complete earlier result in out_dir (see `load_result`) for the
+    same config and code version, else None."""
+    try:
+        summary = load_result(out_dir)
+    except IncompleteResult:
         return None
     same_cfg = result_identity(summary.get("config", {})) == result_identity(config)
     same_code = summary.get("provenance", {}).get("code") == provenance()["code"]
     return summary if same_cfg and same_code else None
+
+
+# Per-folder locks: an flock on `<folder>/.lock`. The kernel drops it when its process
+# dies, however it dies, so a lock is never stale; the file itself stays. Locks held by
+# this process are counted, so the launcher and the job it runs can both take one.
+_HELD: dict[str, list] = {}  # folder -> [fd, count]
+
+
+def lock(folder: str, wait: bool = True) -> bool:
+    """Takes the lock of `folder` (created if needed): True once held; with wait=False,
+    False at once if another process holds it."""
+    folder = os.path.abspath(folder)
+    if folder in _HELD:
+        _HELD[folder][1] += 1
+        return True
+    os.makedirs(folder, exist_ok=True)
+    fd = os.open(os.path.join(folder, LOCK), os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except BlockingIOError:
+        os.close(fd)
+        return False
+    _HELD[folder] = [fd, 1]
+    return True
+
+
+def unlock(folder: str):
+    """Releases one `lock` of `folder` taken by this process (the flock with the last)."""
+    held = _HELD.get(os.path.abspath(folder))
+    if held is None:
+        return
+    held[1] -= 1
+    if held[1] == 0:
+        del _HELD[os.path.abspath(folder)]
+        os.close(held[0])

@@ -350,12 +350,27 @@ def for_spec(tspec) -> tuple[Terrain, np.ndarray]:
     if tspec.kind == "generated":
         heights = generate_height_map(tspec.seed, (tspec.n2 * factor, tspec.n1 * factor),
                                       relief_m=tspec.relief_m)
+        terrain = make_terrain(heights, tspec.cell_size, tspec.fine_size, crop=True)
     else:
-        heights = load_height_map(tspec.path)
-    terrain = make_terrain(heights, tspec.cell_size, tspec.fine_size, crop=True)
-    if (terrain.n1, terrain.n2) != (tspec.n1, tspec.n2):
-        raise ValueError(f"terrain.path {tspec.path}: height map {heights.shape} at "
-                         f"fine_size {tspec.fine_size} m gives a {terrain.n1} x {terrain.n2} grid "
-                         f"of {tspec.cell_size} m cells; grid.n1 x grid.n2 is {tspec.n1} x {tspec.n2}")
+        terrain = file_terrain(tspec.path, tspec.n1, tspec.n2, tspec.cell_size, tspec.fine_size)
     vis = visibility_matrix(terrain, tspec.observer_height, tspec.visible_fraction)
     return terrain, vis
+
+
+@functools.lru_cache(maxsize=8)
+def file_terrain(path: str, n1: int, n2: int, cell_size: float, fine_size: float) -> Terrain:
+    """The terrain of a height-map file for an n1 x n2 grid of cell_size cells (cropped
+    to whole cells). Every problem with the file (missing, a folder, unreadable, not
+    2-D, non-finite heights, wrong size) raises ValueError with a one-line message."""
+    try:
+        heights = load_height_map(path)
+    except (OSError, ImportError) as e:
+        raise ValueError(f"{path}: cannot read the height map ({e})") from None
+    except ValueError as e:  # np.load's own complaints do not name the file
+        raise ValueError(str(e) if path in str(e) else f"{path}: {e}") from None
+    terrain = make_terrain(heights, cell_size, fine_size, crop=True)
+    if (terrain.n1, terrain.n2) != (n1, n2):
+        raise ValueError(f"{path}: height map {heights.shape} at fine_size {fine_size} m "
+                         f"gives a {terrain.n1} x {terrain.n2} grid of {cell_size} m cells; "
+                         f"grid.n1 x grid.n2 is {n1} x {n2}")
+    return terrain
