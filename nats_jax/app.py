@@ -44,9 +44,12 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     name = f"{spec.policy} k={int(cfg.k)} J={int(cfg.J)}"
     # The folder's lock: a second process on the same sweep waits here for the cell
     # and then finds it complete instead of computing it again.
-    if not store.lock(out_dir, wait=False):
-        print(f"{name}: another process is computing {out_dir}; waiting for it", flush=True)
-        store.lock(out_dir)
+    try:
+        if not store.lock(out_dir, wait=False):
+            print(f"{name}: another process is computing {out_dir}; waiting for it", flush=True)
+            store.lock(out_dir)
+    except OSError as e:
+        _fail(f"cannot write to the run folder {out_dir}: {e}")
     try:
         store.remove_stale_temporaries(out_dir)
         done = store.complete_result(out_dir, container)
@@ -217,7 +220,23 @@ def _check_policy_override(argv: list[str]):
                 _fail(f"invalid config: policy={v!r}; allowed: {', '.join(available())}")
 
 
+def _check_output_dir(argv: list[str]):
+    """A run or sweep folder that cannot be made or written fails here with one line
+    (Hydra would fail with a traceback when it creates the folder)."""
+    given = {key: value for key, _, value in (a.partition("=") for a in argv)
+             if key in ("hydra.run.dir", "hydra.sweep.dir")}
+    for key, folder in given.items() or [("the working folder", os.getcwd())]:
+        probe = os.path.abspath(folder)
+        while not os.path.exists(probe):
+            probe = os.path.dirname(probe)
+        if not os.path.isdir(probe):
+            _fail(f"cannot write to {key}={folder}: {probe} is a file, not a folder")
+        if not os.access(probe, os.W_OK | os.X_OK):
+            _fail(f"cannot write to {key}={folder}: {probe} is not writable")
+
+
 def cli():
     _check_policy_override(sys.argv[1:])
+    _check_output_dir(sys.argv[1:])
     nats_local.register()
     main()

@@ -1,10 +1,11 @@
 """Batching of sweep cells that share a compiled program (used by the local launcher).
 
-Before a multirun's jobs run one by one, `precompute` groups the pending cells by
-program shape, runs each group as one program (vmap over cells; in async mode the
-agent axis is padded to the group's largest J), and keeps each cell's result under its
-config identity. The job for that cell then `take`s it instead of simulating, and
-writes its files as a plain run would. Results are identical to unbatched runs.
+`plan` groups a multirun's pending cells by program shape; `run_group` runs one group
+as one program (vmap over cells; in async mode the agent axis is padded to the group's
+largest J) and keeps each cell's result under its config identity. The job for that
+cell then `take`s it instead of simulating, and writes its files as a plain run would.
+The launcher runs the jobs of a group right after the group, so at most one group's
+results are held at a time. Results are identical to unbatched runs.
 """
 
 from __future__ import annotations
@@ -13,10 +14,23 @@ import dataclasses
 import json
 import sys
 import time
+from typing import NamedTuple
 
 from nats_jax.store import result_identity
+from nats_jax.types import Spec
 
 _DONE: dict[str, object] = {}
+
+
+class Group(NamedTuple):
+    """Cells run by one program: spec (J = the group's largest), shared settings, and
+    the indices of its cells in the list given to `plan`."""
+
+    spec: Spec
+    trials: int
+    precision: str
+    memory_mb: float
+    members: list[int]
 
 
 def identity(config: dict) -> str:
@@ -28,66 +42,56 @@ def take(config: dict):
     return _DONE.pop(identity(config), None)
 
 
-def plan(configs: list[dict]) -> list[tuple]:
-    """[(spec, trials, precision, memory_mb, [config, ...])]: cells grouped by the
-    program that runs them.
-
-    Cells whose config does not validate are left out (their job reports the error).
-    """
+def plan(configs: list[dict]) -> list[Group]:
+    """The cells of `configs` (each valid, see config.build) grouped by the program that
+    runs them."""
     from nats_jax import config as config_mod
-    from nats_jax.policies import available
 
     groups: dict = {}
-    for cfg in configs:
-        try:
-            spec, _ = config_mod.build(cfg, policies=available())
-        except config_mod.ConfigError:
-            continue
+    for i, cfg in enumerate(configs):
+        spec, _ = config_mod.build(cfg)
         pad = spec.mode == "async"
         key = (dataclasses.replace(spec, J=0) if pad else spec, int(cfg["trials"]),
                cfg.get("precision", "float32"), float(cfg["sim"]["memory_mb"]),
                float(cfg["sim"]["latency"]))  # shared by a batch: see simulate.CELL_AXES
-        groups.setdefault(key, []).append((cfg, spec))
-    out = []
-    for (_, trials, precision, memory_mb, _), members in groups.items():
-        spec = dataclasses.replace(members[0][1], J=max(m[1].J for m in members))
-        out.append((spec, trials, precision, memory_mb, [m[0] for m in members]))
-    return out
+        groups.setdefault(key, []).append((i, spec))
+    return [Group(dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
+                  trials, precision, memory_mb, [i for i, _ in members])
+            for (_, trials, precision, memory_mb, _), members in groups.items()]
 
 
-def precompute(configs: list[dict], log=print) -> dict:
-    """Runs every group of `plan(configs)`; returns {"groups", "cells", "compile_s", "run_s"}."""
+def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
+    """Runs the cells `configs` (all or some of `group`'s) as one program and keeps their
+    results for `take`; returns {"compile_s", "run_s"}."""
     import jax
     from tqdm import tqdm
 
     from nats_jax import config as config_mod
     from nats_jax.simulate import run_cells
 
-    groups = plan(configs)
-    stats = {"groups": len(groups), "cells": 0, "compile_s": 0.0, "run_s": 0.0}
-    for g, (spec, trials, precision, memory_mb, members) in enumerate(groups):
-        jax.config.update("jax_enable_x64", precision == "float64")
-        params = [config_mod.build(cfg)[1] for cfg in members]  # dtypes follow x64
-        desc = f"batch {g + 1}/{len(groups)}: {len(members)} cells of {spec.policy}"
-        show = all(cfg.get("progress", True) for cfg in members)
-        bar = tqdm(total=None, desc=desc, unit="chunk", delay=2.0, file=sys.stderr,
-                   leave=False, disable=not show)
+    jax.config.update("jax_enable_x64", group.precision == "float64")
+    params = [config_mod.build(cfg)[1] for cfg in configs]  # dtypes follow x64
+    show = all(cfg.get("progress", True) for cfg in configs)
+    bar = tqdm(total=None, desc=desc, unit="chunk", delay=2.0, file=sys.stderr,
+               leave=False, disable=not show)
 
-        def progress(done, total):
-            bar.total, bar.n = total, done
-            bar.refresh()
+    def progress(done, total):
+        bar.total, bar.n = total, done
+        bar.refresh()
 
-        t0 = time.perf_counter()
-        results = run_cells(spec, params, [int(cfg["seed"]) for cfg in members], trials,
-                            progress=progress, memory_mb=memory_mb)
-        bar.close()
-        compile_s = sum(r.compile_s for r in results)
-        run_s = sum(r.run_s for r in results)
-        stats["cells"] += len(members)
-        stats["compile_s"] += compile_s
-        stats["run_s"] += run_s
-        for cfg, res in zip(members, results):
-            _DONE[identity(cfg)] = res
-        log(f"{desc}: compile {compile_s:.1f} s, run {run_s:.1f} s "
-            f"(wall {time.perf_counter() - t0:.1f} s)")
+    t0 = time.perf_counter()
+    results = run_cells(group.spec, params, [int(cfg["seed"]) for cfg in configs],
+                        group.trials, progress=progress, memory_mb=group.memory_mb)
+    bar.close()
+    for cfg, res in zip(configs, results):
+        _DONE[identity(cfg)] = res
+    stats = {"compile_s": sum(r.compile_s for r in results),
+             "run_s": sum(r.run_s for r in results)}
+    log(f"{desc}: compile {stats['compile_s']:.1f} s, run {stats['run_s']:.1f} s "
+        f"(wall {time.perf_counter() - t0:.1f} s)")
     return stats
+
+
+def forget():
+    """Drops results no job took (a job that failed before writing)."""
+    _DONE.clear()

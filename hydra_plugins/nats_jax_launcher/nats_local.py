@@ -3,17 +3,24 @@
 Hydra finds it by scanning the `hydra_plugins` namespace; an editable install hides the
 namespace from that scan, so the app also registers it explicitly (`register()`).
 
-Runs every job in this process, like Hydra's basic launcher, but first simulates all
+Runs every job in this process, like Hydra's basic launcher, but simulates the
 pending cells that share a compiled program together (see nats_jax.batch): one
-compile per program shape and one vmapped run per group. Each job then writes its
-own results from the batch, and reports `cell i/N`. Set `hydra.launcher.batch=false`
-to run cells one by one (programs are still reused across cells of one shape).
+compile per program shape and one vmapped run per group. Right after a group, each of
+its jobs writes its own results from the batch and reports `cell i/N`. Set
+`hydra.launcher.batch=false` to run cells one by one (programs are still reused across
+cells of one shape).
+
+Before any work every cell's config is validated; one bad cell refuses the whole sweep
+with one line naming every bad cell (exit code 2, nothing computed or written). A group
+computes only the cells whose folder lock it gets: a second process on the same sweep
+folder leaves them to the first and waits for their results in their jobs.
 """
 
 
 import copy
 import logging
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -55,11 +62,9 @@ class NatsLocalLauncher(Launcher):
             out.append(cfg)
         return out
 
-    def _pending(self, configs) -> list[dict]:
-        """Task configs of the jobs without a complete result in their folder."""
-        from nats_jax.store import complete_result
-
-        pending = []
+    def _tasks(self, configs) -> list[tuple[str, dict]]:
+        """(job folder, task config) of each job."""
+        out = []
         saved = HydraConfig.instance().cfg
         for cfg in configs:
             HydraConfig.instance().set_config(cfg)  # job folder interpolations need it
@@ -68,12 +73,75 @@ class NatsLocalLauncher(Launcher):
             task_cfg = copy.deepcopy(cfg)
             with read_write(task_cfg), open_dict(task_cfg):
                 del task_cfg["hydra"]
-            task = OmegaConf.to_container(task_cfg, resolve=True)
-            if not (task.get("resume", True) and complete_result(out_dir, task) is not None):
-                pending.append(task)
+            out.append((out_dir, OmegaConf.to_container(task_cfg, resolve=True)))
         if saved is not None:
             HydraConfig.instance().set_config(saved)
-        return pending
+        return out
+
+    @staticmethod
+    def _validate(tasks, job_overrides):
+        """Exits (code 2) with one line naming every invalid cell, before any work."""
+        import jax
+
+        from nats_jax import config as config_mod
+        from nats_jax.policies import available
+
+        bad = []
+        for i, ((_, task), overrides) in enumerate(zip(tasks, job_overrides)):
+            jax.config.update("jax_enable_x64", task.get("precision") == "float64")
+            try:
+                config_mod.build(task, policies=available())
+            except config_mod.ConfigError as e:
+                bad.append(f"#{i} ({' '.join(filter_overrides(overrides))}): {e}")
+        if bad:
+            print(f"nats-sim: error: {len(bad)} of {len(tasks)} cells invalid, sweep not run: "
+                  + " | ".join(bad), file=sys.stderr)
+            sys.exit(2)
+
+    def _run(self, i, n, initial_job_idx, overrides, cfg) -> JobReturn:
+        log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {' '.join(filter_overrides(overrides))}")
+        ret = run_job(hydra_context=self.hydra_context, task_function=self.task_function,
+                      config=cfg, job_dir_key="hydra.sweep.dir",
+                      job_subdir_key="hydra.sweep.subdir")
+        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        return ret
+
+    def _batched(self, tasks, run) -> dict[int, JobReturn]:
+        """Runs the pending cells group by group, each group's jobs right after it."""
+        from nats_jax import batch, store
+
+        pending = [i for i, (out, task) in enumerate(tasks)
+                   if not (task["resume"] and store.complete_result(out, task) is not None)]
+        groups = batch.plan([tasks[i][1] for i in pending])
+        runs, cells, compile_s, run_s = {}, 0, 0.0, 0.0
+        for g, group in enumerate(groups):
+            members = [pending[m] for m in group.members]
+            # Cells another process holds are left to it (their jobs wait for them);
+            # one it finished meanwhile is not computed again.
+            mine = [i for i in members if store.lock(tasks[i][0], wait=False)]
+            todo = [i for i in mine if not (tasks[i][1]["resume"] and store.complete_result(
+                *tasks[i]) is not None)]
+            try:
+                if todo:
+                    stats = batch.run_group(
+                        group, [tasks[i][1] for i in todo],
+                        f"batch {g + 1}/{len(groups)}: {len(todo)} cells of {group.spec.policy}",
+                        log=log.info)
+                    cells, compile_s, run_s = (cells + len(todo), compile_s + stats["compile_s"],
+                                               run_s + stats["run_s"])
+                for i in members:
+                    runs[i] = run(i)
+                    if i in mine:  # released job by job, in job order: two processes
+                        mine.remove(i)  # that each wait for a cell the other holds
+                        store.unlock(tasks[i][0])  # would wait forever otherwise
+            finally:
+                batch.forget()
+                for i in mine:
+                    store.unlock(tasks[i][0])
+        if groups:
+            log.info(f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s, "
+                     f"run {run_s:.1f} s")
+        return runs
 
     def launch(self, job_overrides: Sequence[Sequence[str]],
                initial_job_idx: int) -> Sequence[JobReturn]:
@@ -81,24 +149,16 @@ class NatsLocalLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         configs = self._job_configs(job_overrides, initial_job_idx)
+        tasks = self._tasks(configs)
+        self._validate(tasks, job_overrides)
         n = len(configs)
         log.info(f"Launching {n} jobs locally" + (" (batched)" if self.batch else ""))
-        if self.batch:
-            from nats_jax import batch
 
-            pending = self._pending(configs)
-            if pending:
-                stats = batch.precompute(pending, log=log.info)
-                log.info(f"{stats['cells']} cells in {stats['groups']} programs: compile "
-                         f"{stats['compile_s']:.1f} s, run {stats['run_s']:.1f} s")
-        runs = []
-        for i, (overrides, cfg) in enumerate(zip(job_overrides, configs)):
-            log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {' '.join(filter_overrides(overrides))}")
-            runs.append(run_job(hydra_context=self.hydra_context, task_function=self.task_function,
-                                config=cfg, job_dir_key="hydra.sweep.dir",
-                                job_subdir_key="hydra.sweep.subdir"))
-            configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        return runs
+        def run(i):
+            return self._run(i, n, initial_job_idx, job_overrides[i], configs[i])
+
+        runs = self._batched(tasks, run) if self.batch else {}
+        return [runs[i] if i in runs else run(i) for i in range(n)]
 
 
 def register():
