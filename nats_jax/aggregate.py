@@ -9,6 +9,10 @@ error and trial count of full recovery (and partial recovery); `thresholds.csv` 
 row per policy x cell x threshold; kind `travel` adds travel.csv (metres per agent
 until located) and `budget` budget.csv (targets located by a travel budget). Jobs must come from the same code version and
 agree on every setting that is not a cell coordinate, unless `--allow-mixed`.
+
+A folder with a partial or unreadable result (a killed job, a truncated file, a cell
+another process is still writing) is skipped with a one-line warning naming it and
+what is wrong; re-running the sweep recomputes it (resume).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from typing import Iterable
 import numpy as np
 
 from nats_jax import metrics
+from nats_jax import store
 from nats_jax.store import REPORT_ONLY, atomic_text
 
 # Cell coordinates: config keys a sweep may vary; each becomes a table column.
@@ -57,23 +62,59 @@ def _cell_value(v):
 
 
 def find_jobs(dirs: Iterable[str]) -> list[str]:
-    """Job folders (holding both summary.json and results.npz) under the given folders."""
+    """Job folders (holding summary.json or results.npz) under the given folders."""
     found = []
     for top in dirs:
         if not os.path.isdir(top):
             raise AggregateError(f"no such folder: {top}")
         for root, _, files in os.walk(top):
-            if "summary.json" in files and "results.npz" in files:
+            if store.SUMMARY in files or store.RESULTS in files:
                 found.append(root)
     return sorted(found)
 
 
-def load_jobs(dirs: Iterable[str], allow_mixed: bool = False) -> list[dict]:
-    """[{path, cell: {column: value}, summary, results}], checked for consistency."""
+# The arrays each figure kind reads from results.npz.
+NEEDS = {"travel": ("travel",), "budget": ("travel", "found")}
+
+
+def _read_job(path: str, needs: tuple[str, ...]) -> dict:
+    """The summary of the job in `path` once its files hold what the table needs;
+    ValueError (one line) if not."""
+    try:
+        with open(os.path.join(path, store.SUMMARY)) as f:
+            summary = json.load(f)
+        if not isinstance(summary.get("config"), dict):
+            raise ValueError("no config in it")
+    except FileNotFoundError:
+        raise ValueError(f"partial result: no {store.SUMMARY}") from None
+    except (OSError, ValueError, AttributeError) as e:
+        raise ValueError(f"{store.SUMMARY} is unreadable ({e})") from None
+    try:
+        with np.load(os.path.join(path, store.RESULTS), allow_pickle=False) as r:
+            arrays = {name: r[name] for name in ("full_recovery", "partial_recovery", *needs)}
+    except FileNotFoundError:
+        raise ValueError(f"partial result: no {store.RESULTS}") from None
+    except Exception as e:  # zip, zlib, missing keys and OS errors alike: the file is bad
+        raise ValueError(f"{store.RESULTS} is unreadable ({type(e).__name__}: {e})") from None
+    shape = arrays["full_recovery"].shape
+    if len(shape) != 2 or any(a.shape[:2] != shape for a in arrays.values()):
+        raise ValueError(f"{store.RESULTS}: arrays of inconsistent shapes "
+                         f"{ {k: a.shape for k, a in arrays.items()} }")
+    return summary
+
+
+def load_jobs(dirs: Iterable[str], allow_mixed: bool = False,
+              needs: tuple[str, ...] = ()) -> list[dict]:
+    """[{path, cell: {column: value}, summary, results}], checked for consistency. A job
+    whose files are partial or unreadable is skipped with a one-line warning on stderr."""
     jobs = []
     for path in find_jobs(dirs):
-        with open(os.path.join(path, "summary.json")) as f:
-            summary = json.load(f)
+        try:
+            summary = _read_job(path, needs)
+        except ValueError as e:
+            print(f"aggregate: warning: skipped {path}: {e}; rerun the sweep to recompute it",
+                  file=sys.stderr)
+            continue
         flat = _flat(summary["config"])
         cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
         rest = {k: v for k, v in flat.items()
@@ -181,7 +222,7 @@ def aggregate(dirs: list[str], out: str, kind: str = "curves", threshold: float 
     """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out."""
     from nats_jax import plots
 
-    jobs = load_jobs(dirs, allow_mixed)
+    jobs = load_jobs(dirs, allow_mixed, needs=NEEDS.get(kind, ()))
     per_t, per_thr = rows(jobs)
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "table.csv"), per_t)
