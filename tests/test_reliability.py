@@ -1,0 +1,387 @@
+"""Nothing lost, nothing silently wrong (issue 11): every bad input refused before any
+work with one line, results complete or recomputed, atomic files, per-group writes of the
+batched launcher, two processes on one sweep folder, aggregation of a bad cell."""
+
+import errno
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_module
+
+from nats_jax import aggregate as agg
+from nats_jax import config, store
+from nats_jax.policies import available
+
+ENV = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
+REPO = os.path.join(os.path.dirname(__file__), "..")
+TINY = ["T=8", "trials=2", "grid.n1=4", "grid.n2=3", "k=1", "J=2", "progress=false"]
+
+
+def compose_cfg(*overrides):
+    with initialize_config_module("nats_jax.conf", version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def build(*overrides):
+    return config.build(compose_cfg(*overrides), policies=available())
+
+
+def nats_sim(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "nats_jax", *args], capture_output=True,
+                          text=True, env=ENV, cwd=cwd or REPO, timeout=600)
+
+
+def one_line_error(r):
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    return lines[0]
+
+
+# ---------------------------------------------------------------- inputs
+
+BAD = [
+    # Non-finite numbers (inf was accepted, NaN slipped past min()).
+    (["noise.sigma2=inf"], "noise.sigma2"), (["mu_s=inf"], "mu_s"),
+    (["sbl.gamma0=inf"], "sbl.gamma0"), (["reward.alpha=inf"], "reward.alpha"),
+    (["grid.cell_size=inf"], "grid.cell_size"), (["sim.sense_time=inf"], "sim.sense_time"),
+    (["sim.fail_rate=inf"], "sim.fail_rate"), (["sim.latency=inf"], "sim.latency"),
+    (["sim.speed=inf"], "sim.speed"), (["noise.band_scale=[1,2,inf]"], "noise.band_scale"),
+    (["noise.band_scale=[1,2,nan]"], "noise.band_scale"), (["mu_s=nan"], "mu_s"),
+    (["terrain.kind=generated", "grid.cell_size=10", "terrain.observer_height=inf"],
+     "terrain.observer_height"),
+    (["reward.radius=inf"], "reward.radius"),
+    # Integers beyond int32 or not integers (OverflowError / ValueError tracebacks).
+    (["k=inf"], "k"), (["T=inf"], "T"), (["J=1e20", "T=1e20"], "J"), (["seed=1e20"], "seed"),
+    (["sim.memory_mb=inf"], "sim.memory_mb"), (["k=1.5"], "k"),
+    # Cells too big for memory, refused from the estimate before compiling.
+    (["T=2000000000"], "sim.memory_mb"), (["grid.n1=100000", "grid.n2=100000"], "grid.n1"),
+    (["trials=2000000000", "T=128"], "trials"),
+    # Reporting keys, checked before the simulation (tracebacks after it before).
+    (["report_T=[abc]"], "report_T"), (["report_T=5"], "report_T"),
+    (["report_T=[0]"], "report_T"), (["report_T=[-1]"], "report_T"),
+    (["report_T=[129]"], "report_T"), (["thresholds=[abc]"], "thresholds"),
+    (["thresholds=0.5"], "thresholds"), (["thresholds=[2]"], "thresholds"),
+    (["thresholds=[-1]"], "thresholds"), (["thresholds=[nan]"], "thresholds"),
+    (["thresholds=[0]"], "thresholds"), (["aggregate.kind=nope"], "aggregate.kind"),
+    (["aggregate.threshold=0.6"], "aggregate.threshold"),
+    # Booleans and list elements of the right type.
+    (["resume=maybe"], "resume"), (["progress=maybe"], "progress"), (["render=1"], "render"),
+    (["sbl.binarize=yes"], "sbl.binarize"), (["sim.fail_times='5'"], "sim.fail_times"),
+    (["sim.fail_times=[abc]"], "sim.fail_times"), (["sim.fail_times=[true]"], "sim.fail_times"),
+    (["noise.band_scale=[1,2,abc]"], "noise.band_scale"), (["noise.sigma2='0.5'"], "noise.sigma2"),
+]
+
+
+@pytest.mark.parametrize("overrides,key", BAD, ids=[" ".join(o) for o, _ in BAD])
+def test_bad_value_refused_in_validation(overrides, key):
+    with pytest.raises(config.ConfigError) as e:
+        build(*overrides)
+    assert e.value.key == key and "allowed" in str(e.value) and "\n" not in str(e.value)
+
+
+GOOD = [["k=0"], ["grid.n1=2", "grid.n2=2", "k=4"], ["J=16", "grid.n1=4", "grid.n2=4", "T=16"],
+        ["noise.sigma2=1e-8"], ["noise.sigma2=10"], ["precision=float64"],
+        ["report_T=[1,128]"], ["thresholds=[0.01,0.99]"], ["sim.fail_times=[1.5,null]"]]
+
+
+@pytest.mark.parametrize("overrides", GOOD, ids=[" ".join(o) for o in GOOD])
+def test_valid_extremes_accepted(overrides):
+    build(*overrides)
+
+
+def test_default_report_points_lie_within_T():
+    assert config.report_points(compose_cfg(), 128) == [32, 48, 64, 96, 128]
+    assert config.report_points(compose_cfg(), 10) == [2, 4, 5, 8, 10]
+    assert config.report_points(compose_cfg("report_T=[3]"), 10) == [3]
+
+
+def test_degenerate_fitted_noise_refused_naming_the_samples_file(tmp_path):
+    """Every confidence at mu_s: the likelihood has no finite maximum (sigma2 came out NaN
+    and the run exited 0)."""
+    path = tmp_path / "ones.csv"
+    path.write_text("distance,confidence\n" + "".join(f"{d},1.0\n" for d in (5, 10, 20, 40)))
+    with pytest.raises(config.ConfigError) as e:
+        build("noise=fitted", f"noise.samples={path}")
+    assert e.value.key == "noise.samples" and "ones.csv" in str(e.value)
+
+
+@pytest.mark.parametrize("name,content,why", [
+    ("flat.npy", np.zeros(40), "2-D"),
+    ("nan.npy", np.full((20, 20), np.nan), "non-finite"),
+    ("heights.txt", "1 2 3", "extension"),
+    ("junk.npy", b"not an npy file", "junk.npy"),
+    ("small.npy", np.zeros((40, 40)), "grid"),  # 20 x 20 cells of 10 m, not 4 x 3
+    ("folder", None, "file"),
+])
+def test_terrain_file_problems_are_one_line_config_errors(tmp_path, name, content, why):
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    elif isinstance(content, np.ndarray):
+        np.save(path, content)
+    else:
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(config.ConfigError) as e:
+        build("terrain.kind=file", f"terrain.path={path}", "grid.cell_size=10", "grid.n1=4",
+              "grid.n2=3")
+    assert e.value.key == "terrain.path" and why in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("args,key", [
+    (["k=inf"], "k"), (["report_T=[abc]"], "report_T"), (["resume=maybe"], "resume"),
+    (["T=2000000000"], "sim.memory_mb"), (["grid.n1=100000", "grid.n2=100000"], "grid.n1"),
+])
+def test_cli_bad_input_one_line_exit_2_no_files(tmp_path, args, key):
+    out = tmp_path / "o"
+    line = one_line_error(nats_sim(*args, f"hydra.run.dir={out}"))
+    assert f"{key}=" in line and "allowed" in line
+    assert not [f for f in os.listdir(out) if not f.startswith(".")] if out.exists() else True
+
+
+def test_run_folder_that_is_a_file(tmp_path):
+    (tmp_path / "f").write_text("")
+    line = one_line_error(nats_sim(*TINY, f"hydra.run.dir={tmp_path / 'f' / 'run'}"))
+    assert "is a file" in line
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_run_folder(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    line = one_line_error(nats_sim(*TINY, f"hydra.run.dir={ro / 'run'}"))
+    assert "not writable" in line
+
+
+def test_multirun_with_an_invalid_cell_refused_before_any_work(tmp_path):
+    """Every cell is validated first; the sweep is refused with one line naming each bad
+    cell, and nothing is compiled or written (the valid cells used to be computed)."""
+    r = nats_sim("-m", "k=99,1,30", *TINY[:1], *TINY[1:4], *TINY[5:],
+                 f"hydra.sweep.dir={tmp_path}")
+    line = one_line_error(r)
+    assert "2 of 3 cells invalid" in line and "#0 (k=99" in line and "#2 (k=30" in line
+    assert "batch" not in r.stdout + r.stderr
+    assert not list(tmp_path.rglob("results.npz")) and not list(tmp_path.rglob("summary.json"))
+
+
+# ---------------------------------------------------------------- results store
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    """The folder of a complete result of a tiny cell, written under umask 027."""
+    out = tmp_path_factory.mktemp("result") / "run"
+    old = os.umask(0o027)  # inherited by the child
+    try:
+        r = nats_sim(*TINY, f"hydra.run.dir={out}")
+    finally:
+        os.umask(old)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def copy_of(result, tmp_path):
+    dst = tmp_path / "run"
+    shutil.copytree(result, dst)
+    return dst
+
+
+def test_complete_result_loads(result):
+    summary = store.load_result(str(result))
+    assert summary["full_recovery_at"].keys() == {"2", "3", "4", "6", "8"}  # T/4, 3T/8, ... T
+    assert store.complete_result(str(result), summary["config"]) is not None
+
+
+def truncate(p):
+    p.write_bytes(p.read_bytes()[:200])
+
+
+def wrong_shape(p):
+    with np.load(p) as r:
+        arrays = dict(r)
+    arrays["time"] = arrays["time"][:1]
+    np.savez(p, **arrays)
+
+
+def missing_array(p):
+    with np.load(p) as r:
+        arrays = {k: v for k, v in r.items() if k != "travel"}
+    np.savez(p, **arrays)
+
+
+@pytest.mark.parametrize("name,spoil,why", [
+    ("results.npz", truncate, "unreadable"),
+    ("results.npz", lambda p: p.write_bytes(b""), "unreadable"),
+    ("results.npz", wrong_shape, "shape"),
+    ("results.npz", missing_array, "travel"),
+    ("results.npz", os.unlink, "unreadable"),
+    ("summary.json", lambda p: p.write_text('{"cell": '), "summary.json"),
+    ("summary.json", os.unlink, "partial"),
+    ("recovery.png", os.unlink, "recovery.png"),
+], ids=["truncated npz", "empty npz", "wrong shape", "missing array", "no npz",
+        "bad summary", "no summary", "no picture"])
+def test_incomplete_result_is_not_complete(result, tmp_path, name, spoil, why):
+    run = copy_of(result, tmp_path)
+    config_ = json.loads((run / "summary.json").read_text())["config"]
+    spoil(run / name)
+    with pytest.raises(store.IncompleteResult, match=why) as e:
+        store.load_result(str(run))
+    assert str(run) in str(e.value) and "\n" not in str(e.value)
+    assert store.complete_result(str(run), config_) is None
+
+
+def test_resume_recomputes_a_truncated_result(result, tmp_path):
+    run = copy_of(result, tmp_path)
+    truncate(run / "results.npz")
+    r = nats_sim(*TINY, f"hydra.run.dir={run}")
+    assert r.returncode == 0 and "skipped" not in r.stdout, r.stderr
+    store.load_result(str(run))
+    r = nats_sim(*TINY, f"hydra.run.dir={run}")
+    assert "skipped" in r.stdout
+
+
+def test_file_modes_follow_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        store.save_json(str(tmp_path / "a.json"), {"x": 1})
+        store.save_npz(str(tmp_path / "b.npz"), x=np.zeros(2))
+        store.atomic(str(tmp_path / "c.png"), lambda tmp: open(tmp, "wb").write(b"png"))
+    finally:
+        os.umask(old)
+    for name in ("a.json", "b.npz", "c.png"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o640
+
+
+def test_result_modes_follow_the_umask(result):
+    for name in ("results.npz", "summary.json", "recovery.png"):
+        assert (result / name).stat().st_mode & 0o777 == 0o640  # was 0600 whatever the umask
+
+
+def test_failed_write_leaves_no_file_and_no_temporary(tmp_path):
+    def full_disk(tmp):
+        open(tmp, "wb").write(b"half")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OSError):
+        store.atomic(str(tmp_path / "recovery.png"), full_disk)
+    assert os.listdir(tmp_path) == []
+
+
+def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(result, tmp_path,
+                                                                     monkeypatch, capsys):
+    """The picture fails to write (the disk fills up) after results.npz is in place: the
+    run exits 2 with one line and the folder holds no result files, not even the earlier
+    summary (it is removed first: summary.json is the commit marker)."""
+    from nats_jax import app, plots
+
+    run = copy_of(result, tmp_path)
+
+    def no_space(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(plots, "recovery_figure", no_space)
+    with pytest.raises(SystemExit) as e:
+        app.run(compose_cfg(*TINY, "resume=false"), str(run))
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left" in err[0]
+    assert not set(os.listdir(run)) & {"results.npz", "summary.json", "recovery.png"}
+    assert not list(run.glob(".tmp-*"))
+
+
+def test_stale_temporaries_removed(tmp_path):
+    (tmp_path / ".tmp-x-results.npz").write_bytes(b"")
+    (tmp_path / ".tmp-episode").mkdir()
+    (tmp_path / "summary.json").write_text("{}")
+    assert store.remove_stale_temporaries(str(tmp_path)) == 2
+    assert os.listdir(tmp_path) == ["summary.json"]
+
+
+HOLD = "import sys, time; from nats_jax import store; store.lock(sys.argv[1]); print('held', flush=True); time.sleep(600)"
+
+
+def test_lock_held_by_a_live_process_and_released_when_it_dies(tmp_path):
+    """The folder lock is an flock: another live process holds it; once that process is
+    killed (however hard), the lock is free: a lock is never stale."""
+    p = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path)], stdout=subprocess.PIPE,
+                         text=True, env=ENV)
+    try:
+        assert p.stdout.readline().strip() == "held"
+        assert not store.lock(str(tmp_path), wait=False)
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+    assert store.lock(str(tmp_path), wait=False)
+    assert store.lock(str(tmp_path), wait=False)  # this process: counted
+    store.unlock(str(tmp_path))
+    store.unlock(str(tmp_path))
+    assert str(tmp_path) not in store._HELD
+
+
+# ---------------------------------------------------------------- sweeps
+
+SWEEP = ["T=8", "trials=2", "grid.n1=4", "grid.n2=3", "progress=false", "J=2", "k=1,2,3"]
+
+
+def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
+    """Two groups (two policies): killed once the first group's cells are on disk, while
+    the second is still to come; those cells are complete (they used to be written only
+    after every group had run, so such a kill left none)."""
+    args = ["-m", *SWEEP, "policy=nats,rnd", f"hydra.sweep.dir={tmp_path}"]
+    proc = subprocess.Popen([sys.executable, "-m", "nats_jax", *args], env=ENV, cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    first = [tmp_path / str(i) for i in range(3)]  # policy=nats, k=1,2,3: one program
+    deadline = time.time() + 300
+    while not all((d / "summary.json").exists() for d in first):
+        assert proc.poll() is None and time.time() < deadline, "first group never written"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    for d in first:
+        store.load_result(str(d))
+    assert not all((tmp_path / str(i) / "summary.json").exists() for i in range(3, 6))
+
+
+@pytest.mark.parametrize("batched", [True, False], ids=["batched", "one by one"])
+def test_two_processes_on_one_sweep_folder(tmp_path, batched):
+    """Two identical multiruns into one folder at once: neither crashes, each cell is
+    computed once (by one of them), and both end with every cell complete."""
+    args = [sys.executable, "-m", "nats_jax", "-m", *SWEEP, f"hydra.sweep.dir={tmp_path}",
+            f"hydra.launcher.batch={str(batched).lower()}"]
+    procs = [subprocess.Popen(args, env=ENV, cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    stdout = "".join(out for out, _ in outs)
+    assert stdout.count("decisions/s after compile") == 3  # one summary per computed cell
+    assert stdout.count("skipped") == 3
+    for i in range(3):
+        store.load_result(str(tmp_path / str(i)))
+    assert not list(tmp_path.rglob(".tmp-*"))
+
+
+# ---------------------------------------------------------------- aggregation
+
+def test_aggregate_skips_a_bad_cell_with_one_line(result, tmp_path, capsys):
+    good = tmp_path / "sweep" / "0"
+    shutil.copytree(result, good)
+    bad = tmp_path / "sweep" / "1"
+    shutil.copytree(result, bad)
+    (bad / "results.npz").write_bytes(b"")
+    partial = tmp_path / "sweep" / "2"
+    shutil.copytree(result, partial)
+    (partial / "summary.json").unlink()
+    info = agg.aggregate([str(tmp_path / "sweep")], str(tmp_path / "out"))
+    assert info["jobs"] == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2
+    assert f"skipped {bad}: results.npz is unreadable" in err[0]
+    assert f"skipped {partial}: partial result: no summary.json" in err[1]
