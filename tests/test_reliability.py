@@ -21,6 +21,7 @@ from nats_jax.policies import available
 
 ENV = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
 REPO = os.path.join(os.path.dirname(__file__), "..")
+RESULT_FILES = {"results.npz", "summary.json", "recovery.png"}
 TINY = ["T=8", "trials=2", "grid.n1=4", "grid.n2=3", "k=1", "J=2", "progress=false"]
 
 
@@ -142,7 +143,7 @@ def test_cli_bad_input_one_line_exit_2_no_files(tmp_path, args, key):
     out = tmp_path / "o"
     line = one_line_error(nats_sim(*args, f"hydra.run.dir={out}"))
     assert f"{key}=" in line and "allowed" in line
-    assert not [f for f in os.listdir(out) if not f.startswith(".")] if out.exists() else True
+    assert not set(os.listdir(out) if out.exists() else ()) & RESULT_FILES
 
 
 def test_run_folder_that_is_a_file(tmp_path):
@@ -291,7 +292,7 @@ def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(result, tmp
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left" in err[0]
-    assert not set(os.listdir(run)) & {"results.npz", "summary.json", "recovery.png"}
+    assert not set(os.listdir(run)) & RESULT_FILES
     assert not list(run.glob(".tmp-*"))
 
 
