@@ -3,7 +3,7 @@
 For action a with valid slots (c_q, s_q), Gamma fixed and y ~ N(X_a beta_t, S_a):
     L(a) = ||beta_t - E mu'||^2 + trace(Cov mu').
 With one-hot rows L decomposes per cell, so a decision costs O(M * bands) for a table
-plus one gather-sum over the (A, Q) slots.
+plus one field-of-view stencil sum, O(M * Q) (`make_view_sum`, DESIGN 12).
 """
 
 from __future__ import annotations
@@ -13,21 +13,60 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve
 
-from nats_jax.world import ActionTable
+from nats_jax.world import Q, ActionTable, Grid, fov_offsets, fov_table
 
 
 def _delta(bt, hy, P, s):
     """Change of the per-cell expected squared error when cell (bt, hy, P) gets one
-    reading of variance s: (bt - (hy + bt/s)/(P + 1/s))^2 + (1/s)/(P + 1/s)^2 - cur."""
+    reading of variance s: (bt - (hy + bt/s)/(P + 1/s))^2 + (1/s)/(P + 1/s)^2 - cur,
+    cur = (bt - hy/P)^2. Broadcasts; one reciprocal of P + 1/s per entry."""
     w = 1.0 / s
-    P1 = P + w
-    return (bt - (hy + bt * w) / P1) ** 2 + w / P1**2 - (bt - hy / P) ** 2
+    inv = 1.0 / (P + w)
+    return (bt - (hy + bt * w) * inv) ** 2 + w * inv * inv - (bt - hy / P) ** 2
+
+
+def fixed_sum(x):
+    """Sum over the last axis in a fixed pairwise order: (..., n) -> (...).
+
+    XLA CPU picks a reduction's summation order from the whole operand's shape, so a
+    plain `jnp.sum` inside a vmapped trial rounds differently when the batch changes
+    (more trials, cells batched, J padded), and float ties in a choice then flip. Here
+    the order is a tree of elementwise adds over halves, the same for any batch.
+    """
+    n = x.shape[-1]
+    width = 1 << max(n - 1, 0).bit_length()  # next power of two
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, width - n)])
+    while x.shape[-1] > 1:
+        half = x.shape[-1] // 2
+        x = x[..., :half] + x[..., half:]
+    return x[..., 0]
+
+
+def argmax_first(x, block: int = 128):
+    """Index of the first maximum of a vector (as `jnp.argmax`; all -inf gives 0).
+
+    XLA CPU runs argmax's (value, index) pair reduction, and a min over indices where
+    x equals its max, element by element (the largest single cost of a decision at
+    64 x 64). Here one vectorized max runs over the whole vector in blocks, and the
+    index search only over the block maxima and then inside the first block that
+    holds the maximum: 4-6x faster at A = 16,384.
+    """
+    n = x.shape[-1]
+    nb = -(-n // block)
+    xb = jnp.pad(x, (0, nb * block - n), constant_values=-jnp.inf).reshape(nb, block)
+    bmax = jnp.max(xb, axis=-1)
+    top = jnp.max(bmax)
+    first = lambda hit, size: jnp.min(jnp.where(hit, jnp.arange(size, dtype=jnp.int32), size))  # noqa
+    b = first(bmax == top, nb)
+    row = jax.lax.dynamic_index_in_dim(xb, jnp.minimum(b, nb - 1), 0, keepdims=False)
+    return (jnp.minimum(b, nb - 1) * block + jnp.minimum(first(row == top, block), block - 1)
+            ).astype(jnp.int32)
 
 
 def current_error(beta_t, prec, hy, gamma):
     """sum_m (beta_t,m - mu_m)^2 with mu = hy / (1/gamma + prec); shape (...,)."""
     P = 1.0 / gamma + prec
-    return jnp.sum((beta_t - hy / P) ** 2, axis=-1)
+    return fixed_sum((beta_t - hy / P) ** 2)
 
 
 def delta_table(beta_t, prec, hy, gamma, band_var):
@@ -39,32 +78,49 @@ def delta_table(beta_t, prec, hy, gamma, band_var):
     return _delta(beta_t[:, None], hy[:, None], P[:, None], band_var[None, :])
 
 
-DENSE_VIEW_LIMIT = 2**25  # entries of the dense view matrix (128 MiB in float32)
+def make_view_sum(table: ActionTable, grid: Grid, n_bands: int):
+    """f(table (M, B)) -> (A,): for each action, the sum over its valid slots of
+    table[cell, band], for the pyramid actions of `world.fov_table`.
 
-
-def make_view_sum(table: ActionTable, M: int, n_bands: int):
-    """f(delta (M, B)) -> (A,) sum over each action's valid slots of delta[cell, band].
-
-    Built once per action table. Up to DENSE_VIEW_LIMIT entries it is a product with a
-    fixed 0/1 matrix W (M*B, A): under vmap over trials XLA CPU turns that into one
-    GEMM, about 15x faster than the equivalent batched gather. Larger grids fall back
-    to a gather over the (A, Q) slots (invalid slots point at a zero row).
+    Every slot of direction d sits at a fixed offset from the agent, so the sum for all
+    positions at once is a sum of 12 shifted slices of the (n2, n1) band planes,
+    zero-padded by 3 so that slots outside the grid add 0: 48 elementwise adds of
+    (n2, n1) planes, O(M * Q) (DESIGN 12), in slot order whatever the batch. Occlusion
+    (a validity mask that is not just the grid edge) multiplies each slice by its
+    static mask. (A 0/1 matrix product was O(M^2) and a gather slow on XLA CPU.)
     """
+    n1, n2, M, R = grid.n1, grid.n2, grid.M, 3
     A = table.cells.shape[0]
-    flat = np.where(table.valid, table.cells * n_bands + table.band, M * n_bands)
-    if M * n_bands * A <= DENSE_VIEW_LIMIT:
-        W = np.zeros((M * n_bands + 1, A), np.float32)
-        np.add.at(W, (flat, np.broadcast_to(np.arange(A)[:, None], flat.shape)), 1.0)
-        W = W[:-1]
+    if A != 4 * M or table.cells.shape[1] != Q:
+        raise ValueError(f"make_view_sum needs the 4*M pyramid actions; got {table.cells.shape}")
+    band = np.asarray(table.band[0])
+    if not (table.band == band).all() or band.max() >= n_bands:
+        raise ValueError("make_view_sum needs one band per slot, the same for every action")
+    valid = np.asarray(table.valid).reshape(n2, n1, 4, Q)
+    inside = fov_table(grid).valid.reshape(n2, n1, 4, Q)
+    masked = not np.array_equal(valid, inside)
+    offsets = [fov_offsets(d) for d in range(4)]
+    cells = np.asarray(table.cells).reshape(n2, n1, 4, Q)
+    h, l = np.divmod(np.arange(M), n1)
+    for d, (dl, dh) in enumerate(offsets):  # the table must be the stencil it claims
+        expect = (h[:, None] + dh) * n1 + (l[:, None] + dl)
+        ok = cells[:, :, d].reshape(M, Q) == expect
+        if not ok[valid[:, :, d].reshape(M, Q)].all():
+            raise ValueError("make_view_sum: the table's slots are not the pyramid offsets")
+    mask = jnp.asarray(valid) if masked else None
 
-        def view_sum(delta):
-            return delta.reshape(-1) @ jnp.asarray(W, delta.dtype)
-    else:
-        idx = jnp.asarray(flat)
-
-        def view_sum(delta):
-            padded = jnp.append(delta.reshape(-1), 0.0)
-            return jnp.take(padded, idx, axis=0).sum(axis=-1)
+    def view_sum(tab):
+        planes = jnp.pad(tab.reshape(n2, n1, n_bands), ((R, R), (R, R), (0, 0)))
+        out = []
+        for d, (dl, dh) in enumerate(offsets):
+            acc = None
+            for q in range(Q):
+                sl = planes[R + dh[q]:R + dh[q] + n2, R + dl[q]:R + dl[q] + n1, band[q]]
+                if masked:
+                    sl = jnp.where(mask[:, :, d, q], sl, 0.0)
+                acc = sl if acc is None else acc + sl
+            out.append(acc)
+        return jnp.stack(out, axis=-1).reshape(A)
 
     return view_sum
 
@@ -111,14 +167,15 @@ def choose(L, dist, valid, alpha, radius=jnp.inf):
     Candidates: the valid actions within `radius` metres of the agent (the paper's
     action set "in a fixed radius surrounding the agent's current location"; inf, the
     default, keeps every valid action, DESIGN 4), or every valid action when none lies
-    that close. mean_c is the mean over the candidates. Ties go to the lowest action
-    index (argmax returns the first maximum). With alpha = 0 the travel term vanishes;
-    a zero mean (all candidates at distance 0) leaves the term 0 rather than 0/0.
+    that close. mean_c is the mean over the candidates (fixed-order sums, so the choice
+    does not depend on the batch shape). Ties go to the lowest action index. With
+    alpha = 0 the travel term vanishes; a zero mean (all candidates at distance 0)
+    leaves the term 0 rather than 0/0.
     """
     near = valid & (dist <= radius)
     cand = jnp.where(jnp.any(near), near, valid)
-    n = jnp.maximum(jnp.sum(cand), 1)
-    mL = jnp.sum(jnp.where(cand, L, 0.0)) / n
-    md = jnp.sum(jnp.where(cand, dist, 0.0)) / n
+    n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
+    mL = fixed_sum(jnp.where(cand, L, 0.0)) / n
+    md = fixed_sum(jnp.where(cand, dist, 0.0)) / n
     score = -L / jnp.where(mL > 0, mL, 1.0) - alpha * dist / jnp.where(md > 0, md, 1.0)
-    return jnp.argmax(jnp.where(cand, score, -jnp.inf))
+    return argmax_first(jnp.where(cand, score, -jnp.inf))

@@ -24,22 +24,27 @@ def posterior_diag(prec, hy, *, a=0.1, b=1.0, gamma0=1e8, em_iters: int = 30):
     prec, hy: (..., M) with prec_m = sum 1/s over readings of cell m, hy_m = sum y/s.
     Returns (mu, var, gamma), each (..., M); var is the posterior variance V_mm.
     O(M) per EM iteration.
+
+    The EM runs on the prior precision r = 1/gamma with one division per cell and
+    iteration: with P = r + prec, V = 1/P and mu = hy/P, the M-step
+    gamma' = (V + mu^2 + 2b) / (1 + 2a) is r' = (1 + 2a) P^2 / (P + hy^2 + 2b P^2),
+    the same map in exact arithmetic (DESIGN 3), three times fewer divisions (the
+    divisions were most of a decision's posterior at every grid size).
     """
     prec = jnp.asarray(prec)
     hy = jnp.asarray(hy)
+    hy2 = hy * hy
+    c = 1.0 + 2.0 * a
 
-    def e_step(gamma):
-        var = 1.0 / (1.0 / gamma + prec)
-        return var * hy, var
+    def em(r, _):
+        P = r + prec
+        P2 = P * P
+        return c * P2 / (P + hy2 + 2.0 * b * P2), None
 
-    def em(gamma, _):
-        mu, var = e_step(gamma)
-        return _m_step(var, mu, a, b), None
-
-    gamma0 = jnp.full(prec.shape, gamma0, prec.dtype)
-    gamma, _ = jax.lax.scan(em, gamma0, None, length=em_iters)
-    mu, var = e_step(gamma)
-    return mu, var, gamma
+    r0 = jnp.full(prec.shape, 1.0 / gamma0, prec.dtype)
+    r, _ = jax.lax.scan(em, r0, None, length=em_iters)
+    var = 1.0 / (r + prec)
+    return var * hy, var, 1.0 / r
 
 
 def _chol(P, gamma):

@@ -116,11 +116,28 @@ def sample_signal(key: jax.Array, M: int, k, mu_s) -> jax.Array:
     """k-sparse signal (M,): exactly k cells, uniform without replacement, hold mu_s.
 
     k may be traced (a sweep over k reuses one compile): the k cells are those with
-    the k smallest of M iid uniforms.
+    the k smallest of M iid uniforms, ties to the lower index (the first k of a stable
+    sort). Found without a sort (XLA CPU sorts slowly, about 1 ms at M = 4096): a
+    bisection on the uniforms' bit patterns (order-preserving for u >= 0) for the k-th
+    smallest value t, then every cell below t and the first cells equal to t.
     """
     u = jax.random.uniform(key, (M,))
-    rank = jnp.argsort(jnp.argsort(u))
-    return jnp.where(rank < k, mu_s, 0.0).astype(jnp.result_type(float))
+    itype = jnp.int64 if u.dtype == jnp.float64 else jnp.int32
+    bits = jax.lax.bitcast_convert_type(u, itype)
+    k = jnp.asarray(k, jnp.int32)
+
+    def halve(_, lo_hi):  # invariant: count(bits <= hi) >= k; lo is below the answer
+        lo, hi = lo_hi
+        mid = lo + (hi - lo) // 2
+        enough = jnp.sum(bits <= mid, dtype=jnp.int32) >= k
+        return jnp.where(enough, lo, mid), jnp.where(enough, mid, hi)
+
+    lo, t = jax.lax.fori_loop(0, 8 * u.dtype.itemsize, halve, (itype(-1), jnp.max(bits)))
+    below = bits < t
+    tie = bits == t
+    need = k - jnp.sum(below, dtype=jnp.int32)
+    pick = below | (tie & (jnp.cumsum(tie, dtype=jnp.int32) <= need))
+    return jnp.where(pick, mu_s, 0.0).astype(jnp.result_type(float))
 
 
 def observe(key: jax.Array, beta: jax.Array, cells: jax.Array, valid: jax.Array, var: jax.Array,

@@ -188,18 +188,11 @@ def test_delta_table_formula():
     np.testing.assert_allclose(D, exp, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("gather", [False, True])
 @pytest.mark.parametrize("occluded", [False, True])
-def test_view_sum_equals_expected_mse_diag(monkeypatch, gather, occluded):
-    if gather:
-        monkeypatch.setattr(reward, "DENSE_VIEW_LIMIT", 0)  # force the gather branch
+def test_view_sum_equals_expected_mse_diag(occluded):
     vis = np.random.default_rng(8).random((M, M)) < 0.6 if occluded else None
     t = _table(vis)
-    view_sum = reward.make_view_sum(t, M, 3)
-    # Confirm which branch was built (dense product closes over W, gather over idx).
-    free = view_sum.__code__.co_freevars
-    assert ("idx" in free) == gather and ("W" in free) == (not gather)
-
+    view_sum = reward.make_view_sum(t, world.make_grid(N1, N2), 3)
     band_var = jnp.asarray(BAND_VAR, jnp.float32)
     states = [_diag_state(s) for s in (9, 10, 11)]
     Ls = []
@@ -215,13 +208,68 @@ def test_view_sum_equals_expected_mse_diag(monkeypatch, gather, occluded):
         # Actions without a valid slot score exactly the current error.
         np.testing.assert_allclose(L_view[~t.any_valid], float(cur), rtol=1e-6)
         Ls.append(L_view)
-    # Under jit + vmap over trials the view sum gives the same numbers.
+    # Under jit + vmap over trials the view sum gives the same bits.
     deltas = jnp.stack([reward.delta_table(*[jnp.asarray(x, jnp.float32) for x in st], band_var)
                         for st in states])
     curs = jnp.stack([reward.current_error(*[jnp.asarray(x, jnp.float32) for x in st])
                       for st in states])
     Lv = np.asarray(jax.jit(jax.vmap(view_sum))(deltas) + curs[:, None])
-    np.testing.assert_allclose(Lv, np.stack(Ls), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(Lv, np.stack(Ls))
+
+
+def _np_view_sum(table, tab):
+    """Reference: for each action, a direct float64 sum over its valid slots."""
+    out = np.zeros(table.cells.shape[0])
+    for a in range(table.cells.shape[0]):
+        for q in range(table.cells.shape[1]):
+            if table.valid[a, q]:
+                out[a] += tab[table.cells[a, q], table.band[a, q]]
+    return out
+
+
+@pytest.mark.parametrize("n1,n2", [(7, 7), (9, 4), (1, 6), (5, 1), (3, 40), (40, 3)])
+@pytest.mark.parametrize("occluded", [False, True])
+def test_view_sum_equals_direct_sum_over_slots(n1, n2, occluded):
+    """The stencil view sum equals a NumPy loop over every action's valid slots on random
+    tables: square, non-square, 1-wide and 3 x 40 grids, with random occlusion masks
+    (float32 sums of 12 O(1) terms against float64: atol 1e-5)."""
+    rng = np.random.default_rng(n1 * 100 + n2 + occluded)
+    grid = world.make_grid(n1, n2)
+    vis = rng.random((grid.M, grid.M)) < 0.5 if occluded else None
+    t = world.fov_table(grid, vis)
+    for n_bands, table in ((3, t), (1, t._replace(band=np.zeros_like(t.band)))):
+        view_sum = jax.jit(reward.make_view_sum(table, grid, n_bands))
+        for _ in range(3):
+            tab = rng.normal(size=(grid.M, n_bands)).astype(np.float32)
+            got = np.asarray(view_sum(jnp.asarray(tab)))
+            np.testing.assert_allclose(got, _np_view_sum(table, tab), rtol=0, atol=1e-5)
+            assert np.all(got[~table.any_valid] == 0)
+
+
+def test_view_sum_refuses_other_tables():
+    """Only the pyramid stencil is summed this way; point sensing's table is refused."""
+    grid = world.make_grid(4, 4)
+    with pytest.raises(ValueError, match="pyramid"):
+        reward.make_view_sum(world.point_table(grid), grid, 3)
+
+
+def test_fixed_sum_and_argmax_first():
+    """fixed_sum equals the float64 sum (float32, atol 1e-4) for odd and power-of-two
+    lengths and gives the same bits for any batch shape; argmax_first is jnp.argmax
+    (first maximum) including ties, -inf entries and lengths around the block size."""
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 127, 128, 129, 1000, 4096):
+        x = rng.normal(size=(7, n)).astype(np.float32)
+        got = np.asarray(reward.fixed_sum(jnp.asarray(x)))
+        np.testing.assert_allclose(got, x.astype(np.float64).sum(-1), rtol=0, atol=1e-4)
+        one = np.asarray(jax.jit(reward.fixed_sum)(jnp.asarray(x[2])))
+        batched = np.asarray(jax.jit(jax.vmap(reward.fixed_sum))(jnp.asarray(x)))
+        assert one == batched[2]
+        ints = rng.integers(0, 3, size=(20, n)).astype(np.float32)
+        ints[rng.random(ints.shape) < 0.2] = -np.inf
+        am = np.asarray(jax.jit(jax.vmap(reward.argmax_first))(jnp.asarray(ints)))
+        np.testing.assert_array_equal(am, np.argmax(ints, axis=-1))
+    assert int(reward.argmax_first(jnp.full(300, -jnp.inf))) == 0
 
 
 # ---------------------------------------------------------------- choose

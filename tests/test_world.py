@@ -293,3 +293,18 @@ def test_sample_signal_uniform_inclusion(k):
     assert np.all(np.abs(freq - p) < 6 * se), freq
     # Distinct keys give distinct supports (not one fixed support).
     assert len({tuple(np.flatnonzero(r)) for r in B[:50]}) > 10
+
+
+@pytest.mark.parametrize("M", [1, 7, 256, 4096])
+def test_sample_signal_is_the_first_k_of_a_stable_sort(M):
+    """The bisection sampler picks exactly the cells a stable argsort of the same uniforms
+    ranks below k (ties to the lower index), for every k from 0 to M in steps."""
+    def ref(key, k):
+        u = jax.random.uniform(key, (M,))
+        return jnp.where(jnp.argsort(jnp.argsort(u, stable=True)) < k, 1.0, 0.0)
+
+    keys = jax.random.split(jax.random.PRNGKey(M), 40)
+    for k in sorted({0, 1, min(5, M), M // 2, M - 1, M} - {-1}):
+        got = jax.jit(jax.vmap(lambda kk: world.sample_signal(kk, M, k, 1.0)))(keys)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(jax.vmap(ref, (0, None))(keys, k)))
+        assert np.all(np.asarray(got).sum(-1) == k)
