@@ -95,12 +95,36 @@ class View(NamedTuple):
 class Policy(NamedTuple):
     """A policy is a table of candidate actions plus pure functions.
 
-    decide(key, view, params) -> int32 () action index into `table`.
-    estimate(prec, hy, params) -> bool (M,) declared support from pooled statistics.
+    belief(prec, hy, params) -> pytree: the policy's posterior of these sufficient
+        statistics (e.g. the SBL (mu, var, gamma)); what decide and estimate read.
+    decide(key, view, params, belief=None) -> int32 () action index into `table`.
+    estimate(prec, hy, params, belief=None) -> bool (M,) declared support.
     belief_var(params) -> (B,) band variances the belief assumes (weights 1/s).
+
+    `belief`, when passed, must equal belief(prec, hy, params) of the same statistics:
+    the simulator passes the pooled posterior to the decision when the agent sees all
+    data (latency 0, no drops), so one posterior serves the metric and the decision.
+    Build one with `policy(...)`.
     """
 
     table: ActionTable
+    belief: Callable
     decide: Callable
     estimate: Callable
     belief_var: Callable
+
+
+def policy(table: ActionTable, belief_fn: Callable, decide_fn: Callable,
+           estimate_fn: Callable, belief_var: Callable) -> Policy:
+    """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
+    the belief b = belief_fn(prec, hy, params); it is computed when the caller passes none."""
+
+    def decide(key, view: View, params, belief=None):
+        b = belief_fn(view.prec, view.hy, params) if belief is None else belief
+        return decide_fn(key, view, b, params)
+
+    def estimate(prec, hy, params, belief=None):
+        return estimate_fn(belief_fn(prec, hy, params) if belief is None else belief, params)
+
+    return Policy(table=table, belief=belief_fn, decide=decide, estimate=estimate,
+                  belief_var=belief_var)

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from jax.scipy.special import ndtr
 
 from nats_jax import reward
-from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import Grid, N_BANDS, fov_table
 
 LOGIT_CLIP = 30.0  # |posterior log-odds| bound; sigmoid(30) = 1 - 9e-14
@@ -73,19 +73,21 @@ def error_table(beta_t, lo, band_var, mu_s):
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     table = fov_table(grid, visibility)
     M = grid.M
-    view_sum = reward.make_view_sum(table, M, N_BANDS)
+    view_sum = reward.make_view_sum(table, grid, N_BANDS)
     valid = jnp.asarray(table.any_valid)
 
     def belief_var(params: Params):
         return params.band_var
 
-    def decide(key, view: View, params: Params):
-        lo = log_odds(view.prec, view.hy, params, M)
+    def belief(prec, hy, params: Params):
+        return log_odds(prec, hy, params, M)
+
+    def decide(key, view: View, lo, params: Params):
         bt = jnp.where(jax.random.bernoulli(key, jax.nn.sigmoid(lo)), params.mu_s, 0.0)
         d = view_sum(error_table(bt.astype(lo.dtype), lo, belief_var(params), params.mu_s))
-        return jnp.argmax(jnp.where(valid, -d, -jnp.inf)).astype(jnp.int32)
+        return reward.argmax_first(jnp.where(valid, -d, -jnp.inf))
 
-    def estimate(prec, hy, params: Params):
-        return log_odds(prec, hy, params, M) > 0
+    def estimate(lo, params: Params):
+        return lo > 0
 
-    return Policy(table=table, decide=decide, estimate=estimate, belief_var=belief_var)
+    return policy(table, belief, decide, estimate, belief_var)

@@ -6,7 +6,8 @@ sum over valid slots q of 0.5 log(1 + V_{c_q} / s_q), s_q the belief's band vari
 The per-(cell, band) terms form an (M, B) table summed over each view by
 `reward.make_view_sum`. Argmax over valid actions, ties to the lowest index (float
 ties: views tied in exact arithmetic, e.g. unread cells in another slot order, can
-differ in the last bit of their float32 sums, and then that bit decides).
+differ in the last bit of their float32 sums, and then that bit decides; the sums run
+in slot order, so that bit does not depend on the batch).
 Deterministic: the key is unused, so agents with identical data choose identical
 actions (the duplication the paper reports). Travel (alpha) is a NATS score term
 and is ignored here. SBL belief and estimate.
@@ -16,9 +17,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from nats_jax import reward, sbl
-from nats_jax.policies.nats import sbl_estimate
-from nats_jax.types import Params, Policy, Spec, View
+from nats_jax import reward
+from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import Grid, N_BANDS, fov_table
 
 
@@ -29,17 +30,14 @@ def gain_table(var, band_var):
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     table = fov_table(grid, visibility)
-    view_sum = reward.make_view_sum(table, grid.M, N_BANDS)
+    view_sum = reward.make_view_sum(table, grid, N_BANDS)
     valid = jnp.asarray(table.any_valid)
 
     def belief_var(params: Params):
         return params.band_var
 
-    def decide(key, view: View, params: Params):
-        _, var, _ = sbl.posterior_diag(view.prec, view.hy, a=params.a, b=params.b,
-                                       gamma0=params.gamma0, em_iters=spec.em_iters)
-        ig = view_sum(gain_table(var, belief_var(params)))
-        return jnp.argmax(jnp.where(valid, ig, -jnp.inf)).astype(jnp.int32)
+    def decide(key, view: View, post, params: Params):
+        ig = view_sum(gain_table(post[1], belief_var(params)))
+        return reward.argmax_first(jnp.where(valid, ig, -jnp.inf))
 
-    return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
-                  belief_var=belief_var)
+    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)

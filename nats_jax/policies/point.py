@@ -21,8 +21,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.policies.nats import sbl_estimate
-from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import Grid, point_table
 
 
@@ -41,11 +41,10 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     def belief_var(params: Params):
         return params.band_var  # only band 0 is ever used
 
-    def decide(key, view: View, params: Params):
+    def decide(key, view: View, post, params: Params):
         # The stride is the number of agents taking part: J slots, of which only the
         # first n_agents are active when the agent axis is padded (Params.n_agents).
         n = jnp.minimum(J, params.n_agents)
         return order[(view.agent + view.count * n) % M].astype(jnp.int32)
 
-    return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
-                  belief_var=belief_var)
+    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)

@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.policies.nats import sbl_estimate
-from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import Grid, fov_table
 
 
@@ -29,8 +29,7 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     def belief_var(params: Params):
         return params.band_var
 
-    def decide(key, view: View, params: Params):
+    def decide(key, view: View, post, params: Params):
         return choices[jax.random.randint(key, (), 0, choices.shape[0])]
 
-    return Policy(table=table, decide=decide, estimate=sbl_estimate(spec, belief_var),
-                  belief_var=belief_var)
+    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)

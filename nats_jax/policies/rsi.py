@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward
-from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import Grid, fov_table
 
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
@@ -90,7 +90,7 @@ def declared(prec, hy, params: Params, err: float = ERR):
         j = jnp.argmax(lm)  # ties: lowest index
         top = lm[j]
         # log max pi = top - logsumexp(lm), with top as the shift (top is finite here).
-        lse = top + jnp.log(jnp.sum(jnp.exp(lm - jnp.where(jnp.isfinite(top), top, 0.0))))
+        lse = top + jnp.log(reward.fixed_sum(jnp.exp(lm - jnp.where(jnp.isfinite(top), top, 0.0))))
         ok = (n < params.k) & (n < M) & (top - lse > log_keep)
         return out | (ok & (jnp.arange(M) == j)), n + ok.astype(jnp.int32), ok
 
@@ -99,13 +99,14 @@ def declared(prec, hy, params: Params, err: float = ERR):
     return out
 
 
-def location_posterior(prec, hy, params: Params, err: float = ERR):
-    """(M,) pi: posterior of the next target's location over the undeclared cells."""
+def belief(prec, hy, params: Params, err: float = ERR):
+    """(declared bool (M,), pi (M,)): the declared set and the posterior of the next
+    target's location over the undeclared cells."""
     l = scores(prec, hy, params.mu_s)
     out = declared(prec, hy, params, err)
     top = jnp.max(jnp.where(out, -jnp.inf, l))
     e = jnp.where(out, 0.0, jnp.exp(l - jnp.where(jnp.isfinite(top), top, 0.0)))
-    return e / jnp.maximum(jnp.sum(e), jnp.finfo(e.dtype).tiny)
+    return out, e / jnp.maximum(reward.fixed_sum(e), jnp.finfo(e.dtype).tiny)
 
 
 def info_gain(p1, lam, sigma):
@@ -130,20 +131,18 @@ def info_gain(p1, lam, sigma):
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     table = fov_table(grid, visibility)
-    M = grid.M
     # The view's mass ignores bands: sum pi over the valid cells (a one-band table).
-    view_mass = reward.make_view_sum(table._replace(band=np.zeros_like(table.band)), M, 1)
+    view_mass = reward.make_view_sum(table._replace(band=np.zeros_like(table.band)), grid, 1)
     valid = jnp.asarray(table.any_valid)
 
     def belief_var(params: Params):
         return params.band_var
 
-    def decide(key, view: View, params: Params):
-        pi = location_posterior(view.prec, view.hy, params)
-        ig = info_gain(view_mass(pi[:, None]), params.mu_s, jnp.sqrt(params.sigma2))
-        return jnp.argmax(jnp.where(valid, ig, -jnp.inf)).astype(jnp.int32)
+    def decide(key, view: View, post, params: Params):
+        ig = info_gain(view_mass(post[1][:, None]), params.mu_s, jnp.sqrt(params.sigma2))
+        return reward.argmax_first(jnp.where(valid, ig, -jnp.inf))
 
-    def estimate(prec, hy, params: Params):
-        return declared(prec, hy, params)
+    def estimate(post, params: Params):
+        return post[0]
 
-    return Policy(table=table, decide=decide, estimate=estimate, belief_var=belief_var)
+    return policy(table, belief, decide, estimate, belief_var)
