@@ -39,7 +39,12 @@ from nats_jax.world import Grid, make_grid, observe, sample_signal
 
 
 class State(NamedTuple):
-    """Per-trial carry. J agents, T measurements, Q slots, M cells."""
+    """Per-trial carry. J agents, T measurements, Q slots, M cells.
+
+    The per-agent received sums exist only where decisions read them (Simulator
+    `visible="received"`), the history only where it is kept (`visible="history"` or
+    `keep_history`); otherwise those fields have a leading axis of length 0.
+    """
 
     key: jax.Array  # trial key
     beta: jax.Array  # (M,) true signal
@@ -51,14 +56,14 @@ class State(NamedTuple):
     leg: jax.Array  # (J,) metres of the current task's move, counted when it completes
     fail: jax.Array  # (J,) time the agent stops for good (inf: never)
     done: jax.Array  # int32 () measurements completed
-    cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
-    w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
-    wy: jax.Array  # (T, Q) history: y/s per slot
-    arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
     prec: jax.Array  # (M,) pooled sufficient statistics of all completed measurements
     hy: jax.Array  # (M,)
     rx_prec: jax.Array  # (J, M) statistics each agent has received, delivery taken as
     rx_hy: jax.Array  # (J, M)   instantaneous: exact whenever latency is 0, and in sync mode
+    cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
+    w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
+    wy: jax.Array  # (T, Q) history: y/s per slot
+    arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
 
 
 class Record(NamedTuple):
@@ -80,16 +85,48 @@ def _per_agent_uniform(key, J):
 
 
 def _scatter(M, cells, vals):
-    """Sum vals into M cells; index M (invalid slot) is dropped."""
+    """Sum vals into M cells; index M (invalid slot) is dropped. The cells of one view
+    are distinct, so for one view no two values meet and the result is exact."""
     return jnp.zeros(M + 1, vals.dtype).at[cells.reshape(-1)].add(vals.reshape(-1))[:M]
 
 
+VISIBLE = ("pooled", "received", "history")
+
+
+def visible_source(spec: Spec, params: Params) -> str:
+    """Where a deciding agent's data come from, for this cell (static per program).
+
+    "pooled": the agent sees every completed measurement (latency 0 and no drops, or
+        sync mode without drops): its data are the pooled data, so the metric's
+        posterior is the decision's and is computed once per event.
+    "received": running per-agent sums (drops; exact with latency 0 or in sync mode).
+    "history": summed from the measurement history by arrival time (async, latency > 0).
+    All three give bit-identical results where more than one applies (tested).
+    """
+    if spec.mode == "async" and float(params.latency) > 0:
+        return "history"
+    return "pooled" if float(params.p_drop) == 0 else "received"
+
+
+def _hypot(dx, dy):
+    return jnp.sqrt(dx * dx + dy * dy)  # elementwise: the same bits in any batch
+
+
 class Simulator:
-    """Builds the pure per-trial functions for one static spec and policy."""
+    """Builds the pure per-trial functions for one static spec and policy.
+
+    visible: one of VISIBLE (see `visible_source`); keep_history: keep the measurement
+    history in the state even where decisions do not read it (replays, tests).
+    """
 
     def __init__(self, spec: Spec, grid: Grid | None = None, visibility=None,
-                 policy: Policy | None = None):
+                 policy: Policy | None = None, *, visible: str = "pooled",
+                 keep_history: bool = False):
+        if visible not in VISIBLE:
+            raise ValueError(f"visible={visible!r}; allowed: {', '.join(VISIBLE)}")
         self.spec = spec
+        self.visible = visible
+        self.keep_history = keep_history or visible == "history"
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
         if visibility is None and spec.terrain is not None:
             from nats_jax.terrain import for_spec
@@ -104,40 +141,49 @@ class Simulator:
         self._xy = jnp.asarray(self.grid.xy)
 
     # ---- pieces -----------------------------------------------------------------
-    def _visible(self, s: State, agent, now, params: Params):
-        """Sufficient statistics of the measurements that reached `agent` by `now`.
-
-        With latency 0 that is the running per-agent sum `rx_*` (O(M)); otherwise it is
-        summed from the history over T x Q slots. `latency` is not batched over trials,
-        so this cond stays a real branch under vmap.
-        """
-
-        def from_history():
-            seen = (s.arrival[:, agent] <= now)[:, None]
-            return (_scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
-                    _scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)))
-
-        return jax.lax.cond(params.latency > 0, from_history,
-                            lambda: (s.rx_prec[agent], s.rx_hy[agent]))
+    def _visible(self, s: State, agent, now, pooled_belief):
+        """(prec, hy, belief or None) of the measurements that reached `agent` by `now`."""
+        if self.visible == "pooled":
+            return s.prec, s.hy, pooled_belief
+        if self.visible == "received":
+            return s.rx_prec[agent], s.rx_hy[agent], None
+        seen = (s.arrival[:, agent] <= now)[:, None]
+        return (_scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
+                _scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)), None)
 
     def _deliver(self, s: State, cells, w, wy, arr):
-        """Adds completed measurements (leading axis n) to the pooled statistics and to
-        every receiver that is not dropped (arrival < inf). Returns (state, dprec, dhy)
-        with the per-measurement contributions (n, M)."""
+        """Adds completed measurements (leading axis n, in order) to the pooled sums and,
+        where kept, to every receiver that is not dropped (arrival < inf). Elementwise
+        adds in measurement order. Returns (state, [pooled prec after each], [hy ...])."""
         M = self.spec.M
-        got = jnp.isfinite(arr)  # (n, J)
-        cells = cells.reshape(-1, cells.shape[-1])
-        dp = jax.vmap(lambda c, v: _scatter(M, c, v))(cells, w.reshape(cells.shape))
-        dh = jax.vmap(lambda c, v: _scatter(M, c, v))(cells, wy.reshape(cells.shape))
-        got = got.reshape(-1, got.shape[-1]).astype(dp.dtype)
-        return s._replace(rx_prec=s.rx_prec + got.T @ dp, rx_hy=s.rx_hy + got.T @ dh), dp, dh
+        prec, hy, rx_prec, rx_hy = s.prec, s.hy, s.rx_prec, s.rx_hy
+        precs, hys = [], []
+        for n in range(cells.shape[0]):
+            dp, dh = _scatter(M, cells[n], w[n]), _scatter(M, cells[n], wy[n])
+            prec, hy = prec + dp, hy + dh
+            precs.append(prec)
+            hys.append(hy)
+            if self.visible == "received":
+                got = jnp.isfinite(arr[n]).astype(dp.dtype)[:, None]
+                rx_prec, rx_hy = rx_prec + got * dp, rx_hy + got * dh
+        return s._replace(prec=prec, hy=hy, rx_prec=rx_prec, rx_hy=rx_hy), precs, hys
 
-    def _decide(self, key, prec, hy, s: State, agent, params: Params):
+    def _write_history(self, s: State, rows, cells, w, wy, arr):
+        """Rows `rows` (n,) of the history (row T and beyond: dropped)."""
+        if not self.keep_history:
+            return s
+        return s._replace(cells=s.cells.at[rows].set(cells, mode="drop"),
+                          w=s.w.at[rows].set(w, mode="drop"),
+                          wy=s.wy.at[rows].set(wy, mode="drop"),
+                          arrival=s.arrival.at[rows].set(arr, mode="drop"))
+
+    def _decide(self, key, prec, hy, belief, s: State, agent, params: Params):
         """Decision of one agent; returns (action, metres to its position, duration)."""
         kd, kt = jax.random.split(key)
         view = View(prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent])
-        a = self.policy.decide(kd, view, params)
-        dist = jnp.linalg.norm(self._xy[self._pos[a]] - self._xy[s.pos[agent]])
+        a = self.policy.decide(kd, view, params, belief)
+        here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
+        dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
         return a, dist, dur
@@ -154,13 +200,14 @@ class Simulator:
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
-        arr = arr.at[agent].set(now)
+        arr = jnp.where(jnp.arange(J) == agent, now, arr)
         return cells, w, w * y, arr
 
-    def _record(self, s: State, prec, hy, agent, now, params: Params, valid=True) -> Record:
+    def _record(self, s: State, prec, hy, belief, agent, now, params: Params,
+                valid=True) -> Record:
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
-        est = self.policy.estimate(prec, hy, params)
+        est = self.policy.estimate(prec, hy, params, belief)
         right = est == (s.beta > 0)
         return Record(full=jnp.all(right), partial=jnp.mean(right.astype(s.beta.dtype)),
                       found=jnp.sum(est & (s.beta > 0), dtype=jnp.int32),
@@ -188,6 +235,8 @@ class Simulator:
         Qn = self._cells.shape[1]
         ftype = jnp.result_type(float)
         beta = sample_signal(jax.random.fold_in(key, 0), M, params.k, params.mu_s)
+        Jr = J if self.visible == "received" else 0
+        Th = T if self.keep_history else 0
         s = State(
             key=key, beta=beta,
             finish=jnp.zeros(J, ftype), action=jnp.zeros(J, jnp.int32),
@@ -195,16 +244,17 @@ class Simulator:
             travel=jnp.zeros(J, ftype), leg=jnp.zeros(J, ftype),
             fail=self._failure_times(jax.random.fold_in(key, 3), params).astype(ftype),
             done=jnp.int32(0),
-            cells=jnp.full((T, Qn), M, jnp.int32), w=jnp.zeros((T, Qn), ftype),
-            wy=jnp.zeros((T, Qn), ftype), arrival=jnp.full((T, J), jnp.inf, ftype),
             prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
-            rx_prec=jnp.zeros((J, M), ftype), rx_hy=jnp.zeros((J, M), ftype),
+            rx_prec=jnp.zeros((Jr, M), ftype), rx_hy=jnp.zeros((Jr, M), ftype),
+            cells=jnp.full((Th, Qn), M, jnp.int32), w=jnp.zeros((Th, Qn), ftype),
+            wy=jnp.zeros((Th, Qn), ftype), arrival=jnp.full((Th, J), jnp.inf, ftype),
         )
         k0 = jax.random.fold_in(key, 1)
         zeros = jnp.zeros(M, ftype)
+        empty = self.policy.belief(zeros, zeros, params)  # everyone starts from no data
         a, dist, dur = jax.vmap(
-            lambda j: self._decide(jax.random.fold_in(k0, j), zeros, zeros, s, j, params))(
-            jnp.arange(J))
+            lambda j: self._decide(jax.random.fold_in(k0, j), zeros, zeros, empty, s, j,
+                                   params))(jnp.arange(J))
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
         return s._replace(action=a, finish=jnp.where(active, dur, jnp.inf),
                           leg=jnp.where(active, dist, 0.0), count=active.astype(jnp.int32))
@@ -215,8 +265,10 @@ class Simulator:
 
         A task that would end after its agent's failure time never completes, and the
         agent stops for good; the other agents go on until T measurements are done.
-        When every agent has failed, the remaining events are empty (see `_record`)."""
-        T = self.spec.T
+        When every agent has failed, the remaining events are empty (see `_record`).
+        Per-agent updates are masked elementwise writes over the J slots (a dynamic
+        index write would become a scatter under vmap)."""
+        T, J = self.spec.T, self.spec.J
         key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
         km, kd = jax.random.split(key)
         completes = jnp.isfinite(s.finish) & (s.finish <= s.fail)
@@ -224,38 +276,37 @@ class Simulator:
         i = jnp.argmin(eff)  # ties: lowest index
         valid = completes[i]
         now = eff[i]
+        me = (jnp.arange(J) == i) & valid
         cells, w, wy, arr = self._measure(km, s, i, now, params)
         w, wy = jnp.where(valid, w, 0.0), jnp.where(valid, wy, 0.0)
         arr = jnp.where(valid, arr, jnp.inf)
         e = jnp.where(valid, s.done, T)  # row T: write dropped
-        s, dp, dh = self._deliver(s, cells[None], w[None], wy[None], arr[None])
-        s = s._replace(
-            cells=s.cells.at[e].set(cells, mode="drop"), w=s.w.at[e].set(w, mode="drop"),
-            wy=s.wy.at[e].set(wy, mode="drop"), arrival=s.arrival.at[e].set(arr, mode="drop"),
-            prec=s.prec + dp[0], hy=s.hy + dh[0],
-            pos=s.pos.at[i].set(jnp.where(valid, self._pos[s.action[i]], s.pos[i])),
-            travel=s.travel.at[i].add(jnp.where(valid, s.leg[i], 0.0)),
-            done=s.done + valid.astype(jnp.int32),
-        )
-        rec = self._record(s, s.prec, s.hy, i, now, params, valid)
+        s, _, _ = self._deliver(s, cells[None], w[None], wy[None], arr[None])
+        s = self._write_history(s, e[None], cells[None], w[None], wy[None], arr[None])
+        s = s._replace(pos=jnp.where(me, self._pos[s.action[i]], s.pos),
+                       travel=s.travel + jnp.where(me, s.leg, 0.0),
+                       done=s.done + valid.astype(jnp.int32))
+        post = self.policy.belief(s.prec, s.hy, params)
+        rec = self._record(s, s.prec, s.hy, post, i, now, params, valid)
 
-        prec_i, hy_i = self._visible(s, i, now, params)
-        a, dist, dur = self._decide(kd, prec_i, hy_i, s, i, params)
+        prec_i, hy_i, belief_i = self._visible(s, i, now, post)
+        a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
         go = valid & (s.done + in_flight < T) & (now < s.fail[i])
+        at_i = jnp.arange(J) == i
         s = s._replace(
-            action=s.action.at[i].set(jnp.where(go, a, s.action[i])),
-            finish=s.finish.at[i].set(jnp.where(go, now + dur, jnp.where(valid, jnp.inf,
-                                                                          s.finish[i]))),
-            leg=s.leg.at[i].set(jnp.where(go, dist, 0.0)),
-            count=s.count.at[i].add(go.astype(jnp.int32)),
+            action=jnp.where(at_i & go, a, s.action),
+            finish=jnp.where(at_i, jnp.where(go, now + dur, jnp.where(valid, jnp.inf,
+                                                                      s.finish)), s.finish),
+            leg=jnp.where(at_i, jnp.where(go, dist, 0.0), s.leg),
+            count=s.count + (at_i & go).astype(jnp.int32),
         )
         return s, rec
 
     def step_sync(self, s: State, params: Params):
         """One round: all running tasks complete (recorded in finish order), then the
         agents that still have tasks to start decide together at the round end."""
-        M, J, T = self.spec.M, self.spec.J, self.spec.T
+        J, T = self.spec.J, self.spec.T
         key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
         km, kd = jax.random.split(key)
         completes = jnp.isfinite(s.finish) & (s.finish <= s.fail)  # failed tasks are lost
@@ -269,22 +320,19 @@ class Simulator:
             order)
         w = jnp.where(running[:, None], w, 0.0)
         wy = jnp.where(running[:, None], wy, 0.0)
-        rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
-        s, dprec, dhy = self._deliver(s, cells, w, wy, arr)
-        # Pooled statistics after each completion of the round, for the metrics.
-        cum_prec = s.prec + jnp.cumsum(dprec, axis=0)
-        cum_hy = s.hy + jnp.cumsum(dhy, axis=0)
-        new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
         arr = jnp.where(running[:, None], arr, jnp.inf)
-        s = s._replace(
-            cells=s.cells.at[rows].set(cells, mode="drop"),
-            w=s.w.at[rows].set(w, mode="drop"), wy=s.wy.at[rows].set(wy, mode="drop"),
-            arrival=s.arrival.at[rows].set(arr, mode="drop"),
-            prec=cum_prec[-1], hy=cum_hy[-1], pos=s.pos.at[order].set(new_pos),
-            travel=s.travel + jnp.where(completes, s.leg, 0.0), done=s.done + n_run,
-        )
-        rec = jax.vmap(lambda p, h, j, v: self._record(s, p, h, j, s.finish[j], params, v))(
-            cum_prec, cum_hy, order, running)
+        rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
+        # Pooled statistics after each completion of the round, for the metrics.
+        s, precs, hys = self._deliver(s, cells, w, wy, arr)
+        s = self._write_history(s, rows, cells, w, wy, arr)
+        new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
+        s = s._replace(pos=s.pos.at[order].set(new_pos),
+                       travel=s.travel + jnp.where(completes, s.leg, 0.0), done=s.done + n_run)
+        cum_prec, cum_hy = jnp.stack(precs), jnp.stack(hys)
+        posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
+        rec = jax.vmap(lambda p, h, b, j, v: self._record(s, p, h, b, j, s.finish[j], params,
+                                                          v))(
+            cum_prec, cum_hy, posts, order, running)
 
         agents = jnp.arange(J)
         alive = (agents < params.n_agents) & (s.fail > R) & (n_run > 0)
@@ -292,8 +340,14 @@ class Simulator:
         go = alive & (s.done + rank < T)
 
         # Everything not dropped has arrived by the round end: the received sums are exact.
-        a, dist, dur = jax.vmap(lambda j: self._decide(
-            jax.random.fold_in(kd, j), s.rx_prec[j], s.rx_hy[j], s, j, params))(agents)
+        if self.visible == "pooled":
+            last = jax.tree.map(lambda x: x[-1], posts)
+            a, dist, dur = jax.vmap(lambda j: self._decide(
+                jax.random.fold_in(kd, j), s.prec, s.hy, last, s, j, params))(agents)
+        else:
+            a, dist, dur = jax.vmap(lambda j: self._decide(
+                jax.random.fold_in(kd, j), s.rx_prec[j], s.rx_hy[j], None, s, j, params))(
+                agents)
         s = s._replace(
             action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
             leg=jnp.where(go, dist, 0.0), count=s.count + go,
@@ -345,41 +399,52 @@ class Program(NamedTuple):
     finish: Callable  # (Record (cells, trials, n_steps, ...)) -> Record (cells, trials, T, ...)
     chunk: int  # scan steps per `run` call
     compile_s: float  # wall time spent tracing and compiling init and run
+    trial_sharding: object  # where keys go: the trial axis split over the local devices
+    shared_sharding: object  # where params go: replicated
 
 
 _PROGRAMS: dict = {}
 
-# Params batched over cells, except latency: it selects a branch (`_visible`), and a
-# branch on a batched value would run both sides. Cells batched together share it.
-CELL_AXES = Params(**{f: 0 for f in Params._fields})._replace(latency=None)
+# Every traced number is batched over cells (each cell of a batch has its own values).
+CELL_AXES = Params(**{f: 0 for f in Params._fields})
 
 
 def stack_params(params: list[Params]) -> Params:
-    """Cell-batched params (leading axis = cells; latency shared, see CELL_AXES)."""
-    lat = {float(p.latency) for p in params}
-    if len(lat) > 1:
-        raise ValueError(f"cells batched into one program must share sim.latency; got {lat}")
-    n = max(p.fail_times.shape[0] for p in params)  # pad failure lists to one length
+    """Cell-batched params (leading axis = cells); failure lists padded to one length."""
+    n = max(p.fail_times.shape[0] for p in params)
     params = [p._replace(fail_times=jnp.pad(p.fail_times, (0, n - p.fail_times.shape[0]),
                                             constant_values=jnp.inf)) for p in params]
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
-    return stacked._replace(latency=params[0].latency)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *params)
 
 
-def _cache_key(spec: Spec, cells: int, trials: int):
-    return (spec, cells, trials, bool(jax.config.jax_enable_x64))
+def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str):
+    """A program is reused for the same spec, batch shape, visibility source, precision,
+    devices and the shapes and dtypes of the traced parameters (values may change)."""
+    shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
+    return (spec, cells, trials, visible, shapes, bool(jax.config.jax_enable_x64),
+            jax.local_device_count())
 
 
-def program(spec: Spec, cells: int, trials: int, params: Params) -> Program:
+def devices_for(trials: int) -> int:
+    """Local devices the trial axis is split over: all of them when they divide
+    `trials` (run_cells rounds its chunks up to a multiple), else one."""
+    n = jax.local_device_count()
+    return n if trials % n == 0 else 1
+
+
+def program(spec: Spec, cells: int, trials: int, params: Params,
+            visible: str = "pooled") -> Program:
     """Compiled (init, run) for one spec and batch shape; params batched over cells.
 
-    Cached on (spec, cells, trials, x64): a change of any traced number (k, sigma2,
-    alpha, n_agents, ...) reuses the same program.
+    Cached (`_cache_key`): a change of any traced number (k, sigma2, alpha, n_agents,
+    latency, ...) reuses the same program. With several local devices (GPUs, or CPU
+    host devices from XLA_FLAGS=--xla_force_host_platform_device_count=N) the trial
+    axis is sharded over them; trials are independent, so nothing is communicated.
     """
-    key = _cache_key(spec, cells, trials)
+    key = _cache_key(spec, cells, trials, params, visible)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
-    sim = Simulator(spec)
+    sim = Simulator(spec, visible=visible)
     chunk = chunk_length(n_steps(spec))
 
     def run_chunk(s, p):
@@ -389,14 +454,19 @@ def program(spec: Spec, cells: int, trials: int, params: Params) -> Program:
     def batched(f):  # over trials (params shared), then over cells
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
 
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:devices_for(trials)]), ("trials",))
+    by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
+    shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
-    keys = jnp.stack([trial_keys(0, trials)] * cells)
-    init_fn = jax.jit(batched(sim.init))
+    keys = jax.device_put(jnp.stack([trial_keys(0, trials)] * cells), by_trial)
+    params = jax.device_put(params, shared)
+    init_fn = jax.jit(batched(sim.init), in_shardings=(by_trial, shared), out_shardings=by_trial)
     init = init_fn.lower(keys, params).compile()
     state = jax.eval_shape(init_fn, keys, params)
-    run = jax.jit(batched(run_chunk)).lower(state, params).compile()
+    run = jax.jit(batched(run_chunk), in_shardings=(by_trial, shared),
+                  out_shardings=by_trial).lower(state, params).compile()
     finish = jax.jit(jax.vmap(jax.vmap(sim.finish_records)))
-    prog = Program(sim, init, run, finish, chunk, time.perf_counter() - t0)
+    prog = Program(sim, init, run, finish, chunk, time.perf_counter() - t0, by_trial, shared)
     _PROGRAMS[key] = prog
     return prog
 
@@ -405,7 +475,7 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
     """Rough device memory one trial needs at once: its state twice (the scan carry is
     updated out of place at chunk boundaries), its records, and per-decision temporaries
     over the A candidate actions."""
-    sim = Simulator(spec)
+    sim = Simulator(spec, visible=visible_source(spec, params))
     state = jax.eval_shape(sim.init, jax.random.PRNGKey(0), params)
     nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa
     isz = jnp.dtype(jnp.result_type(float)).itemsize
@@ -422,50 +492,62 @@ class CellResult(NamedTuple):
 
 def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
               progress=None, memory_mb: float | None = None) -> list[CellResult]:
-    """Runs every trial of several cells that share `spec` as one compiled program
-    (vmap over cells, vmap over trials, scan over events).
+    """Runs every trial of several cells that share `spec` as one compiled program per
+    visibility source (vmap over cells, vmap over trials, scan over events).
 
-    Trials run in chunks when the whole batch would need more than `memory_mb` of
-    device memory (estimated by `bytes_per_trial`); trial i keeps its key
-    fold_in(PRNGKey(seed), i), so chunked and unchunked runs give identical arrays.
+    Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
+    program it would run alone. Trials run in chunks when the whole batch would need
+    more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
+    keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
+    batch shape, so chunked, batched, padded and plain runs give identical arrays.
     progress(done, total) is called on the host between chunks.
     """
-    cells = len(params)
-    stacked = stack_params(params)
-    per_chunk = trials
-    if memory_mb is not None:
-        fit = int(memory_mb * 2**20 // (cells * bytes_per_trial(spec, params[0])))
-        per_chunk = max(1, min(trials, fit))
-    fresh = _cache_key(spec, cells, per_chunk) not in _PROGRAMS
-    prog = program(spec, cells, per_chunk, stacked)
+    groups: dict[str, list[int]] = {}
+    for c, p in enumerate(params):
+        groups.setdefault(visible_source(spec, p), []).append(c)
+    plans = []
+    for visible, idx in groups.items():
+        per_chunk = trials
+        if memory_mb is not None:
+            fit = int(memory_mb * 2**20 // (len(idx) * bytes_per_trial(spec, params[idx[0]])))
+            per_chunk = max(1, min(trials, fit))
+        n_dev = jax.local_device_count()
+        if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
+            per_chunk = -(-per_chunk // n_dev) * n_dev
+        plans.append((visible, idx, per_chunk))
     n = n_steps(spec)
-    n_trial_chunks = -(-trials // per_chunk)
-    total, done = n_trial_chunks * (n // prog.chunk), 0
-    t0 = time.perf_counter()
-    parts = []
-    for start in range(0, trials, per_chunk):
-        # The last chunk is filled up with trials past the end, then cut.
-        keys = jnp.stack([trial_keys(seed, per_chunk, start) for seed in seeds])
-        state = prog.init(keys, stacked)
-        out = []
-        for _ in range(n // prog.chunk):
-            state, rec = prog.run(state, stacked)
-            out.append(rec)
-            done += 1
-            if progress is not None:
-                jax.block_until_ready(rec)
-                progress(done, total)
-        rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
-        rec = jax.tree.map(np.asarray, prog.finish(rec))
-        parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
-    rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
-    run_s = time.perf_counter() - t0
-    results = []
-    for c in range(cells):
-        r = jax.tree.map(lambda x: x[c], rec)
-        r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
-        results.append(CellResult(r, prog.compile_s / cells if fresh else 0.0, run_s / cells,
-                                  trials * spec.T))
+    total = sum(-(-trials // pc) * (n // chunk_length(n)) for _, _, pc in plans)
+    done = 0
+    results: list = [None] * len(params)
+    for visible, idx, per_chunk in plans:
+        stacked = stack_params([params[c] for c in idx])
+        fresh = _cache_key(spec, len(idx), per_chunk, stacked, visible) not in _PROGRAMS
+        prog = program(spec, len(idx), per_chunk, stacked, visible)
+        stacked = jax.device_put(stacked, prog.shared_sharding)
+        t0 = time.perf_counter()
+        parts = []
+        for start in range(0, trials, per_chunk):
+            # The last chunk is filled up with trials past the end, then cut.
+            keys = jnp.stack([trial_keys(seeds[c], per_chunk, start) for c in idx])
+            state = prog.init(jax.device_put(keys, prog.trial_sharding), stacked)
+            out = []
+            for _ in range(n // prog.chunk):
+                state, rec = prog.run(state, stacked)
+                out.append(rec)
+                done += 1
+                if progress is not None:
+                    jax.block_until_ready(rec)
+                    progress(done, total)
+            rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
+            rec = jax.tree.map(np.asarray, prog.finish(rec))
+            parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
+        rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+        run_s = time.perf_counter() - t0
+        for j, c in enumerate(idx):
+            r = jax.tree.map(lambda x: x[j], rec)
+            r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
+            results[c] = CellResult(r, prog.compile_s / len(idx) if fresh else 0.0,
+                                    run_s / len(idx), trials * spec.T)
     return results
 
 
@@ -489,7 +571,7 @@ class Trace(NamedTuple):
 def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
     """Re-runs trial `trial` of a cell (same key, so the same episode as in the batch)
     and rebuilds the pooled posterior after every measurement from its history."""
-    sim = Simulator(spec)
+    sim = Simulator(spec, visible=visible_source(spec, params), keep_history=True)
     key = trial_keys(seed, 1, start=trial)[0]
 
     def run(key):

@@ -8,9 +8,9 @@ import pytest
 
 from nats_jax import simulate
 from nats_jax.config import make_params
-from nats_jax.policies.nats import sbl_estimate
-from nats_jax.simulate import Simulator, run_cell, trial_keys
-from nats_jax.types import Policy, Spec
+from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax.simulate import Simulator, run_cell, trial_keys, visible_source
+from nats_jax.types import Spec, policy
 from nats_jax.world import make_grid, point_table
 
 
@@ -27,16 +27,19 @@ def probe_policy(spec: Spec):
     def belief_var(params):
         return params.band_var
 
-    def decide(key, view, params):
+    def decide(key, view, post, params):
         n = jnp.round(jnp.sum(view.prec) * params.band_var[0]).astype(jnp.int32)
         return jnp.minimum(n, grid.M - 1)
 
-    return Policy(table, decide, sbl_estimate(spec, belief_var), belief_var)
+    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
 
 
-def run_probe(spec: Spec, params, seed=0, trials=3):
-    """Runs the probe through the simulator; returns (records, final states) as numpy."""
-    sim = Simulator(spec, policy=probe_policy(spec))
+def run_probe(spec: Spec, params, seed=0, trials=3, visible=None):
+    """Runs the probe through the simulator (with its history kept, and the cell's own
+    visibility source unless `visible` says otherwise); returns (records, final states)
+    as numpy."""
+    sim = Simulator(spec, policy=probe_policy(spec), keep_history=True,
+                    visible=visible or visible_source(spec, params))
 
     def trial(key):
         s = sim.init(key, params)
@@ -174,13 +177,17 @@ def test_determinism_and_adding_trials():
 
 def test_no_retrace_when_numbers_change():
     """k, sigma2, alpha, radius, a, b, jitter, latency, p_drop, speed, failure rate and the
-    number of active agents are traced: one trace per spec."""
+    number of active agents are traced. Three programs per spec at most, one per
+    visibility source (latency 0 without drops / drops / latency > 0); numbers within
+    each reuse it."""
     spec = Spec(n1=7, n2=6, J=2, T=8)
-    run_cell(spec, make_params(k=1), seed=0, trials=2)
+    for base in ({}, {"p_drop": 0.1}, {"latency": 0.1}):
+        run_cell(spec, make_params(k=1, **base), seed=0, trials=2)
     n = simulate.TRACES[spec]
-    assert n >= 1
+    assert n == 3
     for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0, "radius": 2.0}, {"a": 0.2, "b": 0.5},
                {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2}, {"band_scale": (1.0, 2.0, 3.0)},
+               {"p_drop": 0.5}, {"latency": 2.0},
                {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1}, {"n_agents": 1}):
         run_cell(spec, make_params(**kw), seed=1, trials=2)
     assert simulate.TRACES[spec] == n
@@ -233,13 +240,47 @@ def test_chunked_and_batched_equal_plain():
         for x, y in zip(ref, got.records):
             np.testing.assert_array_equal(x, y)
     # The bound really chunked: programs of 2 trials exist for this spec.
-    assert simulate._cache_key(spec, 1, 2) in simulate._PROGRAMS
+    assert any(k[0] == spec and k[2] == 2 for k in simulate._PROGRAMS)
 
 
-def test_batched_cells_must_share_latency():
+def test_cells_with_different_latency_batch_and_equal_plain():
+    """Cells with and without latency (and drops) can share one run_cells call; each
+    runs its own visibility source and gives the arrays of its plain run."""
     spec = Spec(n1=7, n2=6, J=2, T=10)
-    with pytest.raises(ValueError, match="latency"):
-        simulate.run_cells(spec, [make_params(latency=0.0), make_params(latency=0.5)], [0, 0], 2)
+    cells = [make_params(latency=0.0), make_params(latency=0.5), make_params(p_drop=0.4),
+             make_params(latency=0.2, p_drop=0.1)]
+    plain = [run_cell(spec, p, seed=3, trials=3).records for p in cells]
+    batched = simulate.run_cells(spec, cells, [3] * 4, trials=3)
+    for ref, got in zip(plain, batched):
+        for x, y in zip(ref, got.records):
+            np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+@pytest.mark.parametrize("policy_name", ["nats", "bints", "rsi"])
+def test_shared_posterior_equals_separate_paths(mode, policy_name):
+    """Latency 0, no drops: deciding from the pooled posterior (computed once per event
+    for the metric and the decision) gives bit-identical records to deciding from the
+    agents' received sums, and (async) from sums rebuilt from the history."""
+    spec = Spec(n1=8, n2=7, J=3, T=30, mode=mode, policy=policy_name)
+    params = make_params(k=3)
+    assert visible_source(spec, params) == "pooled"
+    sources = ["pooled", "received"] + (["history"] if mode == "async" else [])
+    runs = []
+    for visible in sources:
+        sim = Simulator(spec, visible=visible)
+
+        def trial(key, sim=sim):
+            s = sim.init(key, params)
+            s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
+                                  length=simulate.n_steps(spec))
+            return sim.finish_records(rec)
+
+        runs.append(jax.tree.map(np.asarray, jax.jit(jax.vmap(trial))(trial_keys(4, 6))))
+    for other in runs[1:]:
+        for x, y in zip(runs[0], other):
+            np.testing.assert_array_equal(x, y)
+    assert len(np.unique(runs[0].action)) > 10  # the trials did something
 
 
 def test_agent_failures_others_carry_on():
