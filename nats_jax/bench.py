@@ -1,44 +1,174 @@
 """Benchmark: agent decisions per second after warm-up, compile time apart.
 
     python -m nats_jax.bench [--trials 1024] [--repeats 3] [--policies nats,...] [key=value ...]
+    python -m nats_jax.bench --numpy 8          # also DESIGN 10's NumPy loop, same run
+    python -m nats_jax.bench --stages grid.n1=64 grid.n2=64 --trials 64
+    python -m nats_jax.bench --scaling          # the README's scaling table
 
 Overrides use the app's config keys (e.g. `k=1 J=8 grid.n1=32`). Every run records
 recovery after every measurement, as the app does. Peak memory is the process's
-maximum resident set size.
+maximum resident set size (`--scaling` runs each row in a fresh process for that).
+The persistent compilation cache is not used here: compile times are cold.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
+import subprocess
 import sys
+import time
+
+# --scaling: (grid side, trials) for NATS, and the grids every policy runs on.
+SCALING_NATS = [(8, 1024), (16, 1024), (32, 256), (64, 64), (128, 16)]
+SCALING_ALL = [(16, 1024), (64, 64)]
+POLICIES = ["nats", "nats_flat", "rnd", "point", "ig", "bints", "rsi"]
 
 
-def bench_cell(overrides: list[str], trials: int, repeats: int) -> dict:
+def _compose(overrides: list[str], trials: int):
     import jax
     from hydra import compose, initialize_config_module
 
     from nats_jax import config as config_mod
     from nats_jax.policies import available
-    from nats_jax.simulate import run_cell
 
     with initialize_config_module("nats_jax.conf", version_base="1.3"):
         cfg = compose("config", overrides=overrides + [f"trials={trials}"])
     jax.config.update("jax_enable_x64", cfg.precision == "float64")
     spec, params = config_mod.build(cfg, policies=available())
+    return cfg, spec, params
+
+
+def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: int = 0) -> dict:
+    import jax
+
+    from nats_jax.simulate import run_cell
+
+    cfg, spec, params = _compose(overrides, trials)
     first = run_cell(spec, params, int(cfg.seed), trials)  # compiles, then runs once
     runs = [run_cell(spec, params, int(cfg.seed) + 1 + r, trials).run_s for r in range(repeats)]
     run_s = statistics.median(runs)
-    return {
+    out = {
         "policy": spec.policy, "grid": f"{spec.n1}x{spec.n2}", "k": int(cfg.k), "J": spec.J,
         "T": spec.T, "mode": spec.mode, "trials": trials, "decisions": first.decisions,
         "compile_s": round(first.compile_s, 3), "run_s_median": round(run_s, 4),
         "decisions_per_s": round(first.decisions / run_s),
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
-        "device": str(jax.devices()[0]), "precision": cfg.precision,
+        "device": str(jax.devices()[0]), "devices": jax.local_device_count(),
+        "precision": cfg.precision,
     }
+    if numpy_trials:
+        out["numpy_decisions_per_s"] = round(numpy_rate(cfg, spec, numpy_trials))
+        out["speedup_vs_numpy"] = round(out["decisions_per_s"] / out["numpy_decisions_per_s"], 1)
+    return out
+
+
+def numpy_rate(cfg, spec, trials: int) -> float:
+    """Decisions per second of DESIGN 10's plain NumPy loop on the same cell."""
+    import numpy as np
+
+    from nats_jax.numpy_loop import run_trial
+
+    rng = np.random.default_rng(int(cfg.seed))
+    t0 = time.perf_counter()
+    for _ in range(trials):
+        run_trial(rng, n1=spec.n1, n2=spec.n2, k=int(cfg.k), J=spec.J, T=spec.T,
+                  sigma2=float(cfg.noise.sigma2), band_scale=tuple(cfg.noise.band_scale))
+    return trials * spec.T / (time.perf_counter() - t0)
+
+
+def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
+    """Microseconds per trial and event of each stage of one NATS event step, each timed
+    alone as a jitted vmap over `trials` trials (on a state 40 events in), and of the
+    whole step in its scan. Fused in the step, the stages overlap: the sum differs."""
+    import jax
+
+    from nats_jax import reward, sbl
+    from nats_jax.policies.nats import cell_distances
+    from nats_jax.simulate import Simulator, trial_keys, visible_source
+
+    _, spec, params = _compose(overrides, trials)
+    sim = Simulator(spec, visible=visible_source(spec, params))
+    pol = sim.policy
+    keys = trial_keys(0, trials)
+    s = jax.jit(jax.vmap(lambda k: jax.lax.scan(lambda c, _: sim.step(c, params),
+                                                sim.init(k, params), None, length=40)[0]))(keys)
+    post = jax.vmap(lambda p, h: pol.belief(p, h, params))(s.prec, s.hy)
+
+    def table(key, post, p, h):
+        mu, var, gamma = post
+        bt = sbl.binarize(sbl.thompson_diag(key, mu, var), params.mu_s)
+        return (reward.delta_table(bt, p, h, gamma, pol.belief_var(params)),
+                reward.current_error(bt, p, h, gamma))
+
+    tab, cur = jax.vmap(table)(keys, post, s.prec, s.hy)
+    view_sum = reward.make_view_sum(pol.table, sim.grid, tab.shape[-1])
+    L = jax.vmap(view_sum)(tab) + cur[:, None]
+    valid, dist = jax.numpy.asarray(pol.table.any_valid), cell_distances(sim.grid)
+
+    def deliver(s):
+        cells, w, wy, arr = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
+        return sim._deliver(s, cells[None], w[None], wy[None], arr[None])[0]
+
+    def scan16(s):
+        return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=16)
+
+    parts = {
+        "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), s.prec, s.hy),
+        "record (estimate, metrics)": (jax.vmap(
+            lambda p, h, b, st: sim._record(st, p, h, b, 0, 1.0, params)), s.prec, s.hy, post, s),
+        "reward table (sample, delta)": (jax.vmap(table), keys, post, s.prec, s.hy),
+        "view sum": (jax.vmap(view_sum), tab),
+        "choice": (jax.vmap(lambda L, p: reward.choose(L, dist(p), valid, params.alpha,
+                                                       params.radius)), L, s.pos[:, 0]),
+        "measure and deliver": (jax.vmap(deliver), s),
+        "whole event step": (jax.vmap(scan16), s),
+    }
+    out = {}
+    for name, (f, *args) in parts.items():
+        f = jax.jit(f)
+        jax.block_until_ready(f(*args))
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            ts.append(time.perf_counter() - t0)
+        out[name] = min(ts) / trials * 1e6 / (16 if name == "whole event step" else 1)
+    return out
+
+
+def scaling(repeats: int, log=print) -> list[dict]:
+    """NATS over SCALING_NATS and every policy over SCALING_ALL, each row in a fresh
+    process (its own compile and peak RSS)."""
+    rows = [("nats", g, n) for g, n in SCALING_NATS]
+    rows += [(p, g, n) for g, n in SCALING_ALL for p in POLICIES if p != "nats"]
+    out = []
+    for pol, g, n in rows:
+        cmd = [sys.executable, "-m", "nats_jax.bench", "--json", "--trials", str(n), "--repeats",
+               str(repeats), f"policy={pol}", f"grid.n1={g}", f"grid.n2={g}"]
+        res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
+        if res.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        r["us_per_decision_per_cell"] = round(1e6 / r["decisions_per_s"] / (g * g), 4)
+        log(_line(r))
+        out.append(r)
+    return out
+
+
+def _line(r: dict) -> str:
+    extra = ""
+    if "numpy_decisions_per_s" in r:
+        extra = (f"; NumPy loop {r['numpy_decisions_per_s']:,} decisions/s, "
+                 f"{r['speedup_vs_numpy']}x")
+    return (f"{r['policy']:>9} {r['grid']} k={r['k']} J={r['J']} T={r['T']} {r['mode']} "
+            f"trials={r['trials']}: {r['decisions_per_s']:>9,} decisions/s "
+            f"(median run {r['run_s_median']:.3f} s), compile {r['compile_s']:.2f} s, "
+            f"peak RSS {r['peak_rss_mib']} MiB [{r['device']} x{r['devices']}, "
+            f"{r['precision']}]{extra}")
 
 
 def main(argv: list[str] | None = None):
@@ -46,24 +176,32 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--trials", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--policies", default=None, help="comma-separated; default: the config's")
+    ap.add_argument("--numpy", type=int, default=0, metavar="N",
+                    help="also time DESIGN 10's NumPy loop over N trials of the same cell")
+    ap.add_argument("--stages", action="store_true", help="stage profile of one NATS event")
+    ap.add_argument("--scaling", action="store_true", help="the README's scaling table")
     ap.add_argument("--json", action="store_true", help="print one JSON line per cell")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     args = ap.parse_args(argv)
+    os.environ["NATS_JAX_COMPILE_CACHE"] = "off"  # cold compile times (subprocesses too)
     import logging
 
     logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
+    if args.scaling:
+        rows = scaling(args.repeats)
+        if args.json:
+            print(json.dumps(rows))
+        return
+    if args.stages:
+        prof = stages(args.overrides, args.trials)
+        for name, us in prof.items():
+            print(f"{name:>30}: {us:9.2f} us per trial and event")
+        return
     policies = args.policies.split(",") if args.policies else [None]
     for pol in policies:
         ov = list(args.overrides) + ([f"policy={pol}"] if pol else [])
-        r = bench_cell(ov, args.trials, args.repeats)
-        if args.json:
-            print(json.dumps(r))
-        else:
-            print(f"{r['policy']:>9} {r['grid']} k={r['k']} J={r['J']} T={r['T']} {r['mode']} "
-                  f"trials={r['trials']}: {r['decisions_per_s']:>9,} decisions/s "
-                  f"(median run {r['run_s_median']:.3f} s over {args.repeats}), "
-                  f"compile {r['compile_s']:.2f} s, peak RSS {r['peak_rss_mib']} MiB "
-                  f"[{r['device']}, {r['precision']}]")
+        r = bench_cell(ov, args.trials, args.repeats, args.numpy)
+        print(json.dumps(r) if args.json else _line(r))
         sys.stdout.flush()
 
 

@@ -25,6 +25,7 @@ a sync round by agent index), from the pooled data of all agents: DESIGN 8.
 from __future__ import annotations
 
 import collections
+import os
 import time
 from typing import Callable, NamedTuple
 
@@ -191,7 +192,7 @@ class Simulator:
     def _measure(self, key, s: State, agent, now, params: Params):
         """Completes `agent`'s task at `now`: its readings and their arrival times."""
         ko, kp = jax.random.split(key)
-        a = s.action[agent]
+        a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
         cells, valid = self._cells[a], self._valid[a]
         band = self._band[a]
         y = observe(ko, s.beta, cells, valid, params.band_var[band], params.mu_s,
@@ -230,7 +231,7 @@ class Simulator:
 
     # ---- trial ------------------------------------------------------------------
     def init(self, key, params: Params) -> State:
-        """Signal, empty history and every agent's first decision at time 0."""
+        """Signal, empty history, and every active agent due to start at time 0."""
         spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
         Qn = self._cells.shape[1]
         ftype = jnp.result_type(float)
@@ -249,15 +250,15 @@ class Simulator:
             cells=jnp.full((Th, Qn), M, jnp.int32), w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype), arrival=jnp.full((Th, J), jnp.inf, ftype),
         )
-        k0 = jax.random.fold_in(key, 1)
-        zeros = jnp.zeros(M, ftype)
-        empty = self.policy.belief(zeros, zeros, params)  # everyone starts from no data
-        a, dist, dur = jax.vmap(
-            lambda j: self._decide(jax.random.fold_in(k0, j), zeros, zeros, empty, s, j,
-                                   params))(jnp.arange(J))
+        # Every active agent takes its first task at a start event at time 0 (the first
+        # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
-        return s._replace(action=a, finish=jnp.where(active, dur, jnp.inf),
-                          leg=jnp.where(active, dist, 0.0), count=active.astype(jnp.int32))
+        return s._replace(finish=jnp.where(active, 0.0, jnp.inf).astype(ftype),
+                          action=jnp.full(J, -1, jnp.int32))
+
+    def _first_key(self, s: State, agent):
+        """Key of an agent's first decision (at its start event)."""
+        return jax.random.fold_in(jax.random.fold_in(s.key, 1), agent)
 
     def step_async(self, s: State, params: Params):
         """One event: the earliest finisher completes, the metrics are recorded, and it
@@ -266,15 +267,19 @@ class Simulator:
         A task that would end after its agent's failure time never completes, and the
         agent stops for good; the other agents go on until T measurements are done.
         When every agent has failed, the remaining events are empty (see `_record`).
+        The first events are the active agents' start events at time 0 (first decisions,
+        no measurement), whose records `finish_records` drops.
         Per-agent updates are masked elementwise writes over the J slots (a dynamic
         index write would become a scatter under vmap)."""
         T, J = self.spec.T, self.spec.J
         key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
         km, kd = jax.random.split(key)
-        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail)
+        starts = jnp.isfinite(s.finish) & (s.action < 0)  # due to take a first task
+        completes = starts | (jnp.isfinite(s.finish) & (s.finish <= s.fail))
         eff = jnp.where(completes, s.finish, jnp.inf)
         i = jnp.argmin(eff)  # ties: lowest index
-        valid = completes[i]
+        start = starts[i]  # a start event: no measurement, only the first decision
+        valid = completes[i] & ~start
         now = eff[i]
         me = (jnp.arange(J) == i) & valid
         cells, w, wy, arr = self._measure(km, s, i, now, params)
@@ -290,9 +295,11 @@ class Simulator:
         rec = self._record(s, s.prec, s.hy, post, i, now, params, valid)
 
         prec_i, hy_i, belief_i = self._visible(s, i, now, post)
+        kd = jnp.where(start, self._first_key(s, i), kd)
         a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
-        go = valid & (s.done + in_flight < T) & (now < s.fail[i])
+        # Every active agent starts (T >= J); the start events all come first.
+        go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
         at_i = jnp.arange(J) == i
         s = s._replace(
             action=jnp.where(at_i & go, a, s.action),
@@ -309,12 +316,14 @@ class Simulator:
         J, T = self.spec.J, self.spec.T
         key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
         km, kd = jax.random.split(key)
-        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail)  # failed tasks are lost
+        first = jnp.all(s.action < 0)  # the start round: every agent takes its first task
+        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail) & ~first  # failed: lost
         eff = jnp.where(completes, s.finish, jnp.inf)
         order = jnp.argsort(eff, stable=True)  # idle or failed agents last
         running = completes[order]
         n_run = jnp.sum(running, dtype=jnp.int32)
-        R = jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
+        R = jnp.where(first, 0.0,
+                      jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency)
         cells, w, wy, arr = jax.vmap(
             lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params))(
             order)
@@ -335,19 +344,20 @@ class Simulator:
             cum_prec, cum_hy, posts, order, running)
 
         agents = jnp.arange(J)
-        alive = (agents < params.n_agents) & (s.fail > R) & (n_run > 0)
+        alive = (agents < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
         rank = jnp.cumsum(alive) - 1  # the first remaining tasks go to the lowest indices
         go = alive & (s.done + rank < T)
 
         # Everything not dropped has arrived by the round end: the received sums are exact.
+        keys = jax.vmap(lambda j: jnp.where(first, self._first_key(s, j),
+                                            jax.random.fold_in(kd, j)))(agents)
         if self.visible == "pooled":
             last = jax.tree.map(lambda x: x[-1], posts)
-            a, dist, dur = jax.vmap(lambda j: self._decide(
-                jax.random.fold_in(kd, j), s.prec, s.hy, last, s, j, params))(agents)
+            a, dist, dur = jax.vmap(lambda k, j: self._decide(
+                k, s.prec, s.hy, last, s, j, params))(keys, agents)
         else:
-            a, dist, dur = jax.vmap(lambda j: self._decide(
-                jax.random.fold_in(kd, j), s.rx_prec[j], s.rx_hy[j], None, s, j, params))(
-                agents)
+            a, dist, dur = jax.vmap(lambda k, j: self._decide(
+                k, s.rx_prec[j], s.rx_hy[j], None, s, j, params))(keys, agents)
         s = s._replace(
             action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
             leg=jnp.where(go, dist, 0.0), count=s.count + go,
@@ -357,15 +367,19 @@ class Simulator:
     def step(self, s: State, params: Params):
         return self.step_async(s, params) if self.spec.mode == "async" else self.step_sync(s, params)
 
-    def finish_records(self, rec: Record) -> Record:
+    def finish_records(self, rec: Record, params: Params) -> Record:
         """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order.
 
-        Sync rounds hold J slots each, idle ones (time inf) last; they are dropped."""
+        Async: the start events (one per active agent) come first and are dropped.
+        Sync: the start round is dropped; rounds hold J slots each, idle ones (time inf)
+        last; they are dropped."""
+        T = self.spec.T
         if self.spec.mode == "sync":
-            rec = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), rec)
-            keep = jnp.argsort(~jnp.isfinite(rec.time), stable=True)[: self.spec.T]
+            rec = jax.tree.map(lambda x: x[1:].reshape((-1,) + x.shape[2:]), rec)
+            keep = jnp.argsort(~jnp.isfinite(rec.time), stable=True)[:T]
             return jax.tree.map(lambda x: x[keep], rec)
-        return jax.tree.map(lambda x: x[: self.spec.T], rec)
+        n_start = jnp.minimum(self.spec.J, params.n_agents)
+        return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, n_start, T), rec)
 
 
 def trial_keys(seed: int, trials: int, start: int = 0):
@@ -375,9 +389,13 @@ def trial_keys(seed: int, trials: int, start: int = 0):
 
 
 def n_steps(spec: Spec) -> int:
-    """Scan steps per trial: T events (async) or ceil(T / J_min) rounds (sync), J_min
-    the fewest agents of any cell sharing the program (extra rounds do nothing)."""
-    return spec.T if spec.mode == "async" else -(-spec.T // (spec.J_min or spec.J))
+    """Scan steps per trial: J start events and T events (async; with padded agents
+    the steps past the last event are empty), or the start round and ceil(T / J_min)
+    rounds (sync), J_min the fewest agents of any cell sharing the program (extra
+    rounds do nothing)."""
+    if spec.mode == "async":
+        return spec.J + spec.T
+    return 1 + -(-spec.T // (spec.J_min or spec.J))
 
 
 def chunk_length(n: int, pieces: int = 8) -> int:
@@ -432,6 +450,21 @@ def devices_for(trials: int) -> int:
     return n if trials % n == 0 else 1
 
 
+def use_compile_cache():
+    """Turns on JAX's persistent compilation cache for this process (once), unless the
+    caller set one: $NATS_JAX_COMPILE_CACHE, else $NATS_JAX_CACHE/xla, else
+    ~/.cache/nats_jax/xla; NATS_JAX_COMPILE_CACHE=off leaves it off. A rerun, or a later
+    sweep that needs a program an earlier one compiled, then loads it from disk."""
+    where = os.environ.get("NATS_JAX_COMPILE_CACHE")
+    if where == "off" or jax.config.jax_compilation_cache_dir:
+        return
+    if not where:
+        root = os.environ.get("NATS_JAX_CACHE") or os.path.join(
+            os.path.expanduser("~"), ".cache", "nats_jax")
+        where = os.path.join(root, "xla")
+    jax.config.update("jax_compilation_cache_dir", where)
+
+
 def program(spec: Spec, cells: int, trials: int, params: Params,
             visible: str = "pooled") -> Program:
     """Compiled (init, run) for one spec and batch shape; params batched over cells.
@@ -444,6 +477,7 @@ def program(spec: Spec, cells: int, trials: int, params: Params,
     key = _cache_key(spec, cells, trials, params, visible)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
+    use_compile_cache()
     sim = Simulator(spec, visible=visible)
     chunk = chunk_length(n_steps(spec))
 
@@ -465,7 +499,8 @@ def program(spec: Spec, cells: int, trials: int, params: Params,
     state = jax.eval_shape(init_fn, keys, params)
     run = jax.jit(batched(run_chunk), in_shardings=(by_trial, shared),
                   out_shardings=by_trial).lower(state, params).compile()
-    finish = jax.jit(jax.vmap(jax.vmap(sim.finish_records)))
+    finish = jax.jit(jax.vmap(jax.vmap(sim.finish_records, in_axes=(0, None)),
+                              in_axes=(0, CELL_AXES)))
     prog = Program(sim, init, run, finish, chunk, time.perf_counter() - t0, by_trial, shared)
     _PROGRAMS[key] = prog
     return prog
@@ -539,7 +574,7 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
                     jax.block_until_ready(rec)
                     progress(done, total)
             rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
-            rec = jax.tree.map(np.asarray, prog.finish(rec))
+            rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
             parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
         rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
         run_s = time.perf_counter() - t0
@@ -578,7 +613,7 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         s = sim.init(key, params)
         s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
                               length=n_steps(spec))
-        rec = sim.finish_records(rec)
+        rec = sim.finish_records(rec, params)
         M = spec.M
         dprec = jax.vmap(lambda c, v: _scatter(M, c, v))(s.cells, s.w)
         dhy = jax.vmap(lambda c, v: _scatter(M, c, v))(s.cells, s.wy)

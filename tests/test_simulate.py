@@ -45,7 +45,7 @@ def run_probe(spec: Spec, params, seed=0, trials=3, visible=None):
         s = sim.init(key, params)
         s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
                               length=simulate.n_steps(spec))
-        return sim.finish_records(rec), s
+        return sim.finish_records(rec, params), s
 
     rec, state = jax.jit(jax.vmap(trial))(trial_keys(seed, trials))
     return jax.tree.map(np.asarray, rec), jax.tree.map(np.asarray, state)
@@ -274,7 +274,7 @@ def test_shared_posterior_equals_separate_paths(mode, policy_name):
             s = sim.init(key, params)
             s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
                                   length=simulate.n_steps(spec))
-            return sim.finish_records(rec)
+            return sim.finish_records(rec, params)
 
         runs.append(jax.tree.map(np.asarray, jax.jit(jax.vmap(trial))(trial_keys(4, 6))))
     for other in runs[1:]:
@@ -344,3 +344,30 @@ def test_radius_bounds_every_leg():
     assert limited.max() <= 15.0 + 1e-4
     assert limited.max() > 0  # the agents do move
     assert free.max() > 15.0
+
+
+def test_same_arrays_whatever_the_batch():
+    """A cell run alone, batched with other cells, with its agent axis padded from 3 to 8
+    slots, and in chunks of 7 trials gives bit-identical arrays (16 x 16, T = 128, 64
+    trials, NATS; one cell with a travel term so that the score's means are exercised)."""
+    spec = Spec(n1=16, n2=16, J=3, T=128)
+    padded = Spec(n1=16, n2=16, J=8, T=128)
+    cells = [make_params(k=3), make_params(k=5, sigma2=0.02),
+             make_params(k=2, alpha=0.5, jitter=0.3)]
+    seeds = [0, 1, 2]
+    alone = [run_cell(spec, p, seed=s, trials=64).records for p, s in zip(cells, seeds)]
+    batched = simulate.run_cells(spec, cells, seeds, trials=64)
+    pad = simulate.run_cells(padded, [p._replace(n_agents=jnp.int32(3)) for p in cells], seeds,
+                             trials=64)
+    per_trial = simulate.bytes_per_trial(spec, cells[0])
+    chunked = run_cell(spec, cells[0], seed=0, trials=64, memory_mb=7.5 * per_trial / 2**20)
+    assert any(k[0] == spec and k[2] == 7 for k in simulate._PROGRAMS)
+    for c in range(3):
+        for name in ("full", "partial", "found", "agent", "action", "time"):
+            ref = np.asarray(getattr(alone[c], name))
+            np.testing.assert_array_equal(ref, getattr(batched[c].records, name))
+            np.testing.assert_array_equal(ref, getattr(pad[c].records, name))
+            if c == 0:
+                np.testing.assert_array_equal(ref, getattr(chunked.records, name))
+        np.testing.assert_array_equal(alone[c].travel, pad[c].records.travel)
+    assert 0 < np.asarray(alone[0].full)[:, -1].mean()  # the cells recover
