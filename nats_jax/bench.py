@@ -85,6 +85,7 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     alone as a jitted vmap over `trials` trials (on a state 40 events in), and of the
     whole step in its scan. Fused in the step, the stages overlap: the sum differs."""
     import jax
+    import jax.numpy as jnp
 
     from nats_jax import reward, sbl
     from nats_jax.policies.nats import cell_distances
@@ -107,7 +108,7 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     tab, cur = jax.vmap(table)(keys, post, s.prec, s.hy)
     view_sum = reward.make_view_sum(pol.table, sim.grid, tab.shape[-1])
     L = jax.vmap(view_sum)(tab) + cur[:, None]
-    valid, dist = jax.numpy.asarray(pol.table.any_valid), cell_distances(sim.grid)
+    valid, dist = jnp.asarray(pol.table.any_valid), cell_distances(sim.grid)
 
     def deliver(s):
         cells, w, wy, arr = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
@@ -122,8 +123,11 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
             lambda p, h, b, st: sim._record(st, p, h, b, 0, 1.0, params)), s.prec, s.hy, post, s),
         "reward table (sample, delta)": (jax.vmap(table), keys, post, s.prec, s.hy),
         "view sum": (jax.vmap(view_sum), tab),
-        "choice": (jax.vmap(lambda L, p: reward.choose(L, dist(p), valid, params.alpha,
-                                                       params.radius)), L, s.pos[:, 0]),
+        "choice": (jax.vmap(lambda L, p: jax.lax.cond(  # as NATS decides (policies/nats.py)
+            (params.alpha == 0) & (params.radius == jnp.inf),
+            lambda: reward.argmax_first(jnp.where(valid, -L, -jnp.inf)),
+            lambda: reward.choose(L, dist(p), valid, params.alpha, params.radius))),
+            L, s.pos[:, 0]),
         "measure and deliver": (jax.vmap(deliver), s),
         "whole event step": (jax.vmap(scan16), s),
     }

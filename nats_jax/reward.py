@@ -168,14 +168,18 @@ def choose(L, dist, valid, alpha, radius=jnp.inf):
     action set "in a fixed radius surrounding the agent's current location"; inf, the
     default, keeps every valid action, DESIGN 4), or every valid action when none lies
     that close. mean_c is the mean over the candidates (fixed-order sums, so the choice
-    does not depend on the batch shape). Ties go to the lowest action index. With
-    alpha = 0 the travel term vanishes; a zero mean (all candidates at distance 0)
-    leaves the term 0 rather than 0/0.
+    does not depend on the batch shape). Ties go to the lowest action index.
+
+    The score is evaluated as mean_c(L) times itself, -L - alpha * mean_c(L) /
+    mean_c(dist) * dist: the same argmax (mean_c(L) > 0), with no rounding of -L at
+    alpha = 0, so that the choice is then exactly `argmin L` over the candidates, the
+    shortcut NATS takes when there is no travel term. A zero mean leaves its factor 1
+    (all L = 0: travel alone decides; all distances 0: the term is 0).
     """
     near = valid & (dist <= radius)
     cand = jnp.where(jnp.any(near), near, valid)
     n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
     mL = fixed_sum(jnp.where(cand, L, 0.0)) / n
     md = fixed_sum(jnp.where(cand, dist, 0.0)) / n
-    score = -L / jnp.where(mL > 0, mL, 1.0) - alpha * dist / jnp.where(md > 0, md, 1.0)
-    return argmax_first(jnp.where(cand, score, -jnp.inf))
+    coef = alpha * jnp.where(mL > 0, mL, 1.0) / jnp.where(md > 0, md, 1.0)
+    return argmax_first(jnp.where(cand, -L - coef * dist, -jnp.inf))

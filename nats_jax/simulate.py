@@ -423,16 +423,25 @@ class Program(NamedTuple):
 
 _PROGRAMS: dict = {}
 
-# Every traced number is batched over cells (each cell of a batch has its own values).
-CELL_AXES = Params(**{f: 0 for f in Params._fields})
+# Traced numbers are batched over cells, except the travel settings alpha and radius:
+# NATS branches on them (no travel term: a shortcut), and a branch on a batched value
+# would run both sides. Cells batched together share them (run_cells groups by them).
+SHARED = ("alpha", "radius")
+CELL_AXES = Params(**{f: None if f in SHARED else 0 for f in Params._fields})
 
 
 def stack_params(params: list[Params]) -> Params:
-    """Cell-batched params (leading axis = cells); failure lists padded to one length."""
+    """Cell-batched params (leading axis = cells; SHARED fields from the first cell, all
+    cells must agree on them); failure lists padded to one length."""
+    for f in SHARED:
+        vals = {float(getattr(p, f)) for p in params}
+        if len(vals) > 1:
+            raise ValueError(f"cells batched into one program must share {f}; got {vals}")
     n = max(p.fail_times.shape[0] for p in params)
     params = [p._replace(fail_times=jnp.pad(p.fail_times, (0, n - p.fail_times.shape[0]),
                                             constant_values=jnp.inf)) for p in params]
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
 
 
 def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str):
@@ -531,17 +540,19 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
     visibility source (vmap over cells, vmap over trials, scan over events).
 
     Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
-    program it would run alone. Trials run in chunks when the whole batch would need
+    program it would run alone, and by the SHARED travel settings (the same program,
+    run once per group). Trials run in chunks when the whole batch would need
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
     batch shape, so chunked, batched, padded and plain runs give identical arrays.
     progress(done, total) is called on the host between chunks.
     """
-    groups: dict[str, list[int]] = {}
+    groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
-        groups.setdefault(visible_source(spec, p), []).append(c)
+        shared = tuple(float(getattr(p, f)) for f in SHARED)
+        groups.setdefault((visible_source(spec, p),) + shared, []).append(c)
     plans = []
-    for visible, idx in groups.items():
+    for (visible, *_), idx in groups.items():
         per_chunk = trials
         if memory_mb is not None:
             fit = int(memory_mb * 2**20 // (len(idx) * bytes_per_trial(spec, params[idx[0]])))

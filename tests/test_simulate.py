@@ -244,16 +244,19 @@ def test_chunked_and_batched_equal_plain():
 
 
 def test_cells_with_different_latency_batch_and_equal_plain():
-    """Cells with and without latency (and drops) can share one run_cells call; each
-    runs its own visibility source and gives the arrays of its plain run."""
+    """Cells with and without latency (and drops) or travel settings can share one
+    run_cells call; each runs its own group and gives the arrays of its plain run."""
     spec = Spec(n1=7, n2=6, J=2, T=10)
     cells = [make_params(latency=0.0), make_params(latency=0.5), make_params(p_drop=0.4),
-             make_params(latency=0.2, p_drop=0.1)]
+             make_params(latency=0.2, p_drop=0.1), make_params(alpha=0.5),
+             make_params(alpha=0.5, radius=2.0, k=2)]
     plain = [run_cell(spec, p, seed=3, trials=3).records for p in cells]
-    batched = simulate.run_cells(spec, cells, [3] * 4, trials=3)
+    batched = simulate.run_cells(spec, cells, [3] * len(cells), trials=3)
     for ref, got in zip(plain, batched):
         for x, y in zip(ref, got.records):
             np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="alpha"):
+        simulate.stack_params([make_params(), make_params(alpha=1.0)])
 
 
 @pytest.mark.parametrize("mode", ["async", "sync"])
@@ -349,7 +352,8 @@ def test_radius_bounds_every_leg():
 def test_same_arrays_whatever_the_batch():
     """A cell run alone, batched with other cells, with its agent axis padded from 3 to 8
     slots, and in chunks of 7 trials gives bit-identical arrays (16 x 16, T = 128, 64
-    trials, NATS; one cell with a travel term so that the score's means are exercised)."""
+    trials, NATS; one cell with a travel term, whose choice takes means over the
+    candidates, is also run in chunks)."""
     spec = Spec(n1=16, n2=16, J=3, T=128)
     padded = Spec(n1=16, n2=16, J=8, T=128)
     cells = [make_params(k=3), make_params(k=5, sigma2=0.02),
@@ -360,14 +364,15 @@ def test_same_arrays_whatever_the_batch():
     pad = simulate.run_cells(padded, [p._replace(n_agents=jnp.int32(3)) for p in cells], seeds,
                              trials=64)
     per_trial = simulate.bytes_per_trial(spec, cells[0])
-    chunked = run_cell(spec, cells[0], seed=0, trials=64, memory_mb=7.5 * per_trial / 2**20)
+    chunked = {c: run_cell(spec, cells[c], seed=seeds[c], trials=64,
+                           memory_mb=7.5 * per_trial / 2**20) for c in (0, 2)}
     assert any(k[0] == spec and k[2] == 7 for k in simulate._PROGRAMS)
     for c in range(3):
         for name in ("full", "partial", "found", "agent", "action", "time"):
             ref = np.asarray(getattr(alone[c], name))
             np.testing.assert_array_equal(ref, getattr(batched[c].records, name))
             np.testing.assert_array_equal(ref, getattr(pad[c].records, name))
-            if c == 0:
-                np.testing.assert_array_equal(ref, getattr(chunked.records, name))
+            if c in chunked:
+                np.testing.assert_array_equal(ref, getattr(chunked[c].records, name))
         np.testing.assert_array_equal(alone[c].travel, pad[c].records.travel)
     assert 0 < np.asarray(alone[0].full)[:, -1].mean()  # the cells recover
