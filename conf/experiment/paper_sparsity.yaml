@@ -8,6 +8,11 @@ defaults:
 J: 4
 T: 320
 trials: 40
+sim:
+  # One program for both T = 320 experiments (paper_agents' J up to 16, paper_sparsity's
+  # J = 4 in 16 agent slots): compiled once, then loaded from the persistent compilation
+  # cache; padding gives the same arrays as J slots.
+  J_max: 16
 aggregate:
   kind: sparsity
   threshold: 0.5

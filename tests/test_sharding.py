@@ -1,0 +1,45 @@
+"""The trial axis sharded over several local devices gives the arrays of one device.
+
+Two CPU host devices (XLA_FLAGS=--xla_force_host_platform_device_count=2) stand in for
+GPUs; each run is a fresh process, since the device count is fixed when JAX starts.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+SCRIPT = r"""
+import sys
+import jax
+import numpy as np
+from nats_jax.config import make_params
+from nats_jax.simulate import run_cells
+from nats_jax.types import Spec
+
+assert jax.local_device_count() == int(sys.argv[2]), jax.devices()
+spec = Spec(n1=9, n2=8, J=3, T=30)
+cells = [make_params(k=2), make_params(k=4, sigma2=0.02, p_drop=0.2)]
+res = run_cells(spec, cells, [0, 5], trials=5)  # 5 trials: rounded up to 6 and cut
+np.savez(sys.argv[1], **{f"{c}_{name}": np.asarray(getattr(r.records, name))
+                         for c, r in enumerate(res) for name in r.records._fields})
+"""
+
+
+def _run(tmp_path, devices: int) -> dict:
+    out = tmp_path / f"d{devices}.npz"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", NATS_JAX_COMPILE_CACHE="off",
+               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    subprocess.run([sys.executable, "-c", SCRIPT, str(out), str(devices)], env=env, check=True,
+                   cwd=tmp_path, timeout=600)
+    with np.load(out) as f:
+        return {k: f[k] for k in f.files}
+
+
+def test_two_host_devices_equal_one(tmp_path):
+    one, two = _run(tmp_path, 1), _run(tmp_path, 2)
+    assert one.keys() == two.keys() and len(one) == 14
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+    assert one["0_full"].shape == (5, 30)
