@@ -67,7 +67,7 @@ def _compute(cfg, spec, params, container: dict, name: str, out_dir: str) -> dic
 
     from nats_jax import batch, metrics, store
     from nats_jax import config as config_mod
-    from nats_jax.simulate import run_cell
+    from nats_jax.runner import run_cell
 
     J, trials, seed = int(cfg.J), int(cfg.trials), int(cfg.seed)
     t_wall = time.perf_counter()
@@ -141,7 +141,7 @@ def _write(cfg, spec, params, summary: dict, arrays: dict, out_dir: str):
 def _render(spec, params, seed: int, J: int, out_dir: str):
     """Animation and final frame of trial 0 (the same episode as in results.npz)."""
     from nats_jax import render
-    from nats_jax.simulate import trace_trial
+    from nats_jax.trace import trace_trial
     from nats_jax.world import make_grid
 
     from nats_jax import store

@@ -53,7 +53,7 @@ def plan(configs: list[dict]) -> list[Group]:
         pad = spec.mode == "async"
         key = (dataclasses.replace(spec, J=0) if pad else spec, int(cfg["trials"]),
                cfg.get("precision", "float32"), float(cfg["sim"]["memory_mb"]),
-               float(cfg["sim"]["latency"]))  # shared by a batch: see simulate.CELL_AXES
+               float(cfg["sim"]["latency"]))  # shared by a batch: see programs.CELL_AXES
         groups.setdefault(key, []).append((i, spec))
     return [Group(dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
                   trials, precision, memory_mb, [i for i, _ in members])
@@ -67,7 +67,7 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
     from tqdm import tqdm
 
     from nats_jax import config as config_mod
-    from nats_jax.simulate import run_cells
+    from nats_jax.runner import run_cells
 
     jax.config.update("jax_enable_x64", group.precision == "float64")
     params = [config_mod.build(cfg)[1] for cfg in configs]  # dtypes follow x64

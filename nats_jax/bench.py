@@ -45,7 +45,7 @@ def _compose(overrides: list[str], trials: int):
 def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: int = 0) -> dict:
     import jax
 
-    from nats_jax.simulate import run_cell
+    from nats_jax.runner import run_cell
 
     cfg, spec, params = _compose(overrides, trials)
     first = run_cell(spec, params, int(cfg.seed), trials)  # compiles, then runs once

@@ -96,7 +96,7 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
     # The action table (4 M actions) must exist before the full estimate of
     # `_check_memory` can be made; this lower bound of it (its per-action temporaries,
-    # 16 floats each, see simulate.bytes_per_trial) keeps a huge grid from allocating.
+    # 16 floats each, see runner.bytes_per_trial) keeps a huge grid from allocating.
     _check(M * 4 * 16 * 4 <= memory_mb * 2**20, "grid.n1", n1,
            f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
            f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)")
@@ -241,7 +241,7 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
     sim.memory_mb (bigger cells run in chunks of trials, but never less than one), and
     the records of all trials (kept on the host, about twice while they are written)
     in the machine's memory."""
-    from nats_jax.simulate import bytes_per_trial
+    from nats_jax.runner import bytes_per_trial
 
     mb = bytes_per_trial(spec, params) / 2**20
     _check(mb <= memory_mb, "sim.memory_mb", memory_mb,

@@ -1,9 +1,14 @@
 """Asynchronous multi-agent event loop with masked updates (DESIGN 6) and metrics (DESIGN 8).
 
-One trial is a pure function of its key: `init` draws the signal and the agents'
-first decisions (all at time 0, no data), then `step` is scanned over events. Every
-trial of a cell runs as one `jit(vmap(...))` program; the host loops over chunks of
-events only to report progress.
+One trial is a pure function of its key: `init` draws the signal and sets every agent
+due to start at time 0, then `step` is scanned over events (the first ones are the
+agents' start events, their first decisions). `make(spec, params)` returns these pure
+functions as an `Env` (gymnax / jumanji style); the host runner (`nats_jax.runner`,
+compiled programs in `nats_jax.programs`) and the episode trace (`nats_jax.trace`) use
+it, as can your own code:
+
+    env = make(spec, params)
+    state, records = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(keys, params)
 
 Async (default): event e completes the task of the agent with the earliest finish
 time (ties: lowest index). Its measurement is visible to itself at once and to agent
@@ -24,16 +29,12 @@ a sync round by agent index), from the pooled data of all agents: DESIGN 8.
 
 from __future__ import annotations
 
-import collections
-import os
-import time
+import enum
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from nats_jax import sbl
 from nats_jax.policies import make_policy
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import Grid, make_grid, observe, sample_signal
@@ -79,13 +80,29 @@ class Record(NamedTuple):
     travel: jax.Array  # (J,) metres travelled per agent so far
 
 
+class Stream(enum.IntEnum):
+    """Named streams of a trial key, `fold_in(trial_key, stream)`: each random choice
+    of a trial draws from its own stream, so no two share a key. The numbers are part of
+    the results (changing one changes every trial), keep them."""
+
+    SIGNAL = 0  # where the targets are
+    FIRST_DECISION = 1  # each agent's first decision: fold_in(stream, agent)
+    EVENT = 2  # event e: fold_in(stream, measurements done), split into measure, decide
+    FAILURE = 3  # exponential failure times: per-agent uniforms
+
+
+def stream(key, name: Stream):
+    """The key of stream `name` of a trial key."""
+    return jax.random.fold_in(key, int(name))
+
+
 def _per_agent_uniform(key, J):
     """U(0, 1) per agent j from fold_in(key, j): agent j's draw does not depend on J, so
     padding the agent axis leaves every real agent's randomness unchanged."""
     return jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(key, j)))(jnp.arange(J))
 
 
-def _scatter(M, cells, vals):
+def scatter(M, cells, vals):
     """Sum vals into M cells; index M (invalid slot) is dropped. The cells of one view
     are distinct, so for one view no two values meet and the result is exact."""
     return jnp.zeros(M + 1, vals.dtype).at[cells.reshape(-1)].add(vals.reshape(-1))[:M]
@@ -149,8 +166,8 @@ class Simulator:
         if self.visible == "received":
             return s.rx_prec[agent], s.rx_hy[agent], None
         seen = (s.arrival[:, agent] <= now)[:, None]
-        return (_scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
-                _scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)), None)
+        return (scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
+                scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)), None)
 
     def _deliver(self, s: State, cells, w, wy, arr):
         """Adds completed measurements (leading axis n, in order) to the pooled sums and,
@@ -160,7 +177,7 @@ class Simulator:
         prec, hy, rx_prec, rx_hy = s.prec, s.hy, s.rx_prec, s.rx_hy
         precs, hys = [], []
         for n in range(cells.shape[0]):
-            dp, dh = _scatter(M, cells[n], w[n]), _scatter(M, cells[n], wy[n])
+            dp, dh = scatter(M, cells[n], w[n]), scatter(M, cells[n], wy[n])
             prec, hy = prec + dp, hy + dh
             precs.append(prec)
             hys.append(hy)
@@ -235,7 +252,7 @@ class Simulator:
         spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
         Qn = self._cells.shape[1]
         ftype = jnp.result_type(float)
-        beta = sample_signal(jax.random.fold_in(key, 0), M, params.k, params.mu_s)
+        beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
         Jr = J if self.visible == "received" else 0
         Th = T if self.keep_history else 0
         s = State(
@@ -243,7 +260,7 @@ class Simulator:
             finish=jnp.zeros(J, ftype), action=jnp.zeros(J, jnp.int32),
             pos=jnp.full(J, spec.start_cell, jnp.int32), count=jnp.zeros(J, jnp.int32),
             travel=jnp.zeros(J, ftype), leg=jnp.zeros(J, ftype),
-            fail=self._failure_times(jax.random.fold_in(key, 3), params).astype(ftype),
+            fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
             done=jnp.int32(0),
             prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
             rx_prec=jnp.zeros((Jr, M), ftype), rx_hy=jnp.zeros((Jr, M), ftype),
@@ -258,7 +275,7 @@ class Simulator:
 
     def _first_key(self, s: State, agent):
         """Key of an agent's first decision (at its start event)."""
-        return jax.random.fold_in(jax.random.fold_in(s.key, 1), agent)
+        return jax.random.fold_in(stream(s.key, Stream.FIRST_DECISION), agent)
 
     def step_async(self, s: State, params: Params):
         """One event: the earliest finisher completes, the metrics are recorded, and it
@@ -272,7 +289,7 @@ class Simulator:
         Per-agent updates are masked elementwise writes over the J slots (a dynamic
         index write would become a scatter under vmap)."""
         T, J = self.spec.T, self.spec.J
-        key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
+        key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
         km, kd = jax.random.split(key)
         starts = jnp.isfinite(s.finish) & (s.action < 0)  # due to take a first task
         completes = starts | (jnp.isfinite(s.finish) & (s.finish <= s.fail))
@@ -314,7 +331,7 @@ class Simulator:
         """One round: all running tasks complete (recorded in finish order), then the
         agents that still have tasks to start decide together at the round end."""
         J, T = self.spec.J, self.spec.T
-        key = jax.random.fold_in(jax.random.fold_in(s.key, 2), s.done)
+        key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
         km, kd = jax.random.split(key)
         first = jnp.all(s.action < 0)  # the start round: every agent takes its first task
         completes = jnp.isfinite(s.finish) & (s.finish <= s.fail) & ~first  # failed: lost
@@ -398,243 +415,62 @@ def n_steps(spec: Spec) -> int:
     return 1 + -(-spec.T // (spec.J_min or spec.J))
 
 
-def chunk_length(n: int, pieces: int = 8) -> int:
-    """Scan steps per host call: the largest divisor of n that is at most n / pieces
-    (so progress is reported about `pieces` times), or n when no divisor is that fine."""
-    best = max(d for d in range(1, max(1, n // pieces) + 1) if n % d == 0)
-    return best if best * 4 * pieces >= n else n
+class Env(NamedTuple):
+    """The pure functions of one trial of a spec (nothing jitted: jit and vmap them).
 
-
-TRACES: collections.Counter = collections.Counter()  # spec -> times the event step was traced
-
-
-class Program(NamedTuple):
-    """Compiled programs for `cells` cells x `trials` trials of one spec."""
-
-    sim: Simulator
-    init: Callable  # (keys (cells, trials, 2), params (cells, ...)) -> State batch
-    run: Callable  # (State batch, params) -> (State batch, Record chunk (cells, trials, chunk..))
-    finish: Callable  # (Record (cells, trials, n_steps, ...)) -> Record (cells, trials, T, ...)
-    chunk: int  # scan steps per `run` call
-    compile_s: float  # wall time spent tracing and compiling init and run
-    trial_sharding: object  # where keys go: the trial axis split over the local devices
-    shared_sharding: object  # where params go: replicated
-
-
-_PROGRAMS: dict = {}
-
-# Traced numbers are batched over cells, except the travel settings alpha and radius:
-# NATS branches on them (no travel term: a shortcut), and a branch on a batched value
-# would run both sides. Cells batched together share them (run_cells groups by them).
-SHARED = ("alpha", "radius")
-CELL_AXES = Params(**{f: None if f in SHARED else 0 for f in Params._fields})
-
-
-def stack_params(params: list[Params]) -> Params:
-    """Cell-batched params (leading axis = cells; SHARED fields from the first cell, all
-    cells must agree on them); failure lists padded to one length."""
-    for f in SHARED:
-        vals = {float(getattr(p, f)) for p in params}
-        if len(vals) > 1:
-            raise ValueError(f"cells batched into one program must share {f}; got {vals}")
-    n = max(p.fail_times.shape[0] for p in params)
-    params = [p._replace(fail_times=jnp.pad(p.fail_times, (0, n - p.fail_times.shape[0]),
-                                            constant_values=jnp.inf)) for p in params]
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
-    return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
-
-
-def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str):
-    """A program is reused for the same spec, batch shape, visibility source, precision,
-    devices and the shapes and dtypes of the traced parameters (values may change)."""
-    shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
-    return (spec, cells, trials, visible, shapes, bool(jax.config.jax_enable_x64),
-            jax.local_device_count())
-
-
-def devices_for(trials: int) -> int:
-    """Local devices the trial axis is split over: all of them when they divide
-    `trials` (run_cells rounds its chunks up to a multiple), else one."""
-    n = jax.local_device_count()
-    return n if trials % n == 0 else 1
-
-
-def use_compile_cache():
-    """Turns on JAX's persistent compilation cache for this process (once), unless the
-    caller set one: $NATS_JAX_COMPILE_CACHE, else $NATS_JAX_CACHE/xla, else
-    ~/.cache/nats_jax/xla; NATS_JAX_COMPILE_CACHE=off leaves it off. A rerun, or a later
-    sweep that needs a program an earlier one compiled, then loads it from disk."""
-    where = os.environ.get("NATS_JAX_COMPILE_CACHE")
-    if where == "off" or jax.config.jax_compilation_cache_dir:
-        return
-    if not where:
-        root = os.environ.get("NATS_JAX_CACHE") or os.path.join(
-            os.path.expanduser("~"), ".cache", "nats_jax")
-        where = os.path.join(root, "xla")
-    jax.config.update("jax_compilation_cache_dir", where)
-
-
-def program(spec: Spec, cells: int, trials: int, params: Params,
-            visible: str = "pooled") -> Program:
-    """Compiled (init, run) for one spec and batch shape; params batched over cells.
-
-    Cached (`_cache_key`): a change of any traced number (k, sigma2, alpha, n_agents,
-    latency, ...) reuses the same program. With several local devices (GPUs, or CPU
-    host devices from XLA_FLAGS=--xla_force_host_platform_device_count=N) the trial
-    axis is sharded over them; trials are independent, so nothing is communicated.
+    A whole trial is `rollout(key, params)`, the same as `init`, `run` over `n_steps`
+    steps and `finish`; the pieces are there to drive a trial step by step or in chunks.
     """
-    key = _cache_key(spec, cells, trials, params, visible)
-    if key in _PROGRAMS:
-        return _PROGRAMS[key]
-    use_compile_cache()
-    sim = Simulator(spec, visible=visible)
-    chunk = chunk_length(n_steps(spec))
 
-    def run_chunk(s, p):
-        TRACES[spec] += 1
-        return jax.lax.scan(lambda c, _: sim.step(c, p), s, None, length=chunk)
-
-    def batched(f):  # over trials (params shared), then over cells
-        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
-
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:devices_for(trials)]), ("trials",))
-    by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
-    shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    t0 = time.perf_counter()
-    keys = jax.device_put(jnp.stack([trial_keys(0, trials)] * cells), by_trial)
-    params = jax.device_put(params, shared)
-    init_fn = jax.jit(batched(sim.init), in_shardings=(by_trial, shared), out_shardings=by_trial)
-    init = init_fn.lower(keys, params).compile()
-    state = jax.eval_shape(init_fn, keys, params)
-    run = jax.jit(batched(run_chunk), in_shardings=(by_trial, shared),
-                  out_shardings=by_trial).lower(state, params).compile()
-    finish = jax.jit(jax.vmap(jax.vmap(sim.finish_records, in_axes=(0, None)),
-                              in_axes=(0, CELL_AXES)))
-    prog = Program(sim, init, run, finish, chunk, time.perf_counter() - t0, by_trial, shared)
-    _PROGRAMS[key] = prog
-    return prog
+    spec: Spec
+    policy: Policy
+    n_steps: int  # scan steps of a whole trial (see `n_steps`)
+    init: Callable  # (key, params) -> State
+    step: Callable  # (State, params) -> (State, Record of this step; (J,)-leading in sync)
+    run: Callable  # (State, params, length: int) -> (State, Record (length, ...))
+    finish: Callable  # (Record (n_steps, ...), params) -> Record (T, ...), completion order
+    rollout: Callable  # (key, params) -> (final State, Record (T, ...))
 
 
-def bytes_per_trial(spec: Spec, params: Params) -> int:
-    """Rough device memory one trial needs at once: its state twice (the scan carry is
-    updated out of place at chunk boundaries), its records, and per-decision temporaries
-    over the A candidate actions."""
-    sim = Simulator(spec, visible=visible_source(spec, params))
-    state = jax.eval_shape(sim.init, jax.random.PRNGKey(0), params)
-    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa
-    isz = jnp.dtype(jnp.result_type(float)).itemsize
-    rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
-    return 2 * nbytes(state) + rec + 16 * sim.policy.table.cells.shape[0] * isz
+def make(spec: Spec, params: Params | None = None, *, visible: str | None = None,
+         keep_history: bool = False, policy: Policy | None = None, grid: Grid | None = None,
+         visibility=None) -> Env:
+    """The trial functions of `spec` (like gymnax's and jumanji's `make`).
 
-
-class CellResult(NamedTuple):
-    records: Record  # numpy leaves (trials, T, ...); travel (trials, T, n_agents)
-    compile_s: float  # tracing + compilation, this cell's share (0 when cached)
-    run_s: float  # execution wall time, this cell's share of its batch
-    decisions: int  # trials * T
-
-
-def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
-              progress=None, memory_mb: float | None = None) -> list[CellResult]:
-    """Runs every trial of several cells that share `spec` as one compiled program per
-    visibility source (vmap over cells, vmap over trials, scan over events).
-
-    Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
-    program it would run alone, and by the SHARED travel settings (the same program,
-    run once per group). Trials run in chunks when the whole batch would need
-    more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
-    keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
-    batch shape, so chunked, batched, padded and plain runs give identical arrays.
-    progress(done, total) is called on the host between chunks.
+    visible: where deciding agents' data come from (static, see `visible_source`); by
+    default the source `params` need, or without params the one that is right for any
+    params ("history" in async mode, "received" in sync), which costs more per event.
+    keep_history: keep the measurement history in the final state (replays).
+    policy: a Policy to run instead of `spec.policy`'s (built on `grid`, `visibility`).
+    Records come out in completion order, leading axis T (see `Record`).
     """
-    groups: dict[tuple, list[int]] = {}
-    for c, p in enumerate(params):
-        shared = tuple(float(getattr(p, f)) for f in SHARED)
-        groups.setdefault((visible_source(spec, p),) + shared, []).append(c)
-    plans = []
-    for (visible, *_), idx in groups.items():
-        per_chunk = trials
-        if memory_mb is not None:
-            fit = int(memory_mb * 2**20 // (len(idx) * bytes_per_trial(spec, params[idx[0]])))
-            per_chunk = max(1, min(trials, fit))
-        n_dev = jax.local_device_count()
-        if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
-            per_chunk = -(-per_chunk // n_dev) * n_dev
-        plans.append((visible, idx, per_chunk))
-    n = n_steps(spec)
-    total = sum(-(-trials // pc) * (n // chunk_length(n)) for _, _, pc in plans)
-    done = 0
-    results: list = [None] * len(params)
-    for visible, idx, per_chunk in plans:
-        stacked = stack_params([params[c] for c in idx])
-        fresh = _cache_key(spec, len(idx), per_chunk, stacked, visible) not in _PROGRAMS
-        prog = program(spec, len(idx), per_chunk, stacked, visible)
-        stacked = jax.device_put(stacked, prog.shared_sharding)
-        t0 = time.perf_counter()
-        parts = []
-        for start in range(0, trials, per_chunk):
-            # The last chunk is filled up with trials past the end, then cut.
-            keys = jnp.stack([trial_keys(seeds[c], per_chunk, start) for c in idx])
-            state = prog.init(jax.device_put(keys, prog.trial_sharding), stacked)
-            out = []
-            for _ in range(n // prog.chunk):
-                state, rec = prog.run(state, stacked)
-                out.append(rec)
-                done += 1
-                if progress is not None:
-                    jax.block_until_ready(rec)
-                    progress(done, total)
-            rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
-            rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
-            parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
-        rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
-        run_s = time.perf_counter() - t0
-        for j, c in enumerate(idx):
-            r = jax.tree.map(lambda x: x[j], rec)
-            r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
-            results[c] = CellResult(r, prog.compile_s / len(idx) if fresh else 0.0,
-                                    run_s / len(idx), trials * spec.T)
-    return results
+    if visible is None:
+        visible = (visible_source(spec, params) if params is not None
+                   else "history" if spec.mode == "async" else "received")
+    sim = Simulator(spec, grid, visibility, policy, visible=visible, keep_history=keep_history)
+    steps = n_steps(spec)
+
+    def run(s: State, params: Params, length: int):
+        return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=length)
+
+    def rollout(key, params: Params):
+        s, rec = run(sim.init(key, params), params, steps)
+        return s, sim.finish_records(rec, params)
+
+    return Env(spec=spec, policy=sim.policy, n_steps=steps, init=sim.init, step=sim.step,
+               run=run, finish=sim.finish_records, rollout=rollout)
 
 
-def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
-             memory_mb: float | None = None) -> CellResult:
-    """Runs every trial of one cell (see `run_cells`)."""
-    return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]
+# Names that moved out of this module when the runtime layer was split by concern.
+_MOVED = {"program": "programs", "Program": "programs", "stack_params": "programs",
+          "SHARED": "programs", "CELL_AXES": "programs", "run_cell": "runner",
+          "run_cells": "runner", "CellResult": "runner", "bytes_per_trial": "runner",
+          "trace_trial": "trace", "Trace": "trace"}
 
 
-class Trace(NamedTuple):
-    """One trial replayed for pictures: per measurement t (completion order)."""
+def __getattr__(name):  # `simulate.run_cell` and the like keep working
+    if name in _MOVED:
+        import importlib
 
-    records: Record  # numpy leaves (T, ...)
-    beta: np.ndarray  # (M,) true signal
-    cells: np.ndarray  # int (T, Q) sensed cells (M: invalid slot)
-    pos: np.ndarray  # int (T,) cell the agent stood on
-    mu: np.ndarray  # (T, M) posterior mean of the pooled data after t
-    est: np.ndarray  # bool (T, M) the policy's declared support after t
-
-
-def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
-    """Re-runs trial `trial` of a cell (same key, so the same episode as in the batch)
-    and rebuilds the pooled posterior after every measurement from its history."""
-    sim = Simulator(spec, visible=visible_source(spec, params), keep_history=True)
-    key = trial_keys(seed, 1, start=trial)[0]
-
-    def run(key):
-        s = sim.init(key, params)
-        s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
-                              length=n_steps(spec))
-        rec = sim.finish_records(rec, params)
-        M = spec.M
-        dprec = jax.vmap(lambda c, v: _scatter(M, c, v))(s.cells, s.w)
-        dhy = jax.vmap(lambda c, v: _scatter(M, c, v))(s.cells, s.wy)
-        prec, hy = jnp.cumsum(dprec, axis=0), jnp.cumsum(dhy, axis=0)
-        mu = jax.vmap(lambda p, h: sbl.posterior_diag(
-            p, h, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters)[0])(
-            prec, hy)
-        est = jax.vmap(lambda p, h: sim.policy.estimate(p, h, params))(prec, hy)
-        return rec, s.beta, s.cells, mu, est
-
-    rec, beta, cells, mu, est = jax.tree.map(np.asarray, jax.jit(run)(key))
-    pos = np.asarray(sim.policy.table.pos)[np.maximum(rec.action, 0)]
-    return Trace(rec, beta, cells, pos, mu, est)
+        return getattr(importlib.import_module(f"nats_jax.{_MOVED[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

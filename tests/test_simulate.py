@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nats_jax import simulate
+from nats_jax import programs, runner, simulate
 from nats_jax.config import make_params
 from nats_jax.policies.nats import sbl_belief, sbl_estimate
-from nats_jax.simulate import Simulator, run_cell, trial_keys, visible_source
+from nats_jax.runner import run_cell
+from nats_jax.simulate import trial_keys, visible_source
 from nats_jax.types import Spec, policy
 from nats_jax.world import make_grid, point_table
 
@@ -38,16 +39,10 @@ def run_probe(spec: Spec, params, seed=0, trials=3, visible=None):
     """Runs the probe through the simulator (with its history kept, and the cell's own
     visibility source unless `visible` says otherwise); returns (records, final states)
     as numpy."""
-    sim = Simulator(spec, policy=probe_policy(spec), keep_history=True,
-                    visible=visible or visible_source(spec, params))
-
-    def trial(key):
-        s = sim.init(key, params)
-        s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
-                              length=simulate.n_steps(spec))
-        return sim.finish_records(rec, params), s
-
-    rec, state = jax.jit(jax.vmap(trial))(trial_keys(seed, trials))
+    env = simulate.make(spec, params, policy=probe_policy(spec), keep_history=True,
+                        visible=visible)
+    state, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(trial_keys(seed, trials),
+                                                                   params)
     return jax.tree.map(np.asarray, rec), jax.tree.map(np.asarray, state)
 
 
@@ -175,22 +170,42 @@ def test_determinism_and_adding_trials():
     assert not np.array_equal(np.asarray(a.action), np.asarray(d.action))
 
 
-def test_no_retrace_when_numbers_change():
+def test_no_retrace_when_numbers_change(caplog):
     """k, sigma2, alpha, radius, a, b, jitter, latency, p_drop, speed, failure rate and the
     number of active agents are traced. Three programs per spec at most, one per
     visibility source (latency 0 without drops / drops / latency > 0); numbers within
-    each reuse it."""
+    each reuse it. Traces of the event loop are counted by jax itself (log_compiles)."""
     spec = Spec(n1=7, n2=6, J=2, T=8)
-    for base in ({}, {"p_drop": 0.1}, {"latency": 0.1}):
-        run_cell(spec, make_params(k=1, **base), seed=0, trials=2)
-    n = simulate.TRACES[spec]
-    assert n == 3
-    for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0, "radius": 2.0}, {"a": 0.2, "b": 0.5},
-               {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2}, {"band_scale": (1.0, 2.0, 3.0)},
-               {"p_drop": 0.5}, {"latency": 2.0},
-               {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1}, {"n_agents": 1}):
-        run_cell(spec, make_params(**kw), seed=1, trials=2)
-    assert simulate.TRACES[spec] == n
+
+    def traces():
+        return sum("Finished tracing run_chunk" in r.getMessage() for r in caplog.records)
+
+    with caplog.at_level("WARNING"), jax.log_compiles():
+        for base in ({}, {"p_drop": 0.1}, {"latency": 0.1}):
+            run_cell(spec, make_params(k=1, **base), seed=0, trials=2)
+        assert traces() == 3
+        for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0, "radius": 2.0},
+                   {"a": 0.2, "b": 0.5}, {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2},
+                   {"band_scale": (1.0, 2.0, 3.0)}, {"p_drop": 0.5}, {"latency": 2.0},
+                   {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1}, {"n_agents": 1}):
+            run_cell(spec, make_params(**kw), seed=1, trials=2)
+        assert traces() == 3
+    assert sum(k[0] == spec for k in programs._PROGRAMS) == 3
+
+
+def test_new_param_shape_compiles_again():
+    """A traced parameter of another shape (a longer sim.fail_times) gets its own
+    program instead of a shape error from the cached one, alone or batched; each run
+    equals its plain run."""
+    spec = Spec(n1=6, n2=6, J=3, T=24)
+    one, two = make_params(k=1, fail_times=[5.0]), make_params(k=1, fail_times=[5.0, 7.0])
+    a = run_cell(spec, one, seed=0, trials=4).records
+    b = run_cell(spec, two, seed=0, trials=4).records
+    both = runner.run_cells(spec, [one, two], [0, 0], trials=4)
+    assert np.any(a.agent != b.agent)  # agent 1 fails in b
+    for ref, got in zip((a, b), both):
+        for x, y in zip(ref, got.records):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_float64_agrees_with_float32(x64):
@@ -231,16 +246,16 @@ def test_chunked_and_batched_equal_plain():
     cells = [make_params(k=1, sigma2=0.005, latency=0.4),
              make_params(k=3, sigma2=0.02, latency=0.4, p_drop=0.3)]
     plain = [run_cell(spec, p, seed=s, trials=5).records for p, s in zip(cells, (0, 9))]
-    per_trial = simulate.bytes_per_trial(spec, cells[0])
+    per_trial = runner.bytes_per_trial(spec, cells[0])
     chunked = run_cell(spec, cells[0], seed=0, trials=5, memory_mb=2.5 * per_trial / 2**20)
-    batched = simulate.run_cells(spec, cells, [0, 9], trials=5)
+    batched = runner.run_cells(spec, cells, [0, 9], trials=5)
     for x, y in zip(plain[0], chunked.records):
         np.testing.assert_array_equal(x, y)
     for ref, got in zip(plain, batched):
         for x, y in zip(ref, got.records):
             np.testing.assert_array_equal(x, y)
     # The bound really chunked: programs of 2 trials exist for this spec.
-    assert any(k[0] == spec and k[2] == 2 for k in simulate._PROGRAMS)
+    assert any(k[0] == spec and k[2] == 2 for k in programs._PROGRAMS)
 
 
 def test_cells_with_different_latency_batch_and_equal_plain():
@@ -251,12 +266,12 @@ def test_cells_with_different_latency_batch_and_equal_plain():
              make_params(latency=0.2, p_drop=0.1), make_params(alpha=0.5),
              make_params(alpha=0.5, radius=2.0, k=2)]
     plain = [run_cell(spec, p, seed=3, trials=3).records for p in cells]
-    batched = simulate.run_cells(spec, cells, [3] * len(cells), trials=3)
+    batched = runner.run_cells(spec, cells, [3] * len(cells), trials=3)
     for ref, got in zip(plain, batched):
         for x, y in zip(ref, got.records):
             np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="alpha"):
-        simulate.stack_params([make_params(), make_params(alpha=1.0)])
+        programs.stack_params([make_params(), make_params(alpha=1.0)])
 
 
 @pytest.mark.parametrize("mode", ["async", "sync"])
@@ -271,15 +286,9 @@ def test_shared_posterior_equals_separate_paths(mode, policy_name):
     sources = ["pooled", "received"] + (["history"] if mode == "async" else [])
     runs = []
     for visible in sources:
-        sim = Simulator(spec, visible=visible)
-
-        def trial(key, sim=sim):
-            s = sim.init(key, params)
-            s, rec = jax.lax.scan(lambda c, _: sim.step(c, params), s, None,
-                                  length=simulate.n_steps(spec))
-            return sim.finish_records(rec, params)
-
-        runs.append(jax.tree.map(np.asarray, jax.jit(jax.vmap(trial))(trial_keys(4, 6))))
+        env = simulate.make(spec, visible=visible)
+        rec = jax.jit(jax.vmap(lambda k, env=env: env.rollout(k, params)[1]))(trial_keys(4, 6))
+        runs.append(jax.tree.map(np.asarray, rec))
     for other in runs[1:]:
         for x, y in zip(runs[0], other):
             np.testing.assert_array_equal(x, y)
@@ -360,13 +369,13 @@ def test_same_arrays_whatever_the_batch():
              make_params(k=2, alpha=0.5, jitter=0.3)]
     seeds = [0, 1, 2]
     alone = [run_cell(spec, p, seed=s, trials=64).records for p, s in zip(cells, seeds)]
-    batched = simulate.run_cells(spec, cells, seeds, trials=64)
-    pad = simulate.run_cells(padded, [p._replace(n_agents=jnp.int32(3)) for p in cells], seeds,
+    batched = runner.run_cells(spec, cells, seeds, trials=64)
+    pad = runner.run_cells(padded, [p._replace(n_agents=jnp.int32(3)) for p in cells], seeds,
                              trials=64)
-    per_trial = simulate.bytes_per_trial(spec, cells[0])
+    per_trial = runner.bytes_per_trial(spec, cells[0])
     chunked = {c: run_cell(spec, cells[c], seed=seeds[c], trials=64,
                            memory_mb=7.5 * per_trial / 2**20) for c in (0, 2)}
-    assert any(k[0] == spec and k[2] == 7 for k in simulate._PROGRAMS)
+    assert any(k[0] == spec and k[2] == 7 for k in programs._PROGRAMS)
     for c in range(3):
         for name in ("full", "partial", "found", "agent", "action", "time"):
             ref = np.asarray(getattr(alone[c], name))

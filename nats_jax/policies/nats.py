@@ -67,7 +67,7 @@ def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -
         # Without a travel term the choice is argmin L over the valid actions, exactly
         # what `choose` gives at alpha = 0 and radius inf; skipping its means and
         # distances is a third of a decision on the paper cell. A real branch: alpha and
-        # radius are shared by the cells of a program (simulate.CELL_AXES).
+        # radius are shared by the cells of a program (programs.CELL_AXES).
         return jax.lax.cond(
             (params.alpha == 0) & (params.radius == jnp.inf),
             lambda: reward.argmax_first(jnp.where(valid, -L, -jnp.inf)),

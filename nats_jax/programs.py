@@ -1,0 +1,138 @@
+"""Compiled programs: one per spec, batch shape and traced-parameter shapes, cached.
+
+A program runs `cells` cells x `trials` trials of one spec: the trial functions of
+`simulate.make` vmapped over trials (params shared) and over cells (params batched,
+except SHARED), jitted and compiled ahead of time. The host runner (`nats_jax.runner`)
+calls its `init` once per chunk of trials and its `run` once per chunk of events.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax.simulate import Env, make, n_steps, trial_keys
+from nats_jax.types import Params, Spec
+
+
+class Program(NamedTuple):
+    """Compiled programs for `cells` cells x `trials` trials of one spec."""
+
+    env: Env
+    init: Callable  # (keys (cells, trials, 2), params (cells, ...)) -> State batch
+    run: Callable  # (State batch, params) -> (State batch, Record chunk (cells, trials, chunk..))
+    finish: Callable  # (Record (cells, trials, n_steps, ...)) -> Record (cells, trials, T, ...)
+    chunk: int  # scan steps per `run` call
+    compile_s: float  # wall time spent tracing and compiling init and run
+    trial_sharding: object  # where keys go: the trial axis split over the local devices
+    shared_sharding: object  # where params go: replicated
+
+
+_PROGRAMS: dict = {}  # _cache_key -> Program
+
+# Traced numbers are batched over cells, except the travel settings alpha and radius:
+# NATS branches on them (no travel term: a shortcut), and a branch on a batched value
+# would run both sides. Cells batched together share them (run_cells groups by them).
+SHARED = ("alpha", "radius")
+CELL_AXES = Params(**{f: None if f in SHARED else 0 for f in Params._fields})
+
+
+def stack_params(params: list[Params]) -> Params:
+    """Cell-batched params (leading axis = cells; SHARED fields from the first cell, all
+    cells must agree on them); failure lists padded to one length."""
+    for f in SHARED:
+        vals = {float(getattr(p, f)) for p in params}
+        if len(vals) > 1:
+            raise ValueError(f"cells batched into one program must share {f}; got {vals}")
+    n = max(p.fail_times.shape[0] for p in params)
+    params = [p._replace(fail_times=jnp.pad(p.fail_times, (0, n - p.fail_times.shape[0]),
+                                            constant_values=jnp.inf)) for p in params]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
+
+
+def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str):
+    """A program is reused for the same spec, batch shape, visibility source, precision,
+    devices and the shapes and dtypes of the traced parameters (values may change; a
+    new shape, e.g. a longer sim.fail_times, compiles a new program)."""
+    shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
+    return (spec, cells, trials, visible, shapes, bool(jax.config.jax_enable_x64),
+            jax.local_device_count())
+
+
+def is_cached(spec: Spec, cells: int, trials: int, params: Params, visible: str) -> bool:
+    return _cache_key(spec, cells, trials, params, visible) in _PROGRAMS
+
+
+def chunk_length(n: int, pieces: int = 8) -> int:
+    """Scan steps per host call: the largest divisor of n that is at most n / pieces
+    (so progress is reported about `pieces` times), or n when no divisor is that fine."""
+    best = max(d for d in range(1, max(1, n // pieces) + 1) if n % d == 0)
+    return best if best * 4 * pieces >= n else n
+
+
+def devices_for(trials: int) -> int:
+    """Local devices the trial axis is split over: all of them when they divide
+    `trials` (run_cells rounds its chunks up to a multiple), else one."""
+    n = jax.local_device_count()
+    return n if trials % n == 0 else 1
+
+
+def use_compile_cache():
+    """Turns on JAX's persistent compilation cache for this process (once), unless the
+    caller set one: $NATS_JAX_COMPILE_CACHE, else $NATS_JAX_CACHE/xla, else
+    ~/.cache/nats_jax/xla; NATS_JAX_COMPILE_CACHE=off leaves it off. A rerun, or a later
+    sweep that needs a program an earlier one compiled, then loads it from disk."""
+    where = os.environ.get("NATS_JAX_COMPILE_CACHE")
+    if where == "off" or jax.config.jax_compilation_cache_dir:
+        return
+    if not where:
+        root = os.environ.get("NATS_JAX_CACHE") or os.path.join(
+            os.path.expanduser("~"), ".cache", "nats_jax")
+        where = os.path.join(root, "xla")
+    jax.config.update("jax_compilation_cache_dir", where)
+
+
+def program(spec: Spec, cells: int, trials: int, params: Params,
+            visible: str = "pooled") -> Program:
+    """Compiled (init, run) for one spec and batch shape; params batched over cells.
+
+    Cached (`_cache_key`): a change of any traced number (k, sigma2, alpha, n_agents,
+    latency, ...) reuses the same program. With several local devices (GPUs, or CPU
+    host devices from XLA_FLAGS=--xla_force_host_platform_device_count=N) the trial
+    axis is sharded over them; trials are independent, so nothing is communicated.
+    """
+    key = _cache_key(spec, cells, trials, params, visible)
+    if key in _PROGRAMS:
+        return _PROGRAMS[key]
+    use_compile_cache()
+    env = make(spec, visible=visible)
+    chunk = chunk_length(n_steps(spec))
+
+    def batched(f):  # over trials (params shared), then over cells
+        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
+
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:devices_for(trials)]), ("trials",))
+    by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
+    shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    t0 = time.perf_counter()
+    keys = jax.device_put(jnp.stack([trial_keys(0, trials)] * cells), by_trial)
+    params = jax.device_put(params, shared)
+    init_fn = jax.jit(batched(env.init), in_shardings=(by_trial, shared), out_shardings=by_trial)
+    init = init_fn.lower(keys, params).compile()
+    state = jax.eval_shape(init_fn, keys, params)
+
+    def run_chunk(s, p):  # named: jax.log_compiles reports its traces by this name
+        return env.run(s, p, chunk)
+
+    run = jax.jit(batched(run_chunk), in_shardings=(by_trial, shared),
+                  out_shardings=by_trial).lower(state, params).compile()
+    finish = jax.jit(batched(env.finish))
+    prog = Program(env, init, run, finish, chunk, time.perf_counter() - t0, by_trial, shared)
+    _PROGRAMS[key] = prog
+    return prog

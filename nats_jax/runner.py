@@ -1,0 +1,103 @@
+"""Host runner: every trial of one or more cells, in chunks that fit in memory, with
+progress between chunks of events (the compiled programs come from `nats_jax.programs`)."""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax import programs
+from nats_jax.simulate import Record, make, n_steps, trial_keys, visible_source
+from nats_jax.types import Params, Spec
+
+
+class CellResult(NamedTuple):
+    records: Record  # numpy leaves (trials, T, ...); travel (trials, T, n_agents)
+    compile_s: float  # tracing + compilation, this cell's share (0 when cached)
+    run_s: float  # execution wall time, this cell's share of its batch
+    decisions: int  # trials * T
+
+
+def bytes_per_trial(spec: Spec, params: Params) -> int:
+    """Rough device memory one trial needs at once: its state twice (the scan carry is
+    updated out of place at chunk boundaries), its records, and per-decision temporaries
+    over the A candidate actions."""
+    env = make(spec, params)
+    state = jax.eval_shape(env.init, jax.random.PRNGKey(0), params)
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa
+    isz = jnp.dtype(jnp.result_type(float)).itemsize
+    rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
+    return 2 * nbytes(state) + rec + 16 * env.policy.table.cells.shape[0] * isz
+
+
+def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
+              progress=None, memory_mb: float | None = None) -> list[CellResult]:
+    """Runs every trial of several cells that share `spec` as one compiled program per
+    visibility source (vmap over cells, vmap over trials, scan over events).
+
+    Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
+    program it would run alone, and by the SHARED travel settings (the same program,
+    run once per group). Trials run in chunks when the whole batch would need
+    more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
+    keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
+    batch shape, so chunked, batched, padded and plain runs give identical arrays.
+    progress(done, total) is called on the host between chunks.
+    """
+    groups: dict[tuple, list[int]] = {}
+    for c, p in enumerate(params):
+        shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
+        groups.setdefault((visible_source(spec, p),) + shared, []).append(c)
+    plans = []
+    for (visible, *_), idx in groups.items():
+        per_chunk = trials
+        if memory_mb is not None:
+            fit = int(memory_mb * 2**20 // (len(idx) * bytes_per_trial(spec, params[idx[0]])))
+            per_chunk = max(1, min(trials, fit))
+        n_dev = jax.local_device_count()
+        if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
+            per_chunk = -(-per_chunk // n_dev) * n_dev
+        plans.append((visible, idx, per_chunk))
+    n = n_steps(spec)
+    total = sum(-(-trials // pc) * (n // programs.chunk_length(n)) for _, _, pc in plans)
+    done = 0
+    results: list = [None] * len(params)
+    for visible, idx, per_chunk in plans:
+        stacked = programs.stack_params([params[c] for c in idx])
+        fresh = not programs.is_cached(spec, len(idx), per_chunk, stacked, visible)
+        prog = programs.program(spec, len(idx), per_chunk, stacked, visible)
+        stacked = jax.device_put(stacked, prog.shared_sharding)
+        t0 = time.perf_counter()
+        parts = []
+        for start in range(0, trials, per_chunk):
+            # The last chunk is filled up with trials past the end, then cut.
+            keys = jnp.stack([trial_keys(seeds[c], per_chunk, start) for c in idx])
+            state = prog.init(jax.device_put(keys, prog.trial_sharding), stacked)
+            out = []
+            for _ in range(n // prog.chunk):
+                state, rec = prog.run(state, stacked)
+                out.append(rec)
+                done += 1
+                if progress is not None:
+                    jax.block_until_ready(rec)
+                    progress(done, total)
+            rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
+            rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
+            parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
+        rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+        run_s = time.perf_counter() - t0
+        for j, c in enumerate(idx):
+            r = jax.tree.map(lambda x: x[j], rec)
+            r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
+            results[c] = CellResult(r, prog.compile_s / len(idx) if fresh else 0.0,
+                                    run_s / len(idx), trials * spec.T)
+    return results
+
+
+def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
+             memory_mb: float | None = None) -> CellResult:
+    """Runs every trial of one cell (see `run_cells`)."""
+    return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]
