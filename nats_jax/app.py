@@ -29,12 +29,11 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     import jax
 
     from nats_jax import config as config_mod
-    from nats_jax.policies import available
 
     # Settings are explicit per job: a worker process may have run another job before.
     jax.config.update("jax_enable_x64", cfg.get("precision", "float32") == "float64")
     try:
-        spec, params = config_mod.build(cfg, policies=available())
+        spec, params = config_mod.build(cfg)
     except config_mod.ConfigError as e:
         _fail(str(e))
 
@@ -207,17 +206,22 @@ def main(cfg: DictConfig) -> None:
     run(cfg, HydraConfig.get().runtime.output_dir)
 
 
-def _check_policy_override(argv: list[str]):
-    """An unknown `policy=` fails here with one line instead of Hydra's composition error."""
+def _policy_overrides(argv: list[str]) -> list[str]:
+    """`policy=NAME` picks a file of the `policy` config group; where NAME (or one name
+    of a swept list) is not a built-in, the override becomes `policy.name=NAME` (the
+    built-ins' files hold nothing but their name), so `policy=mylab.policy` runs an
+    external policy module and `policy=nats,mylab.policy` sweeps both. A bad name is
+    then refused by config validation with one line."""
     from nats_jax.policies import available
 
+    out = []
     for arg in argv:
-        key, eq, value = arg.lstrip("+~").partition("=")
-        if not eq or key != "policy" or "(" in value:  # leave sweep functions to Hydra
-            continue
-        for v in value.split(","):  # a multirun sweeps a comma-separated list
-            if v not in available():
-                _fail(f"invalid config: policy={v!r}; allowed: {', '.join(available())}")
+        key, eq, value = arg.partition("=")
+        if eq and key == "policy" and "(" not in value:  # leave sweep functions to Hydra
+            if any(v not in available() for v in value.split(",")):
+                arg = f"policy.name={value}"
+        out.append(arg)
+    return out
 
 
 def _check_output_dir(argv: list[str]):
@@ -236,7 +240,7 @@ def _check_output_dir(argv: list[str]):
 
 
 def cli():
-    _check_policy_override(sys.argv[1:])
+    sys.argv[1:] = _policy_overrides(sys.argv[1:])
     _check_output_dir(sys.argv[1:])
     nats_local.register()
     main()

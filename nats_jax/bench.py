@@ -33,12 +33,11 @@ def _compose(overrides: list[str], trials: int):
     from hydra import compose, initialize_config_module
 
     from nats_jax import config as config_mod
-    from nats_jax.policies import available
 
     with initialize_config_module("nats_jax.conf", version_base="1.3"):
         cfg = compose("config", overrides=overrides + [f"trials={trials}"])
     jax.config.update("jax_enable_x64", cfg.precision == "float64")
-    spec, params = config_mod.build(cfg, policies=available())
+    spec, params = config_mod.build(cfg)
     return cfg, spec, params
 
 

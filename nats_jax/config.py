@@ -83,7 +83,7 @@ def _check(ok: bool, key: str, value, allowed: str):
         raise ConfigError(key, value, allowed)
 
 
-def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params]:
+def build(cfg: Mapping) -> tuple[Spec, Params]:
     """Validated (Spec, Params) from a (Dict)Config with the keys of conf/config.yaml."""
     n1 = _num(cfg, "grid.n1", 16, int)
     n2 = _num(cfg, "grid.n2", 16, int)
@@ -117,8 +117,7 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
     _num(cfg, "seed", 0, int)
 
     policy = _get(cfg, "policy.name", _get(cfg, "policy", "nats"))
-    if policies is not None:
-        _check(policy in policies, "policy", policy, ", ".join(policies))
+    _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
 
     mode = _get(cfg, "sim.mode", "async")
     _check(mode in ("async", "sync"), "sim.mode", mode, "async, sync")
@@ -203,8 +202,20 @@ def build(cfg: Mapping, policies: list[str] | None = None) -> tuple[Spec, Params
                          gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter,
                          latency=latency, p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
                          fail_rate=fail_rate, fail_times=fail_times)
-    _check_memory(spec, params, trials, memory_mb)
+    from nats_jax.policies import PolicyError
+
+    try:  # the first build of the policy: a bad external module is refused here
+        _check_memory(spec, params, trials, memory_mb)
+    except PolicyError as e:
+        raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
     return spec, params
+
+
+def _policies_allowed() -> str:
+    from nats_jax.policies import available
+
+    return (f"{', '.join(available())}, or an importable module exposing "
+            f"make(spec, grid, visibility=None) -> Policy")
 
 
 def report_points(cfg: Mapping, T: int) -> list[int]:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Protocol
 
 import jax
 
@@ -92,26 +92,54 @@ class View(NamedTuple):
     count: jax.Array  # int32 (): decisions this agent made before this one
 
 
+class Belief(Protocol):
+    """belief(prec, hy, params) -> pytree: the policy's posterior of the sufficient
+    statistics prec, hy (M,) each, e.g. the SBL (mu, var, gamma), (M,) each."""
+
+    def __call__(self, prec: jax.Array, hy: jax.Array, params: Params) -> Any: ...
+
+
+class Decide(Protocol):
+    """decide(key, view, params, belief=None) -> int32 (): an action index into the
+    policy's table; the action must be valid (table.any_valid)."""
+
+    def __call__(self, key: jax.Array, view: View, params: Params, belief: Any = None
+                 ) -> jax.Array: ...
+
+
+class Estimate(Protocol):
+    """estimate(prec, hy, params, belief=None) -> bool (M,): the declared support, the
+    cells the policy believes hold a target (the recovery metrics compare it)."""
+
+    def __call__(self, prec: jax.Array, hy: jax.Array, params: Params, belief: Any = None
+                 ) -> jax.Array: ...
+
+
+class BeliefVar(Protocol):
+    """belief_var(params) -> (B,): the band variances the belief assumes; a reading in
+    band b enters prec with weight 1 / belief_var(params)[b]."""
+
+    def __call__(self, params: Params) -> jax.Array: ...
+
+
 class Policy(NamedTuple):
     """A policy is a table of candidate actions plus pure functions.
 
-    belief(prec, hy, params) -> pytree: the policy's posterior of these sufficient
-        statistics (e.g. the SBL (mu, var, gamma)); what decide and estimate read.
-    decide(key, view, params, belief=None) -> int32 () action index into `table`.
-    estimate(prec, hy, params, belief=None) -> bool (M,) declared support.
-    belief_var(params) -> (B,) band variances the belief assumes (weights 1/s).
-
-    `belief`, when passed, must equal belief(prec, hy, params) of the same statistics:
-    the simulator passes the pooled posterior to the decision when the agent sees all
-    data (latency 0, no drops), so one posterior serves the metric and the decision.
-    Build one with `policy(...)`.
+    The functions are traced: pure JAX (no Python control flow on their array
+    arguments, no side effects), and the simulator vmaps them over agents, trials and
+    cells. Shapes are per agent and trial (M cells, B bands). `belief`, when passed to
+    decide or estimate, equals belief(prec, hy, params) of the same statistics: the
+    simulator passes the pooled posterior when the deciding agent sees all data
+    (latency 0, no drops), so one posterior serves the metric and the decision; with
+    belief None they compute it. Build one with `policy(...)`. A policy module
+    (built-in or external) exposes `make(spec, grid, visibility=None) -> Policy`.
     """
 
-    table: ActionTable
-    belief: Callable
-    decide: Callable
-    estimate: Callable
-    belief_var: Callable
+    table: ActionTable  # candidate actions (world.fov_table: the 4 M pyramid views)
+    belief: Belief
+    decide: Decide
+    estimate: Estimate
+    belief_var: BeliefVar
 
 
 def policy(table: ActionTable, belief_fn: Callable, decide_fn: Callable,

@@ -17,7 +17,6 @@ from hydra import compose, initialize_config_module
 
 from nats_jax import aggregate as agg
 from nats_jax import config, store
-from nats_jax.policies import available
 
 ENV = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
 REPO = os.path.join(os.path.dirname(__file__), "..")
@@ -31,7 +30,7 @@ def compose_cfg(*overrides):
 
 
 def build(*overrides):
-    return config.build(compose_cfg(*overrides), policies=available())
+    return config.build(compose_cfg(*overrides))
 
 
 def nats_sim(*args, cwd=None):

@@ -84,13 +84,12 @@ class NatsLocalLauncher(Launcher):
         import jax
 
         from nats_jax import config as config_mod
-        from nats_jax.policies import available
 
         bad = []
         for i, ((_, task), overrides) in enumerate(zip(tasks, job_overrides)):
             jax.config.update("jax_enable_x64", task.get("precision") == "float64")
             try:
-                config_mod.build(task, policies=available())
+                config_mod.build(task)
             except config_mod.ConfigError as e:
                 bad.append(f"#{i} ({' '.join(filter_overrides(overrides))}): {e}")
         if bad:

@@ -1,6 +1,8 @@
-"""Policies. A policy is one module here plus one config file in conf/policy/.
+"""Policies. A built-in policy is one module here plus one config file in conf/policy/.
 
 Module `nats_jax.policies.<name>` exposes `make(spec, grid, visibility=None) -> Policy`.
+Any other importable module that exposes the same `make` is an external policy:
+`policy.name=<dotted.module>` (or `policy=<dotted.module>`) runs it.
 """
 
 from __future__ import annotations
@@ -9,7 +11,11 @@ import importlib
 from importlib import resources
 
 from nats_jax.types import Policy, Spec
-from nats_jax.world import Grid
+from nats_jax.world import ActionTable, Grid
+
+
+class PolicyError(ValueError):
+    """A policy name that names no built-in and no module with a valid `make`."""
 
 
 def available() -> list[str]:
@@ -18,5 +24,29 @@ def available() -> list[str]:
     return sorted(f.name[:-5] for f in files if f.name.endswith(".yaml"))
 
 
+def module_name(name: str) -> str:
+    """The module of policy `name`: a built-in's, or `name` itself (an external one)."""
+    return f"nats_jax.policies.{name}" if name in available() else name
+
+
 def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    return importlib.import_module(f"nats_jax.policies.{spec.policy}").make(spec, grid, visibility)
+    """`make(spec, grid, visibility)` of the module of `spec.policy`; PolicyError (one
+    line naming the module) when it cannot be imported, has no `make`, or its `make`
+    returns something that is not a Policy."""
+    name = module_name(spec.policy)
+    try:
+        module = importlib.import_module(name)
+    except Exception as e:  # an import error inside the module is the module's fault too
+        raise PolicyError(f"policy module {name!r} cannot be imported "
+                          f"({type(e).__name__}: {e})") from None
+    make = getattr(module, "make", None)
+    if not callable(make):
+        raise PolicyError(f"policy module {name!r} has no function "
+                          f"make(spec, grid, visibility=None) -> Policy")
+    pol = make(spec, grid, visibility)
+    if not (isinstance(pol, Policy) and isinstance(pol.table, ActionTable)
+            and all(callable(f) for f in pol[1:])):
+        raise PolicyError(f"policy module {name!r}: make(spec, grid, visibility) returned "
+                          f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
+                          f"with nats_jax.types.policy(...))")
+    return pol
