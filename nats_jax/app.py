@@ -33,14 +33,14 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     # Settings are explicit per job: a worker process may have run another job before.
     jax.config.update("jax_enable_x64", cfg.get("precision", "float32") == "float64")
     try:
-        spec, params = config_mod.build(cfg)
+        run_ = config_mod.build(cfg)
     except config_mod.ConfigError as e:
         _fail(str(e))
 
     from nats_jax import store
 
     container = OmegaConf.to_container(cfg, resolve=True)
-    name = f"{spec.policy} k={int(cfg.k)} J={int(cfg.J)}"
+    name = f"{run_.spec.policy} k={run_.k} J={run_.J}"
     # The folder's lock: a second process on the same sweep waits here for the cell
     # and then finds it complete instead of computing it again.
     try:
@@ -55,41 +55,40 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         if done is not None and cfg.resume:
             print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
             return done
-        return _compute(cfg, spec, params, container, name, out_dir)
+        return _compute(cfg, run_, container, name, out_dir)
     finally:
         store.unlock(out_dir)
 
 
-def _compute(cfg, spec, params, container: dict, name: str, out_dir: str) -> dict:
+def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     import jax
     import numpy as np
 
     from nats_jax import batch, metrics, store
-    from nats_jax import config as config_mod
     from nats_jax.runner import run_cell
 
-    J, trials, seed = int(cfg.J), int(cfg.trials), int(cfg.seed)
+    spec, params, J, trials, seed = run_.spec, run_.params, run_.J, run_.trials, run_.seed
     t_wall = time.perf_counter()
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
         bar = _progress(cfg.progress, name)
-        res = run_cell(spec, params, seed, trials, progress=bar, memory_mb=float(cfg.sim.memory_mb))
+        res = run_cell(spec, params, seed, trials, progress=bar, memory_mb=run_.memory_mb)
         if bar is not None:
             bar.close()
     rec = jax.tree.map(np.asarray, res.records)
     full, partial = rec.full.astype(bool), rec.partial.astype(float)
     mean, se = metrics.mean_se(full)
     p_mean, p_se = metrics.mean_se(partial)
-    report_T = config_mod.report_points(cfg, spec.T)
+    report_T = run_.report_T
 
     summary = {
-        "cell": {"policy": spec.policy, "k": int(cfg.k), "J": J, "T": spec.T,
+        "cell": {"policy": spec.policy, "k": run_.k, "J": J, "T": spec.T,
                  "grid": [spec.n1, spec.n2], "sigma2": float(params.sigma2),
                  "trials": trials, "seed": seed, "mode": spec.mode},
         "full_recovery_at": {str(t): float(mean[t - 1]) for t in report_T},
         "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in report_T},
         "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
-                              for thr in cfg.thresholds],
+                              for thr in run_.thresholds],
         "band_variances": [float(v) for v in np.asarray(params.band_var)],
         "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
         "decisions_per_s": res.decisions / res.run_s,
@@ -97,14 +96,14 @@ def _compute(cfg, spec, params, container: dict, name: str, out_dir: str) -> dic
         "run_s": res.run_s,
         "wall_s": time.perf_counter() - t_wall,
         "provenance": store.provenance(),
-        "precision": cfg.get("precision", "float32"),
+        "precision": run_.precision,
         "config": container,
     }
     arrays = dict(full_recovery=full, found=rec.found, partial_recovery=partial,
                   agent=rec.agent, action=rec.action, time=rec.time, travel=rec.travel,
                   full_mean=mean, full_se=se, partial_mean=p_mean, partial_se=p_se)
     try:
-        _write(cfg, spec, params, summary, arrays, out_dir)
+        _write(cfg, run_, summary, arrays, out_dir)
     except OSError as e:  # a full disk, a folder made read-only meanwhile, ...
         store.discard_result(out_dir)
         _fail(f"cannot write the result in {out_dir}: {e}; nothing was kept")
@@ -112,17 +111,18 @@ def _compute(cfg, spec, params, container: dict, name: str, out_dir: str) -> dic
     return summary
 
 
-def _write(cfg, spec, params, summary: dict, arrays: dict, out_dir: str):
+def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
     """The result files, each atomic; the old summary.json (the commit marker) goes first
     and the new one comes last, so a result is never half old and half new."""
     from nats_jax import config as config_mod
     from nats_jax import plots, store
 
-    J, mean, se = int(cfg.J), arrays["full_mean"], arrays["full_se"]
+    spec, params, J = run_.spec, run_.params, run_.J
+    mean, se = arrays["full_mean"], arrays["full_se"]
     store.discard_result(out_dir)
     store.save_npz(os.path.join(out_dir, store.RESULTS), **arrays)
-    title = (f"{spec.policy}: {spec.n1}x{spec.n2}, k={int(cfg.k)}, J={J}, "
-             f"sigma2={float(params.sigma2):g}, {int(cfg.trials)} trials")
+    title = (f"{spec.policy}: {spec.n1}x{spec.n2}, k={run_.k}, J={J}, "
+             f"sigma2={float(params.sigma2):g}, {run_.trials} trials")
     store.atomic(os.path.join(out_dir, store.PICTURE),
                  lambda tmp: plots.recovery_figure({spec.policy: (mean, se)}, title, tmp, J=J))
     if cfg.noise.get("samples"):
@@ -133,7 +133,7 @@ def _write(cfg, spec, params, summary: dict, arrays: dict, out_dir: str):
         store.atomic(os.path.join(out_dir, store.NOISE_PICTURE),
                      lambda tmp: noise_model.plot_fit(d, c, fitted, tmp, mu_s=float(cfg.mu_s)))
     if cfg.render:
-        _render(spec, params, int(cfg.seed), J, out_dir)
+        _render(spec, params, run_.seed, J, out_dir)
     store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
 
 

@@ -49,11 +49,11 @@ def plan(configs: list[dict]) -> list[Group]:
 
     groups: dict = {}
     for i, cfg in enumerate(configs):
-        spec, _ = config_mod.build(cfg)
+        run = config_mod.build(cfg)
+        spec = run.spec
         pad = spec.mode == "async"
-        key = (dataclasses.replace(spec, J=0) if pad else spec, int(cfg["trials"]),
-               cfg.get("precision", "float32"), float(cfg["sim"]["memory_mb"]),
-               float(cfg["sim"]["latency"]))  # shared by a batch: see programs.CELL_AXES
+        key = (dataclasses.replace(spec, J=0) if pad else spec, run.trials, run.precision,
+               run.memory_mb, float(run.params.latency))
         groups.setdefault(key, []).append((i, spec))
     return [Group(dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
                   trials, precision, memory_mb, [i for i, _ in members])
@@ -70,7 +70,8 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
     from nats_jax.runner import run_cells
 
     jax.config.update("jax_enable_x64", group.precision == "float64")
-    params = [config_mod.build(cfg)[1] for cfg in configs]  # dtypes follow x64
+    runs = [config_mod.build(cfg) for cfg in configs]  # dtypes follow x64
+    params = [r.params for r in runs]
     show = all(cfg.get("progress", True) for cfg in configs)
     bar = tqdm(total=None, desc=desc, unit="chunk", delay=2.0, file=sys.stderr,
                leave=False, disable=not show)
@@ -80,7 +81,7 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
         bar.refresh()
 
     t0 = time.perf_counter()
-    results = run_cells(group.spec, params, [int(cfg["seed"]) for cfg in configs],
+    results = run_cells(group.spec, params, [r.seed for r in runs],
                         group.trials, progress=progress, memory_mb=group.memory_mb)
     bar.close()
     for cfg, res in zip(configs, results):

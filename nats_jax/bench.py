@@ -37,8 +37,8 @@ def _compose(overrides: list[str], trials: int):
     with initialize_config_module("nats_jax.conf", version_base="1.3"):
         cfg = compose("config", overrides=overrides + [f"trials={trials}"])
     jax.config.update("jax_enable_x64", cfg.precision == "float64")
-    spec, params = config_mod.build(cfg)
-    return cfg, spec, params
+    run = config_mod.build(cfg)
+    return cfg, run.spec, run.params
 
 
 def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: int = 0) -> dict:

@@ -12,12 +12,13 @@ import math
 import numbers
 import os
 from collections.abc import Sequence
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nats_jax import schema
 from nats_jax.types import Params, Spec, TerrainSpec
 from nats_jax.world import N_BANDS, fov_table, make_grid
 
@@ -30,11 +31,17 @@ class ConfigError(ValueError):
         self.key, self.value, self.allowed = key, value, allowed
 
 
-def _get(cfg: Mapping, dotted: str, default=None):
+_SCHEMA = object()
+_D = schema.DEFAULTS
+
+
+def _get(cfg: Mapping, dotted: str, default=_SCHEMA):
+    """cfg's value of a dotted key; where cfg lacks it, `default`, by default the
+    schema's (nats_jax.schema: the one home of the defaults)."""
     node: Any = cfg
     for part in dotted.split("."):
-        if node is None or part not in node:
-            return default
+        if not isinstance(node, Mapping) or part not in node:
+            return schema.default(dotted) if default is _SCHEMA else default
         node = node[part]
     return node
 
@@ -52,8 +59,10 @@ def _number(v, kind=float):
     return float(v)
 
 
-def _num(cfg, key, default, kind=float):
-    v = _get(cfg, key, default)
+def _num(cfg, key):
+    """cfg's number at key, of the schema's type (int or float), checked."""
+    kind = schema.number_type(key)
+    v = _get(cfg, key)
     out = _number(v, kind)
     if out is None:
         raise ConfigError(key, v, f"an integer in [-{INT_MAX + 1}, {INT_MAX}]" if kind is int
@@ -61,9 +70,9 @@ def _num(cfg, key, default, kind=float):
     return out
 
 
-def _list(cfg, key, default, kind, allowed: str) -> list:
+def _list(cfg, key, kind, allowed: str) -> list:
     """A list of numbers of `kind` (see `_number`); None elements stay None."""
-    v = _get(cfg, key, default)
+    v = _get(cfg, key)
     if isinstance(v, (str, bytes)) or not isinstance(v, Sequence):
         raise ConfigError(key, v, allowed)
     out = [None if x is None else _number(x, kind) for x in v]
@@ -72,8 +81,8 @@ def _list(cfg, key, default, kind, allowed: str) -> list:
     return out
 
 
-def _bool(cfg, key, default) -> bool:
-    v = _get(cfg, key, default)
+def _bool(cfg, key) -> bool:
+    v = _get(cfg, key)
     _check(isinstance(v, bool), key, v, "true, false")
     return v
 
@@ -83,16 +92,32 @@ def _check(ok: bool, key: str, value, allowed: str):
         raise ConfigError(key, value, allowed)
 
 
-def build(cfg: Mapping) -> tuple[Spec, Params]:
-    """Validated (Spec, Params) from a (Dict)Config with the keys of conf/config.yaml."""
-    n1 = _num(cfg, "grid.n1", 16, int)
-    n2 = _num(cfg, "grid.n2", 16, int)
+class Run(NamedTuple):
+    """Everything a run needs, validated (from `build`)."""
+
+    spec: Spec  # static: shapes and program structure (J: agent slots, maybe padded)
+    params: Params  # traced numbers
+    trials: int
+    seed: int
+    k: int
+    J: int  # agents taking part
+    memory_mb: float  # device-memory bound (trials run in chunks beyond it)
+    precision: str  # float32 | float64
+    report_T: list[int]  # T at which the summary reports recovery
+    thresholds: list[float]  # time-to-threshold levels
+
+
+def build(cfg: Mapping) -> Run:
+    """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
+    lacks take the schema's defaults)."""
+    n1 = _num(cfg, "grid.n1")
+    n2 = _num(cfg, "grid.n2")
     _check(n1 >= 1, "grid.n1", n1, "an integer >= 1")
     _check(n2 >= 1, "grid.n2", n2, "an integer >= 1")
     M = n1 * n2
-    cell_size = _num(cfg, "grid.cell_size", 1.0)
+    cell_size = _num(cfg, "grid.cell_size")
     _check(cell_size > 0, "grid.cell_size", cell_size, "a number > 0")
-    memory_mb = _num(cfg, "sim.memory_mb", 4096.0)
+    memory_mb = _num(cfg, "sim.memory_mb")
     _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
     # The action table (4 M actions) must exist before the full estimate of
     # `_check_memory` can be made; this lower bound of it (its per-action temporaries,
@@ -103,49 +128,49 @@ def build(cfg: Mapping) -> tuple[Spec, Params]:
     if not fov_table(make_grid(n1, n2)).any_valid.any():
         raise ConfigError("grid.n1", n1, f"a grid with at least one valid action "
                           f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)")
-    start = _num(cfg, "grid.start_cell", 0, int)
+    start = _num(cfg, "grid.start_cell")
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
 
-    k = _num(cfg, "k", 5, int)
+    k = _num(cfg, "k")
     _check(0 <= k <= M, "k", k, f"an integer in [0, M={M}]")
-    J = _num(cfg, "J", 4, int)
+    J = _num(cfg, "J")
     _check(J >= 1, "J", J, "an integer >= 1")
-    T = _num(cfg, "T", 128, int)
+    T = _num(cfg, "T")
     _check(T >= J, "T", T, f"an integer >= J={J}")
-    trials = _num(cfg, "trials", 40, int)
+    trials = _num(cfg, "trials")
     _check(trials >= 1, "trials", trials, "an integer >= 1")
-    _num(cfg, "seed", 0, int)
+    _num(cfg, "seed")
 
-    policy = _get(cfg, "policy.name", _get(cfg, "policy", "nats"))
+    policy = _get(cfg, "policy.name", _get(cfg, "policy", _D.policy.name))
     _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
 
-    mode = _get(cfg, "sim.mode", "async")
+    mode = _get(cfg, "sim.mode")
     _check(mode in ("async", "sync"), "sim.mode", mode, "async, sync")
-    jitter = _num(cfg, "sim.jitter", 0.5)
+    jitter = _num(cfg, "sim.jitter")
     _check(0 <= jitter < 1, "sim.jitter", jitter, "a number in [0, 1)")
-    latency = _num(cfg, "sim.latency", 0.0)
+    latency = _num(cfg, "sim.latency")
     _check(latency >= 0, "sim.latency", latency, "a number >= 0")
-    p_drop = _num(cfg, "sim.p_drop", 0.0)
+    p_drop = _num(cfg, "sim.p_drop")
     _check(0 <= p_drop <= 1, "sim.p_drop", p_drop, "a number in [0, 1]")
-    J_max = _get(cfg, "sim.J_max", None)
+    J_max = _get(cfg, "sim.J_max")
     if J_max is not None:
-        J_max = _num(cfg, "sim.J_max", None, int)
+        J_max = _num(cfg, "sim.J_max")
         _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
-    sense_time = _num(cfg, "sim.sense_time", 1.0)
+    sense_time = _num(cfg, "sim.sense_time")
     _check(sense_time > 0, "sim.sense_time", sense_time, "a number > 0")
-    speed = _get(cfg, "sim.speed", None)
+    speed = _get(cfg, "sim.speed")
     if speed is not None:
-        speed = _num(cfg, "sim.speed", None)
+        speed = _num(cfg, "sim.speed")
         _check(speed > 0, "sim.speed", speed, "null (travel takes no time) or a number > 0")
-    fail_rate = _num(cfg, "sim.fail_rate", 0.0)
+    fail_rate = _num(cfg, "sim.fail_rate")
     _check(fail_rate >= 0, "sim.fail_rate", fail_rate, "a number >= 0")
-    fail_times = _list(cfg, "sim.fail_times", [], float, "a list of finite times or nulls")
+    fail_times = _list(cfg, "sim.fail_times", float, "a list of finite times or nulls")
     _check(len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
            "sim.fail_times", fail_times, f"at most J={J} times >= 0 (null: never fails)")
 
-    mu_s = _num(cfg, "mu_s", 1.0)
+    mu_s = _num(cfg, "mu_s")
     _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
-    samples = _get(cfg, "noise.samples", None)
+    samples = _get(cfg, "noise.samples")
     if samples:
         path = samples_path(samples)
         _check(path is not None, "noise.samples", samples,
@@ -163,34 +188,34 @@ def build(cfg: Mapping) -> tuple[Spec, Params]:
                f"from {path})")
         sigma2, scale = noise_model.to_sigma2_band_scale(band_var)
     else:
-        sigma2 = _num(cfg, "noise.sigma2", 0.005)
+        sigma2 = _num(cfg, "noise.sigma2")
         _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
         allowed = f"a list of {N_BANDS} finite numbers > 0"
-        scale = _list(cfg, "noise.band_scale", [1.0, 4.0, 9.0], float, allowed)
+        scale = _list(cfg, "noise.band_scale", float, allowed)
         _check(len(scale) == N_BANDS and all(x is not None and x > 0 for x in scale),
                "noise.band_scale", scale, allowed)
-    model = _get(cfg, "noise.model", "one_sided")
+    model = _get(cfg, "noise.model")
     _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
     terrain = _terrain(cfg, n1, n2, cell_size)
 
-    a = _num(cfg, "sbl.a", 0.1)
+    a = _num(cfg, "sbl.a")
     _check(a > 0, "sbl.a", a, "a number > 0")
-    b = _num(cfg, "sbl.b", 1.0)
+    b = _num(cfg, "sbl.b")
     _check(b >= 0, "sbl.b", b, "a number >= 0")
-    gamma0 = _num(cfg, "sbl.gamma0", 1e8)
+    gamma0 = _num(cfg, "sbl.gamma0")
     _check(gamma0 > 0, "sbl.gamma0", gamma0, "a number > 0")
-    em_iters = _num(cfg, "sbl.em_iters", 30, int)
+    em_iters = _num(cfg, "sbl.em_iters")
     _check(em_iters >= 0, "sbl.em_iters", em_iters, "an integer >= 0")
-    binarize = _bool(cfg, "sbl.binarize", True)
-    alpha = _num(cfg, "reward.alpha", 0.0)
+    binarize = _bool(cfg, "sbl.binarize")
+    alpha = _num(cfg, "reward.alpha")
     _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
-    radius = _get(cfg, "reward.radius", None)
+    radius = _get(cfg, "reward.radius")
     if radius is not None:
-        radius = _num(cfg, "reward.radius", None)
+        radius = _num(cfg, "reward.radius")
         _check(radius >= 0, "reward.radius", radius, "null (all actions) or metres >= 0")
-    precision = _get(cfg, "precision", "float32")
+    precision = _get(cfg, "precision")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
-    _reporting(cfg, T)
+    thresholds = _reporting(cfg, T)
 
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
@@ -208,7 +233,9 @@ def build(cfg: Mapping) -> tuple[Spec, Params]:
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
-    return spec, params
+    return Run(spec=spec, params=params, trials=trials, seed=_num(cfg, "seed"), k=k, J=J,
+               memory_mb=memory_mb, precision=precision, report_T=report_points(cfg, T),
+               thresholds=thresholds)
 
 
 def _policies_allowed() -> str:
@@ -221,7 +248,7 @@ def _policies_allowed() -> str:
 def report_points(cfg: Mapping, T: int) -> list[int]:
     """The T at which the summary reports recovery: `report_T`, or by default (null)
     T/4, 3T/8, T/2, 3T/4 and T (32, 48, 64, 96, 128 for T = 128)."""
-    given = _get(cfg, "report_T", None)
+    given = _get(cfg, "report_T")
     if given is not None:
         return [int(t) for t in given]
     return sorted({max(1, round(T * f)) for f in (0.25, 0.375, 0.5, 0.75, 1.0)})
@@ -230,21 +257,22 @@ def report_points(cfg: Mapping, T: int) -> list[int]:
 def _reporting(cfg, T: int):
     """Keys that change only what is reported or how: checked like the others, so that
     a bad one fails before the simulation and not after it."""
-    if _get(cfg, "report_T", None) is not None:
+    if _get(cfg, "report_T") is not None:
         allowed = f"null or a list of integers in [1, T={T}]"
-        report = _list(cfg, "report_T", None, int, allowed)
+        report = _list(cfg, "report_T", int, allowed)
         _check(all(1 <= t <= T for t in report), "report_T", report, allowed)
     allowed = "a list of numbers in (0, 1)"
-    thresholds = _list(cfg, "thresholds", [0.5, 0.7], float, allowed)
+    thresholds = _list(cfg, "thresholds", float, allowed)
     _check(all(0 < t < 1 for t in thresholds), "thresholds", thresholds, allowed)
     for key in ("progress", "resume", "render"):
-        _bool(cfg, key, key != "render")
+        _bool(cfg, key)
     from nats_jax.aggregate import KINDS, THRESHOLDS
 
-    kind = _get(cfg, "aggregate.kind", "curves")
+    kind = _get(cfg, "aggregate.kind")
     _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
-    thr = _num(cfg, "aggregate.threshold", 0.7)
+    thr = _num(cfg, "aggregate.threshold")
     _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
+    return thresholds
 
 
 def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
@@ -269,15 +297,15 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
 
 
 def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
-    kind = _get(cfg, "terrain.kind", "none")
+    kind = _get(cfg, "terrain.kind")
     _check(kind in ("none", "generated", "file"), "terrain.kind", kind, "none, generated, file")
     if kind == "none":
         return None
-    fine = _num(cfg, "terrain.fine_size", 5.0)
+    fine = _num(cfg, "terrain.fine_size")
     ratio = cell_size / fine if fine > 0 else 0
     _check(fine > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio,
            "terrain.fine_size", fine, f"a number > 0 dividing grid.cell_size={cell_size:g}")
-    path = _get(cfg, "terrain.path", None)
+    path = _get(cfg, "terrain.path")
     if kind == "file":
         _check(isinstance(path, str) and os.path.isfile(path), "terrain.path", path,
                "an existing .npy or GeoTIFF height map file")
@@ -287,14 +315,14 @@ def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
             file_terrain(os.path.abspath(path), n1, n2, cell_size, fine)
         except ValueError as e:
             raise ConfigError("terrain.path", path, f"a valid height map ({e})") from None
-    height = _num(cfg, "terrain.observer_height", 2.0)
+    height = _num(cfg, "terrain.observer_height")
     _check(height >= 0, "terrain.observer_height", height, "a number >= 0")
-    frac = _num(cfg, "terrain.visible_fraction", 0.5)
+    frac = _num(cfg, "terrain.visible_fraction")
     _check(0 < frac <= 1, "terrain.visible_fraction", frac, "a number in (0, 1]")
-    relief = _num(cfg, "terrain.relief_m", 21.0)
+    relief = _num(cfg, "terrain.relief_m")
     _check(relief >= 0, "terrain.relief_m", relief, "a number >= 0")
     return TerrainSpec(kind=kind, n1=n1, n2=n2, cell_size=cell_size, fine_size=fine,
-                       seed=_num(cfg, "terrain.seed", 0, int), relief_m=relief,
+                       seed=_num(cfg, "terrain.seed"), relief_m=relief,
                        path=None if path is None else os.path.abspath(str(path)),
                        observer_height=height, visible_fraction=frac)
 
@@ -326,11 +354,13 @@ def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[flo
     return tuple(float(v) for v in noise_model.band_variances(params, cell_size))
 
 
-def make_params(*, k=5, mu_s=1.0, sigma2=0.005, band_scale=(1.0, 4.0, 9.0), a=0.1, b=1.0,
-                gamma0=1e8, alpha=0.0, radius=None, jitter=0.5, latency=0.0, p_drop=0.0,
-                n_agents=None, sense_time=1.0, speed=None, fail_rate=0.0,
-                fail_times=()) -> Params:
-    """Traced parameters as arrays of the current default float dtype (set x64 first).
+def make_params(*, k=_D.k, mu_s=_D.mu_s, sigma2=_D.noise.sigma2, band_scale=_D.noise.band_scale,
+                a=_D.sbl.a, b=_D.sbl.b, gamma0=_D.sbl.gamma0, alpha=_D.reward.alpha,
+                radius=_D.reward.radius, jitter=_D.sim.jitter, latency=_D.sim.latency,
+                p_drop=_D.sim.p_drop, n_agents=None, sense_time=_D.sim.sense_time,
+                speed=_D.sim.speed, fail_rate=_D.sim.fail_rate, fail_times=_D.sim.fail_times) -> Params:
+    """Traced parameters as arrays of the current default float dtype (set x64 first);
+    defaults those of the schema (the paper's cell).
 
     n_agents None means every one of the spec's J agent slots takes part; speed None
     means travel takes no time; radius None means every action is a candidate;

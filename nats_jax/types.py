@@ -7,6 +7,7 @@ from typing import Any, Callable, NamedTuple, Protocol
 
 import jax
 
+from nats_jax.schema import DEFAULTS as _D
 from nats_jax.world import ActionTable
 
 
@@ -35,17 +36,17 @@ class Spec:
     in `Params` instead.
     """
 
-    n1: int = 16
-    n2: int = 16
-    J: int = 4
-    T: int = 128
-    policy: str = "nats"
-    mode: str = "async"  # "async" | "sync"
-    em_iters: int = 30
-    binarize: bool = True
-    one_sided: bool = True  # noise model: one-sided clipped (True) or plain gaussian
-    cell_size: float = 1.0
-    start_cell: int = 0  # where every agent stands at time 0
+    n1: int = _D.grid.n1
+    n2: int = _D.grid.n2
+    J: int = _D.J
+    T: int = _D.T
+    policy: str = _D.policy.name
+    mode: str = _D.sim.mode  # "async" | "sync"
+    em_iters: int = _D.sbl.em_iters
+    binarize: bool = _D.sbl.binarize
+    one_sided: bool = _D.noise.model == "one_sided"  # noise: one-sided clipped or gaussian
+    cell_size: float = _D.grid.cell_size
+    start_cell: int = _D.grid.start_cell  # where every agent stands at time 0
     terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible
     J_min: int = 0  # sync mode with padded agents: fewest active agents of any cell run
     #                 by this program (sets the number of rounds); 0 means J

@@ -1,0 +1,37 @@
+"""One home for the defaults (issue 10): the YAML composes to the schema's defaults,
+make_params and Spec take theirs from it, and build returns everything a run needs."""
+
+import dataclasses
+
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+from nats_jax import config, schema
+from nats_jax.types import Spec
+
+
+def compose_cfg(*overrides):
+    with initialize_config_module("nats_jax.conf", version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def test_yaml_defaults_are_the_schema():
+    cfg = OmegaConf.to_container(compose_cfg(), resolve=True)
+    assert cfg == schema.as_dict()
+
+
+def test_make_params_and_spec_defaults_are_the_schema():
+    run = config.build(compose_cfg())
+    for name, x, y in zip(run.params._fields, run.params, config.make_params(n_agents=4)):
+        assert (x == y).all(), name
+    assert run.spec == Spec()
+    assert (run.trials, run.seed, run.k, run.J, run.memory_mb, run.precision) == (
+        40, 0, 5, 4, 4096.0, "float32")
+    assert run.report_T == [32, 48, 64, 96, 128] and run.thresholds == [0.5, 0.7]
+
+
+def test_missing_keys_take_the_schema_defaults():
+    """A plain mapping with a few keys builds (the rest from the schema)."""
+    run = config.build({"k": 2, "grid": {"n1": 8, "n2": 8}})
+    assert run.spec == dataclasses.replace(Spec(), n1=8, n2=8) and int(run.params.k) == 2
+    assert schema.number_type("grid.n1") is int and schema.number_type("sim.jitter") is float
