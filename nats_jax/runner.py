@@ -41,7 +41,9 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
 
     Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
     program it would run alone, and by the SHARED travel settings (the same program,
-    run once per group). Trials run in chunks when the whole batch would need
+    run once per group). A group's cell axis is padded to a power of two with copies of
+    its last cell (results cut), so that groups of 5 and 8 cells, or a resumed sweep's
+    leftovers, share one compiled program. Trials run in chunks when the whole batch would need
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
     batch shape, so chunked, batched, padded and plain runs give identical arrays.
@@ -53,28 +55,29 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
         groups.setdefault((visible_source(spec, p),) + shared, []).append(c)
     plans = []
     for (visible, *_), idx in groups.items():
+        slots = idx + idx[-1:] * ((1 << (len(idx) - 1).bit_length()) - len(idx))
         per_chunk = trials
         if memory_mb is not None:
-            fit = int(memory_mb * 2**20 // (len(idx) * bytes_per_trial(spec, params[idx[0]])))
+            fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
             per_chunk = max(1, min(trials, fit))
         n_dev = jax.local_device_count()
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
-        plans.append((visible, idx, per_chunk))
+        plans.append((visible, idx, slots, per_chunk))
     n = n_steps(spec)
-    total = sum(-(-trials // pc) * (n // programs.chunk_length(n)) for _, _, pc in plans)
+    total = sum(-(-trials // pc) * (n // programs.chunk_length(n)) for *_, pc in plans)
     done = 0
     results: list = [None] * len(params)
-    for visible, idx, per_chunk in plans:
-        stacked = programs.stack_params([params[c] for c in idx])
-        fresh = not programs.is_cached(spec, len(idx), per_chunk, stacked, visible)
-        prog = programs.program(spec, len(idx), per_chunk, stacked, visible)
+    for visible, idx, slots, per_chunk in plans:
+        stacked = programs.stack_params([params[c] for c in slots])
+        fresh = not programs.is_cached(spec, len(slots), per_chunk, stacked, visible)
+        prog = programs.program(spec, len(slots), per_chunk, stacked, visible)
         stacked = jax.device_put(stacked, prog.shared_sharding)
         t0 = time.perf_counter()
         parts = []
         for start in range(0, trials, per_chunk):
             # The last chunk is filled up with trials past the end, then cut.
-            keys = jnp.stack([trial_keys(seeds[c], per_chunk, start) for c in idx])
+            keys = jnp.stack([trial_keys(seeds[c], per_chunk, start) for c in slots])
             state = prog.init(jax.device_put(keys, prog.trial_sharding), stacked)
             out = []
             for _ in range(n // prog.chunk):
@@ -101,3 +104,22 @@ def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
              memory_mb: float | None = None) -> CellResult:
     """Runs every trial of one cell (see `run_cells`)."""
     return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]
+
+
+def progress_bar(enabled: bool, desc: str, unit: str = "step"):
+    """A `progress(done, total)` callback for `run_cells` drawing a tqdm bar on stderr
+    (shown after 2 s), with `.close()`; None when not enabled."""
+    if not enabled:
+        return None
+    import sys
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=None, desc=desc, unit=unit, delay=2.0, file=sys.stderr, leave=False)
+
+    def update(done: int, total: int):
+        bar.total, bar.n = total, done
+        bar.refresh()
+
+    update.close = bar.close
+    return update
