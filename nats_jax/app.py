@@ -65,13 +65,13 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     import numpy as np
 
     from nats_jax import batch, metrics, store
-    from nats_jax.runner import run_cell
+    from nats_jax.runner import progress_bar, run_cell
 
     spec, params, J, trials, seed = run_.spec, run_.params, run_.J, run_.trials, run_.seed
     t_wall = time.perf_counter()
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
-        bar = _progress(cfg.progress, name)
+        bar = progress_bar(cfg.progress, name)
         res = run_cell(spec, params, seed, trials, progress=bar, memory_mb=run_.memory_mb)
         if bar is not None:
             bar.close()
@@ -158,22 +158,6 @@ def _render(spec, params, seed: int, J: int, out_dir: str):
         mu=tr.mu, est=tr.est, J=J, heights=heights, fine_size=fine,
         title=f"{spec.policy}, trial 0"))
     print("  episode: " + ", ".join(paths))
-
-
-def _progress(enabled: bool, desc: str):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    bar = tqdm(total=None, desc=desc, unit="step", delay=2.0, file=sys.stderr, leave=False)
-
-    def update(done: int, total: int):
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    update.close = bar.close
-    return update
 
 
 def _print_summary(s: dict, out_dir: str):

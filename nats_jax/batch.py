@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from typing import NamedTuple
 
@@ -64,26 +63,19 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
     """Runs the cells `configs` (all or some of `group`'s) as one program and keeps their
     results for `take`; returns {"compile_s", "run_s"}."""
     import jax
-    from tqdm import tqdm
 
     from nats_jax import config as config_mod
-    from nats_jax.runner import run_cells
+    from nats_jax.runner import progress_bar, run_cells
 
     jax.config.update("jax_enable_x64", group.precision == "float64")
     runs = [config_mod.build(cfg) for cfg in configs]  # dtypes follow x64
     params = [r.params for r in runs]
-    show = all(cfg.get("progress", True) for cfg in configs)
-    bar = tqdm(total=None, desc=desc, unit="chunk", delay=2.0, file=sys.stderr,
-               leave=False, disable=not show)
-
-    def progress(done, total):
-        bar.total, bar.n = total, done
-        bar.refresh()
-
+    bar = progress_bar(all(cfg.get("progress", True) for cfg in configs), desc, "chunk")
     t0 = time.perf_counter()
     results = run_cells(group.spec, params, [r.seed for r in runs],
-                        group.trials, progress=progress, memory_mb=group.memory_mb)
-    bar.close()
+                        group.trials, progress=bar, memory_mb=group.memory_mb)
+    if bar is not None:
+        bar.close()
     for cfg, res in zip(configs, results):
         _DONE[identity(cfg)] = res
     stats = {"compile_s": sum(r.compile_s for r in results),

@@ -354,11 +354,12 @@ def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[flo
     return tuple(float(v) for v in noise_model.band_variances(params, cell_size))
 
 
-def make_params(*, k=_D.k, mu_s=_D.mu_s, sigma2=_D.noise.sigma2, band_scale=_D.noise.band_scale,
-                a=_D.sbl.a, b=_D.sbl.b, gamma0=_D.sbl.gamma0, alpha=_D.reward.alpha,
-                radius=_D.reward.radius, jitter=_D.sim.jitter, latency=_D.sim.latency,
-                p_drop=_D.sim.p_drop, n_agents=None, sense_time=_D.sim.sense_time,
-                speed=_D.sim.speed, fail_rate=_D.sim.fail_rate, fail_times=_D.sim.fail_times) -> Params:
+def make_params(*, k=_D.k, mu_s=_D.mu_s, sigma2=_D.noise.sigma2,
+                band_scale=_D.noise.band_scale, a=_D.sbl.a, b=_D.sbl.b, gamma0=_D.sbl.gamma0,
+                alpha=_D.reward.alpha, radius=_D.reward.radius, jitter=_D.sim.jitter,
+                latency=_D.sim.latency, p_drop=_D.sim.p_drop, n_agents=None,
+                sense_time=_D.sim.sense_time, speed=_D.sim.speed, fail_rate=_D.sim.fail_rate,
+                fail_times=_D.sim.fail_times) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first);
     defaults those of the schema (the paper's cell).
 

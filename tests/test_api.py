@@ -131,7 +131,8 @@ def test_external_policy_multirun(tmp_path, wrapper, launcher):
     """An external policy beside a built-in, with failure lists of two lengths (each
     length its own program where cells run alone): every launcher runs it, the wrapper
     equals NATS cell for cell, and aggregation lists it like any policy."""
-    if launcher == "joblib" and importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher") is None:
+    joblib = importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher")
+    if launcher == "joblib" and joblib is None:
         pytest.skip("hydra-joblib-launcher not installed (extra: nats_jax[joblib])")
     r = nats_sim("-m", *SWEEP, *LAUNCHERS[launcher], f"hydra.sweep.dir={tmp_path / 's'}",
                  cwd=tmp_path, pythonpath=wrapper)
