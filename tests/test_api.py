@@ -94,7 +94,8 @@ def test_bad_policy_module_refused(tmp_path, monkeypatch, source, name, says):
 
 
 def nats_sim(*args, cwd, pythonpath):
-    env = dict(ENV, PYTHONPATH=str(pythonpath))
+    env = dict(ENV, PYTHONPATH=os.pathsep.join([str(pythonpath)] + (
+        [ENV["PYTHONPATH"]] if ENV.get("PYTHONPATH") else [])))
     return subprocess.run([sys.executable, "-m", "nats_jax", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=600)
 
