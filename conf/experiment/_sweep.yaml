@@ -9,7 +9,7 @@ hydra:
   job:
     config:
       override_dirname:
-        exclude_keys: [experiment, hydra.launcher, hydra/launcher, progress]
+        exclude_keys: [experiment, hydra.launcher, hydra/launcher, progress, resume]
   callbacks:
     aggregate:
       _target_: nats_jax.sweep.Aggregate
