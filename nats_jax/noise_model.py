@@ -62,7 +62,6 @@ import csv
 import functools
 import math
 import os
-import tempfile
 from typing import Callable, NamedTuple, Sequence
 
 import jax
@@ -79,8 +78,6 @@ __all__ = [
 
 _LOG2 = math.log(2.0)
 _LOG_2PI = math.log(2.0 * math.pi)
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)  # read the process umask once, at import
 
 
 # ---------------------------------------------------------------------------------------
@@ -440,27 +437,12 @@ def load_samples(path, mu_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
 
 def save_samples(path, d, c, mu_s: float = 1.0) -> None:
     """Write samples as CSV ``distance,confidence`` (17 significant digits, so
-    `load_samples` reads back the same floats).  Atomic: a temp file in the same folder,
-    then os.replace."""
+    `load_samples` reads back the same floats), atomically (`store.atomic`)."""
+    from nats_jax import store
+
     d, c = _check_arrays(d, c, mu_s, f"save_samples({path})")
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".samples-", suffix=".csv.tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write("distance,confidence\n")
-            fh.writelines(f"{a:.17g},{b:.17g}\n" for a, b in zip(d, c))
-            fh.flush()
-            os.fsync(fh.fileno())
-        try:  # mkstemp makes the file 0600; give it the mode open() would
-            mode = os.stat(path).st_mode & 0o7777 if os.path.exists(path) else 0o666 & ~_UMASK
-            os.chmod(tmp, mode)
-        except OSError:
-            pass
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    store.atomic_text(os.fspath(path), "distance,confidence\n"
+                      + "".join(f"{a:.17g},{b:.17g}\n" for a, b in zip(d, c)))
 
 
 def generate_samples(seed: int, n: int, curve: VarianceParams | Callable,
@@ -590,7 +572,9 @@ def main(argv=None) -> None:
         print(f"  row {r} (d = {r * a.cell_size:g} m): var {v:.6g}  (+-{100 * s:.1f}% s.e.)")
     print(f"noise.sigma2={sigma2:.6g} noise.band_scale=[{', '.join(f'{x:.4g}' for x in scale)}]")
     if a.plot:
-        plot_fit(d, c, params, a.plot, a.mu_s)
+        from nats_jax import store
+
+        store.atomic(a.plot, lambda tmp: plot_fit(d, c, params, tmp, a.mu_s))
         print(f"figure: {a.plot}")
 
 

@@ -1,8 +1,10 @@
 """The results store: result files written atomically, what makes a result complete, and
 the per-folder lock that keeps two processes from computing one cell twice.
 
-Every file is written to a temporary file in its folder and renamed into place, with the
-mode a plain `open` would give it (the umask applies); summary.json is written last and
+`atomic` is the one writer of every file the package writes (results, figures, tables,
+noise samples, the visibility cache): a temporary file in the target's folder renamed
+into place, with the mode a plain `open` would give it (an existing file's mode, else
+the umask applies). summary.json is written last and
 is the commit marker: a folder holds a result once its summary.json exists, and that
 result is complete only if every file it promises loads (`load_result`).
 """
@@ -31,7 +33,8 @@ def _umask() -> int:
 
 def atomic(path: str, write):
     """Writes the file `path` through write(tmp), which writes it under a temporary name
-    in the same folder (same extension, so writers that go by it still work)."""
+    in the same folder (same extension, so writers that go by it still work); the file
+    appears complete or not at all."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=TMP, suffix=os.path.basename(path))
@@ -40,7 +43,9 @@ def atomic(path: str, write):
         write(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600
+        # mkstemp makes it 0600; give it the mode open() would.
+        mode = os.stat(path).st_mode & 0o7777 if os.path.exists(path) else 0o666 & ~_umask()
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
