@@ -9,6 +9,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def se_band(ax, x, mean, se, label=None, color=None, alpha=0.2, clip=(0, 1)):
+    """The mean curve against x with a shaded band of +-1 standard error (cut to `clip`;
+    None: not cut); returns the line."""
+    mean, se = np.asarray(mean), np.asarray(se)
+    lo, hi = mean - se, mean + se
+    if clip is not None:
+        lo, hi = np.clip(lo, *clip), np.clip(hi, *clip)
+    (line,) = ax.plot(x, mean, label=label, color=color)
+    ax.fill_between(x, lo, hi, color=line.get_color(), alpha=alpha, linewidth=0)
+    return line
+
+
 def recovery_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: str,
                     J: int | None = None):
     """Mean full-recovery rate with a standard-error band, one line per label.
@@ -16,10 +28,7 @@ def recovery_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str
     With J given, a top axis shows time T/J."""
     fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=120)
     for label, (mean, se) in curves.items():
-        t = np.arange(1, len(mean) + 1)
-        (line,) = ax.plot(t, mean, label=label)
-        ax.fill_between(t, np.clip(mean - se, 0, 1), np.clip(mean + se, 0, 1),
-                        color=line.get_color(), alpha=0.25, linewidth=0)
+        se_band(ax, np.arange(1, len(mean) + 1), mean, se, label=label, alpha=0.25)
     ax.set_xlabel("number of measurements T")
     ax.set_ylabel("full recovery rate")
     ax.set_ylim(-0.02, 1.02)
@@ -52,8 +61,10 @@ def _order(policies):
 
 
 def _save(fig, base: str):
+    from nats_jax import store
+
     for ext in ("png", "pdf"):
-        fig.savefig(f"{base}.{ext}")
+        store.atomic(f"{base}.{ext}", fig.savefig)
     plt.close(fig)
 
 
@@ -68,9 +79,7 @@ def curves_figure(table: list[dict], base: str, title: str = ""):
         mean = np.array([r["mean"] for r in rs])
         se = np.array([r["se"] for r in rs])
         for ax, x in zip(axes, (np.array([r["T"] for r in rs]), np.array([r["time"] for r in rs]))):
-            (line,) = ax.plot(x, mean, label=label, color=color)
-            ax.fill_between(x, np.clip(mean - se, 0, 1), np.clip(mean + se, 0, 1),
-                            color=line.get_color(), alpha=0.2, linewidth=0)
+            se_band(ax, x, mean, se, label=label, color=color)
     axes[0].set_xlabel("number of measurements T")
     axes[1].set_xlabel("time T/J")
     axes[0].set_ylabel("full recovery rate")
@@ -168,8 +177,7 @@ def budget_figure(rows: list[dict], base: str, title: str = ""):
             x = np.array([r["budget_m"] for r in rs])
             m = np.array([r["found_mean"] for r in rs])
             e = np.array([r["found_se"] for r in rs])
-            (line,) = ax.plot(x, m, label=label, color=color)
-            ax.fill_between(x, m - e, m + e, color=line.get_color(), alpha=0.2, linewidth=0)
+            se_band(ax, x, m, e, label=label, color=color, clip=None)
         ax.set_xlabel("travel budget per agent (m)")
         ax.grid(alpha=0.3)
         if n > 1:
