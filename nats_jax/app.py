@@ -61,47 +61,19 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
 
 def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
-    import jax
-    import numpy as np
-
-    from nats_jax import batch, metrics, store
+    from nats_jax import batch, store
     from nats_jax.runner import progress_bar, run_cell
 
-    spec, params, J, trials, seed = run_.spec, run_.params, run_.J, run_.trials, run_.seed
     t_wall = time.perf_counter()
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
         bar = progress_bar(cfg.progress, name)
-        res = run_cell(spec, params, seed, trials, progress=bar, memory_mb=run_.memory_mb)
+        res = run_cell(run_.spec, run_.params, run_.seed, run_.trials, progress=bar,
+                       memory_mb=run_.memory_mb)
         if bar is not None:
             bar.close()
-    rec = jax.tree.map(np.asarray, res.records)
-    full, partial = rec.full.astype(bool), rec.partial.astype(float)
-    mean, se = metrics.mean_se(full)
-    p_mean, p_se = metrics.mean_se(partial)
-    report_T = run_.report_T
-
-    summary = {
-        "cell": {"policy": spec.policy, "k": run_.k, "J": J, "T": spec.T,
-                 "grid": [spec.n1, spec.n2], "sigma2": float(params.sigma2),
-                 "trials": trials, "seed": seed, "mode": spec.mode},
-        "full_recovery_at": {str(t): float(mean[t - 1]) for t in report_T},
-        "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in report_T},
-        "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
-                              for thr in run_.thresholds],
-        "band_variances": [float(v) for v in np.asarray(params.band_var)],
-        "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
-        "decisions_per_s": res.decisions / res.run_s,
-        "compile_s": res.compile_s,
-        "run_s": res.run_s,
-        "wall_s": time.perf_counter() - t_wall,
-        "provenance": store.provenance(),
-        "precision": run_.precision,
-        "config": container,
-    }
-    arrays = dict(full_recovery=full, found=rec.found, partial_recovery=partial,
-                  agent=rec.agent, action=rec.action, time=rec.time, travel=rec.travel,
-                  full_mean=mean, full_se=se, partial_mean=p_mean, partial_se=p_se)
+    summary, arrays = summarize(run_, res, container, time.perf_counter() - t_wall,
+                                store.provenance())
     try:
         _write(cfg, run_, summary, arrays, out_dir)
     except OSError as e:  # a full disk, a folder made read-only meanwhile, ...
@@ -109,6 +81,45 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
         _fail(f"cannot write the result in {out_dir}: {e}; nothing was kept")
     _print_summary(summary, out_dir)
     return summary
+
+
+def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple[dict, dict]:
+    """(summary, arrays) of a cell's result, no I/O: the summary.json dict and the
+    results.npz arrays (per trial and measurement (trials, T), travel (trials, T, J),
+    curves (T,)). run_: `config.Run`; res: `runner.CellResult`; config: the resolved
+    config stored in the summary; wall_s and provenance are recorded as given."""
+    import jax
+    import numpy as np
+
+    from nats_jax import metrics
+
+    spec, params, J = run_.spec, run_.params, run_.J
+    rec = jax.tree.map(np.asarray, res.records)
+    full, partial = rec.full.astype(bool), rec.partial.astype(float)
+    mean, se = metrics.mean_se(full)
+    p_mean, p_se = metrics.mean_se(partial)
+    summary = {
+        "cell": {"policy": spec.policy, "k": run_.k, "J": J, "T": spec.T,
+                 "grid": [spec.n1, spec.n2], "sigma2": float(params.sigma2),
+                 "trials": run_.trials, "seed": run_.seed, "mode": spec.mode},
+        "full_recovery_at": {str(t): float(mean[t - 1]) for t in run_.report_T},
+        "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in run_.report_T},
+        "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
+                              for thr in run_.thresholds],
+        "band_variances": [float(v) for v in np.asarray(params.band_var)],
+        "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
+        "decisions_per_s": res.decisions / res.run_s,
+        "compile_s": res.compile_s,
+        "run_s": res.run_s,
+        "wall_s": wall_s,
+        "provenance": provenance,
+        "precision": run_.precision,
+        "config": config,
+    }
+    arrays = dict(full_recovery=full, found=rec.found, partial_recovery=partial,
+                  agent=rec.agent, action=rec.action, time=rec.time, travel=rec.travel,
+                  full_mean=mean, full_se=se, partial_mean=p_mean, partial_se=p_se)
+    return summary, arrays
 
 
 def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
