@@ -22,12 +22,11 @@ import csv
 import json
 import os
 import sys
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
-from nats_jax import metrics
-from nats_jax import store
+from nats_jax import metrics, store
 from nats_jax.store import REPORT_ONLY, atomic_text
 
 # Cell coordinates: config keys a sweep may vary; each becomes a table column.

@@ -150,11 +150,9 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
 
 def _render(spec, params, seed: int, J: int, out_dir: str):
     """Animation and final frame of trial 0 (the same episode as in results.npz)."""
-    from nats_jax import render
+    from nats_jax import render, store
     from nats_jax.trace import trace_trial
     from nats_jax.world import make_grid
-
-    from nats_jax import store
 
     tr = trace_trial(spec, params, seed, 0)
     heights = fine = None

@@ -11,10 +11,9 @@ import functools
 import math
 import numbers
 import os
-from collections.abc import Sequence
-from typing import Any, Mapping, NamedTuple
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve
 
-from nats_jax.world import Q, ActionTable, Grid, fov_offsets, fov_table
+from nats_jax.world import ActionTable, Grid, Q, fov_offsets, fov_table
 
 
 def _delta(bt, hy, P, s):

@@ -30,7 +30,8 @@ a sync round by agent index), from the pooled data of all agents: DESIGN 8.
 from __future__ import annotations
 
 import enum
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -40,7 +40,7 @@ from jax.scipy.special import ndtr
 
 from nats_jax import reward
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import Grid, N_BANDS, fov_table
+from nats_jax.world import N_BANDS, Grid, fov_table
 
 LOGIT_CLIP = 30.0  # |posterior log-odds| bound; sigmoid(30) = 1 - 9e-14
 

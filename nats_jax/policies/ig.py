@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from nats_jax import reward
 from nats_jax.policies.nats import sbl_belief, sbl_estimate
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import Grid, N_BANDS, fov_table
+from nats_jax.world import N_BANDS, Grid, fov_table
 
 
 def gain_table(var, band_var):

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from nats_jax import reward, sbl
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import Grid, N_BANDS, fov_table
+from nats_jax.world import N_BANDS, Grid, fov_table
 
 
 def sbl_belief(spec: Spec):
