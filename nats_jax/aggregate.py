@@ -7,8 +7,9 @@ Every job folder holds `results.npz` and `summary.json` (written atomically by t
 app). The table `table.csv` has one row per policy x cell x T with mean, standard
 error and trial count of full recovery (and partial recovery); `thresholds.csv` one
 row per policy x cell x threshold; kind `travel` adds travel.csv (metres per agent
-until located) and `budget` budget.csv (targets located by a travel budget). Jobs must come from the same code version and
-agree on every setting that is not a cell coordinate, unless `--allow-mixed`.
+until located) and `budget` budget.csv (targets located by a travel budget). Jobs must
+come from the same code version and agree on every setting that is not a cell
+coordinate, unless `--allow-mixed`.
 
 A folder with a partial or unreadable result (a killed job, a truncated file, a cell
 another process is still writing) is skipped with a one-line warning naming it and

@@ -224,8 +224,8 @@ def build(cfg: Mapping) -> Run:
                 start_cell=start, terrain=terrain)
     params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
                          gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter,
-                         latency=latency, p_drop=p_drop, n_agents=J, sense_time=sense_time, speed=speed,
-                         fail_rate=fail_rate, fail_times=fail_times)
+                         latency=latency, p_drop=p_drop, n_agents=J, sense_time=sense_time,
+                         speed=speed, fail_rate=fail_rate, fail_times=fail_times)
     from nats_jax.policies import PolicyError
 
     try:  # the first build of the policy: a bad external module is refused here

@@ -54,7 +54,8 @@ def travel_until_recovery(full: np.ndarray, travel: np.ndarray) -> dict:
             "found": n, "trials": int(full.shape[0])}
 
 
-def found_by_budget(found: np.ndarray, travel: np.ndarray, budgets) -> tuple[np.ndarray, np.ndarray]:
+def found_by_budget(found: np.ndarray, travel: np.ndarray,
+                    budgets) -> tuple[np.ndarray, np.ndarray]:
     """Targets located within a travel budget: mean and SE over trials (B,).
 
     found (trials, T) true targets inside the estimate after each measurement, travel

@@ -142,8 +142,9 @@ def travel_figure(rows: list[dict], base: str, title: str = ""):
     means = [r["travel_mean"] for r in rows]
     ax.bar(labels, means, yerr=[r["travel_se"] or 0 for r in rows], color=colors, capsize=4)
     for i, r in enumerate(rows):
-        ax.text(i, means[i] + (r["travel_se"] or 0), f"{means[i]:.0f} m\n{r['found']}/{r['trials']}",
-                ha="center", va="bottom", fontsize=8)
+        ax.text(i, means[i] + (r["travel_se"] or 0),
+                f"{means[i]:.0f} m\n{r['found']}/{r['trials']}", ha="center", va="bottom",
+                fontsize=8)
     ax.set_ylabel("metres per agent until located")
     ax.set_ylim(0, max(m + (r["travel_se"] or 0) for m, r in zip(means, rows)) * 1.2)
     ax.set_title(title, fontsize=10)

@@ -1,4 +1,5 @@
-"""Episode animations: terrain, posterior heat map, agent tracks, fields of view (matplotlib, headless).
+"""Episode animations: terrain, posterior heat map, agent tracks, fields of view
+(matplotlib, headless).
 
 `render_episode` turns the per-measurement record of one episode into an animation
 (`{prefix}.gif` through Pillow, or `{prefix}.mp4` through ffmpeg where it is installed)
@@ -67,8 +68,8 @@ def _check_inputs(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         raise ValueError("agent has length 0: nothing to render")
     action_cells = _int_array("action_cells", action_cells, 2)
     if action_cells.shape[0] != T:
-        raise ValueError(f"action_cells must have shape (T, Q) with T = {T} (from agent {agent.shape}), "
-                         f"got {action_cells.shape}")
+        raise ValueError(f"action_cells must have shape (T, Q) with T = {T} "
+                         f"(from agent {agent.shape}), got {action_cells.shape}")
     action_pos = _int_array("action_pos", action_pos, 1)
     if action_pos.shape != (T,):
         raise ValueError(f"action_pos must have shape (T,) = ({T},) (from agent {agent.shape}), "
@@ -94,7 +95,8 @@ def _check_inputs(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
     if heights is not None:
         heights = np.asarray(heights, np.float64)
         if heights.ndim != 2 or heights.size == 0:
-            raise ValueError(f"heights must be a non-empty 2-D (rows, columns) map, got shape {heights.shape}")
+            raise ValueError("heights must be a non-empty 2-D (rows, columns) map, "
+                             f"got shape {heights.shape}")
         H, W = heights.shape
         cs = float(grid.cell_size)
         fs = cs * grid.n1 / W if fine_size is None else float(fine_size)
@@ -132,7 +134,8 @@ def _agent_colours(J: int) -> np.ndarray:
 
 
 def _heat_cmap() -> ListedColormap:
-    """Yellow-orange-red whose opacity grows with the value: low posterior mass stays see-through."""
+    """Yellow-orange-red whose opacity grows with the value: low posterior mass stays
+    see-through."""
     c = plt.get_cmap("YlOrRd")(np.linspace(0.0, 1.0, 256))
     c[:, 3] = np.linspace(0.08, 0.85, 256)
     return ListedColormap(c, name="heat_alpha")
@@ -252,7 +255,8 @@ def _blit_frames(fig, update, dynamic, frames, dpi):
     picks = sorted(set(np.linspace(0, len(rgb) - 1, min(len(rgb), 6)).round().astype(int).tolist()))
     palette = Image.fromarray(np.concatenate([rgb[i] for i in picks], axis=0), "RGB").quantize(
         colors=255, method=Image.Quantize.FASTOCTREE)
-    return [Image.fromarray(a, "RGB").quantize(palette=palette, dither=Image.Dither.NONE) for a in rgb]
+    return [Image.fromarray(a, "RGB").quantize(palette=palette, dither=Image.Dither.NONE)
+            for a in rgb]
 
 
 def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size,
@@ -325,13 +329,15 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
     for j in range(J):
         face = colours[j].copy()
         face[3] = 0.28
-        pc = PolyCollection([], facecolors=[face], edgecolors=[colours[j]], linewidths=1.6, zorder=4)
+        pc = PolyCollection([], facecolors=[face], edgecolors=[colours[j]], linewidths=1.6,
+                            zorder=4)
         ax.add_collection(pc)
         fov.append(pc)
 
     # Declared cells and true targets.
+    halo = patheffects.withStroke(linewidth=3.4, foreground="white")
     declared = PolyCollection([], facecolors="none", edgecolors="red", linewidths=1.8, zorder=6,
-                              path_effects=[patheffects.withStroke(linewidth=3.4, foreground="white")])
+                              path_effects=[halo])
     ax.add_collection(declared)
     tgt = np.flatnonzero(beta > 0)
     cell_pt = 72.0 * ax_w / n1  # one cell's side in points

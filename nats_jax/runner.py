@@ -89,11 +89,11 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
                     progress(done, total)
             rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
             rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
-            parts.append(jax.tree.map(lambda x: x[:, : trials - start], rec))
+            parts.append(jax.tree.map(lambda x, n=trials - start: x[:, :n], rec))
         rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
         run_s = time.perf_counter() - t0
         for j, c in enumerate(idx):
-            r = jax.tree.map(lambda x: x[j], rec)
+            r = jax.tree.map(lambda x, j=j: x[j], rec)
             r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
             results[c] = CellResult(r, prog.compile_s / len(idx) if fresh else 0.0,
                                     run_s / len(idx), trials * spec.T)

@@ -383,7 +383,8 @@ class Simulator:
         return s, rec
 
     def step(self, s: State, params: Params):
-        return self.step_async(s, params) if self.spec.mode == "async" else self.step_sync(s, params)
+        step = self.step_async if self.spec.mode == "async" else self.step_sync
+        return step(s, params)
 
     def finish_records(self, rec: Record, params: Params) -> Record:
         """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order.

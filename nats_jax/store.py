@@ -166,7 +166,8 @@ def load_result(folder: str) -> dict:
         cell = summary["cell"]
         trials, T, J = int(cell["trials"]), int(cell["T"]), int(cell["J"])
     except FileNotFoundError:
-        raise bad(f"partial result: no {SUMMARY} (killed while writing, or being written)") from None
+        why = f"partial result: no {SUMMARY} (killed while writing, or being written)"
+        raise bad(why) from None
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise bad(f"{SUMMARY} is unreadable ({type(e).__name__}: {e})") from None
     shapes = {"full_recovery": (trials, T), "partial_recovery": (trials, T), "found": (trials, T),

@@ -125,7 +125,8 @@ def load_height_map(path: str | os.PathLike) -> np.ndarray:
             band = src.read(1, masked=True)
             north_up = src.transform.e < 0
         if np.ma.is_masked(band):
-            raise ValueError(f"{path}: {int(np.ma.count_masked(band))} nodata pixels; fill them first")
+            raise ValueError(f"{path}: {int(np.ma.count_masked(band))} nodata pixels; "
+                             "fill them first")
         h = np.ma.getdata(band)
         if north_up:
             h = h[::-1]
@@ -290,7 +291,8 @@ def visibility_fraction(terrain: Terrain, observer_height: float = 2.0, samples_
 
 def default_cache_dir() -> str:
     """$NATS_JAX_CACHE/visibility if set, else ~/.cache/nats_jax/visibility."""
-    root = os.environ.get("NATS_JAX_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "nats_jax")
+    root = (os.environ.get("NATS_JAX_CACHE")
+            or os.path.join(os.path.expanduser("~"), ".cache", "nats_jax"))
     return os.path.join(root, "visibility")
 
 
@@ -311,7 +313,8 @@ def cache_key(terrain: Terrain, observer_height: float = 2.0, samples_per_cell: 
 
 def visibility_matrix(terrain: Terrain, observer_height: float = 2.0, visible_fraction: float = 0.5,
                       cache_dir: str | os.PathLike | None = None, **kw) -> np.ndarray:
-    """bool (M, M) vis[p, c] = visibility_fraction(terrain, observer_height, **kw) >= visible_fraction.
+    """bool (M, M) vis[p, c] = visibility_fraction(terrain, observer_height, **kw)
+    >= visible_fraction.
 
     The fraction (not the bool) is cached as `vis-<n1>x<n2>-<key>.npz` under cache_dir
     (default `default_cache_dir()`), key = `cache_key(terrain, observer_height, **kw)`;

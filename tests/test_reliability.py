@@ -303,7 +303,8 @@ def test_stale_temporaries_removed(tmp_path):
     assert os.listdir(tmp_path) == ["summary.json"]
 
 
-HOLD = "import sys, time; from nats_jax import store; store.lock(sys.argv[1]); print('held', flush=True); time.sleep(600)"
+HOLD = ("import sys, time; from nats_jax import store; store.lock(sys.argv[1]); "
+        "print('held', flush=True); time.sleep(600)")
 
 
 def test_lock_held_by_a_live_process_and_released_when_it_dies(tmp_path):
@@ -358,7 +359,7 @@ def test_two_processes_on_one_sweep_folder(tmp_path, batched):
     procs = [subprocess.Popen(args, env=ENV, cwd=REPO, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [p.communicate(timeout=600) for p in procs]
-    for p, (out, err) in zip(procs, outs):
+    for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err[-3000:]
     stdout = "".join(out for out, _ in outs)
     assert stdout.count("decisions/s after compile") == 3  # one summary per computed cell

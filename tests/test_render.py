@@ -147,7 +147,8 @@ def _bad(**change):
 @pytest.mark.parametrize("change, match", [
     (dict(beta=np.zeros(29)), r"beta must have shape \(M,\) = \(30,\).*\(29,\)"),
     (dict(agent=np.zeros((4, 1), int)), r"agent must be 1-D"),
-    (dict(action_cells=np.zeros((3, 12), int)), r"action_cells must have shape \(T, Q\) with T = 4.*\(3, 12\)"),
+    (dict(action_cells=np.zeros((3, 12), int)),
+     r"action_cells must have shape \(T, Q\) with T = 4.*\(3, 12\)"),
     (dict(action_cells=np.zeros(4, int)), r"action_cells must be 2-D"),
     (dict(action_pos=np.zeros(5, int)), r"action_pos must have shape \(T,\) = \(4,\).*\(5,\)"),
     (dict(mu=np.zeros((4, 31))), r"mu must have shape \(T, M\) = \(4, 30\).*\(4, 31\)"),

@@ -71,7 +71,10 @@ def test_posterior_diag_equals_dense_float32():
     rng = np.random.default_rng(1)
     M = 10
     prec, hy, X, s, y = _one_hot_stats(rng, M, R=30)
-    f32 = lambda v: jnp.asarray(v, jnp.float32)
+
+    def f32(v):
+        return jnp.asarray(v, jnp.float32)
+
     mu_d, var_d, g_d = sbl.posterior_diag(f32(prec), f32(hy))
     mu_f, cov_f, g_f = sbl.posterior_dense(f32(np.diag(prec)), f32(hy))
     assert mu_d.dtype == jnp.float32

@@ -82,7 +82,8 @@ def test_generate_exact_relief_deterministic_and_seed_dependent():
     c = T.generate_height_map(7, (30, 50), relief_m=3.5, beta=1.5)
     assert c.max() - c.min() == 3.5
     k = jax.random.key(1)
-    np.testing.assert_array_equal(T.generate_height_map(k, (20, 20)), T.generate_height_map(k, (20, 20)))
+    np.testing.assert_array_equal(T.generate_height_map(k, (20, 20)),
+                                  T.generate_height_map(k, (20, 20)))
     assert np.ptp(T.generate_height_map(k, (20, 20))) == 21.0
     np.testing.assert_array_equal(T.generate_height_map(0, (8, 8), relief_m=0.0), 0.0)
 
@@ -101,7 +102,8 @@ def test_load_npy_round_trip_and_errors(tmp_path, monkeypatch):
     assert got.dtype == np.float64 and got.shape == (12, 9)
     np.testing.assert_array_equal(got, h.astype(np.float64))
     np.save(tmp_path / "i.npy", np.arange(6, dtype=np.int16).reshape(2, 3))
-    np.testing.assert_array_equal(T.load_height_map(str(tmp_path / "i.npy")), np.arange(6.0).reshape(2, 3))
+    np.testing.assert_array_equal(T.load_height_map(str(tmp_path / "i.npy")),
+                                  np.arange(6.0).reshape(2, 3))
 
     np.save(tmp_path / "3d.npy", np.zeros((2, 3, 4)))
     with pytest.raises(ValueError, match="2-D"):
@@ -312,7 +314,8 @@ def test_visibility_matrix_cache(tmp_path, monkeypatch):
     # A corrupt file is recomputed and replaced.
     path = tmp_path / files[0]
     path.write_bytes(b"not an npz")
-    np.testing.assert_array_equal(T.visibility_matrix(ter, cache_dir=tmp_path, samples_per_cell=2), v1)
+    np.testing.assert_array_equal(
+        T.visibility_matrix(ter, cache_dir=tmp_path, samples_per_cell=2), v1)
     assert len(calls) == 3
     T.visibility_matrix(ter, cache_dir=tmp_path, samples_per_cell=2)
     assert len(calls) == 3

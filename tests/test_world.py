@@ -15,7 +15,8 @@ DESIGN_OFFSETS = {
     0: ([-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2], [1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3]),
     1: ([1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3], [1, 0, 2, 1, 0, -1, 3, 2, 1, 0, -1, -2]),
     2: ([0, 1, -1, 0, 1, 2, -2, -1, 0, 1, 2, 3], [-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3]),
-    3: ([-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3], [-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2]),
+    3: ([-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3],
+        [-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2]),
 }
 ROW_SLOTS = [slice(0, 2), slice(2, 6), slice(6, 12)]  # slots of rows 1, 2, 3
 
@@ -305,6 +306,7 @@ def test_sample_signal_is_the_first_k_of_a_stable_sort(M):
 
     keys = jax.random.split(jax.random.PRNGKey(M), 40)
     for k in sorted({0, 1, min(5, M), M // 2, M - 1, M} - {-1}):
-        got = jax.jit(jax.vmap(lambda kk: world.sample_signal(kk, M, k, 1.0)))(keys)
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(jax.vmap(ref, (0, None))(keys, k)))
+        got = jax.jit(jax.vmap(lambda kk, k=k: world.sample_signal(kk, M, k, 1.0)))(keys)
+        want = jax.vmap(ref, (0, None))(keys, k)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
         assert np.all(np.asarray(got).sum(-1) == k)

@@ -98,7 +98,8 @@ class NatsLocalLauncher(Launcher):
             sys.exit(2)
 
     def _run(self, i, n, initial_job_idx, overrides, cfg) -> JobReturn:
-        log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {' '.join(filter_overrides(overrides))}")
+        cell = " ".join(filter_overrides(overrides))
+        log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {cell}")
         ret = run_job(hydra_context=self.hydra_context, task_function=self.task_function,
                       config=cfg, job_dir_key="hydra.sweep.dir",
                       job_subdir_key="hydra.sweep.subdir")
