@@ -1,7 +1,9 @@
 """Shared fixtures."""
 
+import hydra
 import jax
 import pytest
+from hydra import initialize_config_module
 
 
 @pytest.fixture
@@ -13,3 +15,29 @@ def x64():
         yield
     finally:
         jax.config.update("jax_enable_x64", old)
+
+
+@pytest.fixture(scope="session")
+def compose():
+    """compose(*overrides): conf/config.yaml composed in process by Hydra, as `nats-sim`
+    composes it (without the `hydra` node)."""
+
+    def compose_(*overrides):
+        with initialize_config_module("nats_jax.conf", version_base="1.3"):
+            return hydra.compose("config", overrides=list(overrides))
+
+    return compose_
+
+
+@pytest.fixture(scope="session")
+def sim(compose):
+    """sim(*args, out=FOLDER): `nats-sim ARGS hydra.run.dir=FOLDER` in this process
+    (`policy=NAME` rewritten as the CLI does, then `app.run`); returns the summary and
+    raises SystemExit where the CLI would exit. Tests of the real CLI's exit codes,
+    stderr and folders run it as a subprocess."""
+    from nats_jax import app
+
+    def sim_(*args, out):
+        return app.run(compose(*app._policy_overrides(list(args))), str(out))
+
+    return sim_

@@ -12,7 +12,6 @@ import sys
 import jax
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
 
 import nats_jax
 from nats_jax import aggregate as agg
@@ -72,23 +71,18 @@ def test_external_wrapper_reproduces_builtin(wrapper):
         assert_same(a.records, b.records)
 
 
-def build(*overrides):
-    with initialize_config_module("nats_jax.conf", version_base="1.3"):
-        return config.build(compose("config", overrides=list(overrides)))
-
-
 @pytest.mark.parametrize("source,name,says", [
     (None, "no_such_module.policy", "cannot be imported"),
     ("x = 1\n", "nomake", "has no function make"),
     ("def make(spec, grid, visibility=None):\n    return 3\n", "badmake", "returned int"),
     ("import no_such_dependency\n", "badimport", "No module named 'no_such_dependency'"),
 ])
-def test_bad_policy_module_refused(tmp_path, monkeypatch, source, name, says):
+def test_bad_policy_module_refused(tmp_path, monkeypatch, compose, source, name, says):
     if source is not None:
         (tmp_path / f"{name}.py").write_text(source)
     monkeypatch.syspath_prepend(str(tmp_path))
     with pytest.raises(config.ConfigError) as e:
-        build(f"policy.name={name}")
+        config.build(compose(f"policy.name={name}"))
     msg = str(e.value)
     assert e.value.key == "policy" and "\n" not in msg and repr(name) in msg and says in msg
 

@@ -1,4 +1,8 @@
-"""The `nats-sim` Hydra app end to end on tiny cells, and every bad input of the contract."""
+"""The `nats-sim` Hydra app end to end on tiny cells, and every bad input of the contract.
+
+The contract's command runs the real CLI (a subprocess); the other cells run the app in
+process (the `sim` fixture), which composes the same config and calls the same
+`app.run`."""
 
 import json
 import os
@@ -41,11 +45,10 @@ def test_issue_command(tmp_path):
     assert "mean full recovery" in r.stdout
 
 
-def test_tiny_cell_sync_float64(tmp_path):
+def test_tiny_cell_sync_float64(tmp_path, sim, x64):
     out = tmp_path / "o"
-    r = nats_sim("k=1", "J=2", "T=10", "trials=3", "grid.n1=5", "grid.n2=4", "sim.mode=sync",
-                 "precision=float64", "progress=false", f"hydra.run.dir={out}")
-    assert r.returncode == 0, r.stderr
+    sim("k=1", "J=2", "T=10", "trials=3", "grid.n1=5", "grid.n2=4", "sim.mode=sync",
+        "precision=float64", "progress=false", out=out)
     res = np.load(out / "results.npz")
     assert res["full_recovery"].shape == (3, 10)
     assert res["partial_recovery"].dtype == np.float64
@@ -71,32 +74,32 @@ BAD = [
 
 
 @pytest.mark.parametrize("args,key", BAD, ids=[" ".join(a) for a, _ in BAD])
-def test_bad_input(tmp_path, args, key):
+def test_bad_input(tmp_path, sim, capsys, args, key):
+    """Refused with exit code 2 and one line (the real CLI's exit codes and stderr:
+    test_reliability.test_cli_bad_input_one_line_exit_2_no_files)."""
     out = tmp_path / "o"
-    r = nats_sim(*args, f"hydra.run.dir={out}")
-    assert r.returncode != 0
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, r.stderr  # one line, no traceback
+    with pytest.raises(SystemExit) as e:
+        sim(*args, out=out)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err  # one line, no traceback
     value = args[0].split("=", 1)[1]
     assert f"{key}=" in lines[0] and value.lstrip("-") in lines[0] and "allowed" in lines[0]
-    assert "Traceback" not in r.stderr
     assert not (out / "results.npz").exists()
 
 
-def test_field_cell_terrain_fitted_noise_render(tmp_path):
+def test_field_cell_terrain_fitted_noise_render(tmp_path, sim):
     """A tiny field cell: generated terrain, noise fitted from the shipped samples, travel
     timing, alpha = 1, render=true: the band variances are those of the fit, and the
     episode animation and final frame are valid files."""
     from nats_jax import noise_model
 
     out = tmp_path / "o"
-    r = nats_sim("grid.n1=5", "grid.n2=4", "grid.cell_size=30", "terrain.kind=generated",
-                 "terrain.fine_size=10", "noise=fitted",
-                 "noise.samples=data/detector_samples_field.csv", "k=1", "J=2", "T=10",
-                 "trials=3", "reward.alpha=1", "sim.speed=1", "sim.sense_time=10",
-                 "render=true", "progress=false", f"hydra.run.dir={out}",
-                 cwd=os.path.join(os.path.dirname(__file__), ".."))
-    assert r.returncode == 0, r.stderr
+    sim("grid.n1=5", "grid.n2=4", "grid.cell_size=30", "terrain.kind=generated",
+        "terrain.fine_size=10", "noise=fitted", "noise.samples=data/detector_samples_field.csv",
+        "k=1", "J=2", "T=10", "trials=3", "reward.alpha=1", "sim.speed=1", "sim.sense_time=10",
+        "render=true", "progress=false", out=out)
     summary = json.loads((out / "summary.json").read_text())
     d, c = noise_model.load_samples(os.path.join(os.path.dirname(__file__), "..", "data",
                                                  "detector_samples_field.csv"))
@@ -109,3 +112,29 @@ def test_field_cell_terrain_fitted_noise_render(tmp_path):
     res = np.load(out / "results.npz")
     # Travel timing: a task lasts sense_time * (1 +- jitter) + metres / speed >= 5.
     assert np.all(np.diff(res["time"], axis=1) >= 0) and np.all(res["time"][:, 0] >= 5)
+
+
+def test_summary_is_a_function_of_the_result(tmp_path, sim, compose):
+    """`app.summarize` (no I/O) gives the summary.json and results.npz the run wrote, from
+    the cell's result alone (timings and provenance are recorded as given)."""
+    from omegaconf import OmegaConf
+
+    from nats_jax import app, config, runner, store
+
+    args = ("k=1", "J=2", "T=10", "trials=3", "grid.n1=5", "grid.n2=4", "progress=false")
+    sim(*args, out=tmp_path)
+    cfg = compose(*args)
+    run = config.build(cfg)
+    res = runner.run_cell(run.spec, run.params, run.seed, run.trials)
+    summary, arrays = app.summarize(run, res, OmegaConf.to_container(cfg, resolve=True),
+                                    wall_s=1.0, provenance={})
+    assert summary["wall_s"] == 1.0 and summary["provenance"] == {}
+    timing = {"decisions_per_s", "compile_s", "run_s", "wall_s", "provenance"}
+    written = json.loads((tmp_path / "summary.json").read_text())
+    summary = json.loads(json.dumps(summary, default=store._plain))
+    assert {k: v for k, v in summary.items() if k not in timing} == {
+        k: v for k, v in written.items() if k not in timing}
+    with np.load(tmp_path / "results.npz") as r:
+        assert set(r.files) == set(arrays)
+        for name, a in arrays.items():
+            np.testing.assert_array_equal(r[name], a)

@@ -3,25 +3,19 @@ make_params and Spec take theirs from it, and build returns everything a run nee
 
 import dataclasses
 
-from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from nats_jax import config, schema
 from nats_jax.types import Spec
 
 
-def compose_cfg(*overrides):
-    with initialize_config_module("nats_jax.conf", version_base="1.3"):
-        return compose("config", overrides=list(overrides))
-
-
-def test_yaml_defaults_are_the_schema():
-    cfg = OmegaConf.to_container(compose_cfg(), resolve=True)
+def test_yaml_defaults_are_the_schema(compose):
+    cfg = OmegaConf.to_container(compose(), resolve=True)
     assert cfg == schema.as_dict()
 
 
-def test_make_params_and_spec_defaults_are_the_schema():
-    run = config.build(compose_cfg())
+def test_make_params_and_spec_defaults_are_the_schema(compose):
+    run = config.build(compose())
     for name, x, y in zip(run.params._fields, run.params, config.make_params(n_agents=4)):
         assert (x == y).all(), name
     assert run.spec == Spec()

@@ -13,7 +13,6 @@ import time
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
 
 from nats_jax import aggregate as agg
 from nats_jax import config, store
@@ -24,13 +23,9 @@ RESULT_FILES = {"results.npz", "summary.json", "recovery.png"}
 TINY = ["T=8", "trials=2", "grid.n1=4", "grid.n2=3", "k=1", "J=2", "progress=false"]
 
 
-def compose_cfg(*overrides):
-    with initialize_config_module("nats_jax.conf", version_base="1.3"):
-        return compose("config", overrides=list(overrides))
-
-
-def build(*overrides):
-    return config.build(compose_cfg(*overrides))
+@pytest.fixture(scope="session")
+def build(compose):
+    return lambda *overrides: config.build(compose(*overrides))
 
 
 def nats_sim(*args, cwd=None):
@@ -80,7 +75,7 @@ BAD = [
 
 
 @pytest.mark.parametrize("overrides,key", BAD, ids=[" ".join(o) for o, _ in BAD])
-def test_bad_value_refused_in_validation(overrides, key):
+def test_bad_value_refused_in_validation(build, overrides, key):
     with pytest.raises(config.ConfigError) as e:
         build(*overrides)
     assert e.value.key == key and "allowed" in str(e.value) and "\n" not in str(e.value)
@@ -92,17 +87,17 @@ GOOD = [["k=0"], ["grid.n1=2", "grid.n2=2", "k=4"], ["J=16", "grid.n1=4", "grid.
 
 
 @pytest.mark.parametrize("overrides", GOOD, ids=[" ".join(o) for o in GOOD])
-def test_valid_extremes_accepted(overrides):
+def test_valid_extremes_accepted(build, overrides):
     build(*overrides)
 
 
-def test_default_report_points_lie_within_T():
-    assert config.report_points(compose_cfg(), 128) == [32, 48, 64, 96, 128]
-    assert config.report_points(compose_cfg(), 10) == [2, 4, 5, 8, 10]
-    assert config.report_points(compose_cfg("report_T=[3]"), 10) == [3]
+def test_default_report_points_lie_within_T(compose):
+    assert config.report_points(compose(), 128) == [32, 48, 64, 96, 128]
+    assert config.report_points(compose(), 10) == [2, 4, 5, 8, 10]
+    assert config.report_points(compose("report_T=[3]"), 10) == [3]
 
 
-def test_degenerate_fitted_noise_refused_naming_the_samples_file(tmp_path):
+def test_degenerate_fitted_noise_refused_naming_the_samples_file(tmp_path, build):
     """Every confidence at mu_s: the likelihood has no finite maximum (sigma2 came out NaN
     and the run exited 0)."""
     path = tmp_path / "ones.csv"
@@ -120,7 +115,8 @@ def test_degenerate_fitted_noise_refused_naming_the_samples_file(tmp_path):
     ("small.npy", np.zeros((40, 40)), "grid"),  # 20 x 20 cells of 10 m, not 4 x 3
     ("folder", None, "file"),
 ])
-def test_terrain_file_problems_are_one_line_config_errors(tmp_path, name, content, why):
+def test_terrain_file_problems_are_one_line_config_errors(tmp_path, build, name, content,
+                                                           why):
     path = tmp_path / name
     if content is None:
         path.mkdir()
@@ -174,15 +170,14 @@ def test_multirun_with_an_invalid_cell_refused_before_any_work(tmp_path):
 # ---------------------------------------------------------------- results store
 
 @pytest.fixture(scope="module")
-def result(tmp_path_factory):
+def result(tmp_path_factory, sim):
     """The folder of a complete result of a tiny cell, written under umask 027."""
     out = tmp_path_factory.mktemp("result") / "run"
-    old = os.umask(0o027)  # inherited by the child
+    old = os.umask(0o027)
     try:
-        r = nats_sim(*TINY, f"hydra.run.dir={out}")
+        sim(*TINY, out=out)
     finally:
         os.umask(old)
-    assert r.returncode == 0, r.stderr
     return out
 
 
@@ -236,14 +231,14 @@ def test_incomplete_result_is_not_complete(result, tmp_path, name, spoil, why):
     assert store.complete_result(str(run), config_) is None
 
 
-def test_resume_recomputes_a_truncated_result(result, tmp_path):
+def test_resume_recomputes_a_truncated_result(result, tmp_path, sim, capsys):
     run = copy_of(result, tmp_path)
     truncate(run / "results.npz")
-    r = nats_sim(*TINY, f"hydra.run.dir={run}")
-    assert r.returncode == 0 and "skipped" not in r.stdout, r.stderr
+    sim(*TINY, out=run)
+    assert "skipped" not in capsys.readouterr().out
     store.load_result(str(run))
-    r = nats_sim(*TINY, f"hydra.run.dir={run}")
-    assert "skipped" in r.stdout
+    sim(*TINY, out=run)
+    assert "skipped" in capsys.readouterr().out
 
 
 def test_file_modes_follow_the_umask(tmp_path):
@@ -273,7 +268,7 @@ def test_failed_write_leaves_no_file_and_no_temporary(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(result, tmp_path,
+def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(result, tmp_path, compose,
                                                                      monkeypatch, capsys):
     """The picture fails to write (the disk fills up) after results.npz is in place: the
     run exits 2 with one line and the folder holds no result files, not even the earlier
@@ -287,7 +282,7 @@ def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(result, tmp
 
     monkeypatch.setattr(plots, "recovery_figure", no_space)
     with pytest.raises(SystemExit) as e:
-        app.run(compose_cfg(*TINY, "resume=false"), str(run))
+        app.run(compose(*TINY, "resume=false"), str(run))
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left" in err[0]
