@@ -25,13 +25,22 @@ class CellResult(NamedTuple):
 def bytes_per_trial(spec: Spec, params: Params) -> int:
     """Rough device memory one trial needs at once: its state twice (the scan carry is
     updated out of place at chunk boundaries), its records, and per-decision temporaries
-    over the A candidate actions."""
-    env = make(spec, params)
-    state = jax.eval_shape(env.init, jax.random.PRNGKey(0), params)
-    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa
-    isz = jnp.dtype(jnp.result_type(float)).itemsize
-    rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
-    return 2 * nbytes(state) + rec + 16 * env.policy.table.cells.shape[0] * isz
+    over the A candidate actions. It depends on the values only through the program
+    variant, so it is computed once per (spec, variant, parameter shapes, precision):
+    validation asks for every cell of a sweep."""
+    shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
+    key = (spec, visible_source(spec, params), shapes, bool(jax.config.jax_enable_x64))
+    if key not in _BYTES:
+        env = make(spec, params)
+        state = jax.eval_shape(env.init, jax.random.PRNGKey(0), params)
+        nbytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state))
+        isz = jnp.dtype(jnp.result_type(float)).itemsize
+        rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
+        _BYTES[key] = 2 * nbytes + rec + 16 * env.policy.table.cells.shape[0] * isz
+    return _BYTES[key]
+
+
+_BYTES: dict = {}  # bytes_per_trial's cache
 
 
 def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
