@@ -6,6 +6,25 @@ The functional API (imported lazily, so that `nats-sim` starts before JAX does):
     state, rec = env.rollout(key, params)  # finish, rollout (nats_jax.simulate)
 """
 
+import os
+
+
+def _host_devices():
+    """One XLA CPU host device per core (at most 8), unless XLA_FLAGS already says how
+    many: the trial axis is then sharded over them (nats_jax.programs). Measured on the
+    2-core machine, 2 host devices ran the paper cell at 147-160k decisions/s against
+    83-109k for one (XLA CPU's own threading of one device's program uses the second
+    core poorly). It must be set before JAX starts its CPU backend; if that has already
+    happened, it has no effect."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        n = min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                else os.cpu_count() or 1, 8)
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+
+
+_host_devices()
+
 __version__ = "0.1.0"
 
 _API = {"make": "simulate", "Env": "simulate", "trial_keys": "simulate", "Spec": "types",

@@ -43,3 +43,18 @@ def test_two_host_devices_equal_one(tmp_path):
     for k in one:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
     assert one["0_full"].shape == (5, 30)
+
+
+def test_default_is_one_host_device_per_core(tmp_path):
+    """Without XLA_FLAGS, importing nats_jax gives one CPU host device per core (at most
+    8); an XLA_FLAGS that sets the count is left alone."""
+    code = "import nats_jax, jax, os; print(jax.local_device_count(), len(os.sched_getaffinity(0)))"
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, cwd=tmp_path,
+                         capture_output=True, text=True).stdout.split()
+    assert int(out[0]) == min(int(out[1]), 8)
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, cwd=tmp_path,
+                         capture_output=True, text=True).stdout.split()
+    assert out[0] == "1"

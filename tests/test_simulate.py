@@ -255,7 +255,8 @@ def test_chunked_and_batched_equal_plain():
         for x, y in zip(ref, got.records):
             np.testing.assert_array_equal(x, y)
     # The bound really chunked: programs of 2 trials exist for this spec.
-    assert any(k[0] == spec and k[2] == 2 for k in programs._PROGRAMS)
+    n_dev = jax.local_device_count()  # chunks are rounded up to whole devices
+    assert any(k[0] == spec and k[2] == -(-2 // n_dev) * n_dev for k in programs._PROGRAMS)
 
 
 def test_cells_with_different_latency_batch_and_equal_plain():
@@ -375,7 +376,8 @@ def test_same_arrays_whatever_the_batch():
     per_trial = runner.bytes_per_trial(spec, cells[0])
     chunked = {c: run_cell(spec, cells[c], seed=seeds[c], trials=64,
                            memory_mb=7.5 * per_trial / 2**20) for c in (0, 2)}
-    assert any(k[0] == spec and k[2] == 7 for k in programs._PROGRAMS)
+    n_dev = jax.local_device_count()  # chunks are rounded up to whole devices
+    assert any(k[0] == spec and k[2] == -(-7 // n_dev) * n_dev for k in programs._PROGRAMS)
     for c in range(3):
         for name in ("full", "partial", "found", "agent", "action", "time"):
             ref = np.asarray(getattr(alone[c], name))
