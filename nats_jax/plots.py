@@ -38,7 +38,9 @@ def recovery_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str
         top.set_xlabel("time T/J", fontsize=9)
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right")
-    fig.tight_layout()
+    # Fixed margins for this one layout (tight_layout measured every text box again:
+    # about a third of the figure's time, drawn once per cell of a sweep).
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.13, top=0.80 if J else 0.9)
     fig.savefig(path)
     plt.close(fig)
 
