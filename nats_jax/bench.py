@@ -122,11 +122,8 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
             lambda p, h, b, st: sim._record(st, p, h, b, 0, 1.0, params)), s.prec, s.hy, post, s),
         "reward table (sample, delta)": (jax.vmap(table), keys, post, s.prec, s.hy),
         "view sum": (jax.vmap(view_sum), tab),
-        "choice": (jax.vmap(lambda L, p: jax.lax.cond(  # as NATS decides (policies/nats.py)
-            (params.alpha == 0) & (params.radius == jnp.inf),
-            lambda: reward.argmax_first(jnp.where(valid, -L, -jnp.inf)),
-            lambda: reward.choose(L, dist(p), valid, params.alpha, params.radius))),
-            L, s.pos[:, 0]),
+        "choice": (jax.vmap(lambda L, p: reward.choose_travel(
+            L, lambda: dist(p), valid, params.alpha, params.radius)), L, s.pos[:, 0]),
         "measure and deliver": (jax.vmap(deliver), s),
         "whole event step": (jax.vmap(scan16), s),
     }

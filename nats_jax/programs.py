@@ -57,12 +57,17 @@ def stack_params(params: list[Params]) -> Params:
     return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
 
 
+def param_shapes(params: Params) -> tuple:
+    """Shapes and dtypes of the traced parameters (what a program depends on besides
+    the spec; their values may change)."""
+    return tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
+
+
 def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str):
     """A program is reused for the same spec, batch shape, visibility source, precision,
     devices and the shapes and dtypes of the traced parameters (values may change; a
     new shape, e.g. a longer sim.fail_times, compiles a new program)."""
-    shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
-    return (spec, cells, trials, visible, shapes, bool(jax.config.jax_enable_x64),
+    return (spec, cells, trials, visible, param_shapes(params), bool(jax.config.jax_enable_x64),
             jax.local_device_count())
 
 

@@ -183,3 +183,16 @@ def choose(L, dist, valid, alpha, radius=jnp.inf):
     md = fixed_sum(jnp.where(cand, dist, 0.0)) / n
     coef = alpha * jnp.where(mL > 0, mL, 1.0) / jnp.where(md > 0, md, 1.0)
     return argmax_first(jnp.where(cand, -L - coef * dist, -jnp.inf))
+
+
+def choose_travel(L, dist_of, valid, alpha, radius):
+    """NATS's choice: `choose`, or argmin L over the valid actions when there is no
+    travel term (alpha 0, radius inf), which is exactly what `choose` gives then; the
+    shortcut skips the means and the distances (dist_of() -> (A,) metres, evaluated only
+    on the travel branch), a third of a decision on the paper cell. A real branch where
+    alpha and radius are not batched (the simulator shares them over a program's cells,
+    programs.CELL_AXES)."""
+    return jax.lax.cond(
+        (alpha == 0) & (radius == jnp.inf),
+        lambda: argmax_first(jnp.where(valid, -L, -jnp.inf)),
+        lambda: choose(L, dist_of(), valid, alpha, radius))

@@ -28,8 +28,8 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
     over the A candidate actions. It depends on the values only through the program
     variant, so it is computed once per (spec, variant, parameter shapes, precision):
     validation asks for every cell of a sweep."""
-    shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(params))
-    key = (spec, visible_source(spec, params), shapes, bool(jax.config.jax_enable_x64))
+    key = (spec, visible_source(spec, params), programs.param_shapes(params),
+           bool(jax.config.jax_enable_x64))
     if key not in _BYTES:
         env = make(spec, params)
         state = jax.eval_shape(env.init, jax.random.PRNGKey(0), params)

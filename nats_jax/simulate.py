@@ -256,9 +256,13 @@ class Simulator:
         beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
         Jr = J if self.visible == "received" else 0
         Th = T if self.keep_history else 0
-        s = State(
+        # Every active agent takes its first task at a start event at time 0 (the first
+        # steps of the scan), so the decision is compiled once, in the step.
+        active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
+        return State(
             key=key, beta=beta,
-            finish=jnp.zeros(J, ftype), action=jnp.zeros(J, jnp.int32),
+            finish=jnp.where(active, 0.0, jnp.inf).astype(ftype),
+            action=jnp.full(J, -1, jnp.int32),
             pos=jnp.full(J, spec.start_cell, jnp.int32), count=jnp.zeros(J, jnp.int32),
             travel=jnp.zeros(J, ftype), leg=jnp.zeros(J, ftype),
             fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
@@ -268,11 +272,6 @@ class Simulator:
             cells=jnp.full((Th, Qn), M, jnp.int32), w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype), arrival=jnp.full((Th, J), jnp.inf, ftype),
         )
-        # Every active agent takes its first task at a start event at time 0 (the first
-        # steps of the scan), so the decision is compiled once, in the step.
-        active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
-        return s._replace(finish=jnp.where(active, 0.0, jnp.inf).astype(ftype),
-                          action=jnp.full(J, -1, jnp.int32))
 
     def _first_key(self, s: State, agent):
         """Key of an agent's first decision (at its start event)."""

@@ -7,7 +7,6 @@ action from an (M, bands) table and one stencil sum, plus the optional travel te
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
@@ -64,13 +63,7 @@ def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -
             bt = sbl.binarize(bt, params.mu_s)
         tab = reward.delta_table(bt, view.prec, view.hy, gamma, belief_var(params))
         L = reward.current_error(bt, view.prec, view.hy, gamma) + view_sum(tab)
-        # Without a travel term the choice is argmin L over the valid actions, exactly
-        # what `choose` gives at alpha = 0 and radius inf; skipping its means and
-        # distances is a third of a decision on the paper cell. A real branch: alpha and
-        # radius are shared by the cells of a program (programs.CELL_AXES).
-        return jax.lax.cond(
-            (params.alpha == 0) & (params.radius == jnp.inf),
-            lambda: reward.argmax_first(jnp.where(valid, -L, -jnp.inf)),
-            lambda: reward.choose(L, dist_from(view.pos), valid, params.alpha, params.radius))
+        return reward.choose_travel(L, lambda: dist_from(view.pos), valid, params.alpha,
+                                    params.radius)
 
     return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
