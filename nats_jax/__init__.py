@@ -18,8 +18,12 @@ def _host_devices():
     happened, it has no effect."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
-        n = min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                else os.cpu_count() or 1, 8)
+        n = min(
+            len(os.sched_getaffinity(0))
+            if hasattr(os, "sched_getaffinity")
+            else os.cpu_count() or 1,
+            8,
+        )
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
@@ -27,9 +31,18 @@ _host_devices()
 
 __version__ = "0.1.0"
 
-_API = {"make": "simulate", "Env": "simulate", "trial_keys": "simulate", "Spec": "types",
-        "Params": "types", "Policy": "types", "policy": "types", "make_params": "config",
-        "run_cell": "runner", "run_cells": "runner"}
+_API = {
+    "make": "simulate",
+    "Env": "simulate",
+    "trial_keys": "simulate",
+    "Spec": "types",
+    "Params": "types",
+    "Policy": "types",
+    "policy": "types",
+    "make_params": "config",
+    "run_cell": "runner",
+    "run_cells": "runner",
+}
 
 
 def __getattr__(name):

@@ -32,11 +32,21 @@ from nats_jax.store import REPORT_ONLY, atomic_text
 
 # Cell coordinates: config keys a sweep may vary; each becomes a table column.
 CELL_KEYS = {
-    "policy": "policy.name", "n1": "grid.n1", "n2": "grid.n2", "k": "k", "J": "J",
-    "sigma2": "noise.sigma2", "band_scale": "noise.band_scale", "noise_model": "noise.model",
-    "mode": "sim.mode", "jitter": "sim.jitter", "latency": "sim.latency",
-    "p_drop": "sim.p_drop", "alpha": "reward.alpha",
-    "radius": "reward.radius", "mu_s": "mu_s",
+    "policy": "policy.name",
+    "n1": "grid.n1",
+    "n2": "grid.n2",
+    "k": "k",
+    "J": "J",
+    "sigma2": "noise.sigma2",
+    "band_scale": "noise.band_scale",
+    "noise_model": "noise.model",
+    "mode": "sim.mode",
+    "jitter": "sim.jitter",
+    "latency": "sim.latency",
+    "p_drop": "sim.p_drop",
+    "alpha": "reward.alpha",
+    "radius": "reward.radius",
+    "mu_s": "mu_s",
 }
 THRESHOLDS = (0.5, 0.7)
 KINDS = ("curves", "agents", "sparsity", "travel", "budget")
@@ -98,13 +108,16 @@ def _read_job(path: str, needs: tuple[str, ...]) -> dict:
         raise ValueError(f"{store.RESULTS} is unreadable ({type(e).__name__}: {e})") from None
     shape = arrays["full_recovery"].shape
     if len(shape) != 2 or any(a.shape[:2] != shape for a in arrays.values()):
-        raise ValueError(f"{store.RESULTS}: arrays of inconsistent shapes "
-                         f"{ {k: a.shape for k, a in arrays.items()} }")
+        raise ValueError(
+            f"{store.RESULTS}: arrays of inconsistent shapes "
+            f"{ {k: a.shape for k, a in arrays.items()} }"
+        )
     return summary
 
 
-def load_jobs(dirs: Iterable[str], allow_mixed: bool = False,
-              needs: tuple[str, ...] = ()) -> list[dict]:
+def load_jobs(
+    dirs: Iterable[str], allow_mixed: bool = False, needs: tuple[str, ...] = ()
+) -> list[dict]:
     """[{path, cell: {column: value}, summary, results}], checked for consistency. A job
     whose files are partial or unreadable is skipped with a one-line warning on stderr."""
     jobs = []
@@ -112,13 +125,18 @@ def load_jobs(dirs: Iterable[str], allow_mixed: bool = False,
         try:
             summary = _read_job(path, needs)
         except ValueError as e:
-            print(f"aggregate: warning: skipped {path}: {e}; rerun the sweep to recompute it",
-                  file=sys.stderr)
+            print(
+                f"aggregate: warning: skipped {path}: {e}; rerun the sweep to recompute it",
+                file=sys.stderr,
+            )
             continue
         flat = _flat(summary["config"])
         cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
-        rest = {k: v for k, v in flat.items()
-                if k not in CELL_KEYS.values() and k.split(".")[0] not in REPORT_ONLY}
+        rest = {
+            k: v
+            for k, v in flat.items()
+            if k not in CELL_KEYS.values() and k.split(".")[0] not in REPORT_ONLY
+        }
         rest["code version"] = summary.get("provenance", {}).get("code")
         jobs.append({"path": path, "cell": cell, "rest": rest, "summary": summary})
     if not jobs:
@@ -133,13 +151,21 @@ def load_jobs(dirs: Iterable[str], allow_mixed: bool = False,
     if not allow_mixed:
         ref = jobs[0]
         for job in jobs[1:]:
-            diff = sorted(k for k in set(ref["rest"]) | set(job["rest"])
-                          if ref["rest"].get(k) != job["rest"].get(k))
+            diff = sorted(
+                k
+                for k in set(ref["rest"]) | set(job["rest"])
+                if ref["rest"].get(k) != job["rest"].get(k)
+            )
             if diff:
-                shown = "; ".join(f"{k}: {ref['rest'].get(k)!r} in {ref['path']} vs "
-                                  f"{job['rest'].get(k)!r} in {job['path']}" for k in diff[:3])
-                raise AggregateError(f"jobs differ in settings that are not cell coordinates "
-                                     f"({shown}); pass --allow-mixed to aggregate anyway")
+                shown = "; ".join(
+                    f"{k}: {ref['rest'].get(k)!r} in {ref['path']} vs "
+                    f"{job['rest'].get(k)!r} in {job['path']}"
+                    for k in diff[:3]
+                )
+                raise AggregateError(
+                    f"jobs differ in settings that are not cell coordinates "
+                    f"({shown}); pass --allow-mixed to aggregate anyway"
+                )
     return jobs
 
 
@@ -153,11 +179,27 @@ def rows(jobs: list[dict]) -> tuple[list[dict], list[dict]]:
         p_mean, p_se = metrics.mean_se(partial)
         n, J = full.shape[0], int(job["cell"]["J"])
         for t in range(full.shape[1]):
-            per_t.append({**job["cell"], "T": t + 1, "time": (t + 1) / J, "mean": mean[t],
-                          "se": se[t], "n": n, "partial_mean": p_mean[t], "partial_se": p_se[t]})
+            per_t.append(
+                {
+                    **job["cell"],
+                    "T": t + 1,
+                    "time": (t + 1) / J,
+                    "mean": mean[t],
+                    "se": se[t],
+                    "n": n,
+                    "partial_mean": p_mean[t],
+                    "partial_se": p_se[t],
+                }
+            )
         for thr in THRESHOLDS:
-            per_thr.append({**job["cell"], **metrics.crossing(mean, se, thr, J), "n": n,
-                            "T_max": full.shape[1]})
+            per_thr.append(
+                {
+                    **job["cell"],
+                    **metrics.crossing(mean, se, thr, J),
+                    "n": n,
+                    "T_max": full.shape[1],
+                }
+            )
     return per_t, per_thr
 
 
@@ -167,8 +209,15 @@ def travel_rows(jobs: list[dict]) -> list[dict]:
     for job in jobs:
         with np.load(os.path.join(job["path"], "results.npz")) as r:
             tr = metrics.travel_until_recovery(r["full_recovery"], r["travel"])
-        out.append({**job["cell"], "travel_mean": tr["mean"], "travel_se": tr["se"],
-                    "found": tr["found"], "trials": tr["trials"]})
+        out.append(
+            {
+                **job["cell"],
+                "travel_mean": tr["mean"],
+                "travel_se": tr["se"],
+                "found": tr["found"],
+                "trials": tr["trials"],
+            }
+        )
     return out
 
 
@@ -184,8 +233,10 @@ def budget_rows(jobs: list[dict], step: float) -> list[dict]:
     out = []
     for job, found, travel in loaded:
         mean, se = metrics.found_by_budget(found, travel, budgets)
-        out += [{**job["cell"], "budget_m": b, "found_mean": m, "found_se": e,
-                 "n": found.shape[0]} for b, m, e in zip(budgets, mean, se)]
+        out += [
+            {**job["cell"], "budget_m": b, "found_mean": m, "found_se": e, "n": found.shape[0]}
+            for b, m, e in zip(budgets, mean, se)
+        ]
     return out
 
 
@@ -217,8 +268,14 @@ def read_csv(path: str) -> list[dict]:
         return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def aggregate(dirs: list[str], out: str, kind: str = "curves", threshold: float = 0.7,
-              allow_mixed: bool = False, title: str = "") -> dict:
+def aggregate(
+    dirs: list[str],
+    out: str,
+    kind: str = "curves",
+    threshold: float = 0.7,
+    allow_mixed: bool = False,
+    title: str = "",
+) -> dict:
     """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out."""
     from nats_jax import plots
 
@@ -240,12 +297,17 @@ def aggregate(dirs: list[str], out: str, kind: str = "curves", threshold: float 
         plots.budget_figure(budget, base, title=title)
     elif kind in ("agents", "sparsity"):
         x = "J" if kind == "agents" else "k"
-        plots.threshold_figure([r for r in per_thr if r["threshold"] == threshold], x, base,
-                               title=title)
+        plots.threshold_figure(
+            [r for r in per_thr if r["threshold"] == threshold], x, base, title=title
+        )
     else:
         raise AggregateError(f"unknown figure kind {kind!r}; allowed: {', '.join(KINDS)}")
-    return {"jobs": len(jobs), "rows": len(per_t), "table": os.path.join(out, "table.csv"),
-            "figure": base + ".png"}
+    return {
+        "jobs": len(jobs),
+        "rows": len(per_t),
+        "table": os.path.join(out, "table.csv"),
+        "figure": base + ".png",
+    }
 
 
 def main(argv: list[str] | None = None):
@@ -258,13 +320,21 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--allow-mixed", action="store_true")
     args = ap.parse_args(argv)
     try:
-        info = aggregate(args.dirs, args.out or args.dirs[0], args.kind, args.threshold,
-                         args.allow_mixed, args.title)
+        info = aggregate(
+            args.dirs,
+            args.out or args.dirs[0],
+            args.kind,
+            args.threshold,
+            args.allow_mixed,
+            args.title,
+        )
     except AggregateError as e:
         print(f"aggregate: error: {e}", file=sys.stderr)
         sys.exit(2)
-    print(f"aggregated {info['jobs']} jobs into {info['table']} ({info['rows']} rows); "
-          f"figure {info['figure']}")
+    print(
+        f"aggregated {info['jobs']} jobs into {info['table']} ({info['rows']} rows); "
+        f"figure {info['figure']}"
+    )
 
 
 if __name__ == "__main__":

@@ -68,12 +68,14 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
         bar = progress_bar(cfg.progress, name)
-        res = run_cell(run_.spec, run_.params, run_.seed, run_.trials, progress=bar,
-                       memory_mb=run_.memory_mb)
+        res = run_cell(
+            run_.spec, run_.params, run_.seed, run_.trials, progress=bar, memory_mb=run_.memory_mb
+        )
         if bar is not None:
             bar.close()
-    summary, arrays = summarize(run_, res, container, time.perf_counter() - t_wall,
-                                store.provenance())
+    summary, arrays = summarize(
+        run_, res, container, time.perf_counter() - t_wall, store.provenance()
+    )
     try:
         _write(cfg, run_, summary, arrays, out_dir)
     except OSError as e:  # a full disk, a folder made read-only meanwhile, ...
@@ -99,13 +101,22 @@ def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple
     mean, se = metrics.mean_se(full)
     p_mean, p_se = metrics.mean_se(partial)
     summary = {
-        "cell": {"policy": spec.policy, "k": run_.k, "J": J, "T": spec.T,
-                 "grid": [spec.n1, spec.n2], "sigma2": float(params.sigma2),
-                 "trials": run_.trials, "seed": run_.seed, "mode": spec.mode},
+        "cell": {
+            "policy": spec.policy,
+            "k": run_.k,
+            "J": J,
+            "T": spec.T,
+            "grid": [spec.n1, spec.n2],
+            "sigma2": float(params.sigma2),
+            "trials": run_.trials,
+            "seed": run_.seed,
+            "mode": spec.mode,
+        },
         "full_recovery_at": {str(t): float(mean[t - 1]) for t in run_.report_T},
         "partial_recovery_at": {str(t): float(p_mean[t - 1]) for t in run_.report_T},
-        "time_to_threshold": [metrics.time_to_threshold(full, float(thr), J)
-                              for thr in run_.thresholds],
+        "time_to_threshold": [
+            metrics.time_to_threshold(full, float(thr), J) for thr in run_.thresholds
+        ],
         "band_variances": [float(v) for v in np.asarray(params.band_var)],
         "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
         "decisions_per_s": res.decisions / res.run_s,
@@ -116,9 +127,19 @@ def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple
         "precision": run_.precision,
         "config": config,
     }
-    arrays = dict(full_recovery=full, found=rec.found, partial_recovery=partial,
-                  agent=rec.agent, action=rec.action, time=rec.time, travel=rec.travel,
-                  full_mean=mean, full_se=se, partial_mean=p_mean, partial_se=p_se)
+    arrays = dict(
+        full_recovery=full,
+        found=rec.found,
+        partial_recovery=partial,
+        agent=rec.agent,
+        action=rec.action,
+        time=rec.time,
+        travel=rec.travel,
+        full_mean=mean,
+        full_se=se,
+        partial_mean=p_mean,
+        partial_se=p_se,
+    )
     return summary, arrays
 
 
@@ -132,17 +153,23 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
     mean, se = arrays["full_mean"], arrays["full_se"]
     store.discard_result(out_dir)
     store.save_npz(os.path.join(out_dir, store.RESULTS), **arrays)
-    title = (f"{spec.policy}: {spec.n1}x{spec.n2}, k={run_.k}, J={J}, "
-             f"sigma2={float(params.sigma2):g}, {run_.trials} trials")
-    store.atomic(os.path.join(out_dir, store.PICTURE),
-                 lambda tmp: plots.recovery_figure({spec.policy: (mean, se)}, title, tmp, J=J))
+    title = (
+        f"{spec.policy}: {spec.n1}x{spec.n2}, k={run_.k}, J={J}, "
+        f"sigma2={float(params.sigma2):g}, {run_.trials} trials"
+    )
+    store.atomic(
+        os.path.join(out_dir, store.PICTURE),
+        lambda tmp: plots.recovery_figure({spec.policy: (mean, se)}, title, tmp, J=J),
+    )
     if cfg.noise.get("samples"):
         from nats_jax import noise_model
 
         path = config_mod.samples_path(cfg.noise.samples)
         d, c, fitted = config_mod.fitted_noise(path, float(cfg.mu_s))
-        store.atomic(os.path.join(out_dir, store.NOISE_PICTURE),
-                     lambda tmp: noise_model.plot_fit(d, c, fitted, tmp, mu_s=float(cfg.mu_s)))
+        store.atomic(
+            os.path.join(out_dir, store.NOISE_PICTURE),
+            lambda tmp: noise_model.plot_fit(d, c, fitted, tmp, mu_s=float(cfg.mu_s)),
+        )
     if cfg.render:
         _render(spec, params, run_.seed, J, out_dir)
     store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
@@ -161,34 +188,56 @@ def _render(spec, params, seed: int, J: int, out_dir: str):
 
         terrain = for_spec(spec.terrain)[0]
         heights, fine = terrain.heights, terrain.fine_size
-    paths = store.atomic_files(out_dir, lambda tmp: render.render_episode(
-        os.path.join(tmp, "episode"), grid=make_grid(spec.n1, spec.n2, spec.cell_size),
-        beta=tr.beta, agent=tr.records.agent, action_cells=tr.cells, action_pos=tr.pos,
-        mu=tr.mu, est=tr.est, J=J, heights=heights, fine_size=fine,
-        title=f"{spec.policy}, trial 0"))
+    paths = store.atomic_files(
+        out_dir,
+        lambda tmp: render.render_episode(
+            os.path.join(tmp, "episode"),
+            grid=make_grid(spec.n1, spec.n2, spec.cell_size),
+            beta=tr.beta,
+            agent=tr.records.agent,
+            action_cells=tr.cells,
+            action_pos=tr.pos,
+            mu=tr.mu,
+            est=tr.est,
+            J=J,
+            heights=heights,
+            fine_size=fine,
+            title=f"{spec.policy}, trial 0",
+        ),
+    )
     print("  episode: " + ", ".join(paths))
 
 
 def _print_summary(s: dict, out_dir: str):
     c = s["cell"]
-    print(f"{c['policy']} on {c['grid'][0]}x{c['grid'][1]}, k={c['k']}, J={c['J']}, "
-          f"sigma2={c['sigma2']:g}, T={c['T']}, {c['trials']} trials, seed {c['seed']}")
-    print("  mean full recovery: " + ", ".join(
-        f"T={t}: {v:.3f}" for t, v in s["full_recovery_at"].items()))
+    print(
+        f"{c['policy']} on {c['grid'][0]}x{c['grid'][1]}, k={c['k']}, J={c['J']}, "
+        f"sigma2={c['sigma2']:g}, T={c['T']}, {c['trials']} trials, seed {c['seed']}"
+    )
+    print(
+        "  mean full recovery: "
+        + ", ".join(f"T={t}: {v:.3f}" for t, v in s["full_recovery_at"].items())
+    )
     for tt in s["time_to_threshold"]:
         if tt["T"] is None:
             print(f"  recovery > {tt['threshold']}: not reached within T={c['T']}")
         else:
             band = f"[{tt['T_early']}, {tt['T_late'] if tt['T_late'] else '>' + str(c['T'])}]"
-            print(f"  recovery > {tt['threshold']}: T={tt['T']} (SE band {band}), "
-                  f"time T/J={tt['time']:.2f}")
+            print(
+                f"  recovery > {tt['threshold']}: T={tt['T']} (SE band {band}), "
+                f"time T/J={tt['time']:.2f}"
+            )
     tr = s["travel_until_recovery"]
     if tr["found"]:
         se = f" (SE {tr['se']:.1f})" if tr["se"] is not None else ""
-        print(f"  metres per agent until full recovery: {tr['mean']:.1f}{se}, "
-              f"{tr['found']}/{tr['trials']} trials recovered")
-    print(f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
-          f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)")
+        print(
+            f"  metres per agent until full recovery: {tr['mean']:.1f}{se}, "
+            f"{tr['found']}/{tr['trials']} trials recovered"
+        )
+    print(
+        f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
+        f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
+    )
     print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")
 
 
@@ -220,8 +269,11 @@ def _policy_overrides(argv: list[str]) -> list[str]:
 def _check_output_dir(argv: list[str]):
     """A run or sweep folder that cannot be made or written fails here with one line
     (Hydra would fail with a traceback when it creates the folder)."""
-    given = {key: value for key, _, value in (a.partition("=") for a in argv)
-             if key in ("hydra.run.dir", "hydra.sweep.dir")}
+    given = {
+        key: value
+        for key, _, value in (a.partition("=") for a in argv)
+        if key in ("hydra.run.dir", "hydra.sweep.dir")
+    }
     for key, folder in given.items() or [("the working folder", os.getcwd())]:
         probe = os.path.abspath(folder)
         while not os.path.exists(probe):

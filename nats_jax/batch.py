@@ -51,12 +51,24 @@ def plan(configs: list[dict]) -> list[Group]:
         run = config_mod.build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
-        key = (dataclasses.replace(spec, J=0) if pad else spec, run.trials, run.precision,
-               run.memory_mb, float(run.params.latency))
+        key = (
+            dataclasses.replace(spec, J=0) if pad else spec,
+            run.trials,
+            run.precision,
+            run.memory_mb,
+            float(run.params.latency),
+        )
         groups.setdefault(key, []).append((i, spec))
-    return [Group(dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
-                  trials, precision, memory_mb, [i for i, _ in members])
-            for (_, trials, precision, memory_mb, _), members in groups.items()]
+    return [
+        Group(
+            dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
+            trials,
+            precision,
+            memory_mb,
+            [i for i, _ in members],
+        )
+        for (_, trials, precision, memory_mb, _), members in groups.items()
+    ]
 
 
 def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
@@ -72,16 +84,23 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
     params = [r.params for r in runs]
     bar = progress_bar(all(cfg.get("progress", True) for cfg in configs), desc, "chunk")
     t0 = time.perf_counter()
-    results = run_cells(group.spec, params, [r.seed for r in runs],
-                        group.trials, progress=bar, memory_mb=group.memory_mb)
+    results = run_cells(
+        group.spec,
+        params,
+        [r.seed for r in runs],
+        group.trials,
+        progress=bar,
+        memory_mb=group.memory_mb,
+    )
     if bar is not None:
         bar.close()
     for cfg, res in zip(configs, results):
         _DONE[identity(cfg)] = res
-    stats = {"compile_s": sum(r.compile_s for r in results),
-             "run_s": sum(r.run_s for r in results)}
-    log(f"{desc}: compile {stats['compile_s']:.1f} s, run {stats['run_s']:.1f} s "
-        f"(wall {time.perf_counter() - t0:.1f} s)")
+    stats = {"compile_s": sum(r.compile_s for r in results), "run_s": sum(r.run_s for r in results)}
+    log(
+        f"{desc}: compile {stats['compile_s']:.1f} s, run {stats['run_s']:.1f} s "
+        f"(wall {time.perf_counter() - t0:.1f} s)"
+    )
     return stats
 
 

@@ -51,12 +51,20 @@ def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: in
     runs = [run_cell(spec, params, int(cfg.seed) + 1 + r, trials).run_s for r in range(repeats)]
     run_s = statistics.median(runs)
     out = {
-        "policy": spec.policy, "grid": f"{spec.n1}x{spec.n2}", "k": int(cfg.k), "J": spec.J,
-        "T": spec.T, "mode": spec.mode, "trials": trials, "decisions": first.decisions,
-        "compile_s": round(first.compile_s, 3), "run_s_median": round(run_s, 4),
+        "policy": spec.policy,
+        "grid": f"{spec.n1}x{spec.n2}",
+        "k": int(cfg.k),
+        "J": spec.J,
+        "T": spec.T,
+        "mode": spec.mode,
+        "trials": trials,
+        "decisions": first.decisions,
+        "compile_s": round(first.compile_s, 3),
+        "run_s_median": round(run_s, 4),
         "decisions_per_s": round(first.decisions / run_s),
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
-        "device": str(jax.devices()[0]), "devices": jax.local_device_count(),
+        "device": str(jax.devices()[0]),
+        "devices": jax.local_device_count(),
         "precision": cfg.precision,
     }
     if numpy_trials:
@@ -74,8 +82,16 @@ def numpy_rate(cfg, spec, trials: int) -> float:
     rng = np.random.default_rng(int(cfg.seed))
     t0 = time.perf_counter()
     for _ in range(trials):
-        run_trial(rng, n1=spec.n1, n2=spec.n2, k=int(cfg.k), J=spec.J, T=spec.T,
-                  sigma2=float(cfg.noise.sigma2), band_scale=tuple(cfg.noise.band_scale))
+        run_trial(
+            rng,
+            n1=spec.n1,
+            n2=spec.n2,
+            k=int(cfg.k),
+            J=spec.J,
+            T=spec.T,
+            sigma2=float(cfg.noise.sigma2),
+            band_scale=tuple(cfg.noise.band_scale),
+        )
     return trials * spec.T / (time.perf_counter() - t0)
 
 
@@ -94,15 +110,22 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     sim = Simulator(spec, visible=visible_source(spec, params))
     pol = sim.policy
     keys = trial_keys(0, trials)
-    s = jax.jit(jax.vmap(lambda k: jax.lax.scan(lambda c, _: sim.step(c, params),
-                                                sim.init(k, params), None, length=40)[0]))(keys)
+    s = jax.jit(
+        jax.vmap(
+            lambda k: jax.lax.scan(
+                lambda c, _: sim.step(c, params), sim.init(k, params), None, length=40
+            )[0]
+        )
+    )(keys)
     post = jax.vmap(lambda p, h: pol.belief(p, h, params))(s.prec, s.hy)
 
     def table(key, post, p, h):
         mu, var, gamma = post
         bt = sbl.binarize(sbl.thompson_diag(key, mu, var), params.mu_s)
-        return (reward.delta_table(bt, p, h, gamma, pol.belief_var(params)),
-                reward.current_error(bt, p, h, gamma))
+        return (
+            reward.delta_table(bt, p, h, gamma, pol.belief_var(params)),
+            reward.current_error(bt, p, h, gamma),
+        )
 
     tab, cur = jax.vmap(table)(keys, post, s.prec, s.hy)
     view_sum = reward.make_view_sum(pol.table, sim.grid, tab.shape[-1])
@@ -118,12 +141,24 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
 
     parts = {
         "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), s.prec, s.hy),
-        "record (estimate, metrics)": (jax.vmap(
-            lambda p, h, b, st: sim._record(st, p, h, b, 0, 1.0, params)), s.prec, s.hy, post, s),
+        "record (estimate, metrics)": (
+            jax.vmap(lambda p, h, b, st: sim._record(st, p, h, b, 0, 1.0, params)),
+            s.prec,
+            s.hy,
+            post,
+            s,
+        ),
         "reward table (sample, delta)": (jax.vmap(table), keys, post, s.prec, s.hy),
         "view sum": (jax.vmap(view_sum), tab),
-        "choice": (jax.vmap(lambda L, p: reward.choose_travel(
-            L, lambda: dist(p), valid, params.alpha, params.radius)), L, s.pos[:, 0]),
+        "choice": (
+            jax.vmap(
+                lambda L, p: reward.choose_travel(
+                    L, lambda: dist(p), valid, params.alpha, params.radius
+                )
+            ),
+            L,
+            s.pos[:, 0],
+        ),
         "measure and deliver": (jax.vmap(deliver), s),
         "whole event step": (jax.vmap(scan16), s),
     }
@@ -147,8 +182,19 @@ def scaling(repeats: int, log=print) -> list[dict]:
     rows += [(p, g, n) for g, n in SCALING_ALL for p in POLICIES if p != "nats"]
     out = []
     for pol, g, n in rows:
-        cmd = [sys.executable, "-m", "nats_jax.bench", "--json", "--trials", str(n), "--repeats",
-               str(repeats), f"policy={pol}", f"grid.n1={g}", f"grid.n2={g}"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "nats_jax.bench",
+            "--json",
+            "--trials",
+            str(n),
+            "--repeats",
+            str(repeats),
+            f"policy={pol}",
+            f"grid.n1={g}",
+            f"grid.n2={g}",
+        ]
         res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
         if res.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
@@ -162,13 +208,14 @@ def scaling(repeats: int, log=print) -> list[dict]:
 def _line(r: dict) -> str:
     extra = ""
     if "numpy_decisions_per_s" in r:
-        extra = (f"; NumPy loop {r['numpy_decisions_per_s']:,} decisions/s, "
-                 f"{r['speedup_vs_numpy']}x")
-    return (f"{r['policy']:>9} {r['grid']} k={r['k']} J={r['J']} T={r['T']} {r['mode']} "
-            f"trials={r['trials']}: {r['decisions_per_s']:>9,} decisions/s "
-            f"(median run {r['run_s_median']:.3f} s), compile {r['compile_s']:.2f} s, "
-            f"peak RSS {r['peak_rss_mib']} MiB [{r['device']} x{r['devices']}, "
-            f"{r['precision']}]{extra}")
+        extra = f"; NumPy loop {r['numpy_decisions_per_s']:,} decisions/s, {r['speedup_vs_numpy']}x"
+    return (
+        f"{r['policy']:>9} {r['grid']} k={r['k']} J={r['J']} T={r['T']} {r['mode']} "
+        f"trials={r['trials']}: {r['decisions_per_s']:>9,} decisions/s "
+        f"(median run {r['run_s_median']:.3f} s), compile {r['compile_s']:.2f} s, "
+        f"peak RSS {r['peak_rss_mib']} MiB [{r['device']} x{r['devices']}, "
+        f"{r['precision']}]{extra}"
+    )
 
 
 def main(argv: list[str] | None = None):
@@ -176,8 +223,13 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--trials", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--policies", default=None, help="comma-separated; default: the config's")
-    ap.add_argument("--numpy", type=int, default=0, metavar="N",
-                    help="also time DESIGN 10's NumPy loop over N trials of the same cell")
+    ap.add_argument(
+        "--numpy",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also time DESIGN 10's NumPy loop over N trials of the same cell",
+    )
     ap.add_argument("--stages", action="store_true", help="stage profile of one NATS event")
     ap.add_argument("--scaling", action="store_true", help="the README's scaling table")
     ap.add_argument("--json", action="store_true", help="print one JSON line per cell")

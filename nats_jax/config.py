@@ -64,8 +64,11 @@ def _num(cfg, key):
     v = _get(cfg, key)
     out = _number(v, kind)
     if out is None:
-        raise ConfigError(key, v, f"an integer in [-{INT_MAX + 1}, {INT_MAX}]" if kind is int
-                          else "a finite number")
+        raise ConfigError(
+            key,
+            v,
+            f"an integer in [-{INT_MAX + 1}, {INT_MAX}]" if kind is int else "a finite number",
+        )
     return out
 
 
@@ -121,12 +124,20 @@ def build(cfg: Mapping) -> Run:
     # The action table (4 M actions) must exist before the full estimate of
     # `_check_memory` can be made; this lower bound of it (its per-action temporaries,
     # 16 floats each, see runner.bytes_per_trial) keeps a huge grid from allocating.
-    _check(M * 4 * 16 * 4 <= memory_mb * 2**20, "grid.n1", n1,
-           f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
-           f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)")
+    _check(
+        M * 4 * 16 * 4 <= memory_mb * 2**20,
+        "grid.n1",
+        n1,
+        f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
+        f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)",
+    )
     if not fov_table(make_grid(n1, n2)).any_valid.any():
-        raise ConfigError("grid.n1", n1, f"a grid with at least one valid action "
-                          f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)")
+        raise ConfigError(
+            "grid.n1",
+            n1,
+            f"a grid with at least one valid action "
+            f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
+        )
     start = _num(cfg, "grid.start_cell")
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
 
@@ -164,17 +175,25 @@ def build(cfg: Mapping) -> Run:
     fail_rate = _num(cfg, "sim.fail_rate")
     _check(fail_rate >= 0, "sim.fail_rate", fail_rate, "a number >= 0")
     fail_times = _list(cfg, "sim.fail_times", float, "a list of finite times or nulls")
-    _check(len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
-           "sim.fail_times", fail_times, f"at most J={J} times >= 0 (null: never fails)")
+    _check(
+        len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
+        "sim.fail_times",
+        fail_times,
+        f"at most J={J} times >= 0 (null: never fails)",
+    )
 
     mu_s = _num(cfg, "mu_s")
     _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
     samples = _get(cfg, "noise.samples")
     if samples:
         path = samples_path(samples)
-        _check(path is not None, "noise.samples", samples,
-               "a CSV file of distance,confidence samples (relative to the working folder "
-               "or the repository)")
+        _check(
+            path is not None,
+            "noise.samples",
+            samples,
+            "a CSV file of distance,confidence samples (relative to the working folder "
+            "or the repository)",
+        )
         from nats_jax import noise_model
 
         try:
@@ -182,17 +201,25 @@ def build(cfg: Mapping) -> Run:
         except ValueError as e:
             raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
         # A degenerate sample set (every confidence at mu_s, say) fits no curve.
-        _check(all(math.isfinite(v) and v > 0 for v in band_var), "noise.samples", samples,
-               f"samples whose fitted band variances are finite and > 0 (fitted {band_var} "
-               f"from {path})")
+        _check(
+            all(math.isfinite(v) and v > 0 for v in band_var),
+            "noise.samples",
+            samples,
+            f"samples whose fitted band variances are finite and > 0 (fitted {band_var} "
+            f"from {path})",
+        )
         sigma2, scale = noise_model.to_sigma2_band_scale(band_var)
     else:
         sigma2 = _num(cfg, "noise.sigma2")
         _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
         allowed = f"a list of {N_BANDS} finite numbers > 0"
         scale = _list(cfg, "noise.band_scale", float, allowed)
-        _check(len(scale) == N_BANDS and all(x is not None and x > 0 for x in scale),
-               "noise.band_scale", scale, allowed)
+        _check(
+            len(scale) == N_BANDS and all(x is not None and x > 0 for x in scale),
+            "noise.band_scale",
+            scale,
+            allowed,
+        )
     model = _get(cfg, "noise.model")
     _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
     terrain = _terrain(cfg, n1, n2, cell_size)
@@ -219,29 +246,66 @@ def build(cfg: Mapping) -> Run:
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
     slots = J_max if (J_max is not None and mode == "async") else J
-    spec = Spec(n1=n1, n2=n2, J=slots, T=T, policy=policy, mode=mode, em_iters=em_iters,
-                binarize=binarize, one_sided=model == "one_sided", cell_size=cell_size,
-                start_cell=start, terrain=terrain)
-    params = make_params(k=k, mu_s=mu_s, sigma2=sigma2, band_scale=scale, a=a, b=b,
-                         gamma0=gamma0, alpha=alpha, radius=radius, jitter=jitter,
-                         latency=latency, p_drop=p_drop, n_agents=J, sense_time=sense_time,
-                         speed=speed, fail_rate=fail_rate, fail_times=fail_times)
+    spec = Spec(
+        n1=n1,
+        n2=n2,
+        J=slots,
+        T=T,
+        policy=policy,
+        mode=mode,
+        em_iters=em_iters,
+        binarize=binarize,
+        one_sided=model == "one_sided",
+        cell_size=cell_size,
+        start_cell=start,
+        terrain=terrain,
+    )
+    params = make_params(
+        k=k,
+        mu_s=mu_s,
+        sigma2=sigma2,
+        band_scale=scale,
+        a=a,
+        b=b,
+        gamma0=gamma0,
+        alpha=alpha,
+        radius=radius,
+        jitter=jitter,
+        latency=latency,
+        p_drop=p_drop,
+        n_agents=J,
+        sense_time=sense_time,
+        speed=speed,
+        fail_rate=fail_rate,
+        fail_times=fail_times,
+    )
     from nats_jax.policies import PolicyError
 
     try:  # the first build of the policy: a bad external module is refused here
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
-    return Run(spec=spec, params=params, trials=trials, seed=_num(cfg, "seed"), k=k, J=J,
-               memory_mb=memory_mb, precision=precision, report_T=report_points(cfg, T),
-               thresholds=thresholds)
+    return Run(
+        spec=spec,
+        params=params,
+        trials=trials,
+        seed=_num(cfg, "seed"),
+        k=k,
+        J=J,
+        memory_mb=memory_mb,
+        precision=precision,
+        report_T=report_points(cfg, T),
+        thresholds=thresholds,
+    )
 
 
 def _policies_allowed() -> str:
     from nats_jax.policies import available
 
-    return (f"{', '.join(available())}, or an importable module exposing "
-            f"make(spec, grid, visibility=None) -> Policy")
+    return (
+        f"{', '.join(available())}, or an importable module exposing "
+        f"make(spec, grid, visibility=None) -> Policy"
+    )
 
 
 def report_points(cfg: Mapping, T: int) -> list[int]:
@@ -282,17 +346,25 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
     from nats_jax.runner import bytes_per_trial
 
     mb = bytes_per_trial(spec, params) / 2**20
-    _check(mb <= memory_mb, "sim.memory_mb", memory_mb,
-           f"at least {mb:,.0f} MB, what one trial of this cell needs ({spec.n1} x {spec.n2} "
-           f"grid, J={spec.J}, T={spec.T}); or a smaller cell")
+    _check(
+        mb <= memory_mb,
+        "sim.memory_mb",
+        memory_mb,
+        f"at least {mb:,.0f} MB, what one trial of this cell needs ({spec.n1} x {spec.n2} "
+        f"grid, J={spec.J}, T={spec.T}); or a smaller cell",
+    )
     isz = jnp.dtype(jnp.result_type(float)).itemsize
     # Record fields per measurement: full (bool), found, agent, action (int32), partial,
     # time (float) and travel (float per agent).
     host_mb = 2 * trials * spec.T * (1 + 3 * 4 + (2 + spec.J) * isz) / 2**20
     machine_mb = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
-    _check(host_mb <= machine_mb, "trials", trials,
-           f"a number whose records fit in this machine's {machine_mb:,.0f} MB "
-           f"(these need about {host_mb:,.0f} MB at T={spec.T}, J={spec.J})")
+    _check(
+        host_mb <= machine_mb,
+        "trials",
+        trials,
+        f"a number whose records fit in this machine's {machine_mb:,.0f} MB "
+        f"(these need about {host_mb:,.0f} MB at T={spec.T}, J={spec.J})",
+    )
 
 
 def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
@@ -302,12 +374,20 @@ def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
         return None
     fine = _num(cfg, "terrain.fine_size")
     ratio = cell_size / fine if fine > 0 else 0
-    _check(fine > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio,
-           "terrain.fine_size", fine, f"a number > 0 dividing grid.cell_size={cell_size:g}")
+    _check(
+        fine > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio,
+        "terrain.fine_size",
+        fine,
+        f"a number > 0 dividing grid.cell_size={cell_size:g}",
+    )
     path = _get(cfg, "terrain.path")
     if kind == "file":
-        _check(isinstance(path, str) and os.path.isfile(path), "terrain.path", path,
-               "an existing .npy or GeoTIFF height map file")
+        _check(
+            isinstance(path, str) and os.path.isfile(path),
+            "terrain.path",
+            path,
+            "an existing .npy or GeoTIFF height map file",
+        )
         from nats_jax.terrain import file_terrain
 
         try:
@@ -320,10 +400,18 @@ def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
     _check(0 < frac <= 1, "terrain.visible_fraction", frac, "a number in (0, 1]")
     relief = _num(cfg, "terrain.relief_m")
     _check(relief >= 0, "terrain.relief_m", relief, "a number >= 0")
-    return TerrainSpec(kind=kind, n1=n1, n2=n2, cell_size=cell_size, fine_size=fine,
-                       seed=_num(cfg, "terrain.seed"), relief_m=relief,
-                       path=None if path is None else os.path.abspath(str(path)),
-                       observer_height=height, visible_fraction=frac)
+    return TerrainSpec(
+        kind=kind,
+        n1=n1,
+        n2=n2,
+        cell_size=cell_size,
+        fine_size=fine,
+        seed=_num(cfg, "terrain.seed"),
+        relief_m=relief,
+        path=None if path is None else os.path.abspath(str(path)),
+        observer_height=height,
+        visible_fraction=frac,
+    )
 
 
 def samples_path(name: str) -> str | None:
@@ -353,12 +441,26 @@ def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[flo
     return tuple(float(v) for v in noise_model.band_variances(params, cell_size))
 
 
-def make_params(*, k=_D.k, mu_s=_D.mu_s, sigma2=_D.noise.sigma2,
-                band_scale=_D.noise.band_scale, a=_D.sbl.a, b=_D.sbl.b, gamma0=_D.sbl.gamma0,
-                alpha=_D.reward.alpha, radius=_D.reward.radius, jitter=_D.sim.jitter,
-                latency=_D.sim.latency, p_drop=_D.sim.p_drop, n_agents=None,
-                sense_time=_D.sim.sense_time, speed=_D.sim.speed, fail_rate=_D.sim.fail_rate,
-                fail_times=_D.sim.fail_times) -> Params:
+def make_params(
+    *,
+    k=_D.k,
+    mu_s=_D.mu_s,
+    sigma2=_D.noise.sigma2,
+    band_scale=_D.noise.band_scale,
+    a=_D.sbl.a,
+    b=_D.sbl.b,
+    gamma0=_D.sbl.gamma0,
+    alpha=_D.reward.alpha,
+    radius=_D.reward.radius,
+    jitter=_D.sim.jitter,
+    latency=_D.sim.latency,
+    p_drop=_D.sim.p_drop,
+    n_agents=None,
+    sense_time=_D.sim.sense_time,
+    speed=_D.sim.speed,
+    fail_rate=_D.sim.fail_rate,
+    fail_times=_D.sim.fail_times,
+) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first);
     defaults those of the schema (the paper's cell).
 
@@ -367,13 +469,24 @@ def make_params(*, k=_D.k, mu_s=_D.mu_s, sigma2=_D.noise.sigma2,
     fail_times lists agents 0, 1, ...'s failure times (None or inf: never)."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
-    return Params(k=jnp.asarray(k, jnp.int32), mu_s=num(mu_s), sigma2=num(sigma2),
-                  band_scale=num(np.asarray(band_scale, float)), a=num(a), b=num(b),
-                  gamma0=num(gamma0), alpha=num(alpha),
-                  radius=num(np.inf if radius is None else radius), jitter=num(jitter),
-                  latency=num(latency), p_drop=num(p_drop),
-                  n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32),
-                  sense_time=num(sense_time), inv_speed=num(0.0 if not speed else 1.0 / speed),
-                  fail_rate=num(fail_rate),
-                  fail_times=num(np.array([np.inf if t is None else t for t in fail_times],
-                                          dtype=float).reshape(-1)))
+    return Params(
+        k=jnp.asarray(k, jnp.int32),
+        mu_s=num(mu_s),
+        sigma2=num(sigma2),
+        band_scale=num(np.asarray(band_scale, float)),
+        a=num(a),
+        b=num(b),
+        gamma0=num(gamma0),
+        alpha=num(alpha),
+        radius=num(np.inf if radius is None else radius),
+        jitter=num(jitter),
+        latency=num(latency),
+        p_drop=num(p_drop),
+        n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32),
+        sense_time=num(sense_time),
+        inv_speed=num(0.0 if not speed else 1.0 / speed),
+        fail_rate=num(fail_rate),
+        fail_times=num(
+            np.array([np.inf if t is None else t for t in fail_times], dtype=float).reshape(-1)
+        ),
+    )

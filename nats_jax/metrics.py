@@ -28,8 +28,15 @@ def crossing(mean: np.ndarray, se: np.ndarray, thr: float, J: int) -> dict:
     """
     t, lo, hi = first_above(mean, thr), first_above(mean + se, thr), first_above(mean - se, thr)
     per = lambda v: None if v is None else v / J  # noqa: E731
-    return {"threshold": thr, "T": t, "T_early": lo, "T_late": hi,
-            "time": per(t), "time_early": per(lo), "time_late": per(hi)}
+    return {
+        "threshold": thr,
+        "T": t,
+        "T_early": lo,
+        "T_late": hi,
+        "time": per(t),
+        "time_early": per(lo),
+        "time_late": per(hi),
+    }
 
 
 def time_to_threshold(full: np.ndarray, thr: float, J: int) -> dict:
@@ -49,13 +56,17 @@ def travel_until_recovery(full: np.ndarray, travel: np.ndarray) -> dict:
     first = np.argmax(full, axis=1)
     per_trial = np.asarray(travel)[np.arange(full.shape[0]), first].mean(axis=-1)[hit]
     n = int(hit.sum())
-    return {"mean": float(per_trial.mean()) if n else None,
-            "se": float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
-            "found": n, "trials": int(full.shape[0])}
+    return {
+        "mean": float(per_trial.mean()) if n else None,
+        "se": float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
+        "found": n,
+        "trials": int(full.shape[0]),
+    }
 
 
-def found_by_budget(found: np.ndarray, travel: np.ndarray,
-                    budgets) -> tuple[np.ndarray, np.ndarray]:
+def found_by_budget(
+    found: np.ndarray, travel: np.ndarray, budgets
+) -> tuple[np.ndarray, np.ndarray]:
     """Targets located within a travel budget: mean and SE over trials (B,).
 
     found (trials, T) true targets inside the estimate after each measurement, travel

@@ -72,9 +72,22 @@ import optax
 from jax.scipy.special import log_ndtr, ndtr
 
 __all__ = [
-    "VarianceParams", "FitInfo", "make_params", "from_design", "variance", "log_prob",
-    "neg_log_likelihood", "confidence_moments", "fit", "log_variance_se", "band_variances",
-    "to_sigma2_band_scale", "load_samples", "save_samples", "generate_samples", "plot_fit",
+    "VarianceParams",
+    "FitInfo",
+    "make_params",
+    "from_design",
+    "variance",
+    "log_prob",
+    "neg_log_likelihood",
+    "confidence_moments",
+    "fit",
+    "log_variance_se",
+    "band_variances",
+    "to_sigma2_band_scale",
+    "load_samples",
+    "save_samples",
+    "generate_samples",
+    "plot_fit",
 ]
 
 _LOG2 = math.log(2.0)
@@ -115,13 +128,16 @@ def make_params(floor: float, scale: float, power: float) -> VarianceParams:
 def curve_through(var_at: float, d_at: float, floor: float, power: float) -> VarianceParams:
     """The curve with the given floor and power that passes through ``var(d_at) = var_at``."""
     if not (d_at > 0 and var_at > floor):
-        raise ValueError(f"curve_through: need d_at > 0 and var_at > floor, got "
-                         f"d_at={d_at!r}, var_at={var_at!r}, floor={floor!r}")
+        raise ValueError(
+            f"curve_through: need d_at > 0 and var_at > floor, got "
+            f"d_at={d_at!r}, var_at={var_at!r}, floor={floor!r}"
+        )
     return make_params(floor, (var_at - floor) / d_at**power, power)
 
 
-def from_design(sigma2: float = 0.005, cell_size: float = 1.0,
-                rel_floor: float = 1e-9) -> VarianceParams:
+def from_design(
+    sigma2: float = 0.005, cell_size: float = 1.0, rel_floor: float = 1e-9
+) -> VarianceParams:
     """The DESIGN default bands as a curve: ``var(r * cell_size) = sigma2 * r**2``.
 
     (A floor of ``rel_floor * sigma2`` keeps every parameter finite.)"""
@@ -201,8 +217,10 @@ def _check_arrays(d, c, mu_s, where: str):
     d = np.asarray(d, dtype=np.float64)
     c = np.asarray(c, dtype=np.float64)
     if d.ndim != 1 or c.ndim != 1 or d.shape != c.shape:
-        raise ValueError(f"{where}: distance and confidence must be 1-D arrays of equal "
-                         f"length, got shapes {d.shape} and {c.shape}")
+        raise ValueError(
+            f"{where}: distance and confidence must be 1-D arrays of equal "
+            f"length, got shapes {d.shape} and {c.shape}"
+        )
     if not (np.all(np.isfinite(d)) and np.all(np.isfinite(c))):
         raise ValueError(f"{where}: distances and confidences must be finite")
     if np.any(d < 0):
@@ -283,8 +301,14 @@ def _to_internal(params: VarianceParams, d_ref) -> np.ndarray:
     return np.array([lf, ls + math.exp(lp) * math.log(d_ref), lp])
 
 
-def fit(d, c, mu_s: float = 1.0, steps: int = 1500, learning_rate: float = 0.05,
-        init: VarianceParams | None = None) -> tuple[VarianceParams, FitInfo]:
+def fit(
+    d,
+    c,
+    mu_s: float = 1.0,
+    steps: int = 1500,
+    learning_rate: float = 0.05,
+    init: VarianceParams | None = None,
+) -> tuple[VarianceParams, FitInfo]:
     """Maximum-likelihood fit of the variance curve to confidences ``c`` of true objects at
     distances ``d`` (metres), under the one-sided clipped Gaussian model.
 
@@ -303,20 +327,33 @@ def fit(d, c, mu_s: float = 1.0, steps: int = 1500, learning_rate: float = 0.05,
     f = jnp.result_type(float)
     dn = d / d_ref
     theta0 = _moment_init(dn, c, mu_s) if init is None else _to_internal(init, d_ref)
-    theta, hist, gnorm = _adam_fit(jnp.asarray(theta0, f), jnp.asarray(dn, f),
-                                   jnp.asarray(c, f), jnp.asarray(mu_s, f),
-                                   steps=int(steps), learning_rate=float(learning_rate))
+    theta, hist, gnorm = _adam_fit(
+        jnp.asarray(theta0, f),
+        jnp.asarray(dn, f),
+        jnp.asarray(c, f),
+        jnp.asarray(mu_s, f),
+        steps=int(steps),
+        learning_rate=float(learning_rate),
+    )
     params = _to_metres(theta, d_ref)
     nll = neg_log_likelihood(params, d, c, mu_s)
     if not (np.all(np.isfinite(params)) and np.isfinite(nll)):
         # E.g. every confidence at mu_s: the likelihood grows without bound as the
         # variance shrinks to 0, and the fit runs off to NaN.
-        raise ValueError(f"fit: no finite maximum-likelihood curve for these {len(d)} "
-                         f"samples (fitted {tuple(params)}); they need confidences below "
-                         f"{mu_s:g} at several distances")
-    return params, FitInfo(nll=nll, mean_nll=nll / len(d), history=np.asarray(hist),
-                           grad_norm=float(gnorm), n=len(d), n_zero=int(np.sum(c == 0)),
-                           d_ref=d_ref)
+        raise ValueError(
+            f"fit: no finite maximum-likelihood curve for these {len(d)} "
+            f"samples (fitted {tuple(params)}); they need confidences below "
+            f"{mu_s:g} at several distances"
+        )
+    return params, FitInfo(
+        nll=nll,
+        mean_nll=nll / len(d),
+        history=np.asarray(hist),
+        grad_norm=float(gnorm),
+        n=len(d),
+        n_zero=int(np.sum(c == 0)),
+        d_ref=d_ref,
+    )
 
 
 def log_variance_se(params: VarianceParams, d, c, d_query, mu_s: float = 1.0) -> np.ndarray:
@@ -330,8 +367,11 @@ def log_variance_se(params: VarianceParams, d, c, d_query, mu_s: float = 1.0) ->
     d_ref = float(np.max(d)) if np.any(d > 0) else 1.0
     theta = jnp.asarray(_to_internal(params, d_ref), f)
     dq = jnp.atleast_1d(jnp.asarray(np.asarray(d_query, np.float64) / d_ref, f))
-    return np.asarray(_log_variance_se(theta, jnp.asarray(d / d_ref, f), jnp.asarray(c, f),
-                                       jnp.asarray(mu_s, f), dq))
+    return np.asarray(
+        _log_variance_se(
+            theta, jnp.asarray(d / d_ref, f), jnp.asarray(c, f), jnp.asarray(mu_s, f), dq
+        )
+    )
 
 
 @jax.jit
@@ -340,16 +380,18 @@ def _log_variance_se(theta, d, c, mu_s, dq):
         return -jnp.sum(_log_prob_var(variance(VarianceParams(*th), d), c, mu_s))
 
     cov = jnp.linalg.inv(jax.hessian(nll)(theta))
-    jac = jax.vmap(jax.grad(lambda th, x: jnp.log(variance(VarianceParams(*th), x))),
-                   in_axes=(None, 0))(theta, dq)
+    jac = jax.vmap(
+        jax.grad(lambda th, x: jnp.log(variance(VarianceParams(*th), x))), in_axes=(None, 0)
+    )(theta, dq)
     return jnp.sqrt(jnp.maximum(jnp.einsum("qi,ij,qj->q", jac, cov, jac), 0.0))
 
 
 # ---------------------------------------------------------------------------------------
 # Simulator hook (DESIGN 7)
 # ---------------------------------------------------------------------------------------
-def band_variances(params: VarianceParams, cell_size: float,
-                   depths: Sequence[float] = (1, 2, 3)) -> jax.Array:
+def band_variances(
+    params: VarianceParams, cell_size: float, depths: Sequence[float] = (1, 2, 3)
+) -> jax.Array:
     """Noise variances of the FOV rows: var(depth * cell_size) for each row depth (cells),
     shape (len(depths),) = (3,) for the simulator's bands 0, 1, 2."""
     if not cell_size > 0:
@@ -371,11 +413,11 @@ def _parse_float(text: str, path, line: int, column: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"{path}: line {line}: {column}: could not parse {text.strip()!r} "
-                         f"as a number") from None
+        raise ValueError(
+            f"{path}: line {line}: {column}: could not parse {text.strip()!r} as a number"
+        ) from None
     if not math.isfinite(v):
-        raise ValueError(f"{path}: line {line}: {column}: {text.strip()!r} is not a finite "
-                         f"number")
+        raise ValueError(f"{path}: line {line}: {column}: {text.strip()!r} is not a finite number")
     return v
 
 
@@ -408,15 +450,19 @@ def load_samples(path, mu_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     first_line, first = rows[0]
     if all(_is_number(x) for x in first):
         if len(first) != 2:
-            raise ValueError(f"{path}: line {first_line}: a headerless file needs exactly 2 "
-                             f"columns (distance, confidence), got {len(first)}")
+            raise ValueError(
+                f"{path}: line {first_line}: a headerless file needs exactly 2 "
+                f"columns (distance, confidence), got {len(first)}"
+            )
         width, i_d, i_c, data = 2, 0, 1, rows
     else:
         names = [x.lower() for x in first]
         missing = [k for k in ("distance", "confidence") if k not in names]
         if missing:
-            raise ValueError(f"{path}: line {first_line}: header lacks column(s) "
-                             f"{', '.join(missing)} (found: {', '.join(first)})")
+            raise ValueError(
+                f"{path}: line {first_line}: header lacks column(s) "
+                f"{', '.join(missing)} (found: {', '.join(first)})"
+            )
         width, data = len(names), rows[1:]
         i_d, i_c = names.index("distance"), names.index("confidence")
         if not data:
@@ -442,13 +488,19 @@ def save_samples(path, d, c, mu_s: float = 1.0) -> None:
     from nats_jax import store
 
     d, c = _check_arrays(d, c, mu_s, f"save_samples({path})")
-    store.atomic_text(os.fspath(path), "distance,confidence\n"
-                      + "".join(f"{a:.17g},{b:.17g}\n" for a, b in zip(d, c)))
+    store.atomic_text(
+        os.fspath(path),
+        "distance,confidence\n" + "".join(f"{a:.17g},{b:.17g}\n" for a, b in zip(d, c)),
+    )
 
 
-def generate_samples(seed: int, n: int, curve: VarianceParams | Callable,
-                     d_range: tuple[float, float] = (0.0, 120.0),
-                     mu_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def generate_samples(
+    seed: int,
+    n: int,
+    curve: VarianceParams | Callable,
+    d_range: tuple[float, float] = (0.0, 120.0),
+    mu_s: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """n synthetic samples: d ~ U(d_range), c = clip(mu_s - |n|, 0, mu_s), n ~ N(0, var(d)).
 
     ``curve`` is VarianceParams (evaluated in float64 NumPy) or any callable
@@ -462,12 +514,13 @@ def generate_samples(seed: int, n: int, curve: VarianceParams | Callable,
     rng = np.random.default_rng(seed)
     d = rng.uniform(lo, hi, size=n)
     if isinstance(curve, VarianceParams):  # float64 NumPy: samples do not depend on JAX
-        var = curve.floor + curve.scale * d ** curve.power
+        var = curve.floor + curve.scale * d**curve.power
     else:
         var = np.asarray(curve(d), np.float64)
     if var.shape != d.shape or not np.all(np.isfinite(var) & (var >= 0)):
-        raise ValueError("generate_samples: the curve must give a finite variance >= 0 at "
-                         "every distance")
+        raise ValueError(
+            "generate_samples: the curve must give a finite variance >= 0 at every distance"
+        )
     noise = np.sqrt(var) * rng.standard_normal(n)
     return d, np.clip(mu_s - np.abs(noise), 0.0, mu_s)
 
@@ -493,8 +546,14 @@ def plot_fit(d, c, params: VarianceParams, path, mu_s: float = 1.0, bins: int = 
     fig = Figure(figsize=(10, 4), dpi=110)
     FigureCanvasAgg(fig)
     ax0, ax1 = fig.subplots(1, 2)
-    h = ax0.hist2d(d, c, bins=(40, 25), range=((lo, hi if hi > lo else lo + 1), (0, mu_s)),
-                   cmap="Greys", cmin=1)
+    h = ax0.hist2d(
+        d,
+        c,
+        bins=(40, 25),
+        range=((lo, hi if hi > lo else lo + 1), (0, mu_s)),
+        cmap="Greys",
+        cmin=1,
+    )
     fig.colorbar(h[3], ax=ax0, label="samples")
     ax0.plot(grid, mean, color="tab:red", label="fitted mean confidence")
     band = (np.clip(mean - sd, 0, mu_s), np.clip(mean + sd, 0, mu_s))
@@ -516,17 +575,31 @@ def plot_fit(d, c, params: VarianceParams, path, mu_s: float = 1.0, bins: int = 
             xs.append(float(np.mean(d[m])))
             ms.append(float(np.mean(r2[m])))
             ses.append(float(np.std(r2[m]) / math.sqrt(m.sum())))
-    ax1.plot(grid, var, color="tab:blue",
-             label=f"fit: {params.floor:.3g} + {params.scale:.3g} d^{params.power:.3g}")
-    ax1.errorbar(xs, ms, yerr=ses, fmt="o", color="k", ms=3, capsize=2,
-                 label="per-bin mean $(\\mu_s - c)^2$ (ignores clipping)")
+    ax1.plot(
+        grid,
+        var,
+        color="tab:blue",
+        label=f"fit: {params.floor:.3g} + {params.scale:.3g} d^{params.power:.3g}",
+    )
+    ax1.errorbar(
+        xs,
+        ms,
+        yerr=ses,
+        fmt="o",
+        color="k",
+        ms=3,
+        capsize=2,
+        label="per-bin mean $(\\mu_s - c)^2$ (ignores clipping)",
+    )
     ax1.set_xlabel("distance (m)")
     ax1.set_ylabel("noise variance")
     ax1.legend(loc="upper left", fontsize=8)
     for ax in (ax0, ax1):
         ax.grid(alpha=0.3)
-    fig.suptitle(f"one-sided detector noise model, {len(d)} samples "
-                 f"({int(np.sum(c == 0))} at c = 0)", fontsize=10)
+    fig.suptitle(
+        f"one-sided detector noise model, {len(d)} samples ({int(np.sum(c == 0))} at c = 0)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, format="png")
 
@@ -535,8 +608,9 @@ def plot_fit(d, c, params: VarianceParams, path, mu_s: float = 1.0, bins: int = 
 # Command line
 # ---------------------------------------------------------------------------------------
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m nats_jax.noise_model", description=__doc__
-                                .split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m nats_jax.noise_model", description=__doc__.split("\n")[0]
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="write synthetic samples from a known curve")
     g.add_argument("out")
@@ -558,16 +632,20 @@ def main(argv=None) -> None:
         curve = curve_through(a.var_at[1], a.var_at[0], a.floor, a.power)
         d, c = generate_samples(a.seed, a.n, curve, tuple(a.d_range), a.mu_s)
         save_samples(a.out, d, c, a.mu_s)
-        print(f"wrote {a.n} samples to {a.out} (curve {curve.floor:g} + {curve.scale:.6g} "
-              f"d^{curve.power:g}; {int(np.sum(c == 0))} at c = 0)")
+        print(
+            f"wrote {a.n} samples to {a.out} (curve {curve.floor:g} + {curve.scale:.6g} "
+            f"d^{curve.power:g}; {int(np.sum(c == 0))} at c = 0)"
+        )
         return
     d, c = load_samples(a.csv, a.mu_s)
     params, info = fit(d, c, a.mu_s, steps=a.steps)
     bv = np.asarray(band_variances(params, a.cell_size))
     se = log_variance_se(params, d, c, np.array([1.0, 2.0, 3.0]) * a.cell_size, a.mu_s)
     sigma2, scale = to_sigma2_band_scale(bv)
-    print(f"{info.n} samples ({info.n_zero} at c = 0), nll {info.nll:.3f} "
-          f"(mean {info.mean_nll:.5f}), |grad| {info.grad_norm:.2e}")
+    print(
+        f"{info.n} samples ({info.n_zero} at c = 0), nll {info.nll:.3f} "
+        f"(mean {info.mean_nll:.5f}), |grad| {info.grad_norm:.2e}"
+    )
     print(f"var(d) = {params.floor:.6g} + {params.scale:.6g} * d^{params.power:.6g}")
     for r, (v, s) in enumerate(zip(bv, se), start=1):
         print(f"  row {r} (d = {r * a.cell_size:g} m): var {v:.6g}  (+-{100 * s:.1f}% s.e.)")

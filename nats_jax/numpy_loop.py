@@ -14,9 +14,22 @@ import numpy as np
 from nats_jax.world import fov_table, make_grid
 
 
-def run_trial(rng: np.random.Generator, n1=16, n2=16, k=5, J=4, T=128, sigma2=0.005,
-              band_scale=(1.0, 4.0, 9.0), mu_s=1.0, a=0.1, b=1.0, gamma0=1e8, em_iters=30,
-              jitter=0.5) -> np.ndarray:
+def run_trial(
+    rng: np.random.Generator,
+    n1=16,
+    n2=16,
+    k=5,
+    J=4,
+    T=128,
+    sigma2=0.005,
+    band_scale=(1.0, 4.0, 9.0),
+    mu_s=1.0,
+    a=0.1,
+    b=1.0,
+    gamma0=1e8,
+    em_iters=30,
+    jitter=0.5,
+) -> np.ndarray:
     """Full recovery (bool (T,)) after each measurement of one NATS trial."""
     M = n1 * n2
     tab = fov_table(make_grid(n1, n2))
@@ -42,8 +55,11 @@ def run_trial(rng: np.random.Generator, n1=16, n2=16, k=5, J=4, T=128, sigma2=0.
         P = 1.0 / gamma + prec
         c, s = np.where(tab.valid, tab.cells, 0), slot_var
         w = 1.0 / s
-        d = ((bt[c] - (hy[c] + bt[c] * w) / (P[c] + w)) ** 2 + w / (P[c] + w) ** 2
-             - (bt[c] - hy[c] / P[c]) ** 2)
+        d = (
+            (bt[c] - (hy[c] + bt[c] * w) / (P[c] + w)) ** 2
+            + w / (P[c] + w) ** 2
+            - (bt[c] - hy[c] / P[c]) ** 2
+        )
         L = np.sum((bt - mu) ** 2) + np.where(tab.valid, d, 0.0).sum(axis=1)
         return int(np.argmin(np.where(tab.any_valid, L, np.inf)))
 

@@ -21,8 +21,9 @@ def se_band(ax, x, mean, se, label=None, color=None, alpha=0.2, clip=(0, 1)):
     return line
 
 
-def recovery_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: str,
-                    J: int | None = None):
+def recovery_figure(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: str, J: int | None = None
+):
     """Mean full-recovery rate with a standard-error band, one line per label.
 
     With J given, a top axis shows time T/J."""
@@ -47,9 +48,13 @@ def recovery_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str
 
 # One colour and label per policy, the same in every figure.
 STYLE = {
-    "nats": ("NATS", "tab:blue"), "nats_flat": ("NATS (noise-unaware)", "tab:cyan"),
-    "rsi": ("RSI", "tab:red"), "bints": ("BinTS", "tab:purple"), "ig": ("IG", "tab:orange"),
-    "point": ("Point", "tab:gray"), "rnd": ("Rnd", "tab:green"),
+    "nats": ("NATS", "tab:blue"),
+    "nats_flat": ("NATS (noise-unaware)", "tab:cyan"),
+    "rsi": ("RSI", "tab:red"),
+    "bints": ("BinTS", "tab:purple"),
+    "ig": ("IG", "tab:orange"),
+    "point": ("Point", "tab:gray"),
+    "rnd": ("Rnd", "tab:green"),
 }
 
 
@@ -114,10 +119,12 @@ def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
         xs = np.array([r[x] for r in got], float)
         ys = np.array([r["time"] for r in got])
         lo = np.array([r["time_early"] for r in got])
-        hi = np.array([r["time_late"] if r["time_late"] is not None else r["T_max"] / r["J"]
-                       for r in got])
-        ax.errorbar(xs, ys, yerr=[ys - lo, hi - ys], marker="o", ms=4, capsize=3,
-                    label=label, color=color)
+        hi = np.array(
+            [r["time_late"] if r["time_late"] is not None else r["T_max"] / r["J"] for r in got]
+        )
+        ax.errorbar(
+            xs, ys, yerr=[ys - lo, hi - ys], marker="o", ms=4, capsize=3, label=label, color=color
+        )
     if x == "J":
         ax.set_xscale("log", base=2)
         ax.set_xlabel("number of agents J")
@@ -127,8 +134,7 @@ def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     if missing:
-        fig.text(0.01, 0.01, "never reached within T: " + "; ".join(missing), fontsize=7,
-                 wrap=True)
+        fig.text(0.01, 0.01, "never reached within T: " + "; ".join(missing), fontsize=7, wrap=True)
     ax.set_title(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.06 if missing else 0, 1, 1))
     _save(fig, base)
@@ -144,9 +150,14 @@ def travel_figure(rows: list[dict], base: str, title: str = ""):
     means = [r["travel_mean"] for r in rows]
     ax.bar(labels, means, yerr=[r["travel_se"] or 0 for r in rows], color=colors, capsize=4)
     for i, r in enumerate(rows):
-        ax.text(i, means[i] + (r["travel_se"] or 0),
-                f"{means[i]:.0f} m\n{r['found']}/{r['trials']}", ha="center", va="bottom",
-                fontsize=8)
+        ax.text(
+            i,
+            means[i] + (r["travel_se"] or 0),
+            f"{means[i]:.0f} m\n{r['found']}/{r['trials']}",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
     ax.set_ylabel("metres per agent until located")
     ax.set_ylim(0, max(m + (r["travel_se"] or 0) for m, r in zip(means, rows)) * 1.2)
     ax.set_title(title, fontsize=10)
@@ -170,8 +181,9 @@ def budget_figure(rows: list[dict], base: str, title: str = ""):
     one panel per travel setting (alpha, radius) when the cells vary it."""
     settings = sorted({_setting(r) for r in rows})
     n = len(settings)
-    fig, axes = plt.subplots(1, n, figsize=(5.5 if n == 1 else 4.2 * n, 3.8), dpi=120,
-                             sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        1, n, figsize=(5.5 if n == 1 else 4.2 * n, 3.8), dpi=120, sharey=True, squeeze=False
+    )
     for ax, setting in zip(axes[0], settings):
         mine = [r for r in rows if _setting(r) == setting]
         for pol in _order({r["policy"] for r in mine}):

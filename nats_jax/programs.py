@@ -51,8 +51,14 @@ def stack_params(params: list[Params]) -> Params:
         if len(vals) > 1:
             raise ValueError(f"cells batched into one program must share {f}; got {vals}")
     n = max(p.fail_times.shape[0] for p in params)
-    params = [p._replace(fail_times=jnp.pad(p.fail_times, (0, n - p.fail_times.shape[0]),
-                                            constant_values=jnp.inf)) for p in params]
+    params = [
+        p._replace(
+            fail_times=jnp.pad(
+                p.fail_times, (0, n - p.fail_times.shape[0]), constant_values=jnp.inf
+            )
+        )
+        for p in params
+    ]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
     return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
 
@@ -67,8 +73,15 @@ def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str
     """A program is reused for the same spec, batch shape, visibility source, precision,
     devices and the shapes and dtypes of the traced parameters (values may change; a
     new shape, e.g. a longer sim.fail_times, compiles a new program)."""
-    return (spec, cells, trials, visible, param_shapes(params), bool(jax.config.jax_enable_x64),
-            jax.local_device_count())
+    return (
+        spec,
+        cells,
+        trials,
+        visible,
+        param_shapes(params),
+        bool(jax.config.jax_enable_x64),
+        jax.local_device_count(),
+    )
 
 
 def is_cached(spec: Spec, cells: int, trials: int, params: Params, visible: str) -> bool:
@@ -99,13 +112,15 @@ def use_compile_cache():
         return
     if not where:
         root = os.environ.get("NATS_JAX_CACHE") or os.path.join(
-            os.path.expanduser("~"), ".cache", "nats_jax")
+            os.path.expanduser("~"), ".cache", "nats_jax"
+        )
         where = os.path.join(root, "xla")
     jax.config.update("jax_compilation_cache_dir", where)
 
 
-def program(spec: Spec, cells: int, trials: int, params: Params,
-            visible: str = "pooled") -> Program:
+def program(
+    spec: Spec, cells: int, trials: int, params: Params, visible: str = "pooled"
+) -> Program:
     """Compiled (init, run) for one spec and batch shape; params batched over cells.
 
     Cached (`_cache_key`): a change of any traced number (k, sigma2, alpha, n_agents,
@@ -123,7 +138,7 @@ def program(spec: Spec, cells: int, trials: int, params: Params,
     def batched(f):  # over trials (params shared), then over cells
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
 
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:devices_for(trials)]), ("trials",))
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials)]), ("trials",))
     by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
     shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
@@ -136,8 +151,11 @@ def program(spec: Spec, cells: int, trials: int, params: Params,
     def run_chunk(s, p):  # named: jax.log_compiles reports its traces by this name
         return env.run(s, p, chunk)
 
-    run = jax.jit(batched(run_chunk), in_shardings=(by_trial, shared),
-                  out_shardings=by_trial).lower(state, params).compile()
+    run = (
+        jax.jit(batched(run_chunk), in_shardings=(by_trial, shared), out_shardings=by_trial)
+        .lower(state, params)
+        .compile()
+    )
     finish = jax.jit(batched(env.finish))
     prog = Program(env, init, run, finish, chunk, time.perf_counter() - t0, by_trial, shared)
     _PROGRAMS[key] = prog

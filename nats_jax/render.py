@@ -57,8 +57,10 @@ def _check_inputs(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         raise ValueError(f"grid.xy must have shape (M, 2) = ({M}, 2), got {xy.shape}")
     beta = np.asarray(beta, np.float64)
     if beta.shape != (M,):
-        raise ValueError(f"beta must have shape (M,) = ({M},) for the {grid.n1} x {grid.n2} "
-                         f"grid, got {beta.shape}")
+        raise ValueError(
+            f"beta must have shape (M,) = ({M},) for the {grid.n1} x {grid.n2} "
+            f"grid, got {beta.shape}"
+        )
     J = int(J)
     if J < 1:
         raise ValueError(f"J must be >= 1, got {J}")
@@ -68,12 +70,16 @@ def _check_inputs(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         raise ValueError("agent has length 0: nothing to render")
     action_cells = _int_array("action_cells", action_cells, 2)
     if action_cells.shape[0] != T:
-        raise ValueError(f"action_cells must have shape (T, Q) with T = {T} "
-                         f"(from agent {agent.shape}), got {action_cells.shape}")
+        raise ValueError(
+            f"action_cells must have shape (T, Q) with T = {T} "
+            f"(from agent {agent.shape}), got {action_cells.shape}"
+        )
     action_pos = _int_array("action_pos", action_pos, 1)
     if action_pos.shape != (T,):
-        raise ValueError(f"action_pos must have shape (T,) = ({T},) (from agent {agent.shape}), "
-                         f"got {action_pos.shape}")
+        raise ValueError(
+            f"action_pos must have shape (T,) = ({T},) (from agent {agent.shape}), "
+            f"got {action_pos.shape}"
+        )
     mu = np.asarray(mu, np.float64)
     if mu.shape != (T, M):
         raise ValueError(f"mu must have shape (T, M) = ({T}, {M}), got {mu.shape}")
@@ -86,17 +92,22 @@ def _check_inputs(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         raise ValueError(f"agent values must lie in [-1, J) = [-1, {J}), got e.g. {int(bad[0])}")
     live = agent >= 0
     if np.any((action_cells < 0) | (action_cells > M)):
-        raise ValueError(f"action_cells values must lie in [0, M] = [0, {M}] (M = invalid slot), "
-                         f"got range [{action_cells.min()}, {action_cells.max()}]")
+        raise ValueError(
+            f"action_cells values must lie in [0, M] = [0, {M}] (M = invalid slot), "
+            f"got range [{action_cells.min()}, {action_cells.max()}]"
+        )
     if np.any(live & ((action_pos < 0) | (action_pos >= M))):
         p = action_pos[live]
-        raise ValueError(f"action_pos of completed measurements must lie in [0, M) = [0, {M}), "
-                         f"got range [{p.min()}, {p.max()}]")
+        raise ValueError(
+            f"action_pos of completed measurements must lie in [0, M) = [0, {M}), "
+            f"got range [{p.min()}, {p.max()}]"
+        )
     if heights is not None:
         heights = np.asarray(heights, np.float64)
         if heights.ndim != 2 or heights.size == 0:
-            raise ValueError("heights must be a non-empty 2-D (rows, columns) map, "
-                             f"got shape {heights.shape}")
+            raise ValueError(
+                f"heights must be a non-empty 2-D (rows, columns) map, got shape {heights.shape}"
+            )
         H, W = heights.shape
         cs = float(grid.cell_size)
         fs = cs * grid.n1 / W if fine_size is None else float(fine_size)
@@ -106,7 +117,8 @@ def _check_inputs(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
             if abs(n_fine * fs - n_cells * cs) > 1e-6 * n_cells * cs:
                 raise ValueError(
                     f"heights shape {heights.shape} does not cover the {grid.n1} x {grid.n2} grid: "
-                    f"{n_fine} {side} x fine_size {fs:g} m != {n_cells} cells x cell_size {cs:g} m")
+                    f"{n_fine} {side} x fine_size {fs:g} m != {n_cells} cells x cell_size {cs:g} m"
+                )
         fine_size = fs
     return beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size
 
@@ -144,10 +156,26 @@ def _heat_cmap() -> ListedColormap:
 # ---------------------------------------------------------------- rendering
 
 
-def render_episode(prefix, *, grid, beta, agent, action_cells, action_pos, mu, est, J,
-                   heights=None, fine_size=None, fmt: str = "auto", fps: float = 4,
-                   max_frames: int = 120, title: str = "", dpi: int = 100,
-                   png_dpi: int = 150) -> list[str]:
+def render_episode(
+    prefix,
+    *,
+    grid,
+    beta,
+    agent,
+    action_cells,
+    action_pos,
+    mu,
+    est,
+    J,
+    heights=None,
+    fine_size=None,
+    fmt: str = "auto",
+    fps: float = 4,
+    max_frames: int = 120,
+    title: str = "",
+    dpi: int = 100,
+    png_dpi: int = 150,
+) -> list[str]:
     """Animate one episode; returns the written paths [animation, still] (still only for fmt="png").
 
     prefix: output path without extension; its folder is created.
@@ -185,7 +213,8 @@ def render_episode(prefix, *, grid, beta, agent, action_cells, action_pos, mu, e
     if not (float(fps) > 0):
         raise ValueError(f"fps must be > 0, got {fps}")
     beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size = _check_inputs(
-        grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size)
+        grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size
+    )
     frames = frame_indices(agent.shape[0], max_frames)
     if fmt == "auto":
         fmt = "mp4" if have_ffmpeg() else "gif"
@@ -197,8 +226,9 @@ def render_episode(prefix, *, grid, beta, agent, action_cells, action_pos, mu, e
     if folder:
         os.makedirs(folder, exist_ok=True)
 
-    fig, update, dynamic = _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J,
-                                         heights, fine_size, title)
+    fig, update, dynamic = _build_figure(
+        grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title
+    )
     written = []
     try:
         if fmt == "gif":
@@ -206,8 +236,13 @@ def render_episode(prefix, *, grid, beta, agent, action_cells, action_pos, mu, e
             images = _blit_frames(fig, update, dynamic, frames, dpi)
             # As matplotlib's PillowWriter writes it, from frames drawn by blitting (only
             # the changing artists are redrawn over a cached background).
-            images[0].save(path, save_all=True, append_images=images[1:],
-                           duration=max(1, int(round(1000.0 / float(fps)))), loop=0)
+            images[0].save(
+                path,
+                save_all=True,
+                append_images=images[1:],
+                duration=max(1, int(round(1000.0 / float(fps)))),
+                loop=0,
+            )
             written.append(path)
         elif fmt == "mp4":
             path = f"{prefix}.mp4"
@@ -254,13 +289,16 @@ def _blit_frames(fig, update, dynamic, frames, dpi):
     # no dithering: steady colours and small inter-frame differences, so a small file.
     picks = sorted(set(np.linspace(0, len(rgb) - 1, min(len(rgb), 6)).round().astype(int).tolist()))
     palette = Image.fromarray(np.concatenate([rgb[i] for i in picks], axis=0), "RGB").quantize(
-        colors=255, method=Image.Quantize.FASTOCTREE)
-    return [Image.fromarray(a, "RGB").quantize(palette=palette, dither=Image.Dither.NONE)
-            for a in rgb]
+        colors=255, method=Image.Quantize.FASTOCTREE
+    )
+    return [
+        Image.fromarray(a, "RGB").quantize(palette=palette, dither=Image.Dither.NONE) for a in rgb
+    ]
 
 
-def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size,
-                  title):
+def _build_figure(
+    grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title
+):
     """The figure with every artist made once, update(t) that sets them to frame t, and
     the artists that update changes (or that lie above one that it changes)."""
     n1, n2, cs, M = int(grid.n1), int(grid.n2), float(grid.cell_size), int(grid.M)
@@ -292,8 +330,16 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         ls = LightSource(azdeg=315, altdeg=45)
         shade = ls.hillshade(heights[::-1], vert_exag=vert_exag, dx=fine_size, dy=fine_size)
         # vmin < 0 keeps the darkest slopes mid-grey, so the heat map stays readable.
-        ax.imshow(shade, cmap="gray", vmin=-0.7, vmax=1, origin="upper", extent=extent,
-                  interpolation="bilinear", zorder=0)
+        ax.imshow(
+            shade,
+            cmap="gray",
+            vmin=-0.7,
+            vmax=1,
+            origin="upper",
+            extent=extent,
+            interpolation="bilinear",
+            zorder=0,
+        )
         H, W = heights.shape
         xs = (np.arange(W) + 0.5) * fine_size - cs / 2
         ys = (np.arange(H) + 0.5) * fine_size - cs / 2
@@ -313,8 +359,16 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
     # Posterior mean heat map, fixed colour scale over the episode.
     vmax = float(max(np.nanmax(mu), np.max(beta), 1e-12))
     vmin = float(min(np.nanmin(mu), 0.0))
-    heat = ax.imshow(mu[0].reshape(n2, n1), cmap=_heat_cmap(), vmin=vmin, vmax=vmax,
-                     origin="lower", extent=extent, interpolation="nearest", zorder=3)
+    heat = ax.imshow(
+        mu[0].reshape(n2, n1),
+        cmap=_heat_cmap(),
+        vmin=vmin,
+        vmax=vmax,
+        origin="lower",
+        extent=extent,
+        interpolation="nearest",
+        zorder=3,
+    )
     cb = fig.colorbar(heat, cax=cax)
     cb.set_label("posterior mean", fontsize=9)
     cb.ax.tick_params(labelsize=8)
@@ -329,31 +383,58 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
     for j in range(J):
         face = colours[j].copy()
         face[3] = 0.28
-        pc = PolyCollection([], facecolors=[face], edgecolors=[colours[j]], linewidths=1.6,
-                            zorder=4)
+        pc = PolyCollection(
+            [], facecolors=[face], edgecolors=[colours[j]], linewidths=1.6, zorder=4
+        )
         ax.add_collection(pc)
         fov.append(pc)
 
     # Declared cells and true targets.
     halo = patheffects.withStroke(linewidth=3.4, foreground="white")
-    declared = PolyCollection([], facecolors="none", edgecolors="red", linewidths=1.8, zorder=6,
-                              path_effects=[halo])
+    declared = PolyCollection(
+        [], facecolors="none", edgecolors="red", linewidths=1.8, zorder=6, path_effects=[halo]
+    )
     ax.add_collection(declared)
     tgt = np.flatnonzero(beta > 0)
     cell_pt = 72.0 * ax_w / n1  # one cell's side in points
     star_size = float(np.clip((0.75 * cell_pt) ** 2, 25.0, 400.0))
-    stars = ax.scatter(xy[tgt, 0], xy[tgt, 1], marker="*", s=star_size, c="white", edgecolors="k",
-               linewidths=0.8, zorder=7)
+    stars = ax.scatter(
+        xy[tgt, 0],
+        xy[tgt, 1],
+        marker="*",
+        s=star_size,
+        c="white",
+        edgecolors="k",
+        linewidths=0.8,
+        zorder=7,
+    )
 
     # Tracks and current positions.
     track_ms = float(np.clip(0.2 * cell_pt, 1.5, 4.0))
     cur_ms = float(np.clip(0.5 * cell_pt, 4.0, 11.0))
     tracks, heads = [], []
     for j in range(J):
-        (tr,) = ax.plot([], [], "-", color=colours[j], linewidth=1.6, marker="o",
-                        markersize=track_ms, alpha=0.9, zorder=8)
-        (hd,) = ax.plot([], [], "o", color=colours[j], markersize=cur_ms, markeredgecolor="k",
-                        markeredgewidth=1.2, zorder=9)
+        (tr,) = ax.plot(
+            [],
+            [],
+            "-",
+            color=colours[j],
+            linewidth=1.6,
+            marker="o",
+            markersize=track_ms,
+            alpha=0.9,
+            zorder=8,
+        )
+        (hd,) = ax.plot(
+            [],
+            [],
+            "o",
+            color=colours[j],
+            markersize=cur_ms,
+            markeredgecolor="k",
+            markeredgewidth=1.2,
+            zorder=9,
+        )
         tracks.append(tr)
         heads.append(hd)
 
@@ -368,19 +449,56 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
     # Legend below the axes.
     handles = []
     if J <= _MAX_LEGEND_AGENTS:
-        handles += [Line2D([], [], color=colours[j], marker="o", markeredgecolor="k",
-                           label=f"agent {j}") for j in range(J)]
+        handles += [
+            Line2D([], [], color=colours[j], marker="o", markeredgecolor="k", label=f"agent {j}")
+            for j in range(J)
+        ]
     else:
-        handles.append(Line2D([], [], color=colours[0], marker="o", markeredgecolor="k",
-                              label=f"{J} agents (track, position)"))
-    handles += [Patch(facecolor=(0.5, 0.5, 0.5, 0.3), edgecolor="0.3", label="field of view"),
-                Line2D([], [], linestyle="none", marker="*", markersize=11, markerfacecolor="white",
-                       markeredgecolor="k", label="target"),
-                Line2D([], [], linestyle="none", marker="s", markersize=10, markerfacecolor="none",
-                       markeredgecolor="red", markeredgewidth=1.8, label="declared")]
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=colours[0],
+                marker="o",
+                markeredgecolor="k",
+                label=f"{J} agents (track, position)",
+            )
+        )
+    handles += [
+        Patch(facecolor=(0.5, 0.5, 0.5, 0.3), edgecolor="0.3", label="field of view"),
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker="*",
+            markersize=11,
+            markerfacecolor="white",
+            markeredgecolor="k",
+            label="target",
+        ),
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker="s",
+            markersize=10,
+            markerfacecolor="none",
+            markeredgecolor="red",
+            markeredgewidth=1.8,
+            label="declared",
+        ),
+    ]
     ncol = int(np.ceil(len(handles) / n_leg_rows))
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.5 / ax_h - 0.02),
-              ncol=ncol, fontsize=8, frameon=False, handlelength=1.5, columnspacing=1.0)
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.5 / ax_h - 0.02),
+        ncol=ncol,
+        fontsize=8,
+        frameon=False,
+        handlelength=1.5,
+        columnspacing=1.0,
+    )
 
     # Per agent, the measurements it completed, in order.
     done = [np.flatnonzero(agent == j) for j in range(J)]
@@ -406,8 +524,10 @@ def _build_figure(grid, beta, agent, action_cells, action_pos, mu, est, J, heigh
         declared.set_verts(inset_sq[dec])
         found = int(np.count_nonzero(est[t] & truth))
         who = f"agent {agent[t]}" if agent[t] >= 0 else "empty event"
-        line = (f"measurement {t + 1}/{T} ({who})   found {found}/{k}   "
-                f"declared {dec.size} ({dec.size - found} wrong)")
+        line = (
+            f"measurement {t + 1}/{T} ({who})   found {found}/{k}   "
+            f"declared {dec.size} ({dec.size - found} wrong)"
+        )
         head_title.set_text(f"{title}\n{line}" if title else line)
 
     update(0)

@@ -59,8 +59,9 @@ def argmax_first(x, block: int = 128):
     first = lambda hit, size: jnp.min(jnp.where(hit, jnp.arange(size, dtype=jnp.int32), size))  # noqa
     b = first(bmax == top, nb)
     row = jax.lax.dynamic_index_in_dim(xb, jnp.minimum(b, nb - 1), 0, keepdims=False)
-    return (jnp.minimum(b, nb - 1) * block + jnp.minimum(first(row == top, block), block - 1)
-            ).astype(jnp.int32)
+    return (
+        jnp.minimum(b, nb - 1) * block + jnp.minimum(first(row == top, block), block - 1)
+    ).astype(jnp.int32)
 
 
 def current_error(beta_t, prec, hy, gamma):
@@ -115,7 +116,7 @@ def make_view_sum(table: ActionTable, grid: Grid, n_bands: int):
         for d, (dl, dh) in enumerate(offsets):
             acc = None
             for q in range(Q):
-                sl = planes[R + dh[q]:R + dh[q] + n2, R + dl[q]:R + dl[q] + n1, band[q]]
+                sl = planes[R + dh[q] : R + dh[q] + n2, R + dl[q] : R + dl[q] + n1, band[q]]
                 if masked:
                     sl = jnp.where(mask[:, :, d, q], sl, 0.0)
                 acc = sl if acc is None else acc + sl
@@ -195,4 +196,5 @@ def choose_travel(L, dist_of, valid, alpha, radius):
     return jax.lax.cond(
         (alpha == 0) & (radius == jnp.inf),
         lambda: argmax_first(jnp.where(valid, -L, -jnp.inf)),
-        lambda: choose(L, dist_of(), valid, alpha, radius))
+        lambda: choose(L, dist_of(), valid, alpha, radius),
+    )

@@ -28,8 +28,12 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
     over the A candidate actions. It depends on the values only through the program
     variant, so it is computed once per (spec, variant, parameter shapes, precision):
     validation asks for every cell of a sweep."""
-    key = (spec, visible_source(spec, params), programs.param_shapes(params),
-           bool(jax.config.jax_enable_x64))
+    key = (
+        spec,
+        visible_source(spec, params),
+        programs.param_shapes(params),
+        bool(jax.config.jax_enable_x64),
+    )
     if key not in _BYTES:
         env = make(spec, params)
         state = jax.eval_shape(env.init, jax.random.PRNGKey(0), params)
@@ -43,8 +47,14 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
 _BYTES: dict = {}  # bytes_per_trial's cache
 
 
-def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
-              progress=None, memory_mb: float | None = None) -> list[CellResult]:
+def run_cells(
+    spec: Spec,
+    params: list[Params],
+    seeds: list[int],
+    trials: int,
+    progress=None,
+    memory_mb: float | None = None,
+) -> list[CellResult]:
     """Runs every trial of several cells that share `spec` as one compiled program per
     visibility source (vmap over cells, vmap over trials, scan over events).
 
@@ -104,13 +114,20 @@ def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int,
         for j, c in enumerate(idx):
             r = jax.tree.map(lambda x, j=j: x[j], rec)
             r = r._replace(travel=r.travel[..., : min(spec.J, int(params[c].n_agents))])
-            results[c] = CellResult(r, prog.compile_s / len(idx) if fresh else 0.0,
-                                    run_s / len(idx), trials * spec.T)
+            results[c] = CellResult(
+                r, prog.compile_s / len(idx) if fresh else 0.0, run_s / len(idx), trials * spec.T
+            )
     return results
 
 
-def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
-             memory_mb: float | None = None) -> CellResult:
+def run_cell(
+    spec: Spec,
+    params: Params,
+    seed: int,
+    trials: int,
+    progress=None,
+    memory_mb: float | None = None,
+) -> CellResult:
     """Runs every trial of one cell (see `run_cells`)."""
     return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]
 

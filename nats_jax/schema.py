@@ -114,8 +114,9 @@ def _field(dotted: str) -> tuple[dataclasses.Field, Any]:
     node: Any = DEFAULTS
     found = None
     for part in dotted.split("."):
-        fields = {f.name: f for f in dataclasses.fields(node)} if dataclasses.is_dataclass(
-            node) else {}
+        fields = (
+            {f.name: f for f in dataclasses.fields(node)} if dataclasses.is_dataclass(node) else {}
+        )
         if part not in fields:
             raise KeyError(dotted)
         found, node = fields[part], getattr(node, part)
@@ -134,6 +135,8 @@ def number_type(dotted: str) -> type:
 
 def as_dict() -> dict:
     """The defaults as plain nested dicts and lists (as a composed config holds them)."""
+
     def plain(x):
         return list(x) if isinstance(x, tuple) else x
+
     return dataclasses.asdict(DEFAULTS, dict_factory=lambda kv: {k: plain(v) for k, v in kv})

@@ -138,9 +138,16 @@ class Simulator:
     history in the state even where decisions do not read it (replays, tests).
     """
 
-    def __init__(self, spec: Spec, grid: Grid | None = None, visibility=None,
-                 policy: Policy | None = None, *, visible: str = "pooled",
-                 keep_history: bool = False):
+    def __init__(
+        self,
+        spec: Spec,
+        grid: Grid | None = None,
+        visibility=None,
+        policy: Policy | None = None,
+        *,
+        visible: str = "pooled",
+        keep_history: bool = False,
+    ):
         if visible not in VISIBLE:
             raise ValueError(f"visible={visible!r}; allowed: {', '.join(VISIBLE)}")
         self.spec = spec
@@ -167,8 +174,11 @@ class Simulator:
         if self.visible == "received":
             return s.rx_prec[agent], s.rx_hy[agent], None
         seen = (s.arrival[:, agent] <= now)[:, None]
-        return (scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
-                scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)), None)
+        return (
+            scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
+            scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)),
+            None,
+        )
 
     def _deliver(self, s: State, cells, w, wy, arr):
         """Adds completed measurements (leading axis n, in order) to the pooled sums and,
@@ -191,10 +201,12 @@ class Simulator:
         """Rows `rows` (n,) of the history (row T and beyond: dropped)."""
         if not self.keep_history:
             return s
-        return s._replace(cells=s.cells.at[rows].set(cells, mode="drop"),
-                          w=s.w.at[rows].set(w, mode="drop"),
-                          wy=s.wy.at[rows].set(wy, mode="drop"),
-                          arrival=s.arrival.at[rows].set(arr, mode="drop"))
+        return s._replace(
+            cells=s.cells.at[rows].set(cells, mode="drop"),
+            w=s.w.at[rows].set(w, mode="drop"),
+            wy=s.wy.at[rows].set(wy, mode="drop"),
+            arrival=s.arrival.at[rows].set(arr, mode="drop"),
+        )
 
     def _decide(self, key, prec, hy, belief, s: State, agent, params: Params):
         """Decision of one agent; returns (action, metres to its position, duration)."""
@@ -213,8 +225,15 @@ class Simulator:
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
         cells, valid = self._cells[a], self._valid[a]
         band = self._band[a]
-        y = observe(ko, s.beta, cells, valid, params.band_var[band], params.mu_s,
-                    one_sided=self.spec.one_sided)
+        y = observe(
+            ko,
+            s.beta,
+            cells,
+            valid,
+            params.band_var[band],
+            params.mu_s,
+            one_sided=self.spec.one_sided,
+        )
         w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
@@ -222,29 +241,33 @@ class Simulator:
         arr = jnp.where(jnp.arange(J) == agent, now, arr)
         return cells, w, w * y, arr
 
-    def _record(self, s: State, prec, hy, belief, agent, now, params: Params,
-                valid=True) -> Record:
+    def _record(self, s: State, prec, hy, belief, agent, now, params: Params, valid=True) -> Record:
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
         est = self.policy.estimate(prec, hy, params, belief)
         right = est == (s.beta > 0)
-        return Record(full=jnp.all(right), partial=jnp.mean(right.astype(s.beta.dtype)),
-                      found=jnp.sum(est & (s.beta > 0), dtype=jnp.int32),
-                      agent=jnp.where(valid, agent, -1),
-                      action=jnp.where(valid, s.action[agent], -1),
-                      time=jnp.where(valid, now, jnp.inf), travel=s.travel)
+        return Record(
+            full=jnp.all(right),
+            partial=jnp.mean(right.astype(s.beta.dtype)),
+            found=jnp.sum(est & (s.beta > 0), dtype=jnp.int32),
+            agent=jnp.where(valid, agent, -1),
+            action=jnp.where(valid, s.action[agent], -1),
+            time=jnp.where(valid, now, jnp.inf),
+            travel=s.travel,
+        )
 
     def _failure_times(self, key, params: Params):
         """(J,) configured failure times (padded with inf), each capped by an
         exponential draw of rate fail_rate (rate 0: never)."""
         J = self.spec.J
         n = params.fail_times.shape[0]
-        configured = jnp.full(J, jnp.inf, params.fail_times.dtype).at[:n].set(
-            params.fail_times[:J])
+        configured = jnp.full(J, jnp.inf, params.fail_times.dtype).at[:n].set(params.fail_times[:J])
         u = _per_agent_uniform(key, J)
-        sampled = jnp.where(params.fail_rate > 0,
-                            -jnp.log1p(-u) / jnp.where(params.fail_rate > 0, params.fail_rate, 1.0),
-                            jnp.inf)
+        sampled = jnp.where(
+            params.fail_rate > 0,
+            -jnp.log1p(-u) / jnp.where(params.fail_rate > 0, params.fail_rate, 1.0),
+            jnp.inf,
+        )
         return jnp.minimum(configured, sampled)
 
     # ---- trial ------------------------------------------------------------------
@@ -260,17 +283,24 @@ class Simulator:
         # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
         return State(
-            key=key, beta=beta,
+            key=key,
+            beta=beta,
             finish=jnp.where(active, 0.0, jnp.inf).astype(ftype),
             action=jnp.full(J, -1, jnp.int32),
-            pos=jnp.full(J, spec.start_cell, jnp.int32), count=jnp.zeros(J, jnp.int32),
-            travel=jnp.zeros(J, ftype), leg=jnp.zeros(J, ftype),
+            pos=jnp.full(J, spec.start_cell, jnp.int32),
+            count=jnp.zeros(J, jnp.int32),
+            travel=jnp.zeros(J, ftype),
+            leg=jnp.zeros(J, ftype),
             fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
             done=jnp.int32(0),
-            prec=jnp.zeros(M, ftype), hy=jnp.zeros(M, ftype),
-            rx_prec=jnp.zeros((Jr, M), ftype), rx_hy=jnp.zeros((Jr, M), ftype),
-            cells=jnp.full((Th, Qn), M, jnp.int32), w=jnp.zeros((Th, Qn), ftype),
-            wy=jnp.zeros((Th, Qn), ftype), arrival=jnp.full((Th, J), jnp.inf, ftype),
+            prec=jnp.zeros(M, ftype),
+            hy=jnp.zeros(M, ftype),
+            rx_prec=jnp.zeros((Jr, M), ftype),
+            rx_hy=jnp.zeros((Jr, M), ftype),
+            cells=jnp.full((Th, Qn), M, jnp.int32),
+            w=jnp.zeros((Th, Qn), ftype),
+            wy=jnp.zeros((Th, Qn), ftype),
+            arrival=jnp.full((Th, J), jnp.inf, ftype),
         )
 
     def _first_key(self, s: State, agent):
@@ -305,9 +335,11 @@ class Simulator:
         e = jnp.where(valid, s.done, T)  # row T: write dropped
         s, _, _ = self._deliver(s, cells[None], w[None], wy[None], arr[None])
         s = self._write_history(s, e[None], cells[None], w[None], wy[None], arr[None])
-        s = s._replace(pos=jnp.where(me, self._pos[s.action[i]], s.pos),
-                       travel=s.travel + jnp.where(me, s.leg, 0.0),
-                       done=s.done + valid.astype(jnp.int32))
+        s = s._replace(
+            pos=jnp.where(me, self._pos[s.action[i]], s.pos),
+            travel=s.travel + jnp.where(me, s.leg, 0.0),
+            done=s.done + valid.astype(jnp.int32),
+        )
         post = self.policy.belief(s.prec, s.hy, params)
         rec = self._record(s, s.prec, s.hy, post, i, now, params, valid)
 
@@ -320,8 +352,9 @@ class Simulator:
         at_i = jnp.arange(J) == i
         s = s._replace(
             action=jnp.where(at_i & go, a, s.action),
-            finish=jnp.where(at_i, jnp.where(go, now + dur, jnp.where(valid, jnp.inf,
-                                                                      s.finish)), s.finish),
+            finish=jnp.where(
+                at_i, jnp.where(go, now + dur, jnp.where(valid, jnp.inf, s.finish)), s.finish
+            ),
             leg=jnp.where(at_i, jnp.where(go, dist, 0.0), s.leg),
             count=s.count + (at_i & go).astype(jnp.int32),
         )
@@ -339,11 +372,12 @@ class Simulator:
         order = jnp.argsort(eff, stable=True)  # idle or failed agents last
         running = completes[order]
         n_run = jnp.sum(running, dtype=jnp.int32)
-        R = jnp.where(first, 0.0,
-                      jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency)
+        R = jnp.where(
+            first, 0.0, jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
+        )
         cells, w, wy, arr = jax.vmap(
-            lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params))(
-            order)
+            lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params)
+        )(order)
         w = jnp.where(running[:, None], w, 0.0)
         wy = jnp.where(running[:, None], wy, 0.0)
         arr = jnp.where(running[:, None], arr, jnp.inf)
@@ -352,13 +386,16 @@ class Simulator:
         s, precs, hys = self._deliver(s, cells, w, wy, arr)
         s = self._write_history(s, rows, cells, w, wy, arr)
         new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
-        s = s._replace(pos=s.pos.at[order].set(new_pos),
-                       travel=s.travel + jnp.where(completes, s.leg, 0.0), done=s.done + n_run)
+        s = s._replace(
+            pos=s.pos.at[order].set(new_pos),
+            travel=s.travel + jnp.where(completes, s.leg, 0.0),
+            done=s.done + n_run,
+        )
         cum_prec, cum_hy = jnp.stack(precs), jnp.stack(hys)
         posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
-        rec = jax.vmap(lambda p, h, b, j, v: self._record(s, p, h, b, j, s.finish[j], params,
-                                                          v))(
-            cum_prec, cum_hy, posts, order, running)
+        rec = jax.vmap(lambda p, h, b, j, v: self._record(s, p, h, b, j, s.finish[j], params, v))(
+            cum_prec, cum_hy, posts, order, running
+        )
 
         agents = jnp.arange(J)
         alive = (agents < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
@@ -366,18 +403,23 @@ class Simulator:
         go = alive & (s.done + rank < T)
 
         # Everything not dropped has arrived by the round end: the received sums are exact.
-        keys = jax.vmap(lambda j: jnp.where(first, self._first_key(s, j),
-                                            jax.random.fold_in(kd, j)))(agents)
+        keys = jax.vmap(
+            lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
+        )(agents)
         if self.visible == "pooled":
             last = jax.tree.map(lambda x: x[-1], posts)
-            a, dist, dur = jax.vmap(lambda k, j: self._decide(
-                k, s.prec, s.hy, last, s, j, params))(keys, agents)
+            a, dist, dur = jax.vmap(lambda k, j: self._decide(k, s.prec, s.hy, last, s, j, params))(
+                keys, agents
+            )
         else:
-            a, dist, dur = jax.vmap(lambda k, j: self._decide(
-                k, s.rx_prec[j], s.rx_hy[j], None, s, j, params))(keys, agents)
+            a, dist, dur = jax.vmap(
+                lambda k, j: self._decide(k, s.rx_prec[j], s.rx_hy[j], None, s, j, params)
+            )(keys, agents)
         s = s._replace(
-            action=jnp.where(go, a, s.action), finish=jnp.where(go, R + dur, jnp.inf),
-            leg=jnp.where(go, dist, 0.0), count=s.count + go,
+            action=jnp.where(go, a, s.action),
+            finish=jnp.where(go, R + dur, jnp.inf),
+            leg=jnp.where(go, dist, 0.0),
+            count=s.count + go,
         )
         return s, rec
 
@@ -433,9 +475,16 @@ class Env(NamedTuple):
     rollout: Callable  # (key, params) -> (final State, Record (T, ...))
 
 
-def make(spec: Spec, params: Params | None = None, *, visible: str | None = None,
-         keep_history: bool = False, policy: Policy | None = None, grid: Grid | None = None,
-         visibility=None) -> Env:
+def make(
+    spec: Spec,
+    params: Params | None = None,
+    *,
+    visible: str | None = None,
+    keep_history: bool = False,
+    policy: Policy | None = None,
+    grid: Grid | None = None,
+    visibility=None,
+) -> Env:
     """The trial functions of `spec` (like gymnax's and jumanji's `make`).
 
     visible: where deciding agents' data come from (static, see `visible_source`); by
@@ -446,8 +495,13 @@ def make(spec: Spec, params: Params | None = None, *, visible: str | None = None
     Records come out in completion order, leading axis T (see `Record`).
     """
     if visible is None:
-        visible = (visible_source(spec, params) if params is not None
-                   else "history" if spec.mode == "async" else "received")
+        visible = (
+            visible_source(spec, params)
+            if params is not None
+            else "history"
+            if spec.mode == "async"
+            else "received"
+        )
     sim = Simulator(spec, grid, visibility, policy, visible=visible, keep_history=keep_history)
     steps = n_steps(spec)
 
@@ -458,15 +512,32 @@ def make(spec: Spec, params: Params | None = None, *, visible: str | None = None
         s, rec = run(sim.init(key, params), params, steps)
         return s, sim.finish_records(rec, params)
 
-    return Env(spec=spec, policy=sim.policy, n_steps=steps, init=sim.init, step=sim.step,
-               run=run, finish=sim.finish_records, rollout=rollout)
+    return Env(
+        spec=spec,
+        policy=sim.policy,
+        n_steps=steps,
+        init=sim.init,
+        step=sim.step,
+        run=run,
+        finish=sim.finish_records,
+        rollout=rollout,
+    )
 
 
 # Names that moved out of this module when the runtime layer was split by concern.
-_MOVED = {"program": "programs", "Program": "programs", "stack_params": "programs",
-          "SHARED": "programs", "CELL_AXES": "programs", "run_cell": "runner",
-          "run_cells": "runner", "CellResult": "runner", "bytes_per_trial": "runner",
-          "trace_trial": "trace", "Trace": "trace"}
+_MOVED = {
+    "program": "programs",
+    "Program": "programs",
+    "stack_params": "programs",
+    "SHARED": "programs",
+    "CELL_AXES": "programs",
+    "run_cell": "runner",
+    "run_cells": "runner",
+    "CellResult": "runner",
+    "bytes_per_trial": "runner",
+    "trace_trial": "trace",
+    "Trace": "trace",
+}
 
 
 def __getattr__(name):  # `simulate.run_cell` and the like keep working

@@ -19,8 +19,12 @@ import tempfile
 
 import numpy as np
 
-SUMMARY, RESULTS, PICTURE, NOISE_PICTURE = ("summary.json", "results.npz", "recovery.png",
-                                            "noise_fit.png")
+SUMMARY, RESULTS, PICTURE, NOISE_PICTURE = (
+    "summary.json",
+    "results.npz",
+    "recovery.png",
+    "noise_fit.png",
+)
 TMP = ".tmp-"
 LOCK = ".lock"
 
@@ -127,17 +131,32 @@ def provenance() -> dict:
     here = os.path.dirname(os.path.abspath(__file__))
     rev = dirty = None
     try:
-        rev = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10).stdout.strip() or None
+        rev = (
+            subprocess.run(
+                ["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+            ).stdout.strip()
+            or None
+        )
         if rev:
-            dirty = bool(subprocess.run(["git", "-C", here, "status", "--porcelain",
-                                         "--untracked-files=no"], capture_output=True, text=True,
-                                        timeout=10).stdout.strip())
+            dirty = bool(
+                subprocess.run(
+                    ["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+                    capture_output=True,
+                    text=True,
+                    timeout=10,
+                ).stdout.strip()
+            )
     except (OSError, subprocess.SubprocessError):
         pass
     code = __version__ + (f"+g{rev[:10]}" + (".dirty" if dirty else "") if rev else "")
-    return {"code": code, "package": __version__, "git_rev": rev, "git_dirty": dirty,
-            "jax": jax.__version__, "device": str(jax.devices()[0])}
+    return {
+        "code": code,
+        "package": __version__,
+        "git_rev": rev,
+        "git_dirty": dirty,
+        "jax": jax.__version__,
+        "device": str(jax.devices()[0]),
+    }
 
 
 # Config keys that change reporting only: a result stays valid when they differ.
@@ -157,6 +176,7 @@ def load_result(folder: str) -> dict:
     is there and loads: summary.json parses, results.npz holds every array with the
     shape of the summary's cell, the picture (and the noise-fit picture of fitted noise)
     exists. Raises IncompleteResult otherwise."""
+
     def bad(why):
         return IncompleteResult(f"{folder}: {why}")
 
@@ -170,10 +190,19 @@ def load_result(folder: str) -> dict:
         raise bad(why) from None
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise bad(f"{SUMMARY} is unreadable ({type(e).__name__}: {e})") from None
-    shapes = {"full_recovery": (trials, T), "partial_recovery": (trials, T), "found": (trials, T),
-              "agent": (trials, T), "action": (trials, T), "time": (trials, T),
-              "travel": (trials, T, J), "full_mean": (T,), "full_se": (T,),
-              "partial_mean": (T,), "partial_se": (T,)}
+    shapes = {
+        "full_recovery": (trials, T),
+        "partial_recovery": (trials, T),
+        "found": (trials, T),
+        "agent": (trials, T),
+        "action": (trials, T),
+        "time": (trials, T),
+        "travel": (trials, T, J),
+        "full_mean": (T,),
+        "full_se": (T,),
+        "partial_mean": (T,),
+        "partial_se": (T,),
+    }
     try:
         with np.load(os.path.join(folder, RESULTS), allow_pickle=False) as r:
             for name, shape in shapes.items():
@@ -185,8 +214,9 @@ def load_result(folder: str) -> dict:
         raise
     except Exception as e:  # zip, zlib, pickle and OS errors alike: the file is bad
         raise bad(f"{RESULTS} is unreadable ({type(e).__name__}: {e})") from None
-    pictures = [PICTURE] + ([NOISE_PICTURE] if (summary.get("config", {}).get("noise") or {})
-                            .get("samples") else [])
+    pictures = [PICTURE] + (
+        [NOISE_PICTURE] if (summary.get("config", {}).get("noise") or {}).get("samples") else []
+    )
     for name in pictures:
         if not os.path.isfile(os.path.join(folder, name)):
             raise bad(f"partial result: no {name}")

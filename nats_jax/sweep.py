@@ -27,9 +27,13 @@ class Aggregate(Callback):
         agg = config.get("aggregate", {})
         sweep_dir = config.hydra.sweep.dir
         try:
-            info = aggregate([sweep_dir], sweep_dir, kind=agg.get("kind", "curves"),
-                             threshold=float(agg.get("threshold", 0.7)),
-                             title=agg.get("title", ""))
+            info = aggregate(
+                [sweep_dir],
+                sweep_dir,
+                kind=agg.get("kind", "curves"),
+                threshold=float(agg.get("threshold", 0.7)),
+                title=agg.get("title", ""),
+            )
         except AggregateError as e:
             print(f"aggregate: error: {e}", file=sys.stderr)
             return

@@ -46,8 +46,9 @@ _CHUNK_ELEMS = 1 << 22  # ray samples per lax.map step (bounds peak memory to ~1
 # ---------------------------------------------------------------- height maps
 
 
-def generate_height_map(key_or_seed, shape_fine: tuple[int, int], relief_m: float = 21.0,
-                        beta: float = 2.0) -> np.ndarray:
+def generate_height_map(
+    key_or_seed, shape_fine: tuple[int, int], relief_m: float = 21.0, beta: float = 2.0
+) -> np.ndarray:
     """Seeded spectral fractal terrain: float64 (H, W) heights in metres, min 0, max relief_m.
 
     key_or_seed: int seed (NumPy PCG64) or a JAX PRNG key; the same seed gives the same map.
@@ -93,8 +94,10 @@ def _check_heights(h, where: str) -> np.ndarray:
         raise ValueError(f"{where}: height map must be numeric, got dtype {h.dtype}")
     h = h.astype(np.float64)
     if not np.all(np.isfinite(h)):
-        raise ValueError(f"{where}: height map holds {int((~np.isfinite(h)).sum())} "
-                         "non-finite values (NaN/inf or nodata); fill them first")
+        raise ValueError(
+            f"{where}: height map holds {int((~np.isfinite(h)).sum())} "
+            "non-finite values (NaN/inf or nodata); fill them first"
+        )
     if h.size == 0:
         raise ValueError(f"{where}: height map is empty")
     return h
@@ -120,13 +123,15 @@ def load_height_map(path: str | os.PathLike) -> np.ndarray:
         except ImportError as e:
             raise ImportError(
                 "reading GeoTIFF height maps needs rasterio: pip install 'nats_jax[geotiff]' "
-                "(or pip install rasterio), or convert the map to .npy") from e
+                "(or pip install rasterio), or convert the map to .npy"
+            ) from e
         with rasterio.open(path) as src:
             band = src.read(1, masked=True)
             north_up = src.transform.e < 0
         if np.ma.is_masked(band):
-            raise ValueError(f"{path}: {int(np.ma.count_masked(band))} nodata pixels; "
-                             "fill them first")
+            raise ValueError(
+                f"{path}: {int(np.ma.count_masked(band))} nodata pixels; fill them first"
+            )
         h = np.ma.getdata(band)
         if north_up:
             h = h[::-1]
@@ -189,8 +194,10 @@ def make_terrain(heights, cell_size: float, fine_size: float, crop: bool = False
         if H == 0 or W == 0:
             raise ValueError(f"height map {h.shape} smaller than one cell ({factor} px)")
     elif H % factor or W % factor:
-        raise ValueError(f"height map shape {(H, W)} is not a multiple of factor {factor} "
-                         "(= cell_size / fine_size); pass crop=True to trim it")
+        raise ValueError(
+            f"height map shape {(H, W)} is not a multiple of factor {factor} "
+            "(= cell_size / fine_size); pass crop=True to trim it"
+        )
     return Terrain(np.ascontiguousarray(h), fine_size, W // factor, H // factor, cell_size)
 
 
@@ -213,8 +220,21 @@ def _resolve(terrain: Terrain, samples_per_cell, ray_steps, margin_m, tol_m):
 
 
 @functools.partial(jax.jit, static_argnames=("n1", "n2", "samples", "steps", "batch"))
-def _fraction_jax(hpad, cell_size, fine_size, observer_height, target_height, margin, tol,
-                  *, n1, n2, samples, steps, batch):
+def _fraction_jax(
+    hpad,
+    cell_size,
+    fine_size,
+    observer_height,
+    target_height,
+    margin,
+    tol,
+    *,
+    n1,
+    n2,
+    samples,
+    steps,
+    batch,
+):
     """(M, M) float32 visible fraction; hpad is the (H+2, W+2) edge-padded height map."""
     f32 = jnp.float32
     Hp, Wp = hpad.shape
@@ -258,9 +278,15 @@ def _fraction_jax(hpad, cell_size, fine_size, observer_height, target_height, ma
     return frac.at[jnp.arange(M), jnp.arange(M)].set(1.0)
 
 
-def visibility_fraction(terrain: Terrain, observer_height: float = 2.0, samples_per_cell: int = 3,
-                        ray_steps: int | None = None, target_height: float = 0.0,
-                        margin_m: float | None = None, tol_m: float = 1e-3) -> np.ndarray:
+def visibility_fraction(
+    terrain: Terrain,
+    observer_height: float = 2.0,
+    samples_per_cell: int = 3,
+    ray_steps: int | None = None,
+    target_height: float = 0.0,
+    margin_m: float | None = None,
+    tol_m: float = 1e-3,
+) -> np.ndarray:
     """Fraction of each cell's area in line of sight from each cell: float32 (M, M) in [0, 1].
 
     frac[p, c]: an observer's eye stands at cell p's centre, observer_height metres above
@@ -283,36 +309,69 @@ def visibility_fraction(terrain: Terrain, observer_height: float = 2.0, samples_
     batch = int(max(1, min(M, _CHUNK_ELEMS // (M * S * S * N))))
     hpad = jnp.asarray(np.pad(terrain.heights, 1, mode="edge"), jnp.float32)
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731 - traced scalars: no recompiles
-    frac = _fraction_jax(hpad, f(terrain.cell_size), f(terrain.fine_size), f(observer_height),
-                         f(target_height), f(margin), f(tol), n1=terrain.n1, n2=terrain.n2,
-                         samples=S, steps=N, batch=batch)
+    frac = _fraction_jax(
+        hpad,
+        f(terrain.cell_size),
+        f(terrain.fine_size),
+        f(observer_height),
+        f(target_height),
+        f(margin),
+        f(tol),
+        n1=terrain.n1,
+        n2=terrain.n2,
+        samples=S,
+        steps=N,
+        batch=batch,
+    )
     return np.asarray(frac, np.float32)
 
 
 def default_cache_dir() -> str:
     """$NATS_JAX_CACHE/visibility if set, else ~/.cache/nats_jax/visibility."""
-    root = (os.environ.get("NATS_JAX_CACHE")
-            or os.path.join(os.path.expanduser("~"), ".cache", "nats_jax"))
+    root = os.environ.get("NATS_JAX_CACHE") or os.path.join(
+        os.path.expanduser("~"), ".cache", "nats_jax"
+    )
     return os.path.join(root, "visibility")
 
 
-def cache_key(terrain: Terrain, observer_height: float = 2.0, samples_per_cell: int = 3,
-              ray_steps: int | None = None, target_height: float = 0.0,
-              margin_m: float | None = None, tol_m: float = 1e-3) -> str:
+def cache_key(
+    terrain: Terrain,
+    observer_height: float = 2.0,
+    samples_per_cell: int = 3,
+    ray_steps: int | None = None,
+    target_height: float = 0.0,
+    margin_m: float | None = None,
+    tol_m: float = 1e-3,
+) -> str:
     """sha256 hex of the height map bytes, sizes and every parameter of the fraction."""
     S, N, margin, tol = _resolve(terrain, samples_per_cell, ray_steps, margin_m, tol_m)
     h = np.ascontiguousarray(terrain.heights, np.float64)
-    meta = dict(version=CACHE_VERSION, shape=list(h.shape), fine_size=float(terrain.fine_size),
-                cell_size=float(terrain.cell_size), n1=int(terrain.n1), n2=int(terrain.n2),
-                observer_height=float(observer_height), target_height=float(target_height),
-                samples_per_cell=S, ray_steps=N, margin_m=margin, tol_m=tol)
+    meta = dict(
+        version=CACHE_VERSION,
+        shape=list(h.shape),
+        fine_size=float(terrain.fine_size),
+        cell_size=float(terrain.cell_size),
+        n1=int(terrain.n1),
+        n2=int(terrain.n2),
+        observer_height=float(observer_height),
+        target_height=float(target_height),
+        samples_per_cell=S,
+        ray_steps=N,
+        margin_m=margin,
+        tol_m=tol,
+    )
     dig = hashlib.sha256(json.dumps(meta, sort_keys=True).encode())
     dig.update(h.tobytes())
     return dig.hexdigest()
 
 
-def visibility_matrix(terrain: Terrain, observer_height: float = 2.0, visible_fraction: float = 0.5,
-                      cache_dir: str | os.PathLike | None = None, **kw) -> np.ndarray:
+def visibility_matrix(
+    terrain: Terrain,
+    observer_height: float = 2.0,
+    visible_fraction: float = 0.5,
+    cache_dir: str | os.PathLike | None = None,
+    **kw,
+) -> np.ndarray:
     """bool (M, M) vis[p, c] = visibility_fraction(terrain, observer_height, **kw)
     >= visible_fraction.
 
@@ -351,8 +410,9 @@ def for_spec(tspec) -> tuple[Terrain, np.ndarray]:
     on disk): a generated map of the grid's size, or a loaded one (cropped to whole cells)."""
     factor = int(round(tspec.cell_size / tspec.fine_size))
     if tspec.kind == "generated":
-        heights = generate_height_map(tspec.seed, (tspec.n2 * factor, tspec.n1 * factor),
-                                      relief_m=tspec.relief_m)
+        heights = generate_height_map(
+            tspec.seed, (tspec.n2 * factor, tspec.n1 * factor), relief_m=tspec.relief_m
+        )
         terrain = make_terrain(heights, tspec.cell_size, tspec.fine_size, crop=True)
     else:
         terrain = file_terrain(tspec.path, tspec.n1, tspec.n2, tspec.cell_size, tspec.fine_size)
@@ -373,7 +433,9 @@ def file_terrain(path: str, n1: int, n2: int, cell_size: float, fine_size: float
         raise ValueError(str(e) if path in str(e) else f"{path}: {e}") from None
     terrain = make_terrain(heights, cell_size, fine_size, crop=True)
     if (terrain.n1, terrain.n2) != (n1, n2):
-        raise ValueError(f"{path}: height map {heights.shape} at fine_size {fine_size} m "
-                         f"gives a {terrain.n1} x {terrain.n2} grid of {cell_size} m cells; "
-                         f"grid.n1 x grid.n2 is {n1} x {n2}")
+        raise ValueError(
+            f"{path}: height map {heights.shape} at fine_size {fine_size} m "
+            f"gives a {terrain.n1} x {terrain.n2} grid of {cell_size} m cells; "
+            f"grid.n1 x grid.n2 is {n1} x {n2}"
+        )
     return terrain

@@ -37,9 +37,11 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         dprec = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.w)
         dhy = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wy)
         prec, hy = jnp.cumsum(dprec, axis=0), jnp.cumsum(dhy, axis=0)
-        mu = jax.vmap(lambda p, h: sbl.posterior_diag(
-            p, h, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters)[0])(
-            prec, hy)
+        mu = jax.vmap(
+            lambda p, h: sbl.posterior_diag(
+                p, h, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
+            )[0]
+        )(prec, hy)
         est = jax.vmap(lambda p, h: env.policy.estimate(p, h, params))(prec, hy)
         return rec, s.beta, s.cells, mu, est
 

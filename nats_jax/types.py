@@ -105,16 +105,18 @@ class Decide(Protocol):
     """decide(key, view, params, belief=None) -> int32 (): an action index into the
     policy's table; the action must be valid (table.any_valid)."""
 
-    def __call__(self, key: jax.Array, view: View, params: Params, belief: Any = None
-                 ) -> jax.Array: ...
+    def __call__(
+        self, key: jax.Array, view: View, params: Params, belief: Any = None
+    ) -> jax.Array: ...
 
 
 class Estimate(Protocol):
     """estimate(prec, hy, params, belief=None) -> bool (M,): the declared support, the
     cells the policy believes hold a target (the recovery metrics compare it)."""
 
-    def __call__(self, prec: jax.Array, hy: jax.Array, params: Params, belief: Any = None
-                 ) -> jax.Array: ...
+    def __call__(
+        self, prec: jax.Array, hy: jax.Array, params: Params, belief: Any = None
+    ) -> jax.Array: ...
 
 
 class BeliefVar(Protocol):
@@ -144,8 +146,13 @@ class Policy(NamedTuple):
     belief_var: BeliefVar
 
 
-def policy(table: ActionTable, belief_fn: Callable, decide_fn: Callable,
-           estimate_fn: Callable, belief_var: Callable) -> Policy:
+def policy(
+    table: ActionTable,
+    belief_fn: Callable,
+    decide_fn: Callable,
+    estimate_fn: Callable,
+    belief_var: Callable,
+) -> Policy:
     """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
     the belief b = belief_fn(prec, hy, params); it is computed when the caller passes none."""
 
@@ -156,5 +163,6 @@ def policy(table: ActionTable, belief_fn: Callable, decide_fn: Callable,
     def estimate(prec, hy, params, belief=None):
         return estimate_fn(belief_fn(prec, hy, params) if belief is None else belief, params)
 
-    return Policy(table=table, belief=belief_fn, decide=decide, estimate=estimate,
-                  belief_var=belief_var)
+    return Policy(
+        table=table, belief=belief_fn, decide=decide, estimate=estimate, belief_var=belief_var
+    )

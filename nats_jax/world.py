@@ -140,8 +140,15 @@ def sample_signal(key: jax.Array, M: int, k, mu_s) -> jax.Array:
     return jnp.where(pick, mu_s, 0.0).astype(jnp.result_type(float))
 
 
-def observe(key: jax.Array, beta: jax.Array, cells: jax.Array, valid: jax.Array, var: jax.Array,
-            mu_s, one_sided: bool = True) -> jax.Array:
+def observe(
+    key: jax.Array,
+    beta: jax.Array,
+    cells: jax.Array,
+    valid: jax.Array,
+    var: jax.Array,
+    mu_s,
+    one_sided: bool = True,
+) -> jax.Array:
     """Readings y (Q,) of one action. Invalid slots read 0 (they carry no weight).
 
     one_sided: y = clip(beta_c + e, 0, mu_s), e = +|n| where beta_c = 0 and -|n| where

@@ -10,13 +10,22 @@ from nats_jax import aggregate as agg
 
 
 def base_config(**cell):
-    cfg = {"k": 5, "J": 4, "T": 6, "trials": 3, "seed": 0, "mu_s": 1.0,
-           "precision": "float32", "policy": {"name": "nats"},
-           "grid": {"n1": 16, "n2": 16, "cell_size": 1.0, "start_cell": 0},
-           "noise": {"model": "one_sided", "sigma2": 0.005, "band_scale": [1.0, 4.0, 9.0]},
-           "sim": {"mode": "async", "jitter": 0.5, "latency": 0.0, "p_drop": 0.0},
-           "sbl": {"a": 0.1, "b": 1.0, "gamma0": 1e8, "em_iters": 30, "binarize": True},
-           "reward": {"alpha": 0.0}, "progress": False}
+    cfg = {
+        "k": 5,
+        "J": 4,
+        "T": 6,
+        "trials": 3,
+        "seed": 0,
+        "mu_s": 1.0,
+        "precision": "float32",
+        "policy": {"name": "nats"},
+        "grid": {"n1": 16, "n2": 16, "cell_size": 1.0, "start_cell": 0},
+        "noise": {"model": "one_sided", "sigma2": 0.005, "band_scale": [1.0, 4.0, 9.0]},
+        "sim": {"mode": "async", "jitter": 0.5, "latency": 0.0, "p_drop": 0.0},
+        "sbl": {"a": 0.1, "b": 1.0, "gamma0": 1e8, "em_iters": 30, "binarize": True},
+        "reward": {"alpha": 0.0},
+        "progress": False,
+    }
     for key, v in cell.items():
         node = cfg
         *path, last = key.split(".")
@@ -32,8 +41,12 @@ def write_job(path, full, code="0.1.0+gabc", extra=None, **cell):
     cfg = base_config(**cell)
     with open(os.path.join(path, "summary.json"), "w") as f:
         json.dump({"config": cfg, "provenance": {"code": code}}, f)
-    np.savez(os.path.join(path, "results.npz"), full_recovery=full,
-             partial_recovery=full.astype(float) * 0.5 + 0.5, **(extra or {}))
+    np.savez(
+        os.path.join(path, "results.npz"),
+        full_recovery=full,
+        partial_recovery=full.astype(float) * 0.5 + 0.5,
+        **(extra or {}),
+    )
 
 
 FULL_A = [[0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1]]  # 3 trials, T = 6
@@ -77,9 +90,17 @@ def test_threshold_figures(tmp_path, kind, x):
 
 
 # Travel per agent (trials, T, J = 2) and targets found (trials, T) for the field kinds.
-TRAVEL = np.cumsum(np.array([[[0, 0], [10, 30], [0, 0], [20, 20], [0, 0], [60, 0]],
-                             [[0, 0], [0, 40], [40, 0], [0, 0], [0, 0], [0, 0]],
-                             [[100, 100], [0, 0], [0, 0], [0, 0], [0, 0], [0, 0]]], float), 1)
+TRAVEL = np.cumsum(
+    np.array(
+        [
+            [[0, 0], [10, 30], [0, 0], [20, 20], [0, 0], [60, 0]],
+            [[0, 0], [0, 40], [40, 0], [0, 0], [0, 0], [0, 0]],
+            [[100, 100], [0, 0], [0, 0], [0, 0], [0, 0], [0, 0]],
+        ],
+        float,
+    ),
+    1,
+)
 FOUND = np.array([[0, 1, 1, 2, 2, 3], [0, 0, 1, 1, 1, 2], [0, 0, 0, 1, 1, 1]])
 
 
@@ -87,8 +108,12 @@ def test_travel_and_budget_kinds(tmp_path):
     extra = {"travel": TRAVEL, "found": FOUND}
     for alpha in (0.1, 1.0):
         write_job(tmp_path / f"n{alpha}", FULL_A, extra=extra, **{"reward.alpha": alpha})
-        write_job(tmp_path / f"p{alpha}", FULL_B, extra=extra,
-                  **{"reward.alpha": alpha, "policy.name": "point"})
+        write_job(
+            tmp_path / f"p{alpha}",
+            FULL_B,
+            extra=extra,
+            **{"reward.alpha": alpha, "policy.name": "point"},
+        )
     agg.aggregate([str(tmp_path)], str(tmp_path / "t"), kind="travel")
     tr = agg.read_csv(str(tmp_path / "t" / "travel.csv"))
     r = next(r for r in tr if r["policy"] == "nats" and r["alpha"] == 0.1)
@@ -100,8 +125,9 @@ def test_travel_and_budget_kinds(tmp_path):
     assert r["found"] == 2  # FULL_B's second trial never recovers
     agg.aggregate([str(tmp_path)], str(tmp_path / "b"), kind="budget")
     bud = agg.read_csv(str(tmp_path / "b" / "budget.csv"))
-    got = {r["budget_m"]: r["found_mean"] for r in bud
-           if r["policy"] == "nats" and r["alpha"] == 1.0}
+    got = {
+        r["budget_m"]: r["found_mean"] for r in bud if r["policy"] == "nats" and r["alpha"] == 1.0
+    }
     # Budgets 0, 50, 100 m (up to the longest travel): trial 0 (per-agent travel 0, 20,
     # 20, 40, 40, 70) finds 0, 2, 3; trial 1 (0, 20, 40, 40, 40, 40) 0, 2, 2; trial 2
     # (100 from the first measurement on) 0, 0, 1.

@@ -45,8 +45,10 @@ def assert_same(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
 
 
-@pytest.mark.parametrize("mode,kw", [("async", {}), ("async", {"latency": 0.3, "p_drop": 0.2}),
-                                     ("sync", {"p_drop": 0.2})])
+@pytest.mark.parametrize(
+    "mode,kw",
+    [("async", {}), ("async", {"latency": 0.3, "p_drop": 0.2}), ("sync", {"p_drop": 0.2})],
+)
 def test_functional_api_reproduces_runner(mode, kw):
     """jit(vmap(env.rollout)) over a cell's trial keys gives the runner's records."""
     spec = Spec(n1=7, n2=6, J=3, T=20, mode=mode)
@@ -71,12 +73,15 @@ def test_external_wrapper_reproduces_builtin(wrapper):
         assert_same(a.records, b.records)
 
 
-@pytest.mark.parametrize("source,name,says", [
-    (None, "no_such_module.policy", "cannot be imported"),
-    ("x = 1\n", "nomake", "has no function make"),
-    ("def make(spec, grid, visibility=None):\n    return 3\n", "badmake", "returned int"),
-    ("import no_such_dependency\n", "badimport", "No module named 'no_such_dependency'"),
-])
+@pytest.mark.parametrize(
+    "source,name,says",
+    [
+        (None, "no_such_module.policy", "cannot be imported"),
+        ("x = 1\n", "nomake", "has no function make"),
+        ("def make(spec, grid, visibility=None):\n    return 3\n", "badmake", "returned int"),
+        ("import no_such_dependency\n", "badimport", "No module named 'no_such_dependency'"),
+    ],
+)
 def test_bad_policy_module_refused(tmp_path, monkeypatch, compose, source, name, says):
     if source is not None:
         (tmp_path / f"{name}.py").write_text(source)
@@ -88,17 +93,36 @@ def test_bad_policy_module_refused(tmp_path, monkeypatch, compose, source, name,
 
 
 def nats_sim(*args, cwd, pythonpath):
-    env = dict(ENV, PYTHONPATH=os.pathsep.join([str(pythonpath)] + (
-        [ENV["PYTHONPATH"]] if ENV.get("PYTHONPATH") else [])))
-    return subprocess.run([sys.executable, "-m", "nats_jax", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=600)
+    env = dict(
+        ENV,
+        PYTHONPATH=os.pathsep.join(
+            [str(pythonpath)] + ([ENV["PYTHONPATH"]] if ENV.get("PYTHONPATH") else [])
+        ),
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "nats_jax", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=600,
+    )
 
 
 def test_worked_example_runs_outside_the_package(tmp_path):
     """examples/ucb_search.py, run from another folder by `nats-sim policy=ucb_search`."""
-    r = nats_sim("policy=ucb_search", "grid.n1=8", "grid.n2=8", "T=32", "trials=4", "k=2",
-                 "progress=false", "hydra.run.dir=out", cwd=tmp_path,
-                 pythonpath=os.path.join(REPO, "examples"))
+    r = nats_sim(
+        "policy=ucb_search",
+        "grid.n1=8",
+        "grid.n2=8",
+        "T=32",
+        "trials=4",
+        "k=2",
+        "progress=false",
+        "hydra.run.dir=out",
+        cwd=tmp_path,
+        pythonpath=os.path.join(REPO, "examples"),
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["cell"]["policy"] == "ucb_search"
@@ -114,11 +138,23 @@ def test_bad_module_on_the_command_line(tmp_path):
     assert not {"results.npz", "summary.json", "recovery.png"} & set(os.listdir(tmp_path / "out"))
 
 
-SWEEP = ["policy=nats,wrapped_nats", "k=1,2", "sim.fail_times=[5],[5,7]", "grid.n1=6",
-         "grid.n2=6", "J=3", "T=24", "trials=4", "progress=false",
-         "hydra.sweep.subdir=${hydra:job.override_dirname}"]
-LAUNCHERS = {"batched": [], "unbatched": ["hydra.launcher.batch=false"],
-             "joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]}
+SWEEP = [
+    "policy=nats,wrapped_nats",
+    "k=1,2",
+    "sim.fail_times=[5],[5,7]",
+    "grid.n1=6",
+    "grid.n2=6",
+    "J=3",
+    "T=24",
+    "trials=4",
+    "progress=false",
+    "hydra.sweep.subdir=${hydra:job.override_dirname}",
+]
+LAUNCHERS = {
+    "batched": [],
+    "unbatched": ["hydra.launcher.batch=false"],
+    "joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
+}
 
 
 @pytest.mark.parametrize("launcher", list(LAUNCHERS))
@@ -129,8 +165,14 @@ def test_external_policy_multirun(tmp_path, wrapper, launcher):
     joblib = importlib.util.find_spec("hydra_plugins.hydra_joblib_launcher")
     if launcher == "joblib" and joblib is None:
         pytest.skip("hydra-joblib-launcher not installed (extra: nats_jax[joblib])")
-    r = nats_sim("-m", *SWEEP, *LAUNCHERS[launcher], f"hydra.sweep.dir={tmp_path / 's'}",
-                 cwd=tmp_path, pythonpath=wrapper)
+    r = nats_sim(
+        "-m",
+        *SWEEP,
+        *LAUNCHERS[launcher],
+        f"hydra.sweep.dir={tmp_path / 's'}",
+        cwd=tmp_path,
+        pythonpath=wrapper,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     folders = {p.name: p for p in (tmp_path / "s").iterdir() if p.is_dir()}
     assert len(folders) == 8, sorted(folders)
@@ -141,8 +183,9 @@ def test_external_policy_multirun(tmp_path, wrapper, launcher):
             for key in ("full_recovery", "partial_recovery", "action", "time", "travel"):
                 np.testing.assert_array_equal(mine[key], other[key])
     # (The aggregate's cell has no failure column: one failure setting per table.)
-    info = agg.aggregate([str(f) for n, f in folders.items() if "fail_times=[5]," in n],
-                         str(tmp_path / "agg"))
+    info = agg.aggregate(
+        [str(f) for n, f in folders.items() if "fail_times=[5]," in n], str(tmp_path / "agg")
+    )
     rows = agg.read_csv(info["table"])
     assert {row["policy"] for row in rows} == {"nats", "wrapped_nats"}
     assert os.path.exists(info["figure"])

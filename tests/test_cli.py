@@ -16,15 +16,22 @@ ENV = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
 
 
 def nats_sim(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "nats_jax", *args], capture_output=True,
-                          text=True, env=ENV, cwd=cwd, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "nats_jax", *args],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=cwd,
+        timeout=600,
+    )
 
 
 def test_issue_command(tmp_path):
     """The exact command of the interface contract (40 trials, T = 128 on 12 x 10)."""
     out = tmp_path / "OUT"
-    r = nats_sim("k=3", "J=3", "grid.n1=12", "grid.n2=10", "noise.sigma2=0.01",
-                 f"hydra.run.dir={out}")
+    r = nats_sim(
+        "k=3", "J=3", "grid.n1=12", "grid.n2=10", "noise.sigma2=0.01", f"hydra.run.dir={out}"
+    )
     assert r.returncode == 0, r.stderr
     res = np.load(out / "results.npz")
     assert res["full_recovery"].dtype == bool and res["full_recovery"].shape == (40, 128)
@@ -38,8 +45,9 @@ def test_issue_command(tmp_path):
     assert summary["cell"]["grid"] == [12, 10]
     assert summary["decisions_per_s"] > 0 and summary["compile_s"] > 0
     # The summary's curve is the mean of the stored per-trial array.
-    np.testing.assert_allclose(summary["full_recovery_at"]["96"],
-                               res["full_recovery"][:, 95].mean())
+    np.testing.assert_allclose(
+        summary["full_recovery_at"]["96"], res["full_recovery"][:, 95].mean()
+    )
     png = (out / "recovery.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "mean full recovery" in r.stdout
@@ -47,8 +55,18 @@ def test_issue_command(tmp_path):
 
 def test_tiny_cell_sync_float64(tmp_path, sim, x64):
     out = tmp_path / "o"
-    sim("k=1", "J=2", "T=10", "trials=3", "grid.n1=5", "grid.n2=4", "sim.mode=sync",
-        "precision=float64", "progress=false", out=out)
+    sim(
+        "k=1",
+        "J=2",
+        "T=10",
+        "trials=3",
+        "grid.n1=5",
+        "grid.n2=4",
+        "sim.mode=sync",
+        "precision=float64",
+        "progress=false",
+        out=out,
+    )
     res = np.load(out / "results.npz")
     assert res["full_recovery"].shape == (3, 10)
     assert res["partial_recovery"].dtype == np.float64
@@ -96,16 +114,33 @@ def test_field_cell_terrain_fitted_noise_render(tmp_path, sim):
     from nats_jax import noise_model
 
     out = tmp_path / "o"
-    sim("grid.n1=5", "grid.n2=4", "grid.cell_size=30", "terrain.kind=generated",
-        "terrain.fine_size=10", "noise=fitted", "noise.samples=data/detector_samples_field.csv",
-        "k=1", "J=2", "T=10", "trials=3", "reward.alpha=1", "sim.speed=1", "sim.sense_time=10",
-        "render=true", "progress=false", out=out)
+    sim(
+        "grid.n1=5",
+        "grid.n2=4",
+        "grid.cell_size=30",
+        "terrain.kind=generated",
+        "terrain.fine_size=10",
+        "noise=fitted",
+        "noise.samples=data/detector_samples_field.csv",
+        "k=1",
+        "J=2",
+        "T=10",
+        "trials=3",
+        "reward.alpha=1",
+        "sim.speed=1",
+        "sim.sense_time=10",
+        "render=true",
+        "progress=false",
+        out=out,
+    )
     summary = json.loads((out / "summary.json").read_text())
-    d, c = noise_model.load_samples(os.path.join(os.path.dirname(__file__), "..", "data",
-                                                 "detector_samples_field.csv"))
+    d, c = noise_model.load_samples(
+        os.path.join(os.path.dirname(__file__), "..", "data", "detector_samples_field.csv")
+    )
     params, _ = noise_model.fit(d, c)
-    np.testing.assert_allclose(summary["band_variances"],
-                               noise_model.band_variances(params, 30.0), rtol=1e-4)
+    np.testing.assert_allclose(
+        summary["band_variances"], noise_model.band_variances(params, 30.0), rtol=1e-4
+    )
     assert (out / "episode.gif").read_bytes()[:4] == b"GIF8"
     assert (out / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "noise_fit.png").stat().st_size > 5000
@@ -126,14 +161,16 @@ def test_summary_is_a_function_of_the_result(tmp_path, sim, compose):
     cfg = compose(*args)
     run = config.build(cfg)
     res = runner.run_cell(run.spec, run.params, run.seed, run.trials)
-    summary, arrays = app.summarize(run, res, OmegaConf.to_container(cfg, resolve=True),
-                                    wall_s=1.0, provenance={})
+    summary, arrays = app.summarize(
+        run, res, OmegaConf.to_container(cfg, resolve=True), wall_s=1.0, provenance={}
+    )
     assert summary["wall_s"] == 1.0 and summary["provenance"] == {}
     timing = {"decisions_per_s", "compile_s", "run_s", "wall_s", "provenance"}
     written = json.loads((tmp_path / "summary.json").read_text())
     summary = json.loads(json.dumps(summary, default=store._plain))
     assert {k: v for k, v in summary.items() if k not in timing} == {
-        k: v for k, v in written.items() if k not in timing}
+        k: v for k, v in written.items() if k not in timing
+    }
     with np.load(tmp_path / "results.npz") as r:
         assert set(r.files) == set(arrays)
         for name, a in arrays.items():

@@ -20,7 +20,13 @@ def test_make_params_and_spec_defaults_are_the_schema(compose):
         assert (x == y).all(), name
     assert run.spec == Spec()
     assert (run.trials, run.seed, run.k, run.J, run.memory_mb, run.precision) == (
-        40, 0, 5, 4, 4096.0, "float32")
+        40,
+        0,
+        5,
+        4,
+        4096.0,
+        "float32",
+    )
     assert run.report_T == [32, 48, 64, 96, 128] and run.thresholds == [0.5, 0.7]
 
 

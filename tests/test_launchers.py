@@ -24,8 +24,9 @@ def cmd(sweep_dir, *args):
 
 
 def run(sweep_dir, *args, timeout=600):
-    r = subprocess.run(cmd(sweep_dir, *args), capture_output=True, text=True, env=ENV,
-                       timeout=timeout)
+    r = subprocess.run(
+        cmd(sweep_dir, *args), capture_output=True, text=True, env=ENV, timeout=timeout
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return r
 
@@ -59,15 +60,19 @@ def test_local_batched_launcher_matches_unbatched(tmp_path):
             np.testing.assert_array_equal(a[key], b[key])
 
 
-@pytest.mark.skipif(not plugin("hydra_joblib_launcher"),
-                    reason="hydra-joblib-launcher not installed (extra: nats_jax[joblib])")
+@pytest.mark.skipif(
+    not plugin("hydra_joblib_launcher"),
+    reason="hydra-joblib-launcher not installed (extra: nats_jax[joblib])",
+)
 def test_joblib_launcher(tmp_path):
     run(tmp_path, *SWEEP, AGG, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     check_sweep(tmp_path)
 
 
-@pytest.mark.skipif(not plugin("hydra_joblib_launcher"),
-                    reason="hydra-joblib-launcher not installed (extra: nats_jax[joblib])")
+@pytest.mark.skipif(
+    not plugin("hydra_joblib_launcher"),
+    reason="hydra-joblib-launcher not installed (extra: nats_jax[joblib])",
+)
 def test_jax_settings_do_not_leak_between_jobs_of_one_worker(tmp_path):
     """One joblib worker runs a float64 job then a float32 job: each sets x64 itself."""
     run(tmp_path, "precision=float64,float32", "hydra/launcher=joblib", "hydra.launcher.n_jobs=1")
@@ -78,18 +83,29 @@ def test_jax_settings_do_not_leak_between_jobs_of_one_worker(tmp_path):
     assert dtypes == {0: np.float64, 1: np.float32}
 
 
-@pytest.mark.skipif(not plugin("hydra_submitit_launcher"),
-                    reason="hydra-submitit-launcher not installed (extra: nats_jax[submitit])")
+@pytest.mark.skipif(
+    not plugin("hydra_submitit_launcher"),
+    reason="hydra-submitit-launcher not installed (extra: nats_jax[submitit])",
+)
 def test_submitit_local_launcher(tmp_path):
     run(tmp_path, *SWEEP, AGG, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10")
     check_sweep(tmp_path)
 
 
-@pytest.mark.skipif(not plugin("hydra_ray_launcher"),
-                    reason="hydra-ray-launcher not installed (extra: nats_jax[ray])")
+@pytest.mark.skipif(
+    not plugin("hydra_ray_launcher"),
+    reason="hydra-ray-launcher not installed (extra: nats_jax[ray])",
+)
 def test_ray_launcher_local_cluster(tmp_path):
-    run(tmp_path, *SWEEP, AGG, "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
-        "+hydra.launcher.ray.init.include_dashboard=false", timeout=900)
+    run(
+        tmp_path,
+        *SWEEP,
+        AGG,
+        "hydra/launcher=ray",
+        "+hydra.launcher.ray.init.num_cpus=2",
+        "+hydra.launcher.ray.init.include_dashboard=false",
+        timeout=900,
+    )
     check_sweep(tmp_path)
 
 
@@ -98,8 +114,13 @@ def test_killed_sweep_resumes(tmp_path):
     then run it again: every cell ends present exactly once, complete cells are skipped,
     and no partial files remain."""
     args = ["k=1,2,3,4", "J=2", "trials=16", "T=24", "hydra.launcher.batch=false"]
-    proc = subprocess.Popen(cmd(tmp_path, *args), env=ENV, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd(tmp_path, *args),
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     deadline = time.time() + 300
     while not (tmp_path / "0" / "summary.json").exists():
         assert proc.poll() is None and time.time() < deadline, "first cell never finished"

@@ -31,8 +31,9 @@ def test_travel_until_recovery():
 
 def test_found_by_budget():
     found = np.array([[0, 1, 1, 2], [1, 1, 2, 3]])
-    travel = np.array([[[0, 0], [10, 10], [20, 20], [30, 30]],
-                       [[5, 5], [50, 50], [60, 60], [70, 70]]], float)
+    travel = np.array(
+        [[[0, 0], [10, 10], [20, 20], [30, 30]], [[5, 5], [50, 50], [60, 60], [70, 70]]], float
+    )
     mean, se = metrics.found_by_budget(found, travel, [0, 4, 10, 25, 100])
     # trial 0: b=0 -> found[0]=0, 4 -> 0, 10 -> 1, 25 -> 1, 100 -> 2
     # trial 1: b=0 -> nothing within budget = 0, 4 -> 0, 10 -> 1, 25 -> 1, 100 -> 3

@@ -67,6 +67,7 @@ def test_variance_positive_and_strictly_increasing_for_any_params():
 
 def test_variance_gradient_finite_at_zero_distance():
     import jax
+
     g = jax.grad(lambda th: nm.variance(nm.VarianceParams(*th), 0.0))(jnp.array([-5.0, -3.0, 0.3]))
     assert np.all(np.isfinite(np.asarray(g)))
 
@@ -130,7 +131,8 @@ def test_confidence_moments_match_samples():
     # With negligible clipping the mean is the half-normal mu_s - sqrt(2 var / pi).
     v = float(_var(TRUE, 10.0))
     assert float(nm.confidence_moments(TRUE, 10.0)[0]) == pytest.approx(
-        1 - math.sqrt(2 * v / math.pi), rel=1e-5)
+        1 - math.sqrt(2 * v / math.pi), rel=1e-5
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -169,8 +171,9 @@ def test_fit_likelihood_beats_truth_and_wrong_curves(fitted):
     # 2 (nll_true - nll_fit) ~ chi2(3), so far below 10 unless the likelihood is off.
     assert nll_fit <= nll_true + 0.5
     assert nll_true - nll_fit < 10.0
-    doubled = TRUE._replace(log_floor=TRUE.log_floor + math.log(2),
-                            log_scale=TRUE.log_scale + math.log(2))  # var x 2 everywhere
+    doubled = TRUE._replace(
+        log_floor=TRUE.log_floor + math.log(2), log_scale=TRUE.log_scale + math.log(2)
+    )  # var x 2 everywhere
     flat = nm.make_params(float(np.mean((1 - c) ** 2)), 1e-12, 1.0)  # constant variance
     quadratic_design = nm.from_design(0.005, 1.0)  # default bands read as metres: far too big
     for wrong in (doubled, flat, quadratic_design):
@@ -277,25 +280,34 @@ def test_load_formats(tmp_path):
     assert nm.load_samples(p, mu_s=2.0)[1][0] == 1.8
 
 
-@pytest.mark.parametrize("text, pattern", [
-    ("", r"empty file: no header and no samples"),
-    ("\n  \n# only a comment\n", r"empty file: no header and no samples"),
-    ("distance,confidence\n", r"empty file: a header but no samples"),
-    ("distance,conf\n1,0.5\n",
-     r"line 1: header lacks column\(s\) confidence \(found: distance, conf\)"),
-    ("range,score\n1,0.5\n", r"line 1: header lacks column\(s\) distance, confidence"),
-    ("distance,confidence\n1,0.5\n2,abc\n",
-     r"line 3: confidence: could not parse 'abc' as a number"),
-    ("distance,confidence\n\n1,0.5\nfar,0.5\n",
-     r"line 4: distance: could not parse 'far' as a number"),
-    ("distance,confidence\n1,nan\n", r"line 2: confidence: 'nan' is not a finite number"),
-    ("distance,confidence\n1,0.5\n-3,0.5\n", r"line 3: negative distance -3.0"),
-    ("distance,confidence\n1,1.2\n", r"line 2: confidence 1.2 outside \[0, 1\]"),
-    ("1,0.5\n2,-0.1\n", r"line 2: confidence -0.1 outside \[0, 1\]"),
-    ("distance,confidence\n1,0.5,7\n", r"line 2: expected 2 fields, got 3"),
-    ("1,0.5,7\n", r"line 1: a headerless file needs exactly 2 columns"),
-    ("1,0.5\n2\n", r"line 2: expected 2 fields, got 1"),
-])
+@pytest.mark.parametrize(
+    "text, pattern",
+    [
+        ("", r"empty file: no header and no samples"),
+        ("\n  \n# only a comment\n", r"empty file: no header and no samples"),
+        ("distance,confidence\n", r"empty file: a header but no samples"),
+        (
+            "distance,conf\n1,0.5\n",
+            r"line 1: header lacks column\(s\) confidence \(found: distance, conf\)",
+        ),
+        ("range,score\n1,0.5\n", r"line 1: header lacks column\(s\) distance, confidence"),
+        (
+            "distance,confidence\n1,0.5\n2,abc\n",
+            r"line 3: confidence: could not parse 'abc' as a number",
+        ),
+        (
+            "distance,confidence\n\n1,0.5\nfar,0.5\n",
+            r"line 4: distance: could not parse 'far' as a number",
+        ),
+        ("distance,confidence\n1,nan\n", r"line 2: confidence: 'nan' is not a finite number"),
+        ("distance,confidence\n1,0.5\n-3,0.5\n", r"line 3: negative distance -3.0"),
+        ("distance,confidence\n1,1.2\n", r"line 2: confidence 1.2 outside \[0, 1\]"),
+        ("1,0.5\n2,-0.1\n", r"line 2: confidence -0.1 outside \[0, 1\]"),
+        ("distance,confidence\n1,0.5,7\n", r"line 2: expected 2 fields, got 3"),
+        ("1,0.5,7\n", r"line 1: a headerless file needs exactly 2 columns"),
+        ("1,0.5\n2\n", r"line 2: expected 2 fields, got 1"),
+    ],
+)
 def test_load_errors_name_file_line_and_problem(tmp_path, text, pattern):
     p = tmp_path / "bad.csv"
     p.write_text(text)
@@ -320,10 +332,29 @@ def test_plot_writes_png(tmp_path, fitted_clipped):
 def test_demo_file_matches_documented_command(tmp_path):
     """data/detector_samples.csv is exactly what the module docstring's command writes."""
     from pathlib import Path
+
     demo = Path(__file__).resolve().parents[1] / "data" / "detector_samples.csv"
     out = tmp_path / "regen.csv"
-    nm.main(["generate", str(out), "--n", "2000", "--seed", "5", "--floor", "0.004",
-             "--var-at", "120", "0.35", "--power", "1.7", "--d-range", "0", "120"])
+    nm.main(
+        [
+            "generate",
+            str(out),
+            "--n",
+            "2000",
+            "--seed",
+            "5",
+            "--floor",
+            "0.004",
+            "--var-at",
+            "120",
+            "0.35",
+            "--power",
+            "1.7",
+            "--d-range",
+            "0",
+            "120",
+        ]
+    )
     d, c = nm.load_samples(demo)
     d2, c2 = nm.load_samples(out)
     np.testing.assert_allclose(d2, d, rtol=1e-12)

@@ -58,8 +58,13 @@ def _random_stats(rng, n_read, band_var=BAND_VAR, k=3, mu_s=1.0):
 
 
 def _view(prec, hy, agent=0, count=0, pos=0):
-    return View(prec=jnp.asarray(prec), hy=jnp.asarray(hy), pos=jnp.int32(pos),
-                agent=jnp.int32(agent), count=jnp.int32(count))
+    return View(
+        prec=jnp.asarray(prec),
+        hy=jnp.asarray(hy),
+        pos=jnp.int32(pos),
+        agent=jnp.int32(agent),
+        count=jnp.int32(count),
+    )
 
 
 def _view_sum_numpy(table, per_slot):
@@ -84,8 +89,7 @@ def test_module_and_config(policy):
 # ------------------------------------------------------------------ through the simulator
 
 
-@pytest.mark.parametrize("policy,mode", [(p, "async") for p in NEW]
-                         + [("rsi", "sync")])
+@pytest.mark.parametrize("policy,mode", [(p, "async") for p in NEW] + [("rsi", "sync")])
 def test_simulated_actions_are_valid(policy, mode):
     T = T_POINT if policy == "point" else 12
     spec = _spec(policy, T=T, mode=mode)
@@ -123,7 +127,7 @@ def test_rnd_is_uniform_over_valid_actions():
 def test_point_decide_follows_boustrophedon_per_agent():
     pol = make_policy(_spec("point"), GRID)
     order = _boustrophedon_numpy(N1, N2)
-    assert order[:N1 + 1].tolist() == [0, 1, 2, 3, 4, 5, 11]
+    assert order[: N1 + 1].tolist() == [0, 1, 2, 3, 4, 5, 11]
     decide = jax.jit(pol.decide)
     rng = np.random.default_rng(0)
     p = make_params()
@@ -138,8 +142,10 @@ def test_point_decide_follows_boustrophedon_per_agent():
     # With a padded agent axis the stride is the number of agents taking part.
     p1 = make_params(n_agents=1)
     for n in range(M + 2):
-        assert int(decide(jax.random.PRNGKey(0), _view(*_random_stats(rng, 0)[:2], count=n), p1)) \
+        assert (
+            int(decide(jax.random.PRNGKey(0), _view(*_random_stats(rng, 0)[:2], count=n), p1))
             == order[n % M]
+        )
 
 
 @pytest.mark.parametrize("mode", ["async", "sync"])
@@ -171,8 +177,12 @@ def test_deterministic_given_identical_data(policy):
     fixed = policy == "point"
     agents = jnp.full(n, 1, jnp.int32) if fixed else jnp.arange(n, dtype=jnp.int32) % J
     counts = jnp.full(n, 4, jnp.int32) if fixed else 3 * jnp.arange(n, dtype=jnp.int32)
-    f = jax.jit(jax.vmap(lambda k, j, c, pr, h: pol.decide(k, View(pr, h, c % M, j, c), p),
-                         in_axes=(0, 0, 0, None, None)))
+    f = jax.jit(
+        jax.vmap(
+            lambda k, j, c, pr, h: pol.decide(k, View(pr, h, c % M, j, c), p),
+            in_axes=(0, 0, 0, None, None),
+        )
+    )
     rng = np.random.default_rng(3)
     for n_read in (0, 15, 60):
         prec, hy, _ = _random_stats(rng, n_read)
@@ -233,14 +243,18 @@ def test_bints_posterior_equals_bayes_rule():
         prec[m], hy[m] = (1 / s).sum(), (y / s).sum()
         L1, L0 = np.prod(_gauss_pdf(y, mu_s, s)), np.prod(_gauss_pdf(y, 0.0, s))
         pi_hand[m] = (k / M) * L1 / ((k / M) * L1 + (1 - k / M) * L0)
-    pi = np.asarray(bints.posterior(jnp.asarray(prec, jnp.float32),
-                                    jnp.asarray(hy, jnp.float32), p, M))
+    pi = np.asarray(
+        bints.posterior(jnp.asarray(prec, jnp.float32), jnp.asarray(hy, jnp.float32), p, M)
+    )
     np.testing.assert_allclose(pi, pi_hand, rtol=2e-4, atol=1e-6)
     # the cases span confident and uncertain cells on both sides of 1/2
     assert (pi_hand < 0.01).any() and (pi_hand > 0.99).any()
     assert ((pi_hand > 0.2) & (pi_hand < 0.8)).sum() > 3
-    est = np.asarray(make_policy(_spec("bints"), GRID).estimate(
-        jnp.asarray(prec, jnp.float32), jnp.asarray(hy, jnp.float32), p))
+    est = np.asarray(
+        make_policy(_spec("bints"), GRID).estimate(
+            jnp.asarray(prec, jnp.float32), jnp.asarray(hy, jnp.float32), p
+        )
+    )
     assert (est == (pi_hand > 0.5)).all()
 
 
@@ -295,8 +309,14 @@ def test_bints_reward_matches_monte_carlo():
     lo = np.array([-6.0, -2.0, -0.3, 0.0, 0.4, 2.5, 7.0, -1.0])
     bt = np.array([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0]) * mu_s
     bv = np.array([0.005, 0.1, 0.3])
-    tab = np.asarray(bints.error_table(jnp.asarray(bt, jnp.float32), jnp.asarray(lo, jnp.float32),
-                                       jnp.asarray(bv, jnp.float32), mu_s))
+    tab = np.asarray(
+        bints.error_table(
+            jnp.asarray(bt, jnp.float32),
+            jnp.asarray(lo, jnp.float32),
+            jnp.asarray(bv, jnp.float32),
+            mu_s,
+        )
+    )
     cur = (bt > 0) != (lo > 0)
     N = 200_000
     for m in range(lo.size):

@@ -29,8 +29,14 @@ def build(compose):
 
 
 def nats_sim(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "nats_jax", *args], capture_output=True,
-                          text=True, env=ENV, cwd=cwd or REPO, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "nats_jax", *args],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=cwd or REPO,
+        timeout=600,
+    )
 
 
 def one_line_error(r):
@@ -43,34 +49,58 @@ def one_line_error(r):
 
 BAD = [
     # Non-finite numbers (inf was accepted, NaN slipped past min()).
-    (["noise.sigma2=inf"], "noise.sigma2"), (["mu_s=inf"], "mu_s"),
-    (["sbl.gamma0=inf"], "sbl.gamma0"), (["reward.alpha=inf"], "reward.alpha"),
-    (["grid.cell_size=inf"], "grid.cell_size"), (["sim.sense_time=inf"], "sim.sense_time"),
-    (["sim.fail_rate=inf"], "sim.fail_rate"), (["sim.latency=inf"], "sim.latency"),
-    (["sim.speed=inf"], "sim.speed"), (["noise.band_scale=[1,2,inf]"], "noise.band_scale"),
-    (["noise.band_scale=[1,2,nan]"], "noise.band_scale"), (["mu_s=nan"], "mu_s"),
-    (["terrain.kind=generated", "grid.cell_size=10", "terrain.observer_height=inf"],
-     "terrain.observer_height"),
+    (["noise.sigma2=inf"], "noise.sigma2"),
+    (["mu_s=inf"], "mu_s"),
+    (["sbl.gamma0=inf"], "sbl.gamma0"),
+    (["reward.alpha=inf"], "reward.alpha"),
+    (["grid.cell_size=inf"], "grid.cell_size"),
+    (["sim.sense_time=inf"], "sim.sense_time"),
+    (["sim.fail_rate=inf"], "sim.fail_rate"),
+    (["sim.latency=inf"], "sim.latency"),
+    (["sim.speed=inf"], "sim.speed"),
+    (["noise.band_scale=[1,2,inf]"], "noise.band_scale"),
+    (["noise.band_scale=[1,2,nan]"], "noise.band_scale"),
+    (["mu_s=nan"], "mu_s"),
+    (
+        ["terrain.kind=generated", "grid.cell_size=10", "terrain.observer_height=inf"],
+        "terrain.observer_height",
+    ),
     (["reward.radius=inf"], "reward.radius"),
     # Integers beyond int32 or not integers (OverflowError / ValueError tracebacks).
-    (["k=inf"], "k"), (["T=inf"], "T"), (["J=1e20", "T=1e20"], "J"), (["seed=1e20"], "seed"),
-    (["sim.memory_mb=inf"], "sim.memory_mb"), (["k=1.5"], "k"),
+    (["k=inf"], "k"),
+    (["T=inf"], "T"),
+    (["J=1e20", "T=1e20"], "J"),
+    (["seed=1e20"], "seed"),
+    (["sim.memory_mb=inf"], "sim.memory_mb"),
+    (["k=1.5"], "k"),
     # Cells too big for memory, refused from the estimate before compiling.
-    (["T=2000000000"], "sim.memory_mb"), (["grid.n1=100000", "grid.n2=100000"], "grid.n1"),
+    (["T=2000000000"], "sim.memory_mb"),
+    (["grid.n1=100000", "grid.n2=100000"], "grid.n1"),
     (["trials=2000000000", "T=128"], "trials"),
     # Reporting keys, checked before the simulation (tracebacks after it before).
-    (["report_T=[abc]"], "report_T"), (["report_T=5"], "report_T"),
-    (["report_T=[0]"], "report_T"), (["report_T=[-1]"], "report_T"),
-    (["report_T=[129]"], "report_T"), (["thresholds=[abc]"], "thresholds"),
-    (["thresholds=0.5"], "thresholds"), (["thresholds=[2]"], "thresholds"),
-    (["thresholds=[-1]"], "thresholds"), (["thresholds=[nan]"], "thresholds"),
-    (["thresholds=[0]"], "thresholds"), (["aggregate.kind=nope"], "aggregate.kind"),
+    (["report_T=[abc]"], "report_T"),
+    (["report_T=5"], "report_T"),
+    (["report_T=[0]"], "report_T"),
+    (["report_T=[-1]"], "report_T"),
+    (["report_T=[129]"], "report_T"),
+    (["thresholds=[abc]"], "thresholds"),
+    (["thresholds=0.5"], "thresholds"),
+    (["thresholds=[2]"], "thresholds"),
+    (["thresholds=[-1]"], "thresholds"),
+    (["thresholds=[nan]"], "thresholds"),
+    (["thresholds=[0]"], "thresholds"),
+    (["aggregate.kind=nope"], "aggregate.kind"),
     (["aggregate.threshold=0.6"], "aggregate.threshold"),
     # Booleans and list elements of the right type.
-    (["resume=maybe"], "resume"), (["progress=maybe"], "progress"), (["render=1"], "render"),
-    (["sbl.binarize=yes"], "sbl.binarize"), (["sim.fail_times='5'"], "sim.fail_times"),
-    (["sim.fail_times=[abc]"], "sim.fail_times"), (["sim.fail_times=[true]"], "sim.fail_times"),
-    (["noise.band_scale=[1,2,abc]"], "noise.band_scale"), (["noise.sigma2='0.5'"], "noise.sigma2"),
+    (["resume=maybe"], "resume"),
+    (["progress=maybe"], "progress"),
+    (["render=1"], "render"),
+    (["sbl.binarize=yes"], "sbl.binarize"),
+    (["sim.fail_times='5'"], "sim.fail_times"),
+    (["sim.fail_times=[abc]"], "sim.fail_times"),
+    (["sim.fail_times=[true]"], "sim.fail_times"),
+    (["noise.band_scale=[1,2,abc]"], "noise.band_scale"),
+    (["noise.sigma2='0.5'"], "noise.sigma2"),
 ]
 
 
@@ -81,9 +111,17 @@ def test_bad_value_refused_in_validation(build, overrides, key):
     assert e.value.key == key and "allowed" in str(e.value) and "\n" not in str(e.value)
 
 
-GOOD = [["k=0"], ["grid.n1=2", "grid.n2=2", "k=4"], ["J=16", "grid.n1=4", "grid.n2=4", "T=16"],
-        ["noise.sigma2=1e-8"], ["noise.sigma2=10"], ["precision=float64"],
-        ["report_T=[1,128]"], ["thresholds=[0.01,0.99]"], ["sim.fail_times=[1.5,null]"]]
+GOOD = [
+    ["k=0"],
+    ["grid.n1=2", "grid.n2=2", "k=4"],
+    ["J=16", "grid.n1=4", "grid.n2=4", "T=16"],
+    ["noise.sigma2=1e-8"],
+    ["noise.sigma2=10"],
+    ["precision=float64"],
+    ["report_T=[1,128]"],
+    ["thresholds=[0.01,0.99]"],
+    ["sim.fail_times=[1.5,null]"],
+]
 
 
 @pytest.mark.parametrize("overrides", GOOD, ids=[" ".join(o) for o in GOOD])
@@ -107,16 +145,18 @@ def test_degenerate_fitted_noise_refused_naming_the_samples_file(tmp_path, build
     assert e.value.key == "noise.samples" and "ones.csv" in str(e.value)
 
 
-@pytest.mark.parametrize("name,content,why", [
-    ("flat.npy", np.zeros(40), "2-D"),
-    ("nan.npy", np.full((20, 20), np.nan), "non-finite"),
-    ("heights.txt", "1 2 3", "extension"),
-    ("junk.npy", b"not an npy file", "junk.npy"),
-    ("small.npy", np.zeros((40, 40)), "grid"),  # 20 x 20 cells of 10 m, not 4 x 3
-    ("folder", None, "file"),
-])
-def test_terrain_file_problems_are_one_line_config_errors(tmp_path, build, name, content,
-                                                           why):
+@pytest.mark.parametrize(
+    "name,content,why",
+    [
+        ("flat.npy", np.zeros(40), "2-D"),
+        ("nan.npy", np.full((20, 20), np.nan), "non-finite"),
+        ("heights.txt", "1 2 3", "extension"),
+        ("junk.npy", b"not an npy file", "junk.npy"),
+        ("small.npy", np.zeros((40, 40)), "grid"),  # 20 x 20 cells of 10 m, not 4 x 3
+        ("folder", None, "file"),
+    ],
+)
+def test_terrain_file_problems_are_one_line_config_errors(tmp_path, build, name, content, why):
     path = tmp_path / name
     if content is None:
         path.mkdir()
@@ -125,15 +165,26 @@ def test_terrain_file_problems_are_one_line_config_errors(tmp_path, build, name,
     else:
         path.write_bytes(content if isinstance(content, bytes) else content.encode())
     with pytest.raises(config.ConfigError) as e:
-        build("terrain.kind=file", f"terrain.path={path}", "grid.cell_size=10", "grid.n1=4",
-              "grid.n2=3")
+        build(
+            "terrain.kind=file",
+            f"terrain.path={path}",
+            "grid.cell_size=10",
+            "grid.n1=4",
+            "grid.n2=3",
+        )
     assert e.value.key == "terrain.path" and why in str(e.value) and "\n" not in str(e.value)
 
 
-@pytest.mark.parametrize("args,key", [
-    (["k=inf"], "k"), (["report_T=[abc]"], "report_T"), (["resume=maybe"], "resume"),
-    (["T=2000000000"], "sim.memory_mb"), (["grid.n1=100000", "grid.n2=100000"], "grid.n1"),
-])
+@pytest.mark.parametrize(
+    "args,key",
+    [
+        (["k=inf"], "k"),
+        (["report_T=[abc]"], "report_T"),
+        (["resume=maybe"], "resume"),
+        (["T=2000000000"], "sim.memory_mb"),
+        (["grid.n1=100000", "grid.n2=100000"], "grid.n1"),
+    ],
+)
 def test_cli_bad_input_one_line_exit_2_no_files(tmp_path, args, key):
     out = tmp_path / "o"
     line = one_line_error(nats_sim(*args, f"hydra.run.dir={out}"))
@@ -159,8 +210,7 @@ def test_read_only_run_folder(tmp_path):
 def test_multirun_with_an_invalid_cell_refused_before_any_work(tmp_path):
     """Every cell is validated first; the sweep is refused with one line naming each bad
     cell, and nothing is compiled or written (the valid cells used to be computed)."""
-    r = nats_sim("-m", "k=99,1,30", *TINY[:1], *TINY[1:4], *TINY[5:],
-                 f"hydra.sweep.dir={tmp_path}")
+    r = nats_sim("-m", "k=99,1,30", *TINY[:1], *TINY[1:4], *TINY[5:], f"hydra.sweep.dir={tmp_path}")
     line = one_line_error(r)
     assert "2 of 3 cells invalid" in line and "#0 (k=99" in line and "#2 (k=30" in line
     assert "batch" not in r.stdout + r.stderr
@@ -168,6 +218,7 @@ def test_multirun_with_an_invalid_cell_refused_before_any_work(tmp_path):
 
 
 # ---------------------------------------------------------------- results store
+
 
 @pytest.fixture(scope="module")
 def result(tmp_path_factory, sim):
@@ -210,17 +261,29 @@ def missing_array(p):
     np.savez(p, **arrays)
 
 
-@pytest.mark.parametrize("name,spoil,why", [
-    ("results.npz", truncate, "unreadable"),
-    ("results.npz", lambda p: p.write_bytes(b""), "unreadable"),
-    ("results.npz", wrong_shape, "shape"),
-    ("results.npz", missing_array, "travel"),
-    ("results.npz", os.unlink, "unreadable"),
-    ("summary.json", lambda p: p.write_text('{"cell": '), "summary.json"),
-    ("summary.json", os.unlink, "partial"),
-    ("recovery.png", os.unlink, "recovery.png"),
-], ids=["truncated npz", "empty npz", "wrong shape", "missing array", "no npz",
-        "bad summary", "no summary", "no picture"])
+@pytest.mark.parametrize(
+    "name,spoil,why",
+    [
+        ("results.npz", truncate, "unreadable"),
+        ("results.npz", lambda p: p.write_bytes(b""), "unreadable"),
+        ("results.npz", wrong_shape, "shape"),
+        ("results.npz", missing_array, "travel"),
+        ("results.npz", os.unlink, "unreadable"),
+        ("summary.json", lambda p: p.write_text('{"cell": '), "summary.json"),
+        ("summary.json", os.unlink, "partial"),
+        ("recovery.png", os.unlink, "recovery.png"),
+    ],
+    ids=[
+        "truncated npz",
+        "empty npz",
+        "wrong shape",
+        "missing array",
+        "no npz",
+        "bad summary",
+        "no summary",
+        "no picture",
+    ],
+)
 def test_incomplete_result_is_not_complete(result, tmp_path, name, spoil, why):
     run = copy_of(result, tmp_path)
     config_ = json.loads((run / "summary.json").read_text())["config"]
@@ -268,8 +331,9 @@ def test_failed_write_leaves_no_file_and_no_temporary(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(result, tmp_path, compose,
-                                                                     monkeypatch, capsys):
+def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(
+    result, tmp_path, compose, monkeypatch, capsys
+):
     """The picture fails to write (the disk fills up) after results.npz is in place: the
     run exits 2 with one line and the folder holds no result files, not even the earlier
     summary (it is removed first: summary.json is the commit marker)."""
@@ -298,15 +362,18 @@ def test_stale_temporaries_removed(tmp_path):
     assert os.listdir(tmp_path) == ["summary.json"]
 
 
-HOLD = ("import sys, time; from nats_jax import store; store.lock(sys.argv[1]); "
-        "print('held', flush=True); time.sleep(600)")
+HOLD = (
+    "import sys, time; from nats_jax import store; store.lock(sys.argv[1]); "
+    "print('held', flush=True); time.sleep(600)"
+)
 
 
 def test_lock_held_by_a_live_process_and_released_when_it_dies(tmp_path):
     """The folder lock is an flock: another live process holds it; once that process is
     killed (however hard), the lock is free: a lock is never stale."""
-    p = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path)], stdout=subprocess.PIPE,
-                         text=True, env=ENV)
+    p = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(tmp_path)], stdout=subprocess.PIPE, text=True, env=ENV
+    )
     try:
         assert p.stdout.readline().strip() == "held"
         assert not store.lock(str(tmp_path), wait=False)
@@ -330,9 +397,14 @@ def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
     the second is still to come; those cells are complete (they used to be written only
     after every group had run, so such a kill left none)."""
     args = ["-m", *SWEEP, "policy=nats,rnd", f"hydra.sweep.dir={tmp_path}"]
-    proc = subprocess.Popen([sys.executable, "-m", "nats_jax", *args], env=ENV, cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nats_jax", *args],
+        env=ENV,
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     first = [tmp_path / str(i) for i in range(3)]  # policy=nats, k=1,2,3: one program
     deadline = time.time() + 300
     while not all((d / "summary.json").exists() for d in first):
@@ -349,10 +421,21 @@ def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
 def test_two_processes_on_one_sweep_folder(tmp_path, batched):
     """Two identical multiruns into one folder at once: neither crashes, each cell is
     computed once (by one of them), and both end with every cell complete."""
-    args = [sys.executable, "-m", "nats_jax", "-m", *SWEEP, f"hydra.sweep.dir={tmp_path}",
-            f"hydra.launcher.batch={str(batched).lower()}"]
-    procs = [subprocess.Popen(args, env=ENV, cwd=REPO, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    args = [
+        sys.executable,
+        "-m",
+        "nats_jax",
+        "-m",
+        *SWEEP,
+        f"hydra.sweep.dir={tmp_path}",
+        f"hydra.launcher.batch={str(batched).lower()}",
+    ]
+    procs = [
+        subprocess.Popen(
+            args, env=ENV, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
     outs = [p.communicate(timeout=600) for p in procs]
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err[-3000:]
@@ -365,6 +448,7 @@ def test_two_processes_on_one_sweep_folder(tmp_path, batched):
 
 
 # ---------------------------------------------------------------- aggregation
+
 
 def test_aggregate_skips_a_bad_cell_with_one_line(result, tmp_path, capsys):
     good = tmp_path / "sweep" / "0"

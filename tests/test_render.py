@@ -39,8 +39,16 @@ def _episode(T=T, J=J, seed=0):
             cur[c] = 0.5 * cur[c] + 0.5 * beta[c]
         mu[t] = cur
         est[t] = cur > 0.5
-    return dict(grid=grid, beta=beta, agent=agent, action_cells=action_cells,
-                action_pos=action_pos, mu=mu, est=est, J=J)
+    return dict(
+        grid=grid,
+        beta=beta,
+        agent=agent,
+        action_cells=action_cells,
+        action_pos=action_pos,
+        mu=mu,
+        est=est,
+        J=J,
+    )
 
 
 def _heights(seed=1):
@@ -128,8 +136,9 @@ def test_auto_is_gif_here(tmp_path):
 
 @pytest.mark.skipif(not HAVE_FFMPEG, reason="no ffmpeg executable on PATH")
 def test_mp4(tmp_path):
-    paths = render.render_episode(tmp_path / "ep", fmt="auto", heights=_heights(), fine_size=FINE,
-                                  **_episode())
+    paths = render.render_episode(
+        tmp_path / "ep", fmt="auto", heights=_heights(), fine_size=FINE, **_episode()
+    )
     assert paths == [f"{tmp_path / 'ep'}.mp4", f"{tmp_path / 'ep'}.png"]
     with open(paths[0], "rb") as f:
         head = f.read(12)
@@ -144,26 +153,45 @@ def _bad(**change):
     return ep
 
 
-@pytest.mark.parametrize("change, match", [
-    (dict(beta=np.zeros(29)), r"beta must have shape \(M,\) = \(30,\).*\(29,\)"),
-    (dict(agent=np.zeros((4, 1), int)), r"agent must be 1-D"),
-    (dict(action_cells=np.zeros((3, 12), int)),
-     r"action_cells must have shape \(T, Q\) with T = 4.*\(3, 12\)"),
-    (dict(action_cells=np.zeros(4, int)), r"action_cells must be 2-D"),
-    (dict(action_pos=np.zeros(5, int)), r"action_pos must have shape \(T,\) = \(4,\).*\(5,\)"),
-    (dict(mu=np.zeros((4, 31))), r"mu must have shape \(T, M\) = \(4, 30\).*\(4, 31\)"),
-    (dict(est=np.zeros((5, 30), bool)), r"est must have shape \(T, M\) = \(4, 30\).*\(5, 30\)"),
-    (dict(agent=np.array([0, 1, 2, 0])), r"agent values must lie in \[-1, J\)"),
-    (dict(action_cells=np.full((4, 12), 31)), r"action_cells values must lie in \[0, M\]"),
-    (dict(action_pos=np.array([0, 1, 2, 30])), r"action_pos .* must lie in \[0, M\)"),
-    (dict(agent=np.array([0.5, 1, 0, 1])), r"agent must hold integers"),
-    (dict(J=0), r"J must be >= 1"),
-    (dict(heights=np.zeros((20, 23))), r"heights shape \(20, 23\) does not cover the 6 x 5 grid"),
-    (dict(heights=np.zeros((20, 24)), fine_size=4.0), r"heights shape \(20, 24\) does not cover"),
-    (dict(heights=np.zeros(24)), r"heights must be a non-empty 2-D"),
-    (dict(agent=np.zeros(0, int), action_cells=np.zeros((0, 12), int), action_pos=np.zeros(0, int),
-          mu=np.zeros((0, 30)), est=np.zeros((0, 30), bool)), r"length 0"),
-])
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(beta=np.zeros(29)), r"beta must have shape \(M,\) = \(30,\).*\(29,\)"),
+        (dict(agent=np.zeros((4, 1), int)), r"agent must be 1-D"),
+        (
+            dict(action_cells=np.zeros((3, 12), int)),
+            r"action_cells must have shape \(T, Q\) with T = 4.*\(3, 12\)",
+        ),
+        (dict(action_cells=np.zeros(4, int)), r"action_cells must be 2-D"),
+        (dict(action_pos=np.zeros(5, int)), r"action_pos must have shape \(T,\) = \(4,\).*\(5,\)"),
+        (dict(mu=np.zeros((4, 31))), r"mu must have shape \(T, M\) = \(4, 30\).*\(4, 31\)"),
+        (dict(est=np.zeros((5, 30), bool)), r"est must have shape \(T, M\) = \(4, 30\).*\(5, 30\)"),
+        (dict(agent=np.array([0, 1, 2, 0])), r"agent values must lie in \[-1, J\)"),
+        (dict(action_cells=np.full((4, 12), 31)), r"action_cells values must lie in \[0, M\]"),
+        (dict(action_pos=np.array([0, 1, 2, 30])), r"action_pos .* must lie in \[0, M\)"),
+        (dict(agent=np.array([0.5, 1, 0, 1])), r"agent must hold integers"),
+        (dict(J=0), r"J must be >= 1"),
+        (
+            dict(heights=np.zeros((20, 23))),
+            r"heights shape \(20, 23\) does not cover the 6 x 5 grid",
+        ),
+        (
+            dict(heights=np.zeros((20, 24)), fine_size=4.0),
+            r"heights shape \(20, 24\) does not cover",
+        ),
+        (dict(heights=np.zeros(24)), r"heights must be a non-empty 2-D"),
+        (
+            dict(
+                agent=np.zeros(0, int),
+                action_cells=np.zeros((0, 12), int),
+                action_pos=np.zeros(0, int),
+                mu=np.zeros((0, 30)),
+                est=np.zeros((0, 30), bool),
+            ),
+            r"length 0",
+        ),
+    ],
+)
 def test_bad_inputs(tmp_path, change, match):
     with pytest.raises(ValueError, match=match):
         render.render_episode(tmp_path / "ep", **_bad(**change))

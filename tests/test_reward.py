@@ -60,8 +60,9 @@ def test_expected_mse_diag_matches_monte_carlo():
     beta_t, prec, hy, gamma = _diag_state(0)
     t = _table()
     var = BAND_VAR[t.band]
-    L = np.asarray(reward.expected_mse_diag(beta_t, prec, hy, gamma, t.cells, t.valid, var),
-                   np.float64)
+    L = np.asarray(
+        reward.expected_mse_diag(beta_t, prec, hy, gamma, t.cells, t.valid, var), np.float64
+    )
     assert L.shape == (4 * M,)
     cur = float(reward.current_error(beta_t, prec, hy, gamma))
     np.testing.assert_allclose(cur, np.sum((beta_t - hy / (1 / gamma + prec)) ** 2), rtol=1e-5)
@@ -97,8 +98,7 @@ def test_expected_mse_diag_per_slot_variances():
     cells = np.array([[3, 9, 15, 21, M, M], [0, 1, 2, 28, 29, 14]], np.int32)
     valid = cells < M
     var = rng.uniform(0.01, 2.0, cells.shape)
-    L = np.asarray(reward.expected_mse_diag(beta_t, prec, hy, gamma, cells, valid, var),
-                   np.float64)
+    L = np.asarray(reward.expected_mse_diag(beta_t, prec, hy, gamma, cells, valid, var), np.float64)
     for a in range(2):
         c, s = cells[a][valid[a]], var[a][valid[a]]
         err = _mc_diag(rng, beta_t, prec, hy, gamma, c, s, N_MC)
@@ -209,10 +209,12 @@ def test_view_sum_equals_expected_mse_diag(occluded):
         np.testing.assert_allclose(L_view[~t.any_valid], float(cur), rtol=1e-6)
         Ls.append(L_view)
     # Under jit + vmap over trials the view sum gives the same bits.
-    deltas = jnp.stack([reward.delta_table(*[jnp.asarray(x, jnp.float32) for x in st], band_var)
-                        for st in states])
-    curs = jnp.stack([reward.current_error(*[jnp.asarray(x, jnp.float32) for x in st])
-                      for st in states])
+    deltas = jnp.stack(
+        [reward.delta_table(*[jnp.asarray(x, jnp.float32) for x in st], band_var) for st in states]
+    )
+    curs = jnp.stack(
+        [reward.current_error(*[jnp.asarray(x, jnp.float32) for x in st]) for st in states]
+    )
     Lv = np.asarray(jax.jit(jax.vmap(view_sum))(deltas) + curs[:, None])
     np.testing.assert_array_equal(Lv, np.stack(Ls))
 

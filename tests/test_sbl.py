@@ -229,8 +229,9 @@ def test_binarize_per_row_and_dtype():
 
 
 def test_support_estimate():
-    np.testing.assert_array_equal(sbl.support_estimate(jnp.array([1.0, 0.5, 0.51, -2.0])),
-                                  [True, False, True, False])
+    np.testing.assert_array_equal(
+        sbl.support_estimate(jnp.array([1.0, 0.5, 0.51, -2.0])), [True, False, True, False]
+    )
     np.testing.assert_array_equal(sbl.support_estimate(jnp.array([0.3, 0.3])), [True, True])
     for v in ([0.0, 0.0, 0.0], [-1.0, -0.1, -3.0]):
         assert not np.asarray(sbl.support_estimate(jnp.array(v))).any()

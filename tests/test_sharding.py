@@ -29,10 +29,19 @@ np.savez(sys.argv[1], **{f"{c}_{name}": np.asarray(getattr(r.records, name))
 
 def _run(tmp_path, devices: int) -> dict:
     out = tmp_path / f"d{devices}.npz"
-    env = dict(os.environ, JAX_PLATFORMS="cpu", NATS_JAX_COMPILE_CACHE="off",
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-    subprocess.run([sys.executable, "-c", SCRIPT, str(out), str(devices)], env=env, check=True,
-                   cwd=tmp_path, timeout=600)
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        NATS_JAX_COMPILE_CACHE="off",
+        XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+    )
+    subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(out), str(devices)],
+        env=env,
+        check=True,
+        cwd=tmp_path,
+        timeout=600,
+    )
     with np.load(out) as f:
         return {k: f[k] for k in f.files}
 
@@ -51,10 +60,22 @@ def test_default_is_one_host_device_per_core(tmp_path):
     code = "import nats_jax, jax, os; print(jax.local_device_count(), len(os.sched_getaffinity(0)))"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
-    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, cwd=tmp_path,
-                         capture_output=True, text=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        check=True,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     assert int(out[0]) == min(int(out[1]), 8)
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
-    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, cwd=tmp_path,
-                         capture_output=True, text=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        check=True,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     assert out[0] == "1"

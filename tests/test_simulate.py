@@ -39,10 +39,8 @@ def run_probe(spec: Spec, params, seed=0, trials=3, visible=None):
     """Runs the probe through the simulator (with its history kept, and the cell's own
     visibility source unless `visible` says otherwise); returns (records, final states)
     as numpy."""
-    env = simulate.make(spec, params, policy=probe_policy(spec), keep_history=True,
-                        visible=visible)
-    state, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(trial_keys(seed, trials),
-                                                                   params)
+    env = simulate.make(spec, params, policy=probe_policy(spec), keep_history=True, visible=visible)
+    state, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(trial_keys(seed, trials), params)
     return jax.tree.map(np.asarray, rec), jax.tree.map(np.asarray, state)
 
 
@@ -153,7 +151,7 @@ def test_sync_partial_last_round_and_drops():
         assert sorted(ag[6:8]) == [0, 1]
         for r in range(1, 3):
             for j in range(3) if r < 2 else range(2):
-                e = 3 * r + int(np.flatnonzero(ag[3 * r:3 * r + 3] == j)[0])
+                e = 3 * r + int(np.flatnonzero(ag[3 * r : 3 * r + 3] == j)[0])
                 assert act[e] == np.sum(np.isfinite(arr[: 3 * r, j]))
 
 
@@ -184,10 +182,18 @@ def test_no_retrace_when_numbers_change(caplog):
         for base in ({}, {"p_drop": 0.1}, {"latency": 0.1}):
             run_cell(spec, make_params(k=1, **base), seed=0, trials=2)
         assert traces() == 3
-        for kw in ({"k": 3}, {"sigma2": 0.02}, {"alpha": 1.0, "radius": 2.0},
-                   {"a": 0.2, "b": 0.5}, {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2},
-                   {"band_scale": (1.0, 2.0, 3.0)}, {"p_drop": 0.5}, {"latency": 2.0},
-                   {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1}, {"n_agents": 1}):
+        for kw in (
+            {"k": 3},
+            {"sigma2": 0.02},
+            {"alpha": 1.0, "radius": 2.0},
+            {"a": 0.2, "b": 0.5},
+            {"jitter": 0.1, "latency": 0.3, "p_drop": 0.2},
+            {"band_scale": (1.0, 2.0, 3.0)},
+            {"p_drop": 0.5},
+            {"latency": 2.0},
+            {"speed": 2.0, "sense_time": 0.5, "fail_rate": 0.1},
+            {"n_agents": 1},
+        ):
             run_cell(spec, make_params(**kw), seed=1, trials=2)
         assert traces() == 3
     assert sum(k[0] == spec for k in programs._PROGRAMS) == 3
@@ -243,8 +249,10 @@ def test_chunked_and_batched_equal_plain():
     """Trial chunks forced by a tiny memory bound, and several cells batched into one
     program (vmap over cells), give the same arrays as one plain run per cell."""
     spec = Spec(n1=7, n2=6, J=2, T=10)
-    cells = [make_params(k=1, sigma2=0.005, latency=0.4),
-             make_params(k=3, sigma2=0.02, latency=0.4, p_drop=0.3)]
+    cells = [
+        make_params(k=1, sigma2=0.005, latency=0.4),
+        make_params(k=3, sigma2=0.02, latency=0.4, p_drop=0.3),
+    ]
     plain = [run_cell(spec, p, seed=s, trials=5).records for p, s in zip(cells, (0, 9))]
     per_trial = runner.bytes_per_trial(spec, cells[0])
     chunked = run_cell(spec, cells[0], seed=0, trials=5, memory_mb=2.5 * per_trial / 2**20)
@@ -263,9 +271,14 @@ def test_cells_with_different_latency_batch_and_equal_plain():
     """Cells with and without latency (and drops) or travel settings can share one
     run_cells call; each runs its own group and gives the arrays of its plain run."""
     spec = Spec(n1=7, n2=6, J=2, T=10)
-    cells = [make_params(latency=0.0), make_params(latency=0.5), make_params(p_drop=0.4),
-             make_params(latency=0.2, p_drop=0.1), make_params(alpha=0.5),
-             make_params(alpha=0.5, radius=2.0, k=2)]
+    cells = [
+        make_params(latency=0.0),
+        make_params(latency=0.5),
+        make_params(p_drop=0.4),
+        make_params(latency=0.2, p_drop=0.1),
+        make_params(alpha=0.5),
+        make_params(alpha=0.5, radius=2.0, k=2),
+    ]
     plain = [run_cell(spec, p, seed=3, trials=3).records for p in cells]
     batched = runner.run_cells(spec, cells, [3] * len(cells), trials=3)
     for ref, got in zip(plain, batched):
@@ -300,8 +313,7 @@ def test_agent_failures_others_carry_on():
     """J = 3, jitter 0, agent 2 fails at 0.5 (before its first task ends at 1), agent 0
     at 2.5 (its task ending at 3 is lost). Agent 1 carries on until T = 8 measurements."""
     spec = Spec(n1=6, n2=5, J=3, T=8)
-    rec, st = run_probe(spec, make_params(k=1, jitter=0.0, fail_times=[2.5, None, 0.5]),
-                        trials=2)
+    rec, st = run_probe(spec, make_params(k=1, jitter=0.0, fail_times=[2.5, None, 0.5]), trials=2)
     for b in range(2):
         np.testing.assert_array_equal(rec.agent[b], [0, 1, 0, 1, 1, 1, 1, 1])
         np.testing.assert_allclose(rec.time[b], [1, 1, 2, 2, 3, 4, 5, 6])
@@ -366,16 +378,22 @@ def test_same_arrays_whatever_the_batch():
     candidates, is also run in chunks)."""
     spec = Spec(n1=16, n2=16, J=3, T=128)
     padded = Spec(n1=16, n2=16, J=8, T=128)
-    cells = [make_params(k=3), make_params(k=5, sigma2=0.02),
-             make_params(k=2, alpha=0.5, jitter=0.3)]
+    cells = [
+        make_params(k=3),
+        make_params(k=5, sigma2=0.02),
+        make_params(k=2, alpha=0.5, jitter=0.3),
+    ]
     seeds = [0, 1, 2]
     alone = [run_cell(spec, p, seed=s, trials=64).records for p, s in zip(cells, seeds)]
     batched = runner.run_cells(spec, cells, seeds, trials=64)
-    pad = runner.run_cells(padded, [p._replace(n_agents=jnp.int32(3)) for p in cells], seeds,
-                             trials=64)
+    pad = runner.run_cells(
+        padded, [p._replace(n_agents=jnp.int32(3)) for p in cells], seeds, trials=64
+    )
     per_trial = runner.bytes_per_trial(spec, cells[0])
-    chunked = {c: run_cell(spec, cells[c], seed=seeds[c], trials=64,
-                           memory_mb=7.5 * per_trial / 2**20) for c in (0, 2)}
+    chunked = {
+        c: run_cell(spec, cells[c], seed=seeds[c], trials=64, memory_mb=7.5 * per_trial / 2**20)
+        for c in (0, 2)
+    }
     n_dev = jax.local_device_count()  # chunks are rounded up to whole devices
     assert any(k[0] == spec and k[2] == -(-7 // n_dev) * n_dev for k in programs._PROGRAMS)
     for c in range(3):

@@ -43,8 +43,9 @@ def _reference_fraction(ter, observer_height, S, N, target_height=0.0, tol=1e-3)
         i0 = np.minimum(np.floor(v).astype(int), max(H - 2, 0))
         j1, i1 = np.minimum(j0 + 1, W - 1), np.minimum(i0 + 1, H - 1)
         a, b = u - j0, v - i0
-        return ((1 - b) * ((1 - a) * h[i0, j0] + a * h[i0, j1])
-                + b * ((1 - a) * h[i1, j0] + a * h[i1, j1]))
+        return (1 - b) * ((1 - a) * h[i0, j0] + a * h[i0, j1]) + b * (
+            (1 - a) * h[i1, j0] + a * h[i1, j1]
+        )
 
     xy = ter.grid.xy
     off = ((np.arange(S) + 0.5) / S - 0.5) * cs
@@ -82,16 +83,19 @@ def test_generate_exact_relief_deterministic_and_seed_dependent():
     c = T.generate_height_map(7, (30, 50), relief_m=3.5, beta=1.5)
     assert c.max() - c.min() == 3.5
     k = jax.random.key(1)
-    np.testing.assert_array_equal(T.generate_height_map(k, (20, 20)),
-                                  T.generate_height_map(k, (20, 20)))
+    np.testing.assert_array_equal(
+        T.generate_height_map(k, (20, 20)), T.generate_height_map(k, (20, 20))
+    )
     assert np.ptp(T.generate_height_map(k, (20, 20))) == 21.0
     np.testing.assert_array_equal(T.generate_height_map(0, (8, 8), relief_m=0.0), 0.0)
 
 
 def test_generate_beta_controls_roughness():
     """Larger beta = steeper spectrum = smoother map (mean pixel-to-pixel step, same relief)."""
-    rough = [np.abs(np.diff(T.generate_height_map(0, (64, 64), beta=b), axis=1)).mean()
-             for b in (1.2, 2.0, 2.8)]
+    rough = [
+        np.abs(np.diff(T.generate_height_map(0, (64, 64), beta=b), axis=1)).mean()
+        for b in (1.2, 2.0, 2.8)
+    ]
     assert rough[0] > 1.5 * rough[1] and rough[1] > 1.5 * rough[2]
 
 
@@ -102,8 +106,9 @@ def test_load_npy_round_trip_and_errors(tmp_path, monkeypatch):
     assert got.dtype == np.float64 and got.shape == (12, 9)
     np.testing.assert_array_equal(got, h.astype(np.float64))
     np.save(tmp_path / "i.npy", np.arange(6, dtype=np.int16).reshape(2, 3))
-    np.testing.assert_array_equal(T.load_height_map(str(tmp_path / "i.npy")),
-                                  np.arange(6.0).reshape(2, 3))
+    np.testing.assert_array_equal(
+        T.load_height_map(str(tmp_path / "i.npy")), np.arange(6.0).reshape(2, 3)
+    )
 
     np.save(tmp_path / "3d.npy", np.zeros((2, 3, 4)))
     with pytest.raises(ValueError, match="2-D"):
@@ -158,7 +163,7 @@ def test_wall_blocks_cells_behind_it():
     """A 50 m wall along the middle of cell column l = 3 (all rows) splits the field."""
     n1, n2 = 7, 5
     h = _flat(n1, n2)
-    h[:, 3 * 4 + 1: 3 * 4 + 3] = 50.0  # fine columns 13, 14 (inside cell column 3)
+    h[:, 3 * 4 + 1 : 3 * 4 + 3] = 50.0  # fine columns 13, 14 (inside cell column 3)
     ter = T.make_terrain(h, CELL, FINE)
     frac = T.visibility_fraction(ter, observer_height=2.0)
     _, l = np.divmod(np.arange(ter.M), n1)
@@ -181,8 +186,9 @@ def test_low_wall_does_not_block_tall_observer():
     n1, n2 = 7, 5
     h = _flat(n1, n2)
     h[:, 13:15] = 1.0
-    frac = T.visibility_fraction(T.make_terrain(h, CELL, FINE), observer_height=30.0,
-                                 target_height=30.0)
+    frac = T.visibility_fraction(
+        T.make_terrain(h, CELL, FINE), observer_height=30.0, target_height=30.0
+    )
     np.testing.assert_array_equal(frac, 1.0)
 
 
@@ -192,8 +198,9 @@ def test_symmetric_in_p_c_for_equal_heights():
     n1, n2 = 7, 7
     h = _flat(n1, n2)
     h[10:18, 13:15] = 40.0  # a short wall, mirror-symmetric in both axes of the field
-    frac = T.visibility_fraction(T.make_terrain(h, CELL, FINE), observer_height=2.0,
-                                 samples_per_cell=1, target_height=2.0)
+    frac = T.visibility_fraction(
+        T.make_terrain(h, CELL, FINE), observer_height=2.0, samples_per_cell=1, target_height=2.0
+    )
     assert 0.1 < (frac == 0).mean() and (frac == 1).mean() > 0.5  # non-trivial geometry
     assert set(np.unique(frac)) <= {0.0, 1.0}
     np.testing.assert_array_equal(frac, frac.T)
@@ -208,9 +215,11 @@ def test_grid_mirrors_permute_the_fraction():
     h = T.generate_height_map(3, (n2 * 4, n1 * 4), beta=1.8)
     base = T.visibility_fraction(T.make_terrain(h, CELL, FINE), samples_per_cell=S)
     assert 0.05 < (base < 1).mean() and (base > 0).mean() > 0.2  # some occlusion, some sight
-    cases = [(h[:, ::-1], lambda a, b: (a, n1 - 1 - b)),
-             (h[::-1], lambda a, b: (n2 - 1 - a, b)),
-             (h[::-1, ::-1], lambda a, b: (n2 - 1 - a, n1 - 1 - b))]
+    cases = [
+        (h[:, ::-1], lambda a, b: (a, n1 - 1 - b)),
+        (h[::-1], lambda a, b: (n2 - 1 - a, b)),
+        (h[::-1, ::-1], lambda a, b: (n2 - 1 - a, n1 - 1 - b)),
+    ]
     for hm, fn in cases:
         P = _perm(n1, n2, fn)
         fm = T.visibility_fraction(T.make_terrain(hm, CELL, FINE), samples_per_cell=S)
@@ -231,7 +240,7 @@ def test_transpose_on_square_grid():
 def test_hill_occludes_behind_not_from_top():
     """A 10 m cone (radius 60 m, slope 1/6) at the centre of a 9 x 9 field of 20 m cells."""
     n = 9
-    i, j = np.mgrid[0:n * 4, 0:n * 4]
+    i, j = np.mgrid[0 : n * 4, 0 : n * 4]
     x, y = (j + 0.5) * FINE - CELL / 2, (i + 0.5) * FINE - CELL / 2  # pixel centres, metres
     r = np.hypot(x - 4 * CELL, y - 4 * CELL)
     h = 10.0 * np.clip(1 - r / 60.0, 0, None)
@@ -315,7 +324,8 @@ def test_visibility_matrix_cache(tmp_path, monkeypatch):
     path = tmp_path / files[0]
     path.write_bytes(b"not an npz")
     np.testing.assert_array_equal(
-        T.visibility_matrix(ter, cache_dir=tmp_path, samples_per_cell=2), v1)
+        T.visibility_matrix(ter, cache_dir=tmp_path, samples_per_cell=2), v1
+    )
     assert len(calls) == 3
     T.visibility_matrix(ter, cache_dir=tmp_path, samples_per_cell=2)
     assert len(calls) == 3

@@ -15,8 +15,10 @@ DESIGN_OFFSETS = {
     0: ([-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2], [1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3]),
     1: ([1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3], [1, 0, 2, 1, 0, -1, 3, 2, 1, 0, -1, -2]),
     2: ([0, 1, -1, 0, 1, 2, -2, -1, 0, 1, 2, 3], [-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3]),
-    3: ([-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3],
-        [-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2]),
+    3: (
+        [-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3],
+        [-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2],
+    ),
 }
 ROW_SLOTS = [slice(0, 2), slice(2, 6), slice(6, 12)]  # slots of rows 1, 2, 3
 
@@ -300,6 +302,7 @@ def test_sample_signal_uniform_inclusion(k):
 def test_sample_signal_is_the_first_k_of_a_stable_sort(M):
     """The bisection sampler picks exactly the cells a stable argsort of the same uniforms
     ranks below k (ties to the lower index), for every k from 0 to M in steps."""
+
     def ref(key, k):
         u = jax.random.uniform(key, (M,))
         return jnp.where(jnp.argsort(jnp.argsort(u, stable=True)) < k, 1.0, 0.0)

@@ -16,7 +16,6 @@ computes only the cells whose folder lock it gets: a second process on the same 
 folder leaves them to the first and waits for their results in their jobs.
 """
 
-
 import copy
 import logging
 import os
@@ -40,8 +39,9 @@ class NatsLocalLauncherConf:
     batch: bool = True
 
 
-ConfigStore.instance().store(group="hydra/launcher", name="nats_local",
-                             node=NatsLocalLauncherConf, provider="nats_jax")
+ConfigStore.instance().store(
+    group="hydra/launcher", name="nats_local", node=NatsLocalLauncherConf, provider="nats_jax"
+)
 
 
 class NatsLocalLauncher(Launcher):
@@ -68,8 +68,10 @@ class NatsLocalLauncher(Launcher):
         saved = HydraConfig.instance().cfg
         for cfg in configs:
             HydraConfig.instance().set_config(cfg)  # job folder interpolations need it
-            out_dir = os.path.join(str(OmegaConf.select(cfg, "hydra.sweep.dir")),
-                                   str(OmegaConf.select(cfg, "hydra.sweep.subdir")))
+            out_dir = os.path.join(
+                str(OmegaConf.select(cfg, "hydra.sweep.dir")),
+                str(OmegaConf.select(cfg, "hydra.sweep.subdir")),
+            )
             task_cfg = copy.deepcopy(cfg)
             with read_write(task_cfg), open_dict(task_cfg):
                 del task_cfg["hydra"]
@@ -93,16 +95,23 @@ class NatsLocalLauncher(Launcher):
             except config_mod.ConfigError as e:
                 bad.append(f"#{i} ({' '.join(filter_overrides(overrides))}): {e}")
         if bad:
-            print(f"nats-sim: error: {len(bad)} of {len(tasks)} cells invalid, sweep not run: "
-                  + " | ".join(bad), file=sys.stderr)
+            print(
+                f"nats-sim: error: {len(bad)} of {len(tasks)} cells invalid, sweep not run: "
+                + " | ".join(bad),
+                file=sys.stderr,
+            )
             sys.exit(2)
 
     def _run(self, i, n, initial_job_idx, overrides, cfg) -> JobReturn:
         cell = " ".join(filter_overrides(overrides))
         log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {cell}")
-        ret = run_job(hydra_context=self.hydra_context, task_function=self.task_function,
-                      config=cfg, job_dir_key="hydra.sweep.dir",
-                      job_subdir_key="hydra.sweep.subdir")
+        ret = run_job(
+            hydra_context=self.hydra_context,
+            task_function=self.task_function,
+            config=cfg,
+            job_dir_key="hydra.sweep.dir",
+            job_subdir_key="hydra.sweep.subdir",
+        )
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         return ret
 
@@ -110,8 +119,11 @@ class NatsLocalLauncher(Launcher):
         """Runs the pending cells group by group, each group's jobs right after it."""
         from nats_jax import batch, store
 
-        pending = [i for i, (out, task) in enumerate(tasks)
-                   if not (task["resume"] and store.complete_result(out, task) is not None)]
+        pending = [
+            i
+            for i, (out, task) in enumerate(tasks)
+            if not (task["resume"] and store.complete_result(out, task) is not None)
+        ]
         groups = batch.plan([tasks[i][1] for i in pending])
         runs, cells, compile_s, run_s = {}, 0, 0.0, 0.0
         for g, group in enumerate(groups):
@@ -119,16 +131,24 @@ class NatsLocalLauncher(Launcher):
             # Cells another process holds are left to it (their jobs wait for them);
             # one it finished meanwhile is not computed again.
             mine = [i for i in members if store.lock(tasks[i][0], wait=False)]
-            todo = [i for i in mine if not (tasks[i][1]["resume"] and store.complete_result(
-                *tasks[i]) is not None)]
+            todo = [
+                i
+                for i in mine
+                if not (tasks[i][1]["resume"] and store.complete_result(*tasks[i]) is not None)
+            ]
             try:
                 if todo:
                     stats = batch.run_group(
-                        group, [tasks[i][1] for i in todo],
+                        group,
+                        [tasks[i][1] for i in todo],
                         f"batch {g + 1}/{len(groups)}: {len(todo)} cells of {group.spec.policy}",
-                        log=log.info)
-                    cells, compile_s, run_s = (cells + len(todo), compile_s + stats["compile_s"],
-                                               run_s + stats["run_s"])
+                        log=log.info,
+                    )
+                    cells, compile_s, run_s = (
+                        cells + len(todo),
+                        compile_s + stats["compile_s"],
+                        run_s + stats["run_s"],
+                    )
                 for i in members:
                     runs[i] = run(i)
                     if i in mine:  # released job by job, in job order: two processes
@@ -139,12 +159,15 @@ class NatsLocalLauncher(Launcher):
                 for i in mine:
                     store.unlock(tasks[i][0])
         if groups:
-            log.info(f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s, "
-                     f"run {run_s:.1f} s")
+            log.info(
+                f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s, "
+                f"run {run_s:.1f} s"
+            )
         return runs
 
-    def launch(self, job_overrides: Sequence[Sequence[str]],
-               initial_job_idx: int) -> Sequence[JobReturn]:
+    def launch(
+        self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
+    ) -> Sequence[JobReturn]:
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)

@@ -37,16 +37,23 @@ def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
     try:
         module = importlib.import_module(name)
     except Exception as e:  # an import error inside the module is the module's fault too
-        raise PolicyError(f"policy module {name!r} cannot be imported "
-                          f"({type(e).__name__}: {e})") from None
+        raise PolicyError(
+            f"policy module {name!r} cannot be imported ({type(e).__name__}: {e})"
+        ) from None
     make = getattr(module, "make", None)
     if not callable(make):
-        raise PolicyError(f"policy module {name!r} has no function "
-                          f"make(spec, grid, visibility=None) -> Policy")
+        raise PolicyError(
+            f"policy module {name!r} has no function make(spec, grid, visibility=None) -> Policy"
+        )
     pol = make(spec, grid, visibility)
-    if not (isinstance(pol, Policy) and isinstance(pol.table, ActionTable)
-            and all(callable(f) for f in pol[1:])):
-        raise PolicyError(f"policy module {name!r}: make(spec, grid, visibility) returned "
-                          f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
-                          f"with nats_jax.types.policy(...))")
+    if not (
+        isinstance(pol, Policy)
+        and isinstance(pol.table, ActionTable)
+        and all(callable(f) for f in pol[1:])
+    ):
+        raise PolicyError(
+            f"policy module {name!r}: make(spec, grid, visibility) returned "
+            f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
+            f"with nats_jax.types.policy(...))"
+        )
     return pol

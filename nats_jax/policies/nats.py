@@ -18,8 +18,9 @@ def sbl_belief(spec: Spec):
     """belief(prec, hy, params) -> (mu, var, gamma): the SBL posterior (DESIGN 3)."""
 
     def belief(prec, hy, params: Params):
-        return sbl.posterior_diag(prec, hy, a=params.a, b=params.b, gamma0=params.gamma0,
-                                  em_iters=spec.em_iters)
+        return sbl.posterior_diag(
+            prec, hy, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
+        )
 
     return belief
 
@@ -63,7 +64,8 @@ def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -
             bt = sbl.binarize(bt, params.mu_s)
         tab = reward.delta_table(bt, view.prec, view.hy, gamma, belief_var(params))
         L = reward.current_error(bt, view.prec, view.hy, gamma) + view_sum(tab)
-        return reward.choose_travel(L, lambda: dist_from(view.pos), valid, params.alpha,
-                                    params.radius)
+        return reward.choose_travel(
+            L, lambda: dist_from(view.pos), valid, params.alpha, params.radius
+        )
 
     return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
