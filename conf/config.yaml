@@ -6,63 +6,64 @@ defaults:
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
 
-k: 5            # number of targets (0 <= k <= M)
-J: 4            # agents
-T: 128          # measurements per trial, all agents together (T >= J)
-trials: 40      # seeded trials; trial i uses fold_in(PRNGKey(seed), i)
+k: 5                    # number of targets (0 <= k <= M)
+J: 4                    # agents
+T: 128                  # measurements per trial, all agents together (T >= J)
+trials: 40              # seeded trials; trial i uses fold_in(PRNGKey(seed), i)
 seed: 0
-mu_s: 1.0       # target signal
-precision: float32   # float32 | float64
+mu_s: 1.0               # target signal
+precision: float32      # float32 | float64
 
 grid:
-  n1: 16        # columns (index l)
-  n2: 16        # rows (index h)
-  cell_size: 1.0     # metres per cell (travel)
-  start_cell: 0      # cell every agent stands on at time 0
+  n1: 16                # columns (index l)
+  n2: 16                # rows (index h)
+  cell_size: 1.0        # metres per cell (travel)
+  start_cell: 0         # cell every agent stands on at time 0
 
-terrain:             # occlusion by a height map (DESIGN 2); none = open ground
-  kind: none         # none | generated | file
-  path: null         # file: .npy (metres) or GeoTIFF (extra nats_jax[geotiff])
-  seed: 0            # generated: seeded spectral terrain
-  relief_m: 21.0     # generated: max - min height (the paper's field: 21 m)
-  fine_size: 5.0     # metres per fine pixel; grid.cell_size / fine_size an integer
-  observer_height: 2.0
-  visible_fraction: 0.5   # a slot is valid if at least this much of its cell is in sight
+terrain:                # occlusion by a height map (DESIGN 2); none = open ground
+  kind: none            # none | generated | file
+  path: null            # file: .npy (metres) or GeoTIFF (extra nats_jax[geotiff])
+  seed: 0               # generated: seeded spectral terrain
+  relief_m: 21.0        # generated: max - min height (the paper's field: 21 m)
+  fine_size: 5.0        # metres per fine pixel; grid.cell_size / fine_size an integer
+  observer_height: 2.0  # metres above the ground at the agent's cell
+  visible_fraction: 0.5  # a slot is valid if at least this much of its cell is in sight
 
 sim:
-  mode: async        # async | sync
-  jitter: 0.5        # task duration 1 + U(-jitter, jitter), jitter in [0, 1)
-  latency: 0.0       # others see a measurement this long after it completes
-  p_drop: 0.0        # probability a measurement never reaches another agent
-  sense_time: 1.0    # base task duration
-  speed: null        # metres per time unit; null = travel takes no time (durations
-                     # are sense_time * (1 + U(-jitter, jitter)) + distance / speed)
-  fail_rate: 0.0     # agents fail for good at Exponential(fail_rate) times (0: never)
-  fail_times: []     # or at configured times, agents 0, 1, ... (null: never)
-  J_max: null        # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
-                     # compiles once (results identical to the unpadded run)
-  memory_mb: 4096    # device memory bound: bigger cells run in chunks of trials
+  mode: async           # async | sync
+  jitter: 0.5           # task duration 1 + U(-jitter, jitter), jitter in [0, 1)
+  latency: 0.0          # others see a measurement this long after it completes
+  p_drop: 0.0           # probability a measurement never reaches another agent
+  sense_time: 1.0       # base task duration
+  speed: null           # metres per time unit; null = travel takes no time (durations
+                        # are sense_time * (1 + U(-jitter, jitter)) + distance / speed)
+  fail_rate: 0.0        # agents fail for good at Exponential(fail_rate) times (0: never)
+  fail_times: []        # or at configured times, agents 0, 1, ... (null: never)
+  J_max: null           # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
+                        # compiles once (results identical to the unpadded run)
+  memory_mb: 4096       # device memory bound: bigger cells run in chunks of trials
 
 sbl:
-  a: 0.1             # InvGamma(a, b) hyperprior on the prior variances
+  a: 0.1                # InvGamma(a, b) hyperprior on the prior variances
   b: 1.0
-  gamma0: 1.0e8      # EM starts from gamma = gamma0
+  gamma0: 1.0e+08       # EM starts from gamma = gamma0
   em_iters: 30
-  binarize: true     # post-process Thompson samples to {0, mu_s}
+  binarize: true        # post-process Thompson samples to {0, mu_s}
 
 reward:
-  alpha: 0.0         # travel weight; 0 = no travel term
-  radius: null       # NATS candidates: actions within this many metres of the agent
-                     # (the paper's local action set); null = every action (DESIGN 4)
+  alpha: 0.0            # travel weight; 0 = no travel term
+  radius: null          # NATS candidates: actions within this many metres of the agent
+                        # (the paper's local action set); null = every action (DESIGN 4)
 
-report_T: null                    # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
-thresholds: [0.5, 0.7]            # time to mean full recovery > threshold
-progress: true                    # progress bar on runs longer than ~2 s
-render: false                     # also write episode.gif (or .mp4) and episode.png of trial 0
-resume: true                      # skip when the run folder holds a complete result of the
-                                  # same config and code version; false reruns (--force)
-aggregate:                        # figure drawn when a multirun is aggregated
-  kind: curves                    # curves | agents | sparsity
+report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
+thresholds: [0.5, 0.7]  # time to mean full recovery > threshold
+progress: true          # progress bar on runs longer than ~2 s
+render: false           # also write episode.gif (or .mp4) and episode.png of trial 0
+resume: true            # skip when the run folder holds a complete result of the
+                        # same config and code version; false reruns (--force)
+
+aggregate:              # figure drawn when a multirun is aggregated
+  kind: curves          # curves | agents | sparsity | travel | budget
   threshold: 0.7
   title: ""
 

@@ -1,9 +1,12 @@
-"""The configuration's keys and defaults, in one place (a structured schema).
+"""The configuration's keys, defaults and documentation, in one place (a structured schema).
 
-`Config` mirrors conf/config.yaml with its `policy` and `noise` groups (the YAML is
-what users read and override; tests/test_config.py checks that it composes to exactly
-these defaults). `config.build` falls back to these defaults for keys a caller's
-mapping lacks, `config.make_params` and `types.Spec` take theirs from here.
+`Config` is the whole configuration. conf/config.yaml (what users read and override)
+and conf/noise/bands.yaml are written from it by `python -m nats_jax.schema --write`,
+each key with its doc as a comment; tests/test_config.py fails when they differ.
+`config.build` falls back to these defaults for keys a caller's mapping lacks,
+`config.make_params` and `types.Spec` take theirs from here, and validation reads the
+number types. The other group options (conf/policy/, conf/noise/fitted.yaml,
+conf/experiment/) are overrides written by hand.
 """
 
 from __future__ import annotations
@@ -13,96 +16,135 @@ from dataclasses import dataclass, field
 from typing import Any
 
 
+def key(default, doc: str = ""):
+    """A config key: its default and its documentation (a line of conf/config.yaml;
+    a doc may hold several lines)."""
+    return field(default=default, metadata={"doc": doc})
+
+
+def group(cls, doc: str = ""):
+    """A nested group of keys (a section of conf/config.yaml, with `doc` beside its name)."""
+    return field(default_factory=cls, metadata={"doc": doc})
+
+
 @dataclass(frozen=True)
 class PolicyConf:
-    name: str = "nats"  # a built-in (conf/policy/) or an importable module with make()
+    name: str = key("nats", "a built-in (conf/policy/) or an importable module with make()")
 
 
 @dataclass(frozen=True)
 class GridConf:
-    n1: int = 16  # columns (index l)
-    n2: int = 16  # rows (index h)
-    cell_size: float = 1.0  # metres per cell (travel)
-    start_cell: int = 0  # cell every agent stands on at time 0
+    n1: int = key(16, "columns (index l)")
+    n2: int = key(16, "rows (index h)")
+    cell_size: float = key(1.0, "metres per cell (travel)")
+    start_cell: int = key(0, "cell every agent stands on at time 0")
 
 
 @dataclass(frozen=True)
 class TerrainConf:
-    kind: str = "none"  # none | generated | file
-    path: str | None = None  # file: .npy (metres) or GeoTIFF
-    seed: int = 0  # generated: seeded spectral terrain
-    relief_m: float = 21.0  # generated: max - min height
-    fine_size: float = 5.0  # metres per fine pixel; cell_size / fine_size an integer
-    observer_height: float = 2.0
-    visible_fraction: float = 0.5  # a slot is valid if this much of its cell is in sight
+    kind: str = key("none", "none | generated | file")
+    path: str | None = key(None, "file: .npy (metres) or GeoTIFF (extra nats_jax[geotiff])")
+    seed: int = key(0, "generated: seeded spectral terrain")
+    relief_m: float = key(21.0, "generated: max - min height (the paper's field: 21 m)")
+    fine_size: float = key(5.0, "metres per fine pixel; grid.cell_size / fine_size an integer")
+    observer_height: float = key(2.0, "metres above the ground at the agent's cell")
+    visible_fraction: float = key(
+        0.5, "a slot is valid if at least this much of its cell is in sight"
+    )
 
 
 @dataclass(frozen=True)
 class SimConf:
-    mode: str = "async"  # async | sync
-    jitter: float = 0.5  # task duration 1 + U(-jitter, jitter), in [0, 1)
-    latency: float = 0.0  # others see a measurement this long after it completes
-    p_drop: float = 0.0  # probability a measurement never reaches another agent
-    sense_time: float = 1.0  # base task duration
-    speed: float | None = None  # metres per time unit; None: travel takes no time
-    fail_rate: float = 0.0  # agents fail for good at Exponential(fail_rate) times
-    fail_times: tuple = ()  # or at configured times, agents 0, 1, ... (None: never)
-    J_max: int | None = None  # async: pad the agent axis to J_max slots
-    memory_mb: float = 4096  # device memory bound: bigger cells run in chunks
+    mode: str = key("async", "async | sync")
+    jitter: float = key(0.5, "task duration 1 + U(-jitter, jitter), jitter in [0, 1)")
+    latency: float = key(0.0, "others see a measurement this long after it completes")
+    p_drop: float = key(0.0, "probability a measurement never reaches another agent")
+    sense_time: float = key(1.0, "base task duration")
+    speed: float | None = key(
+        None,
+        "metres per time unit; null = travel takes no time (durations\n"
+        "are sense_time * (1 + U(-jitter, jitter)) + distance / speed)",
+    )
+    fail_rate: float = key(0.0, "agents fail for good at Exponential(fail_rate) times (0: never)")
+    fail_times: tuple = key((), "or at configured times, agents 0, 1, ... (null: never)")
+    J_max: int | None = key(
+        None,
+        "async: pad the agent axis to J_max slots, so a sweep over J <= J_max\n"
+        "compiles once (results identical to the unpadded run)",
+    )
+    memory_mb: float = key(4096, "device memory bound: bigger cells run in chunks of trials")
 
 
 @dataclass(frozen=True)
 class NoiseConf:
-    model: str = "one_sided"  # one_sided | gaussian
-    sigma2: float | None = 0.005  # band-0 variance
-    band_scale: tuple | None = (1.0, 4.0, 9.0)  # per-band variance multipliers
-    samples: str | None = None  # CSV of (distance, confidence): fitted noise (DESIGN 7)
+    """Depth bands (DESIGN 2): slot row b has noise variance sigma2 * band_scale[b]."""
+
+    model: str = key("one_sided", "one_sided (clipped, detector-like) | gaussian")
+    sigma2: float | None = key(0.005, "band-0 noise variance")
+    band_scale: tuple | None = key((1.0, 4.0, 9.0), "per-band variance multipliers")
+    samples: str | None = key(
+        None, "a CSV of (distance, confidence) samples replaces sigma2/band_scale"
+    )
 
 
 @dataclass(frozen=True)
 class SBLConf:
-    a: float = 0.1  # InvGamma(a, b) hyperprior on the prior variances
-    b: float = 1.0
-    gamma0: float = 1.0e8  # EM starts from gamma = gamma0
-    em_iters: int = 30
-    binarize: bool = True  # post-process Thompson samples to {0, mu_s}
+    a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances")
+    b: float = key(1.0)
+    gamma0: float = key(1.0e8, "EM starts from gamma = gamma0")
+    em_iters: int = key(30)
+    binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}")
 
 
 @dataclass(frozen=True)
 class RewardConf:
-    alpha: float = 0.0  # travel weight; 0 = no travel term
-    radius: float | None = None  # NATS candidates within this many metres (None: all)
+    alpha: float = key(0.0, "travel weight; 0 = no travel term")
+    radius: float | None = key(
+        None,
+        "NATS candidates: actions within this many metres of the agent\n"
+        "(the paper's local action set); null = every action (DESIGN 4)",
+    )
 
 
 @dataclass(frozen=True)
 class AggregateConf:
-    kind: str = "curves"  # curves | agents | sparsity | travel | budget
-    threshold: float = 0.7
-    title: str = ""
+    kind: str = key("curves", "curves | agents | sparsity | travel | budget")
+    threshold: float = key(0.7)
+    title: str = key("")
 
 
 @dataclass(frozen=True)
 class Config:
-    k: int = 5  # number of targets (0 <= k <= M)
-    J: int = 4  # agents
-    T: int = 128  # measurements per trial, all agents together (T >= J)
-    trials: int = 40  # trial i uses fold_in(PRNGKey(seed), i)
-    seed: int = 0
-    mu_s: float = 1.0  # target signal
-    precision: str = "float32"  # float32 | float64
-    policy: PolicyConf = field(default_factory=PolicyConf)
-    grid: GridConf = field(default_factory=GridConf)
-    terrain: TerrainConf = field(default_factory=TerrainConf)
-    sim: SimConf = field(default_factory=SimConf)
-    noise: NoiseConf = field(default_factory=NoiseConf)
-    sbl: SBLConf = field(default_factory=SBLConf)
-    reward: RewardConf = field(default_factory=RewardConf)
-    report_T: tuple | None = None  # recovery reported at these T; None: T/4 ... T
-    thresholds: tuple = (0.5, 0.7)  # time to mean full recovery > threshold
-    progress: bool = True  # progress bar on runs longer than about 2 s
-    render: bool = False  # also write episode.gif / .png of trial 0
-    resume: bool = True  # skip a run whose folder holds a complete result
-    aggregate: AggregateConf = field(default_factory=AggregateConf)
+    """Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005)."""
+
+    k: int = key(5, "number of targets (0 <= k <= M)")
+    J: int = key(4, "agents")
+    T: int = key(128, "measurements per trial, all agents together (T >= J)")
+    trials: int = key(40, "seeded trials; trial i uses fold_in(PRNGKey(seed), i)")
+    seed: int = key(0)
+    mu_s: float = key(1.0, "target signal")
+    precision: str = key("float32", "float32 | float64")
+    policy: PolicyConf = group(PolicyConf)
+    grid: GridConf = group(GridConf)
+    terrain: TerrainConf = group(
+        TerrainConf, "occlusion by a height map (DESIGN 2); none = open ground"
+    )
+    sim: SimConf = group(SimConf)
+    noise: NoiseConf = group(NoiseConf)
+    sbl: SBLConf = group(SBLConf)
+    reward: RewardConf = group(RewardConf)
+    report_T: tuple | None = key(
+        None, "recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T"
+    )
+    thresholds: tuple = key((0.5, 0.7), "time to mean full recovery > threshold")
+    progress: bool = key(True, "progress bar on runs longer than ~2 s")
+    render: bool = key(False, "also write episode.gif (or .mp4) and episode.png of trial 0")
+    resume: bool = key(
+        True,
+        "skip when the run folder holds a complete result of the\n"
+        "same config and code version; false reruns (--force)",
+    )
+    aggregate: AggregateConf = group(AggregateConf, "figure drawn when a multirun is aggregated")
 
 
 DEFAULTS = Config()
@@ -140,3 +182,95 @@ def as_dict() -> dict:
         return list(x) if isinstance(x, tuple) else x
 
     return dataclasses.asdict(DEFAULTS, dict_factory=lambda kv: {k: plain(v) for k, v in kv})
+
+
+# conf/config.yaml is written from the schema: `python -m nats_jax.schema --write`
+# (tests/test_config.py fails when the file differs). The defaults list and Hydra's own
+# settings are not keys of ours; they are written as they stand here.
+_HEAD = """\
+defaults:
+  - policy: nats
+  - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
+  - _self_
+  - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
+  - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
+"""
+_TAIL = """\
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false
+"""
+_GROUP_FILES = {"noise": "noise/bands.yaml"}  # groups whose defaults are a group option
+_COMMENT_AT = 24  # column of a key's comment
+
+
+def _scalar(v) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:.1e}" if abs(v) >= 1e6 else repr(v)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_scalar(x) for x in v) + "]"
+    if isinstance(v, str):
+        return v if v and v.replace("_", "").replace(".", "").isalnum() else f'"{v}"'
+    return str(v)
+
+
+def _lines(node, indent: str = "") -> list[str]:
+    out, after_group = [], False
+    for f in dataclasses.fields(node):
+        v, doc = getattr(node, f.name), f.metadata.get("doc", "")
+        if dataclasses.is_dataclass(v):
+            if f.name in _GROUP_FILES or f.name == "policy":
+                continue  # chosen in the defaults list
+            out.append("")
+            head, body, after_group = f"{indent}{f.name}:", _lines(v, indent + "  "), True
+        else:
+            if after_group:
+                out.append("")
+            head, body, after_group = f"{indent}{f.name}: {_scalar(v)}", [], False
+        docs = doc.split("\n") if doc else []
+        if docs:
+            col = max(_COMMENT_AT, len(head) + 2)
+            out.append(f"{head.ljust(col)}# {docs[0]}")
+            out += [f"{'':{col}}# {d}" for d in docs[1:]]
+        else:
+            out.append(head)
+        out += body
+    return out
+
+
+def yaml_files() -> dict[str, str]:
+    """The text of conf/config.yaml and of the group files the schema defines
+    (relative path -> text)."""
+    doc = (Config.__doc__ or "").strip()
+    files = {"config.yaml": f"# {doc}\n{_HEAD}\n" + "\n".join(_lines(DEFAULTS)).lstrip("\n")}
+    files["config.yaml"] += "\n\n" + _TAIL
+    for name, path in _GROUP_FILES.items():
+        node = getattr(DEFAULTS, name)
+        files[path] = f"# {type(node).__doc__.strip()}\n" + "\n".join(_lines(node)) + "\n"
+    return files
+
+
+def _conf_dir():
+    from importlib.resources import files
+
+    return files("nats_jax.conf")
+
+
+if __name__ == "__main__":
+    import sys
+
+    root = _conf_dir()
+    if sys.argv[1:] != ["--write"]:
+        sys.exit("usage: python -m nats_jax.schema --write   (rewrites conf/config.yaml)")
+    for path, text in yaml_files().items():
+        (root / path).write_text(text)
+        print(f"wrote {root / path}")

@@ -35,3 +35,13 @@ def test_missing_keys_take_the_schema_defaults():
     run = config.build({"k": 2, "grid": {"n1": 8, "n2": 8}})
     assert run.spec == dataclasses.replace(Spec(), n1=8, n2=8) and int(run.params.k) == 2
     assert schema.number_type("grid.n1") is int and schema.number_type("sim.jitter") is float
+
+
+def test_yaml_files_are_written_from_the_schema():
+    """conf/config.yaml and conf/noise/bands.yaml are `python -m nats_jax.schema --write`'s
+    output, byte for byte (edit the schema, then rewrite them)."""
+    root = schema._conf_dir()
+    for path, text in schema.yaml_files().items():
+        assert (root / path).read_text() == text, (
+            f"conf/{path}: run python -m nats_jax.schema --write"
+        )
