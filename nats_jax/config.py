@@ -242,6 +242,7 @@ def build(cfg: Mapping) -> Run:
     precision = _get(cfg, "precision")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
     thresholds = _reporting(cfg, T)
+    sensing, sides = _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain)
 
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
@@ -259,6 +260,8 @@ def build(cfg: Mapping) -> Run:
         cell_size=cell_size,
         start_cell=start,
         terrain=terrain,
+        sensing=sensing,
+        sides=sides,
     )
     params = make_params(
         k=k,
@@ -315,6 +318,58 @@ def report_points(cfg: Mapping, T: int) -> list[int]:
     if given is not None:
         return [int(t) for t in given]
     return sorted({max(1, round(T * f)) for f in (0.25, 0.375, 0.5, 0.75, 1.0)})
+
+
+def _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain):
+    """(kind, sides) of the sensing model; region sensing (DESIGN 11) reads plain
+    Gaussian noise, runs the policies with a dense-row variant, and in float32 needs
+    gamma0 <= region.GAMMA0 (its E-step cancels beyond, see nats_jax/region.py)."""
+    from nats_jax import region
+    from nats_jax.policies import REGION, available
+
+    kind = _get(cfg, "sensing.kind")
+    _check(kind in ("pyramid", "region"), "sensing.kind", kind, "pyramid, region")
+    allowed = "a list of integer square sides >= 1"
+    sides = _list(cfg, "sensing.sides", int, allowed)
+    _check(all(x is not None and x >= 1 for x in sides), "sensing.sides", sides, allowed)
+    if kind == "pyramid":
+        return kind, tuple(region.SIDES)  # unused: one program whatever the list says
+    fit = region.squares(n1, n2, sides).sides
+    _check(
+        len(fit) > 0,
+        "sensing.sides",
+        sides,
+        f"at least one side <= min(grid.n1, grid.n2) = {min(n1, n2)}",
+    )
+    _check(
+        model == "gaussian",
+        "noise.model",
+        model,
+        "gaussian with sensing=region (a region reading is x . beta + N(0, sigma2))",
+    )
+    _check(
+        policy not in available() or policy in REGION,
+        "policy",
+        policy,
+        f"{', '.join(REGION)} or an external module with sensing=region",
+    )
+    _check(
+        policy != "point" or fit[0] == 1,
+        "sensing.sides",
+        sides,
+        "a list starting with 1 for policy=point (it senses the side-1 squares)",
+    )
+    _check(
+        precision == "float64" or gamma0 <= region.GAMMA0,
+        "sbl.gamma0",
+        gamma0,
+        f"<= {region.GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
+    )
+    _check(terrain is None, "terrain.kind", _get(cfg, "terrain.kind"), "none with sensing=region")
+    _check(
+        not _get(cfg, "render"), "render", _get(cfg, "render"), "false with sensing=region"
+    )
+    return kind, fit
 
 
 def _reporting(cfg, T: int):

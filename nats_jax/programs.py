@@ -95,10 +95,15 @@ def chunk_length(n: int, pieces: int = 8) -> int:
     return best if best * 4 * pieces >= n else n
 
 
-def devices_for(trials: int) -> int:
+def devices_for(trials: int, spec: Spec | None = None) -> int:
     """Local devices the trial axis is split over: all of them when they divide
-    `trials` (run_cells rounds its chunks up to a multiple), else one."""
+    `trials` (run_cells rounds its chunks up to a multiple), else one. Region sensing
+    on CPU host devices runs on one: its LAPACK calls (Cholesky, triangular solves)
+    stall when two host devices share the CPUs (seen on jax 0.10.2: a 16-trial run
+    that takes 0.3 s on one device did not end in 5 min)."""
     n = jax.local_device_count()
+    if spec is not None and spec.sensing == "region" and jax.default_backend() == "cpu":
+        return 1
     return n if trials % n == 0 else 1
 
 
@@ -133,12 +138,14 @@ def program(
         return _PROGRAMS[key]
     use_compile_cache()
     env = make(spec, visible=visible)
-    chunk = chunk_length(n_steps(spec))
+    # Region sensing runs a trial in one chunk: its steps differ by the history rows
+    # they read (Env.run), so a chunk is not one program for every start.
+    chunk = n_steps(spec) if spec.sensing == "region" else chunk_length(n_steps(spec))
 
     def batched(f):  # over trials (params shared), then over cells
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
 
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials)]), ("trials",))
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials, spec)]), ("trials",))
     by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
     shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()

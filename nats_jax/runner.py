@@ -40,7 +40,11 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
         nbytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state))
         isz = jnp.dtype(jnp.result_type(float)).itemsize
         rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
-        _BYTES[key] = 2 * nbytes + rec + 16 * env.policy.table.cells.shape[0] * isz
+        A = env.policy.table.cells.shape[0]
+        temp = 16 * A
+        if spec.sensing == "region":  # V x_a for every action, V, and the rows' factors
+            temp += spec.M * A + 2 * spec.M * spec.M + 3 * spec.T * spec.M + spec.T**2
+        _BYTES[key] = 2 * nbytes + rec + temp * isz
     return _BYTES[key]
 
 
@@ -84,7 +88,8 @@ def run_cells(
             per_chunk = -(-per_chunk // n_dev) * n_dev
         plans.append((visible, idx, slots, per_chunk))
     n = n_steps(spec)
-    total = sum(-(-trials // pc) * (n // programs.chunk_length(n)) for *_, pc in plans)
+    per_trial = 1 if spec.sensing == "region" else n // programs.chunk_length(n)
+    total = sum(-(-trials // pc) * per_trial for *_, pc in plans)
     done = 0
     results: list = [None] * len(params)
     for visible, idx, slots, per_chunk in plans:

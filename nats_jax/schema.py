@@ -88,6 +88,14 @@ class NoiseConf:
 
 
 @dataclass(frozen=True)
+class SensingConf:
+    """Pyramid field-of-view sensing (DESIGN 2): 12 one-hot readings per action."""
+
+    kind: str = key("pyramid", "pyramid (DESIGN 2) | region (DESIGN 11, sensing=region)")
+    sides: tuple = key((1, 2, 4, 8), "region: square sides (those larger than the grid dropped)")
+
+
+@dataclass(frozen=True)
 class SBLConf:
     a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances")
     b: float = key(1.0)
@@ -131,6 +139,7 @@ class Config:
     )
     sim: SimConf = group(SimConf)
     noise: NoiseConf = group(NoiseConf)
+    sensing: SensingConf = group(SensingConf)
     sbl: SBLConf = group(SBLConf)
     reward: RewardConf = group(RewardConf)
     report_T: tuple | None = key(
@@ -192,6 +201,7 @@ defaults:
   - policy: nats
   - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
   - _self_
+  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares, dense belief)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
 """
@@ -205,7 +215,7 @@ hydra:
   job:
     chdir: false
 """
-_GROUP_FILES = {"noise": "noise/bands.yaml"}  # groups whose defaults are a group option
+_GROUP_FILES = {"noise": "noise/bands.yaml", "sensing": "sensing/pyramid.yaml"}  # groups whose defaults are a group option
 _COMMENT_AT = 24  # column of a key's comment
 
 

@@ -30,6 +30,7 @@ a sync round by agent index), from the pooled data of all agents: DESIGN 8.
 from __future__ import annotations
 
 import enum
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -159,6 +160,15 @@ class Simulator:
 
             visibility = for_spec(spec.terrain)[1]
         self.policy: Policy = policy or make_policy(spec, self.grid, visibility)
+        # Region sensing (DESIGN 11): one reading per action, a dense belief of the
+        # measurement history's rows (visible ones by arrival time, `_rows`).
+        self.dense = spec.sensing == "region"
+        if self.dense:
+            from nats_jax import region
+
+            sq = region.squares(spec.n1, spec.n2, spec.sides)
+            self._X = jnp.asarray(region.rows(self.grid, sq))
+            self.keep_history = True
         tab = self.policy.table
         self._cells = jnp.asarray(tab.cells)
         self._band = jnp.asarray(tab.band)
@@ -167,10 +177,26 @@ class Simulator:
         self._xy = jnp.asarray(self.grid.xy)
 
     # ---- pieces -----------------------------------------------------------------
-    def _visible(self, s: State, agent, now, pooled_belief):
-        """(prec, hy, belief or None) of the measurements that reached `agent` by `now`."""
+    def _rows(self, s: State, n_rows: int, seen=None):
+        """Region sensing: (Z (n_rows, M), u (n_rows,)) of the first n_rows measurements
+        of the history, rows and readings over the noise standard deviation; rows not
+        `seen` (n_rows,) or not yet measured (weight 0) are zero."""
+        w, wy = s.w[:n_rows, 0], s.wy[:n_rows, 0]
+        if seen is not None:
+            w, wy = jnp.where(seen, w, 0.0), jnp.where(seen, wy, 0.0)
+        sw = jnp.sqrt(w)
+        Z = self._X[s.cells[:n_rows, 0]] * sw[:, None]
+        return Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0)
+
+    def _visible(self, s: State, agent, now, pooled_belief, n_rows=None):
+        """(prec, hy, belief or None) of the measurements that reached `agent` by `now`
+        (region sensing: the rows Z and readings u, see `_rows`)."""
         if self.visible == "pooled":
+            if self.dense:
+                return (*self._rows(s, n_rows), pooled_belief)
             return s.prec, s.hy, pooled_belief
+        if self.dense:
+            return (*self._rows(s, n_rows, s.arrival[:n_rows, agent] <= now), None)
         if self.visible == "received":
             return s.rx_prec[agent], s.rx_hy[agent], None
         seen = (s.arrival[:, agent] <= now)[:, None]
@@ -185,6 +211,8 @@ class Simulator:
         where kept, to every receiver that is not dropped (arrival < inf). Elementwise
         adds in measurement order. Returns (state, [pooled prec after each], [hy ...])."""
         M = self.spec.M
+        if self.dense:  # the history holds the rows (`_write_history`)
+            return s, [], []
         prec, hy, rx_prec, rx_hy = s.prec, s.hy, s.rx_prec, s.rx_hy
         precs, hys = [], []
         for n in range(cells.shape[0]):
@@ -223,18 +251,23 @@ class Simulator:
         """Completes `agent`'s task at `now`: its readings and their arrival times."""
         ko, kp = jax.random.split(key)
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
-        cells, valid = self._cells[a], self._valid[a]
-        band = self._band[a]
-        y = observe(
-            ko,
-            s.beta,
-            cells,
-            valid,
-            params.band_var[band],
-            params.mu_s,
-            one_sided=self.spec.one_sided,
-        )
-        w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
+        if self.dense:  # one reading x_a . beta + N(0, sigma2); its "cell" is the action
+            n = jax.random.normal(ko, (), s.beta.dtype)
+            y = (self._X[a] @ s.beta + jnp.sqrt(params.sigma2) * n)[None]
+            cells, w = a[None], (1.0 / self.policy.belief_var(params)[:1]).astype(y.dtype)
+        else:
+            cells, valid = self._cells[a], self._valid[a]
+            band = self._band[a]
+            y = observe(
+                ko,
+                s.beta,
+                cells,
+                valid,
+                params.band_var[band],
+                params.mu_s,
+                one_sided=self.spec.one_sided,
+            )
+            w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
@@ -274,10 +307,11 @@ class Simulator:
     def init(self, key, params: Params) -> State:
         """Signal, empty history, and every active agent due to start at time 0."""
         spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
-        Qn = self._cells.shape[1]
+        Qn = 1 if self.dense else self._cells.shape[1]
+        Ms = 0 if self.dense else M  # region sensing keeps no per-cell sums
         ftype = jnp.result_type(float)
         beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
-        Jr = J if self.visible == "received" else 0
+        Jr = J if self.visible == "received" and not self.dense else 0
         Th = T if self.keep_history else 0
         # Every active agent takes its first task at a start event at time 0 (the first
         # steps of the scan), so the decision is compiled once, in the step.
@@ -293,11 +327,11 @@ class Simulator:
             leg=jnp.zeros(J, ftype),
             fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
             done=jnp.int32(0),
-            prec=jnp.zeros(M, ftype),
-            hy=jnp.zeros(M, ftype),
-            rx_prec=jnp.zeros((Jr, M), ftype),
-            rx_hy=jnp.zeros((Jr, M), ftype),
-            cells=jnp.full((Th, Qn), M, jnp.int32),
+            prec=jnp.zeros(Ms, ftype),
+            hy=jnp.zeros(Ms, ftype),
+            rx_prec=jnp.zeros((Jr, Ms), ftype),
+            rx_hy=jnp.zeros((Jr, Ms), ftype),
+            cells=jnp.full((Th, Qn), 0 if self.dense else M, jnp.int32),
             w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype),
             arrival=jnp.full((Th, J), jnp.inf, ftype),
@@ -307,7 +341,12 @@ class Simulator:
         """Key of an agent's first decision (at its start event)."""
         return jax.random.fold_in(stream(s.key, Stream.FIRST_DECISION), agent)
 
-    def step_async(self, s: State, params: Params):
+    def _pooled(self, s: State, n_rows, params: Params):
+        """(prec, hy, posterior) of the pooled data (region sensing: rows Z, u)."""
+        prec, hy = self._rows(s, n_rows) if self.dense else (s.prec, s.hy)
+        return prec, hy, self.policy.belief(prec, hy, params)
+
+    def step_async(self, s: State, params: Params, n_rows=None):
         """One event: the earliest finisher completes, the metrics are recorded, and it
         decides its next task from what it sees (if tasks remain).
 
@@ -340,10 +379,10 @@ class Simulator:
             travel=s.travel + jnp.where(me, s.leg, 0.0),
             done=s.done + valid.astype(jnp.int32),
         )
-        post = self.policy.belief(s.prec, s.hy, params)
-        rec = self._record(s, s.prec, s.hy, post, i, now, params, valid)
+        prec, hy, post = self._pooled(s, n_rows, params)
+        rec = self._record(s, prec, hy, post, i, now, params, valid)
 
-        prec_i, hy_i, belief_i = self._visible(s, i, now, post)
+        prec_i, hy_i, belief_i = self._visible(s, i, now, post, n_rows)
         kd = jnp.where(start, self._first_key(s, i), kd)
         a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
@@ -360,10 +399,11 @@ class Simulator:
         )
         return s, rec
 
-    def step_sync(self, s: State, params: Params):
+    def step_sync(self, s: State, params: Params, n_rows=None):
         """One round: all running tasks complete (recorded in finish order), then the
         agents that still have tasks to start decide together at the round end."""
         J, T = self.spec.J, self.spec.T
+        done0 = s.done
         key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
         km, kd = jax.random.split(key)
         first = jnp.all(s.action < 0)  # the start round: every agent takes its first task
@@ -391,7 +431,12 @@ class Simulator:
             travel=s.travel + jnp.where(completes, s.leg, 0.0),
             done=s.done + n_run,
         )
-        cum_prec, cum_hy = jnp.stack(precs), jnp.stack(hys)
+        if self.dense:  # the rows seen after each completion of the round
+            Z, u = self._rows(s, n_rows)
+            seen = jnp.arange(Z.shape[0]) < done0 + jnp.arange(1, J + 1)[:, None]
+            cum_prec, cum_hy = Z * seen[..., None], u * seen
+        else:
+            cum_prec, cum_hy = jnp.stack(precs), jnp.stack(hys)
         posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
         rec = jax.vmap(lambda p, h, b, j, v: self._record(s, p, h, b, j, s.finish[j], params, v))(
             cum_prec, cum_hy, posts, order, running
@@ -408,9 +453,14 @@ class Simulator:
         )(agents)
         if self.visible == "pooled":
             last = jax.tree.map(lambda x: x[-1], posts)
-            a, dist, dur = jax.vmap(lambda k, j: self._decide(k, s.prec, s.hy, last, s, j, params))(
+            prec, hy = (cum_prec[-1], cum_hy[-1]) if self.dense else (s.prec, s.hy)
+            a, dist, dur = jax.vmap(lambda k, j: self._decide(k, prec, hy, last, s, j, params))(
                 keys, agents
             )
+        elif self.dense:
+            a, dist, dur = jax.vmap(
+                lambda k, j: self._decide(k, *self._visible(s, j, R, None, n_rows), s, j, params)
+            )(keys, agents)
         else:
             a, dist, dur = jax.vmap(
                 lambda k, j: self._decide(k, s.rx_prec[j], s.rx_hy[j], None, s, j, params)
@@ -423,9 +473,37 @@ class Simulator:
         )
         return s, rec
 
-    def step(self, s: State, params: Params):
+    def row_buckets(self) -> tuple[int, ...]:
+        """Region sensing: the history lengths a step's posteriors may use, multiples of
+        16 * ceil(T / 128) up to T (at most 8 lengths, each a branch of the compiled
+        step; the dense posterior costs O(rows^2 M) per EM sweep, so a trial pays
+        about 0.4 of what T rows at every step would cost)."""
+        T = self.spec.T
+        step = 16 * -(-T // 128)
+        return (*range(step, T, step), T)
+
+    def segments(self, start: int, stop: int) -> list[tuple[int, int, int]]:
+        """Region sensing: steps [start, stop) as (rows, first, end) runs of steps that
+        use the same history length: step e reads at most e + 1 measurements in async
+        mode, e * J in sync, and takes the first bucket (`row_buckets`) that holds them."""
+        buckets, J, T = self.row_buckets(), self.spec.J, self.spec.T
+        out: list = []
+        for e in range(start, stop):
+            need = min(T, e + 1 if self.spec.mode == "async" else e * J)
+            b = next(x for x in buckets if x >= need)
+            if out and out[-1][0] == b:
+                out[-1][2] = e + 1
+            else:
+                out.append([b, e, e + 1])
+        return [tuple(x) for x in out]
+
+    def step(self, s: State, params: Params, n_rows: int | None = None):
+        """One scan step. n_rows (region sensing): history rows the posteriors read (all
+        T by default; `segments` gives the fewest that hold every measurement by then)."""
         step = self.step_async if self.spec.mode == "async" else self.step_sync
-        return step(s, params)
+        if not self.dense:
+            return step(s, params)
+        return step(s, params, n_rows=self.spec.T if n_rows is None else n_rows)
 
     def finish_records(self, rec: Record, params: Params) -> Record:
         """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order.
@@ -470,7 +548,7 @@ class Env(NamedTuple):
     n_steps: int  # scan steps of a whole trial (see `n_steps`)
     init: Callable  # (key, params) -> State
     step: Callable  # (State, params) -> (State, Record of this step; (J,)-leading in sync)
-    run: Callable  # (State, params, length: int) -> (State, Record (length, ...))
+    run: Callable  # (State, params, length: int, start=0) -> (State, Record (length, ...))
     finish: Callable  # (Record (n_steps, ...), params) -> Record (T, ...), completion order
     rollout: Callable  # (key, params) -> (final State, Record (T, ...))
 
@@ -505,8 +583,17 @@ def make(
     sim = Simulator(spec, grid, visibility, policy, visible=visible, keep_history=keep_history)
     steps = n_steps(spec)
 
-    def run(s: State, params: Params, length: int):
-        return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=length)
+    def run(s: State, params: Params, length: int, start: int = 0):
+        """`length` steps from step `start` (steps done before; region sensing reads
+        only the history rows that can be filled by then, one scan per row count)."""
+        if not sim.dense:
+            return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=length)
+        recs = []
+        for rows, lo, hi in sim.segments(start, start + length):
+            step = functools.partial(sim.step, params=params, n_rows=rows)
+            s, r = jax.lax.scan(lambda c, _, f=step: f(c), s, None, length=hi - lo)
+            recs.append(r)
+        return s, jax.tree.map(lambda *xs: jnp.concatenate(xs), *recs)
 
     def rollout(key, params: Params):
         s, rec = run(sim.init(key, params), params, steps)

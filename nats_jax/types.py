@@ -51,6 +51,8 @@ class Spec:
     terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible
     J_min: int = 0  # sync mode with padded agents: fewest active agents of any cell run
     #                 by this program (sets the number of rounds); 0 means J
+    sensing: str = _D.sensing.kind  # "pyramid" (DESIGN 2) | "region" (DESIGN 11)
+    sides: tuple = _D.sensing.sides  # region: square sides (those that fit the grid)
 
     @property
     def M(self) -> int:
@@ -85,7 +87,11 @@ class Params(NamedTuple):
 
 
 class View(NamedTuple):
-    """What one deciding agent knows: its visible sufficient statistics and its state."""
+    """What one deciding agent knows: its visible sufficient statistics and its state.
+
+    Pyramid sensing: prec, hy (M,) per-cell sums. Region sensing (dense rows, DESIGN
+    11): prec is Z (R, M), the visible readings' rows over the noise standard deviation
+    (zero rows for readings not seen), and hy is u (R,), the readings alike."""
 
     prec: jax.Array  # (M,) sum of 1/s over visible readings per cell (belief variances)
     hy: jax.Array  # (M,) sum of y/s

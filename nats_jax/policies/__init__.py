@@ -14,6 +14,9 @@ from nats_jax.types import Policy, Spec
 from nats_jax.world import ActionTable, Grid
 
 
+REGION = ("nats", "rnd", "point")  # built-ins with a region sensing variant (DESIGN 11)
+
+
 class PolicyError(ValueError):
     """A policy name that names no built-in and no module with a valid `make`."""
 
@@ -34,6 +37,11 @@ def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
     line naming the module) when it cannot be imported, has no `make`, or its `make`
     returns something that is not a Policy."""
     name = module_name(spec.policy)
+    if spec.sensing == "region" and spec.policy in available() and spec.policy not in REGION:
+        raise PolicyError(
+            f"policy {spec.policy!r} has no region sensing variant (sensing=region runs "
+            f"{', '.join(REGION)} and external policies)"
+        )
     try:
         module = importlib.import_module(name)
     except Exception as e:  # an import error inside the module is the module's fault too

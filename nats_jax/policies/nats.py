@@ -48,6 +48,10 @@ def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -
     flat_noise: the belief assumes every band has band-0 variance (`nats_flat`), while
     the world keeps its depth-aware noise.
     """
+    if spec.sensing == "region":
+        from nats_jax import region
+
+        return region.make_policy(spec, grid, "nats")
     table = fov_table(grid, visibility)
     view_sum = reward.make_view_sum(table, grid, N_BANDS)
     dist_from = cell_distances(grid)

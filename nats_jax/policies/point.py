@@ -34,6 +34,10 @@ def boustrophedon(n1: int, n2: int) -> np.ndarray:
 
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    if spec.sensing == "region":
+        from nats_jax import region
+
+        return region.make_policy(spec, grid, "point")
     table = point_table(grid)  # action m senses cell m
     order = jnp.asarray(boustrophedon(grid.n1, grid.n2))
     M, J = grid.M, spec.J

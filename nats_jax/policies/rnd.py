@@ -21,6 +21,10 @@ from nats_jax.world import Grid, fov_table
 
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    if spec.sensing == "region":
+        from nats_jax import region
+
+        return region.make_policy(spec, grid, "rnd")
     table = fov_table(grid, visibility)
     valid = np.flatnonzero(table.any_valid)
     # A table without valid actions is rejected at config validation; keep shapes legal.

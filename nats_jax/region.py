@@ -1,0 +1,279 @@
+"""Region sensing (DESIGN 11): square actions, the dense SBL belief, the one-row reward.
+
+An action senses an s x s square with one reading y = x . beta + N(0, sigma2), row
+x = 1/s on the square's cells (||x|| = 1). The belief is SBL (DESIGN 3) on dense rows.
+
+The posterior works in measurement space: with Z (R, M) the visible rows scaled by
+1/sqrt(sigma2) (zero rows for readings not seen) and u (R,) the readings scaled alike,
+K = I + Z Gamma Z^T (R x R) is factored, K = L L^T, and with C = L^-1 Z
+
+    V = Gamma - Gamma C^T C Gamma,   mu = Gamma C^T L^-1 u,
+
+the same posterior as the Cholesky of diag(1/gamma) + Z^T Z (DESIGN 11) by Woodbury's
+identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. K >= I for any
+gamma, so its factor never breaks down; padded and unseen rows are zero rows (an
+identity block of K, exactly inert). The simulator passes only the first R rows of the
+history that can hold a reading at this step (powers of two up to T), so early
+decisions cost little.
+
+Float32: the variance gamma - gamma^2 ||C e_m||^2 cancels when gamma is huge and the cell is
+well observed; with gamma0 <= 1e4 it is accurate to ~1e-5 (float64 agrees, tested), at
+the default gamma0 = 1e8 it is not, so `sensing=region` sets sbl.gamma0 = 1e4 and
+validation refuses a larger gamma0 in float32.
+
+All functions are pure and un-jitted; the simulator vmaps them over agents and trials.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import solve_triangular
+
+from nats_jax import reward, sbl
+from nats_jax.world import ActionTable, Grid
+
+SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
+GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
+
+
+class Squares(NamedTuple):
+    """The square actions of a grid (DESIGN 11 order: side, then h0, then l0)."""
+
+    l0: np.ndarray  # int (A,) left column
+    h0: np.ndarray  # int (A,) top row
+    side: np.ndarray  # int (A,)
+    sides: tuple  # the sides that fit, in the listed order
+
+
+def squares(n1: int, n2: int, sides=SIDES) -> Squares:
+    """Every s x s square inside the grid for each s in `sides` that fits."""
+    fit = tuple(int(s) for s in sides if 1 <= s <= min(n1, n2))
+    l0, h0, side = [], [], []
+    for s in fit:
+        hh, ll = np.meshgrid(np.arange(n2 - s + 1), np.arange(n1 - s + 1), indexing="ij")
+        l0.append(ll.ravel())
+        h0.append(hh.ravel())
+        side.append(np.full(ll.size, s))
+    cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0, int)  # noqa: E731
+    return Squares(cat(l0), cat(h0), cat(side), fit)
+
+
+def rows(grid: Grid, sq: Squares) -> np.ndarray:
+    """(A, M) the sensing rows: 1/s on each square's cells (cell m = h * n1 + l)."""
+    X = np.zeros((sq.l0.size, grid.n2, grid.n1), np.float32)
+    for a, (l, h, s) in enumerate(zip(sq.l0, sq.h0, sq.side)):
+        X[a, h : h + s, l : l + s] = 1.0 / s
+    return X.reshape(sq.l0.size, grid.M)
+
+
+def table(grid: Grid, sides=SIDES) -> ActionTable:
+    """The square actions as an ActionTable: Q = (largest side)^2 slots listing each
+    square's cells (M past its s*s cells), one band (0), and the agent's cell
+    (l0 + (s-1)//2, h0 + (s-1)//2)."""
+    sq = squares(grid.n1, grid.n2, sides)
+    A, Q = sq.l0.size, max(sq.sides, default=1) ** 2
+    cells = np.full((A, Q), grid.M, np.int32)
+    for a, (l, h, s) in enumerate(zip(sq.l0, sq.h0, sq.side)):
+        hh, ll = np.meshgrid(np.arange(h, h + s), np.arange(l, l + s), indexing="ij")
+        cells[a, : s * s] = (hh * grid.n1 + ll).ravel()
+    valid = cells < grid.M
+    pos = (sq.h0 + (sq.side - 1) // 2) * grid.n1 + sq.l0 + (sq.side - 1) // 2
+    return ActionTable(
+        cells=cells,
+        band=np.zeros((A, Q), np.int32),
+        valid=valid,
+        any_valid=valid.any(axis=1),
+        pos=pos.astype(np.int32),
+    )
+
+
+def _window_sums(G, axis: int, sides) -> dict:
+    """{s: sums of s consecutive entries along `axis`} for each s in sides, from window
+    sums of doubling length (s = 1, 2, 4, ... combined by s's binary digits): a fixed
+    order of adds, no cancellation, O(log s) slices per side."""
+    n = G.shape[axis]
+    take = lambda x, i, m: jax.lax.slice_in_dim(x, i, i + m, axis=axis % x.ndim)  # noqa: E731
+    power = {1: G}
+    while 2 * max(power) <= max(sides):
+        p = max(power)
+        power[2 * p] = take(power[p], 0, n - 2 * p + 1) + take(power[p], p, n - 2 * p + 1)
+    out = {}
+    for s in sides:
+        m, acc, at = n - s + 1, None, 0
+        for p in sorted(power, reverse=True):
+            if s - at >= p:
+                part = take(power[p], at, m)
+                acc, at = part if acc is None else acc + part, at + p
+        out[s] = acc
+    return out
+
+
+def box_sums(F, n1: int, n2: int, sides) -> jax.Array:
+    """x_a . f for every square action a, for each f along F's last axis (M cells):
+    (..., M) -> (..., A). Window sums along l, then along h (`_window_sums`)."""
+    G = F.reshape(F.shape[:-1] + (n2, n1))
+    along_l = _window_sums(G, -1, sides)
+    out = []
+    for s in sides:
+        box = _window_sums(along_l[s], -2, (s,))[s]
+        out.append(box.reshape(F.shape[:-1] + (-1,)) / s)
+    return jnp.concatenate(out, axis=-1)
+
+
+class Posterior(NamedTuple):
+    """Dense SBL posterior of rows Z: V = diag(gamma) - D^T D."""
+
+    mu: jax.Array  # (M,)
+    var: jax.Array  # (M,) diag(V)
+    gamma: jax.Array  # (M,)
+    D: jax.Array  # (R, M) C Gamma, C = L^-1 Z
+    L: jax.Array  # (R, R) lower Cholesky factor of K = I + Z Gamma Z^T
+
+
+def _e_step(Z, u, gamma):
+    R = Z.shape[-2]
+    K = jnp.eye(R, dtype=Z.dtype) + (Z * gamma) @ Z.T
+    L = jnp.linalg.cholesky(K)
+    C = solve_triangular(L, Z, lower=True)
+    alpha = solve_triangular(L, u[:, None], lower=True)[:, 0]
+    D = C * gamma
+    mu = D.T @ alpha
+    # 0 < V_mm <= gamma_m exactly; clipped against rounding.
+    var = jnp.clip(gamma - jnp.sum(D * D, axis=0), 0.0, gamma)
+    return mu, var, D, L
+
+
+def posterior_rows(Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30) -> Posterior:
+    """SBL posterior (DESIGN 3, dense E-step of DESIGN 11) of whitened rows Z (R, M) and
+    readings u (R,) (row and reading of a measurement divided by the noise standard
+    deviation; zero rows carry nothing). EM from gamma0 for em_iters sweeps, then a
+    final E-step, as `sbl.posterior_diag`."""
+    c = 1.0 + 2.0 * a
+
+    def em(gamma, _):
+        mu, var, _, _ = _e_step(Z, u, gamma)
+        return (var + mu * mu + 2.0 * b) / c, None
+
+    g0 = jnp.full(Z.shape[-1], gamma0, Z.dtype)
+    gamma, _ = jax.lax.scan(em, g0, None, length=em_iters)
+    mu, var, D, L = _e_step(Z, u, gamma)
+    return Posterior(mu, var, gamma, D, L)
+
+
+def posterior_cov(post: Posterior) -> jax.Array:
+    """(M, M) the posterior covariance V."""
+    return jnp.diag(post.gamma) - post.D.T @ post.D
+
+
+def thompson_rows(key, post: Posterior) -> jax.Array:
+    """A draw from N(mu, V) in measurement space (Matheron's rule): with xi ~ N(0, Gamma)
+    and e ~ N(0, I_R), beta_t = mu + xi - Gamma Z^T K^-1 (Z xi + e)
+    = mu + xi - D^T L^-1 (Z xi + e), using K's factor L from the posterior.
+
+    DESIGN 11 writes the draw as mu + L_A^-T z with L_A L_A^T = diag(1/gamma) + Z^T Z;
+    both are exact draws of the same Gaussian (the Monte Carlo test checks mean and
+    covariance). The (M, M) factor L_A costs O(M^3) per decision, and inside the event
+    loop its LAPACK call stalled XLA's CPU runtime (jax 0.10.2: all threads waiting,
+    16 x 16, batches of 8 trials); this one is O(R M)."""
+    k1, k2 = jax.random.split(key)
+    xi = jnp.sqrt(post.gamma) * jax.random.normal(k1, post.mu.shape, post.mu.dtype)
+    e = jax.random.normal(k2, post.L.shape[:1], post.mu.dtype)
+    # Z xi = L C xi and C = D / gamma, so L^-1 (Z xi + e) = D (xi / gamma) + L^-1 e.
+    w = post.D @ (xi / post.gamma) + solve_triangular(post.L, e[:, None], lower=True)[:, 0]
+    return post.mu + xi - post.D.T @ w
+
+
+def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
+    """L(a) of DESIGN 11 for every square action: with v = V x, g = sigma2 + x.v,
+    r = beta_t - mu, L(a) = ||r - v (x.r)/g||^2 + sigma2 ||v||^2 / g^2.
+
+    box: F (..., M) -> (..., A) square sums (`box_sums`); X (A, M) the rows. V's
+    columns go through the box sums once, W = V X^T (M, A); the rest is O(M A)."""
+    r = beta_t - post.mu
+    W = box(posterior_cov(post))  # (M, A): V x_a (V is symmetric)
+    xv = jnp.einsum("ma,am->a", W, X)  # x_a . V x_a
+    vv = jnp.einsum("ma,ma->a", W, W)  # ||V x_a||^2
+    vr = jnp.einsum("m,ma->a", r, W)  # r . V x_a
+    xr = box(r)  # x_a . r
+    g = sigma2 + xv
+    return jnp.sum(r * r) - 2.0 * xr * vr / g + (xr * xr + sigma2) * vv / (g * g)
+
+
+def _choose(L, dist, alpha, radius):
+    """`reward.choose`'s rule (DESIGN 4: argmin of L / mean L + alpha dist / mean dist
+    over the actions within `radius`, or all when none is that close; ties to the lowest
+    index) with plain reductions. reward.choose and choose_travel, in a program with
+    the Cholesky factors' LAPACK calls, stalled XLA's CPU runtime on batches of more
+    than a few trials (jax 0.10.2; all threads waiting)."""
+    near = dist <= radius
+    cand = jnp.where(jnp.any(near), near, True)
+    n = jnp.maximum(jnp.sum(cand), 1).astype(L.dtype)
+    mL = jnp.sum(jnp.where(cand, L, 0.0)) / n
+    md = jnp.sum(jnp.where(cand, dist, 0.0)) / n
+    coef = alpha * jnp.where(mL > 0, mL, 1.0) / jnp.where(md > 0, md, 1.0)
+    return jnp.argmin(jnp.where(cand, L + coef * dist, jnp.inf)).astype(jnp.int32)
+
+
+def make_policy(spec, grid: Grid, kind: str):
+    """`nats`, `rnd` or `point` over the square actions (the policies that work with
+    dense rows). Belief and estimate: the dense SBL posterior and DESIGN 8's support."""
+    from nats_jax.types import Params, View, policy
+
+    tab = table(grid, spec.sides)
+    sides = squares(grid.n1, grid.n2, spec.sides).sides
+    X = jnp.asarray(rows(grid, squares(grid.n1, grid.n2, spec.sides)))
+    A = tab.pos.size
+
+    def box(F):
+        return box_sums(F, grid.n1, grid.n2, sides)
+
+    def belief_var(params: Params):
+        return jnp.broadcast_to(params.sigma2, params.band_scale.shape)
+
+    def belief(Z, u, params: Params):
+        return posterior_rows(
+            Z, u, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
+        )
+
+    def estimate(post, params: Params):
+        return sbl.support_estimate(post.mu)
+
+    if kind == "nats":
+        xy = jnp.asarray(grid.xy)
+        pos = jnp.asarray(tab.pos)
+
+        def decide(key, view: View, post, params: Params):
+            bt = thompson_rows(key, post)
+            if spec.binarize:
+                bt = sbl.binarize(bt, params.mu_s)
+            L = expected_error(bt, post, params.sigma2, box, X)
+
+            def dist():
+                here, there = xy[view.pos], xy[pos]
+                return jnp.sqrt(jnp.sum((there - here) ** 2, axis=-1))
+
+            return _choose(L, dist(), params.alpha, params.radius)
+
+    elif kind == "rnd":
+
+        def decide(key, view: View, post, params: Params):
+            return jax.random.randint(key, (), 0, A, jnp.int32)
+
+    elif kind == "point":
+        from nats_jax.policies.point import boustrophedon
+
+        # The side-1 squares come first, square h * n1 + l on cell h * n1 + l; the
+        # order and stride are the pyramid point's (policies/point.py).
+        order = jnp.asarray(boustrophedon(grid.n1, grid.n2))
+
+        def decide(key, view: View, post, params: Params):
+            n = jnp.minimum(spec.J, params.n_agents)
+            return order[(view.agent + view.count * n) % grid.M].astype(jnp.int32)
+
+    else:
+        raise ValueError(f"no region variant of policy {kind!r}")
+    return policy(tab, belief, decide, estimate, belief_var)
