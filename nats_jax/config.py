@@ -366,9 +366,7 @@ def _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain):
         f"<= {region.GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
     )
     _check(terrain is None, "terrain.kind", _get(cfg, "terrain.kind"), "none with sensing=region")
-    _check(
-        not _get(cfg, "render"), "render", _get(cfg, "render"), "false with sensing=region"
-    )
+    _check(not _get(cfg, "render"), "render", _get(cfg, "render"), "false with sensing=region")
     return kind, fit
 
 

@@ -145,7 +145,9 @@ def program(
     def batched(f):  # over trials (params shared), then over cells
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
 
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials, spec)]), ("trials",))
+    mesh = jax.sharding.Mesh(
+        np.array(jax.local_devices()[: devices_for(trials, spec)]), ("trials",)
+    )
     by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
     shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()

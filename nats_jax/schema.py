@@ -215,7 +215,10 @@ hydra:
   job:
     chdir: false
 """
-_GROUP_FILES = {"noise": "noise/bands.yaml", "sensing": "sensing/pyramid.yaml"}  # groups whose defaults are a group option
+_GROUP_FILES = {
+    "noise": "noise/bands.yaml",
+    "sensing": "sensing/pyramid.yaml",
+}  # groups whose defaults are a group option
 _COMMENT_AT = 24  # column of a key's comment
 
 

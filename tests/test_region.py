@@ -1,0 +1,238 @@
+"""Region sensing (DESIGN 11): actions, dense posterior, Thompson draws, reward, config,
+and runs through the simulator."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nats_jax import config, region, sbl
+from nats_jax.simulate import make, trial_keys
+from nats_jax.world import make_grid
+
+
+def _rows(n1, n2, sides=region.SIDES):
+    grid = make_grid(n1, n2, 1.0)
+    sq = region.squares(n1, n2, sides)
+    return grid, sq, region.rows(grid, sq)
+
+
+def _data(X, t, sigma2, seed=0, k=2):
+    rng = np.random.default_rng(seed)
+    M = X.shape[1]
+    beta = np.zeros(M)
+    beta[rng.choice(M, k, replace=False)] = 1.0
+    Xt = X[rng.integers(0, len(X), t)]
+    y = Xt @ beta + rng.normal(0, np.sqrt(sigma2), t)
+    return Xt / np.sqrt(sigma2), y / np.sqrt(sigma2)
+
+
+def test_actions_order_rows_and_positions():
+    grid, sq, X = _rows(5, 4, (1, 2, 8))
+    assert sq.sides == (1, 2)  # 8 does not fit
+    assert len(sq.l0) == 20 + 4 * 3
+    # side, then h0, then l0
+    assert (
+        (sq.side[:20] == 1).all() and (sq.h0[:5] == 0).all() and list(sq.l0[:5]) == [0, 1, 2, 3, 4]
+    )
+    assert np.allclose(np.linalg.norm(X, axis=1), 1.0)
+    a = 20 + 1 * 4 + 2  # side 2, h0 = 1, l0 = 2
+    assert np.flatnonzero(X[a]).tolist() == [7, 8, 12, 13]
+    tab = region.table(grid, (1, 2, 8))
+    assert tab.pos[a] == 1 * 5 + 2  # (l0 + (s-1)//2, h0 + (s-1)//2)
+    assert (np.sort(tab.cells[a][tab.valid[a]]) == [7, 8, 12, 13]).all()
+
+
+@pytest.mark.parametrize("shape,sides", [((16, 16), (1, 2, 4, 8)), ((7, 5), (1, 3, 5))])
+def test_box_sums_are_the_rows_product(shape, sides):
+    grid, sq, X = _rows(*shape, sides)
+    F = np.random.default_rng(1).normal(size=(3, grid.M)).astype(np.float32)
+    got = np.asarray(region.box_sums(jnp.asarray(F), *shape, sq.sides))
+    assert np.abs(got - F @ X.T).max() < 1e-5
+
+
+def test_measurement_space_posterior_is_the_dense_one():
+    """Woodbury form vs the (M, M) Cholesky form (sbl.posterior_dense), float64, at the
+    paper's gamma0 and the region default."""
+    jax.config.update("jax_enable_x64", True)
+    try:
+        _, _, X = _rows(6, 6)
+        for gamma0 in (1e8, region.GAMMA0):
+            for t in (3, 20, 50):  # fewer and more readings than M = 36
+                Z, u = _data(X, t, 0.05, seed=t)
+                post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u), gamma0=gamma0)
+                mu, cov, gamma = sbl.posterior_dense(
+                    jnp.asarray(Z.T @ Z), jnp.asarray(Z.T @ u), gamma0=gamma0
+                )
+                assert np.allclose(post.mu, mu, atol=1e-7, rtol=1e-6)
+                assert np.allclose(post.gamma, gamma, rtol=1e-6)
+                assert np.allclose(region.posterior_cov(post), cov, rtol=1e-5, atol=1e-8)
+    finally:
+        jax.config.update("jax_enable_x64", False)
+
+
+def test_one_hot_rows_give_the_diagonal_posterior():
+    """On one-hot rows (side-1 squares) the dense path is the diagonal one (DESIGN 11)."""
+    _, _, X = _rows(6, 6, (1,))
+    Z, u = _data(X, 40, 0.01, seed=3)
+    post = region.posterior_rows(jnp.asarray(Z, jnp.float32), jnp.asarray(u, jnp.float32))
+    mu, var, gamma = sbl.posterior_diag(
+        jnp.asarray((Z * Z).sum(0), jnp.float32),
+        jnp.asarray((Z * u[:, None]).sum(0), jnp.float32),
+        gamma0=region.GAMMA0,
+    )
+    assert np.allclose(post.mu, mu, atol=1e-5)
+    assert np.allclose(post.var, var, rtol=1e-4, atol=1e-6)
+    assert np.allclose(post.gamma, gamma, rtol=1e-4)
+
+
+def test_float32_agrees_with_float64():
+    _, _, X = _rows(8, 8)
+    outs = {}
+    jax.config.update("jax_enable_x64", True)
+    try:
+        for dt in (np.float64, np.float32):
+            for sigma2 in (0.005, 1.0):
+                for t in (10, 60, 128):
+                    Z, u = _data(X, t, sigma2, seed=t)
+                    p = region.posterior_rows(jnp.asarray(Z, dt), jnp.asarray(u, dt))
+                    outs[dt, sigma2, t] = np.asarray(p.mu, np.float64)
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    for (dt, sigma2, t), mu in outs.items():
+        if dt is np.float32:
+            ref = outs[np.float64, sigma2, t]
+            assert np.abs(mu - ref).max() < 1e-3 * max(1.0, np.abs(ref).max()), (sigma2, t)
+            assert (sbl.support_estimate(mu) == sbl.support_estimate(ref)).all()
+
+
+def test_thompson_draws_have_the_posterior_mean_and_covariance():
+    _, _, X = _rows(4, 4)
+    Z, u = _data(X, 10, 0.1, seed=5)
+    post = region.posterior_rows(jnp.asarray(Z, jnp.float32), jnp.asarray(u, jnp.float32))
+    n = 40000
+    draws = np.asarray(
+        jax.vmap(lambda k: region.thompson_rows(k, post))(
+            jax.random.split(jax.random.PRNGKey(0), n)
+        )
+    )
+    V = np.asarray(region.posterior_cov(post))
+    sd = np.sqrt(np.diag(V))
+    # mean: 5 standard errors; covariance: 0.05 in correlation units (SE ~ 0.005)
+    assert (np.abs(draws.mean(0) - post.mu) < 5 * sd / np.sqrt(n)).all()
+    C = np.cov(draws.T)
+    assert np.abs((C - V) / np.outer(sd, sd)).max() < 0.05
+
+
+def test_reward_matches_monte_carlo():
+    """L(a) = E_y ||beta_t - mu'(y)||^2 with y ~ N(x_a . beta_t, sigma2) and mu' the
+    posterior mean after that reading (gamma fixed), estimated by sampling."""
+    n1 = n2 = 4
+    grid, sq, X = _rows(n1, n2)
+    sigma2 = 0.2
+    Z, u = _data(X, 6, sigma2, seed=7)
+    post = region.posterior_rows(jnp.asarray(Z, jnp.float32), jnp.asarray(u, jnp.float32))
+    bt = np.asarray(sbl.binarize(region.thompson_rows(jax.random.PRNGKey(1), post), 1.0))
+    L = np.asarray(
+        region.expected_error(
+            jnp.asarray(bt),
+            post,
+            sigma2,
+            lambda F: region.box_sums(F, n1, n2, sq.sides),
+            jnp.asarray(X),
+        )
+    )
+    V = np.asarray(region.posterior_cov(post), np.float64)
+    mu = np.asarray(post.mu, np.float64)
+    rng = np.random.default_rng(0)
+    for a in (0, 5, 16, 22, len(X) - 1):
+        x = X[a].astype(np.float64)
+        y = x @ bt + rng.normal(0, np.sqrt(sigma2), 200000)
+        v = V @ x
+        g = sigma2 + x @ v
+        mu_new = mu[None] + np.outer(y - x @ mu, v / g)  # rank-one update of the mean
+        err = ((bt[None] - mu_new) ** 2).sum(1)
+        assert abs(err.mean() - L[a]) < 5 * err.std() / np.sqrt(err.size) + 1e-4 * L[a], a
+
+
+def _build(**kw):
+    cfg = {
+        "grid": {"n1": 6, "n2": 6},
+        "T": 24,
+        "trials": 8,
+        "k": 1,
+        "sensing": {"kind": "region", "sides": [1, 2, 4, 8]},
+        "noise": {"model": "gaussian", "sigma2": 0.01},
+        "sbl": {"gamma0": 1e4},
+    }
+    for key, v in kw.items():
+        node = cfg
+        *path, last = key.split(".")
+        for p in path:
+            node = node.setdefault(p, {})
+        node[last] = v
+    return config.build(cfg)
+
+
+@pytest.mark.parametrize(
+    "kw,key",
+    [
+        ({"noise.model": "one_sided"}, "noise.model"),
+        ({"sensing.sides": [7, 9]}, "sensing.sides"),
+        ({"sensing.sides": [0]}, "sensing.sides"),
+        ({"policy.name": "bints"}, "policy"),
+        ({"sbl.gamma0": 1e8}, "sbl.gamma0"),
+        ({"policy.name": "point", "sensing.sides": [2, 4]}, "sensing.sides"),
+        ({"sensing.kind": "cones"}, "sensing.kind"),
+    ],
+)
+def test_bad_region_configs_are_refused(kw, key):
+    with pytest.raises(config.ConfigError) as e:
+        _build(**kw)
+    assert e.value.key == key and "\n" not in str(e.value)
+
+
+def _rollout(run, visible=None):
+    env = make(run.spec, run.params, visible=visible)
+    keys = trial_keys(0, run.trials)
+    return jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(keys, run.params)[1]
+
+
+def test_region_visible_sources_agree():
+    """The pooled posterior and the history by arrival time (what latency or drops use)
+    give the same records."""
+    run = _build()
+    pooled = _rollout(run, "pooled")
+    assert (np.asarray(pooled.found) <= 1).all()
+    history = _rollout(run, "history")
+    for a, b in zip(pooled, history):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_region_point_sweep_recovers():
+    """Point senses every side-1 square once in M = 36 readings; with sigma2 = 0.01 the
+    posterior then declares the target (a reading of 1 vs noise 0.1): the belief, the
+    readings and the metric fit together."""
+    rec = _rollout(_build(**{"policy.name": "point", "T": 36, "J": 1}))
+    assert np.asarray(rec.full)[:, -1].mean() >= 0.85
+    assert sorted(np.asarray(rec.action)[0].tolist()) == list(range(36))
+
+
+def test_region_rnd_runs():
+    rec = _rollout(_build(**{"policy.name": "rnd"}))
+    assert rec.full.shape == (8, 24) and (np.asarray(rec.action) >= 0).all()
+
+
+def test_region_sync_latency_drops_and_failures_run():
+    for kw in (
+        {"sim.mode": "sync"},
+        {"sim.latency": 0.7},
+        {"sim.p_drop": 0.3},
+        {"sim.fail_times": [3.0]},
+    ):
+        run = _build(**kw)
+        from nats_jax.simulate import visible_source
+
+        rec = _rollout(run, visible_source(run.spec, run.params))
+        assert np.isfinite(np.asarray(rec.partial)).all(), kw
+        assert (np.asarray(rec.found) <= 1).all()
