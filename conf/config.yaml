@@ -13,6 +13,10 @@ trials: 40      # seeded trials; trial i uses fold_in(PRNGKey(seed), i)
 seed: 0
 mu_s: 1.0       # target signal
 precision: float32   # float32 | float64
+estimate: policy     # the support the recovery metrics score: policy = DESIGN 8 (the SBL
+                     # estimate mu > max(mu)/2; BinTS's MAP, RSI's declared set), the paper's
+                     # metric | llr = every cell's likelihood-ratio test of the pooled data
+                     # under the world's noise model, clip masses exact (nats_jax/llr.py)
 
 grid:
   n1: 16        # columns (index l)

@@ -133,8 +133,9 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     valid, dist = jnp.asarray(pol.table.any_valid), cell_distances(sim.grid)
 
     def deliver(s):
-        cells, w, wy, arr = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
-        return sim._deliver(s, cells[None], w[None], wy[None], arr[None])[0]
+        cells, w, wy, wc, arr = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
+        wc = None if wc is None else wc[None]
+        return sim._deliver(s, cells[None], w[None], wy[None], wc, arr[None])[0]
 
     def scan16(s):
         return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=16)
@@ -142,7 +143,7 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     parts = {
         "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), s.prec, s.hy),
         "record (estimate, metrics)": (
-            jax.vmap(lambda p, h, b, st: sim._record(st, p, h, b, 0, 1.0, params)),
+            jax.vmap(lambda p, h, b, st: sim._record(st, p, h, st.clip, b, 0, 1.0, params)),
             s.prec,
             s.hy,
             post,

@@ -45,6 +45,7 @@ def _get(cfg: Mapping, dotted: str, default=_SCHEMA):
     return node
 
 
+ESTIMATES = ("policy", "llr")  # the `estimate` key: DESIGN 8's, or nats_jax.llr's
 INT_MAX = 2**31 - 1  # integers are int32 on the device
 
 
@@ -222,6 +223,8 @@ def build(cfg: Mapping) -> Run:
         )
     model = _get(cfg, "noise.model")
     _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
+    estimate = _get(cfg, "estimate")
+    _check(estimate in ESTIMATES, "estimate", estimate, ", ".join(ESTIMATES))
     terrain = _terrain(cfg, n1, n2, cell_size)
 
     a = _num(cfg, "sbl.a")
@@ -256,6 +259,7 @@ def build(cfg: Mapping) -> Run:
         em_iters=em_iters,
         binarize=binarize,
         one_sided=model == "one_sided",
+        estimate=estimate,
         cell_size=cell_size,
         start_cell=start,
         terrain=terrain,

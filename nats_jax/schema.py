@@ -90,6 +90,7 @@ class Config:
     seed: int = 0
     mu_s: float = 1.0  # target signal
     precision: str = "float32"  # float32 | float64
+    estimate: str = "policy"  # scored support: policy (DESIGN 8) | llr (nats_jax.llr)
     policy: PolicyConf = field(default_factory=PolicyConf)
     grid: GridConf = field(default_factory=GridConf)
     terrain: TerrainConf = field(default_factory=TerrainConf)

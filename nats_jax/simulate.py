@@ -24,7 +24,9 @@ together, each from the data that reached it (drops still apply). Agents 0..r-1 
 the last r tasks when fewer than J remain.
 
 Metrics are recorded after every completed measurement, in completion order (ties in
-a sync round by agent index), from the pooled data of all agents: DESIGN 8.
+a sync round by agent index), from the pooled data of all agents: DESIGN 8, or with
+`spec.estimate == "llr"` the likelihood-ratio estimate of `nats_jax.llr` (it changes
+what is scored, never a decision).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from nats_jax import llr
 from nats_jax.policies import make_policy
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import Grid, make_grid, observe, sample_signal
@@ -46,7 +49,8 @@ class State(NamedTuple):
 
     The per-agent received sums exist only where decisions read them (Simulator
     `visible="received"`), the history only where it is kept (`visible="history"` or
-    `keep_history`); otherwise those fields have a leading axis of length 0.
+    `keep_history`), the clip evidence only for the llr estimate (`spec.estimate`);
+    otherwise those fields have a leading axis of length 0.
     """
 
     key: jax.Array  # trial key
@@ -61,12 +65,14 @@ class State(NamedTuple):
     done: jax.Array  # int32 () measurements completed
     prec: jax.Array  # (M,) pooled sufficient statistics of all completed measurements
     hy: jax.Array  # (M,)
+    clip: jax.Array  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence)
     rx_prec: jax.Array  # (J, M) statistics each agent has received, delivery taken as
     rx_hy: jax.Array  # (J, M)   instantaneous: exact whenever latency is 0, and in sync mode
     cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
     w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
     wy: jax.Array  # (T, Q) history: y/s per slot
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
+    wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate only)
 
 
 class Record(NamedTuple):
@@ -153,6 +159,7 @@ class Simulator:
         self.spec = spec
         self.visible = visible
         self.keep_history = keep_history or visible == "history"
+        self.llr = spec.estimate == "llr"
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
         if visibility is None and spec.terrain is not None:
             from nats_jax.terrain import for_spec
@@ -180,24 +187,25 @@ class Simulator:
             None,
         )
 
-    def _deliver(self, s: State, cells, w, wy, arr):
+    def _deliver(self, s: State, cells, w, wy, wc, arr):
         """Adds completed measurements (leading axis n, in order) to the pooled sums and,
         where kept, to every receiver that is not dropped (arrival < inf). Elementwise
-        adds in measurement order. Returns (state, [pooled prec after each], [hy ...])."""
+        adds in measurement order. Returns (state, [pooled (prec, hy, clip) after each])."""
         M = self.spec.M
-        prec, hy, rx_prec, rx_hy = s.prec, s.hy, s.rx_prec, s.rx_hy
-        precs, hys = [], []
+        prec, hy, clip, rx_prec, rx_hy = s.prec, s.hy, s.clip, s.rx_prec, s.rx_hy
+        pooled = []
         for n in range(cells.shape[0]):
             dp, dh = scatter(M, cells[n], w[n]), scatter(M, cells[n], wy[n])
             prec, hy = prec + dp, hy + dh
-            precs.append(prec)
-            hys.append(hy)
+            if self.llr:
+                clip = clip + scatter(M, cells[n], wc[n])
+            pooled.append((prec, hy, clip))
             if self.visible == "received":
                 got = jnp.isfinite(arr[n]).astype(dp.dtype)[:, None]
                 rx_prec, rx_hy = rx_prec + got * dp, rx_hy + got * dh
-        return s._replace(prec=prec, hy=hy, rx_prec=rx_prec, rx_hy=rx_hy), precs, hys
+        return s._replace(prec=prec, hy=hy, clip=clip, rx_prec=rx_prec, rx_hy=rx_hy), pooled
 
-    def _write_history(self, s: State, rows, cells, w, wy, arr):
+    def _write_history(self, s: State, rows, cells, w, wy, wc, arr):
         """Rows `rows` (n,) of the history (row T and beyond: dropped)."""
         if not self.keep_history:
             return s
@@ -206,6 +214,7 @@ class Simulator:
             w=s.w.at[rows].set(w, mode="drop"),
             wy=s.wy.at[rows].set(wy, mode="drop"),
             arrival=s.arrival.at[rows].set(arr, mode="drop"),
+            wc=s.wc.at[rows].set(wc, mode="drop") if self.llr else s.wc,
         )
 
     def _decide(self, key, prec, hy, belief, s: State, agent, params: Params):
@@ -220,7 +229,8 @@ class Simulator:
         return a, dist, dur
 
     def _measure(self, key, s: State, agent, now, params: Params):
-        """Completes `agent`'s task at `now`: its readings and their arrival times."""
+        """Completes `agent`'s task at `now`: per slot the statistics' weights w = 1/s,
+        w y and the clip evidence (llr estimate; else None), and arrival times."""
         ko, kp = jax.random.split(key)
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
         cells, valid = self._cells[a], self._valid[a]
@@ -235,16 +245,26 @@ class Simulator:
             one_sided=self.spec.one_sided,
         )
         w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
+        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if self.llr else None
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
         arr = jnp.where(jnp.arange(J) == agent, now, arr)
-        return cells, w, w * y, arr
+        return cells, w, w * y, wc, arr
 
-    def _record(self, s: State, prec, hy, belief, agent, now, params: Params, valid=True) -> Record:
+    def estimate(self, prec, hy, clip, params: Params, belief=None):
+        """bool (M,): the support the metrics score, of pooled statistics: the policy's
+        estimate (DESIGN 8), or with `spec.estimate == "llr"` `llr.estimate`."""
+        if self.llr:
+            return llr.estimate(prec, hy, clip, params)
+        return self.policy.estimate(prec, hy, params, belief)
+
+    def _record(
+        self, s: State, prec, hy, clip, belief, agent, now, params: Params, valid=True
+    ) -> Record:
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
-        est = self.policy.estimate(prec, hy, params, belief)
+        est = self.estimate(prec, hy, clip, params, belief)
         right = est == (s.beta > 0)
         return Record(
             full=jnp.all(right),
@@ -279,6 +299,7 @@ class Simulator:
         beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
         Jr = J if self.visible == "received" else 0
         Th = T if self.keep_history else 0
+        Mc, Tc = (M, Th) if self.llr else (0, 0)
         # Every active agent takes its first task at a start event at time 0 (the first
         # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
@@ -295,12 +316,14 @@ class Simulator:
             done=jnp.int32(0),
             prec=jnp.zeros(M, ftype),
             hy=jnp.zeros(M, ftype),
+            clip=jnp.zeros(Mc, ftype),
             rx_prec=jnp.zeros((Jr, M), ftype),
             rx_hy=jnp.zeros((Jr, M), ftype),
             cells=jnp.full((Th, Qn), M, jnp.int32),
             w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype),
             arrival=jnp.full((Th, J), jnp.inf, ftype),
+            wc=jnp.zeros((Tc, Qn), ftype),
         )
 
     def _first_key(self, s: State, agent):
@@ -329,19 +352,20 @@ class Simulator:
         valid = completes[i] & ~start
         now = eff[i]
         me = (jnp.arange(J) == i) & valid
-        cells, w, wy, arr = self._measure(km, s, i, now, params)
+        cells, w, wy, wc, arr = self._measure(km, s, i, now, params)
         w, wy = jnp.where(valid, w, 0.0), jnp.where(valid, wy, 0.0)
+        wc = None if wc is None else jnp.where(valid, wc, 0.0)[None]
         arr = jnp.where(valid, arr, jnp.inf)
         e = jnp.where(valid, s.done, T)  # row T: write dropped
-        s, _, _ = self._deliver(s, cells[None], w[None], wy[None], arr[None])
-        s = self._write_history(s, e[None], cells[None], w[None], wy[None], arr[None])
+        s, _ = self._deliver(s, cells[None], w[None], wy[None], wc, arr[None])
+        s = self._write_history(s, e[None], cells[None], w[None], wy[None], wc, arr[None])
         s = s._replace(
             pos=jnp.where(me, self._pos[s.action[i]], s.pos),
             travel=s.travel + jnp.where(me, s.leg, 0.0),
             done=s.done + valid.astype(jnp.int32),
         )
         post = self.policy.belief(s.prec, s.hy, params)
-        rec = self._record(s, s.prec, s.hy, post, i, now, params, valid)
+        rec = self._record(s, s.prec, s.hy, s.clip, post, i, now, params, valid)
 
         prec_i, hy_i, belief_i = self._visible(s, i, now, post)
         kd = jnp.where(start, self._first_key(s, i), kd)
@@ -375,27 +399,28 @@ class Simulator:
         R = jnp.where(
             first, 0.0, jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
         )
-        cells, w, wy, arr = jax.vmap(
+        cells, w, wy, wc, arr = jax.vmap(
             lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params)
         )(order)
         w = jnp.where(running[:, None], w, 0.0)
         wy = jnp.where(running[:, None], wy, 0.0)
+        wc = None if wc is None else jnp.where(running[:, None], wc, 0.0)
         arr = jnp.where(running[:, None], arr, jnp.inf)
         rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
         # Pooled statistics after each completion of the round, for the metrics.
-        s, precs, hys = self._deliver(s, cells, w, wy, arr)
-        s = self._write_history(s, rows, cells, w, wy, arr)
+        s, pooled = self._deliver(s, cells, w, wy, wc, arr)
+        s = self._write_history(s, rows, cells, w, wy, wc, arr)
         new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
         s = s._replace(
             pos=s.pos.at[order].set(new_pos),
             travel=s.travel + jnp.where(completes, s.leg, 0.0),
             done=s.done + n_run,
         )
-        cum_prec, cum_hy = jnp.stack(precs), jnp.stack(hys)
+        cum_prec, cum_hy, cum_clip = (jnp.stack(x) for x in zip(*pooled))
         posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
-        rec = jax.vmap(lambda p, h, b, j, v: self._record(s, p, h, b, j, s.finish[j], params, v))(
-            cum_prec, cum_hy, posts, order, running
-        )
+        rec = jax.vmap(
+            lambda p, h, c, b, j, v: self._record(s, p, h, c, b, j, s.finish[j], params, v)
+        )(cum_prec, cum_hy, cum_clip, posts, order, running)
 
         agents = jnp.arange(J)
         alive = (agents < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
@@ -473,6 +498,7 @@ class Env(NamedTuple):
     run: Callable  # (State, params, length: int) -> (State, Record (length, ...))
     finish: Callable  # (Record (n_steps, ...), params) -> Record (T, ...), completion order
     rollout: Callable  # (key, params) -> (final State, Record (T, ...))
+    estimate: Callable  # (prec, hy, clip, params) -> bool (M,): the support the metrics score
 
 
 def make(
@@ -521,6 +547,7 @@ def make(
         run=run,
         finish=sim.finish_records,
         rollout=rollout,
+        estimate=sim.estimate,
     )
 
 

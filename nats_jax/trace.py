@@ -22,7 +22,7 @@ class Trace(NamedTuple):
     cells: np.ndarray  # int (T, Q) sensed cells (M: invalid slot)
     pos: np.ndarray  # int (T,) cell the agent stood on
     mu: np.ndarray  # (T, M) posterior mean of the pooled data after t
-    est: np.ndarray  # bool (T, M) the policy's declared support after t
+    est: np.ndarray  # bool (T, M) the scored support after t (Env.estimate)
 
 
 def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
@@ -37,12 +37,16 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         dprec = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.w)
         dhy = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wy)
         prec, hy = jnp.cumsum(dprec, axis=0), jnp.cumsum(dhy, axis=0)
+        if spec.estimate == "llr":  # its clip evidence is in the history
+            clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wc), axis=0)
+        else:
+            clip = jnp.zeros((spec.T, 0), hy.dtype)
         mu = jax.vmap(
             lambda p, h: sbl.posterior_diag(
                 p, h, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
             )[0]
         )(prec, hy)
-        est = jax.vmap(lambda p, h: env.policy.estimate(p, h, params))(prec, hy)
+        est = jax.vmap(lambda p, h, c: env.estimate(p, h, c, params))(prec, hy, clip)
         return rec, s.beta, s.cells, mu, est
 
     rec, beta, cells, mu, est = jax.tree.map(np.asarray, jax.jit(run)(key))

@@ -46,6 +46,7 @@ class Spec:
     em_iters: int = _D.sbl.em_iters
     binarize: bool = _D.sbl.binarize
     one_sided: bool = _D.noise.model == "one_sided"  # noise: one-sided clipped or gaussian
+    estimate: str = _D.estimate  # the support the metrics score: "policy" | "llr"
     cell_size: float = _D.grid.cell_size
     start_cell: int = _D.grid.start_cell  # where every agent stands at time 0
     terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible

@@ -90,6 +90,8 @@ BAD = [
     (["thresholds=[nan]"], "thresholds"),
     (["thresholds=[0]"], "thresholds"),
     (["aggregate.kind=nope"], "aggregate.kind"),
+    (["estimate=sbl"], "estimate"),
+    (["estimate=1"], "estimate"),
     (["aggregate.threshold=0.6"], "aggregate.threshold"),
     # Booleans and list elements of the right type.
     (["resume=maybe"], "resume"),
@@ -121,6 +123,7 @@ GOOD = [
     ["report_T=[1,128]"],
     ["thresholds=[0.01,0.99]"],
     ["sim.fail_times=[1.5,null]"],
+    ["estimate=llr"],
 ]
 
 
