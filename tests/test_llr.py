@@ -79,10 +79,9 @@ def test_clip_masses_are_the_worlds():
     n, s = 200_000, 0.45
     beta = jnp.array([0.0, 1.0])
     cells = jnp.array([0] * 6 + [1] * 6)
-    y = jax.vmap(
-        lambda k: world.observe(k, beta, cells, jnp.ones(12, bool), jnp.full(12, s), 1.0)
-    )(jax.random.split(jax.random.PRNGKey(0), n // 6))
-    y = np.asarray(y)
+    valid, var = jnp.ones(12, bool), jnp.full(12, s)
+    keys = jax.random.split(jax.random.PRNGKey(0), n // 6)
+    y = np.asarray(jax.vmap(lambda k: world.observe(k, beta, cells, valid, var, 1.0))(keys))
     empty, target = y[:, :6].ravel(), y[:, 6:].ravel()
     mass = 2 * (1 - norm.cdf(1 / np.sqrt(s)))  # 0.136
     se = np.sqrt(mass * (1 - mass) / empty.size)
