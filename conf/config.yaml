@@ -66,7 +66,7 @@ render: false                     # also write episode.gif (or .mp4) and episode
 resume: true                      # skip when the run folder holds a complete result of the
                                   # same config and code version; false reruns (--force)
 aggregate:                        # figure drawn when a multirun is aggregated
-  kind: curves                    # curves | agents | sparsity
+  kind: curves                    # curves | agents | sparsity | travel | budget | noise
   threshold: 0.7
   title: ""
 

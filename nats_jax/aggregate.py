@@ -7,7 +7,10 @@ Every job folder holds `results.npz` and `summary.json` (written atomically by t
 app). The table `table.csv` has one row per policy x cell x T with mean, standard
 error and trial count of full recovery (and partial recovery); `thresholds.csv` one
 row per policy x cell x threshold; kind `travel` adds travel.csv (metres per agent
-until located) and `budget` budget.csv (targets located by a travel budget). Jobs must
+until located) and `budget` budget.csv (targets located by a travel budget); kind
+`noise` draws time to the threshold and recovery at the last T against sigma2, one
+column per noise model. Cells that score the llr estimate (`estimate: llr`) are
+lines of their own (dashed) in every figure. Jobs must
 come from the same code version and agree on every setting that is not a cell
 coordinate, unless `--allow-mixed`.
 
@@ -47,9 +50,10 @@ CELL_KEYS = {
     "alpha": "reward.alpha",
     "radius": "reward.radius",
     "mu_s": "mu_s",
+    "estimate": "estimate",
 }
 THRESHOLDS = (0.5, 0.7)
-KINDS = ("curves", "agents", "sparsity", "travel", "budget")
+KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")
 
 
 class AggregateError(ValueError):
@@ -299,6 +303,10 @@ def aggregate(
         x = "J" if kind == "agents" else "k"
         plots.threshold_figure(
             [r for r in per_thr if r["threshold"] == threshold], x, base, title=title
+        )
+    elif kind == "noise":
+        plots.noise_figure(
+            per_t, [r for r in per_thr if r["threshold"] == threshold], base, title=title
         )
     else:
         raise AggregateError(f"unknown figure kind {kind!r}; allowed: {', '.join(KINDS)}")

@@ -9,14 +9,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def se_band(ax, x, mean, se, label=None, color=None, alpha=0.2, clip=(0, 1)):
+def se_band(ax, x, mean, se, label=None, color=None, alpha=0.2, clip=(0, 1), ls="-"):
     """The mean curve against x with a shaded band of +-1 standard error (cut to `clip`;
     None: not cut); returns the line."""
     mean, se = np.asarray(mean), np.asarray(se)
     lo, hi = mean - se, mean + se
     if clip is not None:
         lo, hi = np.clip(lo, *clip), np.clip(hi, *clip)
-    (line,) = ax.plot(x, mean, label=label, color=color)
+    (line,) = ax.plot(x, mean, label=label, color=color, ls=ls)
     ax.fill_between(x, lo, hi, color=line.get_color(), alpha=alpha, linewidth=0)
     return line
 
@@ -58,13 +58,34 @@ STYLE = {
 }
 
 
-def _style(policy: str):
-    return STYLE.get(policy, (policy, None))
+LLR = " +llr"  # suffix of a line whose cells score the llr estimate (`estimate: llr`)
 
 
-def _order(policies):
-    known = [p for p in STYLE if p in policies]
-    return known + sorted(p for p in policies if p not in STYLE)
+def _line(row: dict) -> str:
+    """The figure line of a table row: its policy, with LLR appended for the llr estimate."""
+    return row["policy"] + (LLR if row.get("estimate") == "llr" else "")
+
+
+def _base(line: str) -> str:
+    return line.removesuffix(LLR)
+
+
+def _style(line: str):
+    """(label, colour, line style): a policy's own; dashed, same colour, for the llr
+    estimate."""
+    label, color = STYLE.get(_base(line), (_base(line), None))
+    return (f"{label}, LLR estimate", color, "--") if line.endswith(LLR) else (label, color, "-")
+
+
+def _order(lines):
+    """Policies in STYLE's order (others after, by name), each before its llr line."""
+    known = list(STYLE)
+
+    def key(line):
+        b = _base(line)
+        return (known.index(b) if b in known else len(known), b, line.endswith(LLR))
+
+    return sorted(set(lines), key=key)
 
 
 def _save(fig, base: str):
@@ -79,14 +100,13 @@ def curves_figure(table: list[dict], base: str, title: str = ""):
     """Full recovery against measurements T (left) and time T/J (right), mean with a
     standard-error band, one line per policy. Writes base.png and base.pdf."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.9), dpi=120, sharey=True)
-    policies = _order({r["policy"] for r in table})
-    for pol in policies:
-        rs = sorted((r for r in table if r["policy"] == pol), key=lambda r: r["T"])
-        label, color = _style(pol)
+    for line in _order({_line(r) for r in table}):
+        rs = sorted((r for r in table if _line(r) == line), key=lambda r: r["T"])
+        label, color, ls = _style(line)
         mean = np.array([r["mean"] for r in rs])
         se = np.array([r["se"] for r in rs])
         for ax, x in zip(axes, (np.array([r["T"] for r in rs]), np.array([r["time"] for r in rs]))):
-            se_band(ax, x, mean, se, label=label, color=color)
+            se_band(ax, x, mean, se, label=label, color=color, ls=ls)
     axes[0].set_xlabel("number of measurements T")
     axes[1].set_xlabel("time T/J")
     axes[0].set_ylabel("full recovery rate")
@@ -107,9 +127,9 @@ def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
     fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
     missing = []
     thr = thr_rows[0]["threshold"] if thr_rows else None
-    for pol in _order({r["policy"] for r in thr_rows}):
-        rs = sorted((r for r in thr_rows if r["policy"] == pol), key=lambda r: r[x])
-        label, color = _style(pol)
+    for line in _order({_line(r) for r in thr_rows}):
+        rs = sorted((r for r in thr_rows if _line(r) == line), key=lambda r: r[x])
+        label, color, ls = _style(line)
         got = [r for r in rs if r["time"] is not None]
         never = [r[x] for r in rs if r["time"] is None]
         if never:
@@ -123,7 +143,15 @@ def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
             [r["time_late"] if r["time_late"] is not None else r["T_max"] / r["J"] for r in got]
         )
         ax.errorbar(
-            xs, ys, yerr=[ys - lo, hi - ys], marker="o", ms=4, capsize=3, label=label, color=color
+            xs,
+            ys,
+            yerr=[ys - lo, hi - ys],
+            marker="o",
+            ms=4,
+            capsize=3,
+            label=label,
+            color=color,
+            ls=ls,
         )
     if x == "J":
         ax.set_xscale("log", base=2)
@@ -188,7 +216,7 @@ def budget_figure(rows: list[dict], base: str, title: str = ""):
         mine = [r for r in rows if _setting(r) == setting]
         for pol in _order({r["policy"] for r in mine}):
             rs = sorted((r for r in mine if r["policy"] == pol), key=lambda r: r["budget_m"])
-            label, color = _style(pol)
+            label, color, _ = _style(pol)
             x = np.array([r["budget_m"] for r in rs])
             m = np.array([r["found_mean"] for r in rs])
             e = np.array([r["found_se"] for r in rs])
@@ -201,4 +229,61 @@ def budget_figure(rows: list[dict], base: str, title: str = ""):
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    _save(fig, base)
+
+
+def noise_figure(per_t: list[dict], thr_rows: list[dict], base: str, title: str = ""):
+    """Against the noise level sigma2 (log axis), one column of panels per noise model:
+    time T/J to mean full recovery > threshold (top; hollow markers at the top of the
+    axis where it was not reached within T) and mean full recovery at the last T with
+    its standard error (bottom); one line per policy, dashed for the llr estimate."""
+    found = {r["noise_model"] for r in thr_rows}
+    models = [m for m in ("one_sided", "gaussian") if m in found] + sorted(
+        found - {"one_sided", "gaussian"}
+    )
+    sigma2s = sorted({r["sigma2"] for r in thr_rows})
+    T_max = max(r["T"] for r in per_t)
+    last = [r for r in per_t if r["T"] == T_max]
+    ceiling = max(r["T_max"] / r["J"] for r in thr_rows)
+    thr = thr_rows[0]["threshold"]
+    fig, axes = plt.subplots(
+        2, len(models), figsize=(5.2 * len(models), 7.4), dpi=120, sharex=True, squeeze=False
+    )
+    for col, model in enumerate(models):
+        top, bottom = axes[0, col], axes[1, col]
+        for line in _order({_line(r) for r in thr_rows if r["noise_model"] == model}):
+            label, color, ls = _style(line)
+            rs = sorted(
+                (r for r in thr_rows if r["noise_model"] == model and _line(r) == line),
+                key=lambda r: r["sigma2"],
+            )
+            x = np.array([r["sigma2"] for r in rs], float)
+            y = np.array([ceiling if r["time"] is None else r["time"] for r in rs])
+            (h,) = top.plot(x, y, color=color, ls=ls, label=label)
+            never = np.array([r["time"] is None for r in rs])
+            top.plot(x[~never], y[~never], "o", ms=4, color=h.get_color())
+            top.plot(x[never], y[never], "o", ms=5, mfc="none", color=h.get_color())
+            rs = sorted(
+                (r for r in last if r["noise_model"] == model and _line(r) == line),
+                key=lambda r: r["sigma2"],
+            )
+            x = np.array([r["sigma2"] for r in rs], float)
+            m, e = np.array([r["mean"] for r in rs]), np.array([r["se"] for r in rs])
+            bottom.errorbar(x, m, yerr=e, marker="o", ms=4, capsize=3, color=color, ls=ls)
+        top.set_title(f"{model.replace('_', '-')} noise", fontsize=10)
+        top.set_ylim(0, ceiling * 1.05)
+        bottom.set_ylim(-0.03, 1.03)
+        bottom.set_xlabel("noise variance sigma2 (band 0)")
+        for ax in (top, bottom):
+            ax.set_xscale("log")
+            ax.set_xticks(sigma2s, [f"{v:g}" for v in sigma2s], fontsize=8)
+            ax.minorticks_off()
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel(f"time T/J to full recovery > {thr}\n(hollow: not within T)")
+    axes[1, 0].set_ylabel(f"full recovery at T = {T_max}")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8)
+    n = per_t[0]["n"] if per_t else 0
+    fig.suptitle(f"{title} ({n} trials)".strip(), fontsize=10)
+    fig.tight_layout(rect=(0, 0.03 + 0.025 * -(-len(labels) // 4), 1, 1))
     _save(fig, base)

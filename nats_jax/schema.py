@@ -76,7 +76,7 @@ class RewardConf:
 
 @dataclass(frozen=True)
 class AggregateConf:
-    kind: str = "curves"  # curves | agents | sparsity | travel | budget
+    kind: str = "curves"  # curves | agents | sparsity | travel | budget | noise
     threshold: float = 0.7
     title: str = ""
 

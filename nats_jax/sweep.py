@@ -7,8 +7,9 @@ Experiments enable it with
         aggregate:
           _target_: nats_jax.sweep.Aggregate
 
-and set `aggregate.kind` (curves | agents | sparsity), `aggregate.threshold` and
-`aggregate.title`. The table and figure land in the sweep folder.
+and set `aggregate.kind` (curves | agents | sparsity | travel | budget | noise),
+`aggregate.threshold` and `aggregate.title`. The table and figure land in the sweep
+folder.
 """
 
 from __future__ import annotations

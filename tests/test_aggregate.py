@@ -164,3 +164,23 @@ def test_cli_error_is_one_line(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no job results" in err[0]
+
+
+def test_noise_kind_lines_per_policy_and_estimate(tmp_path):
+    """Kind noise: cells over sigma2 x noise model, the llr estimate's cells a line of
+    their own (an `estimate` column); never-reached thresholds are blank."""
+    for model in ("one_sided", "gaussian"):
+        for s2 in (0.005, 0.05):
+            for est in ("policy", "llr"):
+                cell = {"noise.model": model, "noise.sigma2": s2, "estimate": est}
+                full = FULL_A if est == "llr" or s2 == 0.005 else np.zeros((3, 6))
+                write_job(tmp_path / f"{model}{s2}{est}", full, **cell)
+    info = agg.aggregate([str(tmp_path)], str(tmp_path), kind="noise", threshold=0.5)
+    assert info["jobs"] == 8
+    thr = agg.read_csv(str(tmp_path / "thresholds.csv"))
+    pick = {
+        (r["noise_model"], r["sigma2"], r["estimate"]): r["T"] for r in thr if r["threshold"] == 0.5
+    }
+    assert pick[("one_sided", 0.05, "llr")] == 3 and pick[("one_sided", 0.05, "policy")] is None
+    for ext in ("png", "pdf"):
+        assert (tmp_path / f"figure.{ext}").stat().st_size > 5000
