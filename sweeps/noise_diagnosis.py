@@ -1,7 +1,8 @@
 """Why DESIGN 8's estimate fails under one-sided noise (issue 13): per sigma2, the mean
 reading of empty cells per band against E|n| = sqrt(2 s / pi), the SBL threshold
 max(mu)/2 against the highest empty cell's mu, and whether the failed estimates at
-T hold false alarms or misses (and how the falsely declared cells were read).
+T hold false alarms or misses (and how the falsely declared cells were read); then the
+llr estimate of the same data, and without its clip terms or with a prior of 1/2.
 
     .venv/bin/python sweeps/noise_diagnosis.py [--policy nats] [--model one_sided]
         [--trials 200] [--T 256] [--sigma2 0.005 0.01 0.02 0.03 0.05 0.1 0.2]
@@ -20,7 +21,7 @@ import jax
 import numpy as np
 
 import nats_jax
-from nats_jax import sbl
+from nats_jax import llr, sbl
 from nats_jax.simulate import make
 
 
@@ -33,7 +34,7 @@ def rollouts(spec: nats_jax.Spec):
 
 
 def diagnose(policy: str, model: str, sigma2: float, trials: int, T: int) -> dict:
-    spec = nats_jax.Spec(T=T, policy=policy, one_sided=model == "one_sided")
+    spec = nats_jax.Spec(T=T, policy=policy, one_sided=model == "one_sided", estimate="llr")
     params = nats_jax.make_params(k=5, sigma2=sigma2)
     env, rollout = rollouts(spec)
     s, rec = rollout(nats_jax.trial_keys(0, trials), params)
@@ -47,12 +48,18 @@ def diagnose(policy: str, model: str, sigma2: float, trials: int, T: int) -> dic
     mu = np.asarray(sbl.posterior_diag(s.prec, s.hy, em_iters=spec.em_iters)[0])
     est = np.asarray(sbl.support_estimate(mu))
     fp, fn = est & ~beta, ~est & beta
-    failed = ~np.asarray(rec.full)[:, -1]
+    failed = ~np.all(est == beta, axis=1)
+    lo = np.asarray(llr.log_odds(s.prec, s.hy, s.clip, params.mu_s, spec.M))
+    no_clip = lo - np.asarray(s.clip)
+    prior = np.log(spec.M - 1.0)
     # readings of falsely declared cells, by band
     false_cell = np.take_along_axis(np.pad(fp, ((0, 0), (0, 1))), cells.reshape(trials, -1), 1)
     false_cell = false_cell.reshape(cells.shape) & read
     out = {
         "recovered": 1 - failed.mean(),
+        "llr": np.all((lo > 0) == beta, axis=1).mean(),
+        "llr_no_clip": np.all((no_clip > 0) == beta, axis=1).mean(),
+        "llr_flat": np.all((lo + prior > 0) == beta, axis=1).mean(),
         "fp": fp[failed].sum() / max(failed.sum(), 1),
         "fn": fn[failed].sum() / max(failed.sum(), 1),
         "threshold": (mu.max(1) / 2).mean(),
@@ -84,9 +91,10 @@ def main():
     print(
         "| sigma2 | band 0 | band 1 | band 2 | max(mu)/2 | top empty mu | recovered "
         "| false alarms / misses per failed trial | readings of a false alarm (far band) "
-        "| far-band share of all empty readings |"
+        "| far-band share of all empty readings | llr estimate: recovered "
+        "(no clip terms, prior 1/2) |"
     )
-    print("| --- " * 10 + "|")
+    print("| --- " * 11 + "|")
     for s2 in args.sigma2:
         d = diagnose(args.policy, args.model, s2, args.trials, args.T)
         bands = " | ".join(
@@ -95,7 +103,8 @@ def main():
         print(
             f"| {s2:g} | {bands} | {d['threshold']:.3f} | {d['empty_mu_max']:.3f} | "
             f"{d['recovered']:.2f} | {d['fp']:.2f} / {d['fn']:.2f} | "
-            f"{d['false_reads']:.1f} ({d['false_far']:.2f}) | {d['all_far']:.2f} |"
+            f"{d['false_reads']:.1f} ({d['false_far']:.2f}) | {d['all_far']:.2f} | "
+            f"{d['llr']:.2f} ({d['llr_no_clip']:.2f}, {d['llr_flat']:.2f}) |"
         )
 
 
