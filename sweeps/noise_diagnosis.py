@@ -60,6 +60,7 @@ def diagnose(policy: str, model: str, sigma2: float, trials: int, T: int) -> dic
         "llr": np.all((lo > 0) == beta, axis=1).mean(),
         "llr_no_clip": np.all((no_clip > 0) == beta, axis=1).mean(),
         "llr_flat": np.all((lo + prior > 0) == beta, axis=1).mean(),
+        "clipped": (np.asarray(s.clip) < 0)[~beta].mean(),
         "fp": fp[failed].sum() / max(failed.sum(), 1),
         "fn": fn[failed].sum() / max(failed.sum(), 1),
         "threshold": (mu.max(1) / 2).mean(),
@@ -92,9 +93,9 @@ def main():
         "| sigma2 | band 0 | band 1 | band 2 | max(mu)/2 | top empty mu | recovered "
         "| false alarms / misses per failed trial | readings of a false alarm (far band) "
         "| far-band share of all empty readings | llr estimate: recovered "
-        "(no clip terms, prior 1/2) |"
+        "(no clip terms, prior 1/2) | empty cells read at mu_s |"
     )
-    print("| --- " * 11 + "|")
+    print("| --- " * 12 + "|")
     for s2 in args.sigma2:
         d = diagnose(args.policy, args.model, s2, args.trials, args.T)
         bands = " | ".join(
@@ -104,7 +105,7 @@ def main():
             f"| {s2:g} | {bands} | {d['threshold']:.3f} | {d['empty_mu_max']:.3f} | "
             f"{d['recovered']:.2f} | {d['fp']:.2f} / {d['fn']:.2f} | "
             f"{d['false_reads']:.1f} ({d['false_far']:.2f}) | {d['all_far']:.2f} | "
-            f"{d['llr']:.2f} ({d['llr_no_clip']:.2f}, {d['llr_flat']:.2f}) |"
+            f"{d['llr']:.2f} ({d['llr_no_clip']:.2f}, {d['llr_flat']:.2f}) | {d['clipped']:.2f} |"
         )
 
 
