@@ -123,3 +123,14 @@ def test_the_option_changes_only_what_is_scored(small_runs):
     np.testing.assert_array_equal(s0.hy, s1.hy)
     assert s0.clip.shape == (16, 0) and s1.clip.shape == (16, 64)
     assert not np.array_equal(r0.full, r1.full)
+
+
+def test_trace_rebuilds_the_scored_support_from_the_history():
+    """The episode trace (render) rebuilds the llr estimate after every measurement from
+    the history's clip evidence; it is the support the records scored."""
+    from nats_jax.trace import trace_trial
+
+    spec = nats_jax.Spec(n1=6, n2=6, J=2, T=32, estimate="llr")
+    tr = trace_trial(spec, nats_jax.make_params(k=2, sigma2=0.1), seed=3)
+    np.testing.assert_array_equal(np.all(tr.est == (tr.beta > 0), axis=1), tr.records.full)
+    assert (tr.est[0] != tr.est[-1]).any()  # the support changes as the data come in
