@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from nats_jax import reward, sbl
+from nats_jax import sbl
 from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides

@@ -116,7 +116,7 @@ class RewardConf:
 
 @dataclass(frozen=True)
 class AggregateConf:
-    kind: str = key("curves", "curves | agents | sparsity | travel | budget")
+    kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise")
     threshold: float = key(0.7)
     title: str = key("")
 
@@ -132,6 +132,13 @@ class Config:
     seed: int = key(0)
     mu_s: float = key(1.0, "target signal")
     precision: str = key("float32", "float32 | float64")
+    estimate: str = key(
+        "policy",
+        "the support the recovery metrics score: policy = DESIGN 8 (the SBL\n"
+        "estimate mu > max(mu)/2; BinTS's MAP, RSI's declared set), the paper's\n"
+        "metric | llr = every cell's likelihood-ratio test of the pooled data\n"
+        "under the world's noise model, clip masses exact (nats_jax/llr.py)",
+    )
     policy: PolicyConf = group(PolicyConf)
     grid: GridConf = group(GridConf)
     terrain: TerrainConf = group(

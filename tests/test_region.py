@@ -184,6 +184,7 @@ def _build(**kw):
         ({"sbl.gamma0": 1e8}, "sbl.gamma0"),
         ({"policy.name": "point", "sensing.sides": [2, 4]}, "sensing.sides"),
         ({"sensing.kind": "cones"}, "sensing.kind"),
+        ({"estimate": "llr"}, "estimate"),
     ],
 )
 def test_bad_region_configs_are_refused(kw, key):
