@@ -19,7 +19,9 @@ for c, k in enumerate(ks):
         g = g.sort_values("T")
         color = plt.cm.viridis(list(sorted(d.J.unique())).index(J) / max(1, d.J.nunique() - 1))
         for r, x in enumerate((g["T"], g["T"] / J)):
-            axes[r, c].plot(x, g["mean"], styles.get(policy, "-"), color=color, label=f"{policy} J={J}")
+            axes[r, c].plot(
+                x, g["mean"], styles.get(policy, "-"), color=color, label=f"{policy} J={J}"
+            )
     axes[0, c].set_title(f"k = {k}")
     axes[0, c].set_xlabel("measurements T")
     axes[1, c].set_xlabel("time T/J")
