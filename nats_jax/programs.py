@@ -98,9 +98,9 @@ def chunk_length(n: int, pieces: int = 8) -> int:
 def devices_for(trials: int, spec: Spec | None = None) -> int:
     """Local devices the trial axis is split over: all of them when they divide
     `trials` (run_cells rounds its chunks up to a multiple), else one. Region sensing
-    on CPU host devices runs on one: its LAPACK calls (Cholesky, triangular solves)
-    stall when two host devices share the CPUs (seen on jax 0.10.2: a 16-trial run
-    that takes 0.3 s on one device did not end in 5 min)."""
+    on CPU host devices runs on one: with two sharing the CPUs its LAPACK calls
+    (Cholesky, triangular solves) stall (jax 0.10.2: a 32-trial run that takes 46 s on
+    one device did not end in 200 s on two)."""
     n = jax.local_device_count()
     if spec is not None and spec.sensing == "region" and jax.default_backend() == "cpu":
         return 1

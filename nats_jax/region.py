@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from nats_jax import sbl
+from nats_jax import reward, sbl
 from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
@@ -203,33 +203,19 @@ def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
     return jnp.sum(r * r) - 2.0 * xr * vr / g + (xr * xr + sigma2) * vv / (g * g)
 
 
-def _choose(L, dist, alpha, radius):
-    """`reward.choose`'s rule (DESIGN 4: argmin of L / mean L + alpha dist / mean dist
-    over the actions within `radius`, or all when none is that close; ties to the lowest
-    index) with plain reductions. reward.choose and choose_travel, in a program with
-    the Cholesky factors' LAPACK calls, stalled XLA's CPU runtime on batches of more
-    than a few trials (jax 0.10.2; all threads waiting)."""
-    near = dist <= radius
-    cand = jnp.where(jnp.any(near), near, True)
-    n = jnp.maximum(jnp.sum(cand), 1).astype(L.dtype)
-    mL = jnp.sum(jnp.where(cand, L, 0.0)) / n
-    md = jnp.sum(jnp.where(cand, dist, 0.0)) / n
-    coef = alpha * jnp.where(mL > 0, mL, 1.0) / jnp.where(md > 0, md, 1.0)
-    return jnp.argmin(jnp.where(cand, L + coef * dist, jnp.inf)).astype(jnp.int32)
-
-
 def make_policy(spec, grid: Grid, kind: str):
     """`nats`, `rnd` or `point` over the square actions (the policies that work with
     dense rows). Belief and estimate: the dense SBL posterior and DESIGN 8's support."""
     from nats_jax.types import Params, View, policy
 
     tab = table(grid, spec.sides)
-    sides = squares(grid.n1, grid.n2, spec.sides).sides
-    X = jnp.asarray(rows(grid, squares(grid.n1, grid.n2, spec.sides)))
+    sq = squares(grid.n1, grid.n2, spec.sides)
+    X = jnp.asarray(rows(grid, sq))
     A = tab.pos.size
+    valid = jnp.ones(A, bool)  # every square lies inside the grid
 
     def box(F):
-        return box_sums(F, grid.n1, grid.n2, sides)
+        return box_sums(F, grid.n1, grid.n2, sq.sides)
 
     def belief_var(params: Params):
         return jnp.broadcast_to(params.sigma2, params.band_scale.shape)
@@ -256,7 +242,7 @@ def make_policy(spec, grid: Grid, kind: str):
                 here, there = xy[view.pos], xy[pos]
                 return jnp.sqrt(jnp.sum((there - here) ** 2, axis=-1))
 
-            return _choose(L, dist(), params.alpha, params.radius)
+            return reward.choose_travel(L, dist, valid, params.alpha, params.radius)
 
     elif kind == "rnd":
 
