@@ -5,15 +5,17 @@ x = 1/s on the square's cells (||x|| = 1). The belief is SBL (DESIGN 3) on dense
 
 The posterior works in measurement space: with Z (R, M) the visible rows scaled by
 1/sqrt(sigma2) (zero rows for readings not seen) and u (R,) the readings scaled alike,
-K = I + Z Gamma Z^T (R x R) is factored, K = L L^T, and with C = L^-1 Z
+K = I + Z Gamma Z^T (R x R) is factored, K = L L^T, W = L^-1 (`inverse_cholesky`), and
+with C = W Z
 
-    V = Gamma - Gamma C^T C Gamma,   mu = Gamma C^T L^-1 u,
+    V = Gamma - Gamma C^T C Gamma,   mu = Gamma C^T W u,
 
 the same posterior as the Cholesky of diag(1/gamma) + Z^T Z (DESIGN 11) by Woodbury's
 identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. K >= I for any
 gamma, so its factor never breaks down; padded and unseen rows are zero rows (an
 identity block of K, exactly inert). The simulator passes only the first R rows of the
-history that can hold a reading at this step (powers of two up to T), so early
+history that can hold a reading at this step (multiples of 16 up to T,
+`Simulator.row_buckets`), so early
 decisions cost little.
 
 Float32: the variance gamma - gamma^2 ||C e_m||^2 cancels when gamma is huge and the cell is
@@ -130,21 +132,44 @@ class Posterior(NamedTuple):
     mu: jax.Array  # (M,)
     var: jax.Array  # (M,) diag(V)
     gamma: jax.Array  # (M,)
-    D: jax.Array  # (R, M) C Gamma, C = L^-1 Z
-    L: jax.Array  # (R, R) lower Cholesky factor of K = I + Z Gamma Z^T
+    D: jax.Array  # (R, M) C Gamma, C = W Z
+    W: jax.Array  # (R, R) W = L^-1, L the lower Cholesky factor of K = I + Z Gamma Z^T
+
+
+LEAF = 8  # `inverse_cholesky` factors blocks of at most this size with LAPACK
+
+
+def inverse_cholesky(K) -> jax.Array:
+    """W = L^-1 for the lower Cholesky factor L of SPD K (..., n, n), by halves:
+    with K = [[A, B^T], [B, C]], W_A = L_A^-1 (recursively), L_21 = B W_A^T, the
+    Schur complement S = C - L_21 L_21^T, W_S = L_S^-1 (recursively) and
+    W = [[W_A, 0], [-W_S L_21 W_A, W_S]]. Blocks of at most LEAF rows go to LAPACK
+    (Cholesky, then a triangular solve against I). All the rest is batched matrix
+    products: on XLA CPU 2-3.5x faster than a Cholesky and a triangular solve of the
+    whole K at 64-128 rows (batches of 64), the same accuracy (||W K W^T - I|| ~ 3e-7
+    in float32 either way)."""
+    n = K.shape[-1]
+    if n <= LEAF:
+        eye = jnp.broadcast_to(jnp.eye(n, dtype=K.dtype), K.shape)
+        return solve_triangular(jnp.linalg.cholesky(K), eye, lower=True)
+    h = n // 2
+    A, B, C = K[..., :h, :h], K[..., h:, :h], K[..., h:, h:]
+    WA = inverse_cholesky(A)
+    L21 = B @ jnp.swapaxes(WA, -1, -2)
+    WS = inverse_cholesky(C - L21 @ jnp.swapaxes(L21, -1, -2))
+    top = jnp.concatenate([WA, jnp.zeros(K.shape[:-2] + (h, n - h), K.dtype)], axis=-1)
+    return jnp.concatenate([top, jnp.concatenate([-(WS @ L21) @ WA, WS], axis=-1)], axis=-2)
 
 
 def _e_step(Z, u, gamma):
     R = Z.shape[-2]
     K = jnp.eye(R, dtype=Z.dtype) + (Z * gamma) @ Z.T
-    L = jnp.linalg.cholesky(K)
-    C = solve_triangular(L, Z, lower=True)
-    alpha = solve_triangular(L, u[:, None], lower=True)[:, 0]
-    D = C * gamma
-    mu = D.T @ alpha
+    W = inverse_cholesky(K)
+    D = (W @ Z) * gamma
+    mu = D.T @ (W @ u)
     # 0 < V_mm <= gamma_m exactly; clipped against rounding.
     var = jnp.clip(gamma - jnp.sum(D * D, axis=0), 0.0, gamma)
-    return mu, var, D, L
+    return mu, var, D, W
 
 
 def posterior_rows(Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30) -> Posterior:
@@ -160,8 +185,8 @@ def posterior_rows(Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30) -> 
 
     g0 = jnp.full(Z.shape[-1], gamma0, Z.dtype)
     gamma, _ = jax.lax.scan(em, g0, None, length=em_iters)
-    mu, var, D, L = _e_step(Z, u, gamma)
-    return Posterior(mu, var, gamma, D, L)
+    mu, var, D, W = _e_step(Z, u, gamma)
+    return Posterior(mu, var, gamma, D, W)
 
 
 def posterior_cov(post: Posterior) -> jax.Array:
@@ -172,7 +197,7 @@ def posterior_cov(post: Posterior) -> jax.Array:
 def thompson_rows(key, post: Posterior) -> jax.Array:
     """A draw from N(mu, V) in measurement space (Matheron's rule): with xi ~ N(0, Gamma)
     and e ~ N(0, I_R), beta_t = mu + xi - Gamma Z^T K^-1 (Z xi + e)
-    = mu + xi - D^T L^-1 (Z xi + e), using K's factor L from the posterior.
+    = mu + xi - D^T L^-1 (Z xi + e), using W = L^-1 from the posterior.
 
     DESIGN 11 writes the draw as mu + L_A^-T z with L_A L_A^T = diag(1/gamma) + Z^T Z;
     both are exact draws of the same Gaussian (the Monte Carlo test checks mean and
@@ -181,9 +206,9 @@ def thompson_rows(key, post: Posterior) -> jax.Array:
     16 x 16, batches of 8 trials); this one is O(R M)."""
     k1, k2 = jax.random.split(key)
     xi = jnp.sqrt(post.gamma) * jax.random.normal(k1, post.mu.shape, post.mu.dtype)
-    e = jax.random.normal(k2, post.L.shape[:1], post.mu.dtype)
-    # Z xi = L C xi and C = D / gamma, so L^-1 (Z xi + e) = D (xi / gamma) + L^-1 e.
-    w = post.D @ (xi / post.gamma) + solve_triangular(post.L, e[:, None], lower=True)[:, 0]
+    e = jax.random.normal(k2, post.W.shape[:1], post.mu.dtype)
+    # Z xi = L C xi and C = D / gamma, so L^-1 (Z xi + e) = D (xi / gamma) + W e.
+    w = post.D @ (xi / post.gamma) + post.W @ e
     return post.mu + xi - post.D.T @ w
 
 

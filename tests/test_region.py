@@ -237,3 +237,22 @@ def test_region_sync_latency_drops_and_failures_run():
         rec = _rollout(run, visible_source(run.spec, run.params))
         assert np.isfinite(np.asarray(rec.partial)).all(), kw
         assert (np.asarray(rec.found) <= 1).all()
+
+
+@pytest.mark.parametrize("n", [5, 16, 48, 128])
+def test_inverse_cholesky_is_the_inverse_factor(n):
+    """W = L^-1 of K's lower Cholesky factor, by halves with LAPACK leaves (float64 to
+    1e-10 of numpy's; float32: W K W^T = I to 1e-5 at condition numbers up to ~1e6)."""
+    rng = np.random.default_rng(n)
+    Y = rng.normal(size=(3, n, 2 * n)) * np.sqrt(rng.uniform(1, 1e4, (3, 1, 2 * n)))
+    K = np.eye(n) + Y @ Y.swapaxes(-1, -2) / (2 * n)
+    ref = np.linalg.inv(np.linalg.cholesky(K))
+    jax.config.update("jax_enable_x64", True)
+    try:
+        W = np.asarray(region.inverse_cholesky(jnp.asarray(K)))
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    assert np.abs(W - ref).max() <= 1e-10 * np.abs(ref).max()
+    assert np.allclose(np.triu(W, 1), 0.0)
+    W32 = np.asarray(region.inverse_cholesky(jnp.asarray(K, jnp.float32)), np.float64)
+    assert np.abs(W32 @ K @ W32.swapaxes(-1, -2) - np.eye(n)).max() < 1e-5
