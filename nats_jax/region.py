@@ -228,9 +228,18 @@ def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
     return jnp.sum(r * r) - 2.0 * xr * vr / g + (xr * xr + sigma2) * vv / (g * g)
 
 
+def quad_forms(post: Posterior, box, side) -> jax.Array:
+    """x_a . V x_a for every square action (A,): x.Gamma.x - ||D x||^2, with
+    x.Gamma.x = box(gamma) / s (box divides by s once) and D x the box sums of D's rows;
+    O(R M) window sums, no (M, M) V."""
+    Dx = box(post.D)  # (R, A)
+    return jnp.maximum(box(post.gamma) / side - jnp.sum(Dx * Dx, axis=0), 0.0)
+
+
 def make_policy(spec, grid: Grid, kind: str):
-    """`nats`, `rnd` or `point` over the square actions (the policies that work with
-    dense rows). Belief and estimate: the dense SBL posterior and DESIGN 8's support."""
+    """`nats`, `rnd`, `point` or `ig` over the square actions (the policies that work
+    with dense rows). Belief and estimate: the dense SBL posterior and DESIGN 8's
+    support."""
     from nats_jax.types import Params, View, policy
 
     tab = table(grid, spec.sides)
@@ -284,6 +293,15 @@ def make_policy(spec, grid: Grid, kind: str):
         def decide(key, view: View, post, params: Params):
             n = jnp.minimum(spec.J, params.n_agents)
             return order[(view.agent + view.count * n) % grid.M].astype(jnp.int32)
+
+    elif kind == "ig":
+        side = jnp.asarray(sq.side, X.dtype)
+
+        # The information of one reading: 0.5 log(1 + x.V.x / sigma2) (DESIGN 5's IG on
+        # one dense row); deterministic, ties to the lowest index.
+        def decide(key, view: View, post, params: Params):
+            gain = 0.5 * jnp.log1p(quad_forms(post, box, side) / params.sigma2)
+            return reward.argmax_first(gain)
 
     else:
         raise ValueError(f"no region variant of policy {kind!r}")

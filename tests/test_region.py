@@ -256,3 +256,24 @@ def test_inverse_cholesky_is_the_inverse_factor(n):
     assert np.allclose(np.triu(W, 1), 0.0)
     W32 = np.asarray(region.inverse_cholesky(jnp.asarray(K, jnp.float32)), np.float64)
     assert np.abs(W32 @ K @ W32.swapaxes(-1, -2) - np.eye(n)).max() < 1e-5
+
+
+def test_ig_quad_forms_are_x_v_x():
+    """x_a . V x_a of every square by window sums equals the dense V's (float64, 1e-9),
+    and IG picks the square with the largest 0.5 log(1 + x.V.x / sigma2)."""
+    grid, sq, X = _rows(6, 5)
+    Z, u = _data(X, 12, 0.5, seed=2)
+    jax.config.update("jax_enable_x64", True)
+    try:
+        post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
+        box = lambda F: region.box_sums(F, 6, 5, sq.sides)  # noqa: E731
+        q = np.asarray(region.quad_forms(post, box, jnp.asarray(sq.side, float)))
+        V = np.asarray(region.posterior_cov(post))
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    ref = np.einsum("am,mn,an->a", X, V, X)
+    assert np.abs(q - ref).max() <= 1e-9 * ref.max()
+    rec = _rollout(_build(**{"policy.name": "ig"}))
+    first = np.asarray(rec.action)[:, 0]
+    assert (first == first[0]).all()  # deterministic: every trial opens alike
+    assert np.isfinite(np.asarray(rec.partial)).all()

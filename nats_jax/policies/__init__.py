@@ -13,7 +13,7 @@ from importlib import resources
 from nats_jax.types import Policy, Spec
 from nats_jax.world import ActionTable, Grid
 
-REGION = ("nats", "rnd", "point")  # built-ins with a region sensing variant (DESIGN 11)
+REGION = ("nats", "rnd", "point", "ig")  # built-ins with a region sensing variant (DESIGN 11)
 
 
 class PolicyError(ValueError):

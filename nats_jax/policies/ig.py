@@ -29,6 +29,10 @@ def gain_table(var, band_var):
 
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    if spec.sensing == "region":  # 0.5 log(1 + x.V.x / sigma2) over the squares
+        from nats_jax import region
+
+        return region.make_policy(spec, grid, "ig")
     table = fov_table(grid, visibility)
     view_sum = reward.make_view_sum(table, grid, N_BANDS)
     valid = jnp.asarray(table.any_valid)
