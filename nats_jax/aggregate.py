@@ -51,6 +51,7 @@ CELL_KEYS = {
     "radius": "reward.radius",
     "mu_s": "mu_s",
     "estimate": "estimate",
+    "sensing": "sensing.kind",
 }
 THRESHOLDS = (0.5, 0.7)
 KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")

@@ -59,22 +59,33 @@ STYLE = {
 
 
 LLR = " +llr"  # suffix of a line whose cells score the llr estimate (`estimate: llr`)
+REGION = " +region"  # suffix of a line of region sensing cells (`sensing=region`)
 
 
 def _line(row: dict) -> str:
-    """The figure line of a table row: its policy, with LLR appended for the llr estimate."""
-    return row["policy"] + (LLR if row.get("estimate") == "llr" else "")
+    """The figure line of a table row: its policy, with LLR appended for the llr
+    estimate and REGION for region sensing."""
+    return (
+        row["policy"]
+        + (REGION if row.get("sensing") == "region" else "")
+        + (LLR if row.get("estimate") == "llr" else "")
+    )
 
 
 def _base(line: str) -> str:
-    return line.removesuffix(LLR)
+    return line.removesuffix(LLR).removesuffix(REGION)
 
 
 def _style(line: str):
-    """(label, colour, line style): a policy's own; dashed, same colour, for the llr
-    estimate."""
+    """(label, colour, line style): a policy's own; the same colour dashed for the llr
+    estimate, dotted for region sensing."""
     label, color = STYLE.get(_base(line), (_base(line), None))
-    return (f"{label}, LLR estimate", color, "--") if line.endswith(LLR) else (label, color, "-")
+    ls = "-"
+    if REGION in line:
+        label, ls = f"{label}, region sensing", ":"
+    if line.endswith(LLR):
+        label, ls = f"{label}, LLR estimate", "--" if ls == "-" else "-."
+    return label, color, ls
 
 
 def _order(lines):
@@ -83,7 +94,7 @@ def _order(lines):
 
     def key(line):
         b = _base(line)
-        return (known.index(b) if b in known else len(known), b, line.endswith(LLR))
+        return (known.index(b) if b in known else len(known), b, REGION in line, line.endswith(LLR))
 
     return sorted(set(lines), key=key)
 

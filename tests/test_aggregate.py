@@ -24,6 +24,7 @@ def base_config(**cell):
         "sim": {"mode": "async", "jitter": 0.5, "latency": 0.0, "p_drop": 0.0},
         "sbl": {"a": 0.1, "b": 1.0, "gamma0": 1e8, "em_iters": 30, "binarize": True},
         "reward": {"alpha": 0.0},
+        "sensing": {"kind": "pyramid", "sides": [1, 2, 4, 8]},
         "progress": False,
     }
     for key, v in cell.items():
@@ -164,6 +165,22 @@ def test_cli_error_is_one_line(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no job results" in err[0]
+
+
+def test_sensing_is_a_cell_coordinate(tmp_path):
+    """The same policy under pyramid and region sensing: two cells (a `sensing` column)
+    and two figure lines, not a duplicate."""
+    from nats_jax import plots
+
+    write_job(tmp_path / "p", FULL_A)
+    write_job(tmp_path / "r", FULL_B, **{"sensing.kind": "region"})
+    agg.aggregate([str(tmp_path)], str(tmp_path / "out"), kind="curves")
+    rows = agg.read_csv(str(tmp_path / "out" / "table.csv"))
+    region = [r["mean"] for r in sorted(rows, key=lambda r: r["T"]) if r["sensing"] == "region"]
+    np.testing.assert_allclose(region, np.array(FULL_B, float).mean(0))
+    lines = {plots._line(r) for r in rows}
+    assert len(lines) == 2
+    assert {plots._style(x)[0] for x in lines} == {"NATS", "NATS, region sensing"}
 
 
 def test_noise_kind_lines_per_policy_and_estimate(tmp_path):
