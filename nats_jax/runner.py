@@ -50,6 +50,13 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
 
 _BYTES: dict = {}  # bytes_per_trial's cache
 
+# Region sensing runs one cell at a time in chunks of at most this many trials: its
+# dense E-step's working set then stays in cache (16 x 16, T = 128: 187 decisions/s in
+# chunks of 32, 146 in one batch of 256), and a trial's arrays do not depend on the
+# sweep's other cells or, from 32 trials on, on `trials` (its float32 matrix products
+# round by the batch shape; the pyramid path is batch-invariant to the bit).
+REGION_CHUNK = 32
+
 
 def run_cells(
     spec: Spec,
@@ -69,13 +76,16 @@ def run_cells(
     leftovers, share one compiled program. Trials run in chunks when the whole batch would need
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
-    batch shape, so chunked, batched, padded and plain runs give identical arrays.
+    batch shape, so chunked, batched, padded and plain runs give identical arrays
+    (region sensing: one cell at a time, chunks of REGION_CHUNK trials, see there).
     progress(done, total) is called on the host between chunks.
     """
+    region = spec.sensing == "region"
     groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
         shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
-        groups.setdefault((visible_source(spec, p),) + shared, []).append(c)
+        alone = (c,) if region else ()  # REGION_CHUNK: one cell at a time
+        groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
     plans = []
     for (visible, *_), idx in groups.items():
         slots = idx + idx[-1:] * ((1 << (len(idx) - 1).bit_length()) - len(idx))
@@ -83,6 +93,8 @@ def run_cells(
         if memory_mb is not None:
             fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
             per_chunk = max(1, min(trials, fit))
+        if region:
+            per_chunk = min(per_chunk, REGION_CHUNK)
         n_dev = jax.local_device_count()
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
