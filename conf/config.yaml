@@ -53,9 +53,6 @@ sbl:
   b: 1.0
   gamma0: 1.0e+08       # EM starts from gamma = gamma0
   em_iters: 30
-  warm_iters: 0         # region sensing: 0 = every posterior runs em_iters EM sweeps from gamma0
-                        # (DESIGN 3); n > 0 = EM starts from the trial's previous pooled gamma and runs
-                        # n sweeps (faster, approximate: README, warm-started EM)
   binarize: true        # post-process Thompson samples to {0, mu_s}
 
 reward:

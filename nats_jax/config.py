@@ -235,8 +235,6 @@ def build(cfg: Mapping) -> Run:
     _check(gamma0 > 0, "sbl.gamma0", gamma0, "a number > 0")
     em_iters = _num(cfg, "sbl.em_iters")
     _check(em_iters >= 0, "sbl.em_iters", em_iters, "an integer >= 0")
-    warm_iters = _num(cfg, "sbl.warm_iters")
-    _check(warm_iters >= 0, "sbl.warm_iters", warm_iters, "an integer >= 0")
     binarize = _bool(cfg, "sbl.binarize")
     alpha = _num(cfg, "reward.alpha")
     _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
@@ -260,7 +258,6 @@ def build(cfg: Mapping) -> Run:
         policy=policy,
         mode=mode,
         em_iters=em_iters,
-        warm_iters=warm_iters,
         binarize=binarize,
         one_sided=model == "one_sided",
         estimate=estimate,
@@ -339,9 +336,7 @@ def _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain):
     allowed = "a list of integer square sides >= 1"
     sides = _list(cfg, "sensing.sides", int, allowed)
     _check(all(x is not None and x >= 1 for x in sides), "sensing.sides", sides, allowed)
-    warm = _get(cfg, "sbl.warm_iters")
     if kind == "pyramid":
-        _check(not warm, "sbl.warm_iters", warm, "0 unless sensing=region")
         return kind, tuple(region.SIDES)  # unused: one program whatever the list says
     fit = region.squares(n1, n2, sides).sides
     _check(
@@ -373,12 +368,6 @@ def _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain):
         "sbl.gamma0",
         gamma0,
         f"<= {region.GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
-    )
-    _check(
-        not warm or policy in REGION,
-        "sbl.warm_iters",
-        warm,
-        f"0 for an external policy (warm starts are built into {', '.join(REGION)})",
     )
     _check(terrain is None, "terrain.kind", _get(cfg, "terrain.kind"), "none with sensing=region")
     estimate = _get(cfg, "estimate")

@@ -172,20 +172,18 @@ def _e_step(Z, u, gamma):
     return mu, var, D, W
 
 
-def posterior_rows(
-    Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30, init=None
-) -> Posterior:
+def posterior_rows(Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30) -> Posterior:
     """SBL posterior (DESIGN 3, dense E-step of DESIGN 11) of whitened rows Z (R, M) and
     readings u (R,) (row and reading of a measurement divided by the noise standard
-    deviation; zero rows carry nothing). EM from gamma0 (or from `init` (M,), a warm
-    start) for em_iters sweeps, then a final E-step, as `sbl.posterior_diag`."""
+    deviation; zero rows carry nothing). EM from gamma0 for em_iters sweeps, then a
+    final E-step, as `sbl.posterior_diag`."""
     c = 1.0 + 2.0 * a
 
     def em(gamma, _):
         mu, var, _, _ = _e_step(Z, u, gamma)
         return (var + mu * mu + 2.0 * b) / c, None
 
-    g0 = jnp.full(Z.shape[-1], gamma0, Z.dtype) if init is None else init
+    g0 = jnp.full(Z.shape[-1], gamma0, Z.dtype)
     gamma, _ = jax.lax.scan(em, g0, None, length=em_iters)
     mu, var, D, W = _e_step(Z, u, gamma)
     return Posterior(mu, var, gamma, D, W)
@@ -256,12 +254,9 @@ def make_policy(spec, grid: Grid, kind: str):
     def belief_var(params: Params):
         return jnp.broadcast_to(params.sigma2, params.band_scale.shape)
 
-    def belief(Z, u, params: Params, init=None):
-        """The posterior; with `init` (the simulator passes the trial's last pooled gamma
-        when sbl.warm_iters > 0) EM starts there and runs spec.warm_iters sweeps."""
-        iters = spec.em_iters if init is None else spec.warm_iters
+    def belief(Z, u, params: Params):
         return posterior_rows(
-            Z, u, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=iters, init=init
+            Z, u, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
         )
 
     def estimate(post, params: Params):

@@ -101,12 +101,6 @@ class SBLConf:
     b: float = key(1.0)
     gamma0: float = key(1.0e8, "EM starts from gamma = gamma0")
     em_iters: int = key(30)
-    warm_iters: int = key(
-        0,
-        "region sensing: 0 = every posterior runs em_iters EM sweeps from gamma0\n"
-        "(DESIGN 3); n > 0 = EM starts from the trial's previous pooled gamma and runs\n"
-        "n sweeps (faster, approximate: README, warm-started EM)",
-    )
     binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}")
 
 

@@ -74,7 +74,6 @@ class State(NamedTuple):
     wy: jax.Array  # (T, Q) history: y/s per slot
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
     wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate only)
-    gamma: jax.Array  # (M,) last pooled posterior's gamma (region sensing, sbl.warm_iters > 0)
 
 
 class Record(NamedTuple):
@@ -177,9 +176,6 @@ class Simulator:
             sq = region.squares(spec.n1, spec.n2, spec.sides)
             self._X = jnp.asarray(region.rows(self.grid, sq))
             self.keep_history = True
-        # Warm-started EM (sbl.warm_iters > 0): every posterior of a step starts from the
-        # gamma of the previous step's pooled posterior (State.gamma).
-        self.warm = self.dense and spec.warm_iters > 0
         tab = self.policy.table
         self._cells = jnp.asarray(tab.cells)
         self._band = jnp.asarray(tab.band)
@@ -199,13 +195,7 @@ class Simulator:
         Z = self._X[s.cells[:n_rows, 0]] * sw[:, None]
         return Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0)
 
-    def _belief(self, prec, hy, s: State, params: Params):
-        """The policy's belief; warm-started from State.gamma where sbl.warm_iters > 0."""
-        if self.warm:
-            return self.policy.belief(prec, hy, params, init=s.gamma)
-        return self.policy.belief(prec, hy, params)
-
-    def _visible(self, s: State, agent, now, pooled_belief, n_rows=None, params=None):
+    def _visible(self, s: State, agent, now, pooled_belief, n_rows=None):
         """(prec, hy, belief or None) of the measurements that reached `agent` by `now`
         (region sensing: the rows Z and readings u, see `_rows`)."""
         if self.visible == "pooled":
@@ -213,8 +203,7 @@ class Simulator:
                 return (*self._rows(s, n_rows), pooled_belief)
             return s.prec, s.hy, pooled_belief
         if self.dense:
-            Z, u = self._rows(s, n_rows, s.arrival[:n_rows, agent] <= now)
-            return Z, u, self._belief(Z, u, s, params) if self.warm else None
+            return (*self._rows(s, n_rows, s.arrival[:n_rows, agent] <= now), None)
         if self.visible == "received":
             return s.rx_prec[agent], s.rx_hy[agent], None
         seen = (s.arrival[:, agent] <= now)[:, None]
@@ -369,7 +358,6 @@ class Simulator:
             wy=jnp.zeros((Th, Qn), ftype),
             arrival=jnp.full((Th, J), jnp.inf, ftype),
             wc=jnp.zeros((Tc, Qn), ftype),
-            gamma=jnp.full(M if self.warm else 0, params.gamma0, ftype),
         )
 
     def _first_key(self, s: State, agent):
@@ -379,7 +367,7 @@ class Simulator:
     def _pooled(self, s: State, n_rows, params: Params):
         """(prec, hy, posterior) of the pooled data (region sensing: rows Z, u)."""
         prec, hy = self._rows(s, n_rows) if self.dense else (s.prec, s.hy)
-        return prec, hy, self._belief(prec, hy, s, params)
+        return prec, hy, self.policy.belief(prec, hy, params)
 
     def step_async(self, s: State, params: Params, n_rows=None):
         """One event: the earliest finisher completes, the metrics are recorded, and it
@@ -418,7 +406,7 @@ class Simulator:
         prec, hy, post = self._pooled(s, n_rows, params)
         rec = self._record(s, prec, hy, s.clip, post, i, now, params, valid)
 
-        prec_i, hy_i, belief_i = self._visible(s, i, now, post, n_rows, params)
+        prec_i, hy_i, belief_i = self._visible(s, i, now, post, n_rows)
         kd = jnp.where(start, self._first_key(s, i), kd)
         a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
@@ -432,7 +420,6 @@ class Simulator:
             ),
             leg=jnp.where(at_i, jnp.where(go, dist, 0.0), s.leg),
             count=s.count + (at_i & go).astype(jnp.int32),
-            gamma=post.gamma if self.warm else s.gamma,
         )
         return s, rec
 
@@ -476,7 +463,7 @@ class Simulator:
             cum_clip = jnp.zeros((J, 0), Z.dtype)
         else:
             cum_prec, cum_hy, cum_clip = (jnp.stack(x) for x in zip(*pooled))
-        posts = jax.vmap(lambda p, h: self._belief(p, h, s, params))(cum_prec, cum_hy)
+        posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
         rec = jax.vmap(
             lambda p, h, c, b, j, v: self._record(s, p, h, c, b, j, s.finish[j], params, v)
         )(cum_prec, cum_hy, cum_clip, posts, order, running)
@@ -498,9 +485,7 @@ class Simulator:
             )
         elif self.dense:
             a, dist, dur = jax.vmap(
-                lambda k, j: self._decide(
-                    k, *self._visible(s, j, R, None, n_rows, params), s, j, params
-                )
+                lambda k, j: self._decide(k, *self._visible(s, j, R, None, n_rows), s, j, params)
             )(keys, agents)
         else:
             a, dist, dur = jax.vmap(
@@ -511,7 +496,6 @@ class Simulator:
             finish=jnp.where(go, R + dur, jnp.inf),
             leg=jnp.where(go, dist, 0.0),
             count=s.count + go,
-            gamma=posts.gamma[-1] if self.warm else s.gamma,
         )
         return s, rec
 

@@ -44,7 +44,6 @@ class Spec:
     policy: str = _D.policy.name
     mode: str = _D.sim.mode  # "async" | "sync"
     em_iters: int = _D.sbl.em_iters
-    warm_iters: int = _D.sbl.warm_iters  # region sensing: warm-started EM sweeps (0: off)
     binarize: bool = _D.sbl.binarize
     one_sided: bool = _D.noise.model == "one_sided"  # noise: one-sided clipped or gaussian
     estimate: str = _D.estimate  # the support the metrics score: "policy" | "llr"

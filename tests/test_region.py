@@ -279,56 +279,6 @@ def test_ig_quad_forms_are_x_v_x():
     assert np.isfinite(np.asarray(rec.partial)).all()
 
 
-def test_warm_start_at_the_fixed_point_stays_there():
-    """posterior_rows(init=gamma*) with gamma* a converged EM's gamma gives back that
-    posterior after a few sweeps (float64, 1e-6): a warm start changes where EM starts,
-    not what it converges to."""
-    _, _, X = _rows(6, 6)
-    Z, u = _data(X, 20, 0.05, seed=4)
-    jax.config.update("jax_enable_x64", True)
-    try:
-        Z, u = jnp.asarray(Z), jnp.asarray(u)
-        cold = region.posterior_rows(Z, u, em_iters=400)
-        warm = region.posterior_rows(Z, u, em_iters=3, init=cold.gamma)
-        short = region.posterior_rows(Z, u, em_iters=3)
-        cold, warm, short = (np.asarray(p.mu) for p in (cold, warm, short))
-    finally:
-        jax.config.update("jax_enable_x64", False)
-    scale = np.abs(cold).max()
-    assert np.abs(warm - cold).max() < 1e-6 * scale
-    assert np.abs(short - cold).max() > 1e-3 * scale  # 3 cold sweeps do not
-
-
-def test_warm_started_runs_carry_gamma_and_recover():
-    """sbl.warm_iters = 5: the state carries the last pooled gamma (moved by EM), every
-    mode runs, and the point sweep still recovers its target."""
-    rec = _rollout(_build(**{"policy.name": "point", "T": 36, "J": 1, "sbl.warm_iters": 5}))
-    assert np.asarray(rec.full)[:, -1].mean() >= 0.85
-    for kw in ({}, {"sim.mode": "sync"}, {"sim.latency": 0.7}, {"sim.p_drop": 0.3}):
-        run = _build(**{"sbl.warm_iters": 5, **kw})
-        from nats_jax.simulate import visible_source
-
-        env = make(run.spec, run.params, visible=visible_source(run.spec, run.params))
-        keys = trial_keys(0, 2)
-        s, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(keys, run.params)
-        assert s.gamma.shape == (2, 36) and np.isfinite(np.asarray(s.gamma)).all(), kw
-        assert np.isfinite(np.asarray(rec.partial)).all(), kw
-        assert (np.asarray(s.gamma) < run.params.gamma0).all(), kw  # EM moved it
-
-
-@pytest.mark.parametrize(
-    "kw",
-    [
-        {"sensing": {"kind": "pyramid"}, "sbl.warm_iters": 5},
-        {"sbl.warm_iters": -1},
-    ],
-)
-def test_bad_warm_start_is_refused(kw):
-    with pytest.raises(config.ConfigError) as e:
-        _build(**kw)
-    assert e.value.key == "sbl.warm_iters" and "\n" not in str(e.value)
-
-
 def test_region_trials_do_not_depend_on_the_sweep():
     """The runner's region chunks (one cell at a time, REGION_CHUNK trials): a trial's
     arrays are the same with another cell beside it and with more trials (its float32
