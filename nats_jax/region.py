@@ -224,7 +224,7 @@ def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
     r = beta_t - post.mu
     B = box(post.D)  # (R, A): D x_a
     W = post.gamma[:, None] * X.T - post.D.T @ B  # (M, A): V x_a
-    xv = (X * X) @ post.gamma - jnp.sum(B * B, axis=0)  # x_a . V x_a
+    xv = quad_forms(post, B, X)  # x_a . V x_a
     vv = jnp.sum(W * W, axis=0)  # ||V x_a||^2
     vr = r @ W  # r . V x_a
     xr = box(r)  # x_a . r
@@ -232,12 +232,11 @@ def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
     return jnp.sum(r * r) - 2.0 * xr * vr / g + (xr * xr + sigma2) * vv / (g * g)
 
 
-def quad_forms(post: Posterior, box, side) -> jax.Array:
-    """x_a . V x_a for every square action (A,): x.Gamma.x - ||D x||^2, with
-    x.Gamma.x = box(gamma) / s (box divides by s once) and D x the box sums of D's rows;
-    O(R M) window sums, no (M, M) V."""
-    Dx = box(post.D)  # (R, A)
-    return jnp.maximum(box(post.gamma) / side - jnp.sum(Dx * Dx, axis=0), 0.0)
+def quad_forms(post: Posterior, B, X) -> jax.Array:
+    """x_a . V x_a for every square action (A,): x.Gamma.x - ||D x_a||^2, with B = D X^T
+    (R, A) the box sums of D's rows and X (A, M) the rows; no (M, M) V. Not clipped:
+    rounding can leave it a hair below 0."""
+    return (X * X) @ post.gamma - jnp.sum(B * B, axis=0)
 
 
 def make_policy(spec, grid: Grid, kind: str):
@@ -299,13 +298,11 @@ def make_policy(spec, grid: Grid, kind: str):
             return order[(view.agent + view.count * n) % grid.M].astype(jnp.int32)
 
     elif kind == "ig":
-        side = jnp.asarray(sq.side, X.dtype)
-
         # The information of one reading: 0.5 log(1 + x.V.x / sigma2) (DESIGN 5's IG on
         # one dense row); deterministic, ties to the lowest index.
         def decide(key, view: View, post, params: Params):
-            gain = 0.5 * jnp.log1p(quad_forms(post, box, side) / params.sigma2)
-            return reward.argmax_first(gain)
+            xvx = jnp.maximum(quad_forms(post, box(post.D), X), 0.0)
+            return reward.argmax_first(0.5 * jnp.log1p(xvx / params.sigma2))
 
     else:
         raise ValueError(f"no region variant of policy {kind!r}")

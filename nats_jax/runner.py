@@ -100,7 +100,7 @@ def run_cells(
             per_chunk = -(-per_chunk // n_dev) * n_dev
         plans.append((visible, idx, slots, per_chunk))
     n = n_steps(spec)
-    per_trial = 1 if spec.sensing == "region" else n // programs.chunk_length(n)
+    per_trial = 1 if region else n // programs.chunk_length(n)
     total = sum(-(-trials // pc) * per_trial for *_, pc in plans)
     done = 0
     results: list = [None] * len(params)

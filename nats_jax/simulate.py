@@ -195,13 +195,12 @@ class Simulator:
         Z = self._X[s.cells[:n_rows, 0]] * sw[:, None]
         return Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0)
 
-    def _visible(self, s: State, agent, now, pooled_belief, n_rows=None):
+    def _visible(self, s: State, agent, now, pooled, n_rows=None):
         """(prec, hy, belief or None) of the measurements that reached `agent` by `now`
-        (region sensing: the rows Z and readings u, see `_rows`)."""
+        (region sensing: the rows Z and readings u, see `_rows`); `pooled` is the pooled
+        data's (prec, hy, belief), what every agent sees with visible="pooled"."""
         if self.visible == "pooled":
-            if self.dense:
-                return (*self._rows(s, n_rows), pooled_belief)
-            return s.prec, s.hy, pooled_belief
+            return pooled
         if self.dense:
             return (*self._rows(s, n_rows, s.arrival[:n_rows, agent] <= now), None)
         if self.visible == "received":
@@ -403,10 +402,10 @@ class Simulator:
             travel=s.travel + jnp.where(me, s.leg, 0.0),
             done=s.done + valid.astype(jnp.int32),
         )
-        prec, hy, post = self._pooled(s, n_rows, params)
+        pooled = prec, hy, post = self._pooled(s, n_rows, params)
         rec = self._record(s, prec, hy, s.clip, post, i, now, params, valid)
 
-        prec_i, hy_i, belief_i = self._visible(s, i, now, post, n_rows)
+        prec_i, hy_i, belief_i = self._visible(s, i, now, pooled, n_rows)
         kd = jnp.where(start, self._first_key(s, i), kd)
         a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
@@ -477,20 +476,11 @@ class Simulator:
         keys = jax.vmap(
             lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
         )(agents)
-        if self.visible == "pooled":
-            last = jax.tree.map(lambda x: x[-1], posts)
-            prec, hy = (cum_prec[-1], cum_hy[-1]) if self.dense else (s.prec, s.hy)
-            a, dist, dur = jax.vmap(lambda k, j: self._decide(k, prec, hy, last, s, j, params))(
-                keys, agents
-            )
-        elif self.dense:
-            a, dist, dur = jax.vmap(
-                lambda k, j: self._decide(k, *self._visible(s, j, R, None, n_rows), s, j, params)
-            )(keys, agents)
-        else:
-            a, dist, dur = jax.vmap(
-                lambda k, j: self._decide(k, s.rx_prec[j], s.rx_hy[j], None, s, j, params)
-            )(keys, agents)
+        last = jax.tree.map(lambda x: x[-1], posts)
+        pooled = cum_prec[-1], cum_hy[-1], last  # all of the round's data
+        a, dist, dur = jax.vmap(
+            lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
+        )(keys, agents)
         s = s._replace(
             action=jnp.where(go, a, s.action),
             finish=jnp.where(go, R + dur, jnp.inf),

@@ -267,7 +267,7 @@ def test_ig_quad_forms_are_x_v_x():
     try:
         post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
         box = lambda F: region.box_sums(F, 6, 5, sq.sides)  # noqa: E731
-        q = np.asarray(region.quad_forms(post, box, jnp.asarray(sq.side, float)))
+        q = np.asarray(region.quad_forms(post, box(post.D), jnp.asarray(X)))
         V = np.asarray(region.posterior_cov(post))
     finally:
         jax.config.update("jax_enable_x64", False)
