@@ -3,7 +3,7 @@ defaults:
   - policy: nats
   - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
   - _self_
-  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares, dense belief)
+  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
 

@@ -253,15 +253,19 @@ def _policy_overrides(argv: list[str]) -> list[str]:
     of a swept list) is not a built-in, the override becomes `policy.name=NAME` (the
     built-ins' files hold nothing but their name), so `policy=mylab.policy` runs an
     external policy module and `policy=nats,mylab.policy` sweeps both. A bad name is
-    then refused by config validation with one line."""
+    then refused by config validation with one line. `sensing=NAME` alike: a user's
+    sensor module becomes `sensing.kind=NAME`."""
     from nats_jax.policies import available
+    from nats_jax.sensing import BUILTIN
 
+    groups = {"policy": (available(), "name"), "sensing": (BUILTIN, "kind")}
     out = []
     for arg in argv:
         key, eq, value = arg.partition("=")
-        if eq and key == "policy" and "(" not in value:  # leave sweep functions to Hydra
-            if any(v not in available() for v in value.split(",")):
-                arg = f"policy.name={value}"
+        if eq and key in groups and "(" not in value:  # leave sweep functions to Hydra
+            names, field = groups[key]
+            if any(v not in names for v in value.split(",")):
+                arg = f"{key}.{field}={value}"
         out.append(arg)
     return out
 

@@ -103,7 +103,7 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     import jax.numpy as jnp
 
     from nats_jax import reward, sbl
-    from nats_jax.policies.nats import cell_distances
+    from nats_jax.sensing.pyramid import cell_distances
     from nats_jax.simulate import Simulator, trial_keys, visible_source
 
     _, spec, params = _compose(overrides, trials)
@@ -117,7 +117,8 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
             )[0]
         )
     )(keys)
-    post = jax.vmap(lambda p, h: pol.belief(p, h, params))(s.prec, s.hy)
+    prec, hy = s.sums  # the pyramid's per-cell sums
+    post = jax.vmap(lambda p, h: pol.belief(p, h, params))(prec, hy)
 
     def table(key, post, p, h):
         mu, var, gamma = post
@@ -127,29 +128,28 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
             reward.current_error(bt, p, h, gamma),
         )
 
-    tab, cur = jax.vmap(table)(keys, post, s.prec, s.hy)
+    tab, cur = jax.vmap(table)(keys, post, prec, hy)
     view_sum = reward.make_view_sum(pol.table, sim.grid, tab.shape[-1])
     L = jax.vmap(view_sum)(tab) + cur[:, None]
     valid, dist = jnp.asarray(pol.table.any_valid), cell_distances(sim.grid)
 
     def deliver(s):
-        cells, w, wy, wc, arr = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
-        wc = None if wc is None else wc[None]
-        return sim._deliver(s, cells[None], w[None], wy[None], wc, arr[None])[0]
+        done = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
+        done = jax.tree.map(lambda x: x[None], done)
+        return sim._deliver(s, *done, s.done[None])[0]
 
     def scan16(s):
         return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=16)
 
     parts = {
-        "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), s.prec, s.hy),
+        "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), prec, hy),
         "record (estimate, metrics)": (
-            jax.vmap(lambda p, h, b, st: sim._record(st, p, h, st.clip, b, 0, 1.0, params)),
-            s.prec,
-            s.hy,
+            jax.vmap(lambda x, b, st: sim._record(st, x, st.clip, b, 0, 1.0, params)),
+            s.sums,
             post,
             s,
         ),
-        "reward table (sample, delta)": (jax.vmap(table), keys, post, s.prec, s.hy),
+        "reward table (sample, delta)": (jax.vmap(table), keys, post, prec, hy),
         "view sum": (jax.vmap(view_sum), tab),
         "choice": (
             jax.vmap(

@@ -245,7 +245,7 @@ def build(cfg: Mapping) -> Run:
     precision = _get(cfg, "precision")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
     thresholds = _reporting(cfg, T)
-    sensing, sides = _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain)
+    sensing, sensor_options = _sensing(cfg)
 
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
@@ -265,7 +265,7 @@ def build(cfg: Mapping) -> Run:
         start_cell=start,
         terrain=terrain,
         sensing=sensing,
-        sides=sides,
+        sensor_options=sensor_options,
     )
     params = make_params(
         k=k,
@@ -287,9 +287,13 @@ def build(cfg: Mapping) -> Run:
         fail_times=fail_times,
     )
     from nats_jax.policies import PolicyError
+    from nats_jax.sensing import SensorError
 
-    try:  # the first build of the policy: a bad external module is refused here
+    _check_sensor(spec, params)
+    try:  # the first build of sensor and policy: a bad module is refused here
         _check_memory(spec, params, trials, memory_mb)
+    except SensorError as e:
+        raise ConfigError("sensing", sensing, f"{_sensors_allowed()} ({e})") from None
     except PolicyError as e:
         raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
     return Run(
@@ -324,61 +328,56 @@ def report_points(cfg: Mapping, T: int) -> list[int]:
     return sorted({max(1, round(T * f)) for f in (0.25, 0.375, 0.5, 0.75, 1.0)})
 
 
-def _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain):
-    """(kind, sides) of the sensing model; region sensing (DESIGN 11) reads plain
-    Gaussian noise, runs the policies with a dense-row variant, and in float32 needs
-    gamma0 <= region.GAMMA0 (its E-step cancels beyond, see nats_jax/region.py)."""
-    from nats_jax import region
-    from nats_jax.policies import REGION, available
-
+def _sensing(cfg):
+    """(module name, options) of the sensor: `sensing.kind` and its own keys beside
+    it (checked by the sensor module's `validate`, see `_check_sensor`)."""
     kind = _get(cfg, "sensing.kind")
-    _check(kind in ("pyramid", "region"), "sensing.kind", kind, "pyramid, region")
-    allowed = "a list of integer square sides >= 1"
-    sides = _list(cfg, "sensing.sides", int, allowed)
-    _check(all(x is not None and x >= 1 for x in sides), "sensing.sides", sides, allowed)
-    if kind == "pyramid":
-        return kind, tuple(region.SIDES)  # unused: one program whatever the list says
-    fit = region.squares(n1, n2, sides).sides
-    _check(
-        len(fit) > 0,
-        "sensing.sides",
-        sides,
-        f"at least one side <= min(grid.n1, grid.n2) = {min(n1, n2)}",
+    _check(isinstance(kind, str) and kind != "", "sensing.kind", kind, _sensors_allowed())
+    node = _get(cfg, "sensing", {})
+    opts = (
+        {k: _plain(v) for k, v in node.items() if k != "kind"} if isinstance(node, Mapping) else {}
     )
-    _check(
-        model == "gaussian",
-        "noise.model",
-        model,
-        "gaussian with sensing=region (a region reading is x . beta + N(0, sigma2))",
+    return kind, tuple(sorted(opts.items()))
+
+
+def _plain(v):
+    """A config value as a hashable plain value (lists become tuples)."""
+    if isinstance(v, Mapping):
+        return tuple(sorted((k, _plain(x)) for k, x in v.items()))
+    if isinstance(v, Sequence) and not isinstance(v, (str, bytes)):
+        return tuple(_plain(x) for x in v)
+    return v
+
+
+def _sensors_allowed() -> str:
+    from nats_jax import sensing
+
+    return (
+        f"{', '.join(sensing.BUILTIN)}, or an importable module exposing "
+        f"make(spec, grid, visibility=None) -> Sensor"
     )
-    _check(
-        policy not in available() or policy in REGION,
-        "policy",
-        policy,
-        f"{', '.join(REGION)} or an external module with sensing=region",
-    )
-    _check(
-        policy != "point" or fit[0] == 1,
-        "sensing.sides",
-        sides,
-        "a list starting with 1 for policy=point (it senses the side-1 squares)",
-    )
-    _check(
-        precision == "float64" or gamma0 <= region.GAMMA0,
-        "sbl.gamma0",
-        gamma0,
-        f"<= {region.GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
-    )
-    _check(terrain is None, "terrain.kind", _get(cfg, "terrain.kind"), "none with sensing=region")
-    estimate = _get(cfg, "estimate")
-    _check(
-        estimate == "policy",
-        "estimate",
-        estimate,
-        "policy with sensing=region (llr scores one-hot readings)",
-    )
-    _check(not _get(cfg, "render"), "render", _get(cfg, "render"), "false with sensing=region")
-    return kind, fit
+
+
+def _check_sensor(spec: Spec, params: Params):
+    """The sensor module's own rules (`validate(spec, params, options)` -> None or
+    (key, value, allowed)); a module that cannot be imported is refused in one line."""
+    import importlib
+
+    from nats_jax import sensing
+
+    name = sensing.module_name(spec.sensing)
+    try:
+        module = importlib.import_module(name)
+    except Exception as e:
+        raise ConfigError(
+            "sensing", spec.sensing,
+            f"{_sensors_allowed()} (sensor module {name!r} cannot be imported: "
+            f"{type(e).__name__}: {e})",
+        ) from None  # fmt: skip
+    check = getattr(module, "validate", None)
+    bad = check(spec, params, dict(spec.sensor_options)) if callable(check) else None
+    if bad is not None:
+        raise ConfigError(*bad)
 
 
 def _reporting(cfg, T: int):

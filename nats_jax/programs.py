@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nats_jax.sensing import Hints
 from nats_jax.simulate import Env, make, n_steps, trial_keys
 from nats_jax.types import Params, Spec
 
@@ -95,14 +96,32 @@ def chunk_length(n: int, pieces: int = 8) -> int:
     return best if best * 4 * pieces >= n else n
 
 
+def hints(spec: Spec) -> Hints:
+    """The hints of the spec's sensor (`nats_jax.sensing.Hints`), built once per spec."""
+    if spec not in _HINTS:
+        _HINTS[spec] = make(spec).sensor.hints
+    return _HINTS[spec]
+
+
+_HINTS: dict = {}
+
+
+def chunk_steps(spec: Spec) -> int:
+    """Scan steps per host call (`chunk_length`); a sensor whose steps read a growing
+    number of history rows (`Hints.row_buckets`) runs a trial in one chunk: its steps
+    differ by the rows they read (Env.run), so a chunk is not one program for every
+    start."""
+    n = n_steps(spec)
+    return n if hints(spec).row_buckets else chunk_length(n)
+
+
 def devices_for(trials: int, spec: Spec | None = None) -> int:
     """Local devices the trial axis is split over: all of them when they divide
-    `trials` (run_cells rounds its chunks up to a multiple), else one. Region sensing
-    on CPU host devices runs on one: with two sharing the CPUs its LAPACK calls
-    (Cholesky, triangular solves) stall (jax 0.10.2: a 32-trial run that takes 46 s on
-    one device did not end in 200 s on two)."""
+    `trials` (run_cells rounds its chunks up to a multiple), else one. A sensor with
+    `Hints.one_cpu_device` runs on one CPU host device (region sensing: with two sharing
+    the CPUs its LAPACK calls stall)."""
     n = jax.local_device_count()
-    if spec is not None and spec.sensing == "region" and jax.default_backend() == "cpu":
+    if spec is not None and jax.default_backend() == "cpu" and hints(spec).one_cpu_device:
         return 1
     return n if trials % n == 0 else 1
 
@@ -138,9 +157,7 @@ def program(
         return _PROGRAMS[key]
     use_compile_cache()
     env = make(spec, visible=visible)
-    # Region sensing runs a trial in one chunk: its steps differ by the history rows
-    # they read (Env.run), so a chunk is not one program for every start.
-    chunk = n_steps(spec) if spec.sensing == "region" else chunk_length(n_steps(spec))
+    chunk = chunk_steps(spec)
 
     def batched(f):  # over trials (params shared), then over cells
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))

@@ -40,22 +40,15 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
         nbytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state))
         isz = jnp.dtype(jnp.result_type(float)).itemsize
         rec = spec.T * (4 * 4 + (1 + spec.J) * isz)
-        A = env.policy.table.cells.shape[0]
+        A = env.sensor.table.cells.shape[0]
         temp = 16 * A
-        if spec.sensing == "region":  # V x_a for every action, V, and the rows' factors
-            temp += spec.M * A + 2 * spec.M * spec.M + 3 * spec.T * spec.M + spec.T**2
+        if env.sensor.hints.temp_floats is not None:  # the sensor's own temporaries
+            temp += env.sensor.hints.temp_floats(spec)
         _BYTES[key] = 2 * nbytes + rec + temp * isz
     return _BYTES[key]
 
 
 _BYTES: dict = {}  # bytes_per_trial's cache
-
-# Region sensing runs one cell at a time in chunks of at most this many trials: its
-# dense E-step's working set then stays in cache (16 x 16, T = 128: 187 decisions/s in
-# chunks of 32, 146 in one batch of 256), and a trial's arrays do not depend on the
-# sweep's other cells or, from 32 trials on, on `trials` (its float32 matrix products
-# round by the batch shape; the pyramid path is batch-invariant to the bit).
-REGION_CHUNK = 32
 
 
 def run_cells(
@@ -77,14 +70,17 @@ def run_cells(
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
     batch shape, so chunked, batched, padded and plain runs give identical arrays
-    (region sensing: one cell at a time, chunks of REGION_CHUNK trials, see there).
-    progress(done, total) is called on the host between chunks.
+    (a sensor with `Hints.trial_chunk`: one cell at a time, chunks of at most that many
+    trials, where its float32 matrix products round by the batch shape; the pyramid path
+    is batch-invariant to the bit). progress(done, total) is called on the host between
+    chunks.
     """
-    region = spec.sensing == "region"
+    chunk = programs.hints(spec).trial_chunk
+    alone_cells = chunk is not None
     groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
         shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
-        alone = (c,) if region else ()  # REGION_CHUNK: one cell at a time
+        alone = (c,) if alone_cells else ()  # Hints.trial_chunk: one cell at a time
         groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
     plans = []
     for (visible, *_), idx in groups.items():
@@ -93,14 +89,14 @@ def run_cells(
         if memory_mb is not None:
             fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
             per_chunk = max(1, min(trials, fit))
-        if region:
-            per_chunk = min(per_chunk, REGION_CHUNK)
+        if chunk is not None:
+            per_chunk = min(per_chunk, chunk)
         n_dev = jax.local_device_count()
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
         plans.append((visible, idx, slots, per_chunk))
     n = n_steps(spec)
-    per_trial = 1 if region else n // programs.chunk_length(n)
+    per_trial = n // programs.chunk_steps(spec)
     total = sum(-(-trials // pc) * per_trial for *_, pc in plans)
     done = 0
     results: list = [None] * len(params)

@@ -91,8 +91,12 @@ class NoiseConf:
 class SensingConf:
     """Pyramid field-of-view sensing (DESIGN 2): 12 one-hot readings per action."""
 
-    kind: str = key("pyramid", "pyramid (DESIGN 2) | region (DESIGN 11, sensing=region)")
-    sides: tuple = key((1, 2, 4, 8), "region: square sides (those larger than the grid dropped)")
+    kind: str = key(
+        "pyramid",
+        "pyramid (DESIGN 2) | region (DESIGN 11, sensing=region) | an importable\n"
+        "module with make(spec, grid, visibility=None) -> Sensor (nats_jax.sensing);\n"
+        "a sensor's own keys sit beside kind (region: sides)",
+    )
 
 
 @dataclass(frozen=True)
@@ -208,7 +212,7 @@ defaults:
   - policy: nats
   - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
   - _self_
-  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares, dense belief)
+  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
 """

@@ -34,24 +34,28 @@ from __future__ import annotations
 import enum
 import functools
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from nats_jax import llr
-from nats_jax.policies import make_policy
+from nats_jax.policies import attach, make_policy
+from nats_jax.sensing import History, Sensor, require, scatter
 from nats_jax.types import Params, Policy, Spec, View
-from nats_jax.world import Grid, make_grid, observe, sample_signal
+from nats_jax.world import Grid, make_grid, sample_signal
 
 
 class State(NamedTuple):
-    """Per-trial carry. J agents, T measurements, Q slots, M cells.
+    """Per-trial carry. J agents, T measurements, Q slots per reading (the sensor's),
+    M cells. `sums` are the sensor's running statistics (`BeliefModel.empty`: e.g.
+    `CellStats` (M,) each; () for a sensor that gathers its statistics from the history).
 
     The per-agent received sums exist only where decisions read them (Simulator
-    `visible="received"`), the history only where it is kept (`visible="history"` or
-    `keep_history`), the clip evidence only for the llr estimate (`spec.estimate`);
-    otherwise those fields have a leading axis of length 0.
+    `visible="received"`), the history only where it is kept (`visible="history"`,
+    `keep_history`, or a sensor without running sums), the clip evidence only for the
+    llr estimate (`spec.estimate`); otherwise those fields have a leading axis of
+    length 0.
     """
 
     key: jax.Array  # trial key
@@ -64,16 +68,20 @@ class State(NamedTuple):
     leg: jax.Array  # (J,) metres of the current task's move, counted when it completes
     fail: jax.Array  # (J,) time the agent stops for good (inf: never)
     done: jax.Array  # int32 () measurements completed
-    prec: jax.Array  # (M,) pooled sufficient statistics of all completed measurements
-    hy: jax.Array  # (M,)
+    sums: Any  # the sensor's running statistics of all completed measurements (pooled)
     clip: jax.Array  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence)
-    rx_prec: jax.Array  # (J, M) statistics each agent has received, delivery taken as
-    rx_hy: jax.Array  # (J, M)   instantaneous: exact whenever latency is 0, and in sync mode
-    cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
+    rx: Any  # (J, ...) the `sums` each agent has received, delivery taken as
+    #          instantaneous: exact whenever latency is 0, and in sync mode
+    measured: jax.Array  # int32 (T,) history: the action of measurement t (0: none yet)
     w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
     wy: jax.Array  # (T, Q) history: y/s per slot
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
     wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate only)
+
+    @property
+    def history(self) -> History:
+        """The measurement history (`nats_jax.sensing.History`)."""
+        return History(self.measured, self.w, self.wy)
 
 
 class Record(NamedTuple):
@@ -110,12 +118,6 @@ def _per_agent_uniform(key, J):
     return jax.vmap(lambda j: jax.random.uniform(jax.random.fold_in(key, j)))(jnp.arange(J))
 
 
-def scatter(M, cells, vals):
-    """Sum vals into M cells; index M (invalid slot) is dropped. The cells of one view
-    are distinct, so for one view no two values meet and the result is exact."""
-    return jnp.zeros(M + 1, vals.dtype).at[cells.reshape(-1)].add(vals.reshape(-1))[:M]
-
-
 VISIBLE = ("pooled", "received", "history")
 
 
@@ -139,10 +141,13 @@ def _hypot(dx, dy):
 
 
 class Simulator:
-    """Builds the pure per-trial functions for one static spec and policy.
+    """Builds the pure per-trial functions for one static spec, sensor and policy.
 
-    visible: one of VISIBLE (see `visible_source`); keep_history: keep the measurement
-    history in the state even where decisions do not read it (replays, tests).
+    The sensor (`nats_jax.sensing`) is the policy's (`Policy.sensor`): the loop asks it
+    for readings, statistics and hints and never for its name.
+    visible: one of VISIBLE (see `visible_source`; a sensor without running sums reads
+    "received" data from the history, which gives the same data); keep_history: keep
+    the measurement history in the state even where decisions do not read it.
     """
 
     def __init__(
@@ -158,96 +163,88 @@ class Simulator:
         if visible not in VISIBLE:
             raise ValueError(f"visible={visible!r}; allowed: {', '.join(VISIBLE)}")
         self.spec = spec
-        self.visible = visible
-        self.keep_history = keep_history or visible == "history"
         self.llr = spec.estimate == "llr"
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
         if visibility is None and spec.terrain is not None:
             from nats_jax.terrain import for_spec
 
             visibility = for_spec(spec.terrain)[1]
-        self.policy: Policy = policy or make_policy(spec, self.grid, visibility)
-        # Region sensing (DESIGN 11): one reading per action, a dense belief of the
-        # measurement history's rows (visible ones by arrival time, `_rows`).
-        self.dense = spec.sensing == "region"
-        if self.dense:
-            from nats_jax import region
-
-            sq = region.squares(spec.n1, spec.n2, spec.sides)
-            self._X = jnp.asarray(region.rows(self.grid, sq))
-            self.keep_history = True
-        tab = self.policy.table
-        self._cells = jnp.asarray(tab.cells)
-        self._band = jnp.asarray(tab.band)
-        self._valid = jnp.asarray(tab.valid)
+        self.policy: Policy = attach(
+            policy or make_policy(spec, self.grid, visibility), spec, self.grid, visibility
+        )
+        self.sensor: Sensor = self.policy.sensor
+        self.model = self.sensor.model
+        if self.llr:
+            require(self.sensor, "cells", "estimate=llr")
+        if visible == "received" and not self.model.running:
+            visible = "history"  # no running sums to keep per agent: the same data
+        self.visible = visible
+        self.keep_history = keep_history or visible == "history" or not self.model.running
+        tab = self.sensor.table
         self._pos = jnp.asarray(tab.pos)
         self._xy = jnp.asarray(self.grid.xy)
 
-    # ---- pieces -----------------------------------------------------------------
-    def _rows(self, s: State, n_rows: int, seen=None):
-        """Region sensing: (Z (n_rows, M), u (n_rows,)) of the first n_rows measurements
-        of the history, rows and readings over the noise standard deviation; rows not
-        `seen` (n_rows,) or not yet measured (weight 0) are zero."""
-        w, wy = s.w[:n_rows, 0], s.wy[:n_rows, 0]
-        if seen is not None:
-            w, wy = jnp.where(seen, w, 0.0), jnp.where(seen, wy, 0.0)
-        sw = jnp.sqrt(w)
-        Z = self._X[s.cells[:n_rows, 0]] * sw[:, None]
-        return Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0)
+    # ---- phases -----------------------------------------------------------------
+    def _measure(self, key, s: State, agent, now, params: Params):
+        """Completes `agent`'s task at `now`: its action, per slot the statistics' key
+        (`Sensor.measure`), weights w = 1/s and w y, the clip evidence (llr estimate;
+        else None), and arrival times."""
+        ko, kp = jax.random.split(key)
+        a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
+        cells, band, valid, y = self.sensor.measure(ko, s.beta, a, params)
+        w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
+        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if self.llr else None
+        J = self.spec.J
+        dropped = _per_agent_uniform(kp, J) < params.p_drop
+        arr = jnp.where(dropped, jnp.inf, now + params.latency)
+        arr = jnp.where(jnp.arange(J) == agent, now, arr)
+        return a, cells, w, w * y, wc, arr
 
-    def _visible(self, s: State, agent, now, pooled, n_rows=None):
-        """(prec, hy, belief or None) of the measurements that reached `agent` by `now`
-        (region sensing: the rows Z and readings u, see `_rows`); `pooled` is the pooled
-        data's (prec, hy, belief), what every agent sees with visible="pooled"."""
+    def _deliver(self, s: State, acts, cells, w, wy, wc, arr, rows):
+        """Adds completed measurements (leading axis n, in order) to the pooled sums and,
+        where kept, to every receiver that is not dropped (arrival < inf), and writes
+        them to history rows `rows` (row T and beyond: dropped). Elementwise adds in
+        measurement order. Returns (state, [(pooled sums, clip) after each])."""
+        sums, clip, rx = s.sums, s.clip, s.rx
+        after = []
+        for n in range(cells.shape[0]):
+            d = self.model.add(cells[n], w[n], wy[n])
+            sums = jax.tree.map(jnp.add, sums, d)
+            if self.llr:
+                clip = clip + scatter(self.spec.M, cells[n], wc[n])
+            after.append((sums, clip))
+            if self.visible == "received":
+                got = jnp.isfinite(arr[n])[:, None]
+                rx = jax.tree.map(lambda r, x, g=got: r + g.astype(x.dtype) * x, rx, d)
+        s = s._replace(sums=sums, clip=clip, rx=rx)
+        if self.keep_history:
+            s = s._replace(
+                measured=s.measured.at[rows].set(acts, mode="drop"),
+                w=s.w.at[rows].set(w, mode="drop"),
+                wy=s.wy.at[rows].set(wy, mode="drop"),
+                arrival=s.arrival.at[rows].set(arr, mode="drop"),
+                wc=s.wc.at[rows].set(wc, mode="drop") if self.llr else s.wc,
+            )
+        return s, after
+
+    def _pooled(self, s: State, sums, n_rows, n_done):
+        """Statistics of the first n_done measurements, all agents (`BeliefModel.pooled`)."""
+        return self.model.pooled(sums, s.history, n_rows, n_done)
+
+    def _visible(self, s: State, agent, now, pooled, n_rows):
+        """(stats, belief or None) of the measurements that reached `agent` by `now`;
+        `pooled` is the pooled data's (stats, belief), what every agent sees with
+        visible="pooled"."""
         if self.visible == "pooled":
             return pooled
-        if self.dense:
-            return (*self._rows(s, n_rows, s.arrival[:n_rows, agent] <= now), None)
         if self.visible == "received":
-            return s.rx_prec[agent], s.rx_hy[agent], None
-        seen = (s.arrival[:, agent] <= now)[:, None]
-        return (
-            scatter(self.spec.M, s.cells, jnp.where(seen, s.w, 0.0)),
-            scatter(self.spec.M, s.cells, jnp.where(seen, s.wy, 0.0)),
-            None,
-        )
+            return jax.tree.map(lambda x: x[agent], s.rx), None
+        return self.model.gather(s.history, s.arrival[:, agent] <= now, n_rows), None
 
-    def _deliver(self, s: State, cells, w, wy, wc, arr):
-        """Adds completed measurements (leading axis n, in order) to the pooled sums and,
-        where kept, to every receiver that is not dropped (arrival < inf). Elementwise
-        adds in measurement order. Returns (state, [pooled (prec, hy, clip) after each])."""
-        M = self.spec.M
-        if self.dense:  # the history holds the rows (`_write_history`)
-            return s, []
-        prec, hy, clip, rx_prec, rx_hy = s.prec, s.hy, s.clip, s.rx_prec, s.rx_hy
-        pooled = []
-        for n in range(cells.shape[0]):
-            dp, dh = scatter(M, cells[n], w[n]), scatter(M, cells[n], wy[n])
-            prec, hy = prec + dp, hy + dh
-            if self.llr:
-                clip = clip + scatter(M, cells[n], wc[n])
-            pooled.append((prec, hy, clip))
-            if self.visible == "received":
-                got = jnp.isfinite(arr[n]).astype(dp.dtype)[:, None]
-                rx_prec, rx_hy = rx_prec + got * dp, rx_hy + got * dh
-        return s._replace(prec=prec, hy=hy, clip=clip, rx_prec=rx_prec, rx_hy=rx_hy), pooled
-
-    def _write_history(self, s: State, rows, cells, w, wy, wc, arr):
-        """Rows `rows` (n,) of the history (row T and beyond: dropped)."""
-        if not self.keep_history:
-            return s
-        return s._replace(
-            cells=s.cells.at[rows].set(cells, mode="drop"),
-            w=s.w.at[rows].set(w, mode="drop"),
-            wy=s.wy.at[rows].set(wy, mode="drop"),
-            arrival=s.arrival.at[rows].set(arr, mode="drop"),
-            wc=s.wc.at[rows].set(wc, mode="drop") if self.llr else s.wc,
-        )
-
-    def _decide(self, key, prec, hy, belief, s: State, agent, params: Params):
+    def _decide(self, key, stats, belief, s: State, agent, params: Params):
         """Decision of one agent; returns (action, metres to its position, duration)."""
         kd, kt = jax.random.split(key)
-        view = View(prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent])
+        view = View(stats=stats, pos=s.pos[agent], agent=agent, count=s.count[agent])
         a = self.policy.decide(kd, view, params, belief)
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
@@ -255,48 +252,22 @@ class Simulator:
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
         return a, dist, dur
 
-    def _measure(self, key, s: State, agent, now, params: Params):
-        """Completes `agent`'s task at `now`: per slot the statistics' weights w = 1/s,
-        w y and the clip evidence (llr estimate; else None), and arrival times."""
-        ko, kp = jax.random.split(key)
-        a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
-        if self.dense:  # one reading x_a . beta + N(0, sigma2); its "cell" is the action
-            n = jax.random.normal(ko, (), s.beta.dtype)
-            y = (self._X[a] @ s.beta + jnp.sqrt(params.sigma2) * n)[None]
-            cells, w = a[None], (1.0 / self.policy.belief_var(params)[:1]).astype(y.dtype)
-        else:
-            cells, valid = self._cells[a], self._valid[a]
-            band = self._band[a]
-            y = observe(
-                ko,
-                s.beta,
-                cells,
-                valid,
-                params.band_var[band],
-                params.mu_s,
-                one_sided=self.spec.one_sided,
-            )
-            w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
-        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if self.llr else None
-        J = self.spec.J
-        dropped = _per_agent_uniform(kp, J) < params.p_drop
-        arr = jnp.where(dropped, jnp.inf, now + params.latency)
-        arr = jnp.where(jnp.arange(J) == agent, now, arr)
-        return cells, w, w * y, wc, arr
+    def belief(self, stats, params: Params):
+        """The policy's posterior of statistics `stats`."""
+        return self.policy.belief(*stats, params)
 
-    def estimate(self, prec, hy, clip, params: Params, belief=None):
+    def estimate(self, stats, clip, params: Params, belief=None):
         """bool (M,): the support the metrics score, of pooled statistics: the policy's
-        estimate (DESIGN 8), or with `spec.estimate == "llr"` `llr.estimate`."""
+        estimate (DESIGN 8), or with `spec.estimate == "llr"` `llr.estimate` (per-cell
+        statistics only)."""
         if self.llr:
-            return llr.estimate(prec, hy, clip, params)
-        return self.policy.estimate(prec, hy, params, belief)
+            return llr.estimate(stats.prec, stats.hy, clip, params)
+        return self.policy.estimate(*stats, params, belief)
 
-    def _record(
-        self, s: State, prec, hy, clip, belief, agent, now, params: Params, valid=True
-    ) -> Record:
+    def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
-        est = self.estimate(prec, hy, clip, params, belief)
+        est = self.estimate(stats, clip, params, belief)
         right = est == (s.beta > 0)
         return Record(
             full=jnp.all(right),
@@ -322,15 +293,19 @@ class Simulator:
         )
         return jnp.minimum(configured, sampled)
 
+    def _first_key(self, s: State, agent):
+        """Key of an agent's first decision (at its start event)."""
+        return jax.random.fold_in(stream(s.key, Stream.FIRST_DECISION), agent)
+
     # ---- trial ------------------------------------------------------------------
     def init(self, key, params: Params) -> State:
         """Signal, empty history, and every active agent due to start at time 0."""
         spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
-        Qn = 1 if self.dense else self._cells.shape[1]
-        Ms = 0 if self.dense else M  # region sensing keeps no per-cell sums
+        Qn = self.sensor.slots
         ftype = jnp.result_type(float)
         beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
-        Jr = J if self.visible == "received" and not self.dense else 0
+        sums = self.model.empty(ftype)
+        Jr = J if self.visible == "received" else 0
         Th = T if self.keep_history else 0
         Mc, Tc = (M, Th) if self.llr else (0, 0)
         # Every active agent takes its first task at a start event at time 0 (the first
@@ -347,26 +322,34 @@ class Simulator:
             leg=jnp.zeros(J, ftype),
             fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
             done=jnp.int32(0),
-            prec=jnp.zeros(Ms, ftype),
-            hy=jnp.zeros(Ms, ftype),
+            sums=sums,
             clip=jnp.zeros(Mc, ftype),
-            rx_prec=jnp.zeros((Jr, Ms), ftype),
-            rx_hy=jnp.zeros((Jr, Ms), ftype),
-            cells=jnp.full((Th, Qn), 0 if self.dense else M, jnp.int32),
+            rx=jax.tree.map(lambda x: jnp.zeros((Jr,) + x.shape, x.dtype), sums),
+            measured=jnp.zeros(Th, jnp.int32),
             w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype),
             arrival=jnp.full((Th, J), jnp.inf, ftype),
             wc=jnp.zeros((Tc, Qn), ftype),
         )
 
-    def _first_key(self, s: State, agent):
-        """Key of an agent's first decision (at its start event)."""
-        return jax.random.fold_in(stream(s.key, Stream.FIRST_DECISION), agent)
+    @staticmethod
+    def _mask(m, a, cells, w, wy, wc, arr):
+        """The readings of tasks that really complete (`m`, broadcast over slots and
+        receivers); others weigh 0 and never arrive."""
+        wc = None if wc is None else jnp.where(m, wc, 0.0)
+        return a, cells, jnp.where(m, w, 0.0), jnp.where(m, wy, 0.0), wc, jnp.where(m, arr, jnp.inf)
 
-    def _pooled(self, s: State, n_rows, params: Params):
-        """(prec, hy, posterior) of the pooled data (region sensing: rows Z, u)."""
-        prec, hy = self._rows(s, n_rows) if self.dense else (s.prec, s.hy)
-        return prec, hy, self.policy.belief(prec, hy, params)
+    def _assign(self, s: State, go, at, now, a, dist, dur, keep):
+        """Phase assign: agents `go` (J,) take actions a at `now`, finishing after dur;
+        agents `at` that do not go finish for good where `keep` is false."""
+        return s._replace(
+            action=jnp.where(at & go, a, s.action),
+            finish=jnp.where(
+                at, jnp.where(go, now + dur, jnp.where(keep, s.finish, jnp.inf)), s.finish
+            ),
+            leg=jnp.where(at, jnp.where(go, dist, 0.0), s.leg),
+            count=s.count + (at & go).astype(jnp.int32),
+        )
 
     def step_async(self, s: State, params: Params, n_rows=None):
         """One event: the earliest finisher completes, the metrics are recorded, and it
@@ -390,36 +373,30 @@ class Simulator:
         valid = completes[i] & ~start
         now = eff[i]
         me = (jnp.arange(J) == i) & valid
-        cells, w, wy, wc, arr = self._measure(km, s, i, now, params)
-        w, wy = jnp.where(valid, w, 0.0), jnp.where(valid, wy, 0.0)
-        wc = None if wc is None else jnp.where(valid, wc, 0.0)[None]
-        arr = jnp.where(valid, arr, jnp.inf)
+        # complete, deliver
+        done = self._mask(valid, *self._measure(km, s, i, now, params))
+        done = jax.tree.map(lambda x: x[None], done)
         e = jnp.where(valid, s.done, T)  # row T: write dropped
-        s, _ = self._deliver(s, cells[None], w[None], wy[None], wc, arr[None])
-        s = self._write_history(s, e[None], cells[None], w[None], wy[None], wc, arr[None])
+        s, _ = self._deliver(s, *done, e[None])
         s = s._replace(
             pos=jnp.where(me, self._pos[s.action[i]], s.pos),
             travel=s.travel + jnp.where(me, s.leg, 0.0),
             done=s.done + valid.astype(jnp.int32),
         )
-        pooled = prec, hy, post = self._pooled(s, n_rows, params)
-        rec = self._record(s, prec, hy, s.clip, post, i, now, params, valid)
-
-        prec_i, hy_i, belief_i = self._visible(s, i, now, pooled, n_rows)
+        # record
+        stats = self._pooled(s, s.sums, n_rows, s.done)
+        post = self.belief(stats, params)
+        rec = self._record(s, stats, s.clip, post, i, now, params, valid)
+        # decide
         kd = jnp.where(start, self._first_key(s, i), kd)
-        a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
+        a, dist, dur = self._decide(
+            kd, *self._visible(s, i, now, (stats, post), n_rows), s, i, params
+        )
+        # assign: every active agent starts (T >= J); the start events all come first.
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
-        # Every active agent starts (T >= J); the start events all come first.
         go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
         at_i = jnp.arange(J) == i
-        s = s._replace(
-            action=jnp.where(at_i & go, a, s.action),
-            finish=jnp.where(
-                at_i, jnp.where(go, now + dur, jnp.where(valid, jnp.inf, s.finish)), s.finish
-            ),
-            leg=jnp.where(at_i, jnp.where(go, dist, 0.0), s.leg),
-            count=s.count + (at_i & go).astype(jnp.int32),
-        )
+        s = self._assign(s, go, at_i, now, a, dist, dur, ~valid)
         return s, rec
 
     def step_sync(self, s: State, params: Params, n_rows=None):
@@ -438,70 +415,59 @@ class Simulator:
         R = jnp.where(
             first, 0.0, jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
         )
-        cells, w, wy, wc, arr = jax.vmap(
+        # complete, deliver (pooled statistics after each completion, for the metrics)
+        done = jax.vmap(
             lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params)
         )(order)
-        w = jnp.where(running[:, None], w, 0.0)
-        wy = jnp.where(running[:, None], wy, 0.0)
-        wc = None if wc is None else jnp.where(running[:, None], wc, 0.0)
-        arr = jnp.where(running[:, None], arr, jnp.inf)
+        done = self._mask(running[:, None], *done)
         rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
-        # Pooled statistics after each completion of the round, for the metrics.
-        s, pooled = self._deliver(s, cells, w, wy, wc, arr)
-        s = self._write_history(s, rows, cells, w, wy, wc, arr)
+        s, after = self._deliver(s, *done, rows)
         new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
         s = s._replace(
             pos=s.pos.at[order].set(new_pos),
             travel=s.travel + jnp.where(completes, s.leg, 0.0),
             done=s.done + n_run,
         )
-        if self.dense:  # the rows seen after each completion of the round
-            Z, u = self._rows(s, n_rows)
-            seen = jnp.arange(Z.shape[0]) < done0 + jnp.arange(1, J + 1)[:, None]
-            cum_prec, cum_hy = Z * seen[..., None], u * seen
-            cum_clip = jnp.zeros((J, 0), Z.dtype)
-        else:
-            cum_prec, cum_hy, cum_clip = (jnp.stack(x) for x in zip(*pooled))
-        posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
-        rec = jax.vmap(
-            lambda p, h, c, b, j, v: self._record(s, p, h, c, b, j, s.finish[j], params, v)
-        )(cum_prec, cum_hy, cum_clip, posts, order, running)
-
+        # record
+        sums, clips = (jax.tree.map(lambda *x: jnp.stack(x), *z) for z in zip(*after))
+        stats = jax.vmap(lambda x, n: self._pooled(s, x, n_rows, n))(
+            sums, done0 + jnp.arange(1, J + 1)
+        )
+        posts = jax.vmap(lambda x: self.belief(x, params))(stats)
+        rec = jax.vmap(lambda x, c, b, j, v: self._record(s, x, c, b, j, s.finish[j], params, v))(
+            stats, clips, posts, order, running
+        )
+        # decide: everything not dropped has arrived by the round end, so the received
+        # sums are exact.
         agents = jnp.arange(J)
         alive = (agents < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
         rank = jnp.cumsum(alive) - 1  # the first remaining tasks go to the lowest indices
         go = alive & (s.done + rank < T)
-
-        # Everything not dropped has arrived by the round end: the received sums are exact.
         keys = jax.vmap(
             lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
         )(agents)
-        last = jax.tree.map(lambda x: x[-1], posts)
-        pooled = cum_prec[-1], cum_hy[-1], last  # all of the round's data
+        pooled = jax.tree.map(lambda x: x[-1], (stats, posts))  # all of the round's data
         a, dist, dur = jax.vmap(
             lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
         )(keys, agents)
-        s = s._replace(
-            action=jnp.where(go, a, s.action),
-            finish=jnp.where(go, R + dur, jnp.inf),
-            leg=jnp.where(go, dist, 0.0),
-            count=s.count + go,
-        )
+        # assign
+        s = self._assign(s, go, jnp.ones(J, bool), R, a, dist, dur, jnp.zeros(J, bool))
         return s, rec
 
     def row_buckets(self) -> tuple[int, ...]:
-        """Region sensing: the history lengths a step's posteriors may use, multiples of
-        16 * ceil(T / 128) up to T (at most 8 lengths, each a branch of the compiled
-        step; the dense posterior costs O(rows^2 M) per EM sweep, so a trial pays
-        about 0.4 of what T rows at every step would cost)."""
+        """Sensors whose statistics are read from the history (`Hints.row_buckets`): the
+        history lengths a step's posteriors may use, multiples of 16 * ceil(T / 128) up
+        to T (at most 8 lengths, each a branch of the compiled step; a posterior of rows
+        costs O(rows^2 M) per EM sweep, so a trial pays about 0.4 of what T rows at
+        every step would cost)."""
         T = self.spec.T
         step = 16 * -(-T // 128)
         return (*range(step, T, step), T)
 
     def segments(self, start: int, stop: int) -> list[tuple[int, int, int]]:
-        """Region sensing: steps [start, stop) as (rows, first, end) runs of steps that
-        use the same history length: step e reads at most e + 1 measurements in async
-        mode, e * J in sync, and takes the first bucket (`row_buckets`) that holds them."""
+        """Steps [start, stop) as (rows, first, end) runs of steps that use the same
+        history length: step e reads at most e + 1 measurements in async mode, e * J in
+        sync, and takes the first bucket (`row_buckets`) that holds them."""
         buckets, J, T = self.row_buckets(), self.spec.J, self.spec.T
         out: list = []
         for e in range(start, stop):
@@ -514,11 +480,9 @@ class Simulator:
         return [tuple(x) for x in out]
 
     def step(self, s: State, params: Params, n_rows: int | None = None):
-        """One scan step. n_rows (region sensing): history rows the posteriors read (all
+        """One scan step. n_rows: history rows a sensor that reads the history reads (all
         T by default; `segments` gives the fewest that hold every measurement by then)."""
         step = self.step_async if self.spec.mode == "async" else self.step_sync
-        if not self.dense:
-            return step(s, params)
         return step(s, params, n_rows=self.spec.T if n_rows is None else n_rows)
 
     def finish_records(self, rec: Record, params: Params) -> Record:
@@ -567,7 +531,8 @@ class Env(NamedTuple):
     run: Callable  # (State, params, length: int, start=0) -> (State, Record (length, ...))
     finish: Callable  # (Record (n_steps, ...), params) -> Record (T, ...), completion order
     rollout: Callable  # (key, params) -> (final State, Record (T, ...))
-    estimate: Callable  # (prec, hy, clip, params) -> bool (M,): the support the metrics score
+    estimate: Callable  # (stats, clip, params) -> bool (M,): the support the metrics score
+    sensor: Sensor  # the sensor the trial runs (the policy's)
 
 
 def make(
@@ -601,9 +566,10 @@ def make(
     steps = n_steps(spec)
 
     def run(s: State, params: Params, length: int, start: int = 0):
-        """`length` steps from step `start` (steps done before; region sensing reads
-        only the history rows that can be filled by then, one scan per row count)."""
-        if not sim.dense:
+        """`length` steps from step `start` (steps done before; a sensor that reads the
+        history (`Hints.row_buckets`) reads only the rows that can be filled by then,
+        one scan per row count)."""
+        if not sim.sensor.hints.row_buckets:
             return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=length)
         recs = []
         for rows, lo, hi in sim.segments(start, start + length):
@@ -626,6 +592,7 @@ def make(
         finish=sim.finish_records,
         rollout=rollout,
         estimate=sim.estimate,
+        sensor=sim.sensor,
     )
 
 

@@ -1,5 +1,5 @@
 """One trial replayed for pictures (`nats_jax.render`): its records, history and the
-pooled posterior after every measurement."""
+pooled posterior after every measurement, from the sensor's statistics (any sensor)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax import sbl
-from nats_jax.simulate import Record, make, scatter, trial_keys
+from nats_jax.sensing import scatter
+from nats_jax.simulate import Record, make, trial_keys
 from nats_jax.types import Params, Spec
 
 
@@ -19,7 +19,7 @@ class Trace(NamedTuple):
 
     records: Record  # numpy leaves (T, ...)
     beta: np.ndarray  # (M,) true signal
-    cells: np.ndarray  # int (T, Q) sensed cells (M: invalid slot)
+    cells: np.ndarray  # int (T, Q) cells measurement t sensed (`Sensor.render`; M: none)
     pos: np.ndarray  # int (T,) cell the agent stood on
     mu: np.ndarray  # (T, M) posterior mean of the pooled data after t
     est: np.ndarray  # bool (T, M) the scored support after t (Env.estimate)
@@ -27,28 +27,34 @@ class Trace(NamedTuple):
 
 def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
     """Re-runs trial `trial` of a cell (same key, so the same episode as in the batch)
-    and rebuilds the pooled posterior after every measurement from its history."""
+    and rebuilds the pooled posterior after every measurement from its history (the
+    sensor's `gather` of the first t + 1 measurements; `mean` of the SBL posterior)."""
     env = make(spec, params, keep_history=True)
     key = trial_keys(seed, 1, start=trial)[0]
 
+    sensor, model = env.sensor, env.sensor.model
+    T, M = spec.T, spec.M
+
     def run(key):
         s, rec = env.rollout(key, params)
-        M = spec.M
-        dprec = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.w)
-        dhy = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wy)
-        prec, hy = jnp.cumsum(dprec, axis=0), jnp.cumsum(dhy, axis=0)
-        if spec.estimate == "llr":  # its clip evidence is in the history
-            clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wc), axis=0)
+        hist = s.history
+        # The statistics of the first t + 1 measurements, for every t (the sensor's own).
+        stats = jax.vmap(lambda t: model.gather(hist, jnp.arange(T) <= t, T))(jnp.arange(T))
+        if spec.estimate == "llr":  # its clip evidence is in the history (one-hot cells)
+            cells = jnp.asarray(sensor.table.cells)[s.measured]
+            clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(cells, s.wc), axis=0)
         else:
-            clip = jnp.zeros((spec.T, 0), hy.dtype)
-        mu = jax.vmap(
-            lambda p, h: sbl.posterior_diag(
-                p, h, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
-            )[0]
-        )(prec, hy)
-        est = jax.vmap(lambda p, h, c: env.estimate(p, h, c, params))(prec, hy, clip)
-        return rec, s.beta, s.cells, mu, est
+            clip = jnp.zeros((T, 0), s.w.dtype)
+        mu = jax.vmap(lambda x: model.mean(model.posterior(*x, params)))(stats)
+        est = jax.vmap(lambda x, c: env.estimate(x, c, params))(stats, clip)
+        sensed = jax.vmap(sensor.render)(jnp.maximum(rec.action, 0))
+        return rec, s.beta, sensed, mu, est
 
-    rec, beta, cells, mu, est = jax.tree.map(np.asarray, jax.jit(run)(key))
-    pos = np.asarray(env.policy.table.pos)[np.maximum(rec.action, 0)]
+    rec, beta, sensed, mu, est = jax.tree.map(np.asarray, jax.jit(run)(key))
+    pos = np.asarray(sensor.table.pos)[np.maximum(rec.action, 0)]
+    Q = max(1, int(sensed.sum(axis=1).max()))
+    cells = np.full((T, Q), M, np.int64)
+    for t, row in enumerate(sensed):
+        c = np.flatnonzero(row)
+        cells[t, : c.size] = c
     return Trace(rec, beta, cells, pos, mu, est)

@@ -52,8 +52,9 @@ class Spec:
     terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible
     J_min: int = 0  # sync mode with padded agents: fewest active agents of any cell run
     #                 by this program (sets the number of rounds); 0 means J
-    sensing: str = _D.sensing.kind  # "pyramid" (DESIGN 2) | "region" (DESIGN 11)
-    sides: tuple = _D.sensing.sides  # region: square sides (those that fit the grid)
+    sensing: str = _D.sensing.kind  # sensor module: "pyramid" (DESIGN 2), "region"
+    #                                 (DESIGN 11) or a dotted module (nats_jax.sensing)
+    sensor_options: tuple = ()  # the sensor's own keys, sorted ((key, value), ...)
 
     @property
     def M(self) -> int:
@@ -88,29 +89,38 @@ class Params(NamedTuple):
 
 
 class View(NamedTuple):
-    """What one deciding agent knows: its visible sufficient statistics and its state.
+    """What one deciding agent knows: its visible statistics and its state.
 
-    Pyramid sensing: prec, hy (M,) per-cell sums. Region sensing (dense rows, DESIGN
-    11): prec is Z (R, M), the visible readings' rows over the noise standard deviation
-    (zero rows for readings not seen), and hy is u (R,), the readings alike."""
+    `stats` are the sensor's statistics of the readings visible to the agent
+    (`nats_jax.sensing`: `CellStats` (prec, hy) (M,) each for one-hot sensors,
+    `RowStats` (Z, u) for dense rows); `prec` and `hy` read per-cell statistics."""
 
-    prec: jax.Array  # (M,) sum of 1/s over visible readings per cell (belief variances)
-    hy: jax.Array  # (M,) sum of y/s
+    stats: Any  # the sensor's statistics of the visible readings
     pos: jax.Array  # int32 (): cell the agent stands on
     agent: jax.Array  # int32 (): agent index j
     count: jax.Array  # int32 (): decisions this agent made before this one
 
+    @property
+    def prec(self) -> jax.Array:
+        """(M,) sum of 1/s over visible readings per cell (per-cell statistics only)."""
+        return self.stats.prec
+
+    @property
+    def hy(self) -> jax.Array:
+        """(M,) sum of y/s (per-cell statistics only)."""
+        return self.stats.hy
+
 
 class Belief(Protocol):
-    """belief(prec, hy, params) -> pytree: the policy's posterior of the sufficient
-    statistics prec, hy (M,) each, e.g. the SBL (mu, var, gamma), (M,) each."""
+    """belief(*stats, params) -> pytree: the policy's posterior of the sensor's
+    statistics (e.g. prec, hy (M,) each -> the SBL (mu, var, gamma), (M,) each)."""
 
-    def __call__(self, prec: jax.Array, hy: jax.Array, params: Params) -> Any: ...
+    def __call__(self, *stats_and_params) -> Any: ...
 
 
 class Decide(Protocol):
     """decide(key, view, params, belief=None) -> int32 (): an action index into the
-    policy's table; the action must be valid (table.any_valid)."""
+    sensor's table; the action must be valid (table.any_valid)."""
 
     def __call__(
         self, key: jax.Array, view: View, params: Params, belief: Any = None
@@ -118,39 +128,42 @@ class Decide(Protocol):
 
 
 class Estimate(Protocol):
-    """estimate(prec, hy, params, belief=None) -> bool (M,): the declared support, the
-    cells the policy believes hold a target (the recovery metrics compare it)."""
+    """estimate(*stats, params, belief=None) -> bool (M,): the declared support, the
+    cells the policy believes hold a target (the recovery metrics compare it); stats
+    are the two fields of the sensor's statistics (CellStats or RowStats)."""
 
-    def __call__(
-        self, prec: jax.Array, hy: jax.Array, params: Params, belief: Any = None
-    ) -> jax.Array: ...
+    def __call__(self, s1, s2, params: Params, belief: Any = None) -> jax.Array: ...
 
 
 class BeliefVar(Protocol):
     """belief_var(params) -> (B,): the band variances the belief assumes; a reading in
-    band b enters prec with weight 1 / belief_var(params)[b]."""
+    band b enters the statistics with weight 1 / belief_var(params)[b]."""
 
     def __call__(self, params: Params) -> jax.Array: ...
 
 
 class Policy(NamedTuple):
-    """A policy is a table of candidate actions plus pure functions.
+    """A policy is a sensor's candidate actions plus pure functions.
 
     The functions are traced: pure JAX (no Python control flow on their array
     arguments, no side effects), and the simulator vmaps them over agents, trials and
     cells. Shapes are per agent and trial (M cells, B bands). `belief`, when passed to
-    decide or estimate, equals belief(prec, hy, params) of the same statistics: the
+    decide or estimate, equals belief(*stats, params) of the same statistics: the
     simulator passes the pooled posterior when the deciding agent sees all data
     (latency 0, no drops), so one posterior serves the metric and the decision; with
     belief None they compute it. Build one with `policy(...)`. A policy module
-    (built-in or external) exposes `make(spec, grid, visibility=None) -> Policy`.
+    (built-in or external) exposes `make(spec, sensor) -> Policy` (or, the older form,
+    `make(spec, grid, visibility=None)` over one-hot views: it gets the spec's sensor
+    rebuilt on its own table).
     """
 
-    table: ActionTable  # candidate actions (world.fov_table: the 4 M pyramid views)
+    table: ActionTable  # candidate actions (the sensor's table)
     belief: Belief
     decide: Decide
     estimate: Estimate
     belief_var: BeliefVar
+    sensor: Any = None  # the nats_jax.sensing.Sensor it acts with (None: the spec's)
+    needs: str | None = None  # statistics family its belief reads ("cells"; None: any)
 
 
 def policy(
@@ -159,17 +172,28 @@ def policy(
     decide_fn: Callable,
     estimate_fn: Callable,
     belief_var: Callable,
+    *,
+    sensor=None,
+    needs: str | None = None,
 ) -> Policy:
     """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
-    the belief b = belief_fn(prec, hy, params); it is computed when the caller passes none."""
+    the belief b = belief_fn(*stats, params); it is computed when the caller passes none.
+    sensor: the Sensor the policy acts with (`nats_jax.sensing`; its table is `table`);
+    needs: "cells" where the belief reads per-cell sums (refused with other sensors)."""
 
     def decide(key, view: View, params, belief=None):
-        b = belief_fn(view.prec, view.hy, params) if belief is None else belief
+        b = belief_fn(*view.stats, params) if belief is None else belief
         return decide_fn(key, view, b, params)
 
-    def estimate(prec, hy, params, belief=None):
-        return estimate_fn(belief_fn(prec, hy, params) if belief is None else belief, params)
+    def estimate(s1, s2, params, belief=None):  # the two fields of CellStats / RowStats
+        return estimate_fn(belief_fn(s1, s2, params) if belief is None else belief, params)
 
     return Policy(
-        table=table, belief=belief_fn, decide=decide, estimate=estimate, belief_var=belief_var
+        table=table,
+        belief=belief_fn,
+        decide=decide,
+        estimate=estimate,
+        belief_var=belief_var,
+        sensor=sensor,
+        needs=needs,
     )

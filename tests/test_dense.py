@@ -1,5 +1,5 @@
 """The dense belief through the whole simulator: NATS on the pyramid's one-hot rows
-with the dense SBL forms (`nats.parts(..., dense=True)`: (M, M) Cholesky E-step, the
+with the dense SBL forms (`sensing.pyramid.make(..., dense=True)`: (M, M) Cholesky E-step, the
 draw mu + L^-T z, the Woodbury reward over each action's 12 rows) gives the curves of
 the diagonal belief.
 
@@ -25,6 +25,7 @@ import pytest
 
 from nats_jax import config
 from nats_jax.policies import nats
+from nats_jax.sensing import pyramid
 from nats_jax.simulate import make, trial_keys
 from nats_jax.types import policy
 from nats_jax.world import make_grid
@@ -33,14 +34,14 @@ TOL = {"float64": 1e-9, "float32": 1e-5}  # relative band of L treated as a tie
 
 
 def _policy(spec, grid, dense, tol):
-    p = nats.parts(spec, grid, dense=dense)
+    p = nats.parts(spec, pyramid.make(spec, grid, dense=dense))
 
     def decide(key, view, post, params):
         L = jnp.where(p.valid, p.expected(key, view, post, params), jnp.inf)
         low = jnp.min(L)
         return jnp.argmax(L <= low + tol * jnp.abs(low)).astype(jnp.int32)
 
-    return policy(p.table, p.belief, decide, nats.sbl_estimate, p.belief_var)
+    return policy(p.table, p.belief, decide, nats.sbl_estimate, p.belief_var, sensor=p.sensor)
 
 
 def _run(run, dense, tol):

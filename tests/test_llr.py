@@ -106,10 +106,10 @@ def test_llr_recovers_where_design8_does_not(small_runs):
     params, out = small_runs
     s, rec = out["llr"]
     beta = np.asarray(s.beta) > 0
-    design8 = np.asarray(sbl.support_estimate(sbl.posterior_diag(s.prec, s.hy)[0]))
+    design8 = np.asarray(sbl.support_estimate(sbl.posterior_diag(*s.sums)[0]))
     full_llr = np.asarray(rec.full)[:, -1]
     # the metric is the estimate of the final pooled statistics
-    e = np.asarray(llr.estimate(s.prec, s.hy, s.clip, params))
+    e = np.asarray(llr.estimate(*s.sums, s.clip, params))
     assert (np.all(e == beta, axis=1) == full_llr).all()
     assert full_llr.mean() >= 0.7 and np.all(design8 == beta, axis=1).mean() <= 0.3
 
@@ -119,8 +119,8 @@ def test_the_option_changes_only_what_is_scored(small_runs):
     (s0, r0), (s1, r1) = out["policy"], out["llr"]
     for f in ("agent", "action", "time", "travel"):
         np.testing.assert_array_equal(getattr(r0, f), getattr(r1, f), err_msg=f)
-    np.testing.assert_array_equal(s0.prec, s1.prec)
-    np.testing.assert_array_equal(s0.hy, s1.hy)
+    np.testing.assert_array_equal(s0.sums.prec, s1.sums.prec)
+    np.testing.assert_array_equal(s0.sums.hy, s1.sums.hy)
     assert s0.clip.shape == (16, 0) and s1.clip.shape == (16, 64)
     assert not np.array_equal(r0.full, r1.full)
 

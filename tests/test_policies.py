@@ -18,6 +18,7 @@ import pytest
 
 from nats_jax.config import make_params
 from nats_jax.policies import available, bints, make_policy, rsi
+from nats_jax.sensing import CellStats
 from nats_jax.simulate import run_cell
 from nats_jax.types import Policy, Spec, View
 from nats_jax.world import fov_table, make_grid
@@ -59,8 +60,7 @@ def _random_stats(rng, n_read, band_var=BAND_VAR, k=3, mu_s=1.0):
 
 def _view(prec, hy, agent=0, count=0, pos=0):
     return View(
-        prec=jnp.asarray(prec),
-        hy=jnp.asarray(hy),
+        stats=CellStats(jnp.asarray(prec), jnp.asarray(hy)),
         pos=jnp.int32(pos),
         agent=jnp.int32(agent),
         count=jnp.int32(count),
@@ -179,7 +179,7 @@ def test_deterministic_given_identical_data(policy):
     counts = jnp.full(n, 4, jnp.int32) if fixed else 3 * jnp.arange(n, dtype=jnp.int32)
     f = jax.jit(
         jax.vmap(
-            lambda k, j, c, pr, h: pol.decide(k, View(pr, h, c % M, j, c), p),
+            lambda k, j, c, pr, h: pol.decide(k, View(CellStats(pr, h), c % M, j, c), p),
             in_axes=(0, 0, 0, None, None),
         )
     )

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nats_jax import config, region, sbl
+from nats_jax import config, sbl
+from nats_jax.sensing import region
 from nats_jax.simulate import make, trial_keys
 from nats_jax.world import make_grid
 

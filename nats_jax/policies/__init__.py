@@ -1,23 +1,29 @@
 """Policies. A built-in policy is one module here plus one config file in conf/policy/.
 
-Module `nats_jax.policies.<name>` exposes `make(spec, grid, visibility=None) -> Policy`.
-Any other importable module that exposes the same `make` is an external policy:
-`policy.name=<dotted.module>` (or `policy=<dotted.module>`) runs it.
+Module `nats_jax.policies.<name>` exposes `make(spec, sensor) -> Policy`: it is built on
+the sensor it acts with (`nats_jax.sensing`), so one module serves every sensor. Any
+other importable module that exposes a `make` is an external policy:
+`policy.name=<dotted.module>` (or `policy=<dotted.module>`) runs it; the older form
+`make(spec, grid, visibility=None)` over one-hot views keeps working (`attach`).
+A policy whose belief reads per-cell sums declares it (`NEEDS = "cells"` in its module,
+`Policy.needs`: BinTS, RSI), and `sensing.require` refuses it with any other sensor, in
+one line.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 from importlib import resources
 
+from nats_jax import sensing
 from nats_jax.types import Policy, Spec
 from nats_jax.world import ActionTable, Grid
 
-REGION = ("nats", "rnd", "point", "ig")  # built-ins with a region sensing variant (DESIGN 11)
-
 
 class PolicyError(ValueError):
-    """A policy name that names no built-in and no module with a valid `make`."""
+    """A policy name that names no built-in and no module with a valid `make`, or a
+    policy that cannot act with the configured sensor."""
 
 
 def available() -> list[str]:
@@ -31,16 +37,21 @@ def module_name(name: str) -> str:
     return f"nats_jax.policies.{name}" if name in available() else name
 
 
-def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    """`make(spec, grid, visibility)` of the module of `spec.policy`; PolicyError (one
-    line naming the module) when it cannot be imported, has no `make`, or its `make`
-    returns something that is not a Policy."""
+def _takes_sensor(make) -> bool:
+    """make(spec, sensor, ...) rather than the older make(spec, grid, visibility=None)."""
+    try:
+        params = list(inspect.signature(make).parameters)
+    except (TypeError, ValueError):
+        return False
+    return len(params) >= 2 and params[1] == "sensor"
+
+
+def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
+    """The policy of `spec.policy` built on `sensor` (default: the spec's,
+    `sensing.load`); PolicyError (one line naming the module) when it cannot be
+    imported, has no `make`, its `make` returns something that is not a Policy, or it
+    cannot act with the sensor (`attach`)."""
     name = module_name(spec.policy)
-    if spec.sensing == "region" and spec.policy in available() and spec.policy not in REGION:
-        raise PolicyError(
-            f"policy {spec.policy!r} has no region sensing variant (sensing=region runs "
-            f"{', '.join(REGION)} and external policies)"
-        )
     try:
         module = importlib.import_module(name)
     except Exception as e:  # an import error inside the module is the module's fault too
@@ -49,18 +60,45 @@ def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
         ) from None
     make = getattr(module, "make", None)
     if not callable(make):
-        raise PolicyError(
-            f"policy module {name!r} has no function make(spec, grid, visibility=None) -> Policy"
-        )
-    pol = make(spec, grid, visibility)
+        raise PolicyError(f"policy module {name!r} has no function make(spec, sensor) -> Policy")
+    if sensor is None:
+        sensor = sensing.load(spec, grid, visibility)
+    _require(sensor, getattr(module, "NEEDS", None), spec)
+    pol = make(spec, sensor) if _takes_sensor(make) else make(spec, grid, visibility)
     if not (
         isinstance(pol, Policy)
         and isinstance(pol.table, ActionTable)
-        and all(callable(f) for f in pol[1:])
+        and all(callable(f) for f in pol[1:5])
     ):
         raise PolicyError(
-            f"policy module {name!r}: make(spec, grid, visibility) returned "
+            f"policy module {name!r}: make(spec, sensor) returned "
             f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
             f"with nats_jax.types.policy(...))"
         )
+    return attach(pol, spec, grid, visibility, sensor)
+
+
+def attach(pol: Policy, spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
+    """`pol` with the sensor it acts with: its own, or the spec's (`sensor`, else
+    `sensing.load`) rebuilt on the policy's table where the policy made its own table of
+    one-hot views (the older `make(spec, grid, visibility)`). The one place a policy's
+    declared statistics (`Policy.needs`) meet the sensor's: PolicyError on a mismatch."""
+    if pol.sensor is None:
+        sensor = sensor if sensor is not None else sensing.load(spec, grid, visibility)
+        if pol.table is not sensor.table:
+            if sensor.on_table is None:
+                raise PolicyError(
+                    f"policy {spec.policy!r} builds its own action table; sensor "
+                    f"{sensor.name!r} needs a policy built on it, make(spec, sensor)"
+                )
+            sensor = sensor.on_table(pol.table)
+        pol = pol._replace(sensor=sensor)
+    _require(pol.sensor, pol.needs, spec)
     return pol
+
+
+def _require(sensor, needs, spec: Spec):
+    try:
+        sensing.require(sensor, needs, f"policy {spec.policy!r}")
+    except sensing.SensorError as e:
+        raise PolicyError(str(e)) from None

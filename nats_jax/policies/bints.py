@@ -39,8 +39,9 @@ import jax.numpy as jnp
 from jax.scipy.special import ndtr
 
 from nats_jax import reward
+from nats_jax.sensing import Sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import N_BANDS, Grid, fov_table
+from nats_jax.world import N_BANDS
 
 LOGIT_CLIP = 30.0  # |posterior log-odds| bound; sigmoid(30) = 1 - 9e-14
 
@@ -70,14 +71,16 @@ def error_table(beta_t, lo, band_var, mu_s):
     return after - cur
 
 
-def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    table = fov_table(grid, visibility)
+NEEDS = "cells"  # the belief reads per-cell sums (refused with other sensors)
+
+
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    table, grid = sensor.table, sensor.grid
     M = grid.M
-    view_sum = reward.make_view_sum(table, grid, N_BANDS)
+    view_sum = pyramid.view_sum(grid, table, N_BANDS)
     valid = jnp.asarray(table.any_valid)
 
-    def belief_var(params: Params):
-        return params.band_var
+    belief_var = sensor.belief_var
 
     def belief(prec, hy, params: Params):
         return log_odds(prec, hy, params, M)
@@ -90,4 +93,4 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     def estimate(lo, params: Params):
         return lo > 0
 
-    return policy(table, belief, decide, estimate, belief_var)
+    return policy(table, belief, decide, estimate, belief_var, sensor=sensor, needs=NEEDS)

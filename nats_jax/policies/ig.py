@@ -10,17 +10,18 @@ differ in the last bit of their float32 sums, and then that bit decides; the sum
 in slot order, so that bit does not depend on the batch).
 Deterministic: the key is unused, so agents with identical data choose identical
 actions (the duplication the paper reports). Travel (alpha) is a NATS score term
-and is ignored here. SBL belief and estimate.
+and is ignored here. SBL belief and estimate. The information of every action is the
+sensor's (`BeliefModel.information`; region sensing: 0.5 log(1 + x.V.x / sigma2) of
+one dense row).
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from nats_jax import reward
-from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax import reward, sbl
+from nats_jax.sensing import Sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import N_BANDS, Grid, fov_table
 
 
 def gain_table(var, band_var):
@@ -28,20 +29,15 @@ def gain_table(var, band_var):
     return 0.5 * jnp.log1p(var[:, None] / band_var[None, :])
 
 
-def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    if spec.sensing == "region":  # 0.5 log(1 + x.V.x / sigma2) over the squares
-        from nats_jax import region
-
-        return region.make_policy(spec, grid, "ig")
-    table = fov_table(grid, visibility)
-    view_sum = reward.make_view_sum(table, grid, N_BANDS)
-    valid = jnp.asarray(table.any_valid)
-
-    def belief_var(params: Params):
-        return params.band_var
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    model = sensor.model
+    valid = jnp.asarray(sensor.table.any_valid)
 
     def decide(key, view: View, post, params: Params):
-        ig = view_sum(gain_table(post[1], belief_var(params)))
+        ig = model.information(post, view.stats, sensor.belief_var(params))
         return reward.argmax_first(jnp.where(valid, ig, -jnp.inf))
 
-    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
+    def estimate(post, params: Params):
+        return sbl.support_estimate(model.mean(post))
+
+    return policy(sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor)

@@ -1,8 +1,11 @@
-"""NATS: Noise-Aware Thompson Sampling (DESIGN 3-4).
+"""NATS: Noise-Aware Thompson Sampling (DESIGN 3-4, and DESIGN 11 for dense rows).
 
-Each decision: SBL posterior of the agent's visible data, one Thompson sample
-(binarized by default), the exact expected posterior error of every field-of-view
-action from an (M, bands) table and one stencil sum, plus the optional travel term.
+Each decision: the SBL posterior of the agent's visible data, one Thompson sample
+(binarized by default), the exact expected posterior error of every action, plus the
+optional travel term. One decision path for every sensor: the posterior, the draw
+and the expected error are the sensor's (`nats_jax.sensing.BeliefModel`): for the
+pyramid an (M, bands) table and one stencil sum, for region sensing DESIGN 11's
+one-row reward from the dense posterior's factors.
 """
 
 from __future__ import annotations
@@ -12,15 +15,16 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from nats_jax import reward, sbl
+from nats_jax.sensing import Sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import N_BANDS, ActionTable, Grid, fov_table
+from nats_jax.world import ActionTable
 
 
 def sbl_belief(spec: Spec):
-    """belief(prec, hy, params) -> (mu, var, gamma): the SBL posterior (DESIGN 3)."""
+    """belief(prec, hy, params) -> (mu, var, gamma): the SBL posterior (DESIGN 3) of
+    per-cell sums (for policies of the older form that build their own table)."""
 
     def belief(prec, hy, params: Params):
         return sbl.posterior_diag(
@@ -35,95 +39,44 @@ def sbl_estimate(post, params: Params):
     return sbl.support_estimate(post[0])
 
 
-def cell_distances(grid: Grid):
-    """f(pos) -> (A,) metres from cell `pos` to each pyramid action's cell (a // 4), as
-    elementwise work on the M cells (no gather over the A actions)."""
-    x, y = (jnp.asarray(grid.xy[:, i]) for i in (0, 1))
-
-    def dist(pos):
-        d = jnp.sqrt((x - x[pos]) ** 2 + (y - y[pos]) ** 2)
-        return jnp.broadcast_to(d[:, None], (grid.M, 4)).reshape(-1)
-
-    return dist
-
-
 class Parts(NamedTuple):
-    """NATS's pieces over the pyramid actions; `make` chooses by `reward.choose_travel`
+    """NATS's pieces over a sensor's actions; `make` chooses by `reward.choose_travel`
     on `expected`'s L."""
 
     table: ActionTable
-    belief: Callable  # (prec, hy, params) -> posterior
-    expected: Callable  # (key, view, posterior, params) -> L (A,), DESIGN 4
+    belief: Callable  # (*stats, params) -> posterior
+    expected: Callable  # (key, view, posterior, params) -> L (A,), DESIGN 4 / 11
     belief_var: Callable  # params -> (B,) the belief's band variances
     dist_from: Callable  # pos -> (A,) metres
     valid: jax.Array  # bool (A,)
+    sensor: Sensor
 
 
-def parts(
-    spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False, dense: bool = False
-) -> Parts:
+def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
     """flat_noise: the belief assumes every band has band-0 variance (`nats_flat`), while
-    the world keeps its depth-aware noise.
-
-    dense: the dense SBL forms of DESIGN 11's machinery on the pyramid's one-hot rows,
-    P = diag(prec): the (M, M) Cholesky E-step (`sbl.posterior_dense`, posterior
-    (mu, cov, gamma)), the draw mu + L^-T z (`sbl.thompson_dense`) and the reward by
-    Woodbury over each action's rows (`reward.expected_mse_dense`). The same posterior,
-    draw and reward as the diagonal forms in exact arithmetic, at O(M^3) per EM sweep: a
-    check of the dense path through the whole simulator (tests/test_dense.py), not a
-    setting.
-    """
-    table = fov_table(grid, visibility)
-    valid = jnp.asarray(table.any_valid)
+    the world keeps its depth-aware noise."""
+    model = sensor.model
 
     def belief_var(params: Params):
-        bv = params.band_var
+        bv = sensor.belief_var(params)
         return jnp.full_like(bv, bv[0]) if flat_noise else bv
 
-    if dense:
-        cells, ok = np.asarray(table.cells), np.asarray(table.valid)
-        X = np.zeros(cells.shape + (grid.M + 1,), np.float32)
-        np.put_along_axis(X, cells[..., None], 1.0, axis=-1)
-        X = jnp.asarray(X[..., : grid.M] * ok[..., None])  # (A, Q, M), 0 rows if invalid
-        band = jnp.asarray(table.band)
+    def expected(key, view: View, post, params: Params):
+        bt = model.draw(key, post, view.stats)
+        if spec.binarize:
+            bt = sbl.binarize(bt, params.mu_s)
+        return model.expected_error(bt, post, view.stats, belief_var(params))
 
-        def belief(prec, hy, params: Params):
-            P = jnp.diag(prec)
-            return sbl.posterior_dense(
-                P, hy, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
-            )
-
-        def expected(key, view: View, post, params: Params):
-            mu, cov, gamma = post
-            bt = sbl.thompson_dense(key, mu, jnp.diag(view.prec), gamma)
-            if spec.binarize:
-                bt = sbl.binarize(bt, params.mu_s)
-            return reward.expected_mse_dense(
-                bt, mu, cov, X.astype(mu.dtype), belief_var(params)[band]
-            )
-
-    else:
-        view_sum = reward.make_view_sum(table, grid, N_BANDS)
-        belief = sbl_belief(spec)
-
-        def expected(key, view: View, post, params: Params):
-            mu, var, gamma = post
-            bt = sbl.thompson_diag(key, mu, var)
-            if spec.binarize:
-                bt = sbl.binarize(bt, params.mu_s)
-            tab = reward.delta_table(bt, view.prec, view.hy, gamma, belief_var(params))
-            return reward.current_error(bt, view.prec, view.hy, gamma) + view_sum(tab)
-
-    return Parts(table, belief, expected, belief_var, cell_distances(grid), valid)
+    valid = jnp.asarray(sensor.table.any_valid)
+    return Parts(
+        sensor.table, model.posterior, expected, belief_var, sensor.distances, valid, sensor
+    )
 
 
-def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -> Policy:
-    """NATS over the pyramid field-of-view actions (`parts`; flat_noise: `nats_flat`)."""
-    if spec.sensing == "region":
-        from nats_jax import region
-
-        return region.make_policy(spec, grid, "nats")
-    p = parts(spec, grid, visibility, flat_noise=flat_noise)
+def make(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Policy:
+    """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`)."""
+    p = parts(spec, sensor, flat_noise=flat_noise)
+    mean = sensor.model.mean
 
     def decide(key, view: View, post, params: Params):
         L = p.expected(key, view, post, params)
@@ -131,4 +84,7 @@ def make(spec: Spec, grid: Grid, visibility=None, *, flat_noise: bool = False) -
             L, lambda: p.dist_from(view.pos), p.valid, params.alpha, params.radius
         )
 
-    return policy(p.table, p.belief, decide, sbl_estimate, p.belief_var)
+    def estimate(post, params: Params):
+        return sbl.support_estimate(mean(post))
+
+    return policy(p.table, p.belief, decide, estimate, p.belief_var, sensor=sensor)

@@ -5,9 +5,9 @@ the band-0 variance, while the world keeps its depth-aware noise. Everything els
 from __future__ import annotations
 
 from nats_jax.policies import nats
+from nats_jax.sensing import Sensor
 from nats_jax.types import Policy, Spec
-from nats_jax.world import Grid
 
 
-def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    return nats.make(spec, grid, visibility, flat_noise=True)
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    return nats.make(spec, sensor, flat_noise=True)

@@ -1,10 +1,11 @@
 """Point: exhaustive point sensing in boustrophedon order (DESIGN 5).
 
-Actions are `world.point_table`: action m stands on cell m and senses it alone, at
-band 0 (variance sigma2 * band_scale[0]). The visit order is boustrophedon: row h = 0
-left to right (l ascending), row 1 right to left, and so on. Agent j's n-th decision
-(View.agent = j, View.count = n decisions it made before) senses
-order[(j + n * J) mod M], so agent j takes every J-th cell starting at j and wraps;
+Actions are the sensor's single-cell actions (`Sensor.point`): for the pyramid
+`world.point_table`, action m stands on cell m and senses it alone, at band 0
+(variance sigma2 * band_scale[0]); for region sensing the side-1 squares. The visit
+order is boustrophedon: row h = 0 left to right (l ascending), row 1 right to left,
+and so on. Agent j's n-th decision (View.agent = j, View.count = n decisions it made
+before) senses order[(j + n * J) mod M], so agent j takes every J-th cell starting at j and wraps;
 J is the number of agents taking part, min(Spec.J, Params.n_agents), so a program
 whose agent axis is padded for a sweep over J keeps the stride of the real team.
 Deterministic: key and data are unused. When all J agents make the same number of
@@ -21,9 +22,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax import sbl
+from nats_jax.sensing import Sensor, SensorError
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import Grid, point_table
 
 
 def boustrophedon(n1: int, n2: int) -> np.ndarray:
@@ -33,17 +34,15 @@ def boustrophedon(n1: int, n2: int) -> np.ndarray:
     return rows.reshape(-1).astype(np.int32)
 
 
-def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    if spec.sensing == "region":
-        from nats_jax import region
-
-        return region.make_policy(spec, grid, "point")
-    table = point_table(grid)  # action m senses cell m
-    order = jnp.asarray(boustrophedon(grid.n1, grid.n2))
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    if sensor.point is None:
+        raise SensorError(
+            f"policy 'point' needs single-cell actions; sensor {sensor.name!r} has none"
+        )
+    sensor, of_cell = sensor.point()  # the sensor's single-cell actions, by cell
+    grid, model = sensor.grid, sensor.model
+    order = of_cell[jnp.asarray(boustrophedon(grid.n1, grid.n2))]
     M, J = grid.M, spec.J
-
-    def belief_var(params: Params):
-        return params.band_var  # only band 0 is ever used
 
     def decide(key, view: View, post, params: Params):
         # The stride is the number of agents taking part: J slots, of which only the
@@ -51,4 +50,7 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
         n = jnp.minimum(J, params.n_agents)
         return order[(view.agent + view.count * n) % M].astype(jnp.int32)
 
-    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
+    def estimate(post, params: Params):
+        return sbl.support_estimate(model.mean(post))
+
+    return policy(sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor)

@@ -15,25 +15,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax import sbl
+from nats_jax.sensing import Sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import Grid, fov_table
 
 
-def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    if spec.sensing == "region":
-        from nats_jax import region
-
-        return region.make_policy(spec, grid, "rnd")
-    table = fov_table(grid, visibility)
-    valid = np.flatnonzero(table.any_valid)
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    model = sensor.model
+    valid = np.flatnonzero(sensor.table.any_valid)
     # A table without valid actions is rejected at config validation; keep shapes legal.
     choices = jnp.asarray((valid if valid.size else np.zeros(1)).astype(np.int32))
-
-    def belief_var(params: Params):
-        return params.band_var
 
     def decide(key, view: View, post, params: Params):
         return choices[jax.random.randint(key, (), 0, choices.shape[0])]
 
-    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
+    def estimate(post, params: Params):
+        return sbl.support_estimate(model.mean(post))
+
+    return policy(sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor)

@@ -61,8 +61,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward
+from nats_jax.sensing import Sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import Grid, fov_table
 
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
 
@@ -129,14 +129,16 @@ def info_gain(p1, lam, sigma):
     return -p0 * t0 - p1 * t1
 
 
-def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
-    table = fov_table(grid, visibility)
+NEEDS = "cells"  # the belief reads per-cell sums (refused with other sensors)
+
+
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    table, grid = sensor.table, sensor.grid
     # The view's mass ignores bands: sum pi over the valid cells (a one-band table).
-    view_mass = reward.make_view_sum(table._replace(band=np.zeros_like(table.band)), grid, 1)
+    view_mass = pyramid.view_sum(grid, table._replace(band=np.zeros_like(table.band)), 1)
     valid = jnp.asarray(table.any_valid)
 
-    def belief_var(params: Params):
-        return params.band_var
+    belief_var = sensor.belief_var
 
     def decide(key, view: View, post, params: Params):
         ig = info_gain(view_mass(post[1][:, None]), params.mu_s, jnp.sqrt(params.sigma2))
@@ -145,4 +147,4 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
     def estimate(post, params: Params):
         return post[0]
 
-    return policy(table, belief, decide, estimate, belief_var)
+    return policy(table, belief, decide, estimate, belief_var, sensor=sensor, needs=NEEDS)

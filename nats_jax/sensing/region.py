@@ -1,5 +1,8 @@
 """Region sensing (DESIGN 11): square actions, the dense SBL belief, the one-row reward.
 
+`make(spec, grid)` is the sensor (nats_jax.sensing): its statistics are the readings'
+rows (`RowStats`), gathered from the history, so the loop keeps no per-cell sums.
+
 An action senses an s x s square with one reading y = x . beta + N(0, sigma2), row
 x = 1/s on the square's cells (||x|| = 1). The belief is SBL (DESIGN 3) on dense rows.
 
@@ -15,7 +18,7 @@ identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. K >= I for an
 gamma, so its factor never breaks down; padded and unseen rows are zero rows (an
 identity block of K, exactly inert). The simulator passes only the first R rows of the
 history that can hold a reading at this step (multiples of 16 up to T,
-`Simulator.row_buckets`), so early
+`Simulator.row_buckets`, `Hints.row_buckets`), so early
 decisions cost little.
 
 Float32: the variance gamma - gamma^2 ||C e_m||^2 cancels when gamma is huge and the cell is
@@ -35,11 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from nats_jax import reward, sbl
+from nats_jax.sensing import BeliefModel, Hints, History, RowStats, Sensor
 from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
 GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
+REGION_CHUNK = 32  # trials per chunk (Hints.trial_chunk, see `make`)
 
 
 class Squares(NamedTuple):
@@ -239,71 +243,169 @@ def quad_forms(post: Posterior, B, X) -> jax.Array:
     return (X * X) @ post.gamma - jnp.sum(B * B, axis=0)
 
 
-def make_policy(spec, grid: Grid, kind: str):
-    """`nats`, `rnd`, `point` or `ig` over the square actions (the policies that work
-    with dense rows). Belief and estimate: the dense SBL posterior and DESIGN 8's
-    support."""
-    from nats_jax.types import Params, View, policy
+def sides_of(spec) -> tuple:
+    """The sides `spec` asks for (`sensing.sides`, default SIDES)."""
+    return tuple(dict(spec.sensor_options).get("sides", SIDES))
 
-    tab = table(grid, spec.sides)
-    sq = squares(grid.n1, grid.n2, spec.sides)
+
+def validate(spec, params, options: dict):
+    """This sensor's own rules, as (key, value, allowed) of the first broken one (None:
+    all hold): `sides` a list of integers >= 1 of which one fits the grid (and starting
+    with 1 for policy=point); plain Gaussian noise; no terrain; in float32 a gamma0 of
+    at most GAMMA0 (the E-step cancels beyond, see the module docstring)."""
+    sides = options.get("sides", SIDES)
+    allowed = "a list of integer square sides >= 1"
+    if isinstance(sides, (str, bytes)) or not hasattr(sides, "__iter__"):
+        return "sensing.sides", sides, allowed
+    sides = list(sides)
+    if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in sides):
+        return "sensing.sides", sides, allowed
+    fit = squares(spec.n1, spec.n2, sides).sides
+    if not fit:
+        return (
+            "sensing.sides",
+            sides,
+            f"at least one side <= min(grid.n1, grid.n2) = {min(spec.n1, spec.n2)}",
+        )
+    if spec.policy == "point" and fit[0] != 1:
+        return (
+            "sensing.sides",
+            sides,
+            "a list starting with 1 for policy=point (it senses the side-1 squares)",
+        )
+    unknown = sorted(set(options) - {"sides"})
+    if unknown:
+        return (
+            f"sensing.{unknown[0]}",
+            options[unknown[0]],
+            "no such key (sensing=region has: sides)",
+        )
+    if spec.one_sided:
+        return (
+            "noise.model",
+            "one_sided",
+            "gaussian with sensing=region (a region reading is x . beta + N(0, sigma2))",
+        )
+    if spec.terrain is not None:
+        return "terrain.kind", spec.terrain.kind, "none with sensing=region"
+    gamma0 = float(params.gamma0)
+    if params.gamma0.dtype != jnp.float64 and gamma0 > GAMMA0:
+        return (
+            "sbl.gamma0",
+            gamma0,
+            f"<= {GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
+        )
+    return None
+
+
+def make(spec, grid: Grid, visibility=None) -> Sensor:
+    """Region sensing (DESIGN 11) on `grid`: the squares of `sensing.sides` that fit.
+    No occlusion (validation refuses a terrain)."""
+    sq = squares(grid.n1, grid.n2, sides_of(spec))
+    tab = table(grid, sq.sides)
     X = jnp.asarray(rows(grid, sq))
     A = tab.pos.size
-    valid = jnp.ones(A, bool)  # every square lies inside the grid
+    xy, pos = jnp.asarray(grid.xy), jnp.asarray(tab.pos)
 
     def box(F):
         return box_sums(F, grid.n1, grid.n2, sq.sides)
 
-    def belief_var(params: Params):
+    def measure(key, beta, a, params):
+        # One reading x_a . beta + N(0, sigma2); its statistics are kept under the action.
+        n = jax.random.normal(key, (), beta.dtype)
+        y = (X[a] @ beta + jnp.sqrt(params.sigma2) * n)[None]
+        return a[None], jnp.zeros(1, jnp.int32), jnp.ones(1, bool), y
+
+    def belief_var(params):
         return jnp.broadcast_to(params.sigma2, params.band_scale.shape)
 
-    def belief(Z, u, params: Params):
+    def distances(p):
+        here, there = xy[p], xy[pos]
+        return jnp.sqrt(jnp.sum((there - here) ** 2, axis=-1))
+
+    def rows_of(hist: History, n_rows: int, seen=None) -> RowStats:
+        """(Z (n_rows, M), u (n_rows,)) of the first n_rows measurements of the history,
+        rows and readings over the noise standard deviation; rows not `seen` or not yet
+        measured (weight 0) are zero."""
+        w, wy = hist.w[:n_rows, 0], hist.wy[:n_rows, 0]
+        if seen is not None:
+            w, wy = jnp.where(seen, w, 0.0), jnp.where(seen, wy, 0.0)
+        sw = jnp.sqrt(w)
+        Z = X[hist.action[:n_rows]] * sw[:, None]
+        return RowStats(Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0))
+
+    def pooled(sums, hist: History, n_rows, n_done):
+        Z, u = rows_of(hist, n_rows)
+        seen = jnp.arange(Z.shape[0]) < n_done
+        return RowStats(Z * seen[:, None], u * seen)
+
+    def gather(hist: History, seen, n_rows):
+        return rows_of(hist, n_rows, seen[:n_rows])
+
+    def posterior(Z, u, params):
         return posterior_rows(
             Z, u, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
         )
 
-    def estimate(post, params: Params):
-        return sbl.support_estimate(post.mu)
+    def expected(bt, post, stats, var):
+        return expected_error(bt, post, var[0], box, X)
 
-    if kind == "nats":
-        xy = jnp.asarray(grid.xy)
-        pos = jnp.asarray(tab.pos)
-
-        def decide(key, view: View, post, params: Params):
-            bt = thompson_rows(key, post)
-            if spec.binarize:
-                bt = sbl.binarize(bt, params.mu_s)
-            L = expected_error(bt, post, params.sigma2, box, X)
-
-            def dist():
-                here, there = xy[view.pos], xy[pos]
-                return jnp.sqrt(jnp.sum((there - here) ** 2, axis=-1))
-
-            return reward.choose_travel(L, dist, valid, params.alpha, params.radius)
-
-    elif kind == "rnd":
-
-        def decide(key, view: View, post, params: Params):
-            return jax.random.randint(key, (), 0, A, jnp.int32)
-
-    elif kind == "point":
-        from nats_jax.policies.point import boustrophedon
-
-        # The side-1 squares come first, square h * n1 + l on cell h * n1 + l; the
-        # order and stride are the pyramid point's (policies/point.py).
-        order = jnp.asarray(boustrophedon(grid.n1, grid.n2))
-
-        def decide(key, view: View, post, params: Params):
-            n = jnp.minimum(spec.J, params.n_agents)
-            return order[(view.agent + view.count * n) % grid.M].astype(jnp.int32)
-
-    elif kind == "ig":
+    def information(post, stats, var):
         # The information of one reading: 0.5 log(1 + x.V.x / sigma2) (DESIGN 5's IG on
-        # one dense row); deterministic, ties to the lowest index.
-        def decide(key, view: View, post, params: Params):
-            xvx = jnp.maximum(quad_forms(post, box(post.D), X), 0.0)
-            return reward.argmax_first(0.5 * jnp.log1p(xvx / params.sigma2))
+        # one dense row).
+        xvx = jnp.maximum(quad_forms(post, box(post.D), X), 0.0)
+        return 0.5 * jnp.log1p(xvx / var[0])
 
-    else:
-        raise ValueError(f"no region variant of policy {kind!r}")
-    return policy(tab, belief, decide, estimate, belief_var)
+    model = BeliefModel(
+        stats="rows",
+        running=False,
+        empty=lambda dtype: (),
+        add=lambda cells, w, wy: (),
+        pooled=pooled,
+        gather=gather,
+        posterior=posterior,
+        mean=lambda post: post.mu,
+        draw=lambda key, post, stats: thompson_rows(key, post),
+        expected_error=expected,
+        information=information,
+    )
+    M = grid.M
+
+    def temp_floats(spec):  # V x_a for every action, V, and the rows' factors
+        return M * A + 2 * M * M + 3 * spec.T * M + spec.T**2
+
+    cells_of, valid_of = jnp.asarray(tab.cells), jnp.asarray(tab.valid)
+
+    def render(a):
+        return jnp.zeros(M + 1, bool).at[cells_of[a]].set(valid_of[a])[:M]
+
+    def point():
+        # The side-1 squares come first, square h * n1 + l on cell h * n1 + l.
+        return sensor, jnp.arange(M, dtype=jnp.int32)
+
+    sensor = Sensor(
+        name="region",
+        grid=grid,
+        table=tab,
+        slots=1,
+        measure=measure,
+        belief_var=belief_var,
+        distances=distances,
+        model=model,
+        # One cell at a time in chunks of REGION_CHUNK trials: the dense E-step's
+        # working set then stays in cache (16 x 16, T = 128: 187 decisions/s in chunks
+        # of 32, 146 in one batch of 256), and a trial's arrays do not depend on the
+        # sweep's other cells or, from 32 trials on, on `trials` (its float32 matrix
+        # products round by the batch shape). On CPU host devices one device: with two
+        # sharing the CPUs its LAPACK calls stall (jax 0.10.2: a 32-trial run that takes
+        # 46 s on one device did not end in 200 s on two).
+        hints=Hints(
+            trial_chunk=REGION_CHUNK,
+            row_buckets=True,
+            one_cpu_device=True,
+            temp_floats=temp_floats,
+        ),  # fmt: skip
+        point=point if sq.sides and sq.sides[0] == 1 else None,
+        render=render,
+    )
+    return sensor
