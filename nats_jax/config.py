@@ -19,7 +19,7 @@ import numpy as np
 
 from nats_jax import schema
 from nats_jax.types import Params, Spec, TerrainSpec
-from nats_jax.world import N_BANDS, fov_table, make_grid
+from nats_jax.world import N_BANDS, make_grid
 
 
 class ConfigError(ValueError):
@@ -132,13 +132,6 @@ def build(cfg: Mapping) -> Run:
         f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
         f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)",
     )
-    if not fov_table(make_grid(n1, n2)).any_valid.any():
-        raise ConfigError(
-            "grid.n1",
-            n1,
-            f"a grid with at least one valid action "
-            f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
-        )
     start = _num(cfg, "grid.start_cell")
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
 
@@ -245,7 +238,7 @@ def build(cfg: Mapping) -> Run:
     precision = _get(cfg, "precision")
     _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
     thresholds = _reporting(cfg, T)
-    sensing, sensor_options = _sensing(cfg)
+    sensing_kind, sensor_options = _sensing(cfg)
 
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
@@ -264,7 +257,7 @@ def build(cfg: Mapping) -> Run:
         cell_size=cell_size,
         start_cell=start,
         terrain=terrain,
-        sensing=sensing,
+        sensing=sensing_kind,
         sensor_options=sensor_options,
     )
     params = make_params(
@@ -286,14 +279,29 @@ def build(cfg: Mapping) -> Run:
         fail_rate=fail_rate,
         fail_times=fail_times,
     )
+    from nats_jax import sensing
     from nats_jax.policies import PolicyError
     from nats_jax.sensing import SensorError
 
     _check_sensor(spec, params)
+    try:
+        sensor = sensing.load(spec, make_grid(n1, n2, cell_size), _visibility(terrain))
+    except SensorError as e:
+        raise ConfigError("sensing.kind", sensing_kind, f"{_sensors_allowed()} ({e})") from None
+    if not sensor.table.any_valid.any():
+        raise ConfigError(
+            "grid.n1",
+            n1,
+            f"a grid with at least one valid action of sensor {sensor.name!r} "
+            f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
+        )
+    if estimate == "llr":
+        try:
+            sensing.require(sensor, "cells", "estimate=llr")
+        except SensorError as e:
+            raise ConfigError("estimate", estimate, f"policy ({e})") from None
     try:  # the first build of sensor and policy: a bad module is refused here
         _check_memory(spec, params, trials, memory_mb)
-    except SensorError as e:
-        raise ConfigError("sensing", sensing, f"{_sensors_allowed()} ({e})") from None
     except PolicyError as e:
         raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
     return Run(
@@ -370,7 +378,7 @@ def _check_sensor(spec: Spec, params: Params):
         module = importlib.import_module(name)
     except Exception as e:
         raise ConfigError(
-            "sensing", spec.sensing,
+            "sensing.kind", spec.sensing,
             f"{_sensors_allowed()} (sensor module {name!r} cannot be imported: "
             f"{type(e).__name__}: {e})",
         ) from None  # fmt: skip
@@ -428,6 +436,15 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
         f"a number whose records fit in this machine's {machine_mb:,.0f} MB "
         f"(these need about {host_mb:,.0f} MB at T={spec.T}, J={spec.J})",
     )
+
+
+def _visibility(terrain: TerrainSpec | None):
+    """The visibility matrix of a terrain (None: open ground)."""
+    if terrain is None:
+        return None
+    from nats_jax.terrain import for_spec
+
+    return for_spec(terrain)[1]
 
 
 def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from jax.scipy.special import ndtr
 
 from nats_jax import reward
-from nats_jax.sensing import Sensor, pyramid
+from nats_jax.sensing import Sensor, as_sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import N_BANDS
 
@@ -74,7 +74,8 @@ def error_table(beta_t, lo, band_var, mu_s):
 NEEDS = "cells"  # the belief reads per-cell sums (refused with other sensors)
 
 
-def make(spec: Spec, sensor: Sensor) -> Policy:
+def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
+    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
     table, grid = sensor.table, sensor.grid
     M = grid.M
     view_sum = pyramid.view_sum(grid, table, N_BANDS)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor
+from nats_jax.sensing import Sensor, as_sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
@@ -29,7 +29,8 @@ def gain_table(var, band_var):
     return 0.5 * jnp.log1p(var[:, None] / band_var[None, :])
 
 
-def make(spec: Spec, sensor: Sensor) -> Policy:
+def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
+    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
     model = sensor.model
     valid = jnp.asarray(sensor.table.any_valid)
 

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor
+from nats_jax.sensing import Sensor, as_sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import ActionTable
 
@@ -73,8 +73,10 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
     )
 
 
-def make(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Policy:
-    """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`)."""
+def make(spec: Spec, sensor: Sensor, visibility=None, *, flat_noise: bool = False) -> Policy:
+    """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`). A Grid for
+    `sensor` (the older make(spec, grid, visibility)) means the spec's sensor on it."""
+    sensor = as_sensor(spec, sensor, visibility)
     p = parts(spec, sensor, flat_noise=flat_noise)
     mean = sensor.model.mean
 

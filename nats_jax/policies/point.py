@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import sbl
-from nats_jax.sensing import Sensor, SensorError
+from nats_jax.sensing import Sensor, SensorError, as_sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
@@ -34,7 +34,8 @@ def boustrophedon(n1: int, n2: int) -> np.ndarray:
     return rows.reshape(-1).astype(np.int32)
 
 
-def make(spec: Spec, sensor: Sensor) -> Policy:
+def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
+    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
     if sensor.point is None:
         raise SensorError(
             f"policy 'point' needs single-cell actions; sensor {sensor.name!r} has none"

@@ -16,11 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import sbl
-from nats_jax.sensing import Sensor
+from nats_jax.sensing import Sensor, as_sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
-def make(spec: Spec, sensor: Sensor) -> Policy:
+def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
+    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
     model = sensor.model
     valid = np.flatnonzero(sensor.table.any_valid)
     # A table without valid actions is rejected at config validation; keep shapes legal.

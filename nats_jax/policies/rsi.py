@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward
-from nats_jax.sensing import Sensor, pyramid
+from nats_jax.sensing import Sensor, as_sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
@@ -132,7 +132,8 @@ def info_gain(p1, lam, sigma):
 NEEDS = "cells"  # the belief reads per-cell sums (refused with other sensors)
 
 
-def make(spec: Spec, sensor: Sensor) -> Policy:
+def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
+    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
     table, grid = sensor.table, sensor.grid
     # The view's mass ignores bands: sum pi over the valid cells (a one-band table).
     view_mass = pyramid.view_sum(grid, table._replace(band=np.zeros_like(table.band)), 1)

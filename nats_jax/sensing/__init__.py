@@ -170,6 +170,12 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
     return sensor
 
 
+def as_sensor(spec, sensor, visibility=None) -> Sensor:
+    """`sensor`, or where a caller of the older `make(spec, grid, visibility)` passes a
+    Grid, the spec's sensor on that grid (`load`)."""
+    return load(spec, sensor, visibility) if isinstance(sensor, Grid) else sensor
+
+
 def require(sensor: Sensor, needs: str | None, what: str):
     """The one check of a policy's (or estimate's) declared statistics family against
     the sensor's: SensorError in one line on a mismatch."""
