@@ -4,18 +4,23 @@ The functional API (imported lazily, so that `nats-sim` starts before JAX does):
 
     env = nats_jax.make(spec, params)      # Env of pure functions: init, step, run,
     state, rec = env.rollout(key, params)  # finish, rollout (nats_jax.simulate)
+
+Importing it changes no environment variable; `nats_jax.use_host_devices()` (called by
+the CLI and the benchmark) shards trials over one CPU host device per core.
 """
 
 import os
 
 
-def _host_devices():
+def use_host_devices() -> None:
     """One XLA CPU host device per core (at most 8), unless XLA_FLAGS already says how
     many: the trial axis is then sharded over them (nats_jax.programs). Measured on the
     2-core machine, 2 host devices ran the paper cell at 147-160k decisions/s against
     83-109k for one (XLA CPU's own threading of one device's program uses the second
-    core poorly). It must be set before JAX starts its CPU backend; if that has already
-    happened, it has no effect."""
+    core poorly). It sets XLA_FLAGS, so it must run before JAX starts its CPU backend
+    (if that has already happened, it has no effect). `import nats_jax` does not call
+    it: `nats-sim`, its launchers' jobs and `python -m nats_jax.bench` do; API users call
+    it first thing for the same speed."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         n = min(
@@ -26,8 +31,6 @@ def _host_devices():
         )
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
-
-_host_devices()
 
 __version__ = "0.1.0"
 

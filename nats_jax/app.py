@@ -10,6 +10,7 @@ import time
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+import nats_jax
 from hydra_plugins.nats_jax_launcher import nats_local
 
 CONFIG_PATH = "pkg://nats_jax.conf"
@@ -245,6 +246,8 @@ def _print_summary(s: dict, out_dir: str):
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
+    nats_jax.use_host_devices()  # a launcher's fresh worker, before JAX starts
+
     run(cfg, HydraConfig.get().runtime.output_dir)
 
 
@@ -289,6 +292,7 @@ def _check_output_dir(argv: list[str]):
 
 
 def cli():
+    nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
     sys.argv[1:] = _policy_overrides(sys.argv[1:])
     _check_output_dir(sys.argv[1:])
     nats_local.register()

@@ -236,6 +236,9 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--json", action="store_true", help="print one JSON line per cell")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     args = ap.parse_args(argv)
+    import nats_jax
+
+    nats_jax.use_host_devices()  # before JAX starts: one CPU host device per core
     os.environ["NATS_JAX_COMPILE_CACHE"] = "off"  # cold compile times (subprocesses too)
     import logging
 

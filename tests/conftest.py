@@ -1,9 +1,14 @@
 """Shared fixtures."""
 
 import hydra
-import jax
-import pytest
-from hydra import initialize_config_module
+
+import nats_jax
+
+nats_jax.use_host_devices()  # as the CLI does, before JAX starts (tests then shard alike)
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+from hydra import initialize_config_module  # noqa: E402
 
 
 @pytest.fixture

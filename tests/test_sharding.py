@@ -55,9 +55,19 @@ def test_two_host_devices_equal_one(tmp_path):
 
 
 def test_default_is_one_host_device_per_core(tmp_path):
-    """Without XLA_FLAGS, importing nats_jax gives one CPU host device per core (at most
-    8); an XLA_FLAGS that sets the count is left alone."""
-    code = "import nats_jax, jax, os; print(jax.local_device_count(), len(os.sched_getaffinity(0)))"
+    """Without XLA_FLAGS, nats_jax.use_host_devices() (the CLI's and the benchmark's
+    call) gives one CPU host device per core (at most 8); an XLA_FLAGS that sets the
+    count is left alone; importing nats_jax alone changes no environment variable."""
+    plain = "import os; e = dict(os.environ); import nats_jax; print(e == dict(os.environ))"
+    env0 = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run(
+        [sys.executable, "-c", plain], env=env0, check=True, capture_output=True, text=True
+    )
+    assert out.stdout.split() == ["True"]
+    code = (
+        "import nats_jax; nats_jax.use_host_devices(); import jax, os; "
+        "print(jax.local_device_count(), len(os.sched_getaffinity(0)))"
+    )
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
     out = subprocess.run(
