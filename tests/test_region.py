@@ -52,24 +52,20 @@ def test_box_sums_are_the_rows_product(shape, sides):
     assert np.abs(got - F @ X.T).max() < 1e-5
 
 
-def test_measurement_space_posterior_is_the_dense_one():
+def test_measurement_space_posterior_is_the_dense_one(x64):
     """Woodbury form vs the (M, M) Cholesky form (sbl.posterior_dense), float64, at the
     paper's gamma0 and the region default."""
-    jax.config.update("jax_enable_x64", True)
-    try:
-        _, _, X = _rows(6, 6)
-        for gamma0 in (1e8, region.GAMMA0):
-            for t in (3, 20, 50):  # fewer and more readings than M = 36
-                Z, u = _data(X, t, 0.05, seed=t)
-                post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u), gamma0=gamma0)
-                mu, cov, gamma = sbl.posterior_dense(
-                    jnp.asarray(Z.T @ Z), jnp.asarray(Z.T @ u), gamma0=gamma0
-                )
-                assert np.allclose(post.mu, mu, atol=1e-7, rtol=1e-6)
-                assert np.allclose(post.gamma, gamma, rtol=1e-6)
-                assert np.allclose(region.posterior_cov(post), cov, rtol=1e-5, atol=1e-8)
-    finally:
-        jax.config.update("jax_enable_x64", False)
+    _, _, X = _rows(6, 6)
+    for gamma0 in (1e8, region.GAMMA0):
+        for t in (3, 20, 50):  # fewer and more readings than M = 36
+            Z, u = _data(X, t, 0.05, seed=t)
+            post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u), gamma0=gamma0)
+            mu, cov, gamma = sbl.posterior_dense(
+                jnp.asarray(Z.T @ Z), jnp.asarray(Z.T @ u), gamma0=gamma0
+            )
+            assert np.allclose(post.mu, mu, atol=1e-7, rtol=1e-6)
+            assert np.allclose(post.gamma, gamma, rtol=1e-6)
+            assert np.allclose(region.posterior_cov(post), cov, rtol=1e-5, atol=1e-8)
 
 
 def test_one_hot_rows_give_the_diagonal_posterior():
@@ -87,19 +83,15 @@ def test_one_hot_rows_give_the_diagonal_posterior():
     assert np.allclose(post.gamma, gamma, rtol=1e-4)
 
 
-def test_float32_agrees_with_float64():
+def test_float32_agrees_with_float64(x64):
     _, _, X = _rows(8, 8)
     outs = {}
-    jax.config.update("jax_enable_x64", True)
-    try:
-        for dt in (np.float64, np.float32):
-            for sigma2 in (0.005, 1.0):
-                for t in (10, 60, 128):
-                    Z, u = _data(X, t, sigma2, seed=t)
-                    p = region.posterior_rows(jnp.asarray(Z, dt), jnp.asarray(u, dt))
-                    outs[dt, sigma2, t] = np.asarray(p.mu, np.float64)
-    finally:
-        jax.config.update("jax_enable_x64", False)
+    for dt in (np.float64, np.float32):
+        for sigma2 in (0.005, 1.0):
+            for t in (10, 60, 128):
+                Z, u = _data(X, t, sigma2, seed=t)
+                p = region.posterior_rows(jnp.asarray(Z, dt), jnp.asarray(u, dt))
+                outs[dt, sigma2, t] = np.asarray(p.mu, np.float64)
     for (dt, sigma2, t), mu in outs.items():
         if dt is np.float32:
             ref = outs[np.float64, sigma2, t]
@@ -241,39 +233,35 @@ def test_region_sync_latency_drops_and_failures_run():
 
 
 @pytest.mark.parametrize("n", [5, 16, 48, 128])
-def test_inverse_cholesky_is_the_inverse_factor(n):
+def test_inverse_cholesky_is_the_inverse_factor(x64, n):
     """W = L^-1 of K's lower Cholesky factor, by halves with LAPACK leaves (float64 to
     1e-10 of numpy's; float32: W K W^T = I to 1e-5 at condition numbers up to ~1e6)."""
     rng = np.random.default_rng(n)
     Y = rng.normal(size=(3, n, 2 * n)) * np.sqrt(rng.uniform(1, 1e4, (3, 1, 2 * n)))
     K = np.eye(n) + Y @ Y.swapaxes(-1, -2) / (2 * n)
     ref = np.linalg.inv(np.linalg.cholesky(K))
-    jax.config.update("jax_enable_x64", True)
-    try:
-        W = np.asarray(region.inverse_cholesky(jnp.asarray(K)))
-    finally:
-        jax.config.update("jax_enable_x64", False)
+    W = np.asarray(region.inverse_cholesky(jnp.asarray(K)))
     assert np.abs(W - ref).max() <= 1e-10 * np.abs(ref).max()
     assert np.allclose(np.triu(W, 1), 0.0)
     W32 = np.asarray(region.inverse_cholesky(jnp.asarray(K, jnp.float32)), np.float64)
     assert np.abs(W32 @ K @ W32.swapaxes(-1, -2) - np.eye(n)).max() < 1e-5
 
 
-def test_ig_quad_forms_are_x_v_x():
-    """x_a . V x_a of every square by window sums equals the dense V's (float64, 1e-9),
-    and IG picks the square with the largest 0.5 log(1 + x.V.x / sigma2)."""
+def test_ig_quad_forms_are_x_v_x(x64):
+    """x_a . V x_a of every square by window sums equals the dense V's (float64, 1e-9)."""
     grid, sq, X = _rows(6, 5)
     Z, u = _data(X, 12, 0.5, seed=2)
-    jax.config.update("jax_enable_x64", True)
-    try:
-        post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
-        box = lambda F: region.box_sums(F, 6, 5, sq.sides)  # noqa: E731
-        q = np.asarray(region.quad_forms(post, box(post.D), jnp.asarray(X)))
-        V = np.asarray(region.posterior_cov(post))
-    finally:
-        jax.config.update("jax_enable_x64", False)
+    post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
+    box = lambda F: region.box_sums(F, 6, 5, sq.sides)  # noqa: E731
+    q = np.asarray(region.quad_forms(post, box(post.D), jnp.asarray(X)))
+    V = np.asarray(region.posterior_cov(post))
     ref = np.einsum("am,mn,an->a", X, V, X)
     assert np.abs(q - ref).max() <= 1e-9 * ref.max()
+
+
+def test_ig_runs_deterministically():
+    """IG under region sensing (the square with the largest 0.5 log(1 + x.V.x / sigma2))
+    opens every trial alike."""
     rec = _rollout(_build(**{"policy.name": "ig"}))
     first = np.asarray(rec.action)[:, 0]
     assert (first == first[0]).all()  # deterministic: every trial opens alike

@@ -113,23 +113,35 @@ def test_bad_value_refused_in_validation(build, overrides, key):
     assert e.value.key == key and "allowed" in str(e.value) and "\n" not in str(e.value)
 
 
+def _f(x):
+    return float(np.asarray(x))
+
+
+# Each accepted extreme, and what the built Run must then hold.
 GOOD = [
-    ["k=0"],
-    ["grid.n1=2", "grid.n2=2", "k=4"],
-    ["J=16", "grid.n1=4", "grid.n2=4", "T=16"],
-    ["noise.sigma2=1e-8"],
-    ["noise.sigma2=10"],
-    ["precision=float64"],
-    ["report_T=[1,128]"],
-    ["thresholds=[0.01,0.99]"],
-    ["sim.fail_times=[1.5,null]"],
-    ["estimate=llr"],
+    (["k=0"], lambda r: r.k == 0 and int(r.params.k) == 0),
+    (["grid.n1=2", "grid.n2=2", "k=4"], lambda r: (r.spec.M, r.k) == (4, 4)),
+    (
+        ["J=16", "grid.n1=4", "grid.n2=4", "T=16"],
+        lambda r: (r.J, r.spec.J, r.spec.T) == (16, 16, 16),
+    ),
+    (["noise.sigma2=1e-8"], lambda r: abs(_f(r.params.sigma2) - 1e-8) < 1e-14),
+    (["noise.sigma2=10"], lambda r: _f(r.params.sigma2) == 10.0),
+    (["precision=float64"], lambda r: r.precision == "float64"),
+    (["report_T=[1,128]"], lambda r: r.report_T == [1, 128]),
+    (["thresholds=[0.01,0.99]"], lambda r: r.thresholds == [0.01, 0.99]),
+    (
+        ["sim.fail_times=[1.5,null]"],
+        lambda r: np.asarray(r.params.fail_times).tolist() == [1.5, np.inf],
+    ),
+    (["estimate=llr"], lambda r: r.spec.estimate == "llr"),
 ]
 
 
-@pytest.mark.parametrize("overrides", GOOD, ids=[" ".join(o) for o in GOOD])
-def test_valid_extremes_accepted(build, overrides):
-    build(*overrides)
+@pytest.mark.parametrize("overrides,holds", GOOD, ids=[" ".join(o) for o, _ in GOOD])
+def test_valid_extremes_accepted(build, overrides, holds):
+    """Accepted, and the Run carries the extreme value (not a default in its place)."""
+    assert holds(build(*overrides))
 
 
 def test_default_report_points_lie_within_T(compose):
