@@ -35,14 +35,16 @@ def use_host_devices() -> None:
 __version__ = "0.1.0"
 
 _API = {
-    "make": "simulate",
+    "make": "api",
     "Env": "simulate",
+    "validate": "config",
+    "build": "config",
     "trial_keys": "simulate",
     "Spec": "types",
     "Params": "types",
     "Policy": "types",
     "policy": "types",
-    "make_params": "config",
+    "make_params": "api",
     "run_cell": "runner",
     "run_cells": "runner",
 }

@@ -19,7 +19,7 @@ import numpy as np
 
 from nats_jax import schema
 from nats_jax.types import Params, Spec, TerrainSpec
-from nats_jax.world import N_BANDS, make_grid
+from nats_jax.world import make_grid
 
 
 class ConfigError(ValueError):
@@ -110,21 +110,103 @@ class Run(NamedTuple):
     thresholds: list[float]  # time-to-threshold levels
 
 
-def build(cfg: Mapping) -> Run:
-    """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
-    lacks take the schema's defaults)."""
-    n1 = _num(cfg, "grid.n1")
-    n2 = _num(cfg, "grid.n2")
-    _check(n1 >= 1, "grid.n1", n1, "an integer >= 1")
-    _check(n2 >= 1, "grid.n2", n2, "an integer >= 1")
-    M = n1 * n2
-    cell_size = _num(cfg, "grid.cell_size")
-    _check(cell_size > 0, "grid.cell_size", cell_size, "a number > 0")
-    memory_mb = _num(cfg, "sim.memory_mb")
-    _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
-    # The action table (4 M actions) must exist before the full estimate of
-    # `_check_memory` can be made; this lower bound of it (its per-action temporaries,
-    # 16 floats each, see runner.bytes_per_trial) keeps a huge grid from allocating.
+def read(cfg: Mapping) -> dict:
+    """Every schema key's value in cfg (its default where cfg lacks it), of the key's
+    type: numbers finite (ints in the int32 range), booleans, lists of numbers; null
+    only where the key may be null. ConfigError (one line) for a value of the wrong type."""
+    out = {}
+    for k, f in schema.leaves():
+        kind = str(f.type)
+        nullable = "None" in kind or f.default is None
+        v = _get(cfg, k)
+        if k == "policy.name":
+            v = _get(cfg, "policy.name", _get(cfg, "policy", _D.policy.name))
+        if v is None and nullable:
+            out[k] = None
+        elif kind.startswith(("int", "float")):
+            out[k] = _num(cfg, k)
+        elif kind.startswith("bool"):
+            out[k] = _bool(cfg, k)
+        elif kind.startswith("tuple"):
+            check = f.metadata.get("check")
+            item = f.metadata.get("item") or float
+            allowed = check.allowed if check else f"a list of {item.__name__}s"
+            out[k] = _list(cfg, k, item, allowed)
+        else:
+            out[k] = v
+    return out
+
+
+def check_keys(values: Mapping[str, Any]):
+    """The one loop over the keys' own rules (`check=` beside each key in
+    nats_jax/schema.py): ConfigError naming the first key whose value breaks its rule.
+    Null values of nullable keys are not checked; keys `values` lacks are skipped."""
+    for k, f in schema.leaves():
+        check = f.metadata.get("check")
+        if check is not None and k in values and values[k] is not None:
+            v = values[k]
+            _check(check.ok(v), k, list(v) if isinstance(v, tuple) else v, check.allowed)
+
+
+def values_of(spec: Spec, params: Params) -> dict:
+    """The config keys' values that a (Spec, Params) pair holds (what `nats_jax.make`
+    validates for API users; inverse of build's mapping, up to float rounding)."""
+    f = lambda x: float(np.asarray(x))  # noqa: E731
+    inv = f(params.inv_speed)
+    radius = f(params.radius)
+    n = int(np.asarray(params.n_agents))
+    return {
+        "grid.n1": spec.n1,
+        "grid.n2": spec.n2,
+        "grid.cell_size": spec.cell_size,
+        "grid.start_cell": spec.start_cell,
+        "k": int(np.asarray(params.k)),
+        "J": min(spec.J, n),
+        "T": spec.T,
+        "policy.name": spec.policy,
+        "sim.mode": spec.mode,
+        "sim.jitter": f(params.jitter),
+        "sim.latency": f(params.latency),
+        "sim.p_drop": f(params.p_drop),
+        "sim.sense_time": f(params.sense_time),
+        "sim.speed": None if inv == 0 else 1.0 / inv,
+        "sim.fail_rate": f(params.fail_rate),
+        "sim.fail_times": tuple(
+            None if np.isinf(t) else float(t) for t in np.asarray(params.fail_times).ravel()
+        ),
+        "mu_s": f(params.mu_s),
+        "noise.model": "one_sided" if spec.one_sided else "gaussian",
+        "noise.sigma2": f(params.sigma2),
+        "noise.band_scale": tuple(float(x) for x in np.asarray(params.band_scale).ravel()),
+        "estimate": spec.estimate,
+        "sbl.a": f(params.a),
+        "sbl.b": f(params.b),
+        "sbl.gamma0": f(params.gamma0),
+        "sbl.em_iters": spec.em_iters,
+        "reward.alpha": f(params.alpha),
+        "reward.radius": None if np.isinf(radius) else radius,
+        "precision": "float64" if params.gamma0.dtype == np.float64 else "float32",
+    }
+
+
+def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: int = 1,
+             memory_mb: float = _D.sim.memory_mb):  # fmt: skip
+    """The one validation of a cell, for `build` and for the Python API
+    (`nats_jax.make(spec, params)`): every key's own rule (`check_keys`, of `values`,
+    by default those the spec and params hold), the rules across keys, the sensor's
+    own rules (its module's `validate`), then the sensor and the policy are built (a
+    bad module, a policy that needs other statistics, and a cell that does not fit
+    sim.memory_mb are refused here). ConfigError, one line, for the first broken rule."""
+    from nats_jax import sensing
+    from nats_jax.policies import PolicyError
+    from nats_jax.sensing import SensorError
+
+    v = values_of(spec, params) if values is None else dict(values)
+    check_keys(v)
+    n1, n2, M, J, T = spec.n1, spec.n2, spec.M, v["J"], spec.T
+    # The action table must exist before the full estimate of `_check_memory` can be
+    # made; this lower bound of it (4 M actions of 16 floats, see
+    # runner.bytes_per_trial) keeps a huge grid from allocating.
     _check(
         M * 4 * 16 * 4 <= memory_mb * 2**20,
         "grid.n1",
@@ -132,162 +214,23 @@ def build(cfg: Mapping) -> Run:
         f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
         f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)",
     )
-    start = _num(cfg, "grid.start_cell")
+    start = v["grid.start_cell"]
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
-
-    k = _num(cfg, "k")
-    _check(0 <= k <= M, "k", k, f"an integer in [0, M={M}]")
-    J = _num(cfg, "J")
-    _check(J >= 1, "J", J, "an integer >= 1")
-    T = _num(cfg, "T")
+    _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
     _check(T >= J, "T", T, f"an integer >= J={J}")
-    trials = _num(cfg, "trials")
-    _check(trials >= 1, "trials", trials, "an integer >= 1")
-    _num(cfg, "seed")
-
-    policy = _get(cfg, "policy.name", _get(cfg, "policy", _D.policy.name))
-    _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
-
-    mode = _get(cfg, "sim.mode")
-    _check(mode in ("async", "sync"), "sim.mode", mode, "async, sync")
-    jitter = _num(cfg, "sim.jitter")
-    _check(0 <= jitter < 1, "sim.jitter", jitter, "a number in [0, 1)")
-    latency = _num(cfg, "sim.latency")
-    _check(latency >= 0, "sim.latency", latency, "a number >= 0")
-    p_drop = _num(cfg, "sim.p_drop")
-    _check(0 <= p_drop <= 1, "sim.p_drop", p_drop, "a number in [0, 1]")
-    J_max = _get(cfg, "sim.J_max")
+    J_max = v.get("sim.J_max")
     if J_max is not None:
-        J_max = _num(cfg, "sim.J_max")
         _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
-    sense_time = _num(cfg, "sim.sense_time")
-    _check(sense_time > 0, "sim.sense_time", sense_time, "a number > 0")
-    speed = _get(cfg, "sim.speed")
-    if speed is not None:
-        speed = _num(cfg, "sim.speed")
-        _check(speed > 0, "sim.speed", speed, "null (travel takes no time) or a number > 0")
-    fail_rate = _num(cfg, "sim.fail_rate")
-    _check(fail_rate >= 0, "sim.fail_rate", fail_rate, "a number >= 0")
-    fail_times = _list(cfg, "sim.fail_times", float, "a list of finite times or nulls")
+    fail_times = list(v["sim.fail_times"])
     _check(
-        len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
-        "sim.fail_times",
-        fail_times,
+        len(fail_times) <= J, "sim.fail_times", fail_times,
         f"at most J={J} times >= 0 (null: never fails)",
-    )
-
-    mu_s = _num(cfg, "mu_s")
-    _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
-    samples = _get(cfg, "noise.samples")
-    if samples:
-        path = samples_path(samples)
-        _check(
-            path is not None,
-            "noise.samples",
-            samples,
-            "a CSV file of distance,confidence samples (relative to the working folder "
-            "or the repository)",
-        )
-        from nats_jax import noise_model
-
-        try:
-            band_var = fitted_band_variances(path, cell_size, mu_s)
-        except ValueError as e:
-            raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
-        # A degenerate sample set (every confidence at mu_s, say) fits no curve.
-        _check(
-            all(math.isfinite(v) and v > 0 for v in band_var),
-            "noise.samples",
-            samples,
-            f"samples whose fitted band variances are finite and > 0 (fitted {band_var} "
-            f"from {path})",
-        )
-        sigma2, scale = noise_model.to_sigma2_band_scale(band_var)
-    else:
-        sigma2 = _num(cfg, "noise.sigma2")
-        _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
-        allowed = f"a list of {N_BANDS} finite numbers > 0"
-        scale = _list(cfg, "noise.band_scale", float, allowed)
-        _check(
-            len(scale) == N_BANDS and all(x is not None and x > 0 for x in scale),
-            "noise.band_scale",
-            scale,
-            allowed,
-        )
-    model = _get(cfg, "noise.model")
-    _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
-    estimate = _get(cfg, "estimate")
-    _check(estimate in ESTIMATES, "estimate", estimate, ", ".join(ESTIMATES))
-    terrain = _terrain(cfg, n1, n2, cell_size)
-
-    a = _num(cfg, "sbl.a")
-    _check(a > 0, "sbl.a", a, "a number > 0")
-    b = _num(cfg, "sbl.b")
-    _check(b >= 0, "sbl.b", b, "a number >= 0")
-    gamma0 = _num(cfg, "sbl.gamma0")
-    _check(gamma0 > 0, "sbl.gamma0", gamma0, "a number > 0")
-    em_iters = _num(cfg, "sbl.em_iters")
-    _check(em_iters >= 0, "sbl.em_iters", em_iters, "an integer >= 0")
-    binarize = _bool(cfg, "sbl.binarize")
-    alpha = _num(cfg, "reward.alpha")
-    _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
-    radius = _get(cfg, "reward.radius")
-    if radius is not None:
-        radius = _num(cfg, "reward.radius")
-        _check(radius >= 0, "reward.radius", radius, "null (all actions) or metres >= 0")
-    precision = _get(cfg, "precision")
-    _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
-    thresholds = _reporting(cfg, T)
-    sensing_kind, sensor_options = _sensing(cfg)
-
-    # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
-    # program (sync rounds would pay for the idle slots, so sync is never padded).
-    slots = J_max if (J_max is not None and mode == "async") else J
-    spec = Spec(
-        n1=n1,
-        n2=n2,
-        J=slots,
-        T=T,
-        policy=policy,
-        mode=mode,
-        em_iters=em_iters,
-        binarize=binarize,
-        one_sided=model == "one_sided",
-        estimate=estimate,
-        cell_size=cell_size,
-        start_cell=start,
-        terrain=terrain,
-        sensing=sensing_kind,
-        sensor_options=sensor_options,
-    )
-    params = make_params(
-        k=k,
-        mu_s=mu_s,
-        sigma2=sigma2,
-        band_scale=scale,
-        a=a,
-        b=b,
-        gamma0=gamma0,
-        alpha=alpha,
-        radius=radius,
-        jitter=jitter,
-        latency=latency,
-        p_drop=p_drop,
-        n_agents=J,
-        sense_time=sense_time,
-        speed=speed,
-        fail_rate=fail_rate,
-        fail_times=fail_times,
-    )
-    from nats_jax import sensing
-    from nats_jax.policies import PolicyError
-    from nats_jax.sensing import SensorError
-
+    )  # fmt: skip
     _check_sensor(spec, params)
     try:
-        sensor = sensing.load(spec, make_grid(n1, n2, cell_size), _visibility(terrain))
+        sensor = sensing.load(spec, make_grid(n1, n2, spec.cell_size), _visibility(spec.terrain))
     except SensorError as e:
-        raise ConfigError("sensing.kind", sensing_kind, f"{_sensors_allowed()} ({e})") from None
+        raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({e})") from None
     if not sensor.table.any_valid.any():
         raise ConfigError(
             "grid.n1",
@@ -295,27 +238,115 @@ def build(cfg: Mapping) -> Run:
             f"a grid with at least one valid action of sensor {sensor.name!r} "
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
-    if estimate == "llr":
+    if spec.estimate == "llr":
         try:
             sensing.require(sensor, "cells", "estimate=llr")
         except SensorError as e:
-            raise ConfigError("estimate", estimate, f"policy ({e})") from None
+            raise ConfigError("estimate", spec.estimate, f"policy ({e})") from None
     try:  # the first build of sensor and policy: a bad module is refused here
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
-        raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
+        raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
+
+
+def build(cfg: Mapping) -> Run:
+    """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
+    lacks take the schema's defaults): values of the right types (`read`), each key's
+    own rule (`check_keys`), the noise and terrain the keys describe, then `validate`
+    (the rules across keys, the sensor's and the policy's)."""
+    v = read(cfg)
+    check_keys(v)
+    n1, n2, J, T = v["grid.n1"], v["grid.n2"], v["J"], v["T"]
+    policy = v["policy.name"]
+    _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
+    samples = v["noise.samples"]
+    if samples:
+        sigma2, scale = _fitted(samples, v["grid.cell_size"], v["mu_s"])
+    else:
+        sigma2, scale = _num(cfg, "noise.sigma2"), v["noise.band_scale"]
+        _check(scale is not None, "noise.band_scale", scale, "a list of 3 finite numbers > 0")
+    terrain = _terrain(cfg, n1, n2, v["grid.cell_size"])
+    thresholds = _reporting(cfg, T)
+    sensing_kind, sensor_options = _sensing(cfg)
+    mode, J_max = v["sim.mode"], v["sim.J_max"]
+    # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
+    # program (sync rounds would pay for the idle slots, so sync is never padded).
+    slots = J_max if (J_max is not None and J_max >= J and mode == "async") else J
+    spec = Spec(
+        n1=n1,
+        n2=n2,
+        J=slots,
+        T=T,
+        policy=policy,
+        mode=mode,
+        em_iters=v["sbl.em_iters"],
+        binarize=v["sbl.binarize"],
+        one_sided=v["noise.model"] == "one_sided",
+        estimate=v["estimate"],
+        cell_size=v["grid.cell_size"],
+        start_cell=v["grid.start_cell"],
+        terrain=terrain,
+        sensing=sensing_kind,
+        sensor_options=sensor_options,
+    )
+    params = make_params(
+        k=v["k"],
+        mu_s=v["mu_s"],
+        sigma2=sigma2,
+        band_scale=scale,
+        a=v["sbl.a"],
+        b=v["sbl.b"],
+        gamma0=v["sbl.gamma0"],
+        alpha=v["reward.alpha"],
+        radius=v["reward.radius"],
+        jitter=v["sim.jitter"],
+        latency=v["sim.latency"],
+        p_drop=v["sim.p_drop"],
+        n_agents=J,
+        sense_time=v["sim.sense_time"],
+        speed=v["sim.speed"],
+        fail_rate=v["sim.fail_rate"],
+        fail_times=v["sim.fail_times"],
+    )
+    validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
     return Run(
         spec=spec,
         params=params,
-        trials=trials,
-        seed=_num(cfg, "seed"),
-        k=k,
+        trials=v["trials"],
+        seed=v["seed"],
+        k=v["k"],
         J=J,
-        memory_mb=memory_mb,
-        precision=precision,
+        memory_mb=v["sim.memory_mb"],
+        precision=v["precision"],
         report_T=report_points(cfg, T),
         thresholds=thresholds,
     )
+
+
+def _fitted(samples, cell_size: float, mu_s: float):
+    """(sigma2, band_scale) of the depth-noise curve fitted to a samples file."""
+    path = samples_path(samples)
+    _check(
+        path is not None,
+        "noise.samples",
+        samples,
+        "a CSV file of distance,confidence samples (relative to the working folder "
+        "or the repository)",
+    )
+    from nats_jax import noise_model
+
+    try:
+        band_var = fitted_band_variances(path, cell_size, mu_s)
+    except ValueError as e:
+        raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
+    # A degenerate sample set (every confidence at mu_s, say) fits no curve.
+    _check(
+        all(math.isfinite(v) and v > 0 for v in band_var),
+        "noise.samples",
+        samples,
+        f"samples whose fitted band variances are finite and > 0 (fitted {band_var} from {path})",
+    )
+    return noise_model.to_sigma2_band_scale(band_var)
 
 
 def _policies_allowed() -> str:
@@ -389,24 +420,19 @@ def _check_sensor(spec: Spec, params: Params):
 
 
 def _reporting(cfg, T: int):
-    """Keys that change only what is reported or how: checked like the others, so that
-    a bad one fails before the simulation and not after it."""
+    """Keys that change only what is reported or how (their own rules are checked by
+    `check_keys`): report_T within [1, T], the aggregate's kind and threshold."""
     if _get(cfg, "report_T") is not None:
         allowed = f"null or a list of integers in [1, T={T}]"
         report = _list(cfg, "report_T", int, allowed)
         _check(all(1 <= t <= T for t in report), "report_T", report, allowed)
-    allowed = "a list of numbers in (0, 1)"
-    thresholds = _list(cfg, "thresholds", float, allowed)
-    _check(all(0 < t < 1 for t in thresholds), "thresholds", thresholds, allowed)
-    for key in ("progress", "resume", "render"):
-        _bool(cfg, key)
     from nats_jax.aggregate import KINDS, THRESHOLDS
 
     kind = _get(cfg, "aggregate.kind")
     _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
     thr = _num(cfg, "aggregate.threshold")
     _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
-    return thresholds
+    return list(_list(cfg, "thresholds", float, "a list of numbers in (0, 1)"))
 
 
 def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
@@ -448,8 +474,9 @@ def _visibility(terrain: TerrainSpec | None):
 
 
 def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
+    """The terrain the keys describe (their own rules are `check_keys`'s): the fine
+    pixel divides the cell, a file is a readable height map of the grid's size."""
     kind = _get(cfg, "terrain.kind")
-    _check(kind in ("none", "generated", "file"), "terrain.kind", kind, "none, generated, file")
     if kind == "none":
         return None
     fine = _num(cfg, "terrain.fine_size")
@@ -475,11 +502,8 @@ def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
         except ValueError as e:
             raise ConfigError("terrain.path", path, f"a valid height map ({e})") from None
     height = _num(cfg, "terrain.observer_height")
-    _check(height >= 0, "terrain.observer_height", height, "a number >= 0")
     frac = _num(cfg, "terrain.visible_fraction")
-    _check(0 < frac <= 1, "terrain.visible_fraction", frac, "a number in (0, 1]")
     relief = _num(cfg, "terrain.relief_m")
-    _check(relief >= 0, "terrain.relief_m", relief, "a number >= 0")
     return TerrainSpec(
         kind=kind,
         n1=n1,

@@ -12,14 +12,52 @@ conf/experiment/) are overrides written by hand.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 
-def key(default, doc: str = ""):
-    """A config key: its default and its documentation (a line of conf/config.yaml;
-    a doc may hold several lines)."""
-    return field(default=default, metadata={"doc": doc})
+class Check(NamedTuple):
+    """A key's own rule: `ok(value)` for a value of the key's type (null values of a
+    nullable key are not checked), and what is allowed (the error's text)."""
+
+    ok: Callable[[Any], bool]
+    allowed: str
+
+
+def one_of(*names: str) -> Check:
+    return Check(lambda v: v in names, ", ".join(names))
+
+
+def above(lo, what="a number") -> Check:
+    return Check(lambda v: v > lo, f"{what} > {lo:g}")
+
+
+def at_least(lo, what="a number") -> Check:
+    return Check(lambda v: v >= lo, f"{what} >= {lo:g}")
+
+
+def between(lo, hi, what="a number", hi_open=False, lo_open=False) -> Check:
+    def ok(v):
+        return (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+
+    return Check(ok, f"{what} in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}")
+
+
+def each(rule: Callable[[Any], bool], allowed: str, length: int | None = None) -> Check:
+    """A list whose every (non-null) element satisfies `rule` (and of `length`)."""
+
+    def ok(v):
+        return (length is None or len(v) == length) and all(x is None or rule(x) for x in v)
+
+    return Check(ok, allowed)
+
+
+def key(default, doc: str = "", check: Check | None = None, item: type | None = None):
+    """A config key: its default, its documentation (a line of conf/config.yaml; a doc
+    may hold several lines), its own rule `check` (applied by `config.check_keys`, with
+    every other key's, in one loop) and, for a list, the type of its elements."""
+    return field(default=default, metadata={"doc": doc, "check": check, "item": item})
 
 
 def group(cls, doc: str = ""):
@@ -34,54 +72,79 @@ class PolicyConf:
 
 @dataclass(frozen=True)
 class GridConf:
-    n1: int = key(16, "columns (index l)")
-    n2: int = key(16, "rows (index h)")
-    cell_size: float = key(1.0, "metres per cell (travel)")
+    n1: int = key(16, "columns (index l)", at_least(1, "an integer"))
+    n2: int = key(16, "rows (index h)", at_least(1, "an integer"))
+    cell_size: float = key(1.0, "metres per cell (travel)", above(0))
     start_cell: int = key(0, "cell every agent stands on at time 0")
 
 
 @dataclass(frozen=True)
 class TerrainConf:
-    kind: str = key("none", "none | generated | file")
+    kind: str = key("none", "none | generated | file", one_of("none", "generated", "file"))
     path: str | None = key(None, "file: .npy (metres) or GeoTIFF (extra nats_jax[geotiff])")
     seed: int = key(0, "generated: seeded spectral terrain")
-    relief_m: float = key(21.0, "generated: max - min height (the paper's field: 21 m)")
+    relief_m: float = key(
+        21.0, "generated: max - min height (the paper's field: 21 m)", at_least(0)
+    )
     fine_size: float = key(5.0, "metres per fine pixel; grid.cell_size / fine_size an integer")
-    observer_height: float = key(2.0, "metres above the ground at the agent's cell")
+    observer_height: float = key(2.0, "metres above the ground at the agent's cell", at_least(0))
     visible_fraction: float = key(
-        0.5, "a slot is valid if at least this much of its cell is in sight"
+        0.5,
+        "a slot is valid if at least this much of its cell is in sight",
+        between(0, 1, lo_open=True),
     )
 
 
 @dataclass(frozen=True)
 class SimConf:
-    mode: str = key("async", "async | sync")
-    jitter: float = key(0.5, "task duration 1 + U(-jitter, jitter), jitter in [0, 1)")
-    latency: float = key(0.0, "others see a measurement this long after it completes")
-    p_drop: float = key(0.0, "probability a measurement never reaches another agent")
-    sense_time: float = key(1.0, "base task duration")
+    mode: str = key("async", "async | sync", one_of("async", "sync"))
+    jitter: float = key(
+        0.5, "task duration 1 + U(-jitter, jitter), jitter in [0, 1)", between(0, 1, hi_open=True)
+    )
+    latency: float = key(0.0, "others see a measurement this long after it completes", at_least(0))
+    p_drop: float = key(0.0, "probability a measurement never reaches another agent", between(0, 1))
+    sense_time: float = key(1.0, "base task duration", above(0))
     speed: float | None = key(
         None,
         "metres per time unit; null = travel takes no time (durations\n"
         "are sense_time * (1 + U(-jitter, jitter)) + distance / speed)",
+        Check(lambda v: v > 0, "null (travel takes no time) or a number > 0"),
     )
-    fail_rate: float = key(0.0, "agents fail for good at Exponential(fail_rate) times (0: never)")
-    fail_times: tuple = key((), "or at configured times, agents 0, 1, ... (null: never)")
+    fail_rate: float = key(
+        0.0, "agents fail for good at Exponential(fail_rate) times (0: never)", at_least(0)
+    )
+    fail_times: tuple = key(
+        (),
+        "or at configured times, agents 0, 1, ... (null: never)",
+        each(lambda t: t >= 0, "a list of times >= 0 (null: never fails)"),
+        item=float,
+    )
     J_max: int | None = key(
         None,
         "async: pad the agent axis to J_max slots, so a sweep over J <= J_max\n"
         "compiles once (results identical to the unpadded run)",
     )
-    memory_mb: float = key(4096, "device memory bound: bigger cells run in chunks of trials")
+    memory_mb: float = key(
+        4096, "device memory bound: bigger cells run in chunks of trials", above(0)
+    )
 
 
 @dataclass(frozen=True)
 class NoiseConf:
     """Depth bands (DESIGN 2): slot row b has noise variance sigma2 * band_scale[b]."""
 
-    model: str = key("one_sided", "one_sided (clipped, detector-like) | gaussian")
-    sigma2: float | None = key(0.005, "band-0 noise variance")
-    band_scale: tuple | None = key((1.0, 4.0, 9.0), "per-band variance multipliers")
+    model: str = key(
+        "one_sided",
+        "one_sided (clipped, detector-like) | gaussian",
+        one_of("one_sided", "gaussian"),
+    )
+    sigma2: float | None = key(0.005, "band-0 noise variance", above(0))
+    band_scale: tuple | None = key(
+        (1.0, 4.0, 9.0),
+        "per-band variance multipliers",
+        each(lambda x: x > 0, "a list of 3 finite numbers > 0", length=3),
+        item=float,
+    )
     samples: str | None = key(
         None, "a CSV of (distance, confidence) samples replaces sigma2/band_scale"
     )
@@ -101,20 +164,21 @@ class SensingConf:
 
 @dataclass(frozen=True)
 class SBLConf:
-    a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances")
-    b: float = key(1.0)
-    gamma0: float = key(1.0e8, "EM starts from gamma = gamma0")
-    em_iters: int = key(30)
+    a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances", above(0))
+    b: float = key(1.0, "", at_least(0))
+    gamma0: float = key(1.0e8, "EM starts from gamma = gamma0", above(0))
+    em_iters: int = key(30, "", at_least(0, "an integer"))
     binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}")
 
 
 @dataclass(frozen=True)
 class RewardConf:
-    alpha: float = key(0.0, "travel weight; 0 = no travel term")
+    alpha: float = key(0.0, "travel weight; 0 = no travel term", at_least(0))
     radius: float | None = key(
         None,
         "NATS candidates: actions within this many metres of the agent\n"
         "(the paper's local action set); null = every action (DESIGN 4)",
+        Check(lambda v: v >= 0, "null (all actions) or metres >= 0"),
     )
 
 
@@ -130,18 +194,21 @@ class Config:
     """Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005)."""
 
     k: int = key(5, "number of targets (0 <= k <= M)")
-    J: int = key(4, "agents")
+    J: int = key(4, "agents", at_least(1, "an integer"))
     T: int = key(128, "measurements per trial, all agents together (T >= J)")
-    trials: int = key(40, "seeded trials; trial i uses fold_in(PRNGKey(seed), i)")
+    trials: int = key(
+        40, "seeded trials; trial i uses fold_in(PRNGKey(seed), i)", at_least(1, "an integer")
+    )
     seed: int = key(0)
-    mu_s: float = key(1.0, "target signal")
-    precision: str = key("float32", "float32 | float64")
+    mu_s: float = key(1.0, "target signal", above(0))
+    precision: str = key("float32", "float32 | float64", one_of("float32", "float64"))
     estimate: str = key(
         "policy",
         "the support the recovery metrics score: policy = DESIGN 8 (the SBL\n"
         "estimate mu > max(mu)/2; BinTS's MAP, RSI's declared set), the paper's\n"
         "metric | llr = every cell's likelihood-ratio test of the pooled data\n"
         "under the world's noise model, clip masses exact (nats_jax/llr.py)",
+        one_of("policy", "llr"),
     )
     policy: PolicyConf = group(PolicyConf)
     grid: GridConf = group(GridConf)
@@ -154,9 +221,14 @@ class Config:
     sbl: SBLConf = group(SBLConf)
     reward: RewardConf = group(RewardConf)
     report_T: tuple | None = key(
-        None, "recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T"
+        None, "recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T", item=int
     )
-    thresholds: tuple = key((0.5, 0.7), "time to mean full recovery > threshold")
+    thresholds: tuple = key(
+        (0.5, 0.7),
+        "time to mean full recovery > threshold",
+        each(lambda t: 0 < t < 1, "a list of numbers in (0, 1)"),
+        item=float,
+    )
     progress: bool = key(True, "progress bar on runs longer than ~2 s")
     render: bool = key(False, "also write episode.gif (or .mp4) and episode.png of trial 0")
     resume: bool = key(
@@ -188,6 +260,17 @@ def _field(dotted: str) -> tuple[dataclasses.Field, Any]:
 def default(dotted: str) -> Any:
     """The default of a dotted key (`"grid.n1"` -> 16)."""
     return _field(dotted)[1]
+
+
+def leaves(node=None, prefix: str = ""):
+    """(dotted key, field) of every key of the schema (groups walked), in order."""
+    node = DEFAULTS if node is None else node
+    for f in dataclasses.fields(node):
+        v = getattr(node, f.name)
+        if dataclasses.is_dataclass(v):
+            yield from leaves(v, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}", f
 
 
 def number_type(dotted: str) -> type:

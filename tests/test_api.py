@@ -198,3 +198,41 @@ def test_readme_python_api_example(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(block, "README.md", "exec"), {})
     assert (tmp_path / "curve.png").exists()
+
+
+@pytest.mark.parametrize(
+    "spec_kw,params_kw,key",
+    [
+        ({}, {"k": 300}, "k"),  # k > M = 256
+        ({"T": 2}, {}, "T"),  # T < J
+        ({"start_cell": 999}, {}, "grid.start_cell"),
+        ({"policy": "bints", "sensing": "region", "one_sided": False}, {"gamma0": 1e4}, "policy"),
+        ({"sensing": "no_such_sensor_module"}, {}, "sensing.kind"),
+        ({"policy": "no_such_policy_module"}, {}, "policy"),
+        ({"estimate": "llr", "sensing": "region", "one_sided": False}, {"gamma0": 1e4}, "estimate"),
+        ({"sensing": "region"}, {"gamma0": 1e4}, "noise.model"),
+    ],
+)
+def test_python_api_validates_what_build_validates(spec_kw, params_kw, key):
+    """nats_jax.make refuses, with config.build's one-line ConfigError, what the CLI
+    refuses (issue 23's "The Python API validates what config.build validates")."""
+    with pytest.raises(config.ConfigError) as e:
+        nats_jax.make(Spec(**spec_kw), nats_jax.make_params(**params_kw))
+    assert e.value.key == key and "\n" not in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize(
+    "kw,key",
+    [({"sigma2": -1.0}, "noise.sigma2"), ({"jitter": 1.0}, "sim.jitter"), ({"p_drop": 2.0}, "sim.p_drop"),
+     ({"band_scale": (1.0, 0.0, 9.0)}, "noise.band_scale"), ({"a": 0.0}, "sbl.a")],
+)  # fmt: skip
+def test_make_params_checks_each_number(kw, key):
+    with pytest.raises(config.ConfigError) as e:
+        nats_jax.make_params(**kw)
+    assert e.value.key == key
+
+
+def test_build_and_the_api_share_one_validation(compose):
+    """A Run that config.build accepts passes nats_jax.make's validation unchanged."""
+    run = config.build(compose("k=3", "sim.latency=0.5", "sensing=region", "policy=ig"))
+    nats_jax.make(run.spec, run.params)  # no error

@@ -1,0 +1,25 @@
+"""The public functional API (`nats_jax.make`, `nats_jax.make_params`): the same
+validation as `config.build` (`config.validate`), so a cell the CLI refuses is refused
+here too, with the same one-line ConfigError; then the pure trial functions of
+`nats_jax.simulate.make` (the runner and the program cache call that one directly,
+on specs that were validated already)."""
+
+from __future__ import annotations
+
+from nats_jax import config, simulate
+from nats_jax.types import Params, Spec
+
+
+def make(spec: Spec, params: Params | None = None, **kwargs) -> simulate.Env:
+    """`simulate.make(spec, params, **kwargs)` after `config.validate(spec, params)`
+    (spec alone: the parameters' defaults)."""
+    config.validate(spec, params if params is not None else config.make_params())
+    return simulate.make(spec, params, **kwargs)
+
+
+def make_params(**kwargs) -> Params:
+    """`config.make_params(**kwargs)` after each number's own rule (`config.check_keys`;
+    rules that need the spec, such as k <= M, are `make`'s)."""
+    params = config.make_params(**kwargs)
+    config.check_keys(config.values_of(Spec(), params))
+    return params
