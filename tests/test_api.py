@@ -223,9 +223,14 @@ def test_python_api_validates_what_build_validates(spec_kw, params_kw, key):
 
 @pytest.mark.parametrize(
     "kw,key",
-    [({"sigma2": -1.0}, "noise.sigma2"), ({"jitter": 1.0}, "sim.jitter"), ({"p_drop": 2.0}, "sim.p_drop"),
-     ({"band_scale": (1.0, 0.0, 9.0)}, "noise.band_scale"), ({"a": 0.0}, "sbl.a")],
-)  # fmt: skip
+    [
+        ({"sigma2": -1.0}, "noise.sigma2"),
+        ({"jitter": 1.0}, "sim.jitter"),
+        ({"p_drop": 2.0}, "sim.p_drop"),
+        ({"band_scale": (1.0, 0.0, 9.0)}, "noise.band_scale"),
+        ({"a": 0.0}, "sbl.a"),
+    ],
+)
 def test_make_params_checks_each_number(kw, key):
     with pytest.raises(config.ConfigError) as e:
         nats_jax.make_params(**kw)
