@@ -46,3 +46,23 @@ def sim(compose):
         return app.run(compose(*app._policy_overrides(list(args))), str(out))
 
     return sim_
+
+
+SUBPROCESS_MODULES = {"test_cli", "test_launchers", "test_sharding", "test_notebook"}
+
+
+def pytest_collection_modifyitems(items):
+    """Marks `subprocess` every test that starts another process: the modules that are
+    about processes (CLI, launchers, sharding, the notebook's kernel) and any test whose
+    code calls nats_sim(...) or subprocess. The fast suite is
+    `pytest -m "not slow and not subprocess"`."""
+    import inspect
+
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        try:
+            source = inspect.getsource(item.function)
+        except (OSError, TypeError):
+            source = ""
+        if module in SUBPROCESS_MODULES or "nats_sim(" in source or "subprocess." in source:
+            item.add_marker(pytest.mark.subprocess)
