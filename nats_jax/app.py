@@ -10,6 +10,7 @@ import time
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+import nats_jax
 from hydra_plugins.nats_jax_launcher import nats_local
 
 CONFIG_PATH = "pkg://nats_jax.conf"
@@ -245,6 +246,8 @@ def _print_summary(s: dict, out_dir: str):
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
+    nats_jax.use_host_devices()  # a launcher's fresh worker, before JAX starts
+
     run(cfg, HydraConfig.get().runtime.output_dir)
 
 
@@ -253,15 +256,19 @@ def _policy_overrides(argv: list[str]) -> list[str]:
     of a swept list) is not a built-in, the override becomes `policy.name=NAME` (the
     built-ins' files hold nothing but their name), so `policy=mylab.policy` runs an
     external policy module and `policy=nats,mylab.policy` sweeps both. A bad name is
-    then refused by config validation with one line."""
+    then refused by config validation with one line. `sensing=NAME` alike: a user's
+    sensor module becomes `sensing.kind=NAME`."""
     from nats_jax.policies import available
+    from nats_jax.sensing import BUILTIN
 
+    groups = {"policy": (available(), "name"), "sensing": (BUILTIN, "kind")}
     out = []
     for arg in argv:
         key, eq, value = arg.partition("=")
-        if eq and key == "policy" and "(" not in value:  # leave sweep functions to Hydra
-            if any(v not in available() for v in value.split(",")):
-                arg = f"policy.name={value}"
+        if eq and key in groups and "(" not in value:  # leave sweep functions to Hydra
+            names, field = groups[key]
+            if any(v not in names for v in value.split(",")):
+                arg = f"{key}.{field}={value}"
         out.append(arg)
     return out
 
@@ -285,6 +292,7 @@ def _check_output_dir(argv: list[str]):
 
 
 def cli():
+    nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
     sys.argv[1:] = _policy_overrides(sys.argv[1:])
     _check_output_dir(sys.argv[1:])
     nats_local.register()

@@ -19,7 +19,7 @@ import numpy as np
 
 from nats_jax import schema
 from nats_jax.types import Params, Spec, TerrainSpec
-from nats_jax.world import N_BANDS, fov_table, make_grid
+from nats_jax.world import make_grid
 
 
 class ConfigError(ValueError):
@@ -110,21 +110,103 @@ class Run(NamedTuple):
     thresholds: list[float]  # time-to-threshold levels
 
 
-def build(cfg: Mapping) -> Run:
-    """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
-    lacks take the schema's defaults)."""
-    n1 = _num(cfg, "grid.n1")
-    n2 = _num(cfg, "grid.n2")
-    _check(n1 >= 1, "grid.n1", n1, "an integer >= 1")
-    _check(n2 >= 1, "grid.n2", n2, "an integer >= 1")
-    M = n1 * n2
-    cell_size = _num(cfg, "grid.cell_size")
-    _check(cell_size > 0, "grid.cell_size", cell_size, "a number > 0")
-    memory_mb = _num(cfg, "sim.memory_mb")
-    _check(memory_mb > 0, "sim.memory_mb", memory_mb, "a number > 0")
-    # The action table (4 M actions) must exist before the full estimate of
-    # `_check_memory` can be made; this lower bound of it (its per-action temporaries,
-    # 16 floats each, see runner.bytes_per_trial) keeps a huge grid from allocating.
+def read(cfg: Mapping) -> dict:
+    """Every schema key's value in cfg (its default where cfg lacks it), of the key's
+    type: numbers finite (ints in the int32 range), booleans, lists of numbers; null
+    only where the key may be null. ConfigError (one line) for a value of the wrong type."""
+    out = {}
+    for k, f in schema.leaves():
+        kind = str(f.type)
+        nullable = "None" in kind or f.default is None
+        v = _get(cfg, k)
+        if k == "policy.name":
+            v = _get(cfg, "policy.name", _get(cfg, "policy", _D.policy.name))
+        if v is None and nullable:
+            out[k] = None
+        elif kind.startswith(("int", "float")):
+            out[k] = _num(cfg, k)
+        elif kind.startswith("bool"):
+            out[k] = _bool(cfg, k)
+        elif kind.startswith("tuple"):
+            check = f.metadata.get("check")
+            item = f.metadata.get("item") or float
+            allowed = check.allowed if check else f"a list of {item.__name__}s"
+            out[k] = _list(cfg, k, item, allowed)
+        else:
+            out[k] = v
+    return out
+
+
+def check_keys(values: Mapping[str, Any]):
+    """The one loop over the keys' own rules (`check=` beside each key in
+    nats_jax/schema.py): ConfigError naming the first key whose value breaks its rule.
+    Null values of nullable keys are not checked; keys `values` lacks are skipped."""
+    for k, f in schema.leaves():
+        check = f.metadata.get("check")
+        if check is not None and k in values and values[k] is not None:
+            v = values[k]
+            _check(check.ok(v), k, list(v) if isinstance(v, tuple) else v, check.allowed)
+
+
+def values_of(spec: Spec, params: Params) -> dict:
+    """The config keys' values that a (Spec, Params) pair holds (what `nats_jax.make`
+    validates for API users; inverse of build's mapping, up to float rounding)."""
+    f = lambda x: float(np.asarray(x))  # noqa: E731
+    inv = f(params.inv_speed)
+    radius = f(params.radius)
+    n = int(np.asarray(params.n_agents))
+    return {
+        "grid.n1": spec.n1,
+        "grid.n2": spec.n2,
+        "grid.cell_size": spec.cell_size,
+        "grid.start_cell": spec.start_cell,
+        "k": int(np.asarray(params.k)),
+        "J": min(spec.J, n),
+        "T": spec.T,
+        "policy.name": spec.policy,
+        "sim.mode": spec.mode,
+        "sim.jitter": f(params.jitter),
+        "sim.latency": f(params.latency),
+        "sim.p_drop": f(params.p_drop),
+        "sim.sense_time": f(params.sense_time),
+        "sim.speed": None if inv == 0 else 1.0 / inv,
+        "sim.fail_rate": f(params.fail_rate),
+        "sim.fail_times": tuple(
+            None if np.isinf(t) else float(t) for t in np.asarray(params.fail_times).ravel()
+        ),
+        "mu_s": f(params.mu_s),
+        "noise.model": "one_sided" if spec.one_sided else "gaussian",
+        "noise.sigma2": f(params.sigma2),
+        "noise.band_scale": tuple(float(x) for x in np.asarray(params.band_scale).ravel()),
+        "estimate": spec.estimate,
+        "sbl.a": f(params.a),
+        "sbl.b": f(params.b),
+        "sbl.gamma0": f(params.gamma0),
+        "sbl.em_iters": spec.em_iters,
+        "reward.alpha": f(params.alpha),
+        "reward.radius": None if np.isinf(radius) else radius,
+        "precision": "float64" if params.gamma0.dtype == np.float64 else "float32",
+    }
+
+
+def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: int = 1,
+             memory_mb: float = _D.sim.memory_mb):  # fmt: skip
+    """The one validation of a cell, for `build` and for the Python API
+    (`nats_jax.make(spec, params)`): every key's own rule (`check_keys`, of `values`,
+    by default those the spec and params hold), the rules across keys, the sensor's
+    own rules (its module's `validate`), then the sensor and the policy are built (a
+    bad module, a policy that needs other statistics, and a cell that does not fit
+    sim.memory_mb are refused here). ConfigError, one line, for the first broken rule."""
+    from nats_jax import sensing
+    from nats_jax.policies import PolicyError
+    from nats_jax.sensing import SensorError
+
+    v = values_of(spec, params) if values is None else dict(values)
+    check_keys(v)
+    n1, n2, M, J, T = spec.n1, spec.n2, spec.M, v["J"], spec.T
+    # The action table must exist before the full estimate of `_check_memory` can be
+    # made; this lower bound of it (4 M actions of 16 floats, see
+    # runner.bytes_per_trial) keeps a huge grid from allocating.
     _check(
         M * 4 * 16 * 4 <= memory_mb * 2**20,
         "grid.n1",
@@ -132,124 +214,64 @@ def build(cfg: Mapping) -> Run:
         f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
         f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)",
     )
-    if not fov_table(make_grid(n1, n2)).any_valid.any():
+    start = v["grid.start_cell"]
+    _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
+    _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
+    _check(T >= J, "T", T, f"an integer >= J={J}")
+    J_max = v.get("sim.J_max")
+    if J_max is not None:
+        _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
+    fail_times = list(v["sim.fail_times"])
+    _check(
+        len(fail_times) <= J, "sim.fail_times", fail_times,
+        f"at most J={J} times >= 0 (null: never fails)",
+    )  # fmt: skip
+    _check_sensor(spec, params)
+    try:
+        sensor = sensing.load(spec, make_grid(n1, n2, spec.cell_size), _visibility(spec.terrain))
+    except SensorError as e:
+        raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({e})") from None
+    if not sensor.table.any_valid.any():
         raise ConfigError(
             "grid.n1",
             n1,
-            f"a grid with at least one valid action "
+            f"a grid with at least one valid action of sensor {sensor.name!r} "
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
-    start = _num(cfg, "grid.start_cell")
-    _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
-
-    k = _num(cfg, "k")
-    _check(0 <= k <= M, "k", k, f"an integer in [0, M={M}]")
-    J = _num(cfg, "J")
-    _check(J >= 1, "J", J, "an integer >= 1")
-    T = _num(cfg, "T")
-    _check(T >= J, "T", T, f"an integer >= J={J}")
-    trials = _num(cfg, "trials")
-    _check(trials >= 1, "trials", trials, "an integer >= 1")
-    _num(cfg, "seed")
-
-    policy = _get(cfg, "policy.name", _get(cfg, "policy", _D.policy.name))
-    _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
-
-    mode = _get(cfg, "sim.mode")
-    _check(mode in ("async", "sync"), "sim.mode", mode, "async, sync")
-    jitter = _num(cfg, "sim.jitter")
-    _check(0 <= jitter < 1, "sim.jitter", jitter, "a number in [0, 1)")
-    latency = _num(cfg, "sim.latency")
-    _check(latency >= 0, "sim.latency", latency, "a number >= 0")
-    p_drop = _num(cfg, "sim.p_drop")
-    _check(0 <= p_drop <= 1, "sim.p_drop", p_drop, "a number in [0, 1]")
-    J_max = _get(cfg, "sim.J_max")
-    if J_max is not None:
-        J_max = _num(cfg, "sim.J_max")
-        _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
-    sense_time = _num(cfg, "sim.sense_time")
-    _check(sense_time > 0, "sim.sense_time", sense_time, "a number > 0")
-    speed = _get(cfg, "sim.speed")
-    if speed is not None:
-        speed = _num(cfg, "sim.speed")
-        _check(speed > 0, "sim.speed", speed, "null (travel takes no time) or a number > 0")
-    fail_rate = _num(cfg, "sim.fail_rate")
-    _check(fail_rate >= 0, "sim.fail_rate", fail_rate, "a number >= 0")
-    fail_times = _list(cfg, "sim.fail_times", float, "a list of finite times or nulls")
-    _check(
-        len(fail_times) <= J and all(t is None or t >= 0 for t in fail_times),
-        "sim.fail_times",
-        fail_times,
-        f"at most J={J} times >= 0 (null: never fails)",
-    )
-
-    mu_s = _num(cfg, "mu_s")
-    _check(mu_s > 0, "mu_s", mu_s, "a number > 0")
-    samples = _get(cfg, "noise.samples")
-    if samples:
-        path = samples_path(samples)
-        _check(
-            path is not None,
-            "noise.samples",
-            samples,
-            "a CSV file of distance,confidence samples (relative to the working folder "
-            "or the repository)",
-        )
-        from nats_jax import noise_model
-
+    if spec.estimate == "llr":
         try:
-            band_var = fitted_band_variances(path, cell_size, mu_s)
-        except ValueError as e:
-            raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
-        # A degenerate sample set (every confidence at mu_s, say) fits no curve.
-        _check(
-            all(math.isfinite(v) and v > 0 for v in band_var),
-            "noise.samples",
-            samples,
-            f"samples whose fitted band variances are finite and > 0 (fitted {band_var} "
-            f"from {path})",
-        )
-        sigma2, scale = noise_model.to_sigma2_band_scale(band_var)
+            sensing.require(sensor, "cells", "estimate=llr")
+        except SensorError as e:
+            raise ConfigError("estimate", spec.estimate, f"policy ({e})") from None
+    try:  # the first build of sensor and policy: a bad module is refused here
+        _check_memory(spec, params, trials, memory_mb)
+    except PolicyError as e:
+        raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
+
+
+def build(cfg: Mapping) -> Run:
+    """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
+    lacks take the schema's defaults): values of the right types (`read`), each key's
+    own rule (`check_keys`), the noise and terrain the keys describe, then `validate`
+    (the rules across keys, the sensor's and the policy's)."""
+    v = read(cfg)
+    check_keys(v)
+    n1, n2, J, T = v["grid.n1"], v["grid.n2"], v["J"], v["T"]
+    policy = v["policy.name"]
+    _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
+    samples = v["noise.samples"]
+    if samples:
+        sigma2, scale = _fitted(samples, v["grid.cell_size"], v["mu_s"])
     else:
-        sigma2 = _num(cfg, "noise.sigma2")
-        _check(sigma2 > 0, "noise.sigma2", sigma2, "a number > 0")
-        allowed = f"a list of {N_BANDS} finite numbers > 0"
-        scale = _list(cfg, "noise.band_scale", float, allowed)
-        _check(
-            len(scale) == N_BANDS and all(x is not None and x > 0 for x in scale),
-            "noise.band_scale",
-            scale,
-            allowed,
-        )
-    model = _get(cfg, "noise.model")
-    _check(model in ("one_sided", "gaussian"), "noise.model", model, "one_sided, gaussian")
-    estimate = _get(cfg, "estimate")
-    _check(estimate in ESTIMATES, "estimate", estimate, ", ".join(ESTIMATES))
-    terrain = _terrain(cfg, n1, n2, cell_size)
-
-    a = _num(cfg, "sbl.a")
-    _check(a > 0, "sbl.a", a, "a number > 0")
-    b = _num(cfg, "sbl.b")
-    _check(b >= 0, "sbl.b", b, "a number >= 0")
-    gamma0 = _num(cfg, "sbl.gamma0")
-    _check(gamma0 > 0, "sbl.gamma0", gamma0, "a number > 0")
-    em_iters = _num(cfg, "sbl.em_iters")
-    _check(em_iters >= 0, "sbl.em_iters", em_iters, "an integer >= 0")
-    binarize = _bool(cfg, "sbl.binarize")
-    alpha = _num(cfg, "reward.alpha")
-    _check(alpha >= 0, "reward.alpha", alpha, "a number >= 0")
-    radius = _get(cfg, "reward.radius")
-    if radius is not None:
-        radius = _num(cfg, "reward.radius")
-        _check(radius >= 0, "reward.radius", radius, "null (all actions) or metres >= 0")
-    precision = _get(cfg, "precision")
-    _check(precision in ("float32", "float64"), "precision", precision, "float32, float64")
+        sigma2, scale = _num(cfg, "noise.sigma2"), v["noise.band_scale"]
+        _check(scale is not None, "noise.band_scale", scale, "a list of 3 finite numbers > 0")
+    terrain = _terrain(cfg, n1, n2, v["grid.cell_size"])
     thresholds = _reporting(cfg, T)
-    sensing, sides = _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain)
-
+    sensing_kind, sensor_options = _sensing(cfg)
+    mode, J_max = v["sim.mode"], v["sim.J_max"]
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
-    slots = J_max if (J_max is not None and mode == "async") else J
+    slots = J_max if (J_max is not None and J_max >= J and mode == "async") else J
     spec = Spec(
         n1=n1,
         n2=n2,
@@ -257,53 +279,74 @@ def build(cfg: Mapping) -> Run:
         T=T,
         policy=policy,
         mode=mode,
-        em_iters=em_iters,
-        binarize=binarize,
-        one_sided=model == "one_sided",
-        estimate=estimate,
-        cell_size=cell_size,
-        start_cell=start,
+        em_iters=v["sbl.em_iters"],
+        binarize=v["sbl.binarize"],
+        one_sided=v["noise.model"] == "one_sided",
+        estimate=v["estimate"],
+        cell_size=v["grid.cell_size"],
+        start_cell=v["grid.start_cell"],
         terrain=terrain,
-        sensing=sensing,
-        sides=sides,
+        sensing=sensing_kind,
+        sensor_options=sensor_options,
     )
     params = make_params(
-        k=k,
-        mu_s=mu_s,
+        k=v["k"],
+        mu_s=v["mu_s"],
         sigma2=sigma2,
         band_scale=scale,
-        a=a,
-        b=b,
-        gamma0=gamma0,
-        alpha=alpha,
-        radius=radius,
-        jitter=jitter,
-        latency=latency,
-        p_drop=p_drop,
+        a=v["sbl.a"],
+        b=v["sbl.b"],
+        gamma0=v["sbl.gamma0"],
+        alpha=v["reward.alpha"],
+        radius=v["reward.radius"],
+        jitter=v["sim.jitter"],
+        latency=v["sim.latency"],
+        p_drop=v["sim.p_drop"],
         n_agents=J,
-        sense_time=sense_time,
-        speed=speed,
-        fail_rate=fail_rate,
-        fail_times=fail_times,
+        sense_time=v["sim.sense_time"],
+        speed=v["sim.speed"],
+        fail_rate=v["sim.fail_rate"],
+        fail_times=v["sim.fail_times"],
     )
-    from nats_jax.policies import PolicyError
-
-    try:  # the first build of the policy: a bad external module is refused here
-        _check_memory(spec, params, trials, memory_mb)
-    except PolicyError as e:
-        raise ConfigError("policy", policy, f"{_policies_allowed()} ({e})") from None
+    validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
     return Run(
         spec=spec,
         params=params,
-        trials=trials,
-        seed=_num(cfg, "seed"),
-        k=k,
+        trials=v["trials"],
+        seed=v["seed"],
+        k=v["k"],
         J=J,
-        memory_mb=memory_mb,
-        precision=precision,
+        memory_mb=v["sim.memory_mb"],
+        precision=v["precision"],
         report_T=report_points(cfg, T),
         thresholds=thresholds,
     )
+
+
+def _fitted(samples, cell_size: float, mu_s: float):
+    """(sigma2, band_scale) of the depth-noise curve fitted to a samples file."""
+    path = samples_path(samples)
+    _check(
+        path is not None,
+        "noise.samples",
+        samples,
+        "a CSV file of distance,confidence samples (relative to the working folder "
+        "or the repository)",
+    )
+    from nats_jax import noise_model
+
+    try:
+        band_var = fitted_band_variances(path, cell_size, mu_s)
+    except ValueError as e:
+        raise ConfigError("noise.samples", samples, f"readable samples ({e})") from None
+    # A degenerate sample set (every confidence at mu_s, say) fits no curve.
+    _check(
+        all(math.isfinite(v) and v > 0 for v in band_var),
+        "noise.samples",
+        samples,
+        f"samples whose fitted band variances are finite and > 0 (fitted {band_var} from {path})",
+    )
+    return noise_model.to_sigma2_band_scale(band_var)
 
 
 def _policies_allowed() -> str:
@@ -324,82 +367,72 @@ def report_points(cfg: Mapping, T: int) -> list[int]:
     return sorted({max(1, round(T * f)) for f in (0.25, 0.375, 0.5, 0.75, 1.0)})
 
 
-def _sensing(cfg, n1, n2, policy, model, gamma0, precision, terrain):
-    """(kind, sides) of the sensing model; region sensing (DESIGN 11) reads plain
-    Gaussian noise, runs the policies with a dense-row variant, and in float32 needs
-    gamma0 <= region.GAMMA0 (its E-step cancels beyond, see nats_jax/region.py)."""
-    from nats_jax import region
-    from nats_jax.policies import REGION, available
-
+def _sensing(cfg):
+    """(module name, options) of the sensor: `sensing.kind` and its own keys beside
+    it (checked by the sensor module's `validate`, see `_check_sensor`)."""
     kind = _get(cfg, "sensing.kind")
-    _check(kind in ("pyramid", "region"), "sensing.kind", kind, "pyramid, region")
-    allowed = "a list of integer square sides >= 1"
-    sides = _list(cfg, "sensing.sides", int, allowed)
-    _check(all(x is not None and x >= 1 for x in sides), "sensing.sides", sides, allowed)
-    if kind == "pyramid":
-        return kind, tuple(region.SIDES)  # unused: one program whatever the list says
-    fit = region.squares(n1, n2, sides).sides
-    _check(
-        len(fit) > 0,
-        "sensing.sides",
-        sides,
-        f"at least one side <= min(grid.n1, grid.n2) = {min(n1, n2)}",
+    _check(isinstance(kind, str) and kind != "", "sensing.kind", kind, _sensors_allowed())
+    node = _get(cfg, "sensing", {})
+    opts = (
+        {k: _plain(v) for k, v in node.items() if k != "kind"} if isinstance(node, Mapping) else {}
     )
-    _check(
-        model == "gaussian",
-        "noise.model",
-        model,
-        "gaussian with sensing=region (a region reading is x . beta + N(0, sigma2))",
+    return kind, tuple(sorted(opts.items()))
+
+
+def _plain(v):
+    """A config value as a hashable plain value (lists become tuples)."""
+    if isinstance(v, Mapping):
+        return tuple(sorted((k, _plain(x)) for k, x in v.items()))
+    if isinstance(v, Sequence) and not isinstance(v, (str, bytes)):
+        return tuple(_plain(x) for x in v)
+    return v
+
+
+def _sensors_allowed() -> str:
+    from nats_jax import sensing
+
+    return (
+        f"{', '.join(sensing.BUILTIN)}, or an importable module exposing "
+        f"make(spec, grid, visibility=None) -> Sensor"
     )
-    _check(
-        policy not in available() or policy in REGION,
-        "policy",
-        policy,
-        f"{', '.join(REGION)} or an external module with sensing=region",
-    )
-    _check(
-        policy != "point" or fit[0] == 1,
-        "sensing.sides",
-        sides,
-        "a list starting with 1 for policy=point (it senses the side-1 squares)",
-    )
-    _check(
-        precision == "float64" or gamma0 <= region.GAMMA0,
-        "sbl.gamma0",
-        gamma0,
-        f"<= {region.GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
-    )
-    _check(terrain is None, "terrain.kind", _get(cfg, "terrain.kind"), "none with sensing=region")
-    estimate = _get(cfg, "estimate")
-    _check(
-        estimate == "policy",
-        "estimate",
-        estimate,
-        "policy with sensing=region (llr scores one-hot readings)",
-    )
-    _check(not _get(cfg, "render"), "render", _get(cfg, "render"), "false with sensing=region")
-    return kind, fit
+
+
+def _check_sensor(spec: Spec, params: Params):
+    """The sensor module's own rules (`validate(spec, params, options)` -> None or
+    (key, value, allowed)); a module that cannot be imported is refused in one line."""
+    import importlib
+
+    from nats_jax import sensing
+
+    name = sensing.module_name(spec.sensing)
+    try:
+        module = importlib.import_module(name)
+    except Exception as e:
+        raise ConfigError(
+            "sensing.kind", spec.sensing,
+            f"{_sensors_allowed()} (sensor module {name!r} cannot be imported: "
+            f"{type(e).__name__}: {e})",
+        ) from None  # fmt: skip
+    check = getattr(module, "validate", None)
+    bad = check(spec, params, dict(spec.sensor_options)) if callable(check) else None
+    if bad is not None:
+        raise ConfigError(*bad)
 
 
 def _reporting(cfg, T: int):
-    """Keys that change only what is reported or how: checked like the others, so that
-    a bad one fails before the simulation and not after it."""
+    """Keys that change only what is reported or how (their own rules are checked by
+    `check_keys`): report_T within [1, T], the aggregate's kind and threshold."""
     if _get(cfg, "report_T") is not None:
         allowed = f"null or a list of integers in [1, T={T}]"
         report = _list(cfg, "report_T", int, allowed)
         _check(all(1 <= t <= T for t in report), "report_T", report, allowed)
-    allowed = "a list of numbers in (0, 1)"
-    thresholds = _list(cfg, "thresholds", float, allowed)
-    _check(all(0 < t < 1 for t in thresholds), "thresholds", thresholds, allowed)
-    for key in ("progress", "resume", "render"):
-        _bool(cfg, key)
     from nats_jax.aggregate import KINDS, THRESHOLDS
 
     kind = _get(cfg, "aggregate.kind")
     _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
     thr = _num(cfg, "aggregate.threshold")
     _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
-    return thresholds
+    return list(_list(cfg, "thresholds", float, "a list of numbers in (0, 1)"))
 
 
 def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
@@ -431,9 +464,19 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
     )
 
 
+def _visibility(terrain: TerrainSpec | None):
+    """The visibility matrix of a terrain (None: open ground)."""
+    if terrain is None:
+        return None
+    from nats_jax.terrain import for_spec
+
+    return for_spec(terrain)[1]
+
+
 def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
+    """The terrain the keys describe (their own rules are `check_keys`'s): the fine
+    pixel divides the cell, a file is a readable height map of the grid's size."""
     kind = _get(cfg, "terrain.kind")
-    _check(kind in ("none", "generated", "file"), "terrain.kind", kind, "none, generated, file")
     if kind == "none":
         return None
     fine = _num(cfg, "terrain.fine_size")
@@ -459,11 +502,8 @@ def _terrain(cfg, n1: int, n2: int, cell_size: float) -> TerrainSpec | None:
         except ValueError as e:
             raise ConfigError("terrain.path", path, f"a valid height map ({e})") from None
     height = _num(cfg, "terrain.observer_height")
-    _check(height >= 0, "terrain.observer_height", height, "a number >= 0")
     frac = _num(cfg, "terrain.visible_fraction")
-    _check(0 < frac <= 1, "terrain.visible_fraction", frac, "a number in (0, 1]")
     relief = _num(cfg, "terrain.relief_m")
-    _check(relief >= 0, "terrain.relief_m", relief, "a number >= 0")
     return TerrainSpec(
         kind=kind,
         n1=n1,
