@@ -43,6 +43,9 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     name = f"{run_.spec.policy} k={run_.k} J={run_.J}"
     # The folder's lock: a second process on the same sweep waits here for the cell
     # and then finds it complete instead of computing it again.
+    why = store.unwritable(out_dir)
+    if why is not None:
+        _fail(f"cannot write to the run folder {out_dir}: {why}")
     try:
         if not store.lock(out_dir, wait=False):
             print(f"{name}: another process is computing {out_dir}; waiting for it", flush=True)
@@ -55,6 +58,9 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         if done is not None and cfg.resume:
             print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
             return done
+        other = store.other_result(out_dir, container) if cfg.resume else None
+        if other is not None:
+            _fail(f"the run folder {out_dir} {other}")
         return _compute(cfg, run_, container, name, out_dir)
     finally:
         store.unlock(out_dir)
@@ -79,7 +85,10 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     try:
         _write(cfg, run_, summary, arrays, out_dir)
     except OSError as e:  # a full disk, a folder made read-only meanwhile, ...
-        store.discard_result(out_dir)
+        try:
+            store.discard_result(out_dir)
+        except OSError:
+            pass  # what stays is incomplete (no summary.json): never taken for a result
         _fail(f"cannot write the result in {out_dir}: {e}; nothing was kept")
     _print_summary(summary, out_dir)
     return summary

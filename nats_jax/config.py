@@ -387,7 +387,14 @@ def _reporting(cfg, T: int):
     if _get(cfg, "report_T") is not None:
         allowed = f"null or a list of integers in [1, T={T}]"
         report = _list(cfg, "report_T", int, allowed)
-        _check(all(1 <= t <= T for t in report), "report_T", report, allowed)
+        outside = [t for t in report if not 1 <= t <= T]
+        _check(
+            not outside,
+            "report_T",
+            report,
+            f"{allowed} ({', '.join(map(str, outside))} outside; set report_T=null for "
+            f"the default points or a list within [1, T={T}])",
+        )
     allowed = "a list of numbers in (0, 1)"
     thresholds = _list(cfg, "thresholds", float, allowed)
     _check(all(0 < t < 1 for t in thresholds), "thresholds", thresholds, allowed)

@@ -104,11 +104,29 @@ def remove_stale_temporaries(folder: str) -> int:
 
 
 def discard_result(folder: str):
-    """Removes the result files of `folder`, the commit marker first."""
+    """Removes the result files of `folder`, the commit marker first (OSError where one
+    is a folder: `unwritable` refuses such a folder before any work)."""
     for name in (SUMMARY, RESULTS, PICTURE, NOISE_PICTURE):
         path = os.path.join(folder, name)
-        if os.path.exists(path):
+        if os.path.lexists(path):
             os.unlink(path)
+
+
+def unwritable(folder: str) -> str | None:
+    """Why a result cannot be written into `folder` (one line: a file where the folder
+    should be, a folder not writable, a result file's name taken by a folder), or None."""
+    probe = os.path.abspath(folder)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        return f"{probe} is a file, not a folder"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"{probe} is not writable"
+    for name in (SUMMARY, RESULTS, PICTURE, NOISE_PICTURE, LOCK):
+        path = os.path.join(folder, name)
+        if os.path.isdir(path) and not os.path.islink(path):
+            return f"{path} is a folder, not a file (remove it)"
+    return None
 
 
 def atomic_text(path: str, text: str):
@@ -221,6 +239,40 @@ def load_result(folder: str) -> dict:
         if not os.path.isfile(os.path.join(folder, name)):
             raise bad(f"partial result: no {name}")
     return summary
+
+
+def _differences(old, new, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, old value, new value) where two nested config dicts differ."""
+    out = []
+    for k in sorted(set(old) | set(new), key=str):
+        a, b = old.get(k, "<absent>"), new.get(k, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append((f"{prefix}{k}", a, b))
+    return out
+
+
+def other_result(out_dir: str, config: dict) -> str | None:
+    """A one-line description of a complete result of a different config in out_dir (a
+    rerun would replace it: refused unless resume=false), else None. A partial result,
+    or the same config's (skipped, or recomputed for another code version), is None."""
+    try:
+        summary = load_result(out_dir)
+    except IncompleteResult:
+        return None
+    old = summary.get("config", {})
+    diff = _differences(
+        result_identity(old if isinstance(old, dict) else {}), result_identity(config)
+    )
+    if not diff:
+        return None
+    shown = ", ".join(f"{k}={a!r} there, {b!r} here" for k, a, b in diff[:3])
+    more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
+    return (
+        f"holds a complete result of another config ({shown}{more}); not replaced: "
+        f"resume=false replaces it, or choose another folder"
+    )
 
 
 def complete_result(out_dir: str, config: dict) -> dict | None:

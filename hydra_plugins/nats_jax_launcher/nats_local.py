@@ -86,18 +86,27 @@ class NatsLocalLauncher(Launcher):
         import jax
 
         from nats_jax import config as config_mod
+        from nats_jax import store
 
         bad = []
-        for i, ((_, task), overrides) in enumerate(zip(tasks, job_overrides)):
+        for i, ((out, task), overrides) in enumerate(zip(tasks, job_overrides)):
             jax.config.update("jax_enable_x64", task.get("precision") == "float64")
             try:
                 config_mod.build(task)
+                why = store.unwritable(out)
+                if why is not None:
+                    why = f"cannot write to its folder: {why}"
+                elif task.get("resume", True):
+                    why = store.other_result(out, task)
+                    why = None if why is None else f"its folder {why}"
             except config_mod.ConfigError as e:
-                bad.append(f"#{i} ({' '.join(filter_overrides(overrides))}): {e}")
+                why = str(e)
+            if why is not None:
+                bad.append((i, " ".join(filter_overrides(overrides)), why))
         if bad:
             print(
                 f"nats-sim: error: {len(bad)} of {len(tasks)} cells invalid, sweep not run: "
-                + " | ".join(bad),
+                + collapse(bad),
                 file=sys.stderr,
             )
             sys.exit(2)
@@ -182,6 +191,31 @@ class NatsLocalLauncher(Launcher):
 
         runs = self._batched(tasks, run) if self.batch else {}
         return [runs[i] if i in runs else run(i) for i in range(n)]
+
+
+def collapse(bad: list[tuple[int, str, str]], shown: int = 4) -> str:
+    """One line for the refused cells (index, overrides, reason): cells refused for the
+    same reason share one entry ("196 cells (#0-#195): reason"), and past `shown`
+    reasons the rest are counted, so the line stays short however many cells fail."""
+    by_reason: dict[str, list] = {}
+    for i, cell, why in bad:
+        by_reason.setdefault(why, []).append((i, cell))
+    parts = []
+    for why, cells in list(by_reason.items())[:shown]:
+        if len(cells) == 1:
+            parts.append(f"#{cells[0][0]} ({cells[0][1]}): {why}")
+        else:
+            idx = [i for i, _ in cells]
+            span = (
+                f"#{idx[0]}-#{idx[-1]}"
+                if idx == list(range(idx[0], idx[-1] + 1))
+                else (", ".join(f"#{i}" for i in idx[:8]) + (", ..." if len(idx) > 8 else ""))
+            )
+            parts.append(f"{len(cells)} cells ({span}): {why}")
+    rest = sum(len(c) for c in list(by_reason.values())[shown:])
+    if rest:
+        parts.append(f"and {rest} more cells for {len(by_reason) - shown} other reasons")
+    return " | ".join(parts)
 
 
 def register():
