@@ -77,13 +77,18 @@ def _cell_value(v):
 
 
 def find_jobs(dirs: Iterable[str]) -> list[str]:
-    """Job folders (holding summary.json or results.npz) under the given folders."""
+    """Job folders under the given folders: those holding summary.json or results.npz,
+    and those a job made (Hydra's `.hydra` record, the result lock) without writing a
+    result yet, so that `load_jobs` warns of them instead of passing them over."""
     found = []
     for top in dirs:
         if not os.path.isdir(top):
             raise AggregateError(f"no such folder: {top}")
-        for root, _, files in os.walk(top):
-            if store.SUMMARY in files or store.RESULTS in files:
+        for root, subdirs, files in os.walk(top):
+            subdirs[:] = sorted(d for d in subdirs if d != ".hydra")
+            if store.SUMMARY in files or store.RESULTS in files or store.LOCK in files:
+                found.append(root)
+            elif ".hydra" in os.listdir(root):
                 found.append(root)
     return sorted(found)
 
@@ -137,6 +142,8 @@ def load_jobs(
             continue
         flat = _flat(summary["config"])
         cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
+        if cell["sensing"] == "region":  # band scales do not apply (DESIGN 11)
+            cell["band_scale"] = None
         rest = {
             k: v
             for k, v in flat.items()
@@ -284,6 +291,8 @@ def aggregate(
     """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out."""
     from nats_jax import plots
 
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise AggregateError(f"--out {out} is a file, not a folder")
     jobs = load_jobs(dirs, allow_mixed, needs=NEEDS.get(kind, ()))
     per_t, per_thr = rows(jobs)
     os.makedirs(out, exist_ok=True)
@@ -339,6 +348,11 @@ def main(argv: list[str] | None = None):
         )
     except AggregateError as e:
         print(f"aggregate: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as e:  # an unwritable --out folder, a full disk
+        print(
+            f"aggregate: error: cannot write into {args.out or args.dirs[0]}: {e}", file=sys.stderr
+        )
         sys.exit(2)
     print(
         f"aggregated {info['jobs']} jobs into {info['table']} ({info['rows']} rows); "

@@ -128,7 +128,8 @@ def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple
         ],
         "band_variances": [float(v) for v in np.asarray(params.band_var)],
         "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
-        "decisions_per_s": res.decisions / res.run_s,
+        # No rate where nothing ran (every agent failed before its first task ended).
+        "decisions_per_s": res.decisions / res.run_s if (rec.agent >= 0).any() else None,
         "compile_s": res.compile_s,
         "run_s": res.run_s,
         "wall_s": wall_s,
@@ -240,13 +241,19 @@ def _print_summary(s: dict, out_dir: str):
     if tr["found"]:
         se = f" (SE {tr['se']:.1f})" if tr["se"] is not None else ""
         print(
-            f"  metres per agent until full recovery: {tr['mean']:.1f}{se}, "
-            f"{tr['found']}/{tr['trials']} trials recovered"
+            f"  metres per agent until the first full recovery: {tr['mean']:.1f}{se}, "
+            f"over the {tr['found']}/{tr['trials']} trials fully recovered at some T"
         )
-    print(
-        f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
-        f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
-    )
+    if s["decisions_per_s"] is None:
+        print(
+            f"  no measurement completed: every agent failed before its first task ended "
+            f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
+        )
+    else:
+        print(
+            f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
+            f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
+        )
     print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")
 
 
@@ -293,8 +300,34 @@ def _check_output_dir(argv: list[str]):
             _fail(f"cannot write to {key}={folder}: {probe} is not writable")
 
 
+GROUPS = ("policy", "noise", "sensing", "experiment")  # config groups (the defaults list)
+
+
+def _check_keys(argv: list[str]):
+    """An override of a key the schema does not know fails here with one line (Hydra
+    would fail with its own error, exit 1, for `foo=1`, and accept `+sim.latncy=1`);
+    users' own keys go under `extra.` (`+extra.tag=x`)."""
+    from nats_jax import schema
+    from nats_jax.config import unknown_allowed
+
+    for arg in argv:
+        key, eq, value = arg.partition("=")
+        if not eq or arg.startswith("-"):
+            continue  # flags (-m, --cfg job) and their values
+        bare = key.lstrip("+~")
+        if bare == "hydra" or bare.startswith("hydra.") or "/" in bare or "@" in bare:
+            continue  # Hydra's own settings, group packages
+        if bare in GROUPS:
+            continue
+        if not schema.is_key(bare):
+            _fail(f"invalid config: {bare}={value}; allowed: {unknown_allowed(bare)}")
+        if bare.split(".")[0] == schema.EXTRA and not key.startswith("+"):
+            _fail(f"{bare}: users' own keys are added with a +: +{arg}")
+
+
 def cli():
     sys.argv[1:] = _policy_overrides(sys.argv[1:])
+    _check_keys(sys.argv[1:])
     _check_output_dir(sys.argv[1:])
     nats_local.register()
     main()

@@ -113,6 +113,8 @@ class Run(NamedTuple):
 def build(cfg: Mapping) -> Run:
     """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
     lacks take the schema's defaults)."""
+    for dotted in schema.unknown_keys(cfg):
+        raise ConfigError(dotted, _get(cfg, dotted, None), unknown_allowed(dotted))
     n1 = _num(cfg, "grid.n1")
     n2 = _num(cfg, "grid.n2")
     _check(n1 >= 1, "grid.n1", n1, "an integer >= 1")
@@ -303,6 +305,15 @@ def build(cfg: Mapping) -> Run:
         precision=precision,
         report_T=report_points(cfg, T),
         thresholds=thresholds,
+    )
+
+
+def unknown_allowed(dotted: str) -> str:
+    """What to say of an unknown key: the near miss, and where users' own keys go."""
+    leaf = dotted.rsplit(".", 1)[-1]
+    return (
+        f"a key of conf/config.yaml{schema.suggest(dotted)}; users' own keys go under "
+        f"{schema.EXTRA}., e.g. +{schema.EXTRA}.{leaf}=..."
     )
 
 

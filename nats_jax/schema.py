@@ -181,6 +181,60 @@ def _field(dotted: str) -> tuple[dataclasses.Field, Any]:
     return found, node
 
 
+EXTRA = "extra"  # users' own keys live under `extra.` (`+extra.tag=baseline`), unchecked
+
+
+def is_key(dotted: str) -> bool:
+    """A key the schema knows (a leaf or a group), or one under `extra.`."""
+    if dotted == EXTRA or dotted.startswith(EXTRA + "."):
+        return True
+    try:
+        _field(dotted)
+    except KeyError:
+        return False
+    return True
+
+
+def unknown_keys(cfg) -> list[str]:
+    """The dotted keys of a (nested) config mapping that the schema does not know, e.g. a
+    typo `sim.latncy` (`policy` may be a plain name; anything goes under `extra.`)."""
+    from collections.abc import Mapping
+
+    out = []
+
+    def walk(node, prefix):
+        for k, v in node.items():
+            dotted = f"{prefix}{k}"
+            if not is_key(dotted):
+                out.append(dotted)
+            elif isinstance(v, Mapping) and dotted != EXTRA and not dotted.startswith("extra."):
+                walk(v, dotted + ".")
+
+    walk(cfg, "")
+    return out
+
+
+def suggest(dotted: str) -> str:
+    """' (did you mean sim.latency?)' for a near miss of a known key, else ''."""
+    import difflib
+
+    def leaves(node, prefix=""):
+        for f in dataclasses.fields(node):
+            v = getattr(node, f.name)
+            yield f"{prefix}{f.name}"
+            if dataclasses.is_dataclass(v):
+                yield from leaves(v, f"{prefix}{f.name}.")
+
+    keys = list(leaves(DEFAULTS))
+    parent, _, leaf = dotted.rpartition(".")
+    # A near miss among its siblings (sim.latncy), else the same name in another group
+    # (latency -> sim.latency).
+    siblings = {k.rpartition(".")[2]: k for k in keys if k.rpartition(".")[0] == parent}
+    near = difflib.get_close_matches(leaf, list(siblings), n=1, cutoff=0.75)
+    near = [siblings[n] for n in near] or [k for k in keys if k.rpartition(".")[2] == leaf]
+    return f" (did you mean {near[0]}?)" if near else ""
+
+
 def default(dotted: str) -> Any:
     """The default of a dotted key (`"grid.n1"` -> 16)."""
     return _field(dotted)[1]
