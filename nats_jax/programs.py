@@ -111,7 +111,10 @@ def use_compile_cache():
     """Turns on JAX's persistent compilation cache for this process (once), unless the
     caller set one: $NATS_JAX_COMPILE_CACHE, else $NATS_JAX_CACHE/xla, else
     ~/.cache/nats_jax/xla; NATS_JAX_COMPILE_CACHE=off leaves it off. A rerun, or a later
-    sweep that needs a program an earlier one compiled, then loads it from disk."""
+    sweep that needs a program an earlier one compiled, then loads it from disk. Its
+    entries are written atomically (`nats_jax.xla_cache`)."""
+    from nats_jax import xla_cache
+
     where = os.environ.get("NATS_JAX_COMPILE_CACHE")
     if where == "off" or jax.config.jax_compilation_cache_dir:
         return
@@ -120,6 +123,7 @@ def use_compile_cache():
             os.path.expanduser("~"), ".cache", "nats_jax"
         )
         where = os.path.join(root, "xla")
+    xla_cache.install(where)  # entries complete or absent, never truncated
     jax.config.update("jax_compilation_cache_dir", where)
 
 
