@@ -47,6 +47,8 @@ sim:
   J_max: null           # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
                         # compiles once (results identical to the unpadded run)
   memory_mb: 4096       # device memory bound: bigger cells run in chunks of trials
+  check_actions: true   # refuse a run whose policy returned an action outside its table or
+                        # with no valid slot, or decided from a non-finite belief (a flag per trial)
 
 sbl:
   a: 0.1                # InvGamma(a, b) hyperprior on the prior variances

@@ -68,15 +68,24 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
 def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     from nats_jax import batch, store
+    from nats_jax.policies import PolicyError
     from nats_jax.runner import progress_bar, run_cell
 
     t_wall = time.perf_counter()
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
         bar = progress_bar(cfg.progress, name)
-        res = run_cell(
-            run_.spec, run_.params, run_.seed, run_.trials, progress=bar, memory_mb=run_.memory_mb
-        )
+        try:
+            res = run_cell(
+                run_.spec,
+                run_.params,
+                run_.seed,
+                run_.trials,
+                progress=bar,
+                memory_mb=run_.memory_mb,
+            )
+        except PolicyError as e:  # users' code: a bad signature or action (nats_jax.checks)
+            _fail(f"{name}: run refused, nothing written: {e}")
         if bar is not None:
             bar.close()
     summary, arrays = summarize(

@@ -268,6 +268,7 @@ def build(cfg: Mapping) -> Run:
         terrain=terrain,
         sensing=sensing,
         sides=sides,
+        check_actions=_bool(cfg, "sim.check_actions"),
     )
     params = make_params(
         k=k,

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax import programs
+from nats_jax import checks, programs
 from nats_jax.simulate import Record, make, n_steps, trial_keys, visible_source
 from nats_jax.types import Params, Spec
 
@@ -125,6 +125,8 @@ def run_cells(
                     progress(done, total)
             rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
             rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
+            for j in range(len(idx)):  # a bad decision refuses the run (nats_jax.checks)
+                checks.refuse(spec, np.asarray(state.check[j, : trials - start]), start)
             parts.append(jax.tree.map(lambda x, n=trials - start: x[:, :n], rec))
         rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
         run_s = time.perf_counter() - t0

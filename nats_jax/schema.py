@@ -73,6 +73,11 @@ class SimConf:
         "compiles once (results identical to the unpadded run)",
     )
     memory_mb: float = key(4096, "device memory bound: bigger cells run in chunks of trials")
+    check_actions: bool = key(
+        True,
+        "refuse a run whose policy returned an action outside its table or\n"
+        "with no valid slot, or decided from a non-finite belief (a flag per trial)",
+    )
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nats_jax import llr
+from nats_jax import checks, llr
 from nats_jax.policies import make_policy
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import Grid, make_grid, observe, sample_signal
@@ -74,6 +74,7 @@ class State(NamedTuple):
     wy: jax.Array  # (T, Q) history: y/s per slot
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
     wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate only)
+    check: jax.Array  # int32 (4,) the trial's first bad decision (checks.FIELDS); 0: none
 
 
 class Record(NamedTuple):
@@ -245,15 +246,16 @@ class Simulator:
         )
 
     def _decide(self, key, prec, hy, belief, s: State, agent, params: Params):
-        """Decision of one agent; returns (action, metres to its position, duration)."""
+        """Decision of one agent; returns (action, metres to its position, duration,
+        checks.decide's verdict on the action)."""
         kd, kt = jax.random.split(key)
         view = View(prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent])
-        a = self.policy.decide(kd, view, params, belief)
+        a, bad = checks.decide(self.policy, self.spec, kd, view, params, belief)
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
-        return a, dist, dur
+        return a, dist, dur, bad
 
     def _measure(self, key, s: State, agent, now, params: Params):
         """Completes `agent`'s task at `now`: per slot the statistics' weights w = 1/s,
@@ -357,6 +359,7 @@ class Simulator:
             wy=jnp.zeros((Th, Qn), ftype),
             arrival=jnp.full((Th, J), jnp.inf, ftype),
             wc=jnp.zeros((Tc, Qn), ftype),
+            check=checks.initial(spec, self.visible, params),
         )
 
     def _first_key(self, s: State, agent):
@@ -407,7 +410,7 @@ class Simulator:
 
         prec_i, hy_i, belief_i = self._visible(s, i, now, pooled, n_rows)
         kd = jnp.where(start, self._first_key(s, i), kd)
-        a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
+        a, dist, dur, bad = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
         # Every active agent starts (T >= J); the start events all come first.
         go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
@@ -419,6 +422,7 @@ class Simulator:
             ),
             leg=jnp.where(at_i, jnp.where(go, dist, 0.0), s.leg),
             count=s.count + (at_i & go).astype(jnp.int32),
+            check=checks.merge(s.check, bad, go, s.done, i, a),
         )
         return s, rec
 
@@ -478,7 +482,7 @@ class Simulator:
         )(agents)
         last = jax.tree.map(lambda x: x[-1], posts)
         pooled = cum_prec[-1], cum_hy[-1], last  # all of the round's data
-        a, dist, dur = jax.vmap(
+        a, dist, dur, bad = jax.vmap(
             lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
         )(keys, agents)
         s = s._replace(
@@ -486,6 +490,7 @@ class Simulator:
             finish=jnp.where(go, R + dur, jnp.inf),
             leg=jnp.where(go, dist, 0.0),
             count=s.count + go,
+            check=checks.merge(s.check, bad, go, s.done, agents, a),
         )
         return s, rec
 

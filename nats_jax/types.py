@@ -54,6 +54,7 @@ class Spec:
     #                 by this program (sets the number of rounds); 0 means J
     sensing: str = _D.sensing.kind  # "pyramid" (DESIGN 2) | "region" (DESIGN 11)
     sides: tuple = _D.sensing.sides  # region: square sides (those that fit the grid)
+    check_actions: bool = _D.sim.check_actions  # check every decision (nats_jax.checks)
 
     @property
     def M(self) -> int:

@@ -127,6 +127,7 @@ class NatsLocalLauncher(Launcher):
     def _batched(self, tasks, run) -> dict[int, JobReturn]:
         """Runs the pending cells group by group, each group's jobs right after it."""
         from nats_jax import batch, store
+        from nats_jax.policies import PolicyError
 
         pending = [
             i
@@ -147,12 +148,21 @@ class NatsLocalLauncher(Launcher):
             ]
             try:
                 if todo:
-                    stats = batch.run_group(
-                        group,
-                        [tasks[i][1] for i in todo],
-                        f"batch {g + 1}/{len(groups)}: {len(todo)} cells of {group.spec.policy}",
-                        log=log.info,
-                    )
+                    try:
+                        stats = batch.run_group(
+                            group,
+                            [tasks[i][1] for i in todo],
+                            f"batch {g + 1}/{len(groups)}: {len(todo)} cells of "
+                            f"{group.spec.policy}",
+                            log=log.info,
+                        )
+                    except PolicyError as e:  # users' code (nats_jax.checks): one line
+                        cells_ = ", ".join(f"#{i}" for i in todo)
+                        print(
+                            f"nats-sim: error: cells {cells_}: run refused, not written: {e}",
+                            file=sys.stderr,
+                        )
+                        sys.exit(2)
                     cells, compile_s, run_s = (
                         cells + len(todo),
                         compile_s + stats["compile_s"],

@@ -52,7 +52,14 @@ def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
         raise PolicyError(
             f"policy module {name!r} has no function make(spec, grid, visibility=None) -> Policy"
         )
-    pol = make(spec, grid, visibility)
+    try:
+        pol = make(spec, grid, visibility)
+    except Exception as e:  # the policy's own code: one line naming it, not a traceback
+        text = str(e).strip().splitlines()
+        raise PolicyError(
+            f"policy module {name!r}: make(spec, grid, visibility) raised "
+            f"{type(e).__name__}: {text[0] if text else ''}"
+        ) from None
     if not (
         isinstance(pol, Policy)
         and isinstance(pol.table, ActionTable)

@@ -1,0 +1,155 @@
+"""Checks of users' code inside the program: every decision a policy makes, and the
+params a trial runs with against the program variant it was built for.
+
+A policy is trusted to return a valid action index (types.Decide). A bad one would not
+fail: JAX's gather clamps an index past the table, so an action A + 5 moves the agent
+to the last cell and is recorded as is, and -1 reads as the failed-agent marker. So
+`decide` (the simulator's one call of `Policy.decide`) checks, at trace time, what the
+policy returns (one line naming the module where it is not one int index: a float, a
+vector, an exception), and in the program, per decision, that the action lies in the
+table, is valid there (at least one valid slot), and that the belief it was handed is
+finite. Each trial keeps its first bad decision in `State.check` (FIELDS): a flag per
+trial, nothing per step. `refuse` raises after the simulation with one line naming the
+policy, the first bad trial, the decision and the value. `sim.check_actions=false`
+(Spec.check_actions) leaves the per-decision check out of the program.
+
+The program variant (`simulate.visible_source`) is fixed when the program is made, by
+the params given to `simulate.make`; a trial run with params that need another one
+(latency > 0 on the latency-0 program, drops on the no-drop one) would silently give
+the other variant's actions. `initial` raises at once for such params where they are
+known (not traced), and otherwise flags every trial (VARIANT), always.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax.policies import PolicyError
+
+FIELDS = ("what", "measurements", "agent", "value")  # State.check: int32 (4,) per trial
+OK, RANGE, INVALID, BELIEF, VARIANT = range(5)  # what: 0 = nothing wrong
+
+
+class ActionError(PolicyError):
+    """A policy returned a bad action (or a non-finite belief) in some trial, or a trial
+    ran on the wrong program variant; str() is one line."""
+
+
+def initial(spec, visible: str, params) -> jax.Array:
+    """int32 (4,) the check of a trial before its first decision: VARIANT if `params`
+    need another program variant than `visible` (raises at once, one line, where the
+    params are concrete), else zeros."""
+    need = needs_other_variant(spec, visible, params)
+    if not isinstance(need, jax.core.Tracer) and bool(need):
+        raise ActionError(_variant_message(spec, visible, params))
+    return jnp.where(need, jnp.array([VARIANT, 0, -1, 0], jnp.int32), jnp.zeros(4, jnp.int32))
+
+
+def needs_other_variant(spec, visible: str, params):
+    """bool (): whether params need a visibility source `visible` cannot serve (see
+    `simulate.visible_source`: "history" serves any; "received" no latency in async
+    mode; "pooled" neither latency in async mode nor drops)."""
+    late = (params.latency > 0) & (spec.mode == "async")
+    if visible == "history":
+        return jnp.bool_(False)
+    if visible == "received":
+        return late
+    return late | (params.p_drop > 0)
+
+
+def _variant_message(spec, visible, params, trial=None) -> str:
+    where = "" if trial is None else f" (trial {trial})"
+    return (
+        f"params need another program variant than {visible!r}{where}: "
+        f"sim.latency={float(params.latency):g}, sim.p_drop={float(params.p_drop):g} in "
+        f"{spec.mode} mode; make the program with the params it runs "
+        f"(simulate.make(spec, params)), or with make(spec) for any params"
+    )
+
+
+def decide(policy, spec, key, view, params, belief):
+    """(action int32 (), what int32 ()) of `policy.decide(key, view, params, belief)`:
+    what is OK, RANGE (outside the table), INVALID (no valid slot) or BELIEF (`belief`
+    given and not finite), or OK always when spec.check_actions is false. Raises
+    PolicyError (one line naming the module) where decide raises or returns something
+    that is not one integer index, at trace time."""
+    name = spec.policy
+    try:
+        a = policy.decide(key, view, params, belief)
+    except PolicyError:
+        raise
+    except Exception as e:  # the policy's own code failed while it was traced
+        raise PolicyError(
+            f"policy module {name!r}: decide(key, view, params, belief) raised "
+            f"{type(e).__name__}: {_first_line(e)}"
+        ) from None
+    dtype, shape = getattr(a, "dtype", None), getattr(a, "shape", None)
+    if isinstance(a, int) and not isinstance(a, bool):
+        a = jnp.int32(a)
+    elif dtype is None or not jnp.issubdtype(dtype, jnp.integer) or shape != ():
+        got = f"{dtype} {shape}" if dtype is not None else type(a).__name__
+        raise PolicyError(
+            f"policy module {name!r}: decide returned {got}, not an integer action "
+            f"index of shape () (e.g. jnp.argmax(scores))"
+        )
+    a = a.astype(jnp.int32)
+    if not getattr(spec, "check_actions", True):
+        return a, jnp.int32(OK)
+    valid = jnp.asarray(np.asarray(policy.table.any_valid, bool))
+    inside = (a >= 0) & (a < valid.shape[0])
+    what = jnp.where(
+        inside, jnp.where(valid[jnp.clip(a, 0, valid.shape[0] - 1)], OK, INVALID), RANGE
+    )
+    if belief is not None:
+        leaves = [x for x in jax.tree.leaves(belief) if jnp.issubdtype(x.dtype, jnp.inexact)]
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
+        what = jnp.where((what == OK) & ~finite, BELIEF, what)
+    return a, what.astype(jnp.int32)
+
+
+def merge(check, what, go, done, agent, action):
+    """A trial's check after decisions `what` ((), or (J,) in a sync round) of agents
+    `agent` with `action`, taken where `go`: the first bad one is kept."""
+    what, go = jnp.ravel(what), jnp.ravel(go)
+    agent = jnp.broadcast_to(agent, what.shape)
+    action = jnp.broadcast_to(action, what.shape)
+    bad = go & (what != OK)
+    j = jnp.argmax(bad)  # the lowest agent index among a round's bad decisions
+    new = jnp.stack([what[j], done, agent[j], action[j]]).astype(jnp.int32)
+    return jnp.where((check[0] == OK) & bad[j], new, check)
+
+
+def refuse(spec, check, trial0: int = 0):
+    """Raises ActionError (one line) if any trial's check (trials, 4) is bad, naming the
+    first such trial (numbered from trial0), its decision and value."""
+    check = np.asarray(check).reshape(-1, len(FIELDS))
+    bad = np.flatnonzero(check[:, 0] != OK)
+    if not bad.size:
+        return
+    t = int(bad[0])
+    what, done, agent, value = (int(x) for x in check[t])
+    trial = trial0 + t
+    if what == VARIANT:
+        raise ActionError(
+            f"trial {trial} ran with params that need another program variant than the "
+            f"one its program was made for (latency > 0 or drops); make the program with "
+            f"the params it runs (simulate.make(spec, params)), or with make(spec)"
+        )
+    A = spec.M * 4 if spec.sensing == "pyramid" else None
+    why = {
+        RANGE: f"outside the action table{f' [0, {A - 1}]' if A else ''}",
+        INVALID: "an action with no valid slot (world.ActionTable.any_valid)",
+        BELIEF: "decided from a belief that is not finite (NaN or inf)",
+    }[what]
+    raise ActionError(
+        f"policy {spec.policy!r} returned action {value} at trial {trial}, agent {agent}, "
+        f"after {done} measurement{'' if done == 1 else 's'}: {why}; {bad.size} of "
+        f"{len(check)} trials have a bad decision (sim.check_actions=false skips this check)"
+    )
+
+
+def _first_line(e: Exception) -> str:
+    text = str(e).strip().splitlines()
+    return text[0] if text else ""

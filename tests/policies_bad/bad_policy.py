@@ -1,0 +1,44 @@
+"""Broken external policies for tests/test_user_code.py: `make` builds rnd and then
+breaks one thing, chosen by the module's name (bad_policy_<what>, see WHAT)."""
+
+import jax.numpy as jnp
+
+from nats_jax.policies import rnd
+from nats_jax.types import Policy
+
+WHAT = ("past", "minus", "invalid", "nan", "float", "raises", "make_raises", "decide_raises")
+
+
+def make_broken(what: str):
+    def make(spec, grid, visibility=None) -> Policy:
+        if what == "make_raises":
+            raise RuntimeError("no such sensor")
+        pol = rnd.make(spec, grid, visibility)
+        A = pol.table.any_valid.shape[0]
+        first_invalid = int(jnp.argmin(jnp.asarray(pol.table.any_valid)))
+        inner = pol.decide
+
+        def decide(key, view, params, belief=None):
+            a = inner(key, view, params, belief)
+            late = view.count >= 1  # the agent's second decision on: the first are fine
+            if what == "past":
+                return jnp.where(late, A + 5, a)
+            if what == "minus":
+                return jnp.where(late, -1, a)
+            if what == "invalid":
+                return jnp.where(late, first_invalid, a)
+            if what == "float":
+                return a.astype(jnp.float32)
+            if what == "decide_raises":
+                raise ValueError("decide is not ready")
+            return a
+
+        belief = pol.belief
+        if what == "nan":
+
+            def belief(prec, hy, params):
+                return tuple(x * jnp.nan for x in pol.belief(prec, hy, params))
+
+        return pol._replace(decide=decide, belief=belief)
+
+    return make
