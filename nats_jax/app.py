@@ -309,9 +309,6 @@ def _check_output_dir(argv: list[str]):
             _fail(f"cannot write to {key}={folder}: {probe} is not writable")
 
 
-GROUPS = ("policy", "noise", "sensing", "experiment")  # config groups (the defaults list)
-
-
 def _check_keys(argv: list[str]):
     """An override of a key the schema does not know fails here with one line (Hydra
     would fail with its own error, exit 1, for `foo=1`, and accept `+sim.latncy=1`);
@@ -326,9 +323,7 @@ def _check_keys(argv: list[str]):
         bare = key.lstrip("+~")
         if bare == "hydra" or bare.startswith("hydra.") or "/" in bare or "@" in bare:
             continue  # Hydra's own settings, group packages
-        if bare in GROUPS:
-            continue
-        if not schema.is_key(bare):
+        if bare != "experiment" and not schema.is_key(bare):  # groups are keys too
             _fail(f"invalid config: {bare}={value}; allowed: {unknown_allowed(bare)}")
         if bare.split(".")[0] == schema.EXTRA and not key.startswith("+"):
             _fail(f"{bare}: users' own keys are added with a +: +{arg}")

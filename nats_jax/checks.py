@@ -95,7 +95,7 @@ def decide(policy, spec, key, view, params, belief):
             f"index of shape () (e.g. jnp.argmax(scores))"
         )
     a = a.astype(jnp.int32)
-    if not getattr(spec, "check_actions", True):
+    if not spec.check_actions:
         return a, jnp.int32(OK)
     valid = jnp.asarray(np.asarray(policy.table.any_valid, bool))
     inside = (a >= 0) & (a < valid.shape[0])
@@ -121,9 +121,10 @@ def merge(check, what, go, done, agent, action):
     return jnp.where((check[0] == OK) & bad[j], new, check)
 
 
-def refuse(spec, check, trial0: int = 0):
+def refuse(spec, check, trial0: int = 0, actions: int | None = None):
     """Raises ActionError (one line) if any trial's check (trials, 4) is bad, naming the
-    first such trial (numbered from trial0), its decision and value."""
+    first such trial (numbered from trial0), its decision and value; `actions`: the
+    size of the policy's table, for the message."""
     check = np.asarray(check).reshape(-1, len(FIELDS))
     bad = np.flatnonzero(check[:, 0] != OK)
     if not bad.size:
@@ -137,9 +138,8 @@ def refuse(spec, check, trial0: int = 0):
             f"one its program was made for (latency > 0 or drops); make the program with "
             f"the params it runs (simulate.make(spec, params)), or with make(spec)"
         )
-    A = spec.M * 4 if spec.sensing == "pyramid" else None
     why = {
-        RANGE: f"outside the action table{f' [0, {A - 1}]' if A else ''}",
+        RANGE: f"outside the action table{f' [0, {actions - 1}]' if actions else ''}",
         INVALID: "an action with no valid slot (world.ActionTable.any_valid)",
         BELIEF: "decided from a belief that is not finite (NaN or inf)",
     }[what]

@@ -126,7 +126,8 @@ def run_cells(
             rec = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2), *out)
             rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
             for j in range(len(idx)):  # a bad decision refuses the run (nats_jax.checks)
-                checks.refuse(spec, np.asarray(state.check[j, : trials - start]), start)
+                A = prog.env.policy.table.cells.shape[0]
+                checks.refuse(spec, np.asarray(state.check[j, : trials - start]), start, A)
             parts.append(jax.tree.map(lambda x, n=trials - start: x[:, :n], rec))
         rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
         run_s = time.perf_counter() - t0

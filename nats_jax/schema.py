@@ -212,7 +212,7 @@ def unknown_keys(cfg) -> list[str]:
             dotted = f"{prefix}{k}"
             if not is_key(dotted):
                 out.append(dotted)
-            elif isinstance(v, Mapping) and dotted != EXTRA and not dotted.startswith("extra."):
+            elif isinstance(v, Mapping) and dotted.split(".")[0] != EXTRA:
                 walk(v, dotted + ".")
 
     walk(cfg, "")
