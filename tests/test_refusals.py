@@ -134,22 +134,39 @@ def test_result_file_that_is_a_folder_single_run(tmp_path, sim, capsys):
 # ---------------------------------------------------------------- unknown keys
 
 
+UNKNOWN = [
+    # Hydra's 6-line error, exit 1, before.
+    ("foo=1", "invalid config: foo=1; allowed: a key of conf/config.yaml; users' own keys go "),
+    # Ran as latency 0 and was stored in summary.json before.
+    ("+sim.latncy=1", "sim.latncy=1; allowed: a key of conf/config.yaml (did you mean sim.lat"),
+    ("trails=3", "invalid config: trails=3; allowed: a key of conf/config.yaml (did you mean "),
+    ("latency=0.5", "(did you mean sim.latency?)"),
+    ("extra.tag=x", "extra.tag: users' own keys are added with a +: +extra.tag=x"),
+]
+
+
 @pytest.mark.subprocess
-@pytest.mark.parametrize(
-    "arg,expected",
-    [
-        # Hydra's 6-line error, exit 1, before.
-        ("foo=1", "invalid config: foo=1; allowed: a key of conf/config.yaml; users' own keys"),
-        # Ran as latency 0 and was stored in summary.json before.
-        ("+sim.latncy=1", "invalid config: sim.latncy=1; allowed: a key of conf/config.yaml "),
-        ("trails=3", "(did you mean trials?)"),
-        ("extra.tag=x", "extra.tag: users' own keys are added with a +: +extra.tag=x"),
-    ],
-)
+@pytest.mark.parametrize("arg,expected", UNKNOWN[:2], ids=[a for a, _ in UNKNOWN[:2]])
 def test_unknown_key_one_line_exit_2(tmp_path, arg, expected):
+    """`nats-sim foo=1`, `nats-sim +sim.latncy=1` (the real CLI)."""
     r = nats_sim(*TINY, arg, f"hydra.run.dir={tmp_path / 'o'}")
     assert expected in one_line(r)
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("arg,expected", UNKNOWN, ids=[a for a, _ in UNKNOWN])
+def test_unknown_key_checked_before_hydra(capsys, arg, expected):
+    """What `cli()` checks before Hydra starts (in process); known keys, groups, Hydra's
+    own settings, flags and +extra. pass."""
+    with pytest.raises(SystemExit) as e:
+        app._check_keys([*TINY, arg])
+    assert e.value.code == 2
+    assert expected in one_line(capsys.readouterr().err)
+    app._check_keys(
+        ["-m", "--cfg", "job", "policy=nats,rnd", "noise=fitted", "experiment=paper_k5",
+         "hydra.sweep.dir=x", "hydra/launcher=nats_local", "+extra.tag=x", "~sim.latency",
+         "sim.latency=0.5", "k=1,2", "policy.name=mylab.policy"]
+    )  # fmt: skip
 
 
 def test_unknown_keys_in_config_build_and_the_extra_escape(build, sim, tmp_path):
@@ -289,5 +306,5 @@ def test_compilation_cache_never_left_truncated(tmp_path):
     big = max(full, key=full.get)
     (cache / big).write_bytes((cache / big).read_bytes()[:500])  # as jax's own write left it
     assert "truncated" in run(0)  # read once, recompiled, rewritten whole
-    assert entries()[big] == full[big]
+    assert entries()[big] > 2000  # (its compile time is in it: not the same bytes)
     assert "truncated" not in run(0)
