@@ -109,6 +109,50 @@ def decide(policy, spec, key, view, params, belief):
     return a, what.astype(jnp.int32)
 
 
+def guard(pol, name: str, M: int):
+    """`pol` with belief, estimate and belief_var refusing, at trace time, with one line
+    naming the module, what raises or returns the wrong kind of value (estimate: bool
+    (M,); belief_var: a float vector); decide is checked where it is called (`decide`).
+    Values pass through unchanged."""
+
+    def guarded(fn, label, check=None):
+        def call(*args, **kwargs):
+            try:
+                out = fn(*args, **kwargs)
+            except PolicyError:
+                raise
+            except Exception as e:  # the policy's own code failed while it was traced
+                raise PolicyError(
+                    f"policy module {name!r}: {label} raised {type(e).__name__}: {_first_line(e)}"
+                ) from None
+            if check is not None:
+                want = check(out)
+                if want:
+                    got = getattr(out, "dtype", type(out).__name__)
+                    raise PolicyError(
+                        f"policy module {name!r}: {label} returned {got} "
+                        f"{getattr(out, 'shape', '')}, not {want}"
+                    )
+            return out
+
+        return call
+
+    def estimate_ok(out):
+        ok = getattr(out, "dtype", None) == jnp.bool_ and getattr(out, "shape", None) == (M,)
+        return None if ok else f"a bool array of shape ({M},), the declared support"
+
+    def var_ok(out):
+        dtype, shape = getattr(out, "dtype", None), getattr(out, "shape", None)
+        ok = dtype is not None and jnp.issubdtype(dtype, jnp.floating) and len(shape) == 1
+        return None if ok else "a float vector of band variances (B,)"
+
+    return pol._replace(
+        belief=guarded(pol.belief, "belief(prec, hy, params)"),
+        estimate=guarded(pol.estimate, "estimate(prec, hy, params, belief)", estimate_ok),
+        belief_var=guarded(pol.belief_var, "belief_var(params)", var_ok),
+    )
+
+
 def merge(check, what, go, done, agent, action):
     """A trial's check after decisions `what` ((), or (J,) in a sync round) of agents
     `agent` with `action`, taken where `go`: the first bad one is kept."""

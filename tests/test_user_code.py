@@ -51,6 +51,8 @@ def refused(sim, capsys, tmp_path, *args):
         ("float", "policy module 'bad_float': decide returned float32 (), not an integer"),
         ("make_raises", "make(spec, grid, visibility) raised RuntimeError: no such sensor"),
         ("decide_raises", "decide(key, view, params, belief) raised ValueError: decide is not"),
+        # A float support compared with the truth elementwise, silently, before.
+        ("estimate_float", "estimate(prec, hy, params, belief) returned float32 (12,), not a "),
     ],
 )
 def test_broken_policy_refused_in_one_line(bad_policies, sim, capsys, tmp_path, what, expected):

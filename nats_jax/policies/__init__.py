@@ -70,4 +70,6 @@ def make_policy(spec: Spec, grid: Grid, visibility=None) -> Policy:
             f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
             f"with nats_jax.types.policy(...))"
         )
-    return pol
+    from nats_jax import checks
+
+    return checks.guard(pol, name, spec.M)  # one line where its functions misbehave

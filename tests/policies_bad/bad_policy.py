@@ -6,7 +6,16 @@ import jax.numpy as jnp
 from nats_jax.policies import rnd
 from nats_jax.types import Policy
 
-WHAT = ("past", "minus", "invalid", "nan", "float", "raises", "make_raises", "decide_raises")
+WHAT = (
+    "past",
+    "minus",
+    "invalid",
+    "nan",
+    "float",
+    "make_raises",
+    "decide_raises",
+    "estimate_float",
+)
 
 
 def make_broken(what: str):
@@ -39,6 +48,12 @@ def make_broken(what: str):
             def belief(prec, hy, params):
                 return tuple(x * jnp.nan for x in pol.belief(prec, hy, params))
 
-        return pol._replace(decide=decide, belief=belief)
+        estimate = pol.estimate
+        if what == "estimate_float":
+
+            def estimate(prec, hy, params, belief=None):
+                return pol.estimate(prec, hy, params, belief).astype(jnp.float32)
+
+        return pol._replace(decide=decide, belief=belief, estimate=estimate)
 
     return make

@@ -1,0 +1,5 @@
+"""See bad_policy.py."""
+
+from bad_policy import make_broken
+
+make = make_broken("estimate_float")
