@@ -69,21 +69,24 @@ def test_check_actions_false_runs_the_broken_policy(bad_policies, sim, tmp_path)
 
 
 @pytest.mark.subprocess
-def test_cli_broken_policy_exit_2_one_line_no_files(tmp_path):
-    """The real CLI: exit 2, one line on stderr, no result files."""
-    out = tmp_path / "run"
+def test_cli_batched_sweep_of_a_broken_policy_exit_2_one_line_no_files(tmp_path):
+    """`nats-sim -m k=1,2 policy=bad_past ...` (the real CLI, the batching launcher):
+    exit 2, one line on stderr, no result files in any cell."""
+    args = [a for a in TINY if not a.startswith("k=")]
     r = subprocess.run(
-        [sys.executable, "-m", "nats_jax", *TINY, "policy=bad_past", f"hydra.run.dir={out}"],
+        [sys.executable, "-m", "nats_jax", "-m", "k=1,2", *args, "policy=bad_past",
+         f"hydra.sweep.dir={tmp_path}"],
         capture_output=True,
         text=True,
         env=ENV,
         cwd=os.path.join(HERE, ".."),
         timeout=600,
-    )
+    )  # fmt: skip
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1, r.stderr
-    assert "returned action 53 at trial 0" in lines[0]
-    assert not {"results.npz", "summary.json", "recovery.png"} & set(os.listdir(out))
+    assert lines[0].startswith("nats-sim: error: cells #0, #1: run refused, not written: ")
+    assert "policy 'bad_past' returned action 53 at trial 0, agent 0" in lines[0]
+    assert not [p for p in tmp_path.rglob("*") if p.name in ("results.npz", "summary.json")]
 
 
 def test_checked_results_are_bit_identical_and_flag_nothing():
