@@ -44,6 +44,9 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
     name = f"{run_.spec.policy} k={run_.k} J={run_.J}"
     # The folder's lock: a second process on the same sweep waits here for the cell
     # and then finds it complete instead of computing it again.
+    why = store.unwritable(out_dir)
+    if why is not None:
+        _fail(f"cannot write to the run folder {out_dir}: {why}")
     try:
         if not store.lock(out_dir, wait=False):
             print(f"{name}: another process is computing {out_dir}; waiting for it", flush=True)
@@ -56,6 +59,9 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         if done is not None and cfg.resume:
             print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
             return done
+        other = store.other_result(out_dir, container) if cfg.resume else None
+        if other is not None:
+            _fail(f"the run folder {out_dir} {other}")
         return _compute(cfg, run_, container, name, out_dir)
     finally:
         store.unlock(out_dir)
@@ -63,15 +69,24 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
 def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     from nats_jax import batch, store
+    from nats_jax.policies import PolicyError
     from nats_jax.runner import progress_bar, run_cell
 
     t_wall = time.perf_counter()
     res = batch.take(container)  # computed already by the batching launcher?
     if res is None:
         bar = progress_bar(cfg.progress, name)
-        res = run_cell(
-            run_.spec, run_.params, run_.seed, run_.trials, progress=bar, memory_mb=run_.memory_mb
-        )
+        try:
+            res = run_cell(
+                run_.spec,
+                run_.params,
+                run_.seed,
+                run_.trials,
+                progress=bar,
+                memory_mb=run_.memory_mb,
+            )
+        except PolicyError as e:  # users' code: a bad signature or action (nats_jax.checks)
+            _fail(f"{name}: run refused, nothing written: {e}")
         if bar is not None:
             bar.close()
     summary, arrays = summarize(
@@ -80,7 +95,10 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     try:
         _write(cfg, run_, summary, arrays, out_dir)
     except OSError as e:  # a full disk, a folder made read-only meanwhile, ...
-        store.discard_result(out_dir)
+        try:
+            store.discard_result(out_dir)
+        except OSError:
+            pass  # what stays is incomplete (no summary.json): never taken for a result
         _fail(f"cannot write the result in {out_dir}: {e}; nothing was kept")
     _print_summary(summary, out_dir)
     return summary
@@ -120,7 +138,8 @@ def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple
         ],
         "band_variances": [float(v) for v in np.asarray(params.band_var)],
         "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
-        "decisions_per_s": res.decisions / res.run_s,
+        # No rate where nothing ran (every agent failed before its first task ended).
+        "decisions_per_s": res.decisions / res.run_s if (rec.agent >= 0).any() else None,
         "compile_s": res.compile_s,
         "run_s": res.run_s,
         "wall_s": wall_s,
@@ -232,13 +251,19 @@ def _print_summary(s: dict, out_dir: str):
     if tr["found"]:
         se = f" (SE {tr['se']:.1f})" if tr["se"] is not None else ""
         print(
-            f"  metres per agent until full recovery: {tr['mean']:.1f}{se}, "
-            f"{tr['found']}/{tr['trials']} trials recovered"
+            f"  metres per agent until the first full recovery: {tr['mean']:.1f}{se}, "
+            f"over the {tr['found']}/{tr['trials']} trials fully recovered at some T"
         )
-    print(
-        f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
-        f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
-    )
+    if s["decisions_per_s"] is None:
+        print(
+            f"  no measurement completed: every agent failed before its first task ended "
+            f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
+        )
+    else:
+        print(
+            f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
+            f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
+        )
     print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")
 
 
@@ -291,9 +316,30 @@ def _check_output_dir(argv: list[str]):
             _fail(f"cannot write to {key}={folder}: {probe} is not writable")
 
 
+def _check_keys(argv: list[str]):
+    """An override of a key the schema does not know fails here with one line (Hydra
+    would fail with its own error, exit 1, for `foo=1`, and accept `+sim.latncy=1`);
+    users' own keys go under `extra.` (`+extra.tag=x`)."""
+    from nats_jax import schema
+    from nats_jax.config import unknown_allowed
+
+    for arg in argv:
+        key, eq, value = arg.partition("=")
+        if not eq or arg.startswith("-"):
+            continue  # flags (-m, --cfg job) and their values
+        bare = key.lstrip("+~")
+        if bare == "hydra" or bare.startswith("hydra.") or "/" in bare or "@" in bare:
+            continue  # Hydra's own settings, group packages
+        if bare != "experiment" and not schema.is_key(bare):  # groups are keys too
+            _fail(f"invalid config: {bare}={value}; allowed: {unknown_allowed(bare)}")
+        if bare.split(".")[0] == schema.EXTRA and not key.startswith("+"):
+            _fail(f"{bare}: users' own keys are added with a +: +{arg}")
+
+
 def cli():
     nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
     sys.argv[1:] = _policy_overrides(sys.argv[1:])
+    _check_keys(sys.argv[1:])
     _check_output_dir(sys.argv[1:])
     nats_local.register()
     main()

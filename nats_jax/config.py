@@ -254,6 +254,8 @@ def build(cfg: Mapping) -> Run:
     lacks take the schema's defaults): values of the right types (`read`), each key's
     own rule (`check_keys`), the noise and terrain the keys describe, then `validate`
     (the rules across keys, the sensor's and the policy's)."""
+    for dotted in schema.unknown_keys(cfg):
+        raise ConfigError(dotted, _get(cfg, dotted, None), unknown_allowed(dotted))
     v = read(cfg)
     check_keys(v)
     n1, n2, J, T = v["grid.n1"], v["grid.n2"], v["J"], v["T"]
@@ -288,6 +290,7 @@ def build(cfg: Mapping) -> Run:
         terrain=terrain,
         sensing=sensing_kind,
         sensor_options=sensor_options,
+        check_actions=v["sim.check_actions"],
     )
     params = make_params(
         k=v["k"],
@@ -347,6 +350,15 @@ def _fitted(samples, cell_size: float, mu_s: float):
         f"samples whose fitted band variances are finite and > 0 (fitted {band_var} from {path})",
     )
     return noise_model.to_sigma2_band_scale(band_var)
+
+
+def unknown_allowed(dotted: str) -> str:
+    """What to say of an unknown key: the near miss, and where users' own keys go."""
+    leaf = dotted.rsplit(".", 1)[-1]
+    return (
+        f"a key of conf/config.yaml{schema.suggest(dotted)}; users' own keys go under "
+        f"{schema.EXTRA}., e.g. +{schema.EXTRA}.{leaf}=..."
+    )
 
 
 def _policies_allowed() -> str:
@@ -425,7 +437,14 @@ def _reporting(cfg, T: int):
     if _get(cfg, "report_T") is not None:
         allowed = f"null or a list of integers in [1, T={T}]"
         report = _list(cfg, "report_T", int, allowed)
-        _check(all(1 <= t <= T for t in report), "report_T", report, allowed)
+        outside = [t for t in report if not 1 <= t <= T]
+        _check(
+            not outside,
+            "report_T",
+            report,
+            f"{allowed} ({', '.join(map(str, outside))} outside; set report_T=null for "
+            f"the default points or a list within [1, T={T}])",
+        )
     from nats_jax.aggregate import KINDS, THRESHOLDS
 
     kind = _get(cfg, "aggregate.kind")

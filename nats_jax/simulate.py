@@ -39,7 +39,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nats_jax import llr
+from nats_jax import checks, llr
 from nats_jax.policies import attach, make_policy
 from nats_jax.sensing import History, Sensor, require, scatter
 from nats_jax.types import Params, Policy, Spec, View
@@ -77,6 +77,7 @@ class State(NamedTuple):
     wy: jax.Array  # (T, Q) history: y/s per slot
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
     wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate only)
+    check: jax.Array  # int32 (4,) the trial's first bad decision (checks.FIELDS); 0: none
 
     @property
     def history(self) -> History:
@@ -242,15 +243,16 @@ class Simulator:
         return self.model.gather(s.history, s.arrival[:, agent] <= now, n_rows), None
 
     def _decide(self, key, stats, belief, s: State, agent, params: Params):
-        """Decision of one agent; returns (action, metres to its position, duration)."""
+        """Decision of one agent; returns (action, metres to its position, duration,
+        checks.decide's verdict on the action)."""
         kd, kt = jax.random.split(key)
         view = View(stats=stats, pos=s.pos[agent], agent=agent, count=s.count[agent])
-        a = self.policy.decide(kd, view, params, belief)
+        a, bad = checks.decide(self.policy, self.spec, kd, view, params, belief)
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
-        return a, dist, dur
+        return a, dist, dur, bad
 
     def belief(self, stats, params: Params):
         """The policy's posterior of statistics `stats`."""
@@ -330,6 +332,7 @@ class Simulator:
             wy=jnp.zeros((Th, Qn), ftype),
             arrival=jnp.full((Th, J), jnp.inf, ftype),
             wc=jnp.zeros((Tc, Qn), ftype),
+            check=checks.initial(spec, self.visible, params),
         )
 
     @staticmethod
@@ -389,7 +392,7 @@ class Simulator:
         rec = self._record(s, stats, s.clip, post, i, now, params, valid)
         # decide
         kd = jnp.where(start, self._first_key(s, i), kd)
-        a, dist, dur = self._decide(
+        a, dist, dur, bad = self._decide(
             kd, *self._visible(s, i, now, (stats, post), n_rows), s, i, params
         )
         # assign: every active agent starts (T >= J); the start events all come first.
@@ -397,6 +400,7 @@ class Simulator:
         go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
         at_i = jnp.arange(J) == i
         s = self._assign(s, go, at_i, now, a, dist, dur, ~valid)
+        s = s._replace(check=checks.merge(s.check, bad, go, s.done, i, a))
         return s, rec
 
     def step_sync(self, s: State, params: Params, n_rows=None):
@@ -447,11 +451,12 @@ class Simulator:
             lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
         )(agents)
         pooled = jax.tree.map(lambda x: x[-1], (stats, posts))  # all of the round's data
-        a, dist, dur = jax.vmap(
+        a, dist, dur, bad = jax.vmap(
             lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
         )(keys, agents)
         # assign
         s = self._assign(s, go, jnp.ones(J, bool), R, a, dist, dur, jnp.zeros(J, bool))
+        s = s._replace(check=checks.merge(s.check, bad, go, s.done, agents, a))
         return s, rec
 
     def row_buckets(self) -> tuple[int, ...]:

@@ -55,6 +55,7 @@ class Spec:
     sensing: str = _D.sensing.kind  # sensor module: "pyramid" (DESIGN 2), "region"
     #                                 (DESIGN 11) or a dotted module (nats_jax.sensing)
     sensor_options: tuple = ()  # the sensor's own keys, sorted ((key, value), ...)
+    check_actions: bool = _D.sim.check_actions  # check every decision (nats_jax.checks)
 
     @property
     def M(self) -> int:

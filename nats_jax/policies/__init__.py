@@ -17,13 +17,9 @@ import inspect
 from importlib import resources
 
 from nats_jax import sensing
+from nats_jax.checks import PolicyError, guard
 from nats_jax.types import Policy, Spec
 from nats_jax.world import ActionTable, Grid
-
-
-class PolicyError(ValueError):
-    """A policy name that names no built-in and no module with a valid `make`, or a
-    policy that cannot act with the configured sensor."""
 
 
 def available() -> list[str]:
@@ -64,7 +60,16 @@ def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
     if sensor is None:
         sensor = sensing.load(spec, grid, visibility)
     _require(sensor, getattr(module, "NEEDS", None), spec)
-    pol = make(spec, sensor) if _takes_sensor(make) else make(spec, grid, visibility)
+    takes = _takes_sensor(make)
+    try:
+        pol = make(spec, sensor) if takes else make(spec, grid, visibility)
+    except Exception as e:  # the policy's own code: one line naming it, not a traceback
+        text = str(e).strip().splitlines()
+        args = "spec, sensor" if takes else "spec, grid, visibility"
+        raise PolicyError(
+            f"policy module {name!r}: make({args}) raised "
+            f"{type(e).__name__}: {text[0] if text else ''}"
+        ) from None
     if not (
         isinstance(pol, Policy)
         and isinstance(pol.table, ActionTable)
@@ -75,7 +80,8 @@ def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
             f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
             f"with nats_jax.types.policy(...))"
         )
-    return attach(pol, spec, grid, visibility, sensor)
+    # one line where its functions misbehave
+    return guard(attach(pol, spec, grid, visibility, sensor), name, spec.M)
 
 
 def attach(pol: Policy, spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
