@@ -6,6 +6,7 @@ defaults:
   - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares, dense belief)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
+  - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
 
 k: 5                    # number of targets (0 <= k <= M)
 J: 4                    # agents

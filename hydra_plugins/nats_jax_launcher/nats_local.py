@@ -30,6 +30,8 @@ from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job
 from hydra.plugins.launcher import Launcher
 from omegaconf import OmegaConf, open_dict, read_write
 
+from hydra_plugins.nats_jax_launcher import compose
+
 log = logging.getLogger(__name__)
 
 
@@ -53,9 +55,10 @@ class NatsLocalLauncher(Launcher):
         self.config, self.task_function, self.hydra_context = config, task_function, hydra_context
 
     def _job_configs(self, job_overrides, initial_job_idx):
+        c = compose.composer(self.hydra_context.config_loader, self.config)
         out = []
         for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
-            cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+            cfg = c.take(overrides)
             with open_dict(cfg):
                 cfg.hydra.job.id = idx
                 cfg.hydra.job.num = idx
@@ -188,4 +191,7 @@ def register():
     """Makes the launcher known to Hydra even where plugin scanning cannot see it."""
     from hydra.core.plugins import Plugins
 
+    from hydra_plugins.nats_jax_launcher.nats_sweeper import NatsBasicSweeper
+
     Plugins.instance().register(NatsLocalLauncher)
+    Plugins.instance().register(NatsBasicSweeper)
