@@ -65,6 +65,8 @@ report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold
 progress: true          # progress bar on runs longer than ~2 s
 render: false           # also write episode.gif (or .mp4) and episode.png of trial 0
+figure: null            # the cell's recovery.png: null = in single runs only (a multirun's
+                        # cells get theirs from aggregate --cell-figures); true | false
 resume: true            # skip when the run folder holds a complete result of the
                         # same config and code version; false reruns (--force)
 

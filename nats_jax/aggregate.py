@@ -1,7 +1,7 @@
 """Aggregation: collect the jobs of a sweep into one tidy table and draw its figure.
 
     python -m nats_jax.aggregate DIR [DIR ...] [--out OUT] [--kind KIND]
-                                 [--threshold 0.7] [--allow-mixed]
+                                 [--threshold 0.7] [--allow-mixed] [--cell-figures]
 
 Every job folder holds `results.npz` and `summary.json` (written atomically by the
 app). The table `table.csv` has one row per policy x cell x T with mean, standard
@@ -13,6 +13,9 @@ column per noise model. Cells that score the llr estimate (`estimate: llr`) are
 lines of their own (dashed) in every figure. Jobs must
 come from the same code version and agree on every setting that is not a cell
 coordinate, unless `--allow-mixed`.
+
+Multiruns draw no per-cell recovery.png (config key `figure`); `--cell-figures` draws
+it into every job folder that lacks one, from its results.npz.
 
 A folder with a partial or unreadable result (a killed job, a truncated file, a cell
 another process is still writing) is skipped with a one-line warning naming it and
@@ -280,11 +283,15 @@ def aggregate(
     threshold: float = 0.7,
     allow_mixed: bool = False,
     title: str = "",
+    cell_figures: bool = False,
 ) -> dict:
-    """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out."""
+    """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out; with
+    cell_figures, also each job's recovery.png where it has none."""
     from nats_jax import plots
 
     jobs = load_jobs(dirs, allow_mixed, needs=NEEDS.get(kind, ()))
+    if cell_figures:
+        draw_cell_figures(jobs)
     per_t, per_thr = rows(jobs)
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "table.csv"), per_t)
@@ -319,6 +326,29 @@ def aggregate(
     }
 
 
+def draw_cell_figures(jobs: list[dict]) -> int:
+    """Draws recovery.png (as a single run draws it) into every job folder without one;
+    returns how many it drew."""
+    from nats_jax import plots
+
+    drawn = 0
+    for job in jobs:
+        path = os.path.join(job["path"], store.PICTURE)
+        if os.path.exists(path):
+            continue
+        cell = job["summary"]["cell"]
+        with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+            curve = {cell["policy"]: (r["full_mean"], r["full_se"])}
+        store.atomic(
+            path,
+            lambda tmp, curve=curve, cell=cell: plots.recovery_figure(
+                curve, plots.cell_title(cell), tmp, J=cell["J"]
+            ),
+        )
+        drawn += 1
+    return drawn
+
+
 def main(argv: list[str] | None = None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dirs", nargs="+")
@@ -327,6 +357,9 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--threshold", type=float, default=0.7, choices=THRESHOLDS)
     ap.add_argument("--title", default="")
     ap.add_argument("--allow-mixed", action="store_true")
+    ap.add_argument(
+        "--cell-figures", action="store_true", help="draw each job's recovery.png where missing"
+    )
     args = ap.parse_args(argv)
     try:
         info = aggregate(
@@ -336,6 +369,7 @@ def main(argv: list[str] | None = None):
             args.threshold,
             args.allow_mixed,
             args.title,
+            args.cell_figures,
         )
     except AggregateError as e:
         print(f"aggregate: error: {e}", file=sys.stderr)

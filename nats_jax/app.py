@@ -20,8 +20,9 @@ def _fail(msg: str):
     sys.exit(2)
 
 
-def run(cfg: DictConfig, out_dir: str) -> dict:
-    """Validates cfg, runs the cell, writes the outputs into out_dir; returns the summary."""
+def run(cfg: DictConfig, out_dir: str, multirun: bool = False) -> dict:
+    """Validates cfg, runs the cell, writes the outputs into out_dir; returns the summary.
+    multirun: the cell is one job of a sweep (no recovery.png unless `figure: true`)."""
     import logging
 
     for name in ("jax._src.xla_bridge", "matplotlib"):  # backend probes, font cache
@@ -32,14 +33,14 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
     # Settings are explicit per job: a worker process may have run another job before.
     jax.config.update("jax_enable_x64", cfg.get("precision", "float32") == "float64")
+    from nats_jax import batch, store
+
+    container = OmegaConf.to_container(cfg, resolve=True)
     try:
-        run_ = config_mod.build(cfg)
+        run_ = batch.build(container)  # built already where a sweep checked the cell
     except config_mod.ConfigError as e:
         _fail(str(e))
 
-    from nats_jax import store
-
-    container = OmegaConf.to_container(cfg, resolve=True)
     name = f"{run_.spec.policy} k={run_.k} J={run_.J}"
     # The folder's lock: a second process on the same sweep waits here for the cell
     # and then finds it complete instead of computing it again.
@@ -55,12 +56,12 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         if done is not None and cfg.resume:
             print(f"{name}: complete result in {out_dir}, skipped (resume=false reruns it)")
             return done
-        return _compute(cfg, run_, container, name, out_dir)
+        return _compute(cfg, run_, container, name, out_dir, multirun)
     finally:
         store.unlock(out_dir)
 
 
-def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
+def _compute(cfg, run_, container: dict, name: str, out_dir: str, multirun: bool) -> dict:
     from nats_jax import batch, store
     from nats_jax.runner import progress_bar, run_cell
 
@@ -75,6 +76,12 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
             bar.close()
     summary, arrays = summarize(
         run_, res, container, time.perf_counter() - t_wall, store.provenance()
+    )
+    figure = cfg.get("figure")
+    summary["pictures"] = (
+        [store.PICTURE] + ([store.NOISE_PICTURE] if cfg.noise.get("samples") else [])
+        if (not multirun if figure is None else figure)
+        else []
     )
     try:
         _write(cfg, run_, summary, arrays, out_dir)
@@ -147,21 +154,22 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
     """The result files, each atomic; the old summary.json (the commit marker) goes first
     and the new one comes last, so a result is never half old and half new."""
     from nats_jax import config as config_mod
-    from nats_jax import plots, store
+    from nats_jax import store
 
-    spec, params, J = run_.spec, run_.params, run_.J
+    spec, J = run_.spec, run_.J
     mean, se = arrays["full_mean"], arrays["full_se"]
     store.discard_result(out_dir)
     store.save_npz(os.path.join(out_dir, store.RESULTS), **arrays)
-    title = (
-        f"{spec.policy}: {spec.n1}x{spec.n2}, k={run_.k}, J={J}, "
-        f"sigma2={float(params.sigma2):g}, {run_.trials} trials"
-    )
-    store.atomic(
-        os.path.join(out_dir, store.PICTURE),
-        lambda tmp: plots.recovery_figure({spec.policy: (mean, se)}, title, tmp, J=J),
-    )
-    if cfg.noise.get("samples"):
+    if store.PICTURE in summary["pictures"]:
+        from nats_jax import plots  # matplotlib: seconds to import, only where it draws
+
+        store.atomic(
+            os.path.join(out_dir, store.PICTURE),
+            lambda tmp: plots.recovery_figure(
+                {spec.policy: (mean, se)}, plots.cell_title(summary["cell"]), tmp, J=J
+            ),
+        )
+    if store.NOISE_PICTURE in summary["pictures"]:
         from nats_jax import noise_model
 
         path = config_mod.samples_path(cfg.noise.samples)
@@ -171,7 +179,7 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
             lambda tmp: noise_model.plot_fit(d, c, fitted, tmp, mu_s=float(cfg.mu_s)),
         )
     if cfg.render:
-        _render(spec, params, run_.seed, J, out_dir)
+        _render(spec, run_.params, run_.seed, J, out_dir)
     store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
 
 
@@ -238,14 +246,17 @@ def _print_summary(s: dict, out_dir: str):
         f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
         f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
     )
-    print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")
+    files = [os.path.join(out_dir, "results.npz"), "summary.json", *s["pictures"]]
+    print(f"  wrote {', '.join(files)}")
 
 
 @hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
-    run(cfg, HydraConfig.get().runtime.output_dir)
+    hc = HydraConfig.get()
+    run(cfg, hc.runtime.output_dir, multirun=hc.mode == RunMode.MULTIRUN)
 
 
 def _policy_overrides(argv: list[str]) -> list[str]:

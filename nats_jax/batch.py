@@ -19,6 +19,7 @@ from nats_jax.store import result_identity
 from nats_jax.types import Spec
 
 _DONE: dict[str, object] = {}
+_RUNS: dict[tuple, object] = {}  # build's memo
 
 
 class Group(NamedTuple):
@@ -36,6 +37,25 @@ def identity(config: dict) -> str:
     return json.dumps(result_identity(config), sort_keys=True, default=str)
 
 
+def build(config: dict):
+    """config.build(config) (a `config.Run`, or its ConfigError), once per config and
+    precision in this process: a sweep asks for every cell's Run when it checks, groups,
+    runs and writes the cell (about 10 ms each)."""
+    import jax
+
+    from nats_jax import config as config_mod
+
+    key = (json.dumps(config, sort_keys=True, default=str), bool(jax.config.jax_enable_x64))
+    if key not in _RUNS:
+        _RUNS[key] = config_mod.build(config)
+    return _RUNS[key]
+
+
+def forget_runs():
+    """Drops build's memo (the launcher, at the end of a sweep)."""
+    _RUNS.clear()
+
+
 def take(config: dict):
     """The precomputed CellResult of this config, removed from the store, or None."""
     return _DONE.pop(identity(config), None)
@@ -44,11 +64,9 @@ def take(config: dict):
 def plan(configs: list[dict]) -> list[Group]:
     """The cells of `configs` (each valid, see config.build) grouped by the program that
     runs them."""
-    from nats_jax import config as config_mod
-
     groups: dict = {}
     for i, cfg in enumerate(configs):
-        run = config_mod.build(cfg)
+        run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
         key = (
@@ -76,11 +94,10 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
     results for `take`; returns {"compile_s", "run_s"}."""
     import jax
 
-    from nats_jax import config as config_mod
     from nats_jax.runner import progress_bar, run_cells
 
     jax.config.update("jax_enable_x64", group.precision == "float64")
-    runs = [config_mod.build(cfg) for cfg in configs]  # dtypes follow x64
+    runs = [build(cfg) for cfg in configs]  # dtypes follow x64
     params = [r.params for r in runs]
     bar = progress_bar(all(cfg.get("progress", True) for cfg in configs), desc, "chunk")
     t0 = time.perf_counter()

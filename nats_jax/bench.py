@@ -4,6 +4,7 @@
     python -m nats_jax.bench --numpy 8          # also DESIGN 10's NumPy loop, same run
     python -m nats_jax.bench --stages grid.n1=64 grid.n2=64 --trials 64
     python -m nats_jax.bench --scaling          # the README's scaling table
+    python -m nats_jax.bench --study noise.sigma2=0.005,0.01 trials=32   # a sweep's time
 
 Overrides use the app's config keys (e.g. `k=1 J=8 grid.n1=32`). Every run records
 recovery after every measurement, as the app does. Peak memory is the process's
@@ -206,6 +207,66 @@ def scaling(repeats: int, log=print) -> list[dict]:
     return out
 
 
+STUDY_STAGES = {
+    "start-up": "imports, Hydra's set-up of the sweep (until the first batch is checked)",
+    "composition": "the cells' configs (sweeper and launcher)",
+    "check": "validation, resume check and grouping of the cells",
+    "compile": "tracing and compiling the programs",
+    "simulation": "running them",
+    "writing": "the cells' jobs: results, summary, .hydra",
+    "other": "the rest (aggregation callback, ...)",
+}
+
+
+def study(args: list[str], t0: float) -> dict:
+    """Runs the multirun `nats-sim -m ARGS` in this process and splits its wall time (from
+    t0, this process's start) into STUDY_STAGES; seconds by stage, plus cells and the
+    per-cell time outside compile and simulation."""
+    import tempfile
+
+    from hydra_plugins.nats_jax_launcher import nats_local
+    from nats_jax import app
+
+    if not any(a.startswith("hydra.sweep.dir=") for a in args):
+        args = [*args, f"hydra.sweep.dir={tempfile.mkdtemp(prefix='nats-study-')}"]
+    argv, sys.argv[1:] = sys.argv[1:], ["-m", "progress=false", *args]
+    try:
+        app.cli()
+    except SystemExit as e:  # Hydra's main exits 0 after a multirun
+        if e.code:
+            raise
+    finally:
+        sys.argv[1:] = argv
+    wall = time.perf_counter() - t0
+    st = nats_local.STUDY
+    out = {
+        "start-up": st.get("first", t0) - t0,
+        "composition": st["compose"],
+        "check": st["check"],
+        "compile": st["compile"],
+        "simulation": st["run"],
+        "writing": st["jobs"],
+    }
+    out["other"] = wall - sum(out.values())
+    cells = int(st["cells"])
+    out.update(
+        wall=wall,
+        cells=cells,
+        ms_per_cell_outside=1e3 * (wall - st["compile"] - st["run"] - out["start-up"]) / cells,
+    )
+    return out
+
+
+def _study_lines(r: dict) -> list[str]:
+    lines = [f"{r['cells']} cells, {r['wall']:.1f} s wall:"]
+    for stage, what in STUDY_STAGES.items():
+        lines.append(f"  {stage:>11}: {r[stage]:7.2f} s  {what}")
+    lines.append(
+        f"  per cell outside start-up, compile and simulation: {r['ms_per_cell_outside']:.1f} ms"
+    )
+    return lines
+
+
 def _line(r: dict) -> str:
     extra = ""
     if "numpy_decisions_per_s" in r:
@@ -220,6 +281,7 @@ def _line(r: dict) -> str:
 
 
 def main(argv: list[str] | None = None):
+    t0 = time.perf_counter()
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
@@ -233,6 +295,11 @@ def main(argv: list[str] | None = None):
     )
     ap.add_argument("--stages", action="store_true", help="stage profile of one NATS event")
     ap.add_argument("--scaling", action="store_true", help="the README's scaling table")
+    ap.add_argument(
+        "--study",
+        action="store_true",
+        help="run the multirun `nats-sim -m OVERRIDES` and split its wall time by stage",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON line per cell")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     args = ap.parse_args(argv)
@@ -240,6 +307,10 @@ def main(argv: list[str] | None = None):
     import logging
 
     logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
+    if args.study:
+        r = study(args.overrides, t0)
+        print(json.dumps(r) if args.json else "\n".join(_study_lines(r)))
+        return
     if args.scaling:
         rows = scaling(args.repeats)
         if args.json:

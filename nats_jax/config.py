@@ -393,6 +393,8 @@ def _reporting(cfg, T: int):
     _check(all(0 < t < 1 for t in thresholds), "thresholds", thresholds, allowed)
     for key in ("progress", "resume", "render"):
         _bool(cfg, key)
+    figure = _get(cfg, "figure")
+    _check(figure is None or isinstance(figure, bool), "figure", figure, "null, true, false")
     from nats_jax.aggregate import KINDS, THRESHOLDS
 
     kind = _get(cfg, "aggregate.kind")

@@ -21,6 +21,14 @@ def se_band(ax, x, mean, se, label=None, color=None, alpha=0.2, clip=(0, 1), ls=
     return line
 
 
+def cell_title(cell: dict) -> str:
+    """The title of a cell's recovery.png, from its summary's `cell`."""
+    return (
+        f"{cell['policy']}: {cell['grid'][0]}x{cell['grid'][1]}, k={cell['k']}, J={cell['J']}, "
+        f"sigma2={float(cell['sigma2']):g}, {cell['trials']} trials"
+    )
+
+
 def recovery_figure(
     curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: str, J: int | None = None
 ):

@@ -155,6 +155,11 @@ class Config:
     thresholds: tuple = key((0.5, 0.7), "time to mean full recovery > threshold")
     progress: bool = key(True, "progress bar on runs longer than ~2 s")
     render: bool = key(False, "also write episode.gif (or .mp4) and episode.png of trial 0")
+    figure: bool | None = key(
+        None,
+        "the cell's recovery.png: null = in single runs only (a multirun's\n"
+        "cells get theirs from aggregate --cell-figures); true | false",
+    )
     resume: bool = key(
         True,
         "skip when the run folder holds a complete result of the\n"
@@ -211,6 +216,7 @@ defaults:
   - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares, dense belief)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
+  - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
 """
 _TAIL = """\
 hydra:

@@ -12,6 +12,7 @@ result is complete only if every file it promises loads (`load_result`).
 from __future__ import annotations
 
 import fcntl
+import functools
 import json
 import os
 import shutil
@@ -121,7 +122,13 @@ def atomic_text(path: str, text: str):
 
 def provenance() -> dict:
     """Code and runtime identity of a result: package version, git revision of the source
-    tree if it is a checkout (with `.dirty` for uncommitted changes), jax, device."""
+    tree if it is a checkout (with `.dirty` for uncommitted changes), jax, device. Asked
+    once per process (two git calls; a sweep asks for every cell)."""
+    return dict(_provenance())
+
+
+@functools.lru_cache(maxsize=1)
+def _provenance() -> dict:
     import subprocess
 
     import jax
@@ -160,7 +167,7 @@ def provenance() -> dict:
 
 
 # Config keys that change reporting only: a result stays valid when they differ.
-REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume", "render")
+REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume", "render", "figure")
 
 
 def result_identity(config: dict) -> dict:
@@ -214,9 +221,11 @@ def load_result(folder: str) -> dict:
         raise
     except Exception as e:  # zip, zlib, pickle and OS errors alike: the file is bad
         raise bad(f"{RESULTS} is unreadable ({type(e).__name__}: {e})") from None
-    pictures = [PICTURE] + (
-        [NOISE_PICTURE] if (summary.get("config", {}).get("noise") or {}).get("samples") else []
-    )
+    pictures = summary.get("pictures")  # the pictures drawn (config key `figure`)
+    if pictures is None:  # a result from before `figure`: it drew them all
+        pictures = [PICTURE] + (
+            [NOISE_PICTURE] if (summary.get("config", {}).get("noise") or {}).get("samples") else []
+        )
     for name in pictures:
         if not os.path.isfile(os.path.join(folder, name)):
             raise bad(f"partial result: no {name}")

@@ -16,23 +16,49 @@ computes only the cells whose folder lock it gets: a second process on the same 
 folder leaves them to the first and waits for their results in their jobs.
 """
 
-import copy
+import contextlib
 import logging
 import os
 import sys
+import time
+from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
-from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
+from hydra.core.utils import (
+    JobReturn,
+    JobRuntime,
+    JobStatus,
+    _flush_loggers,
+    configure_log,
+    env_override,
+    filter_overrides,
+    setup_globals,
+)
 from hydra.plugins.launcher import Launcher
 from omegaconf import OmegaConf, open_dict, read_write
 
 from hydra_plugins.nats_jax_launcher import compose
 
 log = logging.getLogger(__name__)
+
+# Seconds this process spent in each stage of its sweeps, for `nats-bench --study`:
+# compose (cells' configs), check (validation and planning), compile, run (simulation),
+# jobs (each cell's job: writing its files, .hydra included), and `first` the clock
+# (perf_counter) when the first batch was checked.
+STUDY: dict[str, float] = defaultdict(float)
+
+
+@contextlib.contextmanager
+def timed(stage: str):
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        STUDY[stage] += time.perf_counter() - t0
 
 
 @dataclass
@@ -68,19 +94,20 @@ class NatsLocalLauncher(Launcher):
     def _tasks(self, configs) -> list[tuple[str, dict]]:
         """(job folder, task config) of each job."""
         out = []
-        saved = HydraConfig.instance().cfg
-        for cfg in configs:
-            HydraConfig.instance().set_config(cfg)  # job folder interpolations need it
-            out_dir = os.path.join(
-                str(OmegaConf.select(cfg, "hydra.sweep.dir")),
-                str(OmegaConf.select(cfg, "hydra.sweep.subdir")),
-            )
-            task_cfg = copy.deepcopy(cfg)
-            with read_write(task_cfg), open_dict(task_cfg):
-                del task_cfg["hydra"]
-            out.append((out_dir, OmegaConf.to_container(task_cfg, resolve=True)))
-        if saved is not None:
-            HydraConfig.instance().set_config(saved)
+        hc = HydraConfig.instance()
+        saved = hc.cfg
+        try:
+            for cfg in configs:
+                # The `${hydra:...}` resolver reads HydraConfig's config: this cell's, for
+                # the job folder (set_config would copy its Hydra node first).
+                hc.cfg = cfg
+                out_dir = os.path.join(
+                    str(OmegaConf.select(cfg, "hydra.sweep.dir")),
+                    str(OmegaConf.select(cfg, "hydra.sweep.subdir")),
+                )
+                out.append((out_dir, _task_container(cfg)))
+        finally:
+            hc.cfg = saved
         return out
 
     @staticmethod
@@ -88,13 +115,14 @@ class NatsLocalLauncher(Launcher):
         """Exits (code 2) with one line naming every invalid cell, before any work."""
         import jax
 
+        from nats_jax import batch
         from nats_jax import config as config_mod
 
         bad = []
         for i, ((_, task), overrides) in enumerate(zip(tasks, job_overrides)):
             jax.config.update("jax_enable_x64", task.get("precision") == "float64")
             try:
-                config_mod.build(task)
+                batch.build(task)
             except config_mod.ConfigError as e:
                 bad.append(f"#{i} ({' '.join(filter_overrides(overrides))}): {e}")
         if bad:
@@ -108,13 +136,7 @@ class NatsLocalLauncher(Launcher):
     def _run(self, i, n, initial_job_idx, overrides, cfg) -> JobReturn:
         cell = " ".join(filter_overrides(overrides))
         log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {cell}")
-        ret = run_job(
-            hydra_context=self.hydra_context,
-            task_function=self.task_function,
-            config=cfg,
-            job_dir_key="hydra.sweep.dir",
-            job_subdir_key="hydra.sweep.subdir",
-        )
+        ret = run_job(self.hydra_context, self.task_function, cfg)
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         return ret
 
@@ -122,13 +144,15 @@ class NatsLocalLauncher(Launcher):
         """Runs the pending cells group by group, each group's jobs right after it."""
         from nats_jax import batch, store
 
-        pending = [
-            i
-            for i, (out, task) in enumerate(tasks)
-            if not (task["resume"] and store.complete_result(out, task) is not None)
-        ]
-        groups = batch.plan([tasks[i][1] for i in pending])
+        with timed("check"):
+            pending = [
+                i
+                for i, (out, task) in enumerate(tasks)
+                if not (task["resume"] and store.complete_result(out, task) is not None)
+            ]
+            groups = batch.plan([tasks[i][1] for i in pending])
         runs, cells, compile_s, run_s = {}, 0, 0.0, 0.0
+        STUDY["cells"] += len(tasks)
         for g, group in enumerate(groups):
             members = [pending[m] for m in group.members]
             # Cells another process holds are left to it (their jobs wait for them);
@@ -152,8 +176,11 @@ class NatsLocalLauncher(Launcher):
                         compile_s + stats["compile_s"],
                         run_s + stats["run_s"],
                     )
+                    STUDY["compile"] += stats["compile_s"]
+                    STUDY["run"] += stats["run_s"]
                 for i in members:
-                    runs[i] = run(i)
+                    with timed("jobs"):
+                        runs[i] = run(i)
                     if i in mine:  # released job by job, in job order: two processes
                         mine.remove(i)  # that each wait for a cell the other holds
                         store.unlock(tasks[i][0])  # would wait forever otherwise
@@ -174,17 +201,93 @@ class NatsLocalLauncher(Launcher):
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
-        configs = self._job_configs(job_overrides, initial_job_idx)
-        tasks = self._tasks(configs)
-        self._validate(tasks, job_overrides)
+        with timed("compose"):
+            configs = self._job_configs(job_overrides, initial_job_idx)
+            tasks = self._tasks(configs)
+        with timed("check"):
+            self._validate(tasks, job_overrides)
         n = len(configs)
         log.info(f"Launching {n} jobs locally" + (" (batched)" if self.batch else ""))
 
         def run(i):
             return self._run(i, n, initial_job_idx, job_overrides[i], configs[i])
 
-        runs = self._batched(tasks, run) if self.batch else {}
-        return [runs[i] if i in runs else run(i) for i in range(n)]
+        from nats_jax import batch
+
+        try:
+            runs = self._batched(tasks, run) if self.batch else {}
+            with timed("jobs"):
+                return [runs[i] if i in runs else run(i) for i in range(n)]
+        finally:
+            batch.forget_runs()
+
+
+def _task_container(cfg) -> dict:
+    """The task part of a cell's config (all but `hydra`) as a resolved dict, copying
+    nothing else: each node is resolved in place, against the whole config."""
+    out = {}
+    for key in cfg:
+        if key != "hydra":
+            v = cfg[key]
+            out[key] = OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
+    return out
+
+
+def run_job(hydra_context, task_function, config) -> JobReturn:
+    """Hydra's `hydra.core.utils.run_job` for a sweep job (job folder hydra.sweep.dir /
+    hydra.sweep.subdir), with one copy of the config's Hydra node where Hydra makes
+    three and of its task part where Hydra makes two full copies: the same folder,
+    .hydra files, job logging, callbacks, working folder and JobReturn. `config` is the
+    cell's own (composed for it) and gets its runtime.output_dir."""
+    hc = HydraConfig.instance()
+    orig_hydra_cfg, old_cwd = hc.cfg, os.getcwd()
+    hc.cfg = config  # the job folder may interpolate ${hydra:...}
+    output_dir = os.path.join(
+        str(OmegaConf.select(config, "hydra.sweep.dir")),
+        str(OmegaConf.select(config, "hydra.sweep.subdir")),
+    )
+    with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
+        config.hydra.runtime.output_dir = os.path.abspath(output_dir)
+    hc.set_config(config)
+    chdir = False
+    try:
+        ret = JobReturn()
+        task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
+        OmegaConf.set_struct(task_cfg, True)
+        ret.cfg = task_cfg
+        ret.hydra_cfg = hc.cfg  # set_config's copy, this job's alone
+        ret.overrides = OmegaConf.to_container(config.hydra.overrides.task)
+        Path(output_dir).mkdir(parents=True, exist_ok=True)
+        chdir = bool(config.hydra.job.chdir)  # version_base 1.3: null means false
+        if chdir:
+            os.chdir(output_dir)
+        ret.working_dir = os.getcwd()
+        configure_log(config.hydra.job_logging, config.hydra.verbose)
+        if config.hydra.output_subdir is not None:
+            folder = Path(config.hydra.runtime.output_dir) / str(config.hydra.output_subdir)
+            folder.mkdir(parents=True, exist_ok=True)
+            for name, node in (
+                ("config.yaml", task_cfg),
+                ("hydra.yaml", ret.hydra_cfg),
+                ("overrides.yaml", config.hydra.overrides.task),
+            ):
+                (folder / name).write_text(OmegaConf.to_yaml(node), encoding="utf-8")
+        with env_override(ret.hydra_cfg.hydra.job.env_set):
+            hydra_context.callbacks.on_job_start(config=config, task_function=task_function)
+            try:
+                ret.return_value = task_function(task_cfg)
+                ret.status = JobStatus.COMPLETED
+            except Exception as e:
+                ret.return_value = e
+                ret.status = JobStatus.FAILED
+        ret.task_name = JobRuntime.instance().get("name")
+        _flush_loggers()
+        hydra_context.callbacks.on_job_end(config=config, job_return=ret)
+        return ret
+    finally:
+        hc.cfg = orig_hydra_cfg
+        if chdir:
+            os.chdir(old_cwd)
 
 
 def register():

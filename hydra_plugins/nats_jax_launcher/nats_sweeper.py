@@ -6,6 +6,7 @@ goes through `compose.Composer`: one Hydra composition per structure of the swee
 instead of one per cell, shared with the local launcher (which then composes nothing).
 """
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -39,4 +40,8 @@ class NatsBasicSweeper(BasicSweeper):
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         assert self.hydra_context is not None and self.config is not None
-        compose.composer(self.hydra_context.config_loader, self.config).keep(batch)
+        from hydra_plugins.nats_jax_launcher.nats_local import STUDY, timed
+
+        STUDY.setdefault("first", time.perf_counter())
+        with timed("compose"):
+            compose.composer(self.hydra_context.config_loader, self.config).keep(batch)
