@@ -74,6 +74,7 @@ aggregate:              # figure drawn when a multirun is aggregated
   kind: curves          # curves | agents | sparsity | travel | budget | noise
   threshold: 0.7
   title: ""
+  paired: null          # [a, b]: also trial-by-trial differences a - b (paired.csv)
 
 hydra:
   run:

@@ -248,6 +248,79 @@ def budget_rows(jobs: list[dict], step: float) -> list[dict]:
     return out
 
 
+def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict]]:
+    """The paired comparison of policies a and b: (per-T rows, one time row per cell).
+
+    Trial i of every policy sees the same world (same seed, same targets), so cells that
+    differ only in the policy are compared trial by trial: at each T the mean of the
+    per-trial differences of full recovery (a - b) with its standard error and 95%
+    interval, beside the unpaired standard error of two independent bands; and the
+    difference of the time to full recovery (restricted to T_max, metrics.restricted_time,
+    in time units T/J). Refuses (AggregateError) a pair whose seeds, trial counts or T
+    differ: then trial i of the two is not the same world."""
+    by: dict = {}
+    for job in jobs:
+        coords = tuple((k, v) for k, v in job["cell"].items() if k != "policy")
+        by.setdefault(coords, {})[job["cell"]["policy"]] = job
+    per_t, per_time = [], []
+    for coords, policies in by.items():
+        if a not in policies or b not in policies:
+            continue
+        ja, jb = policies[a], policies[b]
+        full = []
+        for job in (ja, jb):
+            with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+                full.append(r["full_recovery"])
+        for what, va, vb in (
+            ("seed", ja["summary"]["cell"].get("seed"), jb["summary"]["cell"].get("seed")),
+            ("trials", full[0].shape[0], full[1].shape[0]),
+            ("T", full[0].shape[1], full[1].shape[1]),
+        ):
+            if va != vb:
+                raise AggregateError(
+                    f"paired {a} - {b}: {ja['path']} has {what} {va}, {jb['path']} has {vb}; "
+                    "a paired comparison needs the same seed, trials and T (trial i of both "
+                    "the same world)"
+                )
+        cell = dict(coords)
+        J = int(cell["J"])
+        d = metrics.paired_difference(*full)
+        for t in range(full[0].shape[1]):
+            per_t.append(
+                {
+                    **cell,
+                    "a": a,
+                    "b": b,
+                    "T": t + 1,
+                    "time": (t + 1) / J,
+                    **{k: d[k][t] for k in ("diff", "se", "lo", "hi", "unpaired_se")},
+                    "n": d["n"],
+                }
+            )
+        times = [metrics.restricted_time(f) / J for f in full]
+        dt = metrics.paired_difference(times[0][:, None], times[1][:, None])
+        per_time.append(
+            {
+                **cell,
+                "a": a,
+                "b": b,
+                "time_a": float(times[0].mean()),
+                "time_b": float(times[1].mean()),
+                **{k: float(dt[k][0]) for k in ("diff", "se", "lo", "hi", "unpaired_se")},
+                "n": dt["n"],
+                "recovered_a": int(full[0].any(axis=1).sum()),
+                "recovered_b": int(full[1].any(axis=1).sum()),
+                "T_max": full[0].shape[1],
+            }
+        )
+    if not per_t:
+        raise AggregateError(
+            f"paired {a} - {b}: no cell has results of both policies "
+            f"(policies found: {sorted({j['cell']['policy'] for j in jobs})})"
+        )
+    return per_t, per_time
+
+
 def write_csv(path: str, table: list[dict]):
     import io
 
@@ -284,9 +357,11 @@ def aggregate(
     allow_mixed: bool = False,
     title: str = "",
     cell_figures: bool = False,
+    paired: tuple[str, str] | None = None,
 ) -> dict:
     """Writes table.csv, thresholds.csv and the figure (PNG and PDF) into out; with
-    cell_figures, also each job's recovery.png where it has none."""
+    cell_figures, also each job's recovery.png where it has none; with paired (a, b),
+    paired.csv, paired_time.csv and paired.png (see `paired_rows`)."""
     from nats_jax import plots
 
     jobs = load_jobs(dirs, allow_mixed, needs=NEEDS.get(kind, ()))
@@ -318,12 +393,20 @@ def aggregate(
         )
     else:
         raise AggregateError(f"unknown figure kind {kind!r}; allowed: {', '.join(KINDS)}")
-    return {
+    info = {
         "jobs": len(jobs),
         "rows": len(per_t),
         "table": os.path.join(out, "table.csv"),
         "figure": base + ".png",
     }
+    if paired:
+        a, b = paired
+        p_t, p_time = paired_rows(jobs, a, b)
+        write_csv(os.path.join(out, "paired.csv"), p_t)
+        write_csv(os.path.join(out, "paired_time.csv"), p_time)
+        plots.paired_figure(p_t, os.path.join(out, "paired"), title=title)
+        info["paired"] = os.path.join(out, "paired.csv")
+    return info
 
 
 def draw_cell_figures(jobs: list[dict]) -> int:
@@ -349,6 +432,16 @@ def draw_cell_figures(jobs: list[dict]) -> int:
     return drawn
 
 
+def _pair(text: str | None) -> tuple[str, str] | None:
+    if text is None:
+        return None
+    names = [p.strip() for p in text.split(",")]
+    if len(names) != 2 or not all(names):
+        print(f"aggregate: error: --paired {text!r}: give two policies, A,B", file=sys.stderr)
+        sys.exit(2)
+    return names[0], names[1]
+
+
 def main(argv: list[str] | None = None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dirs", nargs="+")
@@ -357,6 +450,12 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--threshold", type=float, default=0.7, choices=THRESHOLDS)
     ap.add_argument("--title", default="")
     ap.add_argument("--allow-mixed", action="store_true")
+    ap.add_argument(
+        "--paired",
+        default=None,
+        metavar="A,B",
+        help="two policies compared trial by trial: paired.csv, paired_time.csv, paired.png",
+    )
     ap.add_argument(
         "--cell-figures", action="store_true", help="draw each job's recovery.png where missing"
     )
@@ -370,13 +469,14 @@ def main(argv: list[str] | None = None):
             args.allow_mixed,
             args.title,
             args.cell_figures,
+            _pair(args.paired),
         )
     except AggregateError as e:
         print(f"aggregate: error: {e}", file=sys.stderr)
         sys.exit(2)
     print(
         f"aggregated {info['jobs']} jobs into {info['table']} ({info['rows']} rows); "
-        f"figure {info['figure']}"
+        f"figure {info['figure']}" + (f"; paired {info['paired']}" if "paired" in info else "")
     )
 
 

@@ -401,6 +401,14 @@ def _reporting(cfg, T: int):
     _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
     thr = _num(cfg, "aggregate.threshold")
     _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
+    paired = _get(cfg, "aggregate.paired")
+    two = isinstance(paired, Sequence) and not isinstance(paired, str) and len(paired) == 2
+    _check(
+        paired is None or (two and all(isinstance(p, str) for p in paired)),
+        "aggregate.paired",
+        paired,
+        "null or two policy names [a, b]",
+    )
     return thresholds
 
 

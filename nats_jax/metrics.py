@@ -13,6 +13,34 @@ def mean_se(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x.mean(axis=0), se
 
 
+Z95 = 1.959963984540054  # two-sided 95% normal quantile
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> dict:
+    """Mean of the per-trial differences a - b over trials (axis 0) with its standard
+    error sd(a - b) / sqrt(n) and a 95% normal interval: for trials paired by design
+    (trial i of both sees the same world), much tighter than two independent bands.
+    Also the unpaired standard error sqrt(se_a^2 + se_b^2) of the same difference."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    mean, se = mean_se(a - b)
+    unpaired = np.sqrt(mean_se(a)[1] ** 2 + mean_se(b)[1] ** 2)
+    return {
+        "diff": mean,
+        "se": se,
+        "lo": mean - Z95 * se,
+        "hi": mean + Z95 * se,
+        "unpaired_se": unpaired,
+        "n": a.shape[0],
+    }
+
+
+def restricted_time(full: np.ndarray) -> np.ndarray:
+    """Per trial (trials,): the first T (1-based) with full recovery, or T_max where a
+    trial never recovers (a lower bound there: the time restricted to T_max)."""
+    full = np.asarray(full, bool)
+    return np.where(full.any(axis=1), np.argmax(full, axis=1) + 1, full.shape[1])
+
+
 def first_above(curve: np.ndarray, thr: float) -> int | None:
     """First t (1-based measurement count) with curve[t-1] > thr, or None."""
     idx = np.flatnonzero(np.asarray(curve) > thr)

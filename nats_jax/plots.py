@@ -306,3 +306,52 @@ def noise_figure(per_t: list[dict], thr_rows: list[dict], base: str, title: str 
     fig.suptitle(f"{title} ({n} trials)".strip(), fontsize=10)
     fig.tight_layout(rect=(0, 0.03 + 0.025 * -(-len(labels) // 4), 1, 1))
     _save(fig, base)
+
+
+def paired_figure(rows: list[dict], base: str, title: str = ""):
+    """Paired difference of full recovery a - b against T, one line per cell, with its
+    95% interval (filled) and the interval two independent bands would give (dotted).
+    rows: `aggregate.paired_rows`' per-T rows. Writes base.png and base.pdf."""
+    from nats_jax.metrics import Z95
+
+    coords = [
+        k
+        for k in rows[0]
+        if k not in ("a", "b", "T", "time", "diff", "se", "lo", "hi", "unpaired_se", "n")
+    ]
+    varying = [k for k in coords if len({r[k] for r in rows}) > 1]
+    cells: dict = {}
+    for r in rows:
+        cells.setdefault(tuple(r[k] for k in varying), []).append(r)
+    fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
+    for key, rs in cells.items():
+        rs = sorted(rs, key=lambda r: r["T"])
+        t = np.array([r["T"] for r in rs])
+        d = np.array([r["diff"] for r in rs])
+        label = ", ".join(f"{k}={v}" for k, v in zip(varying, key)) or None
+        (line,) = ax.plot(t, d, label=label)
+        ax.fill_between(
+            t,
+            [r["lo"] for r in rs],
+            [r["hi"] for r in rs],
+            color=line.get_color(),
+            alpha=0.25,
+            linewidth=0,
+        )
+        u = Z95 * np.array([r["unpaired_se"] for r in rs])
+        for edge in (d - u, d + u):
+            ax.plot(t, edge, color=line.get_color(), ls=":", lw=0.8)
+    ax.axhline(0, color="k", lw=0.6)
+    a, b, n = rows[0]["a"], rows[0]["b"], rows[0]["n"]
+    ax.set_xlabel("number of measurements T")
+    ax.set_ylabel(f"full recovery, {a} - {b}")
+    ax.grid(alpha=0.3)
+    if len(cells) > 1:
+        ax.legend(fontsize=7, loc="best")
+    ax.set_title(
+        f"{title} paired difference, {n} trials: 95% interval paired (band), "
+        "unpaired (dotted)".strip(),
+        fontsize=9,
+    )
+    fig.tight_layout()
+    _save(fig, base)

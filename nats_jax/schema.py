@@ -119,6 +119,7 @@ class AggregateConf:
     kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise")
     threshold: float = key(0.7)
     title: str = key("")
+    paired: tuple | None = key(None, "[a, b]: also trial-by-trial differences a - b (paired.csv)")
 
 
 @dataclass(frozen=True)

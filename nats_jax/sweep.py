@@ -8,7 +8,8 @@ Experiments enable it with
           _target_: nats_jax.sweep.Aggregate
 
 and set `aggregate.kind` (curves | agents | sparsity | travel | budget | noise),
-`aggregate.threshold` and `aggregate.title`. The table and figure land in the sweep
+`aggregate.threshold`, `aggregate.title` and `aggregate.paired` ([a, b]: the paired
+comparison of two policies). The table and figure land in the sweep
 folder.
 """
 
@@ -34,6 +35,7 @@ class Aggregate(Callback):
                 kind=agg.get("kind", "curves"),
                 threshold=float(agg.get("threshold", 0.7)),
                 title=agg.get("title", ""),
+                paired=tuple(agg["paired"]) if agg.get("paired") else None,
             )
         except AggregateError as e:
             print(f"aggregate: error: {e}", file=sys.stderr)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from nats_jax import aggregate as agg
+from nats_jax import store
 
 ENV = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
 TINY = ["T=10", "trials=3", "grid.n1=6", "grid.n2=5", "progress=false"]
@@ -52,6 +53,13 @@ def test_local_batched_launcher_matches_unbatched(tmp_path):
     r = run(tmp_path / "b", *SWEEP, AGG)
     assert "8 cells in 1 programs" in r.stdout + r.stderr
     check_sweep(tmp_path / "b")
+    # No per-cell picture in a multirun (config key `figure`); aggregate draws them, and
+    # the results are complete without them.
+    assert not list((tmp_path / "b").rglob("recovery.png"))
+    agg.aggregate([str(tmp_path / "b")], str(tmp_path / "b"), cell_figures=True)
+    for i in range(8):
+        assert (tmp_path / "b" / str(i) / "recovery.png").stat().st_size > 1000
+        assert store.load_result(str(tmp_path / "b" / str(i)))["pictures"] == []
     run(tmp_path / "u", *SWEEP, "hydra.launcher.batch=false")
     for i in range(8):
         a = np.load(tmp_path / "b" / str(i) / "results.npz")

@@ -41,7 +41,10 @@ from hydra.core.utils import (
 from hydra.plugins.launcher import Launcher
 from omegaconf import OmegaConf, open_dict, read_write
 
-from hydra_plugins.nats_jax_launcher import compose
+from hydra_plugins.nats_jax_launcher import (
+    compose,
+    nats_sweeper,  # noqa: F401  (stores its config)
+)
 
 log = logging.getLogger(__name__)
 
@@ -294,7 +297,5 @@ def register():
     """Makes the launcher known to Hydra even where plugin scanning cannot see it."""
     from hydra.core.plugins import Plugins
 
-    from hydra_plugins.nats_jax_launcher.nats_sweeper import NatsBasicSweeper
-
     Plugins.instance().register(NatsLocalLauncher)
-    Plugins.instance().register(NatsBasicSweeper)
+    Plugins.instance().register(nats_sweeper.NatsBasicSweeper)
