@@ -89,9 +89,22 @@ def plan(configs: list[dict]) -> list[Group]:
     ]
 
 
-def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
+def compile_group(group: Group, configs: list[dict]) -> float:
+    """Compiles the program(s) run_group(group, configs) will run (from a thread, beside
+    other groups' compiles and runs; the caller sets the group's precision first);
+    returns the seconds it took."""
+    from nats_jax.runner import compile_cells
+
+    runs = [build(cfg) for cfg in configs]
+    return compile_cells(group.spec, [r.params for r in runs], group.trials, group.memory_mb)
+
+
+def run_group(
+    group: Group, configs: list[dict], desc: str, log=print, compiled_s: float = 0.0
+) -> dict:
     """Runs the cells `configs` (all or some of `group`'s) as one program and keeps their
-    results for `take`; returns {"compile_s", "run_s"}."""
+    results for `take`; returns {"compile_s", "run_s"}. compiled_s: the seconds
+    compile_group spent on this group beforehand (counted as its compile time)."""
     import jax
 
     from nats_jax.runner import progress_bar, run_cells
@@ -112,8 +125,11 @@ def run_group(group: Group, configs: list[dict], desc: str, log=print) -> dict:
     if bar is not None:
         bar.close()
     for cfg, res in zip(configs, results):
-        _DONE[identity(cfg)] = res
-    stats = {"compile_s": sum(r.compile_s for r in results), "run_s": sum(r.run_s for r in results)}
+        _DONE[identity(cfg)] = res._replace(compile_s=res.compile_s + compiled_s / len(results))
+    stats = {
+        "compile_s": compiled_s + sum(r.compile_s for r in results),
+        "run_s": sum(r.run_s for r in results),
+    }
     log(
         f"{desc}: compile {stats['compile_s']:.1f} s, run {stats['run_s']:.1f} s "
         f"(wall {time.perf_counter() - t0:.1f} s)"

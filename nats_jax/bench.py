@@ -211,7 +211,7 @@ STUDY_STAGES = {
     "start-up": "imports, Hydra's set-up of the sweep (until the first batch is checked)",
     "composition": "the cells' configs (sweeper and launcher)",
     "check": "validation, resume check and grouping of the cells",
-    "compile": "tracing and compiling the programs",
+    "compile": "tracing and compiling the programs (or waiting for them)",
     "simulation": "running them",
     "writing": "the cells' jobs: results, summary, .hydra",
     "other": "the rest (aggregation callback, ...)",
@@ -252,6 +252,7 @@ def study(args: list[str], t0: float) -> dict:
     out.update(
         wall=wall,
         cells=cells,
+        compile_threads=st["compile_threads"],
         ms_per_cell_outside=1e3 * (wall - st["compile"] - st["run"] - out["start-up"]) / cells,
     )
     return out
@@ -261,6 +262,8 @@ def _study_lines(r: dict) -> list[str]:
     lines = [f"{r['cells']} cells, {r['wall']:.1f} s wall:"]
     for stage, what in STUDY_STAGES.items():
         lines.append(f"  {stage:>11}: {r[stage]:7.2f} s  {what}")
+    if r["compile_threads"]:
+        lines.append(f"  compile threads: {r['compile_threads']:.2f} s of compiling, side by side")
     lines.append(
         f"  per cell outside start-up, compile and simulation: {r['ms_per_cell_outside']:.1f} ms"
     )

@@ -58,6 +58,45 @@ _BYTES: dict = {}  # bytes_per_trial's cache
 REGION_CHUNK = 32
 
 
+def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | None) -> list:
+    """(visible source, cell indices, padded cell slots, trials per chunk) of each program
+    run_cells runs for these cells (see there)."""
+    region = spec.sensing == "region"
+    groups: dict[tuple, list[int]] = {}
+    for c, p in enumerate(params):
+        shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
+        alone = (c,) if region else ()  # REGION_CHUNK: one cell at a time
+        groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
+    plans = []
+    for (visible, *_), idx in groups.items():
+        slots = idx + idx[-1:] * ((1 << (len(idx) - 1).bit_length()) - len(idx))
+        per_chunk = trials
+        if memory_mb is not None:
+            fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
+            per_chunk = max(1, min(trials, fit))
+        if region:
+            per_chunk = min(per_chunk, REGION_CHUNK)
+        n_dev = jax.local_device_count()
+        if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
+            per_chunk = -(-per_chunk // n_dev) * n_dev
+        plans.append((visible, idx, slots, per_chunk))
+    return plans
+
+
+def compile_cells(
+    spec: Spec, params: list[Params], trials: int, memory_mb: float | None = None
+) -> float:
+    """Compiles (or finds) the programs run_cells(spec, params, ..., trials, memory_mb)
+    will run, without running them; returns the seconds spent. Safe to call from a
+    thread (XLA compiles outside the GIL): the launcher compiles a sweep's programs
+    side by side, and the next group's while the current one runs."""
+    t0 = time.perf_counter()
+    for visible, _, slots, per_chunk in _plans(spec, params, trials, memory_mb):
+        stacked = programs.stack_params([params[c] for c in slots])
+        programs.program(spec, len(slots), per_chunk, stacked, visible)
+    return time.perf_counter() - t0
+
+
 def run_cells(
     spec: Spec,
     params: list[Params],
@@ -81,24 +120,7 @@ def run_cells(
     progress(done, total) is called on the host between chunks.
     """
     region = spec.sensing == "region"
-    groups: dict[tuple, list[int]] = {}
-    for c, p in enumerate(params):
-        shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
-        alone = (c,) if region else ()  # REGION_CHUNK: one cell at a time
-        groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
-    plans = []
-    for (visible, *_), idx in groups.items():
-        slots = idx + idx[-1:] * ((1 << (len(idx) - 1).bit_length()) - len(idx))
-        per_chunk = trials
-        if memory_mb is not None:
-            fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
-            per_chunk = max(1, min(trials, fit))
-        if region:
-            per_chunk = min(per_chunk, REGION_CHUNK)
-        n_dev = jax.local_device_count()
-        if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
-            per_chunk = -(-per_chunk // n_dev) * n_dev
-        plans.append((visible, idx, slots, per_chunk))
+    plans = _plans(spec, params, trials, memory_mb)
     n = n_steps(spec)
     per_trial = 1 if region else n // programs.chunk_length(n)
     total = sum(-(-trials // pc) * per_trial for *_, pc in plans)

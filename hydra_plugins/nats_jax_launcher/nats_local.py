@@ -23,6 +23,7 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,9 +50,10 @@ from hydra_plugins.nats_jax_launcher import (
 log = logging.getLogger(__name__)
 
 # Seconds this process spent in each stage of its sweeps, for `nats-bench --study`:
-# compose (cells' configs), check (validation and planning), compile, run (simulation),
-# jobs (each cell's job: writing its files, .hydra included), and `first` the clock
-# (perf_counter) when the first batch was checked.
+# compose (cells' configs), check (validation and planning), compile (the launcher
+# compiling or waiting for a compile; compile_threads: the compile threads' seconds,
+# summed), run (simulation), jobs (each cell's job: writing its files, .hydra
+# included), and `first` the clock (perf_counter) when the first batch was checked.
 STUDY: dict[str, float] = defaultdict(float)
 
 
@@ -68,6 +70,7 @@ def timed(stage: str):
 class NatsLocalLauncherConf:
     _target_: str = "hydra_plugins.nats_jax_launcher.nats_local.NatsLocalLauncher"
     batch: bool = True
+    compile_workers: int | None = None  # threads compiling programs; null: one per core
 
 
 ConfigStore.instance().store(
@@ -76,8 +79,9 @@ ConfigStore.instance().store(
 
 
 class NatsLocalLauncher(Launcher):
-    def __init__(self, batch: bool = True) -> None:
+    def __init__(self, batch: bool = True, compile_workers: int | None = None) -> None:
         self.batch = batch
+        self.compile_workers = compile_workers or os.cpu_count() or 1
         self.config = self.task_function = self.hydra_context = None
 
     def setup(self, *, hydra_context, task_function, config) -> None:
@@ -143,6 +147,26 @@ class NatsLocalLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         return ret
 
+    def _compile_ahead(self, groups, configs) -> dict:
+        """Futures of the groups' compiles (group index -> seconds) on compile_workers
+        threads, submitted in run order: XLA compiles outside the GIL, so programs
+        compile side by side and the next groups' while the current one runs. Only where
+        all groups share a precision (jax_enable_x64 is one setting per process) and
+        there is more than one group; else {} (each group compiles when it runs)."""
+        if self.compile_workers < 2 or len(groups) < 2 or len({g.precision for g in groups}) > 1:
+            return {}
+        import jax
+
+        from nats_jax import batch
+
+        jax.config.update("jax_enable_x64", groups[0].precision == "float64")
+        pool = ThreadPoolExecutor(self.compile_workers, thread_name_prefix="nats-compile")
+        futures = {
+            g: pool.submit(batch.compile_group, group, configs[g]) for g, group in enumerate(groups)
+        }
+        pool.shutdown(wait=False)  # its threads end when the queue is done
+        return futures
+
     def _batched(self, tasks, run) -> dict[int, JobReturn]:
         """Runs the pending cells group by group, each group's jobs right after it."""
         from nats_jax import batch, store
@@ -156,6 +180,9 @@ class NatsLocalLauncher(Launcher):
             groups = batch.plan([tasks[i][1] for i in pending])
         runs, cells, compile_s, run_s = {}, 0, 0.0, 0.0
         STUDY["cells"] += len(tasks)
+        compiling = self._compile_ahead(
+            groups, [[tasks[pending[m]][1] for m in g.members] for g in groups]
+        )
         for g, group in enumerate(groups):
             members = [pending[m] for m in group.members]
             # Cells another process holds are left to it (their jobs wait for them);
@@ -167,19 +194,24 @@ class NatsLocalLauncher(Launcher):
                 if not (tasks[i][1]["resume"] and store.complete_result(*tasks[i]) is not None)
             ]
             try:
+                t0 = time.perf_counter()
+                compiled_s = compiling[g].result() if g in compiling else 0.0
+                STUDY["compile"] += time.perf_counter() - t0  # waiting for it
+                STUDY["compile_threads"] += compiled_s
                 if todo:
                     stats = batch.run_group(
                         group,
                         [tasks[i][1] for i in todo],
                         f"batch {g + 1}/{len(groups)}: {len(todo)} cells of {group.spec.policy}",
                         log=log.info,
+                        compiled_s=compiled_s,
                     )
                     cells, compile_s, run_s = (
                         cells + len(todo),
                         compile_s + stats["compile_s"],
                         run_s + stats["run_s"],
                     )
-                    STUDY["compile"] += stats["compile_s"]
+                    STUDY["compile"] += stats["compile_s"] - compiled_s  # compiled here
                     STUDY["run"] += stats["run_s"]
                 for i in members:
                     with timed("jobs"):
