@@ -75,13 +75,7 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str, multirun: bool
         if bar is not None:
             bar.close()
     summary, arrays = summarize(
-        run_, res, container, time.perf_counter() - t_wall, store.provenance()
-    )
-    figure = cfg.get("figure")
-    summary["pictures"] = (
-        [store.PICTURE] + ([store.NOISE_PICTURE] if cfg.noise.get("samples") else [])
-        if (not multirun if figure is None else figure)
-        else []
+        run_, res, container, time.perf_counter() - t_wall, store.provenance(), multirun
     )
     try:
         _write(cfg, run_, summary, arrays, out_dir)
@@ -92,15 +86,25 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str, multirun: bool
     return summary
 
 
-def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple[dict, dict]:
+def summarize(
+    run_, res, config: dict, wall_s: float, provenance: dict, multirun: bool = False
+) -> tuple[dict, dict]:
     """(summary, arrays) of a cell's result, no I/O: the summary.json dict and the
     results.npz arrays (per trial and measurement (trials, T), travel (trials, T, J),
     curves (T,)). run_: `config.Run`; res: `runner.CellResult`; config: the resolved
-    config stored in the summary; wall_s and provenance are recorded as given."""
+    config stored in the summary; wall_s and provenance are recorded as given; the
+    pictures to draw follow config's `figure` (null: single runs only, not multirun)."""
     import jax
     import numpy as np
 
-    from nats_jax import metrics
+    from nats_jax import metrics, store
+
+    figure = config.get("figure")
+    pictures = (
+        [store.PICTURE] + ([store.NOISE_PICTURE] if config["noise"].get("samples") else [])
+        if (not multirun if figure is None else figure)
+        else []
+    )
 
     spec, params, J = run_.spec, run_.params, run_.J
     rec = jax.tree.map(np.asarray, res.records)
@@ -132,6 +136,7 @@ def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple
         "wall_s": wall_s,
         "provenance": provenance,
         "precision": run_.precision,
+        "pictures": pictures,
         "config": config,
     }
     arrays = dict(
