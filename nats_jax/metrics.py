@@ -19,7 +19,8 @@ Z95 = 1.959963984540054  # two-sided 95% normal quantile
 def paired_difference(a: np.ndarray, b: np.ndarray) -> dict:
     """Mean of the per-trial differences a - b over trials (axis 0) with its standard
     error sd(a - b) / sqrt(n) and a 95% normal interval: for trials paired by design
-    (trial i of both sees the same world), much tighter than two independent bands.
+    (trial i of both sees the same world), tighter than two independent bands where the
+    two outcomes correlate across trials (var(a - b) = var a + var b - 2 cov(a, b)).
     Also the unpaired standard error sqrt(se_a^2 + se_b^2) of the same difference."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     mean, se = mean_se(a - b)
