@@ -254,6 +254,9 @@ def study(args: list[str], t0: float) -> dict:
         cells=cells,
         compile_threads=st["compile_threads"],
         ms_per_cell_outside=1e3 * (wall - st["compile"] - st["run"] - out["start-up"]) / cells,
+        # the launcher thread's CPU in composition, check and writing, per cell: the
+        # per-cell cost a busy machine does not inflate
+        cpu_ms_per_cell=1e3 * sum(st[f"{s}_cpu"] for s in ("compose", "check", "jobs")) / cells,
     )
     return out
 
@@ -266,6 +269,7 @@ def _study_lines(r: dict) -> list[str]:
         lines.append(f"  compile threads: {r['compile_threads']:.2f} s of compiling, side by side")
     lines.append(
         f"  per cell outside start-up, compile and simulation: {r['ms_per_cell_outside']:.1f} ms"
+        f" wall, {r['cpu_ms_per_cell']:.1f} ms CPU (composition, check, writing)"
     )
     return lines
 

@@ -59,11 +59,14 @@ STUDY: dict[str, float] = defaultdict(float)
 
 @contextlib.contextmanager
 def timed(stage: str):
-    t0 = time.perf_counter()
+    """Adds the block's wall seconds to STUDY[stage] and this thread's CPU seconds to
+    STUDY[stage + "_cpu"] (what a loaded machine does not inflate)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
     try:
         yield
     finally:
         STUDY[stage] += time.perf_counter() - t0
+        STUDY[stage + "_cpu"] += time.thread_time() - c0
 
 
 @dataclass
