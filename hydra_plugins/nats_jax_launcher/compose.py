@@ -83,14 +83,12 @@ class Composer:
         return cfg
 
 
-_COMPOSERS: dict[int, Composer] = {}
+_LAST: list[Composer] = []  # the composer of the sweep running in this process
 
 
 def composer(config_loader, master_config: DictConfig) -> Composer:
-    """The Composer of this sweep (one per master config): the sweeper's batch check and
-    the launcher share its bases."""
-    key = id(master_config)
-    c = _COMPOSERS.get(key)
-    if c is None or c.master is not master_config or c.loader is not config_loader:
-        c = _COMPOSERS[key] = Composer(config_loader, master_config)
-    return c
+    """The Composer of this sweep (of this master config): the sweeper's batch check and
+    the launcher share its bases; a new sweep gets a new one."""
+    if not _LAST or _LAST[0].master is not master_config or _LAST[0].loader is not config_loader:
+        _LAST[:] = [Composer(config_loader, master_config)]
+    return _LAST[0]
