@@ -228,8 +228,9 @@ class NatsLocalLauncher(Launcher):
                     store.unlock(tasks[i][0])
         if groups:
             log.info(
-                f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s, "
-                f"run {run_s:.1f} s"
+                f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s"
+                + (f" (summed over {self.compile_workers} threads)" if compiling else "")
+                + f", run {run_s:.1f} s"
             )
         return runs
 
