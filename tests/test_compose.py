@@ -33,6 +33,9 @@ def _sweep(args: list[str]):
     """(loader, master config, every cell's overrides) as `nats-sim -m ARGS` makes them."""
     loader = ConfigLoaderImpl(config_search_path=create_config_search_path("pkg://nats_jax.conf"))
     master = loader.load_configuration("config", args, run_mode=RunMode.MULTIRUN)
+    # As the sweeper does before any cell (it writes multirun.yaml there): the sweep
+    # folder resolved, so ${now:...} is cached in the master and every cell copies it.
+    str(master.hydra.sweep.dir)
     task = [a for a in args if not a.startswith("hydra")]
     params = [f"{k}={v}" for k, v in (master.hydra.sweeper.params or {}).items()] + task
     parser = OverridesParser.create(config_loader=loader)
