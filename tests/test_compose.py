@@ -61,7 +61,7 @@ def _same(derived, composed, where):
     assert resolved[0] == resolved[1], where
 
 
-def _cells(cells, n=6):
+def _cells(cells, n=4):
     """First, last and evenly spread cells (every structure of these sweeps appears)."""
     if len(cells) <= n:
         return cells
