@@ -6,6 +6,7 @@ defaults:
   - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
+  - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
 
 k: 5                    # number of targets (0 <= k <= M)
 J: 4                    # agents
@@ -66,6 +67,8 @@ report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold
 progress: true          # progress bar on runs longer than ~2 s
 render: false           # also write episode.gif (or .mp4) and episode.png of trial 0
+figure: null            # the cell's recovery.png: null = in single runs only (a multirun's
+                        # cells get theirs from aggregate --cell-figures); true | false
 resume: true            # skip when the run folder holds a complete result of the
                         # same config and code version; false reruns (--force)
 
@@ -73,6 +76,7 @@ aggregate:              # figure drawn when a multirun is aggregated
   kind: curves          # curves | agents | sparsity | travel | budget | noise
   threshold: 0.7
   title: ""
+  paired: null          # [a, b]: also trial-by-trial differences a - b (paired.csv)
 
 hydra:
   run:

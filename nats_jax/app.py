@@ -21,8 +21,9 @@ def _fail(msg: str):
     sys.exit(2)
 
 
-def run(cfg: DictConfig, out_dir: str) -> dict:
-    """Validates cfg, runs the cell, writes the outputs into out_dir; returns the summary."""
+def run(cfg: DictConfig, out_dir: str, multirun: bool = False) -> dict:
+    """Validates cfg, runs the cell, writes the outputs into out_dir; returns the summary.
+    multirun: the cell is one job of a sweep (no recovery.png unless `figure: true`)."""
     import logging
 
     for name in ("jax._src.xla_bridge", "matplotlib"):  # backend probes, font cache
@@ -33,14 +34,14 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
 
     # Settings are explicit per job: a worker process may have run another job before.
     jax.config.update("jax_enable_x64", cfg.get("precision", "float32") == "float64")
+    from nats_jax import batch, store
+
+    container = OmegaConf.to_container(cfg, resolve=True)
     try:
-        run_ = config_mod.build(cfg)
+        run_ = batch.build(container)  # built already where a sweep checked the cell
     except config_mod.ConfigError as e:
         _fail(str(e))
 
-    from nats_jax import store
-
-    container = OmegaConf.to_container(cfg, resolve=True)
     name = f"{run_.spec.policy} k={run_.k} J={run_.J}"
     # The folder's lock: a second process on the same sweep waits here for the cell
     # and then finds it complete instead of computing it again.
@@ -62,12 +63,12 @@ def run(cfg: DictConfig, out_dir: str) -> dict:
         other = store.other_result(out_dir, container) if cfg.resume else None
         if other is not None:
             _fail(f"the run folder {out_dir} {other}")
-        return _compute(cfg, run_, container, name, out_dir)
+        return _compute(cfg, run_, container, name, out_dir, multirun)
     finally:
         store.unlock(out_dir)
 
 
-def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
+def _compute(cfg, run_, container: dict, name: str, out_dir: str, multirun: bool) -> dict:
     from nats_jax import batch, store
     from nats_jax.policies import PolicyError
     from nats_jax.runner import progress_bar, run_cell
@@ -90,7 +91,7 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
         if bar is not None:
             bar.close()
     summary, arrays = summarize(
-        run_, res, container, time.perf_counter() - t_wall, store.provenance()
+        run_, res, container, time.perf_counter() - t_wall, store.provenance(), multirun
     )
     try:
         _write(cfg, run_, summary, arrays, out_dir)
@@ -104,15 +105,25 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str) -> dict:
     return summary
 
 
-def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple[dict, dict]:
+def summarize(
+    run_, res, config: dict, wall_s: float, provenance: dict, multirun: bool = False
+) -> tuple[dict, dict]:
     """(summary, arrays) of a cell's result, no I/O: the summary.json dict and the
     results.npz arrays (per trial and measurement (trials, T), travel (trials, T, J),
     curves (T,)). run_: `config.Run`; res: `runner.CellResult`; config: the resolved
-    config stored in the summary; wall_s and provenance are recorded as given."""
+    config stored in the summary; wall_s and provenance are recorded as given; the
+    pictures to draw follow config's `figure` (null: single runs only, not multirun)."""
     import jax
     import numpy as np
 
-    from nats_jax import metrics
+    from nats_jax import metrics, store
+
+    figure = config.get("figure")
+    pictures = (
+        [store.PICTURE] + ([store.NOISE_PICTURE] if config["noise"].get("samples") else [])
+        if (not multirun if figure is None else figure)
+        else []
+    )
 
     spec, params, J = run_.spec, run_.params, run_.J
     rec = jax.tree.map(np.asarray, res.records)
@@ -145,6 +156,7 @@ def summarize(run_, res, config: dict, wall_s: float, provenance: dict) -> tuple
         "wall_s": wall_s,
         "provenance": provenance,
         "precision": run_.precision,
+        "pictures": pictures,
         "config": config,
     }
     arrays = dict(
@@ -167,21 +179,22 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
     """The result files, each atomic; the old summary.json (the commit marker) goes first
     and the new one comes last, so a result is never half old and half new."""
     from nats_jax import config as config_mod
-    from nats_jax import plots, store
+    from nats_jax import store
 
-    spec, params, J = run_.spec, run_.params, run_.J
+    spec, J = run_.spec, run_.J
     mean, se = arrays["full_mean"], arrays["full_se"]
     store.discard_result(out_dir)
     store.save_npz(os.path.join(out_dir, store.RESULTS), **arrays)
-    title = (
-        f"{spec.policy}: {spec.n1}x{spec.n2}, k={run_.k}, J={J}, "
-        f"sigma2={float(params.sigma2):g}, {run_.trials} trials"
-    )
-    store.atomic(
-        os.path.join(out_dir, store.PICTURE),
-        lambda tmp: plots.recovery_figure({spec.policy: (mean, se)}, title, tmp, J=J),
-    )
-    if cfg.noise.get("samples"):
+    if store.PICTURE in summary["pictures"]:
+        from nats_jax import plots  # matplotlib: seconds to import, only where it draws
+
+        store.atomic(
+            os.path.join(out_dir, store.PICTURE),
+            lambda tmp: plots.recovery_figure(
+                {spec.policy: (mean, se)}, plots.cell_title(summary["cell"]), tmp, J=J
+            ),
+        )
+    if store.NOISE_PICTURE in summary["pictures"]:
         from nats_jax import noise_model
 
         path = config_mod.samples_path(cfg.noise.samples)
@@ -191,7 +204,7 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
             lambda tmp: noise_model.plot_fit(d, c, fitted, tmp, mu_s=float(cfg.mu_s)),
         )
     if cfg.render:
-        _render(spec, params, run_.seed, J, out_dir)
+        _render(spec, run_.params, run_.seed, J, out_dir)
     store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
 
 
@@ -264,16 +277,19 @@ def _print_summary(s: dict, out_dir: str):
             f"  {s['decisions_per_s']:,.0f} decisions/s after compile "
             f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
         )
-    print(f"  wrote {os.path.join(out_dir, 'results.npz')}, summary.json, recovery.png")
+    files = [os.path.join(out_dir, "results.npz"), "summary.json", *s["pictures"]]
+    print(f"  wrote {', '.join(files)}")
 
 
 @hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     nats_jax.use_host_devices()  # a launcher's fresh worker, before JAX starts
 
-    run(cfg, HydraConfig.get().runtime.output_dir)
+    hc = HydraConfig.get()
+    run(cfg, hc.runtime.output_dir, multirun=hc.mode == RunMode.MULTIRUN)
 
 
 def _policy_overrides(argv: list[str]) -> list[str]:

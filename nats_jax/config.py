@@ -445,12 +445,22 @@ def _reporting(cfg, T: int):
             f"{allowed} ({', '.join(map(str, outside))} outside; set report_T=null for "
             f"the default points or a list within [1, T={T}])",
         )
+    figure = _get(cfg, "figure")
+    _check(figure is None or isinstance(figure, bool), "figure", figure, "null, true, false")
     from nats_jax.aggregate import KINDS, THRESHOLDS
 
     kind = _get(cfg, "aggregate.kind")
     _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
     thr = _num(cfg, "aggregate.threshold")
     _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
+    paired = _get(cfg, "aggregate.paired")
+    two = isinstance(paired, Sequence) and not isinstance(paired, str) and len(paired) == 2
+    _check(
+        paired is None or (two and all(isinstance(p, str) for p in paired)),
+        "aggregate.paired",
+        paired,
+        "null or two policy names [a, b]",
+    )
     return list(_list(cfg, "thresholds", float, "a list of numbers in (0, 1)"))
 
 

@@ -192,6 +192,7 @@ class AggregateConf:
     kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise")
     threshold: float = key(0.7)
     title: str = key("")
+    paired: tuple | None = key(None, "[a, b]: also trial-by-trial differences a - b (paired.csv)")
 
 
 @dataclass(frozen=True)
@@ -236,6 +237,11 @@ class Config:
     )
     progress: bool = key(True, "progress bar on runs longer than ~2 s")
     render: bool = key(False, "also write episode.gif (or .mp4) and episode.png of trial 0")
+    figure: bool | None = key(
+        None,
+        "the cell's recovery.png: null = in single runs only (a multirun's\n"
+        "cells get theirs from aggregate --cell-figures); true | false",
+    )
     resume: bool = key(
         True,
         "skip when the run folder holds a complete result of the\n"
@@ -358,6 +364,7 @@ defaults:
   - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
+  - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
 """
 _TAIL = """\
 hydra:

@@ -16,27 +16,64 @@ computes only the cells whose folder lock it gets: a second process on the same 
 folder leaves them to the first and waits for their results in their jobs.
 """
 
-import copy
+import contextlib
 import logging
 import os
 import sys
+import time
+from collections import defaultdict
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
-from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
+from hydra.core.utils import (
+    JobReturn,
+    JobRuntime,
+    JobStatus,
+    _flush_loggers,
+    configure_log,
+    env_override,
+    filter_overrides,
+    setup_globals,
+)
 from hydra.plugins.launcher import Launcher
 from omegaconf import OmegaConf, open_dict, read_write
 
+from hydra_plugins.nats_jax_launcher import (
+    compose,
+    nats_sweeper,  # noqa: F401  (stores its config)
+)
+
 log = logging.getLogger(__name__)
+
+# Seconds this process spent in each stage of its sweeps, for `nats-bench --study`:
+# compose (cells' configs), check (validation and planning), compile (the launcher
+# compiling or waiting for a compile; compile_threads: the compile threads' seconds,
+# summed), run (simulation), jobs (each cell's job: writing its files, .hydra
+# included), and `first` the clock (perf_counter) when the first batch was checked.
+STUDY: dict[str, float] = defaultdict(float)
+
+
+@contextlib.contextmanager
+def timed(stage: str):
+    """Adds the block's wall seconds to STUDY[stage] and this thread's CPU seconds to
+    STUDY[stage + "_cpu"] (what a loaded machine does not inflate)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    try:
+        yield
+    finally:
+        STUDY[stage] += time.perf_counter() - t0
+        STUDY[stage + "_cpu"] += time.thread_time() - c0
 
 
 @dataclass
 class NatsLocalLauncherConf:
     _target_: str = "hydra_plugins.nats_jax_launcher.nats_local.NatsLocalLauncher"
     batch: bool = True
+    compile_workers: int | None = None  # threads compiling programs; null: one per core
 
 
 ConfigStore.instance().store(
@@ -45,17 +82,19 @@ ConfigStore.instance().store(
 
 
 class NatsLocalLauncher(Launcher):
-    def __init__(self, batch: bool = True) -> None:
+    def __init__(self, batch: bool = True, compile_workers: int | None = None) -> None:
         self.batch = batch
+        self.compile_workers = compile_workers or os.cpu_count() or 1
         self.config = self.task_function = self.hydra_context = None
 
     def setup(self, *, hydra_context, task_function, config) -> None:
         self.config, self.task_function, self.hydra_context = config, task_function, hydra_context
 
     def _job_configs(self, job_overrides, initial_job_idx):
+        c = compose.composer(self.hydra_context.config_loader, self.config)
         out = []
         for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
-            cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+            cfg = c.take(overrides)
             with open_dict(cfg):
                 cfg.hydra.job.id = idx
                 cfg.hydra.job.num = idx
@@ -65,19 +104,20 @@ class NatsLocalLauncher(Launcher):
     def _tasks(self, configs) -> list[tuple[str, dict]]:
         """(job folder, task config) of each job."""
         out = []
-        saved = HydraConfig.instance().cfg
-        for cfg in configs:
-            HydraConfig.instance().set_config(cfg)  # job folder interpolations need it
-            out_dir = os.path.join(
-                str(OmegaConf.select(cfg, "hydra.sweep.dir")),
-                str(OmegaConf.select(cfg, "hydra.sweep.subdir")),
-            )
-            task_cfg = copy.deepcopy(cfg)
-            with read_write(task_cfg), open_dict(task_cfg):
-                del task_cfg["hydra"]
-            out.append((out_dir, OmegaConf.to_container(task_cfg, resolve=True)))
-        if saved is not None:
-            HydraConfig.instance().set_config(saved)
+        hc = HydraConfig.instance()
+        saved = hc.cfg
+        try:
+            for cfg in configs:
+                # The `${hydra:...}` resolver reads HydraConfig's config: this cell's, for
+                # the job folder (set_config would copy its Hydra node first).
+                hc.cfg = cfg
+                out_dir = os.path.join(
+                    str(OmegaConf.select(cfg, "hydra.sweep.dir")),
+                    str(OmegaConf.select(cfg, "hydra.sweep.subdir")),
+                )
+                out.append((out_dir, _task_container(cfg)))
+        finally:
+            hc.cfg = saved
         return out
 
     @staticmethod
@@ -85,14 +125,14 @@ class NatsLocalLauncher(Launcher):
         """Exits (code 2) with one line naming every invalid cell, before any work."""
         import jax
 
+        from nats_jax import batch, store
         from nats_jax import config as config_mod
-        from nats_jax import store
 
         bad = []
         for i, ((out, task), overrides) in enumerate(zip(tasks, job_overrides)):
             jax.config.update("jax_enable_x64", task.get("precision") == "float64")
             try:
-                config_mod.build(task)
+                batch.build(task)
                 why = store.unwritable(out)
                 if why is not None:
                     why = f"cannot write to its folder: {why}"
@@ -114,28 +154,47 @@ class NatsLocalLauncher(Launcher):
     def _run(self, i, n, initial_job_idx, overrides, cfg) -> JobReturn:
         cell = " ".join(filter_overrides(overrides))
         log.info(f"cell {i + 1}/{n} #{initial_job_idx + i}: {cell}")
-        ret = run_job(
-            hydra_context=self.hydra_context,
-            task_function=self.task_function,
-            config=cfg,
-            job_dir_key="hydra.sweep.dir",
-            job_subdir_key="hydra.sweep.subdir",
-        )
+        ret = run_job(self.hydra_context, self.task_function, cfg)
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         return ret
+
+    def _compile_ahead(self, groups, configs) -> dict:
+        """Futures of the groups' compiles (group index -> seconds) on compile_workers
+        threads, submitted in run order: XLA compiles outside the GIL, so programs
+        compile side by side and the next groups' while the current one runs. Only where
+        all groups share a precision (jax_enable_x64 is one setting per process) and
+        there is more than one group; else {} (each group compiles when it runs)."""
+        if self.compile_workers < 2 or len(groups) < 2 or len({g.precision for g in groups}) > 1:
+            return {}
+        import jax
+
+        from nats_jax import batch
+
+        jax.config.update("jax_enable_x64", groups[0].precision == "float64")
+        pool = ThreadPoolExecutor(self.compile_workers, thread_name_prefix="nats-compile")
+        futures = {
+            g: pool.submit(batch.compile_group, group, configs[g]) for g, group in enumerate(groups)
+        }
+        pool.shutdown(wait=False)  # its threads end when the queue is done
+        return futures
 
     def _batched(self, tasks, run) -> dict[int, JobReturn]:
         """Runs the pending cells group by group, each group's jobs right after it."""
         from nats_jax import batch, store
         from nats_jax.policies import PolicyError
 
-        pending = [
-            i
-            for i, (out, task) in enumerate(tasks)
-            if not (task["resume"] and store.complete_result(out, task) is not None)
-        ]
-        groups = batch.plan([tasks[i][1] for i in pending])
+        with timed("check"):
+            pending = [
+                i
+                for i, (out, task) in enumerate(tasks)
+                if not (task["resume"] and store.complete_result(out, task) is not None)
+            ]
+            groups = batch.plan([tasks[i][1] for i in pending])
         runs, cells, compile_s, run_s = {}, 0, 0.0, 0.0
+        STUDY["cells"] += len(tasks)
+        compiling = self._compile_ahead(
+            groups, [[tasks[pending[m]][1] for m in g.members] for g in groups]
+        )
         for g, group in enumerate(groups):
             members = [pending[m] for m in group.members]
             # Cells another process holds are left to it (their jobs wait for them);
@@ -147,6 +206,10 @@ class NatsLocalLauncher(Launcher):
                 if not (tasks[i][1]["resume"] and store.complete_result(*tasks[i]) is not None)
             ]
             try:
+                t0 = time.perf_counter()
+                compiled_s = compiling[g].result() if g in compiling else 0.0
+                STUDY["compile"] += time.perf_counter() - t0  # waiting for it
+                STUDY["compile_threads"] += compiled_s
                 if todo:
                     try:
                         stats = batch.run_group(
@@ -155,6 +218,7 @@ class NatsLocalLauncher(Launcher):
                             f"batch {g + 1}/{len(groups)}: {len(todo)} cells of "
                             f"{group.spec.policy}",
                             log=log.info,
+                            compiled_s=compiled_s,
                         )
                     except PolicyError as e:  # users' code (nats_jax.checks): one line
                         cells_ = ", ".join(f"#{i}" for i in todo)
@@ -168,8 +232,11 @@ class NatsLocalLauncher(Launcher):
                         compile_s + stats["compile_s"],
                         run_s + stats["run_s"],
                     )
+                    STUDY["compile"] += stats["compile_s"] - compiled_s  # compiled here
+                    STUDY["run"] += stats["run_s"]
                 for i in members:
-                    runs[i] = run(i)
+                    with timed("jobs"):
+                        runs[i] = run(i)
                     if i in mine:  # released job by job, in job order: two processes
                         mine.remove(i)  # that each wait for a cell the other holds
                         store.unlock(tasks[i][0])  # would wait forever otherwise
@@ -179,8 +246,9 @@ class NatsLocalLauncher(Launcher):
                     store.unlock(tasks[i][0])
         if groups:
             log.info(
-                f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s, "
-                f"run {run_s:.1f} s"
+                f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s"
+                + (f" (summed over {self.compile_workers} threads)" if compiling else "")
+                + f", run {run_s:.1f} s"
             )
         return runs
 
@@ -190,17 +258,93 @@ class NatsLocalLauncher(Launcher):
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
-        configs = self._job_configs(job_overrides, initial_job_idx)
-        tasks = self._tasks(configs)
-        self._validate(tasks, job_overrides)
+        with timed("compose"):
+            configs = self._job_configs(job_overrides, initial_job_idx)
+            tasks = self._tasks(configs)
+        with timed("check"):
+            self._validate(tasks, job_overrides)
         n = len(configs)
         log.info(f"Launching {n} jobs locally" + (" (batched)" if self.batch else ""))
 
         def run(i):
             return self._run(i, n, initial_job_idx, job_overrides[i], configs[i])
 
-        runs = self._batched(tasks, run) if self.batch else {}
-        return [runs[i] if i in runs else run(i) for i in range(n)]
+        from nats_jax import batch
+
+        try:
+            runs = self._batched(tasks, run) if self.batch else {}
+            with timed("jobs"):
+                return [runs[i] if i in runs else run(i) for i in range(n)]
+        finally:
+            batch.forget_runs()
+
+
+def _task_container(cfg) -> dict:
+    """The task part of a cell's config (all but `hydra`) as a resolved dict, copying
+    nothing else: each node is resolved in place, against the whole config."""
+    out = {}
+    for key in cfg:
+        if key != "hydra":
+            v = cfg[key]
+            out[key] = OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
+    return out
+
+
+def run_job(hydra_context, task_function, config) -> JobReturn:
+    """Hydra's `hydra.core.utils.run_job` for a sweep job (job folder hydra.sweep.dir /
+    hydra.sweep.subdir), with one copy of the config's Hydra node where Hydra makes
+    three and of its task part where Hydra makes two full copies: the same folder,
+    .hydra files, job logging, callbacks, working folder and JobReturn. `config` is the
+    cell's own (composed for it) and gets its runtime.output_dir."""
+    hc = HydraConfig.instance()
+    orig_hydra_cfg, old_cwd = hc.cfg, os.getcwd()
+    hc.cfg = config  # the job folder may interpolate ${hydra:...}
+    output_dir = os.path.join(
+        str(OmegaConf.select(config, "hydra.sweep.dir")),
+        str(OmegaConf.select(config, "hydra.sweep.subdir")),
+    )
+    with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
+        config.hydra.runtime.output_dir = os.path.abspath(output_dir)
+    hc.set_config(config)
+    chdir = False
+    try:
+        ret = JobReturn()
+        task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
+        OmegaConf.set_struct(task_cfg, True)
+        ret.cfg = task_cfg
+        ret.hydra_cfg = hc.cfg  # set_config's copy, this job's alone
+        ret.overrides = OmegaConf.to_container(config.hydra.overrides.task)
+        Path(output_dir).mkdir(parents=True, exist_ok=True)
+        chdir = bool(config.hydra.job.chdir)  # version_base 1.3: null means false
+        if chdir:
+            os.chdir(output_dir)
+        ret.working_dir = os.getcwd()
+        configure_log(config.hydra.job_logging, config.hydra.verbose)
+        if config.hydra.output_subdir is not None:
+            folder = Path(config.hydra.runtime.output_dir) / str(config.hydra.output_subdir)
+            folder.mkdir(parents=True, exist_ok=True)
+            for name, node in (
+                ("config.yaml", task_cfg),
+                ("hydra.yaml", ret.hydra_cfg),
+                ("overrides.yaml", config.hydra.overrides.task),
+            ):
+                (folder / name).write_text(OmegaConf.to_yaml(node), encoding="utf-8")
+        with env_override(ret.hydra_cfg.hydra.job.env_set):
+            hydra_context.callbacks.on_job_start(config=config, task_function=task_function)
+            try:
+                ret.return_value = task_function(task_cfg)
+                ret.status = JobStatus.COMPLETED
+            except Exception as e:
+                ret.return_value = e
+                ret.status = JobStatus.FAILED
+        ret.task_name = JobRuntime.instance().get("name")
+        _flush_loggers()
+        hydra_context.callbacks.on_job_end(config=config, job_return=ret)
+        return ret
+    finally:
+        hc.cfg = orig_hydra_cfg
+        if chdir:
+            os.chdir(old_cwd)
 
 
 def collapse(bad: list[tuple[int, str, str]], shown: int = 4) -> str:
@@ -233,3 +377,4 @@ def register():
     from hydra.core.plugins import Plugins
 
     Plugins.instance().register(NatsLocalLauncher)
+    Plugins.instance().register(nats_sweeper.NatsBasicSweeper)
