@@ -50,8 +50,9 @@ class State(NamedTuple):
 
     The per-agent received sums exist only where decisions read them (Simulator
     `visible="received"`), the history only where it is kept (`visible="history"` or
-    `keep_history`), the clip evidence only for the llr estimate (`spec.estimate`);
-    otherwise those fields have a leading axis of length 0.
+    `keep_history`), the clip evidence only for the llr estimate (`spec.estimate`) or a
+    belief that reads it (`belief.uses_clip`); otherwise those fields have a leading axis
+    of length 0.
     """
 
     key: jax.Array  # trial key
@@ -69,6 +70,7 @@ class State(NamedTuple):
     clip: jax.Array  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence)
     rx_prec: jax.Array  # (J, M) statistics each agent has received, delivery taken as
     rx_hy: jax.Array  # (J, M)   instantaneous: exact whenever latency is 0, and in sync mode
+    rx_clip: jax.Array  # (J, M) received clip evidence (a belief that reads it, "received")
     cells: jax.Array  # int32 (T, Q) history: sensed cell per slot (M for invalid)
     w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
     wy: jax.Array  # (T, Q) history: y/s per slot
@@ -167,6 +169,10 @@ class Simulator:
 
             visibility = for_spec(spec.terrain)[1]
         self.policy: Policy = policy or make_policy(spec, self.grid, visibility)
+        # A belief that reads the clip evidence (`belief.uses_clip`, e.g. nats_exact) is
+        # called belief(prec, hy, params, clip) and its View carries the agent's clip sum.
+        self.uses_clip = bool(getattr(self.policy.belief, "uses_clip", False))
+        self.keep_clip = self.llr or self.uses_clip
         # Region sensing (DESIGN 11): one reading per action, a dense belief of the
         # measurement history's rows (visible ones by arrival time, `_rows`).
         self.dense = spec.sensing == "region"
@@ -212,6 +218,24 @@ class Simulator:
             None,
         )
 
+    def _belief(self, prec, hy, clip, params: Params):
+        """The policy's posterior of statistics (prec, hy[, clip])."""
+        if self.uses_clip:
+            return self.policy.belief(prec, hy, params, clip)
+        return self.policy.belief(prec, hy, params)
+
+    def _visible_clip(self, s: State, agent, now):
+        """(M,) clip evidence of the readings that reached `agent` by `now` (as
+        `_visible`), for a belief that reads it; else None."""
+        if not self.uses_clip:
+            return None
+        if self.visible == "pooled":
+            return s.clip
+        if self.visible == "received":
+            return s.rx_clip[agent]
+        seen = (s.arrival[:, agent] <= now)[:, None]
+        return scatter(self.spec.M, s.cells, jnp.where(seen, s.wc, 0.0))
+
     def _deliver(self, s: State, cells, w, wy, wc, arr):
         """Adds completed measurements (leading axis n, in order) to the pooled sums and,
         where kept, to every receiver that is not dropped (arrival < inf). Elementwise
@@ -220,17 +244,22 @@ class Simulator:
         if self.dense:  # the history holds the rows (`_write_history`)
             return s, []
         prec, hy, clip, rx_prec, rx_hy = s.prec, s.hy, s.clip, s.rx_prec, s.rx_hy
+        rx_clip = s.rx_clip
         pooled = []
         for n in range(cells.shape[0]):
             dp, dh = scatter(M, cells[n], w[n]), scatter(M, cells[n], wy[n])
             prec, hy = prec + dp, hy + dh
-            if self.llr:
-                clip = clip + scatter(M, cells[n], wc[n])
+            if self.keep_clip:
+                dc = scatter(M, cells[n], wc[n])
+                clip = clip + dc
             pooled.append((prec, hy, clip))
             if self.visible == "received":
                 got = jnp.isfinite(arr[n]).astype(dp.dtype)[:, None]
                 rx_prec, rx_hy = rx_prec + got * dp, rx_hy + got * dh
-        return s._replace(prec=prec, hy=hy, clip=clip, rx_prec=rx_prec, rx_hy=rx_hy), pooled
+                if self.uses_clip:
+                    rx_clip = rx_clip + got * dc
+        s = s._replace(prec=prec, hy=hy, clip=clip, rx_prec=rx_prec, rx_hy=rx_hy, rx_clip=rx_clip)
+        return s, pooled
 
     def _write_history(self, s: State, rows, cells, w, wy, wc, arr):
         """Rows `rows` (n,) of the history (row T and beyond: dropped)."""
@@ -241,13 +270,15 @@ class Simulator:
             w=s.w.at[rows].set(w, mode="drop"),
             wy=s.wy.at[rows].set(wy, mode="drop"),
             arrival=s.arrival.at[rows].set(arr, mode="drop"),
-            wc=s.wc.at[rows].set(wc, mode="drop") if self.llr else s.wc,
+            wc=s.wc.at[rows].set(wc, mode="drop") if self.keep_clip else s.wc,
         )
 
-    def _decide(self, key, prec, hy, belief, s: State, agent, params: Params):
+    def _decide(self, key, prec, hy, belief, s: State, agent, params: Params, clip=None):
         """Decision of one agent; returns (action, metres to its position, duration)."""
         kd, kt = jax.random.split(key)
-        view = View(prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent])
+        view = View(
+            prec=prec, hy=hy, pos=s.pos[agent], agent=agent, count=s.count[agent], clip=clip
+        )
         a = self.policy.decide(kd, view, params, belief)
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
@@ -277,7 +308,7 @@ class Simulator:
                 one_sided=self.spec.one_sided,
             )
             w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
-        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if self.llr else None
+        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if self.keep_clip else None
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
@@ -289,6 +320,8 @@ class Simulator:
         estimate (DESIGN 8), or with `spec.estimate == "llr"` `llr.estimate`."""
         if self.llr:
             return llr.estimate(prec, hy, clip, params)
+        if belief is None and self.uses_clip:
+            belief = self._belief(prec, hy, clip, params)
         return self.policy.estimate(prec, hy, params, belief)
 
     def _record(
@@ -332,7 +365,8 @@ class Simulator:
         beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
         Jr = J if self.visible == "received" and not self.dense else 0
         Th = T if self.keep_history else 0
-        Mc, Tc = (M, Th) if self.llr else (0, 0)
+        Mc, Tc = (M, Th) if self.keep_clip else (0, 0)
+        Jc = Jr if self.uses_clip else 0
         # Every active agent takes its first task at a start event at time 0 (the first
         # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
@@ -352,6 +386,7 @@ class Simulator:
             clip=jnp.zeros(Mc, ftype),
             rx_prec=jnp.zeros((Jr, Ms), ftype),
             rx_hy=jnp.zeros((Jr, Ms), ftype),
+            rx_clip=jnp.zeros((Jc, Ms), ftype),
             cells=jnp.full((Th, Qn), 0 if self.dense else M, jnp.int32),
             w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype),
@@ -366,7 +401,7 @@ class Simulator:
     def _pooled(self, s: State, n_rows, params: Params):
         """(prec, hy, posterior) of the pooled data (region sensing: rows Z, u)."""
         prec, hy = self._rows(s, n_rows) if self.dense else (s.prec, s.hy)
-        return prec, hy, self.policy.belief(prec, hy, params)
+        return prec, hy, self._belief(prec, hy, None if self.dense else s.clip, params)
 
     def step_async(self, s: State, params: Params, n_rows=None):
         """One event: the earliest finisher completes, the metrics are recorded, and it
@@ -407,7 +442,8 @@ class Simulator:
 
         prec_i, hy_i, belief_i = self._visible(s, i, now, pooled, n_rows)
         kd = jnp.where(start, self._first_key(s, i), kd)
-        a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params)
+        clip_i = self._visible_clip(s, i, now)
+        a, dist, dur = self._decide(kd, prec_i, hy_i, belief_i, s, i, params, clip_i)
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
         # Every active agent starts (T >= J); the start events all come first.
         go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
@@ -462,7 +498,7 @@ class Simulator:
             cum_clip = jnp.zeros((J, 0), Z.dtype)
         else:
             cum_prec, cum_hy, cum_clip = (jnp.stack(x) for x in zip(*pooled))
-        posts = jax.vmap(lambda p, h: self.policy.belief(p, h, params))(cum_prec, cum_hy)
+        posts = jax.vmap(lambda p, h, c: self._belief(p, h, c, params))(cum_prec, cum_hy, cum_clip)
         rec = jax.vmap(
             lambda p, h, c, b, j, v: self._record(s, p, h, c, b, j, s.finish[j], params, v)
         )(cum_prec, cum_hy, cum_clip, posts, order, running)
@@ -479,7 +515,14 @@ class Simulator:
         last = jax.tree.map(lambda x: x[-1], posts)
         pooled = cum_prec[-1], cum_hy[-1], last  # all of the round's data
         a, dist, dur = jax.vmap(
-            lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
+            lambda k, j: self._decide(
+                k,
+                *self._visible(s, j, R, pooled, n_rows),
+                s,
+                j,
+                params,
+                self._visible_clip(s, j, R),
+            )
         )(keys, agents)
         s = s._replace(
             action=jnp.where(go, a, s.action),

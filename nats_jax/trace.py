@@ -37,7 +37,7 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         dprec = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.w)
         dhy = jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wy)
         prec, hy = jnp.cumsum(dprec, axis=0), jnp.cumsum(dhy, axis=0)
-        if spec.estimate == "llr":  # its clip evidence is in the history
+        if s.wc.shape[0]:  # the clip evidence is in the history (llr, or a belief reads it)
             clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(s.cells, s.wc), axis=0)
         else:
             clip = jnp.zeros((spec.T, 0), hy.dtype)

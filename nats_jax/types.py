@@ -99,6 +99,8 @@ class View(NamedTuple):
     pos: jax.Array  # int32 (): cell the agent stands on
     agent: jax.Array  # int32 (): agent index j
     count: jax.Array  # int32 (): decisions this agent made before this one
+    clip: Any = None  # (M,) clip evidence of the visible readings (llr.clip_evidence), for
+    #                   a belief that reads it (`belief.uses_clip`); None otherwise
 
 
 class Belief(Protocol):

@@ -1,0 +1,168 @@
+"""NATS-exact: NATS's decision from a belief whose likelihood is the world's own (issue 22).
+
+NATS (DESIGN 3-4) decides from an SBL belief with a zero-mean Gaussian likelihood; under
+the one-sided clipped detector of DESIGN 2 an empty cell reads +|n|, and that belief
+takes the bias E|n| for signal (README, "Noise robustness"). This policy keeps NATS's
+structure (a Thompson sample of the belief, the action that minimises the expected
+error of the updated belief against the sample, NATS's travel term and radius) with a
+belief built on the exact likelihood of the readings and a learned sparsity.
+
+Belief. Every cell holds beta_m in {0, mu_s} (DESIGN 2). Given the target fraction rho
+the cells are independent with P(beta_m = mu_s) = rho, and rho has the hyperprior
+    rho ~ Beta(A0, B0),  A0 = 2, B0 = 2   (mode 1/2, one pseudo-target and one
+                                           pseudo-empty cell: all but flat).
+k is never read (tests/test_nats_exact.py changes k and compares the belief).
+The likelihood is the world's: with the statistics prec = sum 1/s, hy = sum y/s of a
+cell's readings (s the world's depth-aware band variances, `belief_var`) and the clip
+evidence `clip` (`nats_jax.llr.clip_evidence`, summed per cell), the log-likelihood
+ratio of target against empty of all its readings is exactly (nats_jax/llr.py)
+    E_m = mu_s hy_m - mu_s^2 / 2 prec_m + clip_m,
+the same interior term for one-sided half-normal and Gaussian readings, plus the point
+masses of the one-sided clip: a reading of mu_s only an empty cell gives, one of 0 only
+a target (+-CLIP = 30 nats each, `llr.CLIP`). Gaussian noise has no clip (clip = 0).
+Given rho, the posterior log-odds of a target are lo_m = logit(rho) + E_m.
+
+rho is learned by EM, as SBL learns gamma (MAP of rho under its Beta prior): E-step
+pi_m = sigmoid(logit(rho) + E_m), M-step rho = (sum_m pi_m + A0 - 1) / (M + A0 + B0 - 2).
+A cell never read (prec_m = 0) has pi_m = rho exactly, so the same fixed points solve
+rho = (sum_{read m} pi_m + A0 - 1) / (M_read + A0 + B0 - 2), which we iterate EM_ITERS
+times from the prior mode (1/2): unread cells no longer slow the iteration down. With
+no data rho is the prior mode. The posterior is (lo (M,), rho ()); rho's own
+uncertainty is not carried (as SBL does not carry gamma's).
+
+Decision. Thompson sample beta_t,m = mu_s Bernoulli(sigmoid(lo_m)), independent cells.
+The error of a belief is the number of cells its MAP (lo > 0) gets wrong against
+beta_t; L(a) is its expectation after action a's readings, drawn from the world's
+noise model with the belief's band variances and beta_t as the truth. One reading of
+cell c with variance s and sd = sqrt(s) moves lo to lo + l(y); interior readings flip
+the MAP across the threshold th = mu_s / 2 - s lo / mu_s (l(y) = mu_s (2y - mu_s)/(2s)
+is increasing in y), so the exact per-slot error probabilities are, with Phi the
+standard normal cdf, u(x) = clip(x, 0, mu_s) and p_c = 2 (1 - Phi(mu_s / sd)) the
+mass of each clip point:
+- one-sided, beta_t = 0 (y = |n| on (0, mu_s), mu_s with mass p_c: lo - CLIP):
+    P(err) = 2 (Phi(mu_s/sd) - Phi(u(th)/sd)) + p_c [lo - CLIP > 0]
+- one-sided, beta_t = mu_s (y = mu_s - |n| on (0, mu_s), 0 with mass p_c: lo + CLIP):
+    P(err) = 2 (Phi(mu_s/sd) - Phi(u(mu_s - th)/sd)) + p_c [lo + CLIP <= 0]
+- Gaussian: P(err | 0) = 1 - Phi(th/sd), P(err | mu_s) = Phi((th - mu_s)/sd) (BinTS's).
+A view's cells are distinct, so
+    L(a) = sum_m [beta_t,m != MAP_m] + sum_q valid_q (P(err)[c_q, b_q] - [beta_t != MAP]_{c_q}),
+an (M, B) table and one `reward.make_view_sum` stencil sum (DESIGN 12), tested against
+Monte Carlo of `world.observe`. L >= 0, so NATS's score -L/mean(L) - alpha dist/mean(dist)
+and radius apply unchanged (`reward.choose_travel`; alpha = 0: argmin L, ties to the
+lowest index).
+
+Estimate (DESIGN 8's "each policy's own"): the posterior support lo > 0 of the pooled
+data (rho learned from them too).
+
+Statistics. The belief reads the clip evidence, so the simulator keeps it per agent
+(`belief.uses_clip`, View.clip) and calls belief(prec, hy, params, clip).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import ndtr
+
+from nats_jax import llr, reward
+from nats_jax.policies.nats import cell_distances
+from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.world import N_BANDS, Grid, fov_table
+
+A0, B0 = 2.0, 2.0  # Beta hyperprior of the target fraction rho (module docstring)
+EM_ITERS = 20  # EM iterations of rho
+RHO_MIN = 1e-6  # rho stays in [RHO_MIN, 1 - RHO_MIN] (logit finite; k = 0 and M fit)
+
+
+def evidence(prec, hy, clip, mu_s):
+    """(..., M) exact log-likelihood ratio E_m of target against empty (module docstring);
+    clip None: no clipped readings (Gaussian noise)."""
+    e = mu_s * hy - 0.5 * mu_s**2 * prec
+    return e if clip is None else e + clip
+
+
+def learn_rho(E, read, iters: int = EM_ITERS):
+    """() MAP of the target fraction by EM (module docstring): E (M,) evidence, read bool
+    (M,) cells with readings. Sums in a fixed order (`reward.fixed_sum`): batch-free."""
+    M_read = reward.fixed_sum(read.astype(E.dtype))
+    den = M_read + (A0 + B0 - 2.0)
+
+    def em(rho, _):
+        pi = jax.nn.sigmoid(jnp.log(rho) - jnp.log1p(-rho) + E)
+        s = reward.fixed_sum(jnp.where(read, pi, 0.0))
+        return jnp.clip((s + A0 - 1.0) / den, RHO_MIN, 1.0 - RHO_MIN), None
+
+    rho0 = jnp.asarray((A0 - 1.0) / (A0 + B0 - 2.0), E.dtype)
+    rho, _ = jax.lax.scan(em, rho0, None, length=iters)
+    return rho
+
+
+def posterior(prec, hy, params: Params, clip=None):
+    """(lo (..., M), rho (...)): posterior log-odds of a target per cell and the learned
+    target fraction (module docstring). Reads prec, hy, clip and mu_s, never k."""
+    E = evidence(prec, hy, clip, params.mu_s)
+    read = prec > 0
+    fn = learn_rho
+    for _ in range(E.ndim - 1):
+        fn = jax.vmap(fn)
+    rho = fn(E, read)
+    lo = (jnp.log(rho) - jnp.log1p(-rho))[..., None] + E
+    return lo, rho
+
+
+def error_table(beta_t, lo, band_var, mu_s, one_sided: bool):
+    """(M, B): P(the MAP of cell m is wrong after one reading of band b | beta_t) minus
+    [beta_t != the current MAP] (module docstring's closed forms)."""
+    s = band_var[None, :]
+    sd = jnp.sqrt(s)
+    lo_ = lo[:, None]
+    th = 0.5 * mu_s - (s / mu_s) * lo_
+    is_t = (beta_t > 0)[:, None]
+    if one_sided:
+        top = mu_s / sd
+        pc = 2.0 * ndtr(-top)  # mass of each clip point
+        # Phi(a) - Phi(b) as Phi(-b) - Phi(-a): accurate where both are near 1.
+        e0 = 2.0 * (ndtr(-jnp.clip(th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (lo_ > llr.CLIP)
+        e1 = 2.0 * (ndtr(-jnp.clip(mu_s - th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (
+            lo_ <= -llr.CLIP
+        )
+    else:
+        e0 = ndtr(-th / sd)
+        e1 = ndtr((th - mu_s) / sd)
+    after = jnp.where(is_t, e1, e0)
+    cur = (is_t != (lo_ > 0)).astype(after.dtype)
+    return after - cur
+
+
+def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    table = fov_table(grid, visibility)
+    view_sum = reward.make_view_sum(table, grid, N_BANDS)
+    valid = jnp.asarray(table.any_valid)
+    dist_from = cell_distances(grid)
+    one_sided = spec.one_sided
+
+    def belief_var(params: Params):
+        return params.band_var  # the world's depth-aware variances
+
+    def belief(prec, hy, params: Params, clip=None):
+        return posterior(prec, hy, params, clip)
+
+    belief.uses_clip = True  # the simulator keeps the clip evidence and passes it
+
+    def decide(key, view: View, params: Params, post=None):
+        lo, _ = belief(view.prec, view.hy, params, view.clip) if post is None else post
+        bt = jnp.where(jax.random.bernoulli(key, jax.nn.sigmoid(lo)), params.mu_s, 0.0)
+        bt = bt.astype(lo.dtype)
+        cur = reward.fixed_sum(((bt > 0) != (lo > 0)).astype(lo.dtype))
+        L = cur + view_sum(error_table(bt, lo, belief_var(params), params.mu_s, one_sided))
+        return reward.choose_travel(
+            L, lambda: dist_from(view.pos), valid, params.alpha, params.radius
+        )
+
+    def estimate(prec, hy, params: Params, post=None, clip=None):
+        lo, _ = belief(prec, hy, params, clip) if post is None else post
+        return lo > 0
+
+    return Policy(
+        table=table, belief=belief, decide=decide, estimate=estimate, belief_var=belief_var
+    )
