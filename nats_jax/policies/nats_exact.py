@@ -69,7 +69,8 @@ from nats_jax.policies.nats import cell_distances
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import N_BANDS, Grid, fov_table
 
-A0, B0 = 2.0, 2.0  # Beta hyperprior of the target fraction rho (module docstring)
+import os
+A0, B0 = float(os.environ.get("NE_A0", 21)), float(os.environ.get("NE_B0", 81))  # Beta hyperprior of the target fraction rho (module docstring)
 EM_ITERS = 20  # EM iterations of rho
 RHO_MIN = 1e-6  # rho stays in [RHO_MIN, 1 - RHO_MIN] (logit finite; k = 0 and M fit)
 
