@@ -50,6 +50,7 @@ def recovery_figure(
 STYLE = {
     "nats": ("NATS", "tab:blue"),
     "nats_flat": ("NATS (noise-unaware)", "tab:cyan"),
+    "nats_exact": ("NATS-exact", "tab:brown"),
     "rsi": ("RSI", "tab:red"),
     "bints": ("BinTS", "tab:purple"),
     "ig": ("IG", "tab:orange"),

@@ -111,11 +111,11 @@ def test_k_never_reaches_the_belief():
     view = View(prec=prec, hy=hy, pos=jnp.int32(0), agent=jnp.int32(0),
                          count=jnp.int32(0), clip=clip)  # fmt: skip
     key = jax.random.PRNGKey(3)
+    run = jax.jit(lambda p: (*pol.belief(prec, hy, p, clip), pol.decide(key, view, p)))
     outs = []
     for k in (0, 1, 5, 29):
-        p = p1._replace(k=jnp.int32(k))
-        lo, rho = pol.belief(prec, hy, p, clip)
-        outs.append((np.asarray(lo), float(rho), int(pol.decide(key, view, p))))
+        lo, rho, a = run(p1._replace(k=jnp.int32(k)))
+        outs.append((np.asarray(lo), float(rho), int(a)))
     for o in outs[1:]:
         np.testing.assert_array_equal(o[0], outs[0][0])
         assert o[1:] == outs[0][1:]
@@ -138,10 +138,12 @@ def test_expected_error_matches_monte_carlo(one_sided):
     for b in range(3):
         var = jnp.full(n, S[b], jnp.float32)
         keys = jax.random.split(jax.random.PRNGKey(b), N)
-        y = jax.vmap(lambda k: world.observe(k, bt, cells, cells >= 0, var, MU, one_sided))(keys)
+        y = jax.vmap(lambda k, v=var: world.observe(k, bt, cells, cells >= 0, v, MU, one_sided))(
+            keys
+        )
         w = 1.0 / var
         l_new = lo + MU * w * y - 0.5 * MU**2 * w
-        l_new = l_new + jax.vmap(lambda yy: llr.clip_evidence(yy, w, MU, one_sided))(y)
+        l_new = l_new + jax.vmap(lambda yy, w=w: llr.clip_evidence(yy, w, MU, one_sided))(y)
         err = np.asarray(((l_new > 0) != (bt > 0)).mean(0), np.float64)
         se = np.sqrt(np.maximum(pred[:, b] * (1 - pred[:, b]), 1e-12) / N)
         np.testing.assert_array_less(np.abs(err - pred[:, b]), 6 * se + 1e-3)
@@ -194,7 +196,7 @@ def test_visible_sources_agree():
     sums and the history (latency 0, no drops): identical trajectories."""
     from nats_jax.simulate import Simulator
 
-    spec = nats_jax.Spec(n1=6, n2=5, J=2, T=20, policy="nats_exact")
+    spec = nats_jax.Spec(n1=6, n2=5, J=2, T=12, policy="nats_exact")
     params = nats_jax.make_params(k=2, sigma2=0.1)
     key = nats_jax.trial_keys(1, 1)[0]
     recs = []

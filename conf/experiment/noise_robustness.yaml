@@ -1,9 +1,9 @@
 # @package _global_
 # Issue 13: where each policy breaks as the noise grows, and whether knowing the noise
-# helps. sigma2 (band-0 variance; bands (1, 4, 9)) x noise model x all seven policies on
+# helps. sigma2 (band-0 variance; bands (1, 4, 9)) x noise model x all eight policies on
 # the paper cell (16 x 16, k = 5, J = 4), each scored by DESIGN 8's estimate (the
 # paper's metric) and by the likelihood-ratio estimate (estimate=llr, nats_jax/llr.py).
-# sigma2 is traced: one program per policy, noise model and estimate (28), each running
+# sigma2 is traced: one program per policy, noise model and estimate (32), each running
 # its 7 sigma2 cells at once.
 defaults:
   - _sweep
@@ -24,7 +24,7 @@ hydra:
     dir: multirun/noise_robustness
   sweeper:
     params:
-      policy: nats,rnd,point,ig,bints,rsi,nats_flat
+      policy: nats,rnd,point,ig,bints,rsi,nats_flat,nats_exact
       noise.model: one_sided,gaussian
       noise.sigma2: 0.005,0.01,0.02,0.03,0.05,0.1,0.2
       estimate: policy,llr

@@ -23,5 +23,5 @@ hydra:
     dir: multirun/paper_agents
   sweeper:
     params:
-      policy: nats,rnd,point,ig,bints,rsi,nats_flat
+      policy: nats,rnd,point,ig,bints,rsi,nats_flat,nats_exact
       J: 1,2,4,8,16

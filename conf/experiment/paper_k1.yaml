@@ -1,6 +1,6 @@
 # @package _global_
 # Paper, section "Synthetic data", figure "16x16, k=1, J=4": full recovery against T (and T/J)
-# for all seven policies, 40 trials.
+# for all eight policies, 40 trials.
 defaults:
   - _sweep
   - _self_
@@ -18,4 +18,4 @@ hydra:
     dir: multirun/paper_k1
   sweeper:
     params:
-      policy: nats,rnd,point,ig,bints,rsi,nats_flat
+      policy: nats,rnd,point,ig,bints,rsi,nats_flat,nats_exact

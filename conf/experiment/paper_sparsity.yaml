@@ -23,5 +23,5 @@ hydra:
     dir: multirun/paper_sparsity
   sweeper:
     params:
-      policy: nats,rnd,point,ig,bints,rsi,nats_flat
+      policy: nats,rnd,point,ig,bints,rsi,nats_flat,nats_exact
       k: 1,2,3,4,5,6,8,10

@@ -41,5 +41,5 @@ hydra:
     dir: multirun/terrain_targets
   sweeper:
     params:
-      policy: nats,nats_flat,point
+      policy: nats,nats_flat,point,nats_exact
       reward.alpha: 0.1,0.3,1

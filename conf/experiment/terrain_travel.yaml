@@ -38,4 +38,4 @@ hydra:
     dir: multirun/terrain_travel
   sweeper:
     params:
-      policy: nats,nats_flat,point
+      policy: nats,nats_flat,point,nats_exact

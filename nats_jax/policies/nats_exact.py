@@ -9,8 +9,8 @@ belief built on the exact likelihood of the readings and a learned sparsity.
 
 Belief. Every cell holds beta_m in {0, mu_s} (DESIGN 2). Given the target fraction rho
 the cells are independent with P(beta_m = mu_s) = rho, and rho has the hyperprior
-    rho ~ Beta(A0, B0),  A0 = 2, B0 = 2   (mode 1/2, one pseudo-target and one
-                                           pseudo-empty cell: all but flat).
+    rho ~ Beta(A0, B0),  A0 = 21, B0 = 81  (mode 0.2, 100 pseudo-cells: 20 targets
+                                            and 80 empty cells).
 k is never read (tests/test_nats_exact.py changes k and compares the belief).
 The likelihood is the world's: with the statistics prec = sum 1/s, hy = sum y/s of a
 cell's readings (s the world's depth-aware band variances, `belief_var`) and the clip
@@ -26,7 +26,7 @@ rho is learned by EM, as SBL learns gamma (MAP of rho under its Beta prior): E-s
 pi_m = sigmoid(logit(rho) + E_m), M-step rho = (sum_m pi_m + A0 - 1) / (M + A0 + B0 - 2).
 A cell never read (prec_m = 0) has pi_m = rho exactly, so the same fixed points solve
 rho = (sum_{read m} pi_m + A0 - 1) / (M_read + A0 + B0 - 2), which we iterate EM_ITERS
-times from the prior mode (1/2): unread cells no longer slow the iteration down. With
+times from the prior mode (0.2): unread cells no longer slow the iteration down. With
 no data rho is the prior mode. The posterior is (lo (M,), rho ()); rho's own
 uncertainty is not carried (as SBL does not carry gamma's).
 
@@ -69,8 +69,7 @@ from nats_jax.policies.nats import cell_distances
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import N_BANDS, Grid, fov_table
 
-import os
-A0, B0 = float(os.environ.get("NE_A0", 21)), float(os.environ.get("NE_B0", 81))  # Beta hyperprior of the target fraction rho (module docstring)
+A0, B0 = 21.0, 81.0  # Beta hyperprior of the target fraction rho (module docstring)
 EM_ITERS = 20  # EM iterations of rho
 RHO_MIN = 1e-6  # rho stays in [RHO_MIN, 1 - RHO_MIN] (logit finite; k = 0 and M fit)
 
