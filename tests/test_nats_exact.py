@@ -89,7 +89,9 @@ def test_no_data_gives_the_prior_mode():
     params = nats_jax.make_params()
     lo, rho = ne.posterior(jnp.zeros(M), jnp.zeros(M), params, jnp.zeros(M))
     mode = (ne.A0 - 1) / (ne.A0 + ne.B0 - 2)
-    assert abs(float(rho) - mode) < 1e-6 and np.all(np.asarray(lo) < 0)
+    assert abs(float(rho) - mode) < 1e-6
+    np.testing.assert_allclose(np.asarray(lo), np.log(mode / (1 - mode)), atol=1e-6)
+    assert not np.any(np.asarray(lo) > 0)  # the estimate of no data is empty
 
 
 def test_k_never_reaches_the_belief():
@@ -122,16 +124,15 @@ def test_k_never_reaches_the_belief():
 
 
 @pytest.mark.parametrize("one_sided", [True, False])
-def test_expected_error_matches_monte_carlo(one_sided):
-    """error_table + [beta_t != MAP] is P(MAP wrong after one reading | beta_t): compare
-    with N readings drawn by world.observe and scored by the exact update. Tolerance:
-    6 Monte-Carlo standard errors + 1e-3."""
-    lo = jnp.array([-6.0, -2.0, -0.4, 0.0, 0.3, 1.5, 4.0, 35.0, -35.0, 12.0])
-    bt = jnp.array([1, 0, 1, 0, 1, 0, 1, 0, 1, 1], jnp.float32) * MU
+def test_slot_errors_match_monte_carlo(one_sided):
+    """e0 / e1 are P(MAP wrong after one reading | beta): compare with N readings drawn by
+    world.observe and scored by the exact update (interior llr + clip evidence).
+    Tolerance: 6 Monte-Carlo standard errors + 1e-3."""
+    lo = jnp.array([-6.0, -2.0, -0.4, 0.0, 0.3, 1.5, 4.0, 35.0, -35.0, 12.0, -1.0, 2.5])
+    bt = jnp.array([1, 0, 1, 0, 1, 0, 1, 0, 1, 1, 0, 1], jnp.float32) * MU
     band_var = jnp.array(S, jnp.float32)
-    tab = np.asarray(ne.error_table(bt, lo, band_var, MU, one_sided))
-    cur = np.asarray((bt > 0) != (lo > 0), np.float64)[:, None]
-    pred = tab + cur  # (cells, bands)
+    e0, e1 = ne.slot_errors(lo, band_var, MU, one_sided)
+    pred = np.where(np.asarray(bt)[:, None] > 0, np.asarray(e1), np.asarray(e0))
     N = 200_000
     n = len(lo)
     cells = jnp.arange(n)
@@ -149,6 +150,23 @@ def test_expected_error_matches_monte_carlo(one_sided):
         np.testing.assert_array_less(np.abs(err - pred[:, b]), 6 * se + 1e-3)
     # the tables are not trivial: some errors are neither 0 nor 1
     assert ((pred > 0.05) & (pred < 0.95)).sum() >= 6
+
+
+def test_error_table_is_sample_plus_belief_error_change():
+    """error_table = P(err | beta_t) + pi e1 + (1 - pi) e0 - ([beta_t != MAP] + min(pi,
+    1 - pi)), in NumPy from slot_errors; L >= 0 for every action."""
+    rng = np.random.default_rng(2)
+    lo = jnp.array(rng.normal(0, 4, M), jnp.float32)
+    bt = jnp.array(rng.uniform(size=M) < 0.4, jnp.float32)
+    band_var = jnp.array(S, jnp.float32)
+    e0, e1 = (np.asarray(e, np.float64) for e in ne.slot_errors(lo, band_var, MU, True))
+    pi = 1 / (1 + np.exp(-np.asarray(lo, np.float64)))[:, None]
+    b, map_ = np.asarray(bt)[:, None] > 0, np.asarray(lo)[:, None] > 0
+    cur = (b != map_) + np.where(map_, 1 - pi, pi)
+    want = np.where(b, e1, e0) + pi * e1 + (1 - pi) * e0 - cur
+    got = np.asarray(ne.error_table(bt, lo, band_var, MU, True))
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    assert np.all(want + cur >= -1e-6)  # an error after a reading is never negative
 
 
 def test_the_action_error_is_the_view_sum():

@@ -9,8 +9,8 @@ belief built on the exact likelihood of the readings and a learned sparsity.
 
 Belief. Every cell holds beta_m in {0, mu_s} (DESIGN 2). Given the target fraction rho
 the cells are independent with P(beta_m = mu_s) = rho, and rho has the hyperprior
-    rho ~ Beta(A0, B0),  A0 = 21, B0 = 81  (mode 0.2, 100 pseudo-cells: 20 targets
-                                            and 80 empty cells).
+    rho ~ Beta(A0, B0),  A0 = 2, B0 = 2   (mode 1/2, one pseudo-target and one
+                                           pseudo-empty cell: all but flat).
 k is never read (tests/test_nats_exact.py changes k and compares the belief).
 The likelihood is the world's: with the statistics prec = sum 1/s, hy = sum y/s of a
 cell's readings (s the world's depth-aware band variances, `belief_var`) and the clip
@@ -26,30 +26,39 @@ rho is learned by EM, as SBL learns gamma (MAP of rho under its Beta prior): E-s
 pi_m = sigmoid(logit(rho) + E_m), M-step rho = (sum_m pi_m + A0 - 1) / (M + A0 + B0 - 2).
 A cell never read (prec_m = 0) has pi_m = rho exactly, so the same fixed points solve
 rho = (sum_{read m} pi_m + A0 - 1) / (M_read + A0 + B0 - 2), which we iterate EM_ITERS
-times from the prior mode (0.2): unread cells no longer slow the iteration down. With
+times from the prior mode (1/2): unread cells no longer slow the iteration down. With
 no data rho is the prior mode. The posterior is (lo (M,), rho ()); rho's own
 uncertainty is not carried (as SBL does not carry gamma's).
 
 Decision. Thompson sample beta_t,m = mu_s Bernoulli(sigmoid(lo_m)), independent cells.
-The error of a belief is the number of cells its MAP (lo > 0) gets wrong against
-beta_t; L(a) is its expectation after action a's readings, drawn from the world's
-noise model with the belief's band variances and beta_t as the truth. One reading of
-cell c with variance s and sd = sqrt(s) moves lo to lo + l(y); interior readings flip
-the MAP across the threshold th = mu_s / 2 - s lo / mu_s (l(y) = mu_s (2y - mu_s)/(2s)
-is increasing in y), so the exact per-slot error probabilities are, with Phi the
-standard normal cdf, u(x) = clip(x, 0, mu_s) and p_c = 2 (1 - Phi(mu_s / sd)) the
-mass of each clip point:
-- one-sided, beta_t = 0 (y = |n| on (0, mu_s), mu_s with mass p_c: lo - CLIP):
-    P(err) = 2 (Phi(mu_s/sd) - Phi(u(th)/sd)) + p_c [lo - CLIP > 0]
-- one-sided, beta_t = mu_s (y = mu_s - |n| on (0, mu_s), 0 with mass p_c: lo + CLIP):
-    P(err) = 2 (Phi(mu_s/sd) - Phi(u(mu_s - th)/sd)) + p_c [lo + CLIP <= 0]
-- Gaussian: P(err | 0) = 1 - Phi(th/sd), P(err | mu_s) = Phi((th - mu_s)/sd) (BinTS's).
-A view's cells are distinct, so
-    L(a) = sum_m [beta_t,m != MAP_m] + sum_q valid_q (P(err)[c_q, b_q] - [beta_t != MAP]_{c_q}),
-an (M, B) table and one `reward.make_view_sum` stencil sum (DESIGN 12), tested against
-Monte Carlo of `world.observe`. L >= 0, so NATS's score -L/mean(L) - alpha dist/mean(dist)
-and radius apply unchanged (`reward.choose_travel`; alpha = 0: argmin L, ties to the
-lowest index).
+The error of a belief is the number of cells its MAP (lo > 0) gets wrong; L(a) is its
+expected value after action a's readings (drawn from the world's noise model with the
+belief's band variances), counted twice: against the sample beta_t as the truth
+(NATS's target) and with the truth drawn from the belief itself (the Bayes risk,
+sum_m min(pi_m, 1 - pi_m) now). The sample term randomises the choice (agents in flight
+do not pile onto one view) and keeps NATS's Thompson structure; the belief term is its
+expectation over samples, which a single sample estimates badly where a cell is
+confidently wrong: a target at lo = -5 is sampled once in 150 decisions, and without
+the belief term such cells stay wrong for the rest of a run (1-6% of trials at T = 256
+in the noise study), while every unread cell's risk pi = rho also draws the search
+into unread ground.
+One reading of cell c with variance s and sd = sqrt(s) moves lo to lo + l(y); interior
+readings flip the MAP across the threshold th = mu_s / 2 - s lo / mu_s (l(y) = mu_s
+(2y - mu_s) / (2s) is increasing in y), so the exact per-slot error probabilities are,
+with Phi the standard normal cdf, u(x) = clip(x, 0, mu_s) and p_c = 2 (1 - Phi(mu_s/sd))
+the mass of each clip point:
+- one-sided, beta = 0 (y = |n| on (0, mu_s); y = mu_s with mass p_c: lo - CLIP):
+    e0 = 2 (Phi(mu_s/sd) - Phi(u(th)/sd)) + p_c [lo - CLIP > 0]
+- one-sided, beta = mu_s (y = mu_s - |n| on (0, mu_s); y = 0 with mass p_c: lo + CLIP):
+    e1 = 2 (Phi(mu_s/sd) - Phi(u(mu_s - th)/sd)) + p_c [lo + CLIP <= 0]
+- Gaussian: e0 = 1 - Phi(th/sd), e1 = Phi((th - mu_s)/sd) (BinTS's).
+Per slot the expected error after the reading is e(beta_t) + pi e1 + (1 - pi) e0, and
+now [beta_t != MAP] + min(pi, 1 - pi). A view's cells are distinct, so
+    L(a) = sum_m cur_m + sum_q valid_q (after[c_q, b_q] - cur_{c_q}),
+an (M, B) table and one `reward.make_view_sum` stencil sum (DESIGN 12); e0 and e1 are
+tested against Monte Carlo of `world.observe`. L >= 0, so NATS's score
+-L/mean(L) - alpha dist/mean(dist) and radius apply unchanged (`reward.choose_travel`;
+alpha = 0: argmin L, ties to the lowest index).
 
 Estimate (DESIGN 8's "each policy's own"): the posterior support lo > 0 of the pooled
 data (rho learned from them too).
@@ -69,7 +78,7 @@ from nats_jax.policies.nats import cell_distances
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import N_BANDS, Grid, fov_table
 
-A0, B0 = 21.0, 81.0  # Beta hyperprior of the target fraction rho (module docstring)
+A0, B0 = 2.0, 2.0  # Beta hyperprior of the target fraction rho (module docstring)
 EM_ITERS = 20  # EM iterations of rho
 RHO_MIN = 1e-6  # rho stays in [RHO_MIN, 1 - RHO_MIN] (logit finite; k = 0 and M fit)
 
@@ -110,28 +119,36 @@ def posterior(prec, hy, params: Params, clip=None):
     return lo, rho
 
 
-def error_table(beta_t, lo, band_var, mu_s, one_sided: bool):
-    """(M, B): P(the MAP of cell m is wrong after one reading of band b | beta_t) minus
-    [beta_t != the current MAP] (module docstring's closed forms)."""
+def slot_errors(lo, band_var, mu_s, one_sided: bool):
+    """(e0, e1), each (M, B): P(the MAP of cell m is wrong after one reading of band b),
+    given beta_m = 0 (e0) or beta_m = mu_s (e1); the module docstring's closed forms."""
     s = band_var[None, :]
     sd = jnp.sqrt(s)
     lo_ = lo[:, None]
     th = 0.5 * mu_s - (s / mu_s) * lo_
-    is_t = (beta_t > 0)[:, None]
-    if one_sided:
-        top = mu_s / sd
-        pc = 2.0 * ndtr(-top)  # mass of each clip point
-        # Phi(a) - Phi(b) as Phi(-b) - Phi(-a): accurate where both are near 1.
-        e0 = 2.0 * (ndtr(-jnp.clip(th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (lo_ > llr.CLIP)
-        e1 = 2.0 * (ndtr(-jnp.clip(mu_s - th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (
-            lo_ <= -llr.CLIP
-        )
-    else:
-        e0 = ndtr(-th / sd)
-        e1 = ndtr((th - mu_s) / sd)
-    after = jnp.where(is_t, e1, e0)
-    cur = (is_t != (lo_ > 0)).astype(after.dtype)
-    return after - cur
+    if not one_sided:
+        return ndtr(-th / sd), ndtr((th - mu_s) / sd)
+    top = mu_s / sd
+    pc = 2.0 * ndtr(-top)  # mass of each clip point
+    # Phi(a) - Phi(b) as Phi(-b) - Phi(-a): accurate where both are near 1.
+    e0 = 2.0 * (ndtr(-jnp.clip(th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (lo_ > llr.CLIP)
+    e1 = 2.0 * (ndtr(-jnp.clip(mu_s - th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (lo_ <= -llr.CLIP)
+    return e0, e1
+
+
+def current_error(beta_t, lo):
+    """(M,) expected error of each cell's MAP now: [beta_t != MAP] + min(pi, 1 - pi)."""
+    pi = jax.nn.sigmoid(lo)
+    return ((beta_t > 0) != (lo > 0)).astype(lo.dtype) + jnp.where(lo > 0, 1.0 - pi, pi)
+
+
+def error_table(beta_t, lo, band_var, mu_s, one_sided: bool):
+    """(M, B) change of the expected error (module docstring) when cell m gets one
+    reading of band b: P(err | beta_t) + pi e1 + (1 - pi) e0 - `current_error`."""
+    e0, e1 = slot_errors(lo, band_var, mu_s, one_sided)
+    pi = jax.nn.sigmoid(lo)[:, None]
+    sample = jnp.where((beta_t > 0)[:, None], e1, e0)
+    return sample + pi * e1 + (1.0 - pi) * e0 - current_error(beta_t, lo)[:, None]
 
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
@@ -153,8 +170,8 @@ def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
         lo, _ = belief(view.prec, view.hy, params, view.clip) if post is None else post
         bt = jnp.where(jax.random.bernoulli(key, jax.nn.sigmoid(lo)), params.mu_s, 0.0)
         bt = bt.astype(lo.dtype)
-        cur = reward.fixed_sum(((bt > 0) != (lo > 0)).astype(lo.dtype))
-        L = cur + view_sum(error_table(bt, lo, belief_var(params), params.mu_s, one_sided))
+        tab = error_table(bt, lo, belief_var(params), params.mu_s, one_sided)
+        L = reward.fixed_sum(current_error(bt, lo)) + view_sum(tab)
         return reward.choose_travel(
             L, lambda: dist_from(view.pos), valid, params.alpha, params.radius
         )
