@@ -152,6 +152,8 @@ def error_table(beta_t, lo, band_var, mu_s, one_sided: bool):
 
 
 def make(spec: Spec, grid: Grid, visibility=None) -> Policy:
+    """NATS-exact over the pyramid field-of-view actions (module docstring). Its belief
+    is belief(prec, hy, params, clip) -> (lo, rho) and carries `uses_clip`."""
     table = fov_table(grid, visibility)
     view_sum = reward.make_view_sum(table, grid, N_BANDS)
     valid = jnp.asarray(table.any_valid)
