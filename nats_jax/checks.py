@@ -22,6 +22,8 @@ known (not traced), and otherwise flags every trial (VARIANT), always.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -122,6 +124,7 @@ def guard(pol, name: str, M: int):
     Values pass through unchanged."""
 
     def guarded(fn, label, check=None):
+        @functools.wraps(fn)  # keeps the function's attributes (belief.uses_clip)
         def call(*args, **kwargs):
             try:
                 out = fn(*args, **kwargs)

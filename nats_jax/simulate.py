@@ -54,8 +54,9 @@ class State(NamedTuple):
     The per-agent received sums exist only where decisions read them (Simulator
     `visible="received"`), the history only where it is kept (`visible="history"`,
     `keep_history`, or a sensor without running sums), the clip evidence only for the
-    llr estimate (`spec.estimate`); otherwise those fields have a leading axis of
-    length 0.
+    llr estimate (`spec.estimate`) or a belief that reads it (`belief.uses_clip`, e.g.
+    nats_exact; per agent `rx_clip` where decisions read received sums); otherwise those
+    fields have a leading axis of length 0.
     """
 
     key: jax.Array  # trial key
@@ -72,11 +73,12 @@ class State(NamedTuple):
     clip: jax.Array  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence)
     rx: Any  # (J, ...) the `sums` each agent has received, delivery taken as
     #          instantaneous: exact whenever latency is 0, and in sync mode
+    rx_clip: jax.Array  # (J, M) the clip evidence each agent has received (as rx)
     measured: jax.Array  # int32 (T,) history: the action of measurement t (0: none yet)
     w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
     wy: jax.Array  # (T, Q) history: y/s per slot
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
-    wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate only)
+    wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate, clip belief)
     check: jax.Array  # int32 (4,) the trial's first bad decision (checks.FIELDS); 0: none
 
     @property
@@ -177,6 +179,12 @@ class Simulator:
         self.model = self.sensor.model
         if self.llr:
             require(self.sensor, "cells", "estimate=llr")
+        # A belief that reads the clip evidence (`belief.uses_clip`, nats_exact) is called
+        # belief(*stats, params, clip), and its View carries the agent's clip sums.
+        self.clip_belief = bool(getattr(self.policy.belief, "uses_clip", False))
+        if self.clip_belief:
+            require(self.sensor, "cells", f"policy {spec.policy!r}")
+        self.keep_clip = self.llr or self.clip_belief
         if visible == "received" and not self.model.running:
             visible = "history"  # no running sums to keep per agent: the same data
         self.visible = visible
@@ -194,7 +202,8 @@ class Simulator:
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
         cells, band, valid, y = self.sensor.measure(ko, s.beta, a, params)
         w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
-        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if self.llr else None
+        keep = self.keep_clip
+        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if keep else None
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
@@ -206,25 +215,28 @@ class Simulator:
         where kept, to every receiver that is not dropped (arrival < inf), and writes
         them to history rows `rows` (row T and beyond: dropped). Elementwise adds in
         measurement order. Returns (state, [(pooled sums, clip) after each])."""
-        sums, clip, rx = s.sums, s.clip, s.rx
+        sums, clip, rx, rx_clip = s.sums, s.clip, s.rx, s.rx_clip
         after = []
         for n in range(cells.shape[0]):
             d = self.model.add(cells[n], w[n], wy[n])
             sums = jax.tree.map(jnp.add, sums, d)
-            if self.llr:
-                clip = clip + scatter(self.spec.M, cells[n], wc[n])
+            if self.keep_clip:
+                dc = scatter(self.spec.M, cells[n], wc[n])
+                clip = clip + dc
             after.append((sums, clip))
             if self.visible == "received":
                 got = jnp.isfinite(arr[n])[:, None]
                 rx = jax.tree.map(lambda r, x, g=got: r + g.astype(x.dtype) * x, rx, d)
-        s = s._replace(sums=sums, clip=clip, rx=rx)
+                if self.clip_belief:
+                    rx_clip = rx_clip + got.astype(dc.dtype) * dc
+        s = s._replace(sums=sums, clip=clip, rx=rx, rx_clip=rx_clip)
         if self.keep_history:
             s = s._replace(
                 measured=s.measured.at[rows].set(acts, mode="drop"),
                 w=s.w.at[rows].set(w, mode="drop"),
                 wy=s.wy.at[rows].set(wy, mode="drop"),
                 arrival=s.arrival.at[rows].set(arr, mode="drop"),
-                wc=s.wc.at[rows].set(wc, mode="drop") if self.llr else s.wc,
+                wc=s.wc.at[rows].set(wc, mode="drop") if self.keep_clip else s.wc,
             )
         return s, after
 
@@ -233,20 +245,28 @@ class Simulator:
         return self.model.pooled(sums, s.history, n_rows, n_done)
 
     def _visible(self, s: State, agent, now, pooled, n_rows):
-        """(stats, belief or None) of the measurements that reached `agent` by `now`;
-        `pooled` is the pooled data's (stats, belief), what every agent sees with
-        visible="pooled"."""
+        """(stats, belief or None, clip or None) of the measurements that reached `agent`
+        by `now`; `pooled` is the pooled data's (stats, belief, clip), what every agent
+        sees with visible="pooled". clip: the (M,) clip evidence, for a belief that reads
+        it (else None)."""
         if self.visible == "pooled":
-            return pooled
+            stats, post, clip = pooled
+            return stats, post, clip if self.clip_belief else None
+        seen = s.arrival[:, agent] <= now
         if self.visible == "received":
-            return jax.tree.map(lambda x: x[agent], s.rx), None
-        return self.model.gather(s.history, s.arrival[:, agent] <= now, n_rows), None
+            clip = s.rx_clip[agent] if self.clip_belief else None
+            return jax.tree.map(lambda x: x[agent], s.rx), None, clip
+        clip = None
+        if self.clip_belief:  # one-hot cells: the slots' cells from the action table
+            cells = jnp.asarray(self.sensor.table.cells)[s.measured]
+            clip = scatter(self.spec.M, cells, jnp.where(seen[:, None], s.wc, 0.0))
+        return self.model.gather(s.history, seen, n_rows), None, clip
 
-    def _decide(self, key, stats, belief, s: State, agent, params: Params):
+    def _decide(self, key, stats, belief, clip, s: State, agent, params: Params):
         """Decision of one agent; returns (action, metres to its position, duration,
         checks.decide's verdict on the action)."""
         kd, kt = jax.random.split(key)
-        view = View(stats=stats, pos=s.pos[agent], agent=agent, count=s.count[agent])
+        view = View(stats=stats, pos=s.pos[agent], agent=agent, count=s.count[agent], clip=clip)
         a, bad = checks.decide(self.policy, self.spec, kd, view, params, belief)
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
@@ -254,8 +274,11 @@ class Simulator:
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
         return a, dist, dur, bad
 
-    def belief(self, stats, params: Params):
-        """The policy's posterior of statistics `stats`."""
+    def belief(self, stats, params: Params, clip=None):
+        """The policy's posterior of statistics `stats` (and the clip evidence, for a
+        belief that reads it)."""
+        if self.clip_belief:
+            return self.policy.belief(*stats, params, clip)
         return self.policy.belief(*stats, params)
 
     def estimate(self, stats, clip, params: Params, belief=None):
@@ -264,6 +287,8 @@ class Simulator:
         statistics only)."""
         if self.llr:
             return llr.estimate(stats.prec, stats.hy, clip, params)
+        if belief is None and self.clip_belief:
+            belief = self.belief(stats, params, clip)
         return self.policy.estimate(*stats, params, belief)
 
     def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
@@ -309,7 +334,8 @@ class Simulator:
         sums = self.model.empty(ftype)
         Jr = J if self.visible == "received" else 0
         Th = T if self.keep_history else 0
-        Mc, Tc = (M, Th) if self.llr else (0, 0)
+        Mc, Tc = (M, Th) if self.keep_clip else (0, 0)
+        Jc = Jr if self.clip_belief else 0
         # Every active agent takes its first task at a start event at time 0 (the first
         # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
@@ -327,6 +353,7 @@ class Simulator:
             sums=sums,
             clip=jnp.zeros(Mc, ftype),
             rx=jax.tree.map(lambda x: jnp.zeros((Jr,) + x.shape, x.dtype), sums),
+            rx_clip=jnp.zeros((Jc, M if Jc else 0), ftype),
             measured=jnp.zeros(Th, jnp.int32),
             w=jnp.zeros((Th, Qn), ftype),
             wy=jnp.zeros((Th, Qn), ftype),
@@ -388,12 +415,12 @@ class Simulator:
         )
         # record
         stats = self._pooled(s, s.sums, n_rows, s.done)
-        post = self.belief(stats, params)
+        post = self.belief(stats, params, s.clip)
         rec = self._record(s, stats, s.clip, post, i, now, params, valid)
         # decide
         kd = jnp.where(start, self._first_key(s, i), kd)
         a, dist, dur, bad = self._decide(
-            kd, *self._visible(s, i, now, (stats, post), n_rows), s, i, params
+            kd, *self._visible(s, i, now, (stats, post, s.clip), n_rows), s, i, params
         )
         # assign: every active agent starts (T >= J); the start events all come first.
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
@@ -437,7 +464,7 @@ class Simulator:
         stats = jax.vmap(lambda x, n: self._pooled(s, x, n_rows, n))(
             sums, done0 + jnp.arange(1, J + 1)
         )
-        posts = jax.vmap(lambda x: self.belief(x, params))(stats)
+        posts = jax.vmap(lambda x, c: self.belief(x, params, c))(stats, clips)
         rec = jax.vmap(lambda x, c, b, j, v: self._record(s, x, c, b, j, s.finish[j], params, v))(
             stats, clips, posts, order, running
         )
@@ -450,7 +477,7 @@ class Simulator:
         keys = jax.vmap(
             lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
         )(agents)
-        pooled = jax.tree.map(lambda x: x[-1], (stats, posts))  # all of the round's data
+        pooled = jax.tree.map(lambda x: x[-1], (stats, posts, clips))  # all the round's data
         a, dist, dur, bad = jax.vmap(
             lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
         )(keys, agents)

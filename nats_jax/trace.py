@@ -40,7 +40,7 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         hist = s.history
         # The statistics of the first t + 1 measurements, for every t (the sensor's own).
         stats = jax.vmap(lambda t: model.gather(hist, jnp.arange(T) <= t, T))(jnp.arange(T))
-        if spec.estimate == "llr":  # its clip evidence is in the history (one-hot cells)
+        if s.wc.shape[0]:  # clip evidence in the history (llr, or a belief that reads it)
             cells = jnp.asarray(sensor.table.cells)[s.measured]
             clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(cells, s.wc), axis=0)
         else:
