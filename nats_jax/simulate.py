@@ -227,8 +227,9 @@ class Simulator:
             )
         return s, after
 
-    def _pooled(self, s: State, sums, n_rows, n_done):
-        """Statistics of the first n_done measurements, all agents (`BeliefModel.pooled`)."""
+    def _pooled(self, s: State, sums, n_rows, n_done=None):
+        """Statistics of the first n_done measurements (None: all completed), all agents
+        (`BeliefModel.pooled`)."""
         return self.model.pooled(sums, s.history, n_rows, n_done)
 
     def _visible(self, s: State, agent, now, pooled, n_rows):
@@ -384,7 +385,7 @@ class Simulator:
             done=s.done + valid.astype(jnp.int32),
         )
         # record
-        stats = self._pooled(s, s.sums, n_rows, s.done)
+        stats = self._pooled(s, s.sums, n_rows)  # all completed measurements
         post = self.belief(stats, params)
         rec = self._record(s, stats, s.clip, post, i, now, params, valid)
         # decide

@@ -90,7 +90,8 @@ class BeliefModel(NamedTuple):
     running: bool  # statistics are running sums (add, pooled) rather than history reads
     empty: Callable  # (dtype) -> the running sums before any reading (() when none)
     add: Callable  # (cells (Q,), w (Q,), wy (Q,)) -> what one reading adds to the sums
-    pooled: Callable  # (sums, History, n_rows, n_done) -> stats of the first n_done readings
+    pooled: Callable  # (sums, History, n_rows, n_done=None) -> stats of the first n_done
+    #                   readings (None: all completed; `sums` are theirs)
     gather: Callable  # (History, seen bool (T,), n_rows) -> stats of the readings seen
     posterior: Callable  # (*stats, params) -> posterior pytree (SBL, DESIGN 3)
     mean: Callable  # posterior -> (M,) posterior mean

@@ -92,7 +92,7 @@ def cells_model(
     def add(cells, w, wy):
         return CellStats(scatter(M, cells, w), scatter(M, cells, wy))
 
-    def pooled(sums, hist: History, n_rows, n_done):
+    def pooled(sums, hist: History, n_rows, n_done=None):
         return sums
 
     def gather(hist: History, seen, n_rows):

@@ -334,8 +334,11 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         Z = X[hist.action[:n_rows]] * sw[:, None]
         return RowStats(Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0))
 
-    def pooled(sums, hist: History, n_rows, n_done):
+    def pooled(sums, hist: History, n_rows, n_done=None):
+        # n_done None: every written row (rows not yet written are zero rows already).
         Z, u = rows_of(hist, n_rows)
+        if n_done is None:
+            return RowStats(Z, u)
         seen = jnp.arange(Z.shape[0]) < n_done
         return RowStats(Z * seen[:, None], u * seen)
 
