@@ -214,18 +214,8 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
         f"a grid whose action table fits in sim.memory_mb={memory_mb:g} MB "
         f"(grid.n1 x grid.n2 = {n1} x {n2} needs more)",
     )
-    start = v["grid.start_cell"]
-    _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
-    _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
-    _check(T >= J, "T", T, f"an integer >= J={J}")
-    J_max = v.get("sim.J_max")
-    if J_max is not None:
-        _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
-    fail_times = list(v["sim.fail_times"])
-    _check(
-        len(fail_times) <= J, "sim.fail_times", fail_times,
-        f"at most J={J} times >= 0 (null: never fails)",
-    )  # fmt: skip
+    # The sensor's own rules and its action table come first: a grid with no action
+    # is the first thing wrong with it (before k <= M, say).
     _check_sensor(spec, params)
     try:
         sensor = sensing.load(spec, make_grid(n1, n2, spec.cell_size), _visibility(spec.terrain))
@@ -238,6 +228,18 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             f"a grid with at least one valid action of sensor {sensor.name!r} "
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
+    start = v["grid.start_cell"]
+    _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
+    _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
+    _check(T >= J, "T", T, f"an integer >= J={J}")
+    J_max = v.get("sim.J_max")
+    if J_max is not None:
+        _check(J_max >= J, "sim.J_max", J_max, f"null or an integer >= J={J}")
+    fail_times = list(v["sim.fail_times"])
+    _check(
+        len(fail_times) <= J, "sim.fail_times", fail_times,
+        f"at most J={J} times >= 0 (null: never fails)",
+    )  # fmt: skip
     if spec.estimate == "llr":
         try:
             sensing.require(sensor, "cells", "estimate=llr")
