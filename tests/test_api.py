@@ -204,6 +204,8 @@ def test_readme_python_api_example(tmp_path, monkeypatch):
     "spec_kw,params_kw,key",
     [
         ({}, {"k": 300}, "k"),  # k > M = 256
+        ({"n1": 8, "n2": 8}, {"k": 100}, "k"),  # k > M = 64 (issue 23's case)
+        ({"J": 0}, {}, "J"),  # Spec(J=0) (issue 23's case)
         ({"T": 2}, {}, "T"),  # T < J
         ({"start_cell": 999}, {}, "grid.start_cell"),
         ({"policy": "bints", "sensing": "region", "one_sided": False}, {"gamma0": 1e4}, "policy"),
@@ -228,6 +230,7 @@ def test_python_api_validates_what_build_validates(spec_kw, params_kw, key):
         ({"jitter": 1.0}, "sim.jitter"),
         ({"p_drop": 2.0}, "sim.p_drop"),
         ({"band_scale": (1.0, 0.0, 9.0)}, "noise.band_scale"),
+        ({"band_scale": (1.0, 4.0, 9.0, 16.0, 25.0)}, "noise.band_scale"),  # 5 bands
         ({"a": 0.0}, "sbl.a"),
     ],
 )
