@@ -411,7 +411,10 @@ def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
     """Two groups (two policies): killed once the first group's cells are on disk, while
     the second is still to come; those cells are complete (they used to be written only
     after every group had run, so such a kill left none)."""
-    args = ["-m", *SWEEP, "policy=nats,rnd", f"hydra.sweep.dir={tmp_path}"]
+    # One compile thread: the second group compiles only when it runs, so the kill lands
+    # between the groups (compiled ahead, the tiny rnd group can finish within one poll).
+    args = ["-m", *SWEEP, "policy=nats,rnd", f"hydra.sweep.dir={tmp_path}",
+            "hydra.launcher.compile_workers=1"]  # fmt: skip
     proc = subprocess.Popen(
         [sys.executable, "-m", "nats_jax", *args],
         env=ENV,
