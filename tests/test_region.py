@@ -52,6 +52,63 @@ def test_box_sums_are_the_rows_product(shape, sides):
     assert np.abs(got - F @ X.T).max() < 1e-5
 
 
+def _box_data(n1, n2, sides, t, sigma2, seed):
+    """Square rows in float64 (1/s exact), as (action, scale, Z, u)."""
+    grid = make_grid(n1, n2, 1.0)
+    sq = region.squares(n1, n2, sides)
+    X = region.rows(grid, sq).astype(np.float64)
+    X[X > 0] = 1.0 / np.repeat(sq.side, (X > 0).sum(1))  # 1/s in float64
+    rng = np.random.default_rng(seed)
+    beta = np.zeros(grid.M)
+    beta[rng.choice(grid.M, 2, replace=False)] = 1.0
+    a = rng.integers(0, len(X), t)
+    scale = np.full(t, 1.0 / np.sqrt(sigma2))
+    scale[rng.random(t) < 0.2] = 0.0  # rows not seen
+    u = (X[a] @ beta + rng.normal(0, np.sqrt(sigma2), t)) * scale
+    return region.boxes(grid, sq), a, scale, X[a] * scale[:, None], u
+
+
+@pytest.mark.parametrize("shape,sides", [((8, 8), (1, 2, 4, 8)), ((7, 5), (1, 3, 5))])
+def test_box_gram_is_the_dense_product(x64, shape, sides):
+    """Z Gamma Z^T from window sums of gamma over the squares' intersections (the box
+    structure) equals the dense product: float64 to 1e-12, float32 to 1e-6 relative
+    with gamma spread over [1, 1e4] (sums of positive terms)."""
+    bx, a, scale, Z, _ = _box_data(*shape, sides, 40, 0.1, seed=4)
+    gamma = np.random.default_rng(5).uniform(1.0, 1e4, Z.shape[1])
+    ref = (Z * gamma) @ Z.T
+    for dt, tol in ((jnp.float64, 1e-12), (jnp.float32, 1e-6)):
+        got = region.box_gram(bx, jnp.asarray(a), jnp.asarray(scale, dt))(jnp.asarray(gamma, dt))
+        assert np.abs(np.asarray(got, np.float64) - ref).max() <= tol * np.abs(ref).max(), dt
+
+
+def test_box_posterior_is_the_dense_one(x64):
+    """The posterior with the box-structured E-step against the (M, M) Cholesky form:
+    float64 to 1e-7; float32 at gamma0 = 1e4 to 1e-4 in mu (of max(1, |mu|)) and 1e-5
+    of gamma in the variance (measured: at most 2.3e-5 and 2.6e-6 at 8 x 8, sigma2 0.005,
+    128 readings; the dense float32 form errs alike)."""
+    for sigma2, t in ((0.005, 128), (1.0, 30)):
+        bx, a, scale, Z, u = _box_data(8, 8, region.SIDES, t, sigma2, seed=t)
+        mu, cov, gamma = sbl.posterior_dense(
+            jnp.asarray(Z.T @ Z), jnp.asarray(Z.T @ u), gamma0=region.GAMMA0
+        )
+        var = np.diag(np.asarray(cov))
+        for dt in (jnp.float64, jnp.float32):
+            post = region.posterior_rows(
+                jnp.asarray(Z, dt),
+                jnp.asarray(u, dt),
+                gram=region.box_gram(bx, jnp.asarray(a), jnp.asarray(scale, dt)),
+            )
+            got = [np.asarray(x, np.float64) for x in (post.mu, post.var, post.gamma)]
+            if dt == jnp.float64:
+                assert np.allclose(got[0], mu, atol=1e-7, rtol=1e-7)
+                assert np.allclose(got[1], var, atol=1e-7, rtol=1e-7)
+                assert np.allclose(got[2], gamma, rtol=1e-7)
+            else:
+                assert np.abs(got[0] - mu).max() <= 1e-4 * max(1.0, np.abs(mu).max())
+                assert (np.abs(got[1] - var) <= 1e-5 * np.asarray(gamma)).all()
+                assert np.allclose(got[2], gamma, rtol=1e-5)
+
+
 def test_measurement_space_posterior_is_the_dense_one(x64):
     """Woodbury form vs the (M, M) Cholesky form (sbl.posterior_dense), float64, at the
     paper's gamma0 and the region default."""

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from nats_jax.sensing import BeliefModel, Hints, History, RowStats, Sensor
+from nats_jax.sensing import BeliefModel, Hints, History, Sensor
 from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
@@ -130,6 +130,21 @@ def box_sums(F, n1: int, n2: int, sides) -> jax.Array:
     return jnp.concatenate(out, axis=-1)
 
 
+class Rows(NamedTuple):
+    """Readings' rows by their squares: row r is scale_r x_{action_r}, scale_r =
+    1/sqrt(sigma2) for a reading seen and 0 for one not seen or not made."""
+
+    action: jax.Array  # int32 (R,)
+    scale: jax.Array  # (R,)
+
+
+class Stats(NamedTuple):
+    """The sensor's statistics ("rows" family): the rows and the readings y_r scale_r."""
+
+    rows: Rows
+    u: jax.Array  # (R,)
+
+
 class Posterior(NamedTuple):
     """Dense SBL posterior of rows Z: V = diag(gamma) - D^T D."""
 
@@ -165,9 +180,81 @@ def inverse_cholesky(K) -> jax.Array:
     return jnp.concatenate([top, jnp.concatenate([-(WS @ L21) @ WA, WS], axis=-1)], axis=-2)
 
 
-def _e_step(Z, u, gamma):
+class Boxes(NamedTuple):
+    """The squares' geometry for box sums of gamma (`window_table`, `box_gram`)."""
+
+    l0: np.ndarray  # int (A,) left column of each action's square
+    h0: np.ndarray  # int (A,) top row
+    side: np.ndarray  # int (A,)
+    n1: int
+    n2: int
+    smax: int  # the largest side: every intersection of two squares fits in smax x smax
+
+
+def boxes(grid: Grid, sq: Squares) -> Boxes:
+    return Boxes(sq.l0, sq.h0, sq.side, grid.n1, grid.n2, max(sq.sides, default=1))
+
+
+def _band(n: int, S: int) -> np.ndarray:
+    """(n, S n) 0/1: column (w - 1) n + l sums entries l .. l + w - 1 (w = 1 .. S; the
+    entries past n are absent)."""
+    out = np.zeros((n, S, n), np.float32)
+    for w in range(1, S + 1):
+        for l in range(n):
+            out[l : l + w, w - 1, l] = 1.0
+    return out.reshape(n, S * n)
+
+
+def window_table(gamma, bx: Boxes) -> jax.Array:
+    """Flat (S S M + 1,) table of gamma's sums over every h x w rectangle, h, w <= S =
+    bx.smax: entry ((h-1) n2 + t) S n1 + (w-1) n1 + l sums rows t .. t+h-1, columns
+    l .. l+w-1; a last 0 for empty intersections. Sums of positive terms (two products
+    with 0/1 bands), so float32 is accurate to a few ulps of each sum, with no
+    cancellation (a summed-area table would difference large prefix sums)."""
+    S, n1, n2 = bx.smax, bx.n1, bx.n2
+    G = gamma.reshape(n2, n1)
+    lw = jnp.asarray(_band(n1, S), gamma.dtype)
+    lh = jnp.asarray(_band(n2, S), gamma.dtype)
+    T = lh.T @ (G @ lw)  # (S n2, S n1)
+    return jnp.concatenate([T.reshape(-1), jnp.zeros(1, gamma.dtype)])
+
+
+def pair_index(bx: Boxes, action) -> jax.Array:
+    """int32 (R, R): where `window_table` holds the sum over the intersection of the
+    squares of actions action_i and action_j (the table's last entry, 0, where they
+    do not meet)."""
+    l0, h0, s = (jnp.asarray(v, jnp.int32)[action] for v in (bx.l0, bx.h0, bx.side))
+    lo_l = jnp.maximum(l0[:, None], l0[None])
+    lo_h = jnp.maximum(h0[:, None], h0[None])
+    w = jnp.minimum((l0 + s)[:, None], (l0 + s)[None]) - lo_l
+    h = jnp.minimum((h0 + s)[:, None], (h0 + s)[None]) - lo_h
+    S, n1, n2 = bx.smax, bx.n1, bx.n2
+    at = (((h - 1) * n2 + lo_h) * S + (w - 1)) * n1 + lo_l
+    return jnp.where((w > 0) & (h > 0), at, S * S * n1 * n2).astype(jnp.int32)
+
+
+def box_gram(bx: Boxes, action, scale):
+    """gamma -> Z Gamma Z^T (R, R) for rows Z_r = scale_r x_{action_r}: entry (i, j) is
+    scale_i scale_j / (s_i s_j) times gamma's sum over the intersection of the two
+    squares, read from `window_table` (O(S^2 M + R^2) per E-step, not R^2 M). The
+    indices and scales are formed once (they do not change over EM)."""
+    at = pair_index(bx, action)
+    c = scale / jnp.asarray(bx.side, scale.dtype)[action]
+    cc = c[:, None] * c[None]
+
+    def gram(gamma):
+        return cc * window_table(gamma, bx)[at]
+
+    return gram
+
+
+def _dense_gram(Z):
+    return lambda gamma: (Z * gamma) @ Z.T
+
+
+def _e_step(Z, u, gamma, gram):
     R = Z.shape[-2]
-    K = jnp.eye(R, dtype=Z.dtype) + (Z * gamma) @ Z.T
+    K = jnp.eye(R, dtype=Z.dtype) + gram(gamma)
     W = inverse_cholesky(K)
     D = (W @ Z) * gamma
     mu = D.T @ (W @ u)
@@ -176,20 +263,24 @@ def _e_step(Z, u, gamma):
     return mu, var, D, W
 
 
-def posterior_rows(Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30) -> Posterior:
+def posterior_rows(
+    Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30, gram=None
+) -> Posterior:
     """SBL posterior (DESIGN 3, dense E-step of DESIGN 11) of whitened rows Z (R, M) and
     readings u (R,) (row and reading of a measurement divided by the noise standard
     deviation; zero rows carry nothing). EM from gamma0 for em_iters sweeps, then a
-    final E-step, as `sbl.posterior_diag`."""
+    final E-step, as `sbl.posterior_diag`. gram: gamma -> Z Gamma Z^T (the box sums of
+    `box_gram` for square rows; None: the dense product)."""
     c = 1.0 + 2.0 * a
+    gram = _dense_gram(Z) if gram is None else gram
 
     def em(gamma, _):
-        mu, var, _, _ = _e_step(Z, u, gamma)
+        mu, var, _, _ = _e_step(Z, u, gamma, gram)
         return (var + mu * mu + 2.0 * b) / c, None
 
     g0 = jnp.full(Z.shape[-1], gamma0, Z.dtype)
     gamma, _ = jax.lax.scan(em, g0, None, length=em_iters)
-    mu, var, D, W = _e_step(Z, u, gamma)
+    mu, var, D, W = _e_step(Z, u, gamma, gram)
     return Posterior(mu, var, gamma, D, W)
 
 
@@ -304,6 +395,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     sq = squares(grid.n1, grid.n2, sides_of(spec))
     tab = table(grid, sq.sides)
     X = jnp.asarray(rows(grid, sq))
+    bx = boxes(grid, sq)
     A = tab.pos.size
     xy, pos = jnp.asarray(grid.xy), jnp.asarray(tab.pos)
 
@@ -323,31 +415,38 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         here, there = xy[p], xy[pos]
         return jnp.sqrt(jnp.sum((there - here) ** 2, axis=-1))
 
-    def rows_of(hist: History, n_rows: int, seen=None) -> RowStats:
-        """(Z (n_rows, M), u (n_rows,)) of the first n_rows measurements of the history,
-        rows and readings over the noise standard deviation; rows not `seen` or not yet
-        measured (weight 0) are zero."""
+    def rows_of(hist: History, n_rows: int, seen=None) -> Stats:
+        """The first n_rows measurements of the history as rows (action, scale) and
+        readings, over the noise standard deviation; rows not `seen` or not yet
+        measured (weight 0) have scale 0."""
         w, wy = hist.w[:n_rows, 0], hist.wy[:n_rows, 0]
         if seen is not None:
             w, wy = jnp.where(seen, w, 0.0), jnp.where(seen, wy, 0.0)
         sw = jnp.sqrt(w)
-        Z = X[hist.action[:n_rows]] * sw[:, None]
-        return RowStats(Z, jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0))
+        u = jnp.where(w > 0, wy / jnp.where(w > 0, sw, 1.0), 0.0)
+        return Stats(Rows(hist.action[:n_rows], sw), u)
 
     def pooled(sums, hist: History, n_rows, n_done=None):
-        # n_done None: every written row (rows not yet written are zero rows already).
-        Z, u = rows_of(hist, n_rows)
+        # n_done None: every written row (rows not yet written have scale 0 already).
+        st = rows_of(hist, n_rows)
         if n_done is None:
-            return RowStats(Z, u)
-        seen = jnp.arange(Z.shape[0]) < n_done
-        return RowStats(Z * seen[:, None], u * seen)
+            return st
+        seen = jnp.arange(st.u.shape[0]) < n_done
+        return Stats(Rows(st.rows.action, st.rows.scale * seen), st.u * seen)
 
     def gather(hist: History, seen, n_rows):
         return rows_of(hist, n_rows, seen[:n_rows])
 
-    def posterior(Z, u, params):
+    def posterior(rows: Rows, u, params):
+        Z = X[rows.action] * rows.scale[:, None]
         return posterior_rows(
-            Z, u, a=params.a, b=params.b, gamma0=params.gamma0, em_iters=spec.em_iters
+            Z,
+            u,
+            a=params.a,
+            b=params.b,
+            gamma0=params.gamma0,
+            em_iters=spec.em_iters,
+            gram=box_gram(bx, rows.action, rows.scale),
         )
 
     def expected(bt, post, stats, var):
