@@ -4,6 +4,7 @@
     python -m nats_jax.bench --numpy 8          # also DESIGN 10's NumPy loop, same run
     python -m nats_jax.bench --stages grid.n1=64 grid.n2=64 --trials 64
     python -m nats_jax.bench --scaling          # the README's scaling table
+    python -m nats_jax.bench --scaling region   # region sensing, 8 x 8 to 32 x 32
     python -m nats_jax.bench --study noise.sigma2=0.005,0.01 trials=32   # a sweep's time
 
 Overrides use the app's config keys (e.g. `k=1 J=8 grid.n1=32`). Every run records
@@ -27,6 +28,12 @@ import time
 SCALING_NATS = [(8, 1024), (16, 1024), (32, 256), (64, 64), (128, 16)]
 SCALING_ALL = [(16, 1024), (64, 64)]
 POLICIES = ["nats", "nats_flat", "rnd", "point", "ig", "bints", "rsi"]
+# --scaling region: (grid side, sensing.sides, T, trials), region NATS async J = 4, k = 5.
+SCALING_REGION = [
+    (8, [1, 2, 4, 8], 64, 256),
+    (16, [1, 2, 4, 8], 128, 256),
+    (32, [1, 2, 4, 8, 16], 256, 32),
+]
 
 
 def _compose(overrides: list[str], trials: int):
@@ -207,6 +214,25 @@ def scaling(repeats: int, log=print) -> list[dict]:
     return out
 
 
+def scaling_region(repeats: int, log=print) -> list[dict]:
+    """Region NATS over SCALING_REGION (8 x 8 to 32 x 32), each row in a fresh process;
+    us_per_decision_per_cell as in `scaling`."""
+    out = []
+    for g, sides, T, n in SCALING_REGION:
+        cmd = [sys.executable, "-m", "nats_jax.bench", "--json", "--trials", str(n)]
+        cmd += ["--repeats", str(repeats), "sensing=region", f"grid.n1={g}", f"grid.n2={g}"]
+        cmd += [f"sensing.sides=[{','.join(map(str, sides))}]", f"T={T}"]
+        res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
+        if res.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        r["sides"] = sides
+        r["us_per_decision_per_cell"] = round(1e6 / r["decisions_per_s"] / (g * g), 4)
+        log(_line(r) + f" sides={sides}")
+        out.append(r)
+    return out
+
+
 STUDY_STAGES = {
     "start-up": "imports, Hydra's set-up of the sweep (until the first batch is checked)",
     "composition": "the cells' configs (sweeper and launcher)",
@@ -301,7 +327,13 @@ def main(argv: list[str] | None = None):
         help="also time DESIGN 10's NumPy loop over N trials of the same cell",
     )
     ap.add_argument("--stages", action="store_true", help="stage profile of one NATS event")
-    ap.add_argument("--scaling", action="store_true", help="the README's scaling table")
+    ap.add_argument(
+        "--scaling",
+        nargs="?",
+        const="pyramid",
+        choices=["pyramid", "region"],
+        help="the README's scaling table (region: region sensing, 8 x 8 to 32 x 32)",
+    )
     ap.add_argument(
         "--study",
         action="store_true",
@@ -322,7 +354,7 @@ def main(argv: list[str] | None = None):
         print(json.dumps(r) if args.json else "\n".join(_study_lines(r)))
         return
     if args.scaling:
-        rows = scaling(args.repeats)
+        rows = (scaling_region if args.scaling == "region" else scaling)(args.repeats)
         if args.json:
             print(json.dumps(rows))
         return

@@ -341,3 +341,35 @@ def test_region_trials_do_not_depend_on_the_sweep():
         np.testing.assert_array_equal(a, b[:40])
     for a, b in zip(two[1].records, fewer):
         np.testing.assert_array_equal(a[:33], b)
+
+
+def test_one_posterior_per_event_where_the_agent_sees_all(monkeypatch):
+    """Latency 0 without drops (visible="pooled"): the metric's posterior is the
+    decision's, one posterior per traced event; reading the history by arrival time
+    (latency) needs a second one for the deciding agent."""
+    calls = []
+    dense = region.posterior_rows
+
+    def counted(*a, **kw):
+        calls.append(1)
+        return dense(*a, **kw)
+
+    monkeypatch.setattr(region, "posterior_rows", counted)
+    run = _build()
+    counts = {}
+    for visible in ("pooled", "history"):
+        calls.clear()
+        env = make(run.spec, run.params, visible=visible)
+        jax.eval_shape(env.rollout, trial_keys(0, 1)[0], run.params)
+        counts[visible] = len(calls)
+    # one trace of the step per run of steps with the same row count (row buckets)
+    assert counts["history"] == 2 * counts["pooled"] > 0, counts
+
+
+def test_region_32x32_runs_end_to_end():
+    """32 x 32 (M = 1,024) with sides [1, 2, 4, 8, 16] (3,740 squares), tiny T."""
+    run = _build(**{"grid.n1": 32, "grid.n2": 32, "sensing.sides": [1, 2, 4, 8, 16], "T": 6})
+    run = run._replace(trials=2)
+    rec = _rollout(run)
+    assert rec.full.shape == (2, 6) and np.isfinite(np.asarray(rec.partial)).all()
+    assert (np.asarray(rec.action) >= 0).all() and (np.asarray(rec.action) < 3740).all()
