@@ -118,9 +118,8 @@ def chunk_steps(spec: Spec) -> int:
 def devices_for(trials: int, spec: Spec | None = None) -> int:
     """Local devices the trial axis is split over: all of them when they divide
     `trials` (run_cells rounds its chunks up to a multiple), else one. A sensor with
-    `Hints.one_cpu_device` runs on one CPU host device (region sensing: the same
-    per-device batch on any core count; a sensor with LAPACK calls in its loop: they
-    stall on two, docs/repro/two_host_devices.py)."""
+    `Hints.one_cpu_device` runs on one CPU host device (region sensing: with two sharing
+    the CPUs its LAPACK calls stall)."""
     n = jax.local_device_count()
     if spec is not None and jax.default_backend() == "cpu" and hints(spec).one_cpu_device:
         return 1

@@ -1,15 +1,13 @@
 """Minimal reproducer: LAPACK in a vmapped scan on two XLA CPU host devices (issue 20).
 
     JAX_PLATFORMS=cpu timeout 90 python docs/repro/two_host_devices.py lapack   # hangs
-    JAX_PLATFORMS=cpu timeout 90 python docs/repro/two_host_devices.py leaf     # ends
     JAX_PLATFORMS=cpu timeout 90 python docs/repro/two_host_devices.py matmul   # ends
 
 A trial's scan runs 200 steps of a 64 x 64 Cholesky and triangular inverse (`lapack`:
 jnp.linalg.cholesky + solve_triangular, LAPACK custom calls), vmapped over 64 trials,
 the trial axis sharded over two forced host devices. `lapack` never ends (jax 0.10.2,
-2-core CPU; with XLA_FLAGS=--xla_cpu_multi_thread_eigen=false too); `leaf` (region's
-`inverse_cholesky`: matrix products and an unrolled 8 x 8 leaf, no library call) and
-`matmul` (products only) end in seconds. See docs/results/region.md.
+2-core CPU; with XLA_FLAGS=--xla_cpu_multi_thread_eigen=false too); `matmul` (the
+same scan with matrix products only) ends in a second. See docs/results/region.md.
 """
 
 import os
@@ -25,7 +23,7 @@ import jax.numpy as jnp  # noqa: E402
 from jax.sharding import Mesh, NamedSharding  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
-mode = sys.argv[1] if len(sys.argv) > 1 else "lapack"  # lapack | leaf | matmul
+mode = sys.argv[1] if len(sys.argv) > 1 else "lapack"  # lapack | matmul
 B, R, steps = 64, 64, 200
 
 
@@ -33,10 +31,6 @@ def factor(K):
     if mode == "lapack":
         L = jnp.linalg.cholesky(K)
         return jax.scipy.linalg.solve_triangular(L, jnp.eye(R), lower=True)
-    if mode == "leaf":
-        from nats_jax.sensing.region import inverse_cholesky
-
-        return inverse_cholesky(K)
     return K @ K
 
 

@@ -73,8 +73,7 @@ class Hints(NamedTuple):
     #                                 many trials (None: any batch)
     row_buckets: bool = False  # steps read only the history rows that can be filled by
     #                            then (Simulator.segments); a trial runs as one chunk
-    one_cpu_device: bool = False  # on CPU, run on one host device (a fixed per-device
-    #                               batch; LAPACK calls in the loop stall on two)
+    one_cpu_device: bool = False  # on CPU, run on one host device (LAPACK stalls on two)
     temp_floats: Callable | None = None  # spec -> extra per-trial temporaries, in floats
 
 

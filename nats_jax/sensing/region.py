@@ -36,6 +36,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.linalg import solve_triangular
 
 from nats_jax.sensing import BeliefModel, Hints, History, Sensor
 from nats_jax.world import ActionTable, Grid
@@ -43,6 +44,10 @@ from nats_jax.world import ActionTable, Grid
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
 GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
 REGION_CHUNK = 32  # trials per chunk (Hints.trial_chunk, see `make`)
+# Grids of at least BOX_CELLS cells form K from box sums (`box_gram`); below, the dense
+# product is cheaper on XLA CPU (8 x 8: the window table and the gather cost more than
+# the R^2 M product) and a trial's results stay those of the dense form to the bit.
+BOX_CELLS = 256
 
 
 class Squares(NamedTuple):
@@ -154,41 +159,24 @@ class Posterior(NamedTuple):
     W: jax.Array  # (R, R) W = L^-1, L the lower Cholesky factor of K = I + Z Gamma Z^T
 
 
-LEAF = 8  # `inverse_cholesky` factors blocks of at most this size unrolled
-
-
-def _leaf_inverse_cholesky(K) -> jax.Array:
-    """W = L^-1 of a block of n <= LEAF rows: Cholesky column by column, then forward
-    substitution row by row, unrolled (elementwise ops and small contractions; no
-    LAPACK call, see `inverse_cholesky`)."""
-    n = K.shape[-1]
-    L = jnp.zeros_like(K)
-    below = jnp.arange(n)
-    for j in range(n):
-        s = K[..., :, j] - jnp.einsum("...ik,...k->...i", L[..., :, :j], L[..., j, :j])
-        col = s / jnp.sqrt(s[..., j : j + 1])
-        L = L.at[..., :, j].set(jnp.where(below >= j, col, 0.0))
-    eye = jnp.eye(n, dtype=K.dtype)
-    W = jnp.zeros_like(K)
-    for i in range(n):
-        rest = jnp.einsum("...k,...kj->...j", L[..., i, :i], W[..., :i, :])
-        W = W.at[..., i, :].set((eye[i] - rest) / L[..., i, i : i + 1])
-    return W
+LEAF = 8  # `inverse_cholesky` factors blocks of at most this size with LAPACK
 
 
 def inverse_cholesky(K) -> jax.Array:
     """W = L^-1 for the lower Cholesky factor L of SPD K (..., n, n), by halves:
     with K = [[A, B^T], [B, C]], W_A = L_A^-1 (recursively), L_21 = B W_A^T, the
     Schur complement S = C - L_21 L_21^T, W_S = L_S^-1 (recursively) and
-    W = [[W_A, 0], [-W_S L_21 W_A, W_S]]. Blocks of at most LEAF rows are factored
-    unrolled (`_leaf_inverse_cholesky`). All the rest is batched matrix products: on
-    XLA CPU 2-3.5x faster than a Cholesky and a triangular solve of the whole K at
-    64-128 rows (batches of 64), the same accuracy (||W K W^T - I|| ~ 3e-7 in float32
-    either way). No library call: LAPACK's Cholesky in a vmapped scan stalls XLA CPU
-    on two host devices (docs/repro/two_host_devices.py); this runs there."""
+    W = [[W_A, 0], [-W_S L_21 W_A, W_S]]. Blocks of at most LEAF rows go to LAPACK
+    (Cholesky, then a triangular solve against I). All the rest is batched matrix
+    products: on XLA CPU 2-3.5x faster than a Cholesky and a triangular solve of the
+    whole K at 64-128 rows (batches of 64), the same accuracy (||W K W^T - I|| ~ 3e-7
+    in float32 either way). The LAPACK leaves stall XLA CPU on two host devices
+    (docs/repro/two_host_devices.py); unrolled leaves ran there but made the posterior
+    1.5-1.8x dearer (docs/results/region.md), so region runs on one CPU device."""
     n = K.shape[-1]
     if n <= LEAF:
-        return _leaf_inverse_cholesky(K)
+        eye = jnp.broadcast_to(jnp.eye(n, dtype=K.dtype), K.shape)
+        return solve_triangular(jnp.linalg.cholesky(K), eye, lower=True)
     h = n // 2
     A, B, C = K[..., :h, :h], K[..., h:, :h], K[..., h:, h:]
     WA = inverse_cholesky(A)
@@ -464,7 +452,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
             b=params.b,
             gamma0=params.gamma0,
             em_iters=spec.em_iters,
-            gram=box_gram(bx, rows.action, rows.scale),
+            gram=box_gram(bx, rows.action, rows.scale) if grid.M >= BOX_CELLS else None,
         )
 
     def expected(bt, post, stats, var):
@@ -516,10 +504,9 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         # working set then stays in cache (16 x 16, T = 128: 187 decisions/s in chunks
         # of 32, 146 in one batch of 256), and a trial's arrays do not depend on the
         # sweep's other cells or, from 32 trials on, on `trials` (its float32 matrix
-        # products round by the batch shape). On CPU host devices one device, so that
-        # the per-device batch, and with it a trial's rounding, is the same on any
-        # core count (the path has no library call and runs on two host devices too,
-        # docs/repro/two_host_devices.py).
+        # products round by the batch shape). On CPU host devices one device: its LAPACK
+        # leaves stall with two sharing the CPUs (docs/repro/two_host_devices.py), and
+        # one device keeps a trial's batch, so its rounding, the same on any core count.
         hints=Hints(
             trial_chunk=REGION_CHUNK,
             row_buckets=True,
