@@ -325,14 +325,18 @@ def test_ig_runs_deterministically():
     assert np.isfinite(np.asarray(rec.partial)).all()
 
 
-def test_region_trials_do_not_depend_on_the_sweep():
+@pytest.mark.parametrize("box", [False, True])
+def test_region_trials_do_not_depend_on_the_sweep(monkeypatch, box):
     """The runner's region chunks (one cell at a time, REGION_CHUNK trials): a trial's
     arrays are the same with another cell beside it and with more trials (its float32
     matrix products round by the batch shape: a plain vmap over 8 and over 32 trials
-    made different decisions in an 8 x 8 run)."""
+    made different decisions in an 8 x 8 run); box: K from box sums (`box_gram`, here
+    forced on 6 x 6; another T, so another compiled program)."""
     from nats_jax import runner
 
-    run = _build(**{"T": 16, "k": 2, "noise.sigma2": 0.5})
+    if box:
+        monkeypatch.setattr(region, "BOX_CELLS", 1)
+    run = _build(**{"T": 20 if box else 16, "k": 2, "noise.sigma2": 0.5})
     other = run.params._replace(k=run.params.k * 0 + 1)
     two = runner.run_cells(run.spec, [run.params, other], [0, 1], 40)
     alone = runner.run_cells(run.spec, [run.params], [0], 70)[0].records

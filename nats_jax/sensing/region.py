@@ -1,7 +1,8 @@
 """Region sensing (DESIGN 11): square actions, the dense SBL belief, the one-row reward.
 
 `make(spec, grid)` is the sensor (nats_jax.sensing): its statistics are the readings'
-rows (`RowStats`), gathered from the history, so the loop keeps no per-cell sums.
+rows by action and scale (`Stats`), gathered from the history, so the loop keeps no
+per-cell sums.
 
 An action senses an s x s square with one reading y = x . beta + N(0, sigma2), row
 x = 1/s on the square's cells (||x|| = 1). The belief is SBL (DESIGN 3) on dense rows.
@@ -14,7 +15,10 @@ with C = W Z
     V = Gamma - Gamma C^T C Gamma,   mu = Gamma C^T W u,
 
 the same posterior as the Cholesky of diag(1/gamma) + Z^T Z (DESIGN 11) by Woodbury's
-identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. K >= I for any
+identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. Rows are boxes, so
+Z Gamma Z^T is gamma's sums over the squares' pairwise intersections (`box_gram`, from
+a table of window sums, O(S^2 M + R^2)); C = W Z stays a matrix product (the box forms
+of diag(Z^T K^-1 Z) cancel in float32, docs/results/region.md). K >= I for any
 gamma, so its factor never breaks down; padded and unseen rows are zero rows (an
 identity block of K, exactly inert). The simulator passes only the first R rows of the
 history that can hold a reading at this step (multiples of 16 up to T,
