@@ -4,6 +4,7 @@ defaults:
   - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
   - _self_
   - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
+  - team: same         # same (every agent senses alike) | ground_aerial (DESIGN 13)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
   - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
@@ -50,6 +51,12 @@ sim:
   memory_mb: 4096       # device memory bound: bigger cells run in chunks of trials
   check_actions: true   # refuse a run whose policy returned an action outside its table or
                         # with no valid slot, or decided from a non-finite belief (a flag per trial)
+  budget: null          # mission time (DESIGN 13): a task ending after it never completes, and
+                        # the metrics repeat their last value; null = no limit (T measurements)
+
+world:
+  targets: uniform      # uniform (DESIGN 2) | stealthy (DESIGN 13: the 40% most concealed cells,
+                        # by 1 / mean visibility; needs a terrain)
 
 sbl:
   a: 0.1                # InvGamma(a, b) hyperprior on the prior variances
@@ -62,6 +69,7 @@ reward:
   alpha: 0.0            # travel weight; 0 = no travel term
   radius: null          # NATS candidates: actions within this many metres of the agent
                         # (the paper's local action set); null = every action (DESIGN 4)
+  risk: 0.0             # STAR's visibility-risk weight w_v (DESIGN 13); 0 = no risk term
 
 report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold

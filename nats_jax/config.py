@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import schema
-from nats_jax.types import Params, Spec, TerrainSpec
+from nats_jax.types import Params, Spec, TeamSpec, TerrainSpec
 from nats_jax.world import make_grid
 
 
@@ -127,6 +127,10 @@ def read(cfg: Mapping) -> dict:
             out[k] = _num(cfg, k)
         elif kind.startswith("bool"):
             out[k] = _bool(cfg, k)
+        elif kind.startswith("tuple") and f.metadata.get("item") is str:
+            ok = isinstance(v, Sequence) and not isinstance(v, (str, bytes))
+            _check(ok and all(isinstance(x, str) for x in v), k, v, "a list of names")
+            out[k] = list(v)
         elif kind.startswith("tuple"):
             check = f.metadata.get("check")
             item = f.metadata.get("item") or float
@@ -185,6 +189,11 @@ def values_of(spec: Spec, params: Params) -> dict:
         "sbl.em_iters": spec.em_iters,
         "reward.alpha": f(params.alpha),
         "reward.radius": None if np.isinf(radius) else radius,
+        "reward.risk": f(params.risk),
+        "noise.detect_threshold": None
+        if np.isinf(f(params.detect_threshold))
+        else f(params.detect_threshold),
+        "sim.budget": None if np.isinf(f(params.budget)) else f(params.budget),
         "precision": "float64" if params.gamma0.dtype == np.float64 else "float32",
     }
 
@@ -228,6 +237,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             f"a grid with at least one valid action of sensor {sensor.name!r} "
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
+    _check_team(spec, params, v)
     start = v["grid.start_cell"]
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
     _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
@@ -261,6 +271,9 @@ def build(cfg: Mapping) -> Run:
     v = read(cfg)
     check_keys(v)
     n1, n2, J, T = v["grid.n1"], v["grid.n2"], v["J"], v["T"]
+    team = _team(v)
+    if team is not None:
+        J = v["J"] = len(team.kinds)  # J follows the team
     policy = v["policy.name"]
     _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
     samples = v["noise.samples"]
@@ -293,7 +306,11 @@ def build(cfg: Mapping) -> Run:
         sensing=sensing_kind,
         sensor_options=sensor_options,
         check_actions=v["sim.check_actions"],
+        team=team,
+        targets=v["world.targets"],
     )
+    if team is not None and slots != J:
+        raise ConfigError("sim.J_max", J_max, "null with a team (J follows team.agents)")
     params = make_params(
         k=v["k"],
         mu_s=v["mu_s"],
@@ -312,6 +329,9 @@ def build(cfg: Mapping) -> Run:
         speed=v["sim.speed"],
         fail_rate=v["sim.fail_rate"],
         fail_times=v["sim.fail_times"],
+        detect_threshold=v["noise.detect_threshold"],
+        risk=v["reward.risk"],
+        budget=v["sim.budget"],
     )
     validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
     return Run(
@@ -326,6 +346,51 @@ def build(cfg: Mapping) -> Run:
         report_T=report_points(cfg, T),
         thresholds=thresholds,
     )
+
+
+TEAM_SENSORS = ("ground", "aerial")  # DESIGN 13's sensors of a team's agents
+
+
+def _team(v) -> TeamSpec | None:
+    """The team the team.* keys describe (None: team.kind same), checked: J follows
+    team.agents; scales and speeds empty or one per agent, > 0."""
+    if v["team.kind"] == "same":
+        return None
+    kinds = tuple(v["team.agents"])
+    _check(
+        len(kinds) >= 1 and all(k in TEAM_SENSORS for k in kinds),
+        "team.agents", list(kinds),
+        f"a non-empty list of {', '.join(TEAM_SENSORS)} (team.kind={v['team.kind']})",
+    )  # fmt: skip
+    out = {}
+    for key in ("scales", "speeds"):
+        x = tuple(float(t) for t in v[f"team.{key}"]) or (1.0,) * len(kinds)
+        _check(
+            len(x) == len(kinds) and all(t > 0 for t in x), f"team.{key}", list(x),
+            f"empty (all 1) or {len(kinds)} numbers > 0, one per agent of team.agents",
+        )  # fmt: skip
+        out[key] = x
+    rng = v["team.aerial_range"]
+    _check(rng is None or rng >= 1, "team.aerial_range", rng, "null (all cells) or an integer >= 1")
+    return TeamSpec(kinds, out["scales"], out["speeds"], rng)
+
+
+def _check_team(spec: Spec, params: Params, v: Mapping):
+    """The rules of DESIGN 13's pieces across keys: stealthy targets need a terrain and
+    k <= the candidates; a team's readings are not rebuilt from the history (latency
+    0; communication off is p_drop = 1)."""
+    if spec.targets == "stealthy":
+        _check(
+            spec.terrain is not None, "world.targets", spec.targets,
+            "uniform, or stealthy with a terrain (terrain.kind generated or file)",
+        )  # fmt: skip
+        n = math.ceil(0.4 * spec.M)
+        _check(v["k"] <= n, "k", v["k"], f"an integer in [0, {n}] (stealthy: 40% of M={spec.M})")
+    if spec.team is not None:
+        _check(
+            float(params.latency) == 0 or spec.mode == "sync", "sim.latency",
+            float(params.latency), "0 with a team (async; communication off: sim.p_drop=1)",
+        )  # fmt: skip
 
 
 def _fitted(samples, cell_size: float, mu_s: float):
@@ -595,6 +660,9 @@ def make_params(
     speed=_D.sim.speed,
     fail_rate=_D.sim.fail_rate,
     fail_times=_D.sim.fail_times,
+    detect_threshold=_D.noise.detect_threshold,
+    risk=_D.reward.risk,
+    budget=_D.sim.budget,
 ) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first);
     defaults those of the schema (the paper's cell).
@@ -624,4 +692,7 @@ def make_params(
         fail_times=num(
             np.array([np.inf if t is None else t for t in fail_times], dtype=float).reshape(-1)
         ),
+        detect_threshold=num(-np.inf if detect_threshold is None else detect_threshold),
+        risk=num(risk),
+        budget=num(np.inf if budget is None else budget),
     )

@@ -40,7 +40,7 @@ _PROGRAMS: dict = {}  # _cache_key -> Program
 # Traced numbers are batched over cells, except the travel settings alpha and radius:
 # NATS branches on them (no travel term: a shortcut), and a branch on a batched value
 # would run both sides. Cells batched together share them (run_cells groups by them).
-SHARED = ("alpha", "radius")
+SHARED = ("alpha", "radius", "risk")
 CELL_AXES = Params(**{f: None if f in SHARED else 0 for f in Params._fields})
 
 

@@ -186,6 +186,22 @@ def choose(L, dist, valid, alpha, radius=jnp.inf):
     return argmax_first(jnp.where(cand, -L - coef * dist, -jnp.inf))
 
 
+def choose_risk(L, dist, risk, valid, alpha, radius, w_v):
+    """`choose` with STAR's risk term (DESIGN 13): argmax over the candidates of
+    -L/mean_c(L) - alpha dist/mean_c(dist) - w_v risk/mean_c(risk), evaluated as in
+    `choose` (times mean_c(L); a zero mean leaves its factor 1)."""
+    near = valid & (dist <= radius)
+    cand = jnp.where(jnp.any(near), near, valid)
+    n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
+    mL = fixed_sum(jnp.where(cand, L, 0.0)) / n
+    md = fixed_sum(jnp.where(cand, dist, 0.0)) / n
+    mr = fixed_sum(jnp.where(cand, risk, 0.0)) / n
+    scale = jnp.where(mL > 0, mL, 1.0)
+    coef = alpha * scale / jnp.where(md > 0, md, 1.0)
+    coef_r = w_v * scale / jnp.where(mr > 0, mr, 1.0)
+    return argmax_first(jnp.where(cand, -L - coef * dist - coef_r * risk, -jnp.inf))
+
+
 def choose_travel(L, dist_of, valid, alpha, radius):
     """NATS's choice: `choose`, or argmin L over the valid actions when there is no
     travel term (alpha 0, radius inf), which is exactly what `choose` gives then; the

@@ -132,6 +132,12 @@ class SimConf:
         "refuse a run whose policy returned an action outside its table or\n"
         "with no valid slot, or decided from a non-finite belief (a flag per trial)",
     )
+    budget: float | None = key(
+        None,
+        "mission time (DESIGN 13): a task ending after it never completes, and\n"
+        "the metrics repeat their last value; null = no limit (T measurements)",
+        Check(lambda v: v > 0, "null (no limit) or a time > 0"),
+    )
 
 
 @dataclass(frozen=True)
@@ -153,6 +159,9 @@ class NoiseConf:
     samples: str | None = key(
         None, "a CSV of (distance, confidence) samples replaces sigma2/band_scale"
     )
+    detect_threshold: float | None = key(
+        None, "readings y <= this are reported as 0 (DESIGN 13); null = off"
+    )
 
 
 @dataclass(frozen=True)
@@ -164,6 +173,39 @@ class SensingConf:
         "pyramid (DESIGN 2) | region (DESIGN 11, sensing=region) | an importable\n"
         "module with make(spec, grid, visibility=None) -> Sensor (nats_jax.sensing);\n"
         "a sensor's own keys sit beside kind (region: sides)",
+    )
+
+
+@dataclass(frozen=True)
+class TeamConf:
+    """Agents of one kind (DESIGN 13: `same` = every agent uses the configured sensing)."""
+
+    kind: str = key(
+        "same",
+        "same (every agent uses `sensing`, as without a team) | a team's name\n"
+        "(conf/team/: ground_aerial); a team's J is the length of `agents`",
+    )
+    agents: tuple = key(
+        (), "sensor per agent slot: ground | aerial (DESIGN 13); empty for same", item=str
+    )
+    scales: tuple = key(
+        (), "noise scale c_j per agent (its variances times c_j); empty = all 1", item=float
+    )
+    speeds: tuple = key(
+        (), "speed of agent j as a multiple of sim.speed; empty = all 1", item=float
+    )
+    aerial_range: int | None = key(
+        None, "aerial actions: cells within this many cells (Chebyshev); null = all"
+    )
+
+
+@dataclass(frozen=True)
+class WorldConf:
+    targets: str = key(
+        "uniform",
+        "uniform (DESIGN 2) | stealthy (DESIGN 13: the 40% most concealed cells,\n"
+        "by 1 / mean visibility; needs a terrain)",
+        one_of("uniform", "stealthy"),
     )
 
 
@@ -184,6 +226,9 @@ class RewardConf:
         "NATS candidates: actions within this many metres of the agent\n"
         "(the paper's local action set); null = every action (DESIGN 4)",
         Check(lambda v: v >= 0, "null (all actions) or metres >= 0"),
+    )
+    risk: float = key(
+        0.0, "STAR's visibility-risk weight w_v (DESIGN 13); 0 = no risk term", at_least(0)
     )
 
 
@@ -224,6 +269,8 @@ class Config:
     sim: SimConf = group(SimConf)
     noise: NoiseConf = group(NoiseConf)
     sensing: SensingConf = group(SensingConf)
+    team: TeamConf = group(TeamConf)
+    world: WorldConf = group(WorldConf)
     sbl: SBLConf = group(SBLConf)
     reward: RewardConf = group(RewardConf)
     report_T: tuple | None = key(
@@ -362,6 +409,7 @@ defaults:
   - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
   - _self_
   - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
+  - team: same         # same (every agent senses alike) | ground_aerial (DESIGN 13)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
   - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
@@ -379,6 +427,7 @@ hydra:
 _GROUP_FILES = {
     "noise": "noise/bands.yaml",
     "sensing": "sensing/pyramid.yaml",
+    "team": "team/same.yaml",
 }  # groups whose defaults are a group option
 _COMMENT_AT = 24  # column of a key's comment
 

@@ -41,9 +41,9 @@ import jax.numpy as jnp
 
 from nats_jax import checks, llr
 from nats_jax.policies import attach, make_policy
-from nats_jax.sensing import History, Sensor, require, scatter
+from nats_jax.sensing import History, Sensor, require, scatter, team
 from nats_jax.types import Params, Policy, Spec, View
-from nats_jax.world import Grid, make_grid, sample_signal
+from nats_jax.world import Grid, make_grid, sample_signal, sample_weighted
 
 
 class State(NamedTuple):
@@ -97,6 +97,8 @@ class Record(NamedTuple):
     action: jax.Array  # int32: its action index
     time: jax.Array  # float: completion time
     travel: jax.Array  # (J,) metres travelled per agent so far
+    exposure: jax.Array  # float: DESIGN 13's risk of its position under the true targets,
+    #                      sum_c [beta_c > 0] v(c, pos) (0 for an empty event)
 
 
 class Stream(enum.IntEnum):
@@ -192,6 +194,19 @@ class Simulator:
         tab = self.sensor.table
         self._pos = jnp.asarray(tab.pos)
         self._xy = jnp.asarray(self.grid.xy)
+        self.team = self.sensor.team  # DESIGN 13: per-agent readings and speeds
+        # DESIGN 13's visibility fraction v (exposure; stealthy targets), None: open ground
+        frac = None
+        if spec.terrain is not None:
+            from nats_jax.terrain import fraction_for_spec
+
+            frac = fraction_for_spec(spec.terrain)
+        self._frac = None if frac is None else jnp.asarray(frac)
+        self._target_w = None
+        if spec.targets == "stealthy":
+            from nats_jax.world import stealthy_weights
+
+            self._target_w = jnp.asarray(stealthy_weights(frac))
 
     # ---- phases -----------------------------------------------------------------
     def _measure(self, key, s: State, agent, now, params: Params):
@@ -200,8 +215,15 @@ class Simulator:
         else None), and arrival times."""
         ko, kp = jax.random.split(key)
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
-        cells, band, valid, y = self.sensor.measure(ko, s.beta, a, params)
-        w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
+        if self.team is None:
+            cells, band, valid, y = self.sensor.measure(ko, s.beta, a, params)
+            w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
+        else:  # readings carry their variance: the agent's kind, position and noise scale
+            cells, var, valid, y = team.measure(
+                self.team, ko, s.beta, a, params, agent, s.pos[agent], self.spec.one_sided
+            )
+            w = jnp.where(valid, 1.0 / var, 0.0)
+        y = jnp.where(y <= params.detect_threshold, 0.0, y)  # DESIGN 13's detector
         keep = self.keep_clip
         wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if keep else None
         J = self.spec.J
@@ -272,7 +294,8 @@ class Simulator:
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
-        dur = params.sense_time * (1.0 + params.jitter * u) + dist * params.inv_speed
+        inv = params.inv_speed if self.team is None else params.inv_speed / self.team.speed[agent]
+        dur = params.sense_time * (1.0 + params.jitter * u) + dist * inv
         return a, dist, dur, bad
 
     def belief(self, stats, params: Params, clip=None):
@@ -305,7 +328,16 @@ class Simulator:
             action=jnp.where(valid, s.action[agent], -1),
             time=jnp.where(valid, now, jnp.inf),
             travel=s.travel,
+            exposure=jnp.where(valid, self._exposure(s.beta, s.pos[agent]), 0.0),
         )
+
+    def _exposure(self, beta, pos):
+        """DESIGN 13's exposure of standing at `pos`: sum_c [beta_c > 0] v(c, pos)
+        (open ground: v = 1, the number of targets)."""
+        on = (beta > 0).astype(beta.dtype)
+        if self._frac is None:
+            return jnp.sum(on)
+        return jnp.sum(on * self._frac[:, pos].astype(beta.dtype))
 
     def _failure_times(self, key, params: Params):
         """(J,) configured failure times (padded with inf), each capped by an
@@ -319,7 +351,8 @@ class Simulator:
             -jnp.log1p(-u) / jnp.where(params.fail_rate > 0, params.fail_rate, 1.0),
             jnp.inf,
         )
-        return jnp.minimum(configured, sampled)
+        # The mission budget (DESIGN 13) ends every agent's work as a failure would.
+        return jnp.minimum(jnp.minimum(configured, sampled), params.budget)
 
     def _first_key(self, s: State, agent):
         """Key of an agent's first decision (at its start event)."""
@@ -331,7 +364,12 @@ class Simulator:
         spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
         Qn = self.sensor.slots
         ftype = jnp.result_type(float)
-        beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
+        if self._target_w is None:
+            beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
+        else:  # stealthy targets (DESIGN 13)
+            beta = sample_weighted(
+                stream(key, Stream.SIGNAL), self._target_w, params.k, params.mu_s
+            )
         sums = self.model.empty(ftype)
         Jr = J if self.visible == "received" else 0
         Th = T if self.keep_history else 0

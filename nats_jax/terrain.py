@@ -382,6 +382,17 @@ def visibility_matrix(
     an unreadable or mismatching file is recomputed and overwritten.
     kw: samples_per_cell, ray_steps, target_height, margin_m, tol_m (see visibility_fraction).
     """
+    return cached_fraction(terrain, observer_height, cache_dir, **kw) >= visible_fraction
+
+
+def cached_fraction(
+    terrain: Terrain,
+    observer_height: float = 2.0,
+    cache_dir: str | os.PathLike | None = None,
+    **kw,
+) -> np.ndarray:
+    """float32 (M, M) `visibility_fraction` frac[p, c], cached on disk as described in
+    `visibility_matrix` (which thresholds it)."""
     from nats_jax import store  # atomic .npz writer
 
     key = cache_key(terrain, observer_height, **kw)
@@ -398,10 +409,18 @@ def visibility_matrix(
     if frac is None:
         frac = visibility_fraction(terrain, observer_height, **kw)
         store.save_npz(path, fraction=np.asarray(frac, np.float32), key=np.array(key))
-    return np.asarray(frac) >= visible_fraction
+    return np.asarray(frac, np.float32)
 
 
 # ---------------------------------------------------------------- from a config
+
+
+@functools.lru_cache(maxsize=8)
+def fraction_for_spec(tspec) -> np.ndarray:
+    """float32 (M, M) visibility fraction frac[p, c] (the share of cell c in sight from
+    cell p) of a `types.TerrainSpec` (DESIGN 13's v(p, c); cached on disk)."""
+    terrain = for_spec(tspec)[0]
+    return cached_fraction(terrain, tspec.observer_height)
 
 
 @functools.lru_cache(maxsize=8)

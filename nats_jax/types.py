@@ -30,6 +30,19 @@ class TerrainSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class TeamSpec:
+    """A team of sensors over one world (DESIGN 13; static): agent slot j has sensor
+    kinds[j] ("ground" | "aerial"), noise scale scales[j] (its variances times it) and
+    speed speeds[j] (a multiple of sim.speed)."""
+
+    kinds: tuple  # str per agent slot
+    scales: tuple  # float per agent slot
+    speeds: tuple  # float per agent slot
+    aerial_range: int | None = None  # aerial actions within this many cells; None: all
+    ground_radius: int = 3  # ground sensor: Chebyshev radius R
+
+
+@dataclasses.dataclass(frozen=True)
 class Spec:
     """Everything that fixes shapes or program structure (static, hashable).
 
@@ -56,6 +69,8 @@ class Spec:
     #                                 (DESIGN 11) or a dotted module (nats_jax.sensing)
     sensor_options: tuple = ()  # the sensor's own keys, sorted ((key, value), ...)
     check_actions: bool = _D.sim.check_actions  # check every decision (nats_jax.checks)
+    team: TeamSpec | None = None  # a team of sensors (DESIGN 13); None: every agent alike
+    targets: str = _D.world.targets  # "uniform" | "stealthy" (DESIGN 13, needs a terrain)
 
     @property
     def M(self) -> int:
@@ -83,6 +98,9 @@ class Params(NamedTuple):
     inv_speed: jax.Array  # (): 1/speed, time per metre of travel (0: travel takes no time)
     fail_rate: jax.Array  # (): agents fail at Exponential(fail_rate) times (0: never)
     fail_times: jax.Array  # (F,) configured failure time of agents 0..F-1 (inf: never)
+    detect_threshold: jax.Array  # (): readings y <= it are reported as 0 (-inf: off)
+    risk: jax.Array  # (): STAR's visibility-risk weight w_v in the NATS score (0: none)
+    budget: jax.Array  # (): mission time; tasks ending later never complete (inf: none)
 
     @property
     def band_var(self):

@@ -122,6 +122,12 @@ def sample_signal(key: jax.Array, M: int, k, mu_s) -> jax.Array:
     smallest value t, then every cell below t and the first cells equal to t.
     """
     u = jax.random.uniform(key, (M,))
+    return jnp.where(_k_smallest(u, k), mu_s, 0.0).astype(jnp.result_type(float))
+
+
+def _k_smallest(u, k):
+    """bool (M,): the k smallest of u >= 0 (ties to the lower index), by `sample_signal`'s
+    bisection on the bit patterns."""
     itype = jnp.int64 if u.dtype == jnp.float64 else jnp.int32
     bits = jax.lax.bitcast_convert_type(u, itype)
     k = jnp.asarray(k, jnp.int32)
@@ -136,7 +142,37 @@ def sample_signal(key: jax.Array, M: int, k, mu_s) -> jax.Array:
     below = bits < t
     tie = bits == t
     need = k - jnp.sum(below, dtype=jnp.int32)
-    pick = below | (tie & (jnp.cumsum(tie, dtype=jnp.int32) <= need))
+    return below | (tie & (jnp.cumsum(tie, dtype=jnp.int32) <= need))
+
+
+STEALTHY_SHARE = 0.4  # stealthy targets: among this share of the most concealed cells
+STEALTHY_FLOOR = 0.01  # weights 1 / max(mean visibility, this)
+
+
+def stealthy_weights(fraction: np.ndarray) -> np.ndarray:
+    """float64 (M,) DESIGN 13's stealthy placement weights of a visibility fraction
+    frac[p, c]: mean visibility m_c = mean over p of frac[p, c] (concealment 1 - m_c);
+    the ceil(0.4 M) most concealed cells (ties: lower index) get 1 / max(m_c, 0.01),
+    every other cell 0."""
+    frac = np.asarray(fraction, np.float64)
+    M = frac.shape[0]
+    mean_vis = frac.mean(axis=0)
+    n = int(np.ceil(STEALTHY_SHARE * M))
+    cand = np.argsort(mean_vis, kind="stable")[:n]  # least visible first
+    w = np.zeros(M)
+    w[cand] = 1.0 / np.maximum(mean_vis[cand], STEALTHY_FLOOR)
+    return w
+
+
+def sample_weighted(key: jax.Array, weights, k, mu_s) -> jax.Array:
+    """k-sparse signal (M,) with k distinct cells drawn without replacement, each draw
+    with probability proportional to `weights` among the cells not yet drawn
+    (successive sampling), cells of weight 0 never (k must not exceed their number):
+    the k smallest of E_m / w_m, E_m iid Exponential(1) (the exponential race)."""
+    w = jnp.asarray(weights, jnp.result_type(float))
+    u = jax.random.uniform(key, w.shape)
+    z = jnp.where(w > 0, -jnp.log1p(-u) / jnp.where(w > 0, w, 1.0), jnp.inf)
+    pick = _k_smallest(z, jnp.asarray(k, jnp.int32))
     return jnp.where(pick, mu_s, 0.0).astype(jnp.result_type(float))
 
 

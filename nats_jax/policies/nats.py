@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor, as_sensor
+from nats_jax.sensing import Sensor, as_sensor, team
 from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import ActionTable
 
@@ -50,6 +50,7 @@ class Parts(NamedTuple):
     dist_from: Callable  # pos -> (A,) metres
     valid: jax.Array  # bool (A,)
     sensor: Sensor
+    valid_of: Callable  # (view, params) -> bool (A,): the deciding agent's valid actions
 
 
 def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
@@ -65,26 +66,74 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
         bt = model.draw(key, post, view.stats)
         if spec.binarize:
             bt = sbl.binarize(bt, params.mu_s)
+        if sensor.team is not None:  # the agent's own readings (DESIGN 13)
+            c, var, ok = team.agent_reads(sensor.team, view, params)
+            return team.expected_error(bt, post, view.stats, c, var, ok)
         return model.expected_error(bt, post, view.stats, belief_var(params))
 
     valid = jnp.asarray(sensor.table.any_valid)
+
+    def valid_of(view: View, params: Params):
+        if sensor.team is None:
+            return valid
+        return jnp.any(team.agent_reads(sensor.team, view, params)[2], axis=-1)
+
     return Parts(
-        sensor.table, model.posterior, expected, belief_var, sensor.distances, valid, sensor
-    )
+        sensor.table, model.posterior, expected, belief_var, sensor.distances, valid, sensor,
+        valid_of,
+    )  # fmt: skip
 
 
-def make(spec: Spec, sensor: Sensor, visibility=None, *, flat_noise: bool = False) -> Policy:
+def risk_of(spec: Spec, sensor: Sensor):
+    """f(mu (M,), params) -> (A,) STAR's risk of each action's position (DESIGN 13):
+    risk(p) = sum_c q_c v(c, p), q = clip(mu / mu_s, 0, 1), v the terrain's visibility
+    fraction (open ground: v = 1), summed in a fixed order (`reward.fixed_sum`)."""
+    pos = jnp.asarray(sensor.table.pos)
+    frac = None
+    if spec.terrain is not None:
+        from nats_jax.terrain import fraction_for_spec
+
+        frac = jnp.asarray(fraction_for_spec(spec.terrain).T)  # [p, c] = v(c, p)
+
+    def risk(mu, params: Params):
+        q = jnp.clip(mu / params.mu_s, 0.0, 1.0)
+        r = reward.fixed_sum(q[None, :] * frac) if frac is not None else reward.fixed_sum(q) + 0 * q
+        return r[pos]
+
+    return risk
+
+
+def make(
+    spec: Spec, sensor: Sensor, visibility=None, *, flat_noise: bool = False, star: bool = False
+) -> Policy:
     """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`). A Grid for
-    `sensor` (the older make(spec, grid, visibility)) means the spec's sensor on it."""
+    `sensor` (the older make(spec, grid, visibility)) means the spec's sensor on it.
+    With `reward.risk` > 0 the score has STAR's risk term (DESIGN 13); star: STAR, the
+    risk term always, with weight reward.risk or 1 where it is 0."""
     sensor = as_sensor(spec, sensor, visibility)
     p = parts(spec, sensor, flat_noise=flat_noise)
     mean = sensor.model.mean
+    risk = risk_of(spec, sensor)
 
     def decide(key, view: View, post, params: Params):
         L = p.expected(key, view, post, params)
-        return reward.choose_travel(
-            L, lambda: p.dist_from(view.pos), p.valid, params.alpha, params.radius
-        )
+        valid = p.valid_of(view, params)
+
+        def plain():
+            return reward.choose_travel(
+                L, lambda: p.dist_from(view.pos), valid, params.alpha, params.radius
+            )
+
+        def risky():
+            w_v = jnp.where(params.risk > 0, params.risk, 1.0) if star else params.risk
+            r = risk(mean(post), params)
+            return reward.choose_risk(
+                L, p.dist_from(view.pos), r, valid, params.alpha, params.radius, w_v
+            )
+
+        if star:
+            return risky()
+        return jax.lax.cond(params.risk == 0, plain, risky)
 
     def estimate(post, params: Params):
         return sbl.support_estimate(mean(post))

@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward
-from nats_jax.sensing import Sensor, as_sensor, pyramid
+from nats_jax.sensing import Sensor, as_sensor, pyramid, team
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
@@ -142,8 +142,14 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     belief_var = sensor.belief_var
 
     def decide(key, view: View, post, params: Params):
-        ig = info_gain(view_mass(post[1][:, None]), params.mu_s, jnp.sqrt(params.sigma2))
-        return reward.argmax_first(jnp.where(valid, ig, -jnp.inf))
+        if sensor.team is not None:  # the agent's own views (DESIGN 13)
+            c, _, ok = team.agent_reads(sensor.team, view, params)
+            pi = jnp.append(post[1], 0.0)[jnp.where(ok, c, grid.M)]
+            mass, act = reward.fixed_sum(jnp.where(ok, pi, 0.0)), jnp.any(ok, axis=-1)
+        else:
+            mass, act = view_mass(post[1][:, None]), valid
+        ig = info_gain(mass, params.mu_s, jnp.sqrt(params.sigma2))
+        return reward.argmax_first(jnp.where(act, ig, -jnp.inf))
 
     def estimate(post, params: Params):
         return post[0]

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -124,6 +124,8 @@ class Sensor(NamedTuple):
     render: Callable | None = None  # (action) -> bool (M,) the cells an action senses
     on_table: Callable | None = None  # (ActionTable) -> Sensor: the same model over another
     #                                   table of one-hot views (a policy's own table)
+    team: Any = None  # a team's per-agent readings (`nats_jax.sensing.team.Team`, DESIGN
+    #                   13): the loop and the policies then read by agent and position
 
 
 class SensorError(ValueError):
@@ -139,6 +141,10 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
     """`make(spec, grid, visibility)` of the module of `spec.sensing`; SensorError (one
     line naming the module) when it cannot be imported, has no `make`, or its `make`
     returns something that is not a Sensor."""
+    if getattr(spec, "team", None) is not None:  # a team replaces the sensing (DESIGN 13)
+        from nats_jax.sensing import team
+
+        return team.make(spec, grid, visibility)
     name = module_name(spec.sensing)
     try:
         module = importlib.import_module(name)

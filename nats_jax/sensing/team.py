@@ -1,0 +1,252 @@
+"""Teams of sensors over one world (DESIGN 13): GUTS's ground and aerial robots.
+
+A team gives every agent slot j a sensor kind (`ground` | `aerial`), a noise scale c_j
+(its readings' variances are c_j times the sensor's) and a speed v_j (a multiple of
+`sim.speed`). Both kinds act on the same action space, the cell to go to (A = M,
+action m = cell m), so one belief and one choice serve the whole team; what differs is
+what an agent reads on arriving (`Team.read`, by kind and position):
+
+- `ground`: standing at cell p it reads every cell c within Chebyshev distance
+  d <= R (R = 3) with variance sigma2 * [1/5, 1, 4, 9][d] / v(p, c)^2, v the terrain's
+  visibility fraction of c from p (1 on open ground); cells with v below
+  `terrain.visible_fraction` are not read. Slots: the (2R + 1)^2 offsets, row by row.
+- `aerial`: flying from cell p to cell a it reads every cell of the Bresenham line from
+  p to a (both ends, no occlusion) with variance 8 sigma2; actions farther than
+  `team.aerial_range` cells (Chebyshev) are invalid. The lines are a static table
+  over the relative offsets, so a reading is a gather.
+
+Readings carry their variance: the loop weighs a reading of agent j by
+1 / (c_j * variance) (`simulate.Simulator._measure`), so the statistics stay per-cell
+sums of 1/s and y/s and the belief is the SBL of DESIGN 3 (`pyramid.cells_model`'s
+posterior and draw). NATS's expected error of an agent's candidates is DESIGN 4's
+per-cell sum over its slots with their own variances (`expected_error`), evaluated on
+the agent's (A, Q) reads. A team's history rows hold cells that depend on the
+position (aerial lines), so the history-read belief (latency > 0) is refused by
+`validate`; communication off is p_drop = 1 ("received" sums).
+
+Built when `spec.team` is set (`sensing.load`): `make(spec, grid, visibility)`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nats_jax import reward
+from nats_jax.sensing import Sensor, pyramid
+from nats_jax.world import ActionTable, Grid, observe
+
+KINDS = ("ground", "aerial")
+GROUND_SCALE = (0.2, 1.0, 4.0, 9.0)  # variance / sigma2 at Chebyshev distance d = 0..3
+AERIAL_SCALE = 8.0  # aerial readings: variance 8 sigma2
+
+
+class Team(NamedTuple):
+    """The per-agent side of a team sensor (`Sensor.team`)."""
+
+    kind: jax.Array  # int32 (J,) index into `kinds` per agent slot
+    kinds: tuple  # the kinds present, in index order
+    scale: jax.Array  # (J,) noise scale c_j
+    speed: jax.Array  # (J,) speed multiplier v_j
+    read: Callable  # (kind, pos, a, params) -> (cells (Q,), var (Q,), valid (Q,)): the
+    #                 reading of action a by an agent of `kind` at cell pos (var of c = 1)
+    reads: Callable  # (kind, pos, params) -> (cells, var, valid) (A, Q): every action's
+
+
+def ground_slots(grid: Grid, fraction=None, visible_fraction: float = 0.5, R: int = 3):
+    """Static (cells int32 (M, Q), mult (M, Q), valid bool (M, Q)) of the ground sensor:
+    standing at cell p, slot q reads offset (dl, dh) (row by row over [-R, R]^2) with
+    variance sigma2 * mult, mult = GROUND_SCALE[d] / v^2, d = max(|dl|, |dh|), v =
+    fraction[p, c] (1 without one); invalid (off the grid, or v < visible_fraction):
+    cell M, mult 1."""
+    n1, n2, M = grid.n1, grid.n2, grid.M
+    h, l = np.divmod(np.arange(M), n1)
+    dh, dl = (x.reshape(-1) for x in np.mgrid[-R : R + 1, -R : R + 1])
+    d = np.maximum(np.abs(dl), np.abs(dh))
+    hh, ll = h[:, None] + dh[None, :], l[:, None] + dl[None, :]
+    inside = (hh >= 0) & (hh < n2) & (ll >= 0) & (ll < n1)
+    c = np.where(inside, hh * n1 + ll, M)
+    if fraction is None:
+        v = np.ones(c.shape)
+    else:
+        fr = np.asarray(fraction, np.float64)
+        v = np.where(inside, fr[np.arange(M)[:, None], np.minimum(c, M - 1)], 0.0)
+    valid = inside & (v >= visible_fraction) & (v > 0)
+    scale = np.asarray(GROUND_SCALE + (GROUND_SCALE[-1],) * max(0, R - 3))[d]
+    mult = np.where(valid, scale[None, :] / np.where(valid, v, 1.0) ** 2, 1.0)
+    return np.where(valid, c, M).astype(np.int32), mult, valid
+
+
+def bresenham(dl: int, dh: int) -> list[tuple[int, int]]:
+    """The cells (l, h) of the Bresenham line from (0, 0) to (dl, dh), both ends, in
+    order (max(|dl|, |dh|) + 1 cells)."""
+    x, y, out = 0, 0, []
+    ax, ay = abs(dl), abs(dh)
+    sx, sy = (1 if dl > 0 else -1), (1 if dh > 0 else -1)
+    err = ax - ay
+    while True:
+        out.append((x, y))
+        if (x, y) == (dl, dh):
+            return out
+        e2 = 2 * err
+        if e2 > -ay:
+            err -= ay
+            x += sx
+        if e2 < ax:
+            err += ax
+            y += sy
+
+
+def aerial_lines(grid: Grid, R: int | None = None):
+    """Static line tables over relative offsets (dl, dh), |dl| < n1, |dh| < n2:
+    (dl_q, dh_q int32 (2 n2 - 1, 2 n1 - 1, L), valid bool (same)), indexed by
+    [dh + n2 - 1, dl + n1 - 1]; L = min(R, max(n1, n2) - 1) + 1 slots; offsets farther
+    than R (Chebyshev) have no valid slot."""
+    n1, n2 = grid.n1, grid.n2
+    far = max(n1, n2) - 1
+    L = min(far if R is None else R, far) + 1
+    DL = np.zeros((2 * n2 - 1, 2 * n1 - 1, L), np.int32)
+    DH, V = np.zeros_like(DL), np.zeros(DL.shape, bool)
+    for i, dh in enumerate(range(-(n2 - 1), n2)):
+        for j, dl in enumerate(range(-(n1 - 1), n1)):
+            if R is not None and max(abs(dl), abs(dh)) > R:
+                continue
+            line = bresenham(dl, dh)
+            for q, (x, y) in enumerate(line):
+                DL[i, j, q], DH[i, j, q], V[i, j, q] = x, y, True
+    return DL, DH, V
+
+
+def expected_error(bt, post, stats, cells, var, valid):
+    """DESIGN 4's L (A,) of actions whose valid slots read cells (A, Q) with variances
+    var (A, Q) (one-hot readings, Gamma fixed): sum_m cur_m + sum_q delta[c_q, s_q]."""
+    gamma = post[2]
+    P = 1.0 / gamma + stats.prec
+    pad = lambda x, v: jnp.append(x, jnp.asarray(v, x.dtype))  # noqa: E731 - cell M
+    c = jnp.where(valid, cells, bt.shape[0])
+    d = reward._delta(pad(bt, 0.0)[c], pad(stats.hy, 0.0)[c], pad(P, 1.0)[c], var)
+    total = reward.current_error(bt, stats.prec, stats.hy, gamma)
+    return total + reward.fixed_sum(jnp.where(valid, d, 0.0))
+
+
+def make(spec, grid: Grid, visibility=None) -> Sensor:
+    """The team sensor of `spec.team` on `grid` (terrain: `spec.terrain`'s visibility
+    fraction, DESIGN 13's v; `visibility`, the thresholded matrix, is not needed)."""
+    ts = spec.team
+    frac, vf = None, 0.5
+    if spec.terrain is not None:
+        from nats_jax.terrain import fraction_for_spec
+
+        frac, vf = fraction_for_spec(spec.terrain), spec.terrain.visible_fraction
+    M, n1, n2 = grid.M, grid.n1, grid.n2
+    kinds = tuple(k for k in KINDS if k in ts.kinds)
+    gc, gm, gv = ground_slots(grid, frac, vf, ts.ground_radius)
+    DL, DH, AV = aerial_lines(grid, ts.aerial_range)
+    Q = max(gc.shape[1], DL.shape[2])  # slots of a reading, either kind
+
+    def padq(x, v):
+        return np.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, Q - x.shape[-1])], constant_values=v)
+
+    gc, gm, gv = jnp.asarray(padq(gc, M)), jnp.asarray(padq(gm, 1.0)), jnp.asarray(padq(gv, False))
+    DL, DH, AV = (jnp.asarray(padq(x, v)) for x, v in ((DL, 0), (DH, 0), (AV, False)))
+    hh, ll = (jnp.asarray(x, jnp.int32) for x in np.divmod(np.arange(M), n1))
+
+    def read_ground(pos, a, params):
+        return gc[a], params.sigma2 * gm[a].astype(params.sigma2.dtype), gv[a]
+
+    def read_aerial(pos, a, params):
+        i, j = hh[a] - hh[pos] + n2 - 1, ll[a] - ll[pos] + n1 - 1
+        ok = AV[i, j]
+        c = jnp.where(ok, (hh[pos] + DH[i, j]) * n1 + ll[pos] + DL[i, j], M)
+        return c, jnp.full(Q, AERIAL_SCALE, params.sigma2.dtype) * params.sigma2, ok
+
+    branches = [{"ground": read_ground, "aerial": read_aerial}[k] for k in kinds]
+
+    def read(kind, pos, a, params):
+        if len(branches) == 1:
+            return branches[0](pos, a, params)
+        return jax.lax.switch(
+            kind, [lambda p, x, q, f=f: f(p, x, q) for f in branches], pos, a, params
+        )
+
+    def reads(kind, pos, params):
+        return jax.vmap(lambda a: read(kind, pos, a, params))(jnp.arange(M))
+
+    kind = jnp.asarray([kinds.index(k) for k in ts.kinds], jnp.int32)
+    team = Team(
+        kind=kind,
+        kinds=kinds,
+        scale=jnp.asarray(ts.scales),
+        speed=jnp.asarray(ts.speeds),
+        read=read,
+        reads=reads,
+    )
+    # The static table: actions are cells (pos = a); its slots are the ground view
+    # (what `render` and the checks read; every cell can be stood on or flown to).
+    cells0 = np.asarray(gc)
+    table = ActionTable(
+        cells=cells0,
+        band=np.zeros(cells0.shape, np.int32),
+        valid=np.asarray(gv),
+        any_valid=np.ones(M, bool),
+        pos=np.arange(M, dtype=np.int32),
+    )
+    base = pyramid.cells_model(grid, table, 1, spec.em_iters)
+
+    def no_history(*_):
+        raise NotImplementedError("a team's readings are not rebuilt from the history")
+
+    model = base._replace(gather=no_history, expected_error=no_history, information=no_history)
+    x, y = (jnp.asarray(grid.xy[:, i]) for i in (0, 1))
+
+    def distances(pos):
+        return jnp.sqrt((x - x[pos]) ** 2 + (y - y[pos]) ** 2)
+
+    def measure(key, beta, a, params):  # agent 0's kind standing at a (no position)
+        c, var, ok = read(kind[0], a, a, params)
+        return (
+            c,
+            jnp.zeros(Q, jnp.int32),
+            ok,
+            observe(key, beta, c, ok, var, params.mu_s, spec.one_sided),
+        )
+
+    def render(a):
+        return jnp.zeros(M + 1, bool).at[gc[a]].set(gv[a])[:M]
+
+    def point():
+        return sensor, jnp.arange(M, dtype=jnp.int32)
+
+    sensor = Sensor(
+        name="team",
+        grid=grid,
+        table=table,
+        slots=Q,
+        measure=measure,
+        belief_var=lambda params: params.sigma2[None],
+        distances=distances,
+        model=model,
+        point=point,
+        render=render,
+        team=team,
+    )
+    return sensor
+
+
+def measure(team: Team, key, beta, a, params, agent, pos, one_sided: bool):
+    """The reading of agent `agent` (of its kind, at cell pos) taking action a:
+    (cells (Q,), var (Q,) with its noise scale, valid (Q,), y (Q,))."""
+    c, var, ok = team.read(team.kind[agent], pos, a, params)
+    var = var * team.scale[agent].astype(var.dtype)
+    return c, var, ok, observe(key, beta, c, ok, var, params.mu_s, one_sided)
+
+
+def agent_reads(team: Team, view, params):
+    """(cells, var, valid) (A, Q) of the deciding agent's candidate actions (its kind,
+    its position, its noise scale)."""
+    c, var, ok = team.reads(team.kind[view.agent], view.pos, params)
+    return c, var * team.scale[view.agent].astype(var.dtype), ok
