@@ -149,6 +149,7 @@ def summarize(
         ],
         "band_variances": [float(v) for v in np.asarray(params.band_var)],
         "travel_until_recovery": metrics.travel_until_recovery(full, rec.travel),
+        "exposure": metrics.exposure(rec.exposure),
         # No rate where nothing ran (every agent failed before its first task ended).
         "decisions_per_s": res.decisions / res.run_s if (rec.agent >= 0).any() else None,
         "compile_s": res.compile_s,
@@ -167,6 +168,7 @@ def summarize(
         action=rec.action,
         time=rec.time,
         travel=rec.travel,
+        exposure=rec.exposure,
         full_mean=mean,
         full_se=se,
         partial_mean=p_mean,

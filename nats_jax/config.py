@@ -548,8 +548,8 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
     )
     isz = jnp.dtype(jnp.result_type(float)).itemsize
     # Record fields per measurement: full (bool), found, agent, action (int32), partial,
-    # time (float) and travel (float per agent).
-    host_mb = 2 * trials * spec.T * (1 + 3 * 4 + (2 + spec.J) * isz) / 2**20
+    # time, exposure (float) and travel (float per agent).
+    host_mb = 2 * trials * spec.T * (1 + 3 * 4 + (3 + spec.J) * isz) / 2**20
     machine_mb = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
     _check(
         host_mb <= machine_mb,

@@ -109,3 +109,13 @@ def found_by_budget(
     # is cumulative, so the measurements within a budget are a prefix of length n_within.
     out = np.where(n_within > 0, found[rows, np.maximum(n_within - 1, 0)], 0.0)
     return mean_se(out)
+
+
+def exposure(per_measurement: np.ndarray) -> dict:
+    """DESIGN 13's exposure of a trial, the sum over its completed measurements of the
+    risk of the position taken under the true targets (per_measurement (trials, T), 0
+    for the empty events after a mission's end): mean and standard error over trials."""
+    per_trial = np.asarray(per_measurement, float).sum(axis=-1)
+    n = per_trial.shape[0]
+    se = float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0
+    return {"mean": float(per_trial.mean()) if n else 0.0, "se": se}

@@ -1,0 +1,48 @@
+# @package _global_
+# GUTS's comparison (Bakshi et al., ICRA 2023) in the field (DESIGN 13): mixed teams of
+# ground robots (radius-3 views, variance by terrain visibility) and aerial robots
+# (twice as fast, reading their flight line) over generated terrain of 60 m cells, one
+# cell per time unit, a mission budget; NATS (= GUTS: w_v = 0), RSI, coverage (point)
+# and random; k in {1, 5}; 4 and 8 agents (team=guts4, guts8); communication on
+# (p_drop = 0) and off (p_drop = 1: no robot receives another's readings). Full
+# recovery within the budget is full_recovery_at[T] (metrics repeat after the end).
+# Sized for a 2-core machine: a 16 x 20 map (their maps are about 31 x 39; pass
+# grid.n1=31 grid.n2=39 for that), docs/results/teams.md.
+defaults:
+  - _sweep
+  - override /team: guts4
+  - _self_
+
+k: 5
+T: 256
+trials: 100
+report_T: [64, 128, 256]
+grid:
+  n1: 16
+  n2: 20
+  cell_size: 60.0
+terrain:
+  kind: generated
+  seed: 0
+  fine_size: 60.0
+  relief_m: 60.0
+reward:
+  alpha: 0.1
+sim:
+  speed: 60.0
+  sense_time: 1.0
+  jitter: 0.1
+  budget: 60.0
+aggregate:
+  kind: curves
+  title: "GUTS field: 16 x 20 cells of 60 m, mission budget 60"
+
+hydra:
+  sweep:
+    dir: multirun/guts_field
+  sweeper:
+    params:
+      policy: nats,rsi,point,rnd
+      k: 1,5
+      team: guts4,guts8
+      sim.p_drop: 0.0,1.0
