@@ -76,7 +76,7 @@ def test_derived_equals_hydra_for_shipped_experiments(experiment):
     for cell in cells:  # all cells derived: one Hydra composition per structure
         c(cell)
     structures = {
-        tuple(o for o in cell if o.split("=")[0] in ("policy", "sensing")) for cell in cells
+        tuple(o for o in cell if o.split("=")[0] in ("policy", "sensing", "team")) for cell in cells
     }
     assert c.hydra_compositions == len(structures)
     for cell in _cells(cells):

@@ -1,7 +1,10 @@
+# @package _global_
 # A GUTS field team of 4 (DESIGN 13): three ground robots and one aerial robot
 # (twice as fast); J follows the team.
-kind: guts4
-agents: [ground, ground, ground, aerial]
-scales: [1.0, 1.0, 1.0, 1.0]
-speeds: [1.0, 1.0, 1.0, 2.0]
-aerial_range: null
+J: 4                    # J follows the team
+team:
+  kind: guts4
+  agents: [ground, ground, ground, aerial]
+  scales: [1.0, 1.0, 1.0, 1.0]
+  speeds: [1.0, 1.0, 1.0, 2.0]
+  aerial_range: null
