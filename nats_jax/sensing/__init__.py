@@ -142,9 +142,7 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
     line naming the module) when it cannot be imported, has no `make`, or its `make`
     returns something that is not a Sensor."""
     if getattr(spec, "team", None) is not None:  # a team replaces the sensing (DESIGN 13)
-        from nats_jax.sensing import team
-
-        return team.make(spec, grid, visibility)
+        return importlib.import_module("nats_jax.sensing.team").make(spec, grid, visibility)
     name = module_name(spec.sensing)
     try:
         module = importlib.import_module(name)
