@@ -63,14 +63,15 @@ def take(config: dict):
 
 def plan(configs: list[dict]) -> list[Group]:
     """The cells of `configs` (each valid, see config.build) grouped by the program that
-    runs them."""
+    runs them: cells that differ only in J (async: padded), the noise model or the
+    estimate share one (those two traced where they differ, see `_same`)."""
     groups: dict = {}
     for i, cfg in enumerate(configs):
         run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
         key = (
-            dataclasses.replace(spec, J=0) if pad else spec,
+            dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=None, estimate=None),
             run.trials,
             run.precision,
             run.memory_mb,
@@ -79,7 +80,12 @@ def plan(configs: list[dict]) -> list[Group]:
         groups.setdefault(key, []).append((i, spec))
     return [
         Group(
-            dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
+            dataclasses.replace(
+                members[0][1],
+                J=max(s.J for _, s in members),
+                one_sided=_same(s.one_sided for _, s in members),
+                estimate=_same(s.estimate for _, s in members),
+            ),
             trials,
             precision,
             memory_mb,
@@ -87,6 +93,14 @@ def plan(configs: list[dict]) -> list[Group]:
         )
         for (_, trials, precision, memory_mb, _), members in groups.items()
     ]
+
+
+def _same(values):
+    """The members' common value, or None where they differ: the noise model and the
+    estimate are then traced, each cell's `Params.one_sided` / `Params.llr` (one program
+    for both, the arrays of the two; a group where all agree runs the static program)."""
+    values = set(values)
+    return values.pop() if len(values) == 1 else None
 
 
 def compile_group(group: Group, configs: list[dict]) -> float:

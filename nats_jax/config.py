@@ -312,6 +312,8 @@ def build(cfg: Mapping) -> Run:
         speed=v["sim.speed"],
         fail_rate=v["sim.fail_rate"],
         fail_times=v["sim.fail_times"],
+        one_sided=v["noise.model"] == "one_sided",
+        llr=v["estimate"] == "llr",
     )
     validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
     return Run(
@@ -595,13 +597,16 @@ def make_params(
     speed=_D.sim.speed,
     fail_rate=_D.sim.fail_rate,
     fail_times=_D.sim.fail_times,
+    one_sided=_D.noise.model == "one_sided",
+    llr=_D.estimate == "llr",
 ) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first);
     defaults those of the schema (the paper's cell).
 
     n_agents None means every one of the spec's J agent slots takes part; speed None
     means travel takes no time; radius None means every action is a candidate;
-    fail_times lists agents 0, 1, ...'s failure times (None or inf: never)."""
+    fail_times lists agents 0, 1, ...'s failure times (None or inf: never); one_sided
+    and llr are read only by a program whose spec leaves them to the cell (Spec)."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(
@@ -624,4 +629,6 @@ def make_params(
         fail_times=num(
             np.array([np.inf if t is None else t for t in fail_times], dtype=float).reshape(-1)
         ),
+        one_sided=jnp.asarray(bool(one_sided)),
+        llr=jnp.asarray(bool(llr)),
     )

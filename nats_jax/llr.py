@@ -42,11 +42,15 @@ def clip_evidence(y, w, mu_s, one_sided: bool):
     """(Q,) per reading: what a clipped reading adds to mu_s hy - mu_s^2/2 prec to make
     its cell's log-likelihood ratio exact: -CLIP - mu_s^2 w / 2 at y = mu_s (only an empty
     cell reads it), CLIP + mu_s^2 w / 2 at y = 0 (only a target), 0 elsewhere, in
-    invalid slots (w = 0) and under gaussian noise. w = 1/s of each reading."""
-    if not one_sided:
+    invalid slots (w = 0) and under gaussian noise. w = 1/s of each reading; one_sided a
+    bool or a traced bool ()."""
+    if one_sided is False:
         return jnp.zeros_like(w)
     sign = jnp.where(y >= mu_s, -1.0, jnp.where(y <= 0, 1.0, 0.0))
-    return jnp.where(w > 0, sign * (CLIP + 0.5 * mu_s**2 * w), 0.0).astype(w.dtype)
+    out = jnp.where(w > 0, sign * (CLIP + 0.5 * mu_s**2 * w), 0.0).astype(w.dtype)
+    if one_sided is not True:  # a traced bool (world.noise_one_sided)
+        out = jnp.where(one_sided, out, jnp.zeros_like(w))
+    return out
 
 
 def log_odds(prec, hy, clip, mu_s, M: int):

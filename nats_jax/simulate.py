@@ -43,7 +43,7 @@ from nats_jax import checks, llr
 from nats_jax.policies import attach, make_policy
 from nats_jax.sensing import History, Sensor, require, scatter
 from nats_jax.types import Params, Policy, Spec, View
-from nats_jax.world import Grid, make_grid, sample_signal
+from nats_jax.world import Grid, make_grid, noise_one_sided, sample_signal
 
 
 class State(NamedTuple):
@@ -167,6 +167,8 @@ class Simulator:
             raise ValueError(f"visible={visible!r}; allowed: {', '.join(VISIBLE)}")
         self.spec = spec
         self.llr = spec.estimate == "llr"
+        self.both = spec.estimate is None  # a program for both estimates (batch.plan):
+        #                                    each cell's traced params.llr picks one
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
         if visibility is None and spec.terrain is not None:
             from nats_jax.terrain import for_spec
@@ -177,14 +179,14 @@ class Simulator:
         )
         self.sensor: Sensor = self.policy.sensor
         self.model = self.sensor.model
-        if self.llr:
+        if self.llr or self.both:
             require(self.sensor, "cells", "estimate=llr")
         # A belief that reads the clip evidence (`belief.uses_clip`, nats_exact) is called
         # belief(*stats, params, clip), and its View carries the agent's clip sums.
         self.clip_belief = bool(getattr(self.policy.belief, "uses_clip", False))
         if self.clip_belief:
             require(self.sensor, "cells", f"policy {spec.policy!r}")
-        self.keep_clip = self.llr or self.clip_belief
+        self.keep_clip = self.llr or self.both or self.clip_belief
         if visible == "received" and not self.model.running:
             visible = "history"  # no running sums to keep per agent: the same data
         self.visible = visible
@@ -203,7 +205,8 @@ class Simulator:
         cells, band, valid, y = self.sensor.measure(ko, s.beta, a, params)
         w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
         keep = self.keep_clip
-        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if keep else None
+        one_sided = noise_one_sided(self.spec.one_sided, params)
+        wc = llr.clip_evidence(y, w, params.mu_s, one_sided) if keep else None
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
@@ -290,7 +293,10 @@ class Simulator:
             return llr.estimate(stats.prec, stats.hy, clip, params)
         if belief is None and self.clip_belief:
             belief = self.belief(stats, params, clip)
-        return self.policy.estimate(*stats, params, belief)
+        est = self.policy.estimate(*stats, params, belief)
+        if self.both:  # both computed, the cell's selected: the arrays of either program
+            est = jnp.where(params.llr, llr.estimate(stats.prec, stats.hy, clip, params), est)
+        return est
 
     def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
         """Metrics of the pooled data after a completion; an event with no completion

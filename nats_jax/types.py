@@ -45,8 +45,10 @@ class Spec:
     mode: str = _D.sim.mode  # "async" | "sync"
     em_iters: int = _D.sbl.em_iters
     binarize: bool = _D.sbl.binarize
-    one_sided: bool = _D.noise.model == "one_sided"  # noise: one-sided clipped or gaussian
-    estimate: str = _D.estimate  # the support the metrics score: "policy" | "llr"
+    one_sided: bool | None = _D.noise.model == "one_sided"  # noise: one-sided clipped or
+    #                        gaussian; None: each cell's Params.one_sided (traced)
+    estimate: str | None = _D.estimate  # the support the metrics score: "policy" | "llr";
+    #                                     None: both computed, Params.llr picks (traced)
     cell_size: float = _D.grid.cell_size
     start_cell: int = _D.grid.start_cell  # where every agent stands at time 0
     terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible
@@ -83,6 +85,10 @@ class Params(NamedTuple):
     inv_speed: jax.Array  # (): 1/speed, time per metre of travel (0: travel takes no time)
     fail_rate: jax.Array  # (): agents fail at Exponential(fail_rate) times (0: never)
     fail_times: jax.Array  # (F,) configured failure time of agents 0..F-1 (inf: never)
+    one_sided: jax.Array  # bool (): this cell's noise model, read where the program's spec
+    #                       leaves it to the cell (Spec.one_sided None, batch.plan)
+    llr: jax.Array  # bool (): this cell scores the llr estimate, read where the spec
+    #                 leaves it to the cell (Spec.estimate None)
 
     @property
     def band_var(self):

@@ -153,12 +153,22 @@ def observe(
 
     one_sided: y = clip(beta_c + e, 0, mu_s), e = +|n| where beta_c = 0 and -|n| where
     beta_c > 0, n ~ N(0, var): a detector's confidence falls short of the truth.
-    Otherwise plain Gaussian y = beta_c + n, unclipped.
+    Otherwise plain Gaussian y = beta_c + n, unclipped. A bool, or a traced bool ()
+    (both models from the same n, one selected: the arrays of either static model).
     """
     b = jnp.append(beta, 0.0)[cells]
     n = jnp.sqrt(var) * jax.random.normal(key, cells.shape, dtype=b.dtype)
-    if one_sided:
-        y = jnp.clip(b + jnp.where(b > 0, -1.0, 1.0) * jnp.abs(n), 0.0, mu_s)
-    else:
+    if one_sided is False:
         y = b + n
+    else:
+        y = jnp.clip(b + jnp.where(b > 0, -1.0, 1.0) * jnp.abs(n), 0.0, mu_s)
+        if one_sided is not True:  # traced (`noise_one_sided`): the same arrays, selected
+            y = jnp.where(one_sided, y, b + n)
     return jnp.where(valid, y, 0.0)
+
+
+def noise_one_sided(static, params):
+    """The noise model a program simulates: the spec's `one_sided` (a Python bool: one
+    program per model), or where the spec leaves it None (a program `batch.plan` forms
+    for cells of both models) each cell's traced `params.one_sided`."""
+    return params.one_sided if static is None else static

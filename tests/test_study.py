@@ -1,6 +1,7 @@
 """Study speed: programs compiled side by side are the programs compiled one by one
 (same compiled text, same arrays), and `nats-bench --study` splits a sweep's wall time."""
 
+import dataclasses
 import json
 import os
 import re
@@ -91,3 +92,33 @@ def test_study_splits_a_sweep_by_stage(tmp_path):
     assert abs(sum(st[s] for s in stages) - st["wall"]) < 1e-6
     assert st["compile"] > 0 and st["simulation"] > 0 and st["writing"] > 0
     assert len(list(tmp_path.glob("*/results.npz"))) == 2
+
+
+def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
+    """One program for cells of both noise models and both estimates (batch.plan's, the
+    spec leaving them to the cells' traced Params.one_sided / Params.llr) gives each cell
+    the arrays of its own static program, bit for bit. nats_exact reads the noise model
+    in its decisions too (its error table) and runs on the pyramid sensor's readings."""
+    from nats_jax import batch
+
+    cfgs = [
+        {**TINY, "T": 16, "policy": {"name": "nats_exact"}, "noise": {"model": m, "sigma2": 0.05},
+         "estimate": e}
+        for m in ("one_sided", "gaussian")
+        for e in ("policy", "llr")
+    ]  # fmt: skip
+    (group,) = batch.plan(cfgs)
+    assert group.spec.one_sided is None and group.spec.estimate is None
+    runs = [config.build(c) for c in cfgs]
+    traced = runner.run_cells(group.spec, [r.params for r in runs], [3] * 4, 4)
+    differ = 0
+    for run, got in zip(runs, traced):
+        assert run.spec == dataclasses.replace(group.spec, one_sided=run.spec.one_sided,
+                                               estimate=run.spec.estimate)  # fmt: skip
+        alone = runner.run_cell(run.spec, run.params, 3, 4)
+        for x, y in zip(got.records, alone.records):
+            np.testing.assert_array_equal(x, y)
+        differ += not np.array_equal(got.records.partial, traced[0].records.partial)
+    assert differ >= 2  # the four cells are not one cell's arrays four times
+    uniform = batch.plan(cfgs[:1] + cfgs[1:2])  # one noise model: its static program
+    assert uniform[0].spec.one_sided is True and uniform[0].spec.estimate is None

@@ -76,7 +76,7 @@ from jax.scipy.special import ndtr
 from nats_jax import llr, reward
 from nats_jax.sensing import Sensor, as_sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View
-from nats_jax.world import N_BANDS
+from nats_jax.world import N_BANDS, noise_one_sided
 
 A0, B0 = 2.0, 2.0  # Beta hyperprior of the target fraction rho (module docstring)
 EM_ITERS = 20  # EM iterations of rho
@@ -126,13 +126,16 @@ def slot_errors(lo, band_var, mu_s, one_sided: bool):
     sd = jnp.sqrt(s)
     lo_ = lo[:, None]
     th = 0.5 * mu_s - (s / mu_s) * lo_
-    if not one_sided:
+    if one_sided is False:
         return ndtr(-th / sd), ndtr((th - mu_s) / sd)
     top = mu_s / sd
     pc = 2.0 * ndtr(-top)  # mass of each clip point
     # Phi(a) - Phi(b) as Phi(-b) - Phi(-a): accurate where both are near 1.
     e0 = 2.0 * (ndtr(-jnp.clip(th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (lo_ > llr.CLIP)
     e1 = 2.0 * (ndtr(-jnp.clip(mu_s - th, 0.0, mu_s) / sd) - ndtr(-top)) + pc * (lo_ <= -llr.CLIP)
+    if one_sided is not True:  # a traced bool (world.noise_one_sided): select the model
+        e0 = jnp.where(one_sided, e0, ndtr(-th / sd))
+        e1 = jnp.where(one_sided, e1, ndtr((th - mu_s) / sd))
     return e0, e1
 
 
@@ -176,7 +179,9 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
         lo, _ = belief(view.prec, view.hy, params, view.clip) if post is None else post
         bt = jnp.where(jax.random.bernoulli(key, jax.nn.sigmoid(lo)), params.mu_s, 0.0)
         bt = bt.astype(lo.dtype)
-        tab = error_table(bt, lo, belief_var(params), params.mu_s, one_sided)
+        tab = error_table(
+            bt, lo, belief_var(params), params.mu_s, noise_one_sided(one_sided, params)
+        )
         L = reward.fixed_sum(current_error(bt, lo)) + view_sum(tab)
         return reward.choose_travel(
             L, lambda: dist_from(view.pos), valid, params.alpha, params.radius

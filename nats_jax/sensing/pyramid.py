@@ -21,7 +21,15 @@ import numpy as np
 
 from nats_jax import reward, sbl
 from nats_jax.sensing import BeliefModel, CellStats, Hints, History, Sensor, scatter
-from nats_jax.world import N_BANDS, ActionTable, Grid, fov_table, observe, point_table
+from nats_jax.world import (
+    N_BANDS,
+    ActionTable,
+    Grid,
+    fov_table,
+    noise_one_sided,
+    observe,
+    point_table,
+)
 
 DEFAULT_HINTS = Hints()
 
@@ -183,7 +191,8 @@ def one_hot(
 
     def measure(key, beta, a, params, one_sided_=one_sided):
         c, ok, b = cells[a], valid[a], band[a]
-        y = observe(key, beta, c, ok, world_var(params)[b], params.mu_s, one_sided=one_sided_)
+        one = noise_one_sided(one_sided_, params)  # spec's, or the cell's (traced)
+        y = observe(key, beta, c, ok, world_var(params)[b], params.mu_s, one_sided=one)
         return c, b, ok, y
 
     def render(a):
