@@ -110,7 +110,10 @@ def compile_group(group: Group, configs: list[dict]) -> float:
     from nats_jax.runner import compile_cells
 
     runs = [build(cfg) for cfg in configs]
-    return compile_cells(group.spec, [r.params for r in runs], group.trials, group.memory_mb)
+    return compile_cells(
+        group.spec, [r.params for r in runs], group.trials, group.memory_mb,
+        [r.seed for r in runs],
+    )  # fmt: skip
 
 
 def run_group(

@@ -76,14 +76,38 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     return plans
 
 
+def _simulations(spec: Spec, params: list[Params], seeds: list[int] | None):
+    """(the cells to simulate, each cell's index among them). Where the spec records both
+    estimates (Spec.estimate None: Record's full, partial and found stacked (2,), policy
+    and llr), cells that differ only in the estimate (Params.llr) and share their seed
+    are one simulation; otherwise every cell is its own."""
+    if spec.estimate is not None:
+        return list(range(len(params))), list(range(len(params)))
+    sims: dict = {}
+    of = []
+    for c, p in enumerate(params):
+        leaves = jax.tree.leaves(p._replace(llr=False))
+        key = (None if seeds is None else seeds[c],) + tuple(
+            (np.asarray(x).dtype.str, np.asarray(x).tobytes()) for x in leaves
+        )
+        of.append(sims.setdefault(key, len(sims)))
+    first = {i: c for c, i in reversed(list(enumerate(of)))}
+    return [first[i] for i in range(len(sims))], of
+
+
 def compile_cells(
-    spec: Spec, params: list[Params], trials: int, memory_mb: float | None = None
+    spec: Spec,
+    params: list[Params],
+    trials: int,
+    memory_mb: float | None = None,
+    seeds: list[int] | None = None,
 ) -> float:
-    """Compiles (or finds) the programs run_cells(spec, params, ..., trials, memory_mb)
+    """Compiles (or finds) the programs run_cells(spec, params, seeds, trials, memory_mb)
     will run, without running them; returns the seconds spent. Safe to call from a
     thread (XLA compiles outside the GIL): the launcher compiles a sweep's programs
     side by side, and the next group's while the current one runs."""
     t0 = time.perf_counter()
+    params = [params[c] for c in _simulations(spec, params, seeds)[0]]
     for visible, _, slots, per_chunk in _plans(spec, params, trials, memory_mb):
         stacked = programs.stack_params([params[c] for c in slots])
         programs.program(spec, len(slots), per_chunk, stacked, visible)
@@ -91,6 +115,33 @@ def compile_cells(
 
 
 def run_cells(
+    spec: Spec,
+    params: list[Params],
+    seeds: list[int],
+    trials: int,
+    progress=None,
+    memory_mb: float | None = None,
+) -> list[CellResult]:
+    """Runs every trial of several cells that share `spec` (see `_run_cells`). A spec
+    that records both estimates (Spec.estimate None, `_simulations`) simulates the two
+    cells of a pair once and gives each its estimate's scores (and half the times)."""
+    sims, of = _simulations(spec, params, seeds)
+    if spec.estimate is not None:
+        return _run_cells(spec, params, seeds, trials, progress, memory_mb)
+    res = _run_cells(spec, [params[c] for c in sims], [seeds[c] for c in sims], trials,
+                     progress, memory_mb)  # fmt: skip
+    out = []
+    for c, i in enumerate(of):
+        r, n, e = res[i], of.count(i), int(bool(params[c].llr))
+        rec = r.records._replace(
+            full=r.records.full[..., e], partial=r.records.partial[..., e],
+            found=r.records.found[..., e],
+        )  # fmt: skip
+        out.append(r._replace(records=rec, compile_s=r.compile_s / n, run_s=r.run_s / n))
+    return out
+
+
+def _run_cells(
     spec: Spec,
     params: list[Params],
     seeds: list[int],

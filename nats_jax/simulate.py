@@ -301,12 +301,16 @@ class Simulator:
     def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
-        est = self.estimate(stats, clip, params, belief)
-        right = est == (s.beta > 0)
+        ests = [self.estimate(stats, clip, params, belief)]
+        if self.both:  # both estimates scored, stacked (2,): [policy, llr] (runner.run_cells
+            #            keeps each cell's; the cells of a pair then share one simulation)
+            ests = [self.estimate(stats, clip, params._replace(llr=x), belief) for x in (0, 1)]
+        scores = [(est == (s.beta > 0), est & (s.beta > 0)) for est in ests]
+        pick = (lambda x: x[0]) if len(ests) == 1 else jnp.stack
         return Record(
-            full=jnp.all(right),
-            partial=jnp.mean(right.astype(s.beta.dtype)),
-            found=jnp.sum(est & (s.beta > 0), dtype=jnp.int32),
+            full=pick([jnp.all(right) for right, _ in scores]),
+            partial=pick([jnp.mean(right.astype(s.beta.dtype)) for right, _ in scores]),
+            found=pick([jnp.sum(hit, dtype=jnp.int32) for _, hit in scores]),
             agent=jnp.where(valid, agent, -1),
             action=jnp.where(valid, s.action[agent], -1),
             time=jnp.where(valid, now, jnp.inf),

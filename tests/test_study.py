@@ -96,8 +96,9 @@ def test_study_splits_a_sweep_by_stage(tmp_path):
 
 def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     """One program for cells of both noise models and both estimates (batch.plan's, the
-    spec leaving them to the cells' traced Params.one_sided / Params.llr) gives each cell
-    the arrays of its own static program, bit for bit. nats_exact reads the noise model
+    spec leaving them to the cells' traced Params.one_sided / Params.llr; the two
+    estimates recorded by one simulation) gives each cell the arrays of its own static
+    program, bit for bit. nats_exact reads the noise model
     in its decisions too (its error table) and runs on the pyramid sensor's readings."""
     from nats_jax import batch
 
@@ -110,6 +111,8 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     (group,) = batch.plan(cfgs)
     assert group.spec.one_sided is None and group.spec.estimate is None
     runs = [config.build(c) for c in cfgs]
+    sims, _ = runner._simulations(group.spec, [r.params for r in runs], [3] * 4)
+    assert len(sims) == 2  # both estimates of a noise model: one simulation
     traced = runner.run_cells(group.spec, [r.params for r in runs], [3] * 4, 4)
     differ = 0
     for run, got in zip(runs, traced):
