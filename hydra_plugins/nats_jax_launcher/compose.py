@@ -16,7 +16,7 @@ the derived configs against Hydra's for the cells of every shipped experiment.
 
 from __future__ import annotations
 
-import copy
+import pickle
 
 from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -32,9 +32,10 @@ class Composer:
     def __init__(self, config_loader, master_config: DictConfig):
         self.loader, self.master = config_loader, master_config
         self.parser = OverridesParser.create()
-        self.bases: dict[tuple[str, ...], DictConfig] = {}
+        self.bases: dict[tuple[str, ...], bytes] = {}  # pickled
         self.hydra_compositions = 0  # how many times Hydra composed (for tests and --study)
         self.made: dict[tuple[str, ...], DictConfig] = {}  # by `keep`, for `take`
+        self.parsed: dict[str, Override] = {}  # `_parse`'s
 
     def _is_value(self, o: Override) -> bool:
         """A plain change of a config key, applied after composition (not a group)."""
@@ -60,14 +61,23 @@ class Composer:
         cfg = self.made.pop(tuple(overrides), None)
         return cfg if cfg is not None else self(list(overrides))
 
+    def _parse(self, overrides: list[str]) -> list[Override]:
+        """Hydra's parse of the overrides, each distinct one parsed once per sweep (the
+        cells of a sweep share a few; Hydra's parser takes milliseconds per line)."""
+        for o in overrides:
+            if o not in self.parsed:
+                (self.parsed[o],) = self.parser.parse_overrides([o])
+        return [self.parsed[o] for o in overrides]
+
     def __call__(self, overrides: list[str]) -> DictConfig:
-        parsed = self.parser.parse_overrides(list(overrides))
+        parsed = self._parse(list(overrides))
         if any(o.type != OverrideType.CHANGE for o in parsed):
             return self._hydra(list(overrides))
         structure = tuple(o.input_line for o in parsed if not self._is_value(o))
-        if structure not in self.bases:
-            self.bases[structure] = self._hydra(list(structure))
-        cfg = copy.deepcopy(self.bases[structure])
+        if structure not in self.bases:  # kept pickled: a copy is an unpickling (0.8 ms;
+            #                                a deepcopy of the config takes 5 ms)
+            self.bases[structure] = pickle.dumps(self._hydra(list(structure)))
+        cfg = pickle.loads(self.bases[structure])
         OmegaConf.copy_cache(from_config=self.master, to_config=cfg)  # ${now:} etc.
         ConfigLoaderImpl._apply_overrides_to_config([o for o in parsed if self._is_value(o)], cfg)
         node = cfg.hydra

@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.utils import (
@@ -290,12 +291,43 @@ def _task_container(cfg) -> dict:
     return out
 
 
+def _yaml(node) -> str:
+    """`OmegaConf.to_yaml(node)`, the same text, written by libyaml's emitter where PyYAML
+    has it (a third of the time; OmegaConf's own representers either way)."""
+    if isinstance(node, dict):  # {key: node}: a masked copy's text, without the copy
+        container = {k: OmegaConf.to_container(v, resolve=False, enum_to_str=True)
+                     for k, v in node.items()}  # fmt: skip
+    else:
+        container = OmegaConf.to_container(node, resolve=False, enum_to_str=True)
+    return yaml.dump(
+        container, default_flow_style=False, allow_unicode=True, sort_keys=False, Dumper=_DUMPER
+    )
+
+
+def _dumper():
+    from omegaconf._utils import OmegaConfDumper
+
+    base = getattr(yaml, "CDumper", None) or yaml.Dumper
+
+    class Dumper(base):
+        pass
+
+    Dumper.add_representer(str, OmegaConfDumper.str_representer)
+    return Dumper
+
+
+_DUMPER = _dumper()
+
+
 def run_job(hydra_context, task_function, config) -> JobReturn:
     """Hydra's `hydra.core.utils.run_job` for a sweep job (job folder hydra.sweep.dir /
-    hydra.sweep.subdir), with one copy of the config's Hydra node where Hydra makes
-    three and of its task part where Hydra makes two full copies: the same folder,
-    .hydra files, job logging, callbacks, working folder and JobReturn. `config` is the
-    cell's own (composed for it) and gets its runtime.output_dir."""
+    hydra.sweep.subdir), with no copy of the config's Hydra node where Hydra makes three
+    and one of its task part where Hydra makes two full copies: the same folder, .hydra
+    files, job logging, callbacks, working folder and JobReturn. `config` is the cell's
+    own (composed for it, used by nothing else): it gets its runtime.output_dir, its
+    Hydra node is made read-only and serves as `HydraConfig` during the job (Hydra's
+    `set_config` would copy it first), and it is the JobReturn's `hydra_cfg` (whose
+    `.hydra` is the job's Hydra node, as in Hydra's)."""
     hc = HydraConfig.instance()
     orig_hydra_cfg, old_cwd = hc.cfg, os.getcwd()
     hc.cfg = config  # the job folder may interpolate ${hydra:...}
@@ -305,14 +337,14 @@ def run_job(hydra_context, task_function, config) -> JobReturn:
     )
     with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
         config.hydra.runtime.output_dir = os.path.abspath(output_dir)
-    hc.set_config(config)
+    OmegaConf.set_readonly(config.hydra, True)
     chdir = False
     try:
         ret = JobReturn()
         task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         OmegaConf.set_struct(task_cfg, True)
         ret.cfg = task_cfg
-        ret.hydra_cfg = hc.cfg  # set_config's copy, this job's alone
+        ret.hydra_cfg = config  # HydraConfig.get() is its .hydra, this job's alone
         ret.overrides = OmegaConf.to_container(config.hydra.overrides.task)
         Path(output_dir).mkdir(parents=True, exist_ok=True)
         chdir = bool(config.hydra.job.chdir)  # version_base 1.3: null means false
@@ -325,10 +357,10 @@ def run_job(hydra_context, task_function, config) -> JobReturn:
             folder.mkdir(parents=True, exist_ok=True)
             for name, node in (
                 ("config.yaml", task_cfg),
-                ("hydra.yaml", ret.hydra_cfg),
+                ("hydra.yaml", {"hydra": config.hydra}),
                 ("overrides.yaml", config.hydra.overrides.task),
             ):
-                (folder / name).write_text(OmegaConf.to_yaml(node), encoding="utf-8")
+                (folder / name).write_text(_yaml(node), encoding="utf-8")
         with env_override(ret.hydra_cfg.hydra.job.env_set):
             hydra_context.callbacks.on_job_start(config=config, task_function=task_function)
             try:
