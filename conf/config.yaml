@@ -78,6 +78,12 @@ aggregate:              # figure drawn when a multirun is aggregated
   title: ""
   paired: null          # [a, b]: also trial-by-trial differences a - b (paired.csv)
 
+objective:              # the value a run returns (mean over trials)
+  metric: null          # what a run returns to a sweeper that optimises (hydra/sweeper=optuna):
+                        # null = nothing | found_by_budget = targets located within `at` metres of
+                        # travel per agent | full_recovery = mean full recovery at T = `at`
+  at: null              # the travel budget in metres, or the T
+
 hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}

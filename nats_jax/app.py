@@ -159,6 +159,9 @@ def summarize(
         "pictures": pictures,
         "config": config,
     }
+    value = objective_value(config.get("objective"), rec.found, rec.travel, mean)
+    if value is not None:
+        summary["objective"] = value
     arrays = dict(
         full_recovery=full,
         found=rec.found,
@@ -289,7 +292,40 @@ def main(cfg: DictConfig) -> None:
     nats_jax.use_host_devices()  # a launcher's fresh worker, before JAX starts
 
     hc = HydraConfig.get()
-    run(cfg, hc.runtime.output_dir, multirun=hc.mode == RunMode.MULTIRUN)
+    summary = run(cfg, hc.runtime.output_dir, multirun=hc.mode == RunMode.MULTIRUN)
+    return objective(summary, cfg, hc.runtime.output_dir)
+
+
+def objective_value(goal, found, travel, full_mean) -> float | None:
+    """Config `objective` of a cell's arrays (mean over trials): found_by_budget, the
+    targets located within objective.at metres of travel per agent
+    (`metrics.found_by_budget`); full_recovery, the mean full recovery at T =
+    objective.at; None where no metric is set."""
+    from nats_jax import metrics
+
+    metric = (goal or {}).get("metric")
+    if metric == "found_by_budget":
+        return float(metrics.found_by_budget(found, travel, [goal["at"]])[0][0])
+    if metric == "full_recovery":
+        return float(full_mean[int(goal["at"]) - 1])
+    return None
+
+
+def objective(summary: dict, cfg, out_dir: str) -> float | None:
+    """The value a job returns to its sweeper (config `objective`; an Optuna sweeper
+    maximises or minimises it), computed with the result; a resumed cell's is read back,
+    or computed from its results.npz where its summary has none."""
+    goal = OmegaConf.to_container(cfg.objective) if cfg.get("objective") else None
+    if not goal or goal.get("metric") is None:
+        return None
+    if summary.get("config", {}).get("objective") == goal and "objective" in summary:
+        return summary["objective"]
+    import numpy as np
+
+    from nats_jax import store
+
+    with np.load(os.path.join(out_dir, store.RESULTS)) as z:
+        return objective_value(goal, z["found"], z["travel"], z["full_mean"])
 
 
 def _policy_overrides(argv: list[str]) -> list[str]:
@@ -352,9 +388,36 @@ def _check_keys(argv: list[str]):
             _fail(f"{bare}: users' own keys are added with a +: +{arg}")
 
 
+def _experiment_sweeper(argv: list[str]) -> list[str]:
+    """An experiment's own sweeper (`override /hydra/sweeper: optuna` in its defaults,
+    e.g. tune_travel) as the command-line choice `hydra/sweeper=...`: the primary
+    config's `override hydra/sweeper: nats_basic` would otherwise win over it (Hydra
+    keeps a primary config's override over an included config's). A sweeper given on
+    the command line stays."""
+    import importlib.resources
+
+    import yaml
+
+    if any(a.split("=")[0].lstrip("+") == "hydra/sweeper" for a in argv):
+        return argv
+    for arg in argv:
+        key, eq, name = arg.partition("=")
+        if key != "experiment" or not eq or "," in name:
+            continue
+        path = importlib.resources.files("nats_jax.conf") / "experiment" / f"{name}.yaml"
+        try:
+            defaults = (yaml.safe_load(path.read_text()) or {}).get("defaults") or []
+        except (OSError, yaml.YAMLError):
+            return argv  # Hydra reports a missing or broken experiment
+        for entry in defaults:
+            if isinstance(entry, dict) and "override /hydra/sweeper" in entry:
+                return [*argv, f"hydra/sweeper={entry['override /hydra/sweeper']}"]
+    return argv
+
+
 def cli():
     nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
-    sys.argv[1:] = _policy_overrides(sys.argv[1:])
+    sys.argv[1:] = _experiment_sweeper(_policy_overrides(sys.argv[1:]))
     _check_keys(sys.argv[1:])
     _check_output_dir(sys.argv[1:])
     nats_local.register()

@@ -465,6 +465,13 @@ def _reporting(cfg, T: int):
         paired,
         "null or two policy names [a, b]",
     )
+    metric, at = _get(cfg, "objective.metric"), _get(cfg, "objective.at")
+    if metric == "full_recovery":
+        _check(at is not None and float(at) == int(at) and 1 <= at <= T, "objective.at", at,
+               f"an integer T in [1, T={T}] with objective.metric=full_recovery")  # fmt: skip
+    elif metric == "found_by_budget":
+        _check(at is not None and at >= 0, "objective.at", at,
+               "a travel budget in metres >= 0 with objective.metric=found_by_budget")  # fmt: skip
     return list(_list(cfg, "thresholds", float, "a list of numbers in (0, 1)"))
 
 

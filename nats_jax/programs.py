@@ -40,14 +40,24 @@ _PROGRAMS: dict = {}  # _cache_key -> Program
 # Traced numbers are batched over cells, except the travel settings alpha and radius:
 # NATS branches on them (no travel term: a shortcut), and a branch on a batched value
 # would run both sides. Cells batched together share them (run_cells groups by them).
+# Cells that all have a travel term (alpha > 0 or a finite radius: NATS's travel branch
+# in every decision) batch them too (`travel=True`): the branch is then a select of two
+# computed sides whose travel side every cell takes, so it costs nothing (runner._plans).
 SHARED = ("alpha", "radius")
 CELL_AXES = Params(**{f: None if f in SHARED else 0 for f in Params._fields})
+CELL_AXES_TRAVEL = Params(**{f: 0 for f in Params._fields})
 
 
-def stack_params(params: list[Params]) -> Params:
+def has_travel(p: Params) -> bool:
+    """The cell's decisions take NATS's travel branch (reward.choose_travel)."""
+    return float(p.alpha) != 0 or bool(np.isfinite(float(p.radius)))
+
+
+def stack_params(params: list[Params], travel: bool = False) -> Params:
     """Cell-batched params (leading axis = cells; SHARED fields from the first cell, all
-    cells must agree on them); failure lists padded to one length."""
-    for f in SHARED:
+    cells must agree on them, unless `travel`: batched too); failure lists padded to one
+    length."""
+    for f in () if travel else SHARED:
         vals = {float(getattr(p, f)) for p in params}
         if len(vals) > 1:
             raise ValueError(f"cells batched into one program must share {f}; got {vals}")
@@ -61,6 +71,8 @@ def stack_params(params: list[Params]) -> Params:
         for p in params
     ]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    if travel:
+        return stacked
     return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
 
 
@@ -73,7 +85,8 @@ def param_shapes(params: Params) -> tuple:
 def _cache_key(spec: Spec, cells: int, trials: int, params: Params, visible: str):
     """A program is reused for the same spec, batch shape, visibility source, precision,
     devices and the shapes and dtypes of the traced parameters (values may change; a
-    new shape, e.g. a longer sim.fail_times, compiles a new program)."""
+    new shape, e.g. a longer sim.fail_times, compiles a new program; batched travel
+    settings, `stack_params(travel=True)`, are such a shape)."""
     return (
         spec,
         cells,
@@ -159,12 +172,13 @@ def program(
     key = _cache_key(spec, cells, trials, params, visible)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
+    axes = CELL_AXES_TRAVEL if params.alpha.ndim else CELL_AXES  # stack_params(travel=)
     use_compile_cache()
     env = make(spec, visible=visible)
     chunk = chunk_steps(spec)
 
     def batched(f):  # over trials (params shared), then over cells
-        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, CELL_AXES))
+        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, axes))
 
     mesh = jax.sharding.Mesh(
         np.array(jax.local_devices()[: devices_for(trials, spec)]), ("trials",)

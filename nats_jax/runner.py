@@ -55,9 +55,10 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     """(visible source, cell indices, padded cell slots, trials per chunk) of each program
     run_cells runs for these cells (see there)."""
     chunk = programs.hints(spec).trial_chunk
+    travel = all(programs.has_travel(p) for p in params)  # batched (programs.SHARED)
     groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
-        shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
+        shared = () if travel else tuple(float(getattr(p, f)) for f in programs.SHARED)
         alone = (c,) if chunk is not None else ()  # Hints.trial_chunk: one cell at a time
         groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
     plans = []
@@ -72,7 +73,7 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
         n_dev = jax.local_device_count()
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
-        plans.append((visible, idx, slots, per_chunk))
+        plans.append((visible, idx, slots, per_chunk, travel))
     return plans
 
 
@@ -108,8 +109,8 @@ def compile_cells(
     side by side, and the next group's while the current one runs."""
     t0 = time.perf_counter()
     params = [params[c] for c in _simulations(spec, params, seeds)[0]]
-    for visible, _, slots, per_chunk in _plans(spec, params, trials, memory_mb):
-        stacked = programs.stack_params([params[c] for c in slots])
+    for visible, _, slots, per_chunk, travel in _plans(spec, params, trials, memory_mb):
+        stacked = programs.stack_params([params[c] for c in slots], travel)
         programs.program(spec, len(slots), per_chunk, stacked, visible)
     return time.perf_counter() - t0
 
@@ -154,9 +155,11 @@ def _run_cells(
 
     Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
     program it would run alone, and by the SHARED travel settings (the same program,
-    run once per group). A group's cell axis is padded to a power of two with copies of
-    its last cell (results cut), so that groups of 5 and 8 cells, or a resumed sweep's
-    leftovers, share one compiled program. Trials run in chunks when the whole batch would need
+    run once per group) unless every cell has a travel term (then they are batched
+    too, `programs.has_travel`: a tuning study's proposals run as one program run).
+    A group's cell axis is padded to a power of two with copies of its last cell
+    (results cut), so that groups of 5 and 8 cells, or a resumed sweep's leftovers,
+    share one compiled program. Trials run in chunks when the whole batch would need
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
     batch shape, so chunked, batched, padded and plain runs give identical arrays
@@ -168,11 +171,11 @@ def _run_cells(
     plans = _plans(spec, params, trials, memory_mb)
     n = n_steps(spec)
     per_trial = n // programs.chunk_steps(spec)
-    total = sum(-(-trials // pc) * per_trial for *_, pc in plans)
+    total = sum(-(-trials // pc) * per_trial for *_, pc, _ in plans)
     done = 0
     results: list = [None] * len(params)
-    for visible, idx, slots, per_chunk in plans:
-        stacked = programs.stack_params([params[c] for c in slots])
+    for visible, idx, slots, per_chunk, travel in plans:
+        stacked = programs.stack_params([params[c] for c in slots], travel)
         fresh = not programs.is_cached(spec, len(slots), per_chunk, stacked, visible)
         prog = programs.program(spec, len(slots), per_chunk, stacked, visible)
         stacked = jax.device_put(stacked, prog.shared_sharding)

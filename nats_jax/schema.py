@@ -196,6 +196,18 @@ class AggregateConf:
 
 
 @dataclass(frozen=True)
+class ObjectiveConf:
+    metric: str | None = key(
+        None,
+        "what a run returns to a sweeper that optimises (hydra/sweeper=optuna):\n"
+        "null = nothing | found_by_budget = targets located within `at` metres of\n"
+        "travel per agent | full_recovery = mean full recovery at T = `at`",
+        one_of("found_by_budget", "full_recovery"),
+    )
+    at: float | None = key(None, "the travel budget in metres, or the T")
+
+
+@dataclass(frozen=True)
 class Config:
     """Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005)."""
 
@@ -248,6 +260,7 @@ class Config:
         "same config and code version; false reruns (--force)",
     )
     aggregate: AggregateConf = group(AggregateConf, "figure drawn when a multirun is aggregated")
+    objective: ObjectiveConf = group(ObjectiveConf, "the value a run returns (mean over trials)")
 
 
 DEFAULTS = Config()

@@ -185,7 +185,9 @@ def _provenance() -> dict:
 
 
 # Config keys that change reporting only: a result stays valid when they differ.
-REPORT_ONLY = ("progress", "report_T", "thresholds", "aggregate", "resume", "render", "figure")
+REPORT_ONLY = (
+    "progress", "report_T", "thresholds", "aggregate", "resume", "render", "figure", "objective",
+)  # fmt: skip
 
 
 def result_identity(config: dict) -> dict:

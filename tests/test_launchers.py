@@ -150,3 +150,87 @@ def test_killed_sweep_resumes(tmp_path):
     r = run(tmp_path, *args, "resume=false")
     assert "skipped" not in r.stdout
     assert (tmp_path / "0" / "results.npz").stat().st_mtime_ns != mtime0
+
+
+# Two programs (one per policy), two cells each: the batched launcher's two groups.
+GROUPED = ["policy=rnd,point", "noise.sigma2=0.005,0.02", "J=2", "k=1"]
+
+
+def _same_arrays(a, b, cells=4):
+    for i in range(cells):
+        x = np.load(a / str(i) / "results.npz")
+        y = np.load(b / str(i) / "results.npz")
+        assert sorted(x.files) == sorted(y.files)
+        for key in x.files:
+            np.testing.assert_array_equal(x[key], y[key])
+
+
+@pytest.fixture(scope="module")
+def grouped_local(tmp_path_factory):
+    """The local batched launcher's sweep of GROUPED (the reference arrays)."""
+    d = tmp_path_factory.mktemp("grouped") / "local"
+    assert "4 cells in 2 programs" in "".join(run(d, *GROUPED).stderr)
+    return d
+
+
+@pytest.mark.skipif(importlib.util.find_spec("submitit") is None, reason="submitit missing")
+def test_groups_dispatched_as_submitit_jobs(tmp_path, grouped_local):
+    """hydra.launcher.dispatch=submitit (the local executor): one submitit job per group,
+    each running the group's program and writing its cells: the local launcher's arrays;
+    a rerun resumes (nothing pending, no job)."""
+    args = [*GROUPED, "hydra.launcher.dispatch=submitit", "hydra.launcher.submitit_cluster=local",
+            "+hydra.launcher.submitit_params.timeout_min=10"]  # fmt: skip
+    r = run(tmp_path, *args)
+    assert "4 pending cells in 2 units: 2 submitit jobs" in r.stderr
+    assert len(list((tmp_path / ".submitit").glob("*/*_submitted.pkl"))) == 2
+    _same_arrays(grouped_local, tmp_path)
+    assert "0 pending cells in 0 units" in run(tmp_path, *args).stderr
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray missing")
+def test_group_slices_dispatched_as_ray_tasks(tmp_path, grouped_local):
+    """hydra.launcher.dispatch=ray on a local Ray cluster, group_size=1: each slice of a
+    group (here one cell) one Ray task; the local launcher's arrays."""
+    r = run(tmp_path, *GROUPED, "hydra.launcher.dispatch=ray", "hydra.launcher.group_size=1",
+            "+hydra.launcher.ray_init.num_cpus=2",
+            "+hydra.launcher.ray_init.include_dashboard=false", timeout=900)  # fmt: skip
+    assert "4 pending cells in 4 units: 4 Ray tasks" in r.stderr
+    _same_arrays(grouped_local, tmp_path)
+
+
+def test_bad_dispatch_is_refused(tmp_path):
+    r = subprocess.run(cmd(tmp_path, "k=1,2", "hydra.launcher.dispatch=slurm"),
+                       capture_output=True, text=True, env=ENV, timeout=300)  # fmt: skip
+    assert r.returncode == 2
+    assert "hydra.launcher.dispatch=slurm; allowed: local | ray | submitit" in r.stderr
+
+
+@pytest.mark.skipif(not plugin("hydra_optuna_sweeper"), reason="extra: nats_jax[optuna]")
+def test_tiny_optuna_study_through_the_batched_launcher(tmp_path):
+    """experiment=tune_travel, 2 batches of 2 proposals: each batch one launch of the
+    batched launcher (one program), every proposal's cell written, the app returning the
+    objective (targets found within objective.at metres per agent, recomputed here by
+    hand from results.npz) and Optuna's best value the best of them."""
+    import yaml
+
+    budget = 60.0
+    r = run(tmp_path, "experiment=tune_travel", "k=2", "hydra.sweeper.n_trials=4",
+            "hydra.sweeper.n_jobs=2", "hydra.sweeper.sampler.n_startup_trials=2",
+            f"objective.at={budget}")  # fmt: skip
+    assert r.stderr.count("Launching 2 jobs locally (batched)") == 2
+    assert r.stderr.count("2 cells in 1 programs") == 2
+    values = []
+    for job in sorted(p.parent for p in tmp_path.rglob("summary.json")):
+        s = store.load_result(str(job))
+        z = np.load(job / "results.npz")
+        per_agent = z["travel"].mean(axis=-1)  # (trials, T) metres per agent
+        by_hand = np.mean(
+            [f[w][-1] if w.any() else 0.0 for f, w in zip(z["found"], per_agent <= budget)]
+        )
+        assert s["objective"] == pytest.approx(by_hand, abs=1e-12)
+        values.append(by_hand)
+    assert len(values) == 4
+    best = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
+    assert best["best_value"] == pytest.approx(max(values), abs=1e-12)
+    assert set(best["best_params"]) == {"reward.alpha", "reward.radius"}

@@ -125,3 +125,26 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     assert differ >= 2  # the four cells are not one cell's arrays four times
     uniform = batch.plan(cfgs[:1] + cfgs[1:2])  # one noise model: its static program
     assert uniform[0].spec.one_sided is True and uniform[0].spec.estimate is None
+
+
+def test_travel_settings_batched_give_the_shared_programs_arrays(monkeypatch):
+    """Cells that all have a travel term run their alpha and radius batched, as one
+    program run (an Optuna batch of proposals): the arrays of the programs that share
+    them (one run per setting, programs.SHARED), bit for bit."""
+    base = {**TINY, "T": 16, "sim": {"speed": 1.0}}
+    cfgs = [{**base, "reward": {"alpha": a, "radius": r}} for a, r in
+            [(0.1, None), (0.3, 2.5), (1.0, None), (0.3, None)]]  # fmt: skip
+    runs = [config.build(c) for c in cfgs]
+    spec = runs[0].spec
+    assert all(r.spec == spec for r in runs)
+    params = [r.params for r in runs]
+    plans = runner._plans(spec, params, 4, None)
+    assert len(plans) == 1 and plans[0][-1] is True  # one batched run
+    batched = runner.run_cells(spec, params, [5] * 4, 4)
+    monkeypatch.setattr(programs, "has_travel", lambda p: False)
+    assert len(runner._plans(spec, params, 4, None)) == 4  # one run per setting
+    shared = runner.run_cells(spec, params, [5] * 4, 4)
+    for a, b in zip(batched, shared):
+        for x, y in zip(a.records, b.records):
+            np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(batched[0].records.action, batched[2].records.action)

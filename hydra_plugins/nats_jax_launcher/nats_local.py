@@ -24,8 +24,9 @@ import time
 from collections import defaultdict
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 from hydra.core.config_store import ConfigStore
@@ -75,6 +76,17 @@ class NatsLocalLauncherConf:
     _target_: str = "hydra_plugins.nats_jax_launcher.nats_local.NatsLocalLauncher"
     batch: bool = True
     compile_workers: int | None = None  # threads compiling programs; null: one per core
+    # Where the groups run (`dispatch`): local (this process), ray (one Ray task per
+    # group or slice) or submitit (one submitit job per group or slice: SLURM, or the
+    # local executor). group_size: at most this many cells per task or job (null: a
+    # whole group).
+    dispatch: str = "local"
+    group_size: int | None = None
+    ray_address: str | None = None  # ray.init(address=...): null a new local cluster
+    ray_init: dict[str, Any] = field(default_factory=dict)  # more ray.init arguments
+    submitit_folder: str = "${hydra.sweep.dir}/.submitit/%j"
+    submitit_cluster: str | None = None  # submitit.AutoExecutor's: null auto, slurm, local
+    submitit_params: dict[str, Any] = field(default_factory=dict)  # update_parameters(...)
 
 
 ConfigStore.instance().store(
@@ -82,10 +94,42 @@ ConfigStore.instance().store(
 )
 
 
+DISPATCH = ("local", "ray", "submitit")
+
+
 class NatsLocalLauncher(Launcher):
-    def __init__(self, batch: bool = True, compile_workers: int | None = None) -> None:
+    def __init__(
+        self,
+        batch: bool = True,
+        compile_workers: int | None = None,
+        dispatch: str = "local",
+        group_size: int | None = None,
+        ray_address: str | None = None,
+        ray_init: dict | None = None,
+        submitit_folder: str = ".submitit/%j",
+        submitit_cluster: str | None = None,
+        submitit_params: dict | None = None,
+    ) -> None:
+        if dispatch not in DISPATCH:
+            print(
+                f"nats-sim: error: invalid config: hydra.launcher.dispatch={dispatch}; "
+                f"allowed: {' | '.join(DISPATCH)}",
+                file=sys.stderr,
+            )
+            sys.exit(2)
+        if group_size is not None and (not isinstance(group_size, int) or group_size < 1):
+            print(
+                f"nats-sim: error: invalid config: hydra.launcher.group_size={group_size}; "
+                "allowed: null or an integer >= 1",
+                file=sys.stderr,
+            )
+            sys.exit(2)
         self.batch = batch
         self.compile_workers = compile_workers or os.cpu_count() or 1
+        self.dispatch, self.group_size = dispatch, group_size
+        self.ray_address, self.ray_init = ray_address, dict(ray_init or {})
+        self.submitit_folder, self.submitit_cluster = submitit_folder, submitit_cluster
+        self.submitit_params = dict(submitit_params or {})
         self.config = self.task_function = self.hydra_context = None
 
     def setup(self, *, hydra_context, task_function, config) -> None:
@@ -182,7 +226,6 @@ class NatsLocalLauncher(Launcher):
     def _batched(self, tasks, run) -> dict[int, JobReturn]:
         """Runs the pending cells group by group, each group's jobs right after it."""
         from nats_jax import batch, store
-        from nats_jax.policies import PolicyError
 
         with timed("check"):
             pending = [
@@ -198,53 +241,22 @@ class NatsLocalLauncher(Launcher):
         )
         for g, group in enumerate(groups):
             members = [pending[m] for m in group.members]
-            # Cells another process holds are left to it (their jobs wait for them);
-            # one it finished meanwhile is not computed again.
-            mine = [i for i in members if store.lock(tasks[i][0], wait=False)]
-            todo = [
-                i
-                for i in mine
-                if not (tasks[i][1]["resume"] and store.complete_result(*tasks[i]) is not None)
-            ]
-            try:
-                t0 = time.perf_counter()
-                compiled_s = compiling[g].result() if g in compiling else 0.0
-                STUDY["compile"] += time.perf_counter() - t0  # waiting for it
-                STUDY["compile_threads"] += compiled_s
-                if todo:
-                    try:
-                        stats = batch.run_group(
-                            group,
-                            [tasks[i][1] for i in todo],
-                            f"batch {g + 1}/{len(groups)}: {len(todo)} cells of "
-                            f"{group.spec.policy}",
-                            log=log.info,
-                            compiled_s=compiled_s,
-                        )
-                    except PolicyError as e:  # users' code (nats_jax.checks): one line
-                        cells_ = ", ".join(f"#{i}" for i in todo)
-                        print(
-                            f"nats-sim: error: cells {cells_}: run refused, not written: {e}",
-                            file=sys.stderr,
-                        )
-                        sys.exit(2)
-                    cells, compile_s, run_s = (
-                        cells + len(todo),
-                        compile_s + stats["compile_s"],
-                        run_s + stats["run_s"],
-                    )
-                    STUDY["compile"] += stats["compile_s"] - compiled_s  # compiled here
-                    STUDY["run"] += stats["run_s"]
-                for i in members:
-                    with timed("jobs"):
-                        runs[i] = run(i)
-                    if i in mine:  # released job by job, in job order: two processes
-                        mine.remove(i)  # that each wait for a cell the other holds
-                        store.unlock(tasks[i][0])  # would wait forever otherwise
-            finally:
-                batch.forget()
-                for i in mine:
-                    store.unlock(tasks[i][0])
+            t0 = time.perf_counter()
+            compiled_s = compiling[g].result() if g in compiling else 0.0
+            STUDY["compile"] += time.perf_counter() - t0  # waiting for it
+            STUDY["compile_threads"] += compiled_s
+            stats = run_unit(
+                group, {i: tasks[i] for i in members}, run,
+                f"batch {g + 1}/{len(groups)}", compiled_s,
+            )  # fmt: skip
+            runs.update(stats.pop("runs"))
+            cells, compile_s, run_s = (
+                cells + stats["cells"],
+                compile_s + stats["compile_s"],
+                run_s + stats["run_s"],
+            )
+            STUDY["compile"] += stats["compile_s"] - compiled_s  # compiled here
+            STUDY["run"] += stats["run_s"]
         if groups:
             log.info(
                 f"{cells} cells in {len(groups)} programs: compile {compile_s:.1f} s"
@@ -273,11 +285,164 @@ class NatsLocalLauncher(Launcher):
         from nats_jax import batch
 
         try:
-            runs = self._batched(tasks, run) if self.batch else {}
+            if self.dispatch != "local":
+                runs = self._dispatched(tasks, configs, job_overrides, initial_job_idx)
+            else:
+                runs = self._batched(tasks, run) if self.batch else {}
             with timed("jobs"):
                 return [runs[i] if i in runs else run(i) for i in range(n)]
         finally:
             batch.forget_runs()
+
+    def _units(self, tasks) -> list[tuple]:
+        """(group, indices of its pending cells) of every task or job to dispatch: the
+        batched launcher's groups, each cut into slices of at most group_size cells."""
+        from nats_jax import batch, store
+
+        pending = [
+            i
+            for i, (out, task) in enumerate(tasks)
+            if not (task["resume"] and store.complete_result(out, task) is not None)
+        ]
+        units = []
+        for group in batch.plan([tasks[i][1] for i in pending]):
+            members = [pending[m] for m in group.members]
+            size = self.group_size or len(members)
+            units += [(group, members[k : k + size]) for k in range(0, len(members), size)]
+        return units
+
+    def _dispatched(self, tasks, configs, job_overrides, initial_job_idx) -> dict:
+        """Runs each unit (`_units`) as one Ray task or one submitit job: in its own
+        process it runs the unit's program and then its cells' jobs (`remote_unit`:
+        the same locks, resume and files as here); returns their JobReturns."""
+        from hydra.core.singleton import Singleton
+
+        units = self._units(tasks)
+        STUDY["cells"] += len(tasks)
+        state = Singleton.get_state()
+        n = len(configs)
+        payloads = [
+            dict(
+                singletons=state,
+                hydra_context=self.hydra_context,
+                task_function=self.task_function,
+                hydra_logging=self.config.hydra.hydra_logging,
+                verbose=self.config.hydra.verbose,
+                group=group,
+                cells={
+                    i: (tasks[i], configs[i], job_overrides[i], initial_job_idx) for i in members
+                },
+                n=n,
+                desc=f"unit {u + 1}/{len(units)}",
+            )
+            for u, (group, members) in enumerate(units)
+        ]
+        log.info(
+            f"{sum(len(m) for _, m in units)} pending cells in {len(units)} units: "
+            f"{len(units)} {'Ray tasks' if self.dispatch == 'ray' else 'submitit jobs'}"
+        )
+        if not payloads:
+            return {}
+        if self.dispatch == "ray":
+            import ray
+
+            if not ray.is_initialized():
+                ray.init(address=self.ray_address, **self.ray_init)
+            fn = ray.remote(remote_unit)
+            results = ray.get([fn.remote(p) for p in payloads])
+        else:
+            import submitit
+
+            executor = submitit.AutoExecutor(
+                folder=self.submitit_folder, cluster=self.submitit_cluster
+            )
+            executor.update_parameters(**self.submitit_params)
+            jobs = [executor.submit(remote_unit, p) for p in payloads]
+            results = [job.result() for job in jobs]
+        runs = {}
+        for r in results:
+            runs.update(r)
+        return runs
+
+
+def run_unit(group, cells: dict, run, desc: str, compiled_s: float = 0.0) -> dict:
+    """Runs one group (or a slice of it) and then its cells' jobs, in this process.
+    cells: job index -> (job folder, task config); run(i) runs job i. Cells another
+    process holds are left to it (their jobs wait for them); one finished meanwhile is
+    not computed again; each lock is released right after its job. Returns {"runs":
+    job index -> JobReturn, "cells", "compile_s", "run_s"}."""
+    from nats_jax import batch, store
+    from nats_jax.policies import PolicyError
+
+    mine = [i for i in cells if store.lock(cells[i][0], wait=False)]
+    todo = [
+        i
+        for i in mine
+        if not (cells[i][1]["resume"] and store.complete_result(*cells[i]) is not None)
+    ]
+    out = {"runs": {}, "cells": len(todo), "compile_s": compiled_s, "run_s": 0.0}
+    try:
+        if todo:
+            try:
+                stats = batch.run_group(
+                    group,
+                    [cells[i][1] for i in todo],
+                    f"{desc}: {len(todo)} cells of {group.spec.policy}",
+                    log=log.info,
+                    compiled_s=compiled_s,
+                )
+            except PolicyError as e:  # users' code (nats_jax.checks): one line
+                cells_ = ", ".join(f"#{i}" for i in todo)
+                print(
+                    f"nats-sim: error: cells {cells_}: run refused, not written: {e}",
+                    file=sys.stderr,
+                )
+                sys.exit(2)
+            out.update(compile_s=stats["compile_s"], run_s=stats["run_s"])
+        for i in cells:
+            with timed("jobs"):
+                out["runs"][i] = run(i)
+            if i in mine:  # released job by job, in job order: two processes
+                mine.remove(i)  # that each wait for a cell the other holds
+                store.unlock(cells[i][0])  # would wait forever otherwise
+    finally:
+        batch.forget()
+        for i in mine:
+            store.unlock(cells[i][0])
+    return out
+
+
+def remote_unit(payload: dict) -> dict:
+    """A dispatched unit in a Ray worker or submitit job: Hydra's globals as in the
+    launching process, then `run_unit` with the launcher's job runner; returns job index
+    -> JobReturn."""
+    from hydra.core.singleton import Singleton
+
+    import nats_jax
+
+    nats_jax.use_host_devices()
+    Singleton.set_state(payload["singletons"])
+    setup_globals()
+    hydra_context, task_function = payload["hydra_context"], payload["task_function"]
+    cells, n = payload["cells"], payload["n"]
+
+    def run(i):
+        (_, _), cfg, overrides, initial_job_idx = cells[i]
+        log.info(
+            f"cell {i + 1}/{n} #{initial_job_idx + i}: {' '.join(filter_overrides(overrides))}"
+        )
+        ret = run_job(hydra_context, task_function, cfg)
+        configure_log(payload["hydra_logging"], payload["verbose"])
+        return ret
+
+    configure_log(payload["hydra_logging"], payload["verbose"])
+    group = payload["group"]
+    import jax
+
+    jax.config.update("jax_enable_x64", group.precision == "float64")
+    tasks = {i: cells[i][0] for i in cells}
+    out = run_unit(group, tasks, run, payload["desc"])
+    return out["runs"]
 
 
 def _task_container(cfg) -> dict:
