@@ -70,8 +70,9 @@ def plan(configs: list[dict]) -> list[Group]:
         run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
+        noise = spec.one_sided if _reads_noise_model(spec.policy) else None
         key = (
-            dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=None, estimate=None),
+            dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=noise, estimate=None),
             run.trials,
             run.precision,
             run.memory_mb,
@@ -93,6 +94,21 @@ def plan(configs: list[dict]) -> list[Group]:
         )
         for (_, trials, precision, memory_mb, _), members in groups.items()
     ]
+
+
+def _reads_noise_model(policy: str) -> bool:
+    """The policy's decisions read the noise model (its module sets READS_NOISE_MODEL,
+    e.g. nats_exact's error table): its cells keep one program per model, where a
+    traced model would round its transcendental terms differently (a select of both
+    sides fuses differently), not bit for bit the static program's."""
+    import importlib
+
+    from nats_jax.policies import module_name
+
+    try:
+        return bool(getattr(importlib.import_module(module_name(policy)), "READS_NOISE_MODEL", 0))
+    except ImportError:
+        return False
 
 
 def _same(values):

@@ -169,7 +169,8 @@ def _same_arrays(a, b, cells=4):
 def grouped_local(tmp_path_factory):
     """The local batched launcher's sweep of GROUPED (the reference arrays)."""
     d = tmp_path_factory.mktemp("grouped") / "local"
-    assert "4 cells in 2 programs" in "".join(run(d, *GROUPED).stderr)
+    r = run(d, *GROUPED)
+    assert "4 cells in 2 programs" in r.stdout + r.stderr
     return d
 
 
@@ -181,10 +182,11 @@ def test_groups_dispatched_as_submitit_jobs(tmp_path, grouped_local):
     args = [*GROUPED, "hydra.launcher.dispatch=submitit", "hydra.launcher.submitit_cluster=local",
             "+hydra.launcher.submitit_params.timeout_min=10"]  # fmt: skip
     r = run(tmp_path, *args)
-    assert "4 pending cells in 2 units: 2 submitit jobs" in r.stderr
+    assert "4 pending cells in 2 units: 2 submitit jobs" in r.stdout + r.stderr
     assert len(list((tmp_path / ".submitit").glob("*/*_submitted.pkl"))) == 2
     _same_arrays(grouped_local, tmp_path)
-    assert "0 pending cells in 0 units" in run(tmp_path, *args).stderr
+    r = run(tmp_path, *args)
+    assert "0 pending cells in 0 units" in r.stdout + r.stderr
 
 
 @pytest.mark.slow
@@ -195,7 +197,7 @@ def test_group_slices_dispatched_as_ray_tasks(tmp_path, grouped_local):
     r = run(tmp_path, *GROUPED, "hydra.launcher.dispatch=ray", "hydra.launcher.group_size=1",
             "+hydra.launcher.ray_init.num_cpus=2",
             "+hydra.launcher.ray_init.include_dashboard=false", timeout=900)  # fmt: skip
-    assert "4 pending cells in 4 units: 4 Ray tasks" in r.stderr
+    assert "4 pending cells in 4 units: 4 Ray tasks" in r.stdout + r.stderr
     _same_arrays(grouped_local, tmp_path)
 
 
@@ -218,8 +220,9 @@ def test_tiny_optuna_study_through_the_batched_launcher(tmp_path):
     r = run(tmp_path, "experiment=tune_travel", "k=2", "hydra.sweeper.n_trials=4",
             "hydra.sweeper.n_jobs=2", "hydra.sweeper.sampler.n_startup_trials=2",
             f"objective.at={budget}")  # fmt: skip
-    assert r.stderr.count("Launching 2 jobs locally (batched)") == 2
-    assert r.stderr.count("2 cells in 1 programs") == 2
+    out = r.stdout + r.stderr
+    assert out.count("Launching 2 jobs locally (batched)") == 2
+    assert out.count("2 cells in 1 programs") == 2
     values = []
     for job in sorted(p.parent for p in tmp_path.rglob("summary.json")):
         s = store.load_result(str(job))

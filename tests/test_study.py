@@ -98,16 +98,15 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     """One program for cells of both noise models and both estimates (batch.plan's, the
     spec leaving them to the cells' traced Params.one_sided / Params.llr; the two
     estimates recorded by one simulation) gives each cell the arrays of its own static
-    program, bit for bit. nats_exact reads the noise model
-    in its decisions too (its error table) and runs on the pyramid sensor's readings."""
+    program, bit for bit (rnd: cheap to compile; the readings, the clip evidence of the
+    llr estimate and both estimates are the simulator's, not the policy's)."""
     from nats_jax import batch
 
     cfgs = [
-        {**TINY, "T": 16, "policy": {"name": "nats_exact"}, "noise": {"model": m, "sigma2": 0.05},
-         "estimate": e}
+        {**TINY, "policy": {"name": "rnd"}, "noise": {"model": m, "sigma2": 0.05}, "estimate": e}
         for m in ("one_sided", "gaussian")
         for e in ("policy", "llr")
-    ]  # fmt: skip
+    ]
     (group,) = batch.plan(cfgs)
     assert group.spec.one_sided is None and group.spec.estimate is None
     runs = [config.build(c) for c in cfgs]
@@ -123,8 +122,27 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
             np.testing.assert_array_equal(x, y)
         differ += not np.array_equal(got.records.partial, traced[0].records.partial)
     assert differ >= 2  # the four cells are not one cell's arrays four times
-    uniform = batch.plan(cfgs[:1] + cfgs[1:2])  # one noise model: its static program
+    uniform = batch.plan(cfgs[:2])  # one noise model: its static program
     assert uniform[0].spec.one_sided is True and uniform[0].spec.estimate is None
+
+
+def test_a_policy_that_reads_the_noise_model_keeps_a_program_per_model():
+    """nats_exact's decisions read the noise model (its error table's normal tails): a
+    traced model would round them differently from the static program (a select of two
+    fused sides), so its cells keep one program per noise model; the estimate is still
+    traced."""
+    from nats_jax import batch
+
+    cfgs = [
+        {**TINY, "policy": {"name": p}, "noise": {"model": m}, "estimate": e}
+        for p in ("nats_exact", "nats")
+        for m in ("one_sided", "gaussian")
+        for e in ("policy", "llr")
+    ]
+    groups = batch.plan(cfgs)
+    got = sorted((g.spec.policy, g.spec.one_sided, g.spec.estimate, len(g.members)) for g in groups)
+    assert got == [("nats", None, None, 4), ("nats_exact", False, None, 2),
+                   ("nats_exact", True, None, 2)]  # fmt: skip
 
 
 def test_travel_settings_batched_give_the_shared_programs_arrays(monkeypatch):
