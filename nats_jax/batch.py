@@ -70,7 +70,7 @@ def plan(configs: list[dict]) -> list[Group]:
         run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
-        noise = spec.one_sided if _reads_noise_model(spec.policy) else None
+        noise = spec.one_sided if _static_noise_model(spec.policy) else None
         key = (
             dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=noise, estimate=None),
             run.trials,
@@ -96,19 +96,21 @@ def plan(configs: list[dict]) -> list[Group]:
     ]
 
 
-def _reads_noise_model(policy: str) -> bool:
-    """The policy's decisions read the noise model (its module sets READS_NOISE_MODEL,
-    e.g. nats_exact's error table): its cells keep one program per model, where a
-    traced model would round its transcendental terms differently (a select of both
-    sides fuses differently), not bit for bit the static program's."""
+def _static_noise_model(policy: str) -> bool:
+    """The policy's module sets STATIC_NOISE_MODEL: its cells keep one program per noise
+    model, where with the model traced its arrays were not bit for bit the static
+    program's (a select of both models' readings changes how XLA fuses and rounds the
+    policy's transcendental terms: nats_exact's error table, rsi under Gaussian noise in
+    experiment=noise_robustness)."""
     import importlib
 
     from nats_jax.policies import module_name
 
     try:
-        return bool(getattr(importlib.import_module(module_name(policy)), "READS_NOISE_MODEL", 0))
+        module = importlib.import_module(module_name(policy))
     except ImportError:
         return False
+    return bool(getattr(module, "STATIC_NOISE_MODEL", False))
 
 
 def _same(values):

@@ -126,11 +126,11 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     assert uniform[0].spec.one_sided is True and uniform[0].spec.estimate is None
 
 
-def test_a_policy_that_reads_the_noise_model_keeps_a_program_per_model():
-    """nats_exact's decisions read the noise model (its error table's normal tails): a
-    traced model would round them differently from the static program (a select of two
-    fused sides), so its cells keep one program per noise model; the estimate is still
-    traced."""
+def test_a_policy_with_a_static_noise_model_keeps_a_program_per_model():
+    """nats_exact (and rsi) set STATIC_NOISE_MODEL: with the model traced their arrays
+    were not bit for bit the static program's (nats_exact's error table rounds its
+    normal tails differently in a select of two fused sides), so their cells keep one
+    program per noise model; the estimate is still traced."""
     from nats_jax import batch
 
     cfgs = [

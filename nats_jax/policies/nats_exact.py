@@ -155,7 +155,7 @@ def error_table(beta_t, lo, band_var, mu_s, one_sided: bool):
 
 
 NEEDS = "cells"  # the belief reads per-cell sums and clip evidence (one-hot readings)
-READS_NOISE_MODEL = True  # decisions read it: one program per noise model (batch.plan)
+STATIC_NOISE_MODEL = True  # one program per noise model (batch.plan): not traced
 
 
 def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:

@@ -67,6 +67,9 @@ from nats_jax.types import Params, Policy, Spec, View, policy
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
 
 
+STATIC_NOISE_MODEL = True  # one program per noise model (batch.plan): not traced
+
+
 def scores(prec, hy, mu_s):
     """(M,) log-likelihood ratio l_m of "the target is at m" against "cell m is empty"."""
     return mu_s * hy - 0.5 * mu_s**2 * prec
