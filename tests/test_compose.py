@@ -17,15 +17,22 @@ from omegaconf import OmegaConf, open_dict
 
 from hydra_plugins.nats_jax_launcher import nats_local
 from hydra_plugins.nats_jax_launcher.compose import Composer
+from nats_jax import app
 
 nats_local.register()  # our launcher and sweeper configs, as the app registers them
 setup_globals()  # the ${hydra:...} and ${now:...} resolvers
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXPERIMENTS = sorted(
-    os.path.basename(p)[:-5]
-    for p in glob.glob(os.path.join(ROOT, "conf", "experiment", "*.yaml"))
-    if not os.path.basename(p).startswith("_")
+    name
+    for name in (
+        os.path.basename(p)[:-5]
+        for p in glob.glob(os.path.join(ROOT, "conf", "experiment", "*.yaml"))
+        if not os.path.basename(p).startswith("_")
+    )
+    # the basic sweeper's grids; an experiment with its own sweeper (tune_travel:
+    # Optuna's proposals, composed by that sweeper) has no grid of cells
+    if app._experiment_sweeper([f"experiment={name}"]) == [f"experiment={name}"]
 )
 
 
