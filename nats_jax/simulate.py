@@ -301,10 +301,13 @@ class Simulator:
     def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
-        ests = [self.estimate(stats, clip, params, belief)]
-        if self.both:  # both estimates scored, stacked (2,): [policy, llr] (runner.run_cells
-            #            keeps each cell's; the cells of a pair then share one simulation)
-            ests = [self.estimate(stats, clip, params._replace(llr=x), belief) for x in (0, 1)]
+        # Both estimates scored where the spec leaves it to the cells, stacked (2,):
+        # [policy, llr] (runner.run_cells keeps each cell's; a pair shares one simulation)
+        both = (0, 1) if self.both else (None,)
+        ests = [
+            self.estimate(stats, clip, params if x is None else params._replace(llr=x), belief)
+            for x in both
+        ]
         scores = [(est == (s.beta > 0), est & (s.beta > 0)) for est in ests]
         pick = (lambda x: x[0]) if len(ests) == 1 else jnp.stack
         return Record(
