@@ -63,14 +63,16 @@ def take(config: dict):
 
 def plan(configs: list[dict]) -> list[Group]:
     """The cells of `configs` (each valid, see config.build) grouped by the program that
-    runs them."""
+    runs them: cells that differ only in J (async: padded), the noise model or the
+    estimate share one (those two traced where they differ, see `_same`)."""
     groups: dict = {}
     for i, cfg in enumerate(configs):
         run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
+        noise = spec.one_sided if _static_noise_model(spec.policy) else None
         key = (
-            dataclasses.replace(spec, J=0) if pad else spec,
+            dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=noise, estimate=None),
             run.trials,
             run.precision,
             run.memory_mb,
@@ -79,7 +81,12 @@ def plan(configs: list[dict]) -> list[Group]:
         groups.setdefault(key, []).append((i, spec))
     return [
         Group(
-            dataclasses.replace(members[0][1], J=max(s.J for _, s in members)),
+            dataclasses.replace(
+                members[0][1],
+                J=max(s.J for _, s in members),
+                one_sided=_same(s.one_sided for _, s in members),
+                estimate=_same(s.estimate for _, s in members),
+            ),
             trials,
             precision,
             memory_mb,
@@ -89,6 +96,31 @@ def plan(configs: list[dict]) -> list[Group]:
     ]
 
 
+def _static_noise_model(policy: str) -> bool:
+    """The policy's module sets STATIC_NOISE_MODEL: its cells keep one program per noise
+    model, where with the model traced its arrays were not bit for bit the static
+    program's (a select of both models' readings changes how XLA fuses and rounds the
+    policy's transcendental terms: nats_exact's error table, rsi under Gaussian noise in
+    experiment=noise_robustness)."""
+    import importlib
+
+    from nats_jax.policies import module_name
+
+    try:
+        module = importlib.import_module(module_name(policy))
+    except ImportError:
+        return False
+    return bool(getattr(module, "STATIC_NOISE_MODEL", False))
+
+
+def _same(values):
+    """The members' common value, or None where they differ: the noise model and the
+    estimate are then traced, each cell's `Params.one_sided` / `Params.llr` (one program
+    for both, the arrays of the two; a group where all agree runs the static program)."""
+    values = set(values)
+    return values.pop() if len(values) == 1 else None
+
+
 def compile_group(group: Group, configs: list[dict]) -> float:
     """Compiles the program(s) run_group(group, configs) will run (from a thread, beside
     other groups' compiles and runs; the caller sets the group's precision first);
@@ -96,7 +128,10 @@ def compile_group(group: Group, configs: list[dict]) -> float:
     from nats_jax.runner import compile_cells
 
     runs = [build(cfg) for cfg in configs]
-    return compile_cells(group.spec, [r.params for r in runs], group.trials, group.memory_mb)
+    return compile_cells(
+        group.spec, [r.params for r in runs], group.trials, group.memory_mb,
+        [r.seed for r in runs],
+    )  # fmt: skip
 
 
 def run_group(

@@ -332,6 +332,8 @@ def build(cfg: Mapping) -> Run:
         detect_threshold=v["noise.detect_threshold"],
         risk=v["reward.risk"],
         budget=v["sim.budget"],
+        one_sided=v["noise.model"] == "one_sided",
+        llr=v["estimate"] == "llr",
     )
     validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
     return Run(
@@ -528,6 +530,13 @@ def _reporting(cfg, T: int):
         paired,
         "null or two policy names [a, b]",
     )
+    metric, at = _get(cfg, "objective.metric"), _get(cfg, "objective.at")
+    if metric == "full_recovery":
+        _check(at is not None and float(at) == int(at) and 1 <= at <= T, "objective.at", at,
+               f"an integer T in [1, T={T}] with objective.metric=full_recovery")  # fmt: skip
+    elif metric == "found_by_budget":
+        _check(at is not None and at >= 0, "objective.at", at,
+               "a travel budget in metres >= 0 with objective.metric=found_by_budget")  # fmt: skip
     return list(_list(cfg, "thresholds", float, "a list of numbers in (0, 1)"))
 
 
@@ -663,13 +672,16 @@ def make_params(
     detect_threshold=_D.noise.detect_threshold,
     risk=_D.reward.risk,
     budget=_D.sim.budget,
+    one_sided=_D.noise.model == "one_sided",
+    llr=_D.estimate == "llr",
 ) -> Params:
     """Traced parameters as arrays of the current default float dtype (set x64 first);
     defaults those of the schema (the paper's cell).
 
     n_agents None means every one of the spec's J agent slots takes part; speed None
     means travel takes no time; radius None means every action is a candidate;
-    fail_times lists agents 0, 1, ...'s failure times (None or inf: never)."""
+    fail_times lists agents 0, 1, ...'s failure times (None or inf: never); one_sided
+    and llr are read only by a program whose spec leaves them to the cell (Spec)."""
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(
@@ -695,4 +707,6 @@ def make_params(
         detect_threshold=num(-np.inf if detect_threshold is None else detect_threshold),
         risk=num(risk),
         budget=num(np.inf if budget is None else budget),
+        one_sided=jnp.asarray(bool(one_sided)),
+        llr=jnp.asarray(bool(llr)),
     )

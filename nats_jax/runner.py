@@ -55,9 +55,10 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     """(visible source, cell indices, padded cell slots, trials per chunk) of each program
     run_cells runs for these cells (see there)."""
     chunk = programs.hints(spec).trial_chunk
+    travel = all(programs.has_travel(p) for p in params)  # batched (programs.SHARED)
     groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
-        shared = tuple(float(getattr(p, f)) for f in programs.SHARED)
+        shared = () if travel else tuple(float(getattr(p, f)) for f in programs.SHARED)
         alone = (c,) if chunk is not None else ()  # Hints.trial_chunk: one cell at a time
         groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
     plans = []
@@ -72,20 +73,44 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
         n_dev = jax.local_device_count()
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
-        plans.append((visible, idx, slots, per_chunk))
+        plans.append((visible, idx, slots, per_chunk, travel))
     return plans
 
 
+def _simulations(spec: Spec, params: list[Params], seeds: list[int] | None):
+    """(the cells to simulate, each cell's index among them). Where the spec records both
+    estimates (Spec.estimate None: Record's full, partial and found stacked (2,), policy
+    and llr), cells that differ only in the estimate (Params.llr) and share their seed
+    are one simulation; otherwise every cell is its own."""
+    if spec.estimate is not None:
+        return list(range(len(params))), list(range(len(params)))
+    sims: dict = {}
+    of = []
+    for c, p in enumerate(params):
+        leaves = jax.tree.leaves(p._replace(llr=False))
+        key = (None if seeds is None else seeds[c],) + tuple(
+            (np.asarray(x).dtype.str, np.asarray(x).tobytes()) for x in leaves
+        )
+        of.append(sims.setdefault(key, len(sims)))
+    first = {i: c for c, i in reversed(list(enumerate(of)))}
+    return [first[i] for i in range(len(sims))], of
+
+
 def compile_cells(
-    spec: Spec, params: list[Params], trials: int, memory_mb: float | None = None
+    spec: Spec,
+    params: list[Params],
+    trials: int,
+    memory_mb: float | None = None,
+    seeds: list[int] | None = None,
 ) -> float:
-    """Compiles (or finds) the programs run_cells(spec, params, ..., trials, memory_mb)
+    """Compiles (or finds) the programs run_cells(spec, params, seeds, trials, memory_mb)
     will run, without running them; returns the seconds spent. Safe to call from a
     thread (XLA compiles outside the GIL): the launcher compiles a sweep's programs
     side by side, and the next group's while the current one runs."""
     t0 = time.perf_counter()
-    for visible, _, slots, per_chunk in _plans(spec, params, trials, memory_mb):
-        stacked = programs.stack_params([params[c] for c in slots])
+    params = [params[c] for c in _simulations(spec, params, seeds)[0]]
+    for visible, _, slots, per_chunk, travel in _plans(spec, params, trials, memory_mb):
+        stacked = programs.stack_params([params[c] for c in slots], travel)
         programs.program(spec, len(slots), per_chunk, stacked, visible)
     return time.perf_counter() - t0
 
@@ -98,14 +123,43 @@ def run_cells(
     progress=None,
     memory_mb: float | None = None,
 ) -> list[CellResult]:
+    """Runs every trial of several cells that share `spec` (see `_run_cells`). A spec
+    that records both estimates (Spec.estimate None, `_simulations`) simulates the two
+    cells of a pair once and gives each its estimate's scores (and half the times)."""
+    sims, of = _simulations(spec, params, seeds)
+    if spec.estimate is not None:
+        return _run_cells(spec, params, seeds, trials, progress, memory_mb)
+    res = _run_cells(spec, [params[c] for c in sims], [seeds[c] for c in sims], trials,
+                     progress, memory_mb)  # fmt: skip
+    out = []
+    for c, i in enumerate(of):
+        r, n, e = res[i], of.count(i), int(bool(params[c].llr))
+        rec = r.records._replace(
+            full=r.records.full[..., e], partial=r.records.partial[..., e],
+            found=r.records.found[..., e],
+        )  # fmt: skip
+        out.append(r._replace(records=rec, compile_s=r.compile_s / n, run_s=r.run_s / n))
+    return out
+
+
+def _run_cells(
+    spec: Spec,
+    params: list[Params],
+    seeds: list[int],
+    trials: int,
+    progress=None,
+    memory_mb: float | None = None,
+) -> list[CellResult]:
     """Runs every trial of several cells that share `spec` as one compiled program per
     visibility source (vmap over cells, vmap over trials, scan over events).
 
     Cells are grouped by `visible_source` (latency > 0, drops) so that each runs the
     program it would run alone, and by the SHARED travel settings (the same program,
-    run once per group). A group's cell axis is padded to a power of two with copies of
-    its last cell (results cut), so that groups of 5 and 8 cells, or a resumed sweep's
-    leftovers, share one compiled program. Trials run in chunks when the whole batch would need
+    run once per group) unless every cell has a travel term (then they are batched
+    too, `programs.has_travel`: a tuning study's proposals run as one program run).
+    A group's cell axis is padded to a power of two with copies of its last cell
+    (results cut), so that groups of 5 and 8 cells, or a resumed sweep's leftovers,
+    share one compiled program. Trials run in chunks when the whole batch would need
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
     batch shape, so chunked, batched, padded and plain runs give identical arrays
@@ -117,11 +171,11 @@ def run_cells(
     plans = _plans(spec, params, trials, memory_mb)
     n = n_steps(spec)
     per_trial = n // programs.chunk_steps(spec)
-    total = sum(-(-trials // pc) * per_trial for *_, pc in plans)
+    total = sum(-(-trials // pc) * per_trial for *_, pc, _ in plans)
     done = 0
     results: list = [None] * len(params)
-    for visible, idx, slots, per_chunk in plans:
-        stacked = programs.stack_params([params[c] for c in slots])
+    for visible, idx, slots, per_chunk, travel in plans:
+        stacked = programs.stack_params([params[c] for c in slots], travel)
         fresh = not programs.is_cached(spec, len(slots), per_chunk, stacked, visible)
         prog = programs.program(spec, len(slots), per_chunk, stacked, visible)
         stacked = jax.device_put(stacked, prog.shared_sharding)

@@ -43,7 +43,7 @@ from nats_jax import checks, llr
 from nats_jax.policies import attach, make_policy
 from nats_jax.sensing import History, Sensor, require, scatter, team
 from nats_jax.types import Params, Policy, Spec, View
-from nats_jax.world import Grid, make_grid, sample_signal, sample_weighted
+from nats_jax.world import Grid, make_grid, noise_one_sided, sample_signal, sample_weighted
 
 
 class State(NamedTuple):
@@ -169,6 +169,8 @@ class Simulator:
             raise ValueError(f"visible={visible!r}; allowed: {', '.join(VISIBLE)}")
         self.spec = spec
         self.llr = spec.estimate == "llr"
+        self.both = spec.estimate is None  # a program for both estimates (batch.plan):
+        #                                    each cell's traced params.llr picks one
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
         if visibility is None and spec.terrain is not None:
             from nats_jax.terrain import for_spec
@@ -179,14 +181,14 @@ class Simulator:
         )
         self.sensor: Sensor = self.policy.sensor
         self.model = self.sensor.model
-        if self.llr:
+        if self.llr or self.both:
             require(self.sensor, "cells", "estimate=llr")
         # A belief that reads the clip evidence (`belief.uses_clip`, nats_exact) is called
         # belief(*stats, params, clip), and its View carries the agent's clip sums.
         self.clip_belief = bool(getattr(self.policy.belief, "uses_clip", False))
         if self.clip_belief:
             require(self.sensor, "cells", f"policy {spec.policy!r}")
-        self.keep_clip = self.llr or self.clip_belief
+        self.keep_clip = self.llr or self.both or self.clip_belief
         if visible == "received" and not self.model.running:
             visible = "history"  # no running sums to keep per agent: the same data
         self.visible = visible
@@ -225,7 +227,8 @@ class Simulator:
             w = jnp.where(valid, 1.0 / var, 0.0)
         y = jnp.where(y <= params.detect_threshold, 0.0, y)  # DESIGN 13's detector
         keep = self.keep_clip
-        wc = llr.clip_evidence(y, w, params.mu_s, self.spec.one_sided) if keep else None
+        one_sided = noise_one_sided(self.spec.one_sided, params)
+        wc = llr.clip_evidence(y, w, params.mu_s, one_sided) if keep else None
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
@@ -313,17 +316,27 @@ class Simulator:
             return llr.estimate(stats.prec, stats.hy, clip, params)
         if belief is None and self.clip_belief:
             belief = self.belief(stats, params, clip)
-        return self.policy.estimate(*stats, params, belief)
+        est = self.policy.estimate(*stats, params, belief)
+        if self.both:  # both computed, the cell's selected: the arrays of either program
+            est = jnp.where(params.llr, llr.estimate(stats.prec, stats.hy, clip, params), est)
+        return est
 
     def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
         """Metrics of the pooled data after a completion; an event with no completion
         (every agent has failed) repeats them with agent -1 and time inf."""
-        est = self.estimate(stats, clip, params, belief)
-        right = est == (s.beta > 0)
+        # Both estimates scored where the spec leaves it to the cells, stacked (2,):
+        # [policy, llr] (runner.run_cells keeps each cell's; a pair shares one simulation)
+        both = (0, 1) if self.both else (None,)
+        ests = [
+            self.estimate(stats, clip, params if x is None else params._replace(llr=x), belief)
+            for x in both
+        ]
+        scores = [(est == (s.beta > 0), est & (s.beta > 0)) for est in ests]
+        pick = (lambda x: x[0]) if len(ests) == 1 else jnp.stack
         return Record(
-            full=jnp.all(right),
-            partial=jnp.mean(right.astype(s.beta.dtype)),
-            found=jnp.sum(est & (s.beta > 0), dtype=jnp.int32),
+            full=pick([jnp.all(right) for right, _ in scores]),
+            partial=pick([jnp.mean(right.astype(s.beta.dtype)) for right, _ in scores]),
+            found=pick([jnp.sum(hit, dtype=jnp.int32) for _, hit in scores]),
             agent=jnp.where(valid, agent, -1),
             action=jnp.where(valid, s.action[agent], -1),
             time=jnp.where(valid, now, jnp.inf),

@@ -1,6 +1,7 @@
 """Study speed: programs compiled side by side are the programs compiled one by one
 (same compiled text, same arrays), and `nats-bench --study` splits a sweep's wall time."""
 
+import dataclasses
 import json
 import os
 import re
@@ -91,3 +92,77 @@ def test_study_splits_a_sweep_by_stage(tmp_path):
     assert abs(sum(st[s] for s in stages) - st["wall"]) < 1e-6
     assert st["compile"] > 0 and st["simulation"] > 0 and st["writing"] > 0
     assert len(list(tmp_path.glob("*/results.npz"))) == 2
+
+
+def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
+    """One program for cells of both noise models and both estimates (batch.plan's, the
+    spec leaving them to the cells' traced Params.one_sided / Params.llr; the two
+    estimates recorded by one simulation) gives each cell the arrays of its own static
+    program, bit for bit (rnd: cheap to compile; the readings, the clip evidence of the
+    llr estimate and both estimates are the simulator's, not the policy's)."""
+    from nats_jax import batch
+
+    cfgs = [
+        {**TINY, "policy": {"name": "rnd"}, "noise": {"model": m, "sigma2": 0.05}, "estimate": e}
+        for m in ("one_sided", "gaussian")
+        for e in ("policy", "llr")
+    ]
+    (group,) = batch.plan(cfgs)
+    assert group.spec.one_sided is None and group.spec.estimate is None
+    runs = [config.build(c) for c in cfgs]
+    sims, _ = runner._simulations(group.spec, [r.params for r in runs], [3] * 4)
+    assert len(sims) == 2  # both estimates of a noise model: one simulation
+    traced = runner.run_cells(group.spec, [r.params for r in runs], [3] * 4, 4)
+    differ = 0
+    for run, got in zip(runs, traced):
+        assert run.spec == dataclasses.replace(group.spec, one_sided=run.spec.one_sided,
+                                               estimate=run.spec.estimate)  # fmt: skip
+        alone = runner.run_cell(run.spec, run.params, 3, 4)
+        for x, y in zip(got.records, alone.records):
+            np.testing.assert_array_equal(x, y)
+        differ += not np.array_equal(got.records.partial, traced[0].records.partial)
+    assert differ >= 2  # the four cells are not one cell's arrays four times
+    uniform = batch.plan(cfgs[:2])  # one noise model: its static program
+    assert uniform[0].spec.one_sided is True and uniform[0].spec.estimate is None
+
+
+def test_a_policy_with_a_static_noise_model_keeps_a_program_per_model():
+    """nats_exact (and rsi) set STATIC_NOISE_MODEL: with the model traced their arrays
+    were not bit for bit the static program's (nats_exact's error table rounds its
+    normal tails differently in a select of two fused sides), so their cells keep one
+    program per noise model; the estimate is still traced."""
+    from nats_jax import batch
+
+    cfgs = [
+        {**TINY, "policy": {"name": p}, "noise": {"model": m}, "estimate": e}
+        for p in ("nats_exact", "nats")
+        for m in ("one_sided", "gaussian")
+        for e in ("policy", "llr")
+    ]
+    groups = batch.plan(cfgs)
+    got = sorted((g.spec.policy, g.spec.one_sided, g.spec.estimate, len(g.members)) for g in groups)
+    assert got == [("nats", None, None, 4), ("nats_exact", False, None, 2),
+                   ("nats_exact", True, None, 2)]  # fmt: skip
+
+
+def test_travel_settings_batched_give_the_shared_programs_arrays(monkeypatch):
+    """Cells that all have a travel term run their alpha and radius batched, as one
+    program run (an Optuna batch of proposals): the arrays of the programs that share
+    them (one run per setting, programs.SHARED), bit for bit."""
+    base = {**TINY, "T": 16, "sim": {"speed": 1.0}}
+    cfgs = [{**base, "reward": {"alpha": a, "radius": r}} for a, r in
+            [(0.1, None), (0.3, 2.5), (1.0, None), (0.3, None)]]  # fmt: skip
+    runs = [config.build(c) for c in cfgs]
+    spec = runs[0].spec
+    assert all(r.spec == spec for r in runs)
+    params = [r.params for r in runs]
+    plans = runner._plans(spec, params, 4, None)
+    assert len(plans) == 1 and plans[0][-1] is True  # one batched run
+    batched = runner.run_cells(spec, params, [5] * 4, 4)
+    monkeypatch.setattr(programs, "has_travel", lambda p: False)
+    assert len(runner._plans(spec, params, 4, None)) == 4  # one run per setting
+    shared = runner.run_cells(spec, params, [5] * 4, 4)
+    for a, b in zip(batched, shared):
+        for x, y in zip(a.records, b.records):
+            np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(batched[0].records.action, batched[2].records.action)

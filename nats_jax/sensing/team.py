@@ -38,7 +38,7 @@ import numpy as np
 
 from nats_jax import reward
 from nats_jax.sensing import Sensor, pyramid
-from nats_jax.world import ActionTable, Grid, observe
+from nats_jax.world import ActionTable, Grid, noise_one_sided, observe
 
 KINDS = ("ground", "aerial")
 GROUND_SCALE = (0.2, 1.0, 4.0, 9.0)  # variance / sigma2 at Chebyshev distance d = 0..3
@@ -212,7 +212,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
             c,
             jnp.zeros(Q, jnp.int32),
             ok,
-            observe(key, beta, c, ok, var, params.mu_s, spec.one_sided),
+            observe(key, beta, c, ok, var, params.mu_s, noise_one_sided(spec.one_sided, params)),
         )
 
     def render(a):
@@ -237,11 +237,13 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     return sensor
 
 
-def measure(team: Team, key, beta, a, params, agent, pos, one_sided: bool):
+def measure(team: Team, key, beta, a, params, agent, pos, one_sided: bool | None):
     """The reading of agent `agent` (of its kind, at cell pos) taking action a:
-    (cells (Q,), var (Q,) with its noise scale, valid (Q,), y (Q,))."""
+    (cells (Q,), var (Q,) with its noise scale, valid (Q,), y (Q,)); one_sided None: the
+    cell's traced noise model (`world.noise_one_sided`)."""
     c, var, ok = team.read(team.kind[agent], pos, a, params)
     var = var * team.scale[agent].astype(var.dtype)
+    one_sided = noise_one_sided(one_sided, params)
     return c, var, ok, observe(key, beta, c, ok, var, params.mu_s, one_sided)
 
 
