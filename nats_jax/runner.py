@@ -55,7 +55,10 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     """(visible source, cell indices, padded cell slots, trials per chunk) of each program
     run_cells runs for these cells (see there)."""
     chunk = programs.hints(spec).trial_chunk
-    travel = all(programs.has_travel(p) for p in params)  # batched (programs.SHARED)
+    # Travel settings batched (programs.SHARED) only where every cell travels and they
+    # differ: cells that share them keep the plain program (no new compile for a number).
+    values = {tuple(float(getattr(p, f)) for f in programs.SHARED) for p in params}
+    travel = len(values) > 1 and all(programs.has_travel(p) for p in params)
     groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
         shared = () if travel else tuple(float(getattr(p, f)) for f in programs.SHARED)

@@ -10,6 +10,8 @@ import sys
 
 import numpy as np
 
+from nats_jax.simulate import Record
+
 SCRIPT = r"""
 import sys
 import jax
@@ -48,7 +50,7 @@ def _run(tmp_path, devices: int) -> dict:
 
 def test_two_host_devices_equal_one(tmp_path):
     one, two = _run(tmp_path, 1), _run(tmp_path, 2)
-    assert one.keys() == two.keys() and len(one) == 14
+    assert one.keys() == two.keys() and len(one) == 2 * len(Record._fields)
     for k in one:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
     assert one["0_full"].shape == (5, 30)
