@@ -55,6 +55,11 @@ CELL_KEYS = {
     "mu_s": "mu_s",
     "estimate": "estimate",
     "sensing": "sensing.kind",
+    "team": "team.kind",  # the team's name stands for its agents, scales and speeds
+    "targets": "world.targets",
+    "risk": "reward.risk",
+    "budget": "sim.budget",
+    "detect_threshold": "noise.detect_threshold",
 }
 THRESHOLDS = (0.5, 0.7)
 KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")
@@ -150,7 +155,9 @@ def load_jobs(
         rest = {
             k: v
             for k, v in flat.items()
-            if k not in CELL_KEYS.values() and k.split(".")[0] not in REPORT_ONLY
+            if k not in CELL_KEYS.values()
+            and k.split(".")[0] not in REPORT_ONLY
+            and not k.startswith("team.")  # named by team.kind (conf/team/)
         }
         rest["code version"] = summary.get("provenance", {}).get("code")
         jobs.append({"path": path, "cell": cell, "rest": rest, "summary": summary})

@@ -201,3 +201,23 @@ def test_noise_kind_lines_per_policy_and_estimate(tmp_path):
     assert pick[("one_sided", 0.05, "llr")] == 3 and pick[("one_sided", 0.05, "policy")] is None
     for ext in ("png", "pdf"):
         assert (tmp_path / f"figure.{ext}").stat().st_size > 5000
+
+
+def test_teams_are_cell_coordinates(tmp_path):
+    """guts_field sweeps team=guts4,guts8 (and STAR's settings): the team's name, the
+    target placement, risk weight, budget and detection threshold are cell coordinates,
+    and a team's agents/scales/speeds go with its name (no 'jobs differ' refusal)."""
+    for name, agents in (("guts4", ["ground"] * 3 + ["aerial"]), ("guts8", ["ground"] * 8)):
+        team = {"kind": name, "agents": agents, "scales": [1.0] * len(agents)}
+        write_job(tmp_path / name, FULL_A, team=team, world={"targets": "stealthy"})
+    write_job(tmp_path / "risk", FULL_B, team={"kind": "guts4"}, **{"reward.risk": 1.0})
+    info = agg.aggregate([str(tmp_path)], str(tmp_path / "out"), kind="curves")
+    assert info["jobs"] == 3
+    rows = agg.read_csv(str(tmp_path / "out" / "table.csv"))
+    cells = {(r["team"], r["targets"], r["risk"]) for r in rows}
+    assert cells == {("guts4", "stealthy", None), ("guts8", "stealthy", None), ("guts4", None, 1.0)}
+    # A team's details are not coordinates of their own: one name, two teams, refused.
+    x = {"kind": "guts8", "agents": ["aerial"]}
+    write_job(tmp_path / "x", FULL_A, team=x, world={"targets": "stealthy"})
+    with pytest.raises(agg.AggregateError, match="appears twice"):
+        agg.aggregate([str(tmp_path)], str(tmp_path / "out2"), kind="curves")
