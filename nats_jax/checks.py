@@ -23,10 +23,27 @@ known (not traced), and otherwise flags every trial (VARIANT), always.
 from __future__ import annotations
 
 import functools
+import importlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+def module_make(name: str, kind: str, error: type, signature: str):
+    """(module, make) of a user's (or built-in) component module `name`; `error` (one line
+    naming the module) when it cannot be imported or has no callable `make`. kind:
+    "policy" or "sensor"; signature: the `make` it should have, for the message."""
+    try:
+        module = importlib.import_module(name)
+    except Exception as e:  # an import error inside the module is the module's fault too
+        raise error(
+            f"{kind} module {name!r} cannot be imported ({type(e).__name__}: {e})"
+        ) from None
+    make = getattr(module, "make", None)
+    if not callable(make):
+        raise error(f"{kind} module {name!r} has no function {signature}")
+    return module, make
 
 
 class PolicyError(ValueError):

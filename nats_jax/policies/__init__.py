@@ -12,12 +12,11 @@ one line.
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from importlib import resources
 
 from nats_jax import sensing
-from nats_jax.checks import PolicyError, guard
+from nats_jax.checks import PolicyError, guard, module_make
 from nats_jax.types import Policy, Spec
 from nats_jax.world import ActionTable, Grid
 
@@ -48,15 +47,7 @@ def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
     imported, has no `make`, its `make` returns something that is not a Policy, or it
     cannot act with the sensor (`attach`)."""
     name = module_name(spec.policy)
-    try:
-        module = importlib.import_module(name)
-    except Exception as e:  # an import error inside the module is the module's fault too
-        raise PolicyError(
-            f"policy module {name!r} cannot be imported ({type(e).__name__}: {e})"
-        ) from None
-    make = getattr(module, "make", None)
-    if not callable(make):
-        raise PolicyError(f"policy module {name!r} has no function make(spec, sensor) -> Policy")
+    module, make = module_make(name, "policy", PolicyError, "make(spec, sensor) -> Policy")
     if sensor is None:
         sensor = sensing.load(spec, grid, visibility)
     _require(sensor, getattr(module, "NEEDS", None), spec)

@@ -36,6 +36,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from nats_jax.checks import module_make
 from nats_jax.world import ActionTable, Grid
 
 BUILTIN = ("pyramid", "region")  # modules of this package (conf/sensing/ has a file each)
@@ -144,17 +145,9 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
     if getattr(spec, "team", None) is not None:  # a team replaces the sensing (DESIGN 13)
         return importlib.import_module("nats_jax.sensing.team").make(spec, grid, visibility)
     name = module_name(spec.sensing)
-    try:
-        module = importlib.import_module(name)
-    except Exception as e:  # an import error inside the module is the module's fault too
-        raise SensorError(
-            f"sensor module {name!r} cannot be imported ({type(e).__name__}: {e})"
-        ) from None
-    make = getattr(module, "make", None)
-    if not callable(make):
-        raise SensorError(
-            f"sensor module {name!r} has no function make(spec, grid, visibility=None) -> Sensor"
-        )
+    _, make = module_make(
+        name, "sensor", SensorError, "make(spec, grid, visibility=None) -> Sensor"
+    )
     try:
         sensor = make(spec, grid, visibility)
     except SensorError:
