@@ -9,6 +9,7 @@ calls its `init` once per chunk of trials and its `run` once per chunk of events
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -160,6 +161,35 @@ def use_compile_cache():
     jax.config.update("jax_compilation_cache_dir", where)
 
 
+def unrolled_threefry():
+    """Lowers JAX's threefry2x32 hash on CPU unrolled, in an outlined function, as JAX
+    does on every other platform, instead of its CPU default (a 5-step rolled loop).
+    Integer operations only (uint32 adds, xors, rotations): every random draw keeps its
+    bits. What changes is the compile: a rolled loop is a while loop of its own per
+    random call (a simulation step has about a dozen: keys folded and split, the
+    readings, the jitter, the policy's draws), each with its body's kernels, copies and
+    loop state; unrolled, a call is one elementwise kernel. Measured on the paper cell's
+    programs (docs/study.md): init 35-65 % and run 15-60 % less compile time. Process-wide
+    (a lowering rule); called once, before the first program is traced. Where JAX's
+    internals moved (another version), the default lowering stays."""
+    with _LOCK:
+        if _UNROLLED:
+            return
+        _UNROLLED.append(True)
+        try:
+            from jax._src.random import threefry2x32 as tf
+            from jax.interpreters import mlir
+
+            rule, prim = tf._threefry2x32_lowering_rule, tf.threefry2x32_p
+        except (ImportError, AttributeError):  # pragma: no cover (another JAX)
+            return
+        mlir.register_lowering(prim, rule, platform="cpu", inline=False)
+
+
+_LOCK = threading.Lock()
+_UNROLLED: list = []
+
+
 def program(
     spec: Spec, cells: int, trials: int, params: Params, visible: str = "pooled"
 ) -> Program:
@@ -175,6 +205,7 @@ def program(
         return _PROGRAMS[key]
     axes = CELL_AXES_TRAVEL if params.alpha.ndim else CELL_AXES  # stack_params(travel=)
     use_compile_cache()
+    unrolled_threefry()
     env = make(spec, visible=visible)
     chunk = chunk_steps(spec)
 
