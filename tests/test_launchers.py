@@ -47,6 +47,26 @@ def plugin(name):
     return importlib.util.find_spec(f"hydra_plugins.{name}") is not None
 
 
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """The address of one local Ray cluster (2 CPUs, started here, stopped after the
+    module) that this module's Ray tests connect their sweeps to: starting a cluster is
+    most of a small Ray sweep's time. Each sweep is its own Ray job (its own workers)."""
+    ray = pytest.importorskip("ray")
+    saved = {k: os.environ.get(k) for k in ("JAX_PLATFORMS", "MPLBACKEND")}
+    os.environ.update(JAX_PLATFORMS="cpu", MPLBACKEND="Agg")  # the workers' environment
+    try:
+        ctx = ray.init(num_cpus=2, include_dashboard=False)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k)
+            else:
+                os.environ[k] = v
+    yield ctx.address_info["gcs_address"]
+    ray.shutdown()
+
+
 def test_local_batched_launcher_matches_unbatched(tmp_path):
     """The default launcher batches the 8 cells into one program (J padded to 3); the
     arrays equal those of running the cells one by one."""
@@ -104,16 +124,12 @@ def test_submitit_local_launcher(tmp_path):
     not plugin("hydra_ray_launcher"),
     reason="hydra-ray-launcher not installed (extra: nats_jax[ray])",
 )
-def test_ray_launcher_local_cluster(tmp_path):
-    run(
-        tmp_path,
-        *SWEEP,
-        AGG,
-        "hydra/launcher=ray",
-        "+hydra.launcher.ray.init.num_cpus=2",
-        "+hydra.launcher.ray.init.include_dashboard=false",
-        timeout=900,
-    )
+def test_ray_launcher_local_cluster(tmp_path, ray_cluster):
+    """Hydra's Ray launcher (a task per cell) on the module's local Ray cluster (the
+    launcher's default object store size is for a cluster it starts: null here)."""
+    run(tmp_path, *SWEEP, AGG, "hydra/launcher=ray",
+        f"hydra.launcher.ray.init.address='{ray_cluster}'",
+        "+hydra.launcher.ray.init.object_store_memory=null", timeout=900)  # fmt: skip
     check_sweep(tmp_path)
 
 
@@ -191,12 +207,12 @@ def test_groups_dispatched_as_submitit_jobs(tmp_path, grouped_local):
 
 @pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray missing")
-def test_group_slices_dispatched_as_ray_tasks(tmp_path, grouped_local):
-    """hydra.launcher.dispatch=ray on a local Ray cluster, group_size=1: each slice of a
-    group (here one cell) one Ray task; the local launcher's arrays."""
+def test_group_slices_dispatched_as_ray_tasks(tmp_path, grouped_local, ray_cluster):
+    """hydra.launcher.dispatch=ray on a local Ray cluster (the module's, through
+    hydra.launcher.ray_address), group_size=1: each slice of a group (here one cell) one
+    Ray task; the local launcher's arrays."""
     r = run(tmp_path, *GROUPED, "hydra.launcher.dispatch=ray", "hydra.launcher.group_size=1",
-            "+hydra.launcher.ray_init.num_cpus=2",
-            "+hydra.launcher.ray_init.include_dashboard=false", timeout=900)  # fmt: skip
+            f"hydra.launcher.ray_address='{ray_cluster}'", timeout=900)  # fmt: skip
     assert "4 pending cells in 4 units: 4 Ray tasks" in r.stdout + r.stderr
     _same_arrays(grouped_local, tmp_path)
 

@@ -166,3 +166,41 @@ def test_travel_settings_batched_give_the_shared_programs_arrays(monkeypatch):
         for x, y in zip(a.records, b.records):
             np.testing.assert_array_equal(x, y)
     assert not np.array_equal(batched[0].records.action, batched[2].records.action)
+
+
+def test_unrolled_threefry_keeps_every_draw():
+    """programs.unrolled_threefry (threefry2x32 lowered unrolled on CPU: fewer kernels to
+    compile) gives the bits of JAX's rolled CPU lowering for the kinds of draws a trial
+    makes (keys folded in and split, uniforms, normals, a choice, raw bits), batched as
+    a program batches them; the rolled loop (a while loop per draw) is gone."""
+    import jax.numpy as jnp
+    from jax._src.random import threefry2x32 as tf
+    from jax.interpreters import mlir
+
+    def draws(key):
+        k1, k2 = jax.random.split(jax.random.fold_in(key, 3))
+        return (
+            jax.random.uniform(k1, (7,)),
+            jax.random.normal(k2, (5, 3)),
+            jax.random.choice(jax.random.fold_in(k2, 1), 10, (4,)),
+            jax.random.bits(k1, (3,)),
+        )
+
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(7), i))(jnp.arange(6))
+
+    def lowered():  # a new function each time: lowered with the rule registered now
+        return jax.jit(jax.vmap(lambda k: draws(k))).lower(keys)
+
+    programs.unrolled_threefry()
+    unrolled = lowered()
+    mlir.register_lowering(tf.threefry2x32_p, tf._threefry2x32_cpu_lowering_rule, platform="cpu")
+    try:
+        rolled = lowered()
+    finally:  # the process's programs keep the unrolled lowering
+        mlir.register_lowering(
+            tf.threefry2x32_p, tf._threefry2x32_lowering_rule, platform="cpu", inline=False
+        )
+    assert "stablehlo.while" in rolled.as_text()
+    assert "stablehlo.while" not in unrolled.as_text()
+    for a, b in zip(unrolled.compile()(keys), rolled.compile()(keys)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
