@@ -168,8 +168,9 @@ def unrolled_threefry():
     bits. What changes is the compile: a rolled loop is a while loop of its own per
     random call (a simulation step has about a dozen: keys folded and split, the
     readings, the jitter, the policy's draws), each with its body's kernels, copies and
-    loop state; unrolled, a call is one elementwise kernel. Measured on the paper cell's
-    programs (docs/study.md): init 35-65 % and run 15-60 % less compile time. Process-wide
+    loop state; unrolled, a call is one elementwise kernel (the paper cell's nats step:
+    255 -> 185 kernels, 12 -> 2 loops; noise_robustness's compile about 40 % shorter,
+    docs/study.md). Process-wide
     (a lowering rule); called once, before the first program is traced. Where JAX's
     internals moved (another version), the default lowering stays."""
     with _LOCK:
