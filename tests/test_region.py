@@ -232,6 +232,7 @@ def _build(**kw):
         ({"sensing.sides": [0]}, "sensing.sides"),
         ({"policy.name": "bints"}, "policy"),
         ({"sbl.gamma0": 1e8}, "sbl.gamma0"),
+        ({"noise.sigma2": 0.001}, "noise.sigma2"),
         ({"policy.name": "point", "sensing.sides": [2, 4]}, "sensing.sides"),
         ({"sensing.kind": "cones"}, "sensing.kind"),
         ({"estimate": "llr"}, "estimate"),
@@ -377,3 +378,44 @@ def test_region_32x32_runs_end_to_end():
     rec = _rollout(run)
     assert rec.full.shape == (2, 6) and np.isfinite(np.asarray(rec.partial)).all()
     assert (np.asarray(rec.action) >= 0).all() and (np.asarray(rec.action) < 3740).all()
+
+
+def _hot_spots(X, sq, R, sigma2, seed):
+    """R readings piled on a few cells: every side-1 and side-2 square over a random
+    cell, four at a time (repeated and nested rows, K's condition ~1e8 at gamma = 1e4)."""
+    rng = np.random.default_rng(seed)
+    acts = []
+    while len(acts) < R:
+        l, h = rng.integers(0, 7, 2)
+        over = (sq.l0 <= l) & (sq.l0 + sq.side > l) & (sq.h0 <= h) & (sq.h0 + sq.side > h)
+        acts += list(rng.choice(np.where(over & (sq.side <= 2))[0], 4))
+    a = np.array(acts[:R])
+    beta = np.zeros(X.shape[1])
+    beta[rng.choice(X.shape[1], 3, replace=False)] = 1.0
+    y = X[a] @ beta + np.sqrt(sigma2) * rng.normal(size=R)
+    return X[a] / np.sqrt(sigma2), y / np.sqrt(sigma2)
+
+
+def test_float32_factor_survives_an_ill_conditioned_k(x64, monkeypatch):
+    """K = I + Z Gamma Z^T with sigma2 = 0.001, gamma = 1e4 and repeated, nested rows:
+    float32 Schur complements of `inverse_cholesky` lose positivity (without the
+    eigenvalue floor of its leaves, S >= I, the posterior is NaN), with the floor W is
+    finite and the float32 posterior matches float64
+    (mu to 1e-4, var to 1e-4 absolute, the same support estimate)."""
+    _, sq, X = _rows(8, 8)
+    f32 = jnp.float32
+    for seed in range(4):
+        Z, u = _hot_spots(X, sq, 64, 0.001, seed)
+        K = np.eye(64) + 1e4 * Z @ Z.T
+        with monkeypatch.context() as m:  # no floor: the plain LAPACK leaves break down
+            m.setattr(region, "_leaf_floor", lambda S: jnp.full_like(S, jnp.nan))
+            plain = region.posterior_rows(jnp.asarray(Z, f32), jnp.asarray(u, f32))
+            assert not np.isfinite(np.asarray(plain.mu)).all(), seed
+        W = np.asarray(region.inverse_cholesky(jnp.asarray(K, f32)), np.float64)
+        assert np.isfinite(W).all()
+        ref = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
+        p = region.posterior_rows(jnp.asarray(Z, jnp.float32), jnp.asarray(u, jnp.float32))
+        assert all(np.isfinite(np.asarray(x)).all() for x in p), seed
+        assert np.abs(np.asarray(p.mu) - np.asarray(ref.mu)).max() < 1e-4, seed
+        assert np.abs(np.asarray(p.var) - np.asarray(ref.var)).max() < 1e-4, seed
+        assert (sbl.support_estimate(p.mu) == sbl.support_estimate(ref.mu)).all()

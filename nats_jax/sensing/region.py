@@ -28,7 +28,11 @@ decisions cost little.
 Float32: the variance gamma - gamma^2 ||C e_m||^2 cancels when gamma is huge and the cell is
 well observed; with gamma0 <= 1e4 it is accurate to ~1e-5 (float64 agrees, tested), at
 the default gamma0 = 1e8 it is not, so `sensing=region` sets sbl.gamma0 = 1e4 and
-validation refuses a larger gamma0 in float32.
+validation refuses a larger gamma0 in float32. K's condition number grows with
+gamma / sigma2 (repeated and nested squares): at 1e4 / 0.005 it reaches ~1e7 and float32
+Schur complements can lose positivity; the factor's leaves then fall back to an
+eigenvalue floor (`_leaf_floor`, exact in real arithmetic, where S >= I), and validation
+refuses gamma0 / sigma2 > RATIO in float32.
 
 All functions are pure and un-jitted; the simulator vmaps them over agents and trials.
 """
@@ -47,6 +51,9 @@ from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
 GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
+# Float32: the largest gamma0 / sigma2 (K's condition grows with it; beyond, the factor's
+# Schur complements lose positivity even with the floor of `_leaf_floor`, measured).
+RATIO = 2.0e6
 REGION_CHUNK = 32  # trials per chunk (Hints.trial_chunk, see `make`)
 # Grids of at least BOX_CELLS cells form K from box sums (`box_gram`); below, the dense
 # product is cheaper on XLA CPU (8 x 8: the window table and the gather cost more than
@@ -160,10 +167,17 @@ class Posterior(NamedTuple):
     var: jax.Array  # (M,) diag(V)
     gamma: jax.Array  # (M,)
     D: jax.Array  # (R, M) C Gamma, C = W Z
-    W: jax.Array  # (R, R) W = L^-1, L the lower Cholesky factor of K = I + Z Gamma Z^T
+    W: jax.Array  # (R, R) W K W^T = I for K = I + Z Gamma Z^T (`inverse_cholesky`)
 
 
 LEAF = 8  # `inverse_cholesky` factors blocks of at most this size with LAPACK
+
+
+def _leaf_floor(S) -> jax.Array:
+    """F with F S F^T = I for S >= I (any Schur complement of K = I + Z Gamma Z^T):
+    S = V diag(lam) V^T, F = diag(max(lam, 1))^-1/2 V^T."""
+    lam, V = jnp.linalg.eigh(S)
+    return jnp.swapaxes(V, -1, -2) / jnp.sqrt(jnp.maximum(lam, 1.0))[..., :, None]
 
 
 def inverse_cholesky(K) -> jax.Array:
@@ -176,11 +190,20 @@ def inverse_cholesky(K) -> jax.Array:
     whole K at 64-128 rows (batches of 64), the same accuracy (||W K W^T - I|| ~ 3e-7
     in float32 either way). The LAPACK leaves stall XLA CPU on two host devices
     (docs/repro/two_host_devices.py); unrolled leaves ran there but made the posterior
-    1.5-1.8x dearer (docs/results/region.md), so region runs on one CPU device."""
+    1.5-1.8x dearer (docs/results/region.md), so region runs on one CPU device.
+
+    Every Schur complement S of K = I + Z Gamma Z^T satisfies S >= I (K >= I, so
+    (K^-1)_22 <= I). Where float32 rounding leaves a leaf not positive definite (LAPACK's
+    factor is NaN), that leaf alone takes `_leaf_floor`: eigenvalues floored at 1,
+    exact in real arithmetic (where it never triggers), and W K W^T = I holds with
+    W's leaf no longer triangular (nothing needs it to be). Finite leaves keep LAPACK's
+    factor to the bit."""
     n = K.shape[-1]
     if n <= LEAF:
         eye = jnp.broadcast_to(jnp.eye(n, dtype=K.dtype), K.shape)
-        return solve_triangular(jnp.linalg.cholesky(K), eye, lower=True)
+        W = solve_triangular(jnp.linalg.cholesky(K), eye, lower=True)
+        ok = jnp.all(jnp.isfinite(W), axis=(-1, -2), keepdims=True)
+        return jnp.where(ok, W, _leaf_floor(K))
     h = n // 2
     A, B, C = K[..., :h, :h], K[..., h:, :h], K[..., h:, h:]
     WA = inverse_cholesky(A)
@@ -395,6 +418,14 @@ def validate(spec, params, options: dict):
             "sbl.gamma0",
             gamma0,
             f"<= {GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
+        )
+    sigma2 = float(params.sigma2)
+    if params.gamma0.dtype != jnp.float64 and gamma0 > RATIO * sigma2:
+        return (
+            "noise.sigma2",
+            sigma2,
+            f">= sbl.gamma0 / {RATIO:g} = {gamma0 / RATIO:g} with sensing=region in float32 "
+            "(K's factor breaks down beyond; a smaller sbl.gamma0 or precision=float64)",
         )
     return None
 
