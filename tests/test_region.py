@@ -12,9 +12,9 @@ from nats_jax.simulate import make, trial_keys
 from nats_jax.world import make_grid
 
 
-def _rows(n1, n2, sides=region.SIDES):
+def _rows(n1, n2, sides=region.SIDES, kind="squares"):
     grid = make_grid(n1, n2, 1.0)
-    sq = region.squares(n1, n2, sides)
+    sq = region.shapes(n1, n2, sides, kind)
     return grid, sq, region.rows(grid, sq)
 
 
@@ -30,12 +30,10 @@ def _data(X, t, sigma2, seed=0, k=2):
 
 def test_actions_order_rows_and_positions():
     grid, sq, X = _rows(5, 4, (1, 2, 8))
-    assert sq.sides == (1, 2)  # 8 does not fit
+    assert sq.sizes == ((1, 1), (2, 2))  # 8 does not fit
     assert len(sq.l0) == 20 + 4 * 3
     # side, then h0, then l0
-    assert (
-        (sq.side[:20] == 1).all() and (sq.h0[:5] == 0).all() and list(sq.l0[:5]) == [0, 1, 2, 3, 4]
-    )
+    assert (sq.w[:20] == 1).all() and (sq.h0[:5] == 0).all() and list(sq.l0[:5]) == [0, 1, 2, 3, 4]
     assert np.allclose(np.linalg.norm(X, axis=1), 1.0)
     a = 20 + 1 * 4 + 2  # side 2, h0 = 1, l0 = 2
     assert np.flatnonzero(X[a]).tolist() == [7, 8, 12, 13]
@@ -44,20 +42,48 @@ def test_actions_order_rows_and_positions():
     assert (np.sort(tab.cells[a][tab.valid[a]]) == [7, 8, 12, 13]).all()
 
 
-@pytest.mark.parametrize("shape,sides", [((16, 16), (1, 2, 4, 8)), ((7, 5), (1, 3, 5))])
-def test_box_sums_are_the_rows_product(shape, sides):
-    grid, sq, X = _rows(*shape, sides)
+def test_rectangles_order_rows_and_positions():
+    """sensing.shapes=rectangles: every h x w box with h, w in the sides that fit (h <= n2,
+    w <= n1), sizes by h then w, each box by h0 then l0; x = 1/sqrt(h w)."""
+    grid, sq, X = _rows(5, 4, (1, 2, 5), "rectangles")
+    assert sq.sizes == ((1, 1), (1, 2), (1, 5), (2, 1), (2, 2), (2, 5))  # height 5 > n2
+    counts = [(4 - h + 1) * (5 - w + 1) for h, w in sq.sizes]
+    assert len(sq.l0) == sum(counts)
+    assert np.allclose(np.linalg.norm(X, axis=1), 1.0)
+    a = sum(counts[:2]) + 1  # the second 1 x 5 box: h0 = 1, l0 = 0
+    assert (sq.h[a], sq.w[a], sq.h0[a], sq.l0[a]) == (1, 5, 1, 0)
+    assert np.flatnonzero(X[a]).tolist() == [5, 6, 7, 8, 9]
+    assert np.allclose(X[a][X[a] > 0], 1 / np.sqrt(5))
+    tab = region.table(grid, (1, 2, 5), "rectangles")
+    assert tab.cells.shape == (len(sq.l0), 10) and tab.pos[a] == 1 * 5 + 2
+    b = sum(counts[:5]) + 2  # a 2 x 5 box, h0 = 2, l0 = 0: agent on (2, 2 + 0)
+    assert tab.pos[b] == 2 * 5 + 2 and sorted(tab.cells[b][tab.valid[b]]) == list(range(10, 20))
+    sqs = region.squares(5, 4, (1, 2, 5))
+    assert (region.rows(grid, sqs) == X[np.isin(np.arange(len(X)), _square_ids(sq))]).all()
+
+
+def _square_ids(sq):
+    return np.flatnonzero(sq.w == sq.h)
+
+
+@pytest.mark.parametrize(
+    "shape,sides,kind",
+    [((16, 16), (1, 2, 4, 8), "squares"), ((7, 5), (1, 3, 5), "squares"),
+     ((7, 5), (1, 2, 3, 7), "rectangles")],
+)  # fmt: skip
+def test_box_sums_are_the_rows_product(shape, sides, kind):
+    grid, sq, X = _rows(*shape, sides, kind)
     F = np.random.default_rng(1).normal(size=(3, grid.M)).astype(np.float32)
-    got = np.asarray(region.box_sums(jnp.asarray(F), *shape, sq.sides))
+    got = np.asarray(region.box_sums(jnp.asarray(F), *shape, sq.sizes))
     assert np.abs(got - F @ X.T).max() < 1e-5
 
 
-def _box_data(n1, n2, sides, t, sigma2, seed):
-    """Square rows in float64 (1/s exact), as (action, scale, Z, u)."""
+def _box_data(n1, n2, sides, t, sigma2, seed, kind="squares"):
+    """Box rows in float64 (1/sqrt(h w) exact), as (action, scale, Z, u)."""
     grid = make_grid(n1, n2, 1.0)
-    sq = region.squares(n1, n2, sides)
+    sq = region.shapes(n1, n2, sides, kind)
     X = region.rows(grid, sq).astype(np.float64)
-    X[X > 0] = 1.0 / np.repeat(sq.side, (X > 0).sum(1))  # 1/s in float64
+    X[X > 0] = 1.0 / np.repeat(np.sqrt(sq.w * sq.h), (X > 0).sum(1))  # in float64
     rng = np.random.default_rng(seed)
     beta = np.zeros(grid.M)
     beta[rng.choice(grid.M, 2, replace=False)] = 1.0
@@ -68,12 +94,17 @@ def _box_data(n1, n2, sides, t, sigma2, seed):
     return region.boxes(grid, sq), a, scale, X[a] * scale[:, None], u
 
 
-@pytest.mark.parametrize("shape,sides", [((8, 8), (1, 2, 4, 8)), ((7, 5), (1, 3, 5))])
-def test_box_gram_is_the_dense_product(x64, shape, sides):
-    """Z Gamma Z^T from window sums of gamma over the squares' intersections (the box
-    structure) equals the dense product: float64 to 1e-12, float32 to 1e-6 relative
-    with gamma spread over [1, 1e4] (sums of positive terms)."""
-    bx, a, scale, Z, _ = _box_data(*shape, sides, 40, 0.1, seed=4)
+@pytest.mark.parametrize(
+    "shape,sides,kind",
+    [((8, 8), (1, 2, 4, 8), "squares"), ((7, 5), (1, 3, 5), "squares"),
+     ((8, 8), (1, 2, 4, 8), "rectangles"), ((7, 5), (1, 2, 3, 7), "rectangles")],
+)  # fmt: skip
+def test_box_gram_is_the_dense_product(x64, shape, sides, kind):
+    """Z Gamma Z^T from window sums of gamma over the boxes' intersections (the box
+    structure; rectangles meet in rectangles) equals the dense product: float64 to
+    1e-12, float32 to 1e-6 relative with gamma spread over [1, 1e4] (sums of positive
+    terms)."""
+    bx, a, scale, Z, _ = _box_data(*shape, sides, 40, 0.1, seed=4, kind=kind)
     gamma = np.random.default_rng(5).uniform(1.0, 1e4, Z.shape[1])
     ref = (Z * gamma) @ Z.T
     for dt, tol in ((jnp.float64, 1e-12), (jnp.float32, 1e-6)):
@@ -81,13 +112,15 @@ def test_box_gram_is_the_dense_product(x64, shape, sides):
         assert np.abs(np.asarray(got, np.float64) - ref).max() <= tol * np.abs(ref).max(), dt
 
 
-def test_box_posterior_is_the_dense_one(x64):
+@pytest.mark.parametrize("kind", ["squares", "rectangles"])
+def test_box_posterior_is_the_dense_one(x64, kind):
     """The posterior with the box-structured E-step against the (M, M) Cholesky form:
     float64 to 1e-7; float32 at gamma0 = 1e4 to 1e-4 in mu (of max(1, |mu|)) and 1e-5
     of gamma in the variance (measured: at most 2.3e-5 and 2.6e-6 at 8 x 8, sigma2 0.005,
-    128 readings; the dense float32 form errs alike)."""
+    128 readings; the dense float32 form errs alike), gamma to 1e-5 relative (rectangles:
+    1e-4, measured 2.0e-5)."""
     for sigma2, t in ((0.005, 128), (1.0, 30)):
-        bx, a, scale, Z, u = _box_data(8, 8, region.SIDES, t, sigma2, seed=t)
+        bx, a, scale, Z, u = _box_data(8, 8, region.SIDES, t, sigma2, seed=t, kind=kind)
         mu, cov, gamma = sbl.posterior_dense(
             jnp.asarray(Z.T @ Z), jnp.asarray(Z.T @ u), gamma0=region.GAMMA0
         )
@@ -106,7 +139,7 @@ def test_box_posterior_is_the_dense_one(x64):
             else:
                 assert np.abs(got[0] - mu).max() <= 1e-4 * max(1.0, np.abs(mu).max())
                 assert (np.abs(got[1] - var) <= 1e-5 * np.asarray(gamma)).all()
-                assert np.allclose(got[2], gamma, rtol=1e-5)
+                assert np.allclose(got[2], gamma, rtol=1e-5 if kind == "squares" else 1e-4)
 
 
 def test_measurement_space_posterior_is_the_dense_one(x64):
@@ -188,7 +221,7 @@ def test_reward_matches_monte_carlo():
             jnp.asarray(bt),
             post,
             sigma2,
-            lambda F: region.box_sums(F, n1, n2, sq.sides),
+            lambda F: region.box_sums(F, n1, n2, sq.sizes),
             jnp.asarray(X),
         )
     )
@@ -233,6 +266,11 @@ def _build(**kw):
         ({"policy.name": "bints"}, "policy"),
         ({"sbl.gamma0": 1e8}, "sbl.gamma0"),
         ({"noise.sigma2": 0.001}, "noise.sigma2"),
+        ({"sensing.shapes": "circles"}, "sensing.shapes"),
+        (
+            {"policy.name": "point", "sensing.shapes": "rectangles", "sensing.sides": [2, 4]},
+            "sensing.sides",
+        ),
         ({"policy.name": "point", "sensing.sides": [2, 4]}, "sensing.sides"),
         ({"sensing.kind": "cones"}, "sensing.kind"),
         ({"estimate": "llr"}, "estimate"),
@@ -305,16 +343,29 @@ def test_inverse_cholesky_is_the_inverse_factor(x64, n):
     assert np.abs(W32 @ K @ W32.swapaxes(-1, -2) - np.eye(n)).max() < 1e-5
 
 
-def test_ig_quad_forms_are_x_v_x(x64):
-    """x_a . V x_a of every square by window sums equals the dense V's (float64, 1e-9)."""
-    grid, sq, X = _rows(6, 5)
+@pytest.mark.parametrize("kind", ["squares", "rectangles"])
+def test_ig_quad_forms_and_reward_are_the_dense_ones(x64, kind):
+    """x_a . V x_a of every box by window sums equals the dense V's (float64, 1e-9), and
+    the reward L(a) (`expected_error`) DESIGN 11's formula with the dense V (1e-7)."""
+    grid, sq, X = _rows(6, 5, (1, 2, 3, 5), kind)
+    X = X.astype(np.float64)
+    X[X > 0] = 1.0 / np.repeat(np.sqrt(sq.w * sq.h), (X > 0).sum(1))
     Z, u = _data(X, 12, 0.5, seed=2)
     post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
-    box = lambda F: region.box_sums(F, 6, 5, sq.sides)  # noqa: E731
+    box = lambda F: region.box_sums(F, 6, 5, sq.sizes)  # noqa: E731
     q = np.asarray(region.quad_forms(post, box(post.D), jnp.asarray(X)))
     V = np.asarray(region.posterior_cov(post))
     ref = np.einsum("am,mn,an->a", X, V, X)
     assert np.abs(q - ref).max() <= 1e-9 * ref.max()
+    bt = np.zeros(grid.M)
+    bt[[3, 17]] = 1.0
+    L = np.asarray(region.expected_error(jnp.asarray(bt), post, 0.5, box, jnp.asarray(X)))
+    r = bt - np.asarray(post.mu)
+    v = X @ V  # (A, M): V x_a
+    g = 0.5 + q
+    xr = X @ r
+    dense = ((r[None] - v * (xr / g)[:, None]) ** 2).sum(1) + 0.5 * (v * v).sum(1) / g**2
+    assert np.abs(L - dense).max() <= 1e-7 * np.abs(dense).max()
 
 
 def test_ig_runs_deterministically():
@@ -387,8 +438,8 @@ def _hot_spots(X, sq, R, sigma2, seed):
     acts = []
     while len(acts) < R:
         l, h = rng.integers(0, 7, 2)
-        over = (sq.l0 <= l) & (sq.l0 + sq.side > l) & (sq.h0 <= h) & (sq.h0 + sq.side > h)
-        acts += list(rng.choice(np.where(over & (sq.side <= 2))[0], 4))
+        over = (sq.l0 <= l) & (sq.l0 + sq.w > l) & (sq.h0 <= h) & (sq.h0 + sq.h > h)
+        acts += list(rng.choice(np.where(over & (sq.w <= 2))[0], 4))
     a = np.array(acts[:R])
     beta = np.zeros(X.shape[1])
     beta[rng.choice(X.shape[1], 3, replace=False)] = 1.0
@@ -419,3 +470,16 @@ def test_float32_factor_survives_an_ill_conditioned_k(x64, monkeypatch):
         assert np.abs(np.asarray(p.mu) - np.asarray(ref.mu)).max() < 1e-4, seed
         assert np.abs(np.asarray(p.var) - np.asarray(ref.var)).max() < 1e-4, seed
         assert (sbl.support_estimate(p.mu) == sbl.support_estimate(ref.mu)).all()
+
+
+def test_region_rectangles_run_end_to_end():
+    """sensing.shapes=rectangles through the simulator (NATS, 6 x 6): finite results, and
+    the team senses rectangles that are not squares."""
+    run = _build(**{"sensing.shapes": "rectangles", "T": 16, "trials": 4})
+    env = make(run.spec, run.params)
+    sq = region.rectangles(6, 6, region.SIDES)
+    assert env.sensor.table.cells.shape[0] == len(sq.l0)
+    rec = _rollout(run)
+    assert np.isfinite(np.asarray(rec.partial)).all()
+    a = np.asarray(rec.action).ravel()
+    assert (sq.w[a] != sq.h[a]).any()

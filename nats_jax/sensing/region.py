@@ -1,11 +1,13 @@
-"""Region sensing (DESIGN 11): square actions, the dense SBL belief, the one-row reward.
+"""Region sensing (DESIGN 11): box actions, the dense SBL belief, the one-row reward.
 
 `make(spec, grid)` is the sensor (nats_jax.sensing): its statistics are the readings'
 rows by action and scale (`Stats`), gathered from the history, so the loop keeps no
 per-cell sums.
 
 An action senses an s x s square with one reading y = x . beta + N(0, sigma2), row
-x = 1/s on the square's cells (||x|| = 1). The belief is SBL (DESIGN 3) on dense rows.
+x = 1/s on the square's cells (||x|| = 1); with `sensing.shapes=rectangles` (SPATS's
+action set) every h x w rectangle with h and w in `sensing.sides`, x = 1/sqrt(h w). The
+belief is SBL (DESIGN 3) on dense rows.
 
 The posterior works in measurement space: with Z (R, M) the visible rows scaled by
 1/sqrt(sigma2) (zero rows for readings not seen) and u (R,) the readings scaled alike,
@@ -16,7 +18,7 @@ with C = W Z
 
 the same posterior as the Cholesky of diag(1/gamma) + Z^T Z (DESIGN 11) by Woodbury's
 identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. Rows are boxes, so
-Z Gamma Z^T is gamma's sums over the squares' pairwise intersections (`box_gram`, from
+Z Gamma Z^T is gamma's sums over the boxes' pairwise intersections (`box_gram`, from
 a table of window sums, O(S^2 M + R^2)); C = W Z stays a matrix product (the box forms
 of diag(Z^T K^-1 Z) cancel in float32, docs/results/region.md). K >= I for any
 gamma, so its factor never breaks down; padded and unseen rows are zero rows (an
@@ -61,48 +63,71 @@ REGION_CHUNK = 32  # trials per chunk (Hints.trial_chunk, see `make`)
 BOX_CELLS = 256
 
 
-class Squares(NamedTuple):
-    """The square actions of a grid (DESIGN 11 order: side, then h0, then l0)."""
+SHAPES = ("squares", "rectangles")  # sensing.shapes (default squares)
+
+
+class Shapes(NamedTuple):
+    """The box actions of a grid: each an h x w rectangle, h and w from the sides (squares:
+    h = w). DESIGN 11 order: size (sizes in order), then h0, then l0."""
 
     l0: np.ndarray  # int (A,) left column
     h0: np.ndarray  # int (A,) top row
-    side: np.ndarray  # int (A,)
-    sides: tuple  # the sides that fit, in the listed order
+    w: np.ndarray  # int (A,) width (columns)
+    h: np.ndarray  # int (A,) height (rows)
+    sizes: tuple  # the (h, w) sizes that fit, in order
 
 
-def squares(n1: int, n2: int, sides=SIDES) -> Squares:
-    """Every s x s square inside the grid for each s in `sides` that fits."""
-    fit = tuple(int(s) for s in sides if 1 <= s <= min(n1, n2))
-    l0, h0, side = [], [], []
-    for s in fit:
-        hh, ll = np.meshgrid(np.arange(n2 - s + 1), np.arange(n1 - s + 1), indexing="ij")
+def _boxes_of(n1: int, n2: int, sizes) -> Shapes:
+    l0, h0, w, h = [], [], [], []
+    for hs, ws in sizes:
+        hh, ll = np.meshgrid(np.arange(n2 - hs + 1), np.arange(n1 - ws + 1), indexing="ij")
         l0.append(ll.ravel())
         h0.append(hh.ravel())
-        side.append(np.full(ll.size, s))
+        w.append(np.full(ll.size, ws))
+        h.append(np.full(ll.size, hs))
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0, int)  # noqa: E731
-    return Squares(cat(l0), cat(h0), cat(side), fit)
+    return Shapes(cat(l0), cat(h0), cat(w), cat(h), tuple(sizes))
 
 
-def rows(grid: Grid, sq: Squares) -> np.ndarray:
-    """(A, M) the sensing rows: 1/s on each square's cells (cell m = h * n1 + l)."""
+def squares(n1: int, n2: int, sides=SIDES) -> Shapes:
+    """Every s x s square inside the grid for each s in `sides` that fits."""
+    fit = [int(x) for x in sides if 1 <= x <= min(n1, n2)]
+    return _boxes_of(n1, n2, [(x, x) for x in fit])
+
+
+def rectangles(n1: int, n2: int, sides=SIDES) -> Shapes:
+    """Every h x w rectangle inside the grid with h and w each in `sides` (that fit:
+    h <= n2, w <= n1), sizes ordered by h, then w, as listed."""
+    hs = [int(x) for x in sides if 1 <= x <= n2]
+    ws = [int(x) for x in sides if 1 <= x <= n1]
+    return _boxes_of(n1, n2, [(a, b) for a in hs for b in ws])
+
+
+def shapes(n1: int, n2: int, sides=SIDES, kind: str = "squares") -> Shapes:
+    """The actions of `sensing.shapes` = kind (`squares` or `rectangles`)."""
+    return (rectangles if kind == "rectangles" else squares)(n1, n2, sides)
+
+
+def rows(grid: Grid, sq: Shapes) -> np.ndarray:
+    """(A, M) the sensing rows: 1/sqrt(h w) on each box's cells (cell m = h * n1 + l)."""
     X = np.zeros((sq.l0.size, grid.n2, grid.n1), np.float32)
-    for a, (l, h, s) in enumerate(zip(sq.l0, sq.h0, sq.side)):
-        X[a, h : h + s, l : l + s] = 1.0 / s
+    for a, (l, t, w, h) in enumerate(zip(sq.l0, sq.h0, sq.w, sq.h)):
+        X[a, t : t + h, l : l + w] = 1.0 / np.sqrt(w * h)
     return X.reshape(sq.l0.size, grid.M)
 
 
-def table(grid: Grid, sides=SIDES) -> ActionTable:
-    """The square actions as an ActionTable: Q = (largest side)^2 slots listing each
-    square's cells (M past its s*s cells), one band (0), and the agent's cell
-    (l0 + (s-1)//2, h0 + (s-1)//2)."""
-    sq = squares(grid.n1, grid.n2, sides)
-    A, Q = sq.l0.size, max(sq.sides, default=1) ** 2
+def table(grid: Grid, sides=SIDES, kind: str = "squares") -> ActionTable:
+    """The box actions as an ActionTable: Q = (largest h w) slots listing each box's
+    cells (M past its h*w cells), one band (0), and the agent's cell
+    (l0 + (w-1)//2, h0 + (h-1)//2)."""
+    sq = shapes(grid.n1, grid.n2, sides, kind)
+    A, Q = sq.l0.size, max((a * b for a, b in sq.sizes), default=1)
     cells = np.full((A, Q), grid.M, np.int32)
-    for a, (l, h, s) in enumerate(zip(sq.l0, sq.h0, sq.side)):
-        hh, ll = np.meshgrid(np.arange(h, h + s), np.arange(l, l + s), indexing="ij")
-        cells[a, : s * s] = (hh * grid.n1 + ll).ravel()
+    for a, (l, t, w, h) in enumerate(zip(sq.l0, sq.h0, sq.w, sq.h)):
+        hh, ll = np.meshgrid(np.arange(t, t + h), np.arange(l, l + w), indexing="ij")
+        cells[a, : w * h] = (hh * grid.n1 + ll).ravel()
     valid = cells < grid.M
-    pos = (sq.h0 + (sq.side - 1) // 2) * grid.n1 + sq.l0 + (sq.side - 1) // 2
+    pos = (sq.h0 + (sq.h - 1) // 2) * grid.n1 + sq.l0 + (sq.w - 1) // 2
     return ActionTable(
         cells=cells,
         band=np.zeros((A, Q), np.int32),
@@ -133,20 +158,22 @@ def _window_sums(G, axis: int, sides) -> dict:
     return out
 
 
-def box_sums(F, n1: int, n2: int, sides) -> jax.Array:
-    """x_a . f for every square action a, for each f along F's last axis (M cells):
-    (..., M) -> (..., A). Window sums along l, then along h (`_window_sums`)."""
+def box_sums(F, n1: int, n2: int, sizes) -> jax.Array:
+    """x_a . f for every box action a, for each f along F's last axis (M cells):
+    (..., M) -> (..., A). sizes: the (h, w) sizes in order (`Shapes.sizes`; an integer s
+    is the square (s, s)). Window sums along l, then along h (`_window_sums`)."""
+    sizes = [(x, x) if isinstance(x, (int, np.integer)) else tuple(x) for x in sizes]
     G = F.reshape(F.shape[:-1] + (n2, n1))
-    along_l = _window_sums(G, -1, sides)
+    along_l = _window_sums(G, -1, sorted({w for _, w in sizes}))
     out = []
-    for s in sides:
-        box = _window_sums(along_l[s], -2, (s,))[s]
-        out.append(box.reshape(F.shape[:-1] + (-1,)) / s)
+    for h, w in sizes:
+        box = _window_sums(along_l[w], -2, (h,))[h]
+        out.append(box.reshape(F.shape[:-1] + (-1,)) / float(np.sqrt(h * w)))
     return jnp.concatenate(out, axis=-1)
 
 
 class Rows(NamedTuple):
-    """Readings' rows by their squares: row r is scale_r x_{action_r}, scale_r =
+    """Readings' rows by their boxes: row r is scale_r x_{action_r}, scale_r =
     1/sqrt(sigma2) for a reading seen and 0 for one not seen or not made."""
 
     action: jax.Array  # int32 (R,)
@@ -214,18 +241,20 @@ def inverse_cholesky(K) -> jax.Array:
 
 
 class Boxes(NamedTuple):
-    """The squares' geometry for box sums of gamma (`window_table`, `box_gram`)."""
+    """The actions' geometry for box sums of gamma (`window_table`, `box_gram`)."""
 
-    l0: np.ndarray  # int (A,) left column of each action's square
+    l0: np.ndarray  # int (A,) left column of each action's box
     h0: np.ndarray  # int (A,) top row
-    side: np.ndarray  # int (A,)
+    w: np.ndarray  # int (A,) width
+    h: np.ndarray  # int (A,) height
     n1: int
     n2: int
-    smax: int  # the largest side: every intersection of two squares fits in smax x smax
+    smax: int  # the largest side: every intersection of two boxes fits in smax x smax
 
 
-def boxes(grid: Grid, sq: Squares) -> Boxes:
-    return Boxes(sq.l0, sq.h0, sq.side, grid.n1, grid.n2, max(sq.sides, default=1))
+def boxes(grid: Grid, sq: Shapes) -> Boxes:
+    smax = max((max(a, b) for a, b in sq.sizes), default=1)
+    return Boxes(sq.l0, sq.h0, sq.w, sq.h, grid.n1, grid.n2, smax)
 
 
 def _band(n: int, S: int) -> np.ndarray:
@@ -254,13 +283,13 @@ def window_table(gamma, bx: Boxes) -> jax.Array:
 
 def pair_index(bx: Boxes, action) -> jax.Array:
     """int32 (R, R): where `window_table` holds the sum over the intersection of the
-    squares of actions action_i and action_j (the table's last entry, 0, where they
-    do not meet)."""
-    l0, h0, s = (jnp.asarray(v, jnp.int32)[action] for v in (bx.l0, bx.h0, bx.side))
+    boxes of actions action_i and action_j (a rectangle; the table's last entry, 0,
+    where they do not meet)."""
+    l0, h0, bw, bh = (jnp.asarray(v, jnp.int32)[action] for v in (bx.l0, bx.h0, bx.w, bx.h))
     lo_l = jnp.maximum(l0[:, None], l0[None])
     lo_h = jnp.maximum(h0[:, None], h0[None])
-    w = jnp.minimum((l0 + s)[:, None], (l0 + s)[None]) - lo_l
-    h = jnp.minimum((h0 + s)[:, None], (h0 + s)[None]) - lo_h
+    w = jnp.minimum((l0 + bw)[:, None], (l0 + bw)[None]) - lo_l
+    h = jnp.minimum((h0 + bh)[:, None], (h0 + bh)[None]) - lo_h
     S, n1, n2 = bx.smax, bx.n1, bx.n2
     at = (((h - 1) * n2 + lo_h) * S + (w - 1)) * n1 + lo_l
     return jnp.where((w > 0) & (h > 0), at, S * S * n1 * n2).astype(jnp.int32)
@@ -268,11 +297,11 @@ def pair_index(bx: Boxes, action) -> jax.Array:
 
 def box_gram(bx: Boxes, action, scale):
     """gamma -> Z Gamma Z^T (R, R) for rows Z_r = scale_r x_{action_r}: entry (i, j) is
-    scale_i scale_j / (s_i s_j) times gamma's sum over the intersection of the two
-    squares, read from `window_table` (O(S^2 M + R^2) per E-step, not R^2 M). The
+    scale_i scale_j / sqrt(h_i w_i h_j w_j) times gamma's sum over the intersection of
+    the two boxes, read from `window_table` (O(S^2 M + R^2) per E-step, not R^2 M). The
     indices and scales are formed once (they do not change over EM)."""
     at = pair_index(bx, action)
-    c = scale / jnp.asarray(bx.side, scale.dtype)[action]
+    c = scale / jnp.asarray(np.sqrt(bx.w * bx.h), scale.dtype)[action]
     cc = c[:, None] * c[None]
 
     def gram(gamma):
@@ -303,7 +332,7 @@ def posterior_rows(
     readings u (R,) (row and reading of a measurement divided by the noise standard
     deviation; zero rows carry nothing). EM from gamma0 for em_iters sweeps, then a
     final E-step, as `sbl.posterior_diag`. gram: gamma -> Z Gamma Z^T (the box sums of
-    `box_gram` for square rows; None: the dense product)."""
+    `box_gram` for box rows; None: the dense product)."""
     c = 1.0 + 2.0 * a
     gram = _dense_gram(Z) if gram is None else gram
 
@@ -341,10 +370,10 @@ def thompson_rows(key, post: Posterior) -> jax.Array:
 
 
 def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
-    """L(a) of DESIGN 11 for every square action: with v = V x, g = sigma2 + x.v,
+    """L(a) of DESIGN 11 for every box action: with v = V x, g = sigma2 + x.v,
     r = beta_t - mu, L(a) = ||r - v (x.r)/g||^2 + sigma2 ||v||^2 / g^2.
 
-    box: F (..., M) -> (..., A) square sums (`box_sums`); X (A, M) the rows. With
+    box: F (..., M) -> (..., A) box sums (`box_sums`); X (A, M) the rows. With
     V = Gamma - D^T D, the columns V x_a are W = Gamma X^T - D^T B for B = D X^T, the
     box sums of D's R rows (R images, not V's M); x.V.x = x.Gamma.x - ||B_a||^2. One
     (M, R) x (R, A) product and O(M A) elementwise work: at 16 x 16 0.17 / 0.25 / 0.68 ms
@@ -361,7 +390,7 @@ def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
 
 
 def quad_forms(post: Posterior, B, X) -> jax.Array:
-    """x_a . V x_a for every square action (A,): x.Gamma.x - ||D x_a||^2, with B = D X^T
+    """x_a . V x_a for every box action (A,): x.Gamma.x - ||D x_a||^2, with B = D X^T
     (R, A) the box sums of D's rows and X (A, M) the rows; no (M, M) V. Not clipped:
     rounding can leave it a hair below 0."""
     return (X * X) @ post.gamma - jnp.sum(B * B, axis=0)
@@ -372,11 +401,20 @@ def sides_of(spec) -> tuple:
     return tuple(dict(spec.sensor_options).get("sides", SIDES))
 
 
+def shapes_of(spec) -> str:
+    """The box shapes `spec` asks for (`sensing.shapes`, default squares)."""
+    return str(dict(spec.sensor_options).get("shapes", "squares"))
+
+
 def validate(spec, params, options: dict):
     """This sensor's own rules, as (key, value, allowed) of the first broken one (None:
-    all hold): `sides` a list of integers >= 1 of which one fits the grid (and starting
-    with 1 for policy=point); plain Gaussian noise; no terrain; in float32 a gamma0 of
-    at most GAMMA0 (the E-step cancels beyond, see the module docstring)."""
+    all hold): `shapes` one of SHAPES; `sides` a list of integers >= 1 of which one fits
+    the grid (and starting with 1 for policy=point); plain Gaussian noise; no terrain; in
+    float32 a gamma0 of at most GAMMA0 (the E-step cancels beyond, see the module
+    docstring) and gamma0 / sigma2 of at most RATIO."""
+    kind = options.get("shapes", "squares")
+    if kind not in SHAPES:
+        return "sensing.shapes", kind, " | ".join(SHAPES)
     sides = options.get("sides", SIDES)
     allowed = "a list of integer square sides >= 1"
     if isinstance(sides, (str, bytes)) or not hasattr(sides, "__iter__"):
@@ -384,25 +422,25 @@ def validate(spec, params, options: dict):
     sides = list(sides)
     if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in sides):
         return "sensing.sides", sides, allowed
-    fit = squares(spec.n1, spec.n2, sides).sides
+    fit = shapes(spec.n1, spec.n2, sides, kind).sizes
     if not fit:
         return (
             "sensing.sides",
             sides,
             f"at least one side <= min(grid.n1, grid.n2) = {min(spec.n1, spec.n2)}",
         )
-    if spec.policy == "point" and fit[0] != 1:
+    if spec.policy == "point" and fit[0] != (1, 1):
         return (
             "sensing.sides",
             sides,
             "a list starting with 1 for policy=point (it senses the side-1 squares)",
         )
-    unknown = sorted(set(options) - {"sides"})
+    unknown = sorted(set(options) - {"sides", "shapes"})
     if unknown:
         return (
             f"sensing.{unknown[0]}",
             options[unknown[0]],
-            "no such key (sensing=region has: sides)",
+            "no such key (sensing=region has: sides, shapes)",
         )
     if spec.one_sided:
         return (
@@ -431,17 +469,18 @@ def validate(spec, params, options: dict):
 
 
 def make(spec, grid: Grid, visibility=None) -> Sensor:
-    """Region sensing (DESIGN 11) on `grid`: the squares of `sensing.sides` that fit.
-    No occlusion (validation refuses a terrain)."""
-    sq = squares(grid.n1, grid.n2, sides_of(spec))
-    tab = table(grid, sq.sides)
+    """Region sensing (DESIGN 11) on `grid`: the squares of `sensing.sides` that fit
+    (`sensing.shapes=rectangles`: every h x w rectangle with h, w in the sides). No
+    occlusion (validation refuses a terrain)."""
+    sq = shapes(grid.n1, grid.n2, sides_of(spec), shapes_of(spec))
+    tab = table(grid, sides_of(spec), shapes_of(spec))
     X = jnp.asarray(rows(grid, sq))
     bx = boxes(grid, sq)
     A = tab.pos.size
     xy, pos = jnp.asarray(grid.xy), jnp.asarray(tab.pos)
 
     def box(F):
-        return box_sums(F, grid.n1, grid.n2, sq.sides)
+        return box_sums(F, grid.n1, grid.n2, sq.sizes)
 
     def measure(key, beta, a, params):
         # One reading x_a . beta + N(0, sigma2); its statistics are kept under the action.
@@ -523,7 +562,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         return jnp.zeros(M + 1, bool).at[cells_of[a]].set(valid_of[a])[:M]
 
     def point():
-        # The side-1 squares come first, square h * n1 + l on cell h * n1 + l.
+        # The 1 x 1 boxes come first, box h * n1 + l on cell h * n1 + l.
         return sensor, jnp.arange(M, dtype=jnp.int32)
 
     sensor = Sensor(
@@ -548,7 +587,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
             one_cpu_device=True,
             temp_floats=temp_floats,
         ),  # fmt: skip
-        point=point if sq.sides and sq.sides[0] == 1 else None,
+        point=point if sq.sizes and sq.sizes[0] == (1, 1) else None,
         render=render,
     )
     return sensor
