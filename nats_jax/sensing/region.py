@@ -458,11 +458,11 @@ def validate(spec, params, options: dict):
             f"<= {GAMMA0:g} with sensing=region in float32 (precision=float64 for more)",
         )
     sigma2 = float(params.sigma2)
-    if params.gamma0.dtype != jnp.float64 and gamma0 > RATIO * sigma2:
+    if params.gamma0.dtype != jnp.float64 and gamma0 > RATIO * sigma2 * (1 + 1e-6):
         return (
             "noise.sigma2",
             sigma2,
-            f">= sbl.gamma0 / {RATIO:g} = {gamma0 / RATIO:g} with sensing=region in float32 "
+            f">= sbl.gamma0 / {RATIO:g} = {gamma0 / RATIO:.3g} with sensing=region in float32 "
             "(K's factor breaks down beyond; a smaller sbl.gamma0 or precision=float64)",
         )
     return None
