@@ -450,7 +450,7 @@ def _hot_spots(X, sq, R, sigma2, seed):
 def test_float32_factor_survives_an_ill_conditioned_k(x64, monkeypatch):
     """K = I + Z Gamma Z^T with sigma2 = 0.001, gamma = 1e4 and repeated, nested rows:
     float32 Schur complements of `inverse_cholesky` lose positivity (without the
-    eigenvalue floor of its leaves, S >= I, the posterior is NaN), with the floor W is
+    fallback of its leaves, `_leaf_cholesky`, the posterior is NaN), with it W is
     finite and the float32 posterior matches float64
     (mu to 1e-4, var to 1e-4 absolute, the same support estimate)."""
     _, sq, X = _rows(8, 8)
@@ -458,8 +458,8 @@ def test_float32_factor_survives_an_ill_conditioned_k(x64, monkeypatch):
     for seed in range(4):
         Z, u = _hot_spots(X, sq, 64, 0.001, seed)
         K = np.eye(64) + 1e4 * Z @ Z.T
-        with monkeypatch.context() as m:  # no floor: the plain LAPACK leaves break down
-            m.setattr(region, "_leaf_floor", lambda S: jnp.full_like(S, jnp.nan))
+        with monkeypatch.context() as m:  # no fallback: the plain LAPACK leaves break down
+            m.setattr(region, "_leaf_cholesky", lambda S: jnp.full_like(S, jnp.nan))
             plain = region.posterior_rows(jnp.asarray(Z, f32), jnp.asarray(u, f32))
             assert not np.isfinite(np.asarray(plain.mu)).all(), seed
         W = np.asarray(region.inverse_cholesky(jnp.asarray(K, f32)), np.float64)

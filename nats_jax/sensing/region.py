@@ -32,9 +32,10 @@ well observed; with gamma0 <= 1e4 it is accurate to ~1e-5 (float64 agrees, teste
 the default gamma0 = 1e8 it is not, so `sensing=region` sets sbl.gamma0 = 1e4 and
 validation refuses a larger gamma0 in float32. K's condition number grows with
 gamma / sigma2 (repeated and nested squares): at 1e4 / 0.005 it reaches ~1e7 and float32
-Schur complements can lose positivity; the factor's leaves then fall back to an
-eigenvalue floor (`_leaf_floor`, exact in real arithmetic, where S >= I), and validation
-refuses gamma0 / sigma2 > RATIO in float32.
+Schur complements can lose positivity; such a leaf of the factor then takes an unrolled
+Cholesky that treats pivots below 1 (impossible in real arithmetic: S >= I) as
+dependent rows (`_leaf_cholesky`), and validation refuses gamma0 / sigma2 > RATIO in
+float32.
 
 All functions are pure and un-jitted; the simulator vmaps them over agents and trials.
 """
@@ -54,7 +55,7 @@ from nats_jax.world import ActionTable, Grid
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
 GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
 # Float32: the largest gamma0 / sigma2 (K's condition grows with it; beyond, the factor's
-# Schur complements lose positivity even with the floor of `_leaf_floor`, measured).
+# Schur complements lose positivity even with `_leaf_cholesky`, measured).
 RATIO = 2.0e6
 REGION_CHUNK = 32  # trials per chunk (Hints.trial_chunk, see `make`)
 # Grids of at least BOX_CELLS cells form K from box sums (`box_gram`); below, the dense
@@ -194,17 +195,27 @@ class Posterior(NamedTuple):
     var: jax.Array  # (M,) diag(V)
     gamma: jax.Array  # (M,)
     D: jax.Array  # (R, M) C Gamma, C = W Z
-    W: jax.Array  # (R, R) W K W^T = I for K = I + Z Gamma Z^T (`inverse_cholesky`)
+    W: jax.Array  # (R, R) W = L^-1, L the lower Cholesky factor of K = I + Z Gamma Z^T
 
 
 LEAF = 8  # `inverse_cholesky` factors blocks of at most this size with LAPACK
 
 
-def _leaf_floor(S) -> jax.Array:
-    """F with F S F^T = I for S >= I (any Schur complement of K = I + Z Gamma Z^T):
-    S = V diag(lam) V^T, F = diag(max(lam, 1))^-1/2 V^T."""
-    lam, V = jnp.linalg.eigh(S)
-    return jnp.swapaxes(V, -1, -2) / jnp.sqrt(jnp.maximum(lam, 1.0))[..., :, None]
+def _leaf_cholesky(S) -> jax.Array:
+    """Lower Cholesky factor of a leaf S >= I (any Schur complement of K = I + Z Gamma
+    Z^T), unrolled: a pivot below 1, impossible in real arithmetic, marks a row that
+    rounding made dependent on the rows before it: it gets pivot 1 and no coupling to
+    the rows after (its information is already in theirs)."""
+    n = S.shape[-1]
+    at = jnp.arange(n)
+    cols = []
+    for k in range(n):
+        d = S[..., k, k]
+        col = jnp.where(at >= k, S[..., :, k], 0.0) / jnp.sqrt(jnp.maximum(d, 1.0))[..., None]
+        col = jnp.where((d < 1.0)[..., None], (at == k).astype(S.dtype), col)
+        cols.append(col)
+        S = S - col[..., :, None] * col[..., None, :]
+    return jnp.stack(cols, axis=-1)
 
 
 def inverse_cholesky(K) -> jax.Array:
@@ -220,17 +231,17 @@ def inverse_cholesky(K) -> jax.Array:
     1.5-1.8x dearer (docs/results/region.md), so region runs on one CPU device.
 
     Every Schur complement S of K = I + Z Gamma Z^T satisfies S >= I (K >= I, so
-    (K^-1)_22 <= I). Where float32 rounding leaves a leaf not positive definite (LAPACK's
-    factor is NaN), that leaf alone takes `_leaf_floor`: eigenvalues floored at 1,
-    exact in real arithmetic (where it never triggers), and W K W^T = I holds with
-    W's leaf no longer triangular (nothing needs it to be). Finite leaves keep LAPACK's
-    factor to the bit."""
+    (K^-1)_22 <= I), so every pivot is >= 1. Where float32 rounding leaves a leaf not
+    positive definite (LAPACK's factor is NaN), that leaf alone takes `_leaf_cholesky`
+    (pivots below 1 mark dependent rows), the same factor in real arithmetic, where it
+    never triggers. Finite leaves keep LAPACK's factor to the bit (both are computed:
+    under vmap a branch is a select)."""
     n = K.shape[-1]
     if n <= LEAF:
         eye = jnp.broadcast_to(jnp.eye(n, dtype=K.dtype), K.shape)
-        W = solve_triangular(jnp.linalg.cholesky(K), eye, lower=True)
-        ok = jnp.all(jnp.isfinite(W), axis=(-1, -2), keepdims=True)
-        return jnp.where(ok, W, _leaf_floor(K))
+        L = jnp.linalg.cholesky(K)
+        ok = jnp.all(jnp.isfinite(L), axis=(-1, -2), keepdims=True)
+        return solve_triangular(jnp.where(ok, L, _leaf_cholesky(K)), eye, lower=True)
     h = n // 2
     A, B, C = K[..., :h, :h], K[..., h:, :h], K[..., h:, h:]
     WA = inverse_cholesky(A)
