@@ -172,7 +172,7 @@ class SensingConf:
         "pyramid",
         "pyramid (DESIGN 2) | region (DESIGN 11, sensing=region) | an importable\n"
         "module with make(spec, grid, visibility=None) -> Sensor (nats_jax.sensing);\n"
-        "a sensor's own keys sit beside kind (region: sides)",
+        "a sensor's own keys sit beside kind (region: sides, shapes)",
     )
 
 

@@ -6,7 +6,10 @@
 sensing:
   kind: region
   sides: [1, 2, 4, 8]
+  shapes: squares   # | rectangles: every h x w box with h, w in sides (SPATS's action
+                    #   set, x = 1/sqrt(h w))
 noise:
   model: gaussian
 sbl:
-  gamma0: 1.0e+04   # float32: the dense E-step cancels at larger gamma0 (nats_jax/region.py)
+  gamma0: 1.0e+04   # float32: the dense E-step cancels at larger gamma0, and gamma0 /
+                    # noise.sigma2 <= 2e6 (nats_jax/sensing/region.py)

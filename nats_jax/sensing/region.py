@@ -203,19 +203,21 @@ LEAF = 8  # `inverse_cholesky` factors blocks of at most this size with LAPACK
 
 def _leaf_cholesky(S) -> jax.Array:
     """Lower Cholesky factor of a leaf S >= I (any Schur complement of K = I + Z Gamma
-    Z^T), unrolled: a pivot below 1, impossible in real arithmetic, marks a row that
-    rounding made dependent on the rows before it: it gets pivot 1 and no coupling to
-    the rows after (its information is already in theirs)."""
+    Z^T), a column at a time: a pivot below 1, impossible in real arithmetic, marks a
+    row that rounding made dependent on the rows before it: it gets pivot 1 and no
+    coupling to the rows after (its information is already in theirs). A fori_loop, not
+    unrolled: unrolled, the leaves of a 16 x 16 program took 7x the compile time."""
     n = S.shape[-1]
     at = jnp.arange(n)
-    cols = []
-    for k in range(n):
+
+    def column(k, carry):
+        S, L = carry
         d = S[..., k, k]
         col = jnp.where(at >= k, S[..., :, k], 0.0) / jnp.sqrt(jnp.maximum(d, 1.0))[..., None]
         col = jnp.where((d < 1.0)[..., None], (at == k).astype(S.dtype), col)
-        cols.append(col)
-        S = S - col[..., :, None] * col[..., None, :]
-    return jnp.stack(cols, axis=-1)
+        return S - col[..., :, None] * col[..., None, :], L.at[..., :, k].set(col)
+
+    return jax.lax.fori_loop(0, n, column, (S, jnp.zeros_like(S)))[1]
 
 
 def inverse_cholesky(K) -> jax.Array:
