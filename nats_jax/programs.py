@@ -8,8 +8,8 @@ calls its `init` once per chunk of trials and its `run` once per chunk of events
 
 from __future__ import annotations
 
+import functools
 import os
-import threading
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -161,6 +161,7 @@ def use_compile_cache():
     jax.config.update("jax_compilation_cache_dir", where)
 
 
+@functools.cache  # once per process
 def unrolled_threefry():
     """Lowers JAX's threefry2x32 hash on CPU unrolled, in an outlined function, as JAX
     does on every other platform, instead of its CPU default (a 5-step rolled loop).
@@ -173,22 +174,14 @@ def unrolled_threefry():
     docs/study.md). Process-wide
     (a lowering rule); called once, before the first program is traced. Where JAX's
     internals moved (another version), the default lowering stays."""
-    with _LOCK:
-        if _UNROLLED:
-            return
-        _UNROLLED.append(True)
-        try:
-            from jax._src.random import threefry2x32 as tf
-            from jax.interpreters import mlir
+    try:
+        from jax._src.random import threefry2x32 as tf
+        from jax.interpreters import mlir
 
-            rule, prim = tf._threefry2x32_lowering_rule, tf.threefry2x32_p
-        except (ImportError, AttributeError):  # pragma: no cover (another JAX)
-            return
-        mlir.register_lowering(prim, rule, platform="cpu", inline=False)
-
-
-_LOCK = threading.Lock()
-_UNROLLED: list = []
+        rule, prim = tf._threefry2x32_lowering_rule, tf.threefry2x32_p
+    except (ImportError, AttributeError):  # pragma: no cover (another JAX)
+        return
+    mlir.register_lowering(prim, rule, platform="cpu", inline=False)
 
 
 def program(

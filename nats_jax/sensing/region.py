@@ -161,9 +161,8 @@ def _window_sums(G, axis: int, sides) -> dict:
 
 def box_sums(F, n1: int, n2: int, sizes) -> jax.Array:
     """x_a . f for every box action a, for each f along F's last axis (M cells):
-    (..., M) -> (..., A). sizes: the (h, w) sizes in order (`Shapes.sizes`; an integer s
-    is the square (s, s)). Window sums along l, then along h (`_window_sums`)."""
-    sizes = [(x, x) if isinstance(x, (int, np.integer)) else tuple(x) for x in sizes]
+    (..., M) -> (..., A). sizes: the (h, w) sizes in order (`Shapes.sizes`). Window sums
+    along l, then along h (`_window_sums`)."""
     G = F.reshape(F.shape[:-1] + (n2, n1))
     along_l = _window_sums(G, -1, sorted({w for _, w in sizes}))
     out = []
