@@ -425,7 +425,8 @@ def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    first = [tmp_path / str(i) for i in range(3)]  # policy=nats, k=1,2,3: one program
+    # Jobs run k (outer) by policy (inner): nats's cells, one program, are 0, 2 and 4.
+    first = [tmp_path / str(i) for i in (0, 2, 4)]
     deadline = time.time() + 300
     while not all((d / "summary.json").exists() for d in first):
         assert proc.poll() is None and time.time() < deadline, "first group never written"
@@ -434,7 +435,8 @@ def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
     proc.wait()
     for d in first:
         store.load_result(str(d))
-    assert not all((tmp_path / str(i) / "summary.json").exists() for i in range(3, 6))
+        assert "- policy=nats" in (d / ".hydra" / "overrides.yaml").read_text()
+    assert not all((tmp_path / str(i) / "summary.json").exists() for i in (1, 3, 5))
 
 
 @pytest.mark.parametrize("batched", [True, False], ids=["batched", "one by one"])
