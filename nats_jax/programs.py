@@ -130,14 +130,10 @@ def chunk_steps(spec: Spec) -> int:
     return n if hints(spec).row_buckets else chunk_length(n)
 
 
-def devices_for(trials: int, spec: Spec | None = None) -> int:
+def devices_for(trials: int) -> int:
     """Local devices the trial axis is split over: all of them when they divide
-    `trials` (run_cells rounds its chunks up to a multiple), else one. A sensor with
-    `Hints.one_cpu_device` runs on one CPU host device (region sensing: with two sharing
-    the CPUs its LAPACK calls stall)."""
+    `trials` (run_cells rounds its chunks up to a multiple), else one."""
     n = jax.local_device_count()
-    if spec is not None and jax.default_backend() == "cpu" and hints(spec).one_cpu_device:
-        return 1
     return n if trials % n == 0 else 1
 
 
@@ -207,7 +203,7 @@ def program(
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, axes))
 
     mesh = jax.sharding.Mesh(
-        np.array(jax.local_devices()[: devices_for(trials, spec)]), ("trials",)
+        np.array(jax.local_devices()[: devices_for(trials)]), ("trials",)
     )
     by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
     shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())

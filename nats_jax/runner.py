@@ -67,13 +67,14 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     plans = []
     for (visible, *_), idx in groups.items():
         slots = idx + idx[-1:] * ((1 << (len(idx) - 1).bit_length()) - len(idx))
-        per_chunk = trials
-        if memory_mb is not None:
-            fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
-            per_chunk = max(1, min(trials, fit))
-        if chunk is not None:
-            per_chunk = min(per_chunk, chunk)
+        fit = float("inf") if memory_mb is None else max(1, int(memory_mb * 2**20 // (
+            len(slots) * bytes_per_trial(spec, params[idx[0]]))))  # fmt: skip
+        per_chunk = int(min(trials, fit))
         n_dev = jax.local_device_count()
+        if chunk is not None and per_chunk >= chunk:
+            # `chunk` trials on each device, whatever the device count (memory allowing):
+            # a trial's batch shape, so its float32 rounding, depends on neither.
+            per_chunk = chunk * n_dev if fit >= chunk * n_dev else chunk
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
         plans.append((visible, idx, slots, per_chunk, travel))
@@ -166,8 +167,8 @@ def _run_cells(
     more than `memory_mb` of device memory (estimated by `bytes_per_trial`); trial i
     keeps its key fold_in(PRNGKey(seed), i), and nothing in a trial depends on the
     batch shape, so chunked, batched, padded and plain runs give identical arrays
-    (a sensor with `Hints.trial_chunk`: one cell at a time, chunks of at most that many
-    trials, where its float32 matrix products round by the batch shape; the pyramid path
+    (a sensor with `Hints.trial_chunk`: one cell at a time, chunks of that many trials
+    per device, where its float32 matrix products round by the batch shape; the pyramid path
     is batch-invariant to the bit). progress(done, total) is called on the host between
     chunks.
     """

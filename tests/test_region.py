@@ -330,7 +330,7 @@ def test_region_sync_latency_drops_and_failures_run():
 
 @pytest.mark.parametrize("n", [5, 16, 48, 128])
 def test_inverse_cholesky_is_the_inverse_factor(x64, n):
-    """W = L^-1 of K's lower Cholesky factor, by halves with LAPACK leaves (float64 to
+    """W = L^-1 of K's lower Cholesky factor, by halves with looped leaves (float64 to
     1e-10 of numpy's; float32: W K W^T = I to 1e-5 at condition numbers up to ~1e6)."""
     rng = np.random.default_rng(n)
     Y = rng.normal(size=(3, n, 2 * n)) * np.sqrt(rng.uniform(1, 1e4, (3, 1, 2 * n)))
@@ -449,17 +449,23 @@ def _hot_spots(X, sq, R, sigma2, seed):
 
 def test_float32_factor_survives_an_ill_conditioned_k(x64, monkeypatch):
     """K = I + Z Gamma Z^T with sigma2 = 0.001, gamma = 1e4 and repeated, nested rows:
-    float32 Schur complements of `inverse_cholesky` lose positivity (without the
-    fallback of its leaves, `_leaf_cholesky`, the posterior is NaN), with it W is
-    finite and the float32 posterior matches float64
-    (mu to 1e-4, var to 1e-4 absolute, the same support estimate)."""
+    float32 Schur complements of `inverse_cholesky` lose positivity (with LAPACK's
+    Cholesky and triangular solve at the leaves, the posterior is NaN); the leaves'
+    rule for pivots below 1 (`_leaf_inverse`) keeps W finite and the float32 posterior
+    matches float64 (mu to 1e-4, var to 1e-4 absolute, the same support estimate)."""
+    from jax.scipy.linalg import solve_triangular
+
+    def lapack_leaf(S):
+        eye = jnp.broadcast_to(jnp.eye(S.shape[-1], dtype=S.dtype), S.shape)
+        return solve_triangular(jnp.linalg.cholesky(S), eye, lower=True)
+
     _, sq, X = _rows(8, 8)
     f32 = jnp.float32
     for seed in range(4):
         Z, u = _hot_spots(X, sq, 64, 0.001, seed)
         K = np.eye(64) + 1e4 * Z @ Z.T
-        with monkeypatch.context() as m:  # no fallback: the plain LAPACK leaves break down
-            m.setattr(region, "_leaf_cholesky", lambda S: jnp.full_like(S, jnp.nan))
+        with monkeypatch.context() as m:  # LAPACK's leaves break down
+            m.setattr(region, "_leaf_inverse", lapack_leaf)
             plain = region.posterior_rows(jnp.asarray(Z, f32), jnp.asarray(u, f32))
             assert not np.isfinite(np.asarray(plain.mu)).all(), seed
         W = np.asarray(region.inverse_cholesky(jnp.asarray(K, f32)), np.float64)

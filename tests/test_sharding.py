@@ -29,7 +29,24 @@ np.savez(sys.argv[1], **{f"{c}_{name}": np.asarray(getattr(r.records, name))
 """
 
 
-def _run(tmp_path, devices: int) -> dict:
+REGION = r"""
+import sys
+import jax
+import numpy as np
+from nats_jax import config
+from nats_jax.simulate import run_cells
+
+assert jax.local_device_count() == int(sys.argv[2]), jax.devices()
+run = config.build({"grid": {"n1": 6, "n2": 6}, "T": 12, "k": 2, "J": 2,
+                    "sensing": {"kind": "region"}, "sbl": {"gamma0": 1e4},
+                    "noise": {"model": "gaussian", "sigma2": 0.5}})
+res = run_cells(run.spec, [run.params], [3], trials=40)  # 32 per device, then 8
+np.savez(sys.argv[1], **{f"0_{name}": np.asarray(getattr(res[0].records, name))
+                         for name in res[0].records._fields})
+"""
+
+
+def _run(tmp_path, devices: int, script: str = SCRIPT) -> dict:
     out = tmp_path / f"d{devices}.npz"
     env = dict(
         os.environ,
@@ -38,7 +55,7 @@ def _run(tmp_path, devices: int) -> dict:
         XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
     )
     subprocess.run(
-        [sys.executable, "-c", SCRIPT, str(out), str(devices)],
+        [sys.executable, "-c", script, str(out), str(devices)],
         env=env,
         check=True,
         cwd=tmp_path,
@@ -54,6 +71,16 @@ def test_two_host_devices_equal_one(tmp_path):
     for k in one:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
     assert one["0_full"].shape == (5, 30)
+
+
+def test_region_on_two_host_devices_equals_one(tmp_path):
+    """Region sensing runs on two host devices (its K factor makes no library call;
+    LAPACK's stalled there, docs/repro/two_host_devices.py) and gives one device's
+    arrays: REGION_CHUNK trials per device either way, so the same float32 rounding."""
+    one, two = _run(tmp_path, 1, REGION), _run(tmp_path, 2, REGION)
+    assert one.keys() == two.keys() and one["0_full"].shape == (40, 12)
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
 
 
 def test_default_is_one_host_device_per_core(tmp_path):

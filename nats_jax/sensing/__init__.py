@@ -70,11 +70,10 @@ class Hints(NamedTuple):
     """What the runner and the program cache need to know of a sensor (instead of its
     name). The defaults suit a cheap sensor with running sums."""
 
-    trial_chunk: int | None = None  # run cells one at a time in chunks of at most this
-    #                                 many trials (None: any batch)
+    trial_chunk: int | None = None  # run cells one at a time in chunks of this many
+    #                                 trials per device (fewer: all of them; None: any batch)
     row_buckets: bool = False  # steps read only the history rows that can be filled by
     #                            then (Simulator.segments); a trial runs as one chunk
-    one_cpu_device: bool = False  # on CPU, run on one host device (LAPACK stalls on two)
     temp_floats: Callable | None = None  # spec -> extra per-trial temporaries, in floats
 
 

@@ -32,9 +32,9 @@ well observed; with gamma0 <= 1e4 it is accurate to ~1e-5 (float64 agrees, teste
 the default gamma0 = 1e8 it is not, so `sensing=region` sets sbl.gamma0 = 1e4 and
 validation refuses a larger gamma0 in float32. K's condition number grows with
 gamma / sigma2 (repeated and nested squares): at 1e4 / 0.005 it reaches ~1e7 and float32
-Schur complements can lose positivity; such a leaf of the factor then takes an unrolled
-Cholesky that treats pivots below 1 (impossible in real arithmetic: S >= I) as
-dependent rows (`_leaf_cholesky`), and validation refuses gamma0 / sigma2 > RATIO in
+Schur complements can lose positivity; the factor's leaves (`_leaf_inverse`) treat
+pivots below 1 (impossible in real arithmetic: S >= I) as dependent rows, and
+validation refuses gamma0 / sigma2 > RATIO in
 float32.
 
 All functions are pure and un-jitted; the simulator vmaps them over agents and trials.
@@ -47,7 +47,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import solve_triangular
 
 from nats_jax.sensing import BeliefModel, Hints, History, Sensor
 from nats_jax.world import ActionTable, Grid
@@ -55,7 +54,7 @@ from nats_jax.world import ActionTable, Grid
 SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
 GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
 # Float32: the largest gamma0 / sigma2 (K's condition grows with it; beyond, the factor's
-# Schur complements lose positivity even with `_leaf_cholesky`, measured).
+# Schur complements lose positivity even with `_leaf_inverse`'s rule, measured).
 RATIO = 2.0e6
 REGION_CHUNK = 32  # trials per chunk (Hints.trial_chunk, see `make`)
 # Grids of at least BOX_CELLS cells form K from box sums (`box_gram`); below, the dense
@@ -197,52 +196,53 @@ class Posterior(NamedTuple):
     W: jax.Array  # (R, R) W = L^-1, L the lower Cholesky factor of K = I + Z Gamma Z^T
 
 
-LEAF = 8  # `inverse_cholesky` factors blocks of at most this size with LAPACK
+LEAF = 8  # `inverse_cholesky` inverts blocks of at most this size in a loop (`_leaf_inverse`)
 
 
-def _leaf_cholesky(S) -> jax.Array:
-    """Lower Cholesky factor of a leaf S >= I (any Schur complement of K = I + Z Gamma
-    Z^T), a column at a time: a pivot below 1, impossible in real arithmetic, marks a
-    row that rounding made dependent on the rows before it: it gets pivot 1 and no
-    coupling to the rows after (its information is already in theirs). A fori_loop, not
-    unrolled: unrolled, the leaves of a 16 x 16 program took 7x the compile time."""
+def _leaf_inverse(S) -> jax.Array:
+    """W = L^-1 for the lower Cholesky factor L of a leaf S >= I (any Schur complement of
+    K = I + Z Gamma Z^T), a column of L and a row of W per step: at step k, column k of L
+    completes row k of L, so W_k = (e_k - sum_{j<k} L_kj W_j) / L_kk. A pivot below 1,
+    impossible in real arithmetic, marks a row that float32 rounding made dependent on
+    the rows before it: it gets pivot 1 and no coupling to the rows after (its
+    information is already in theirs); in real arithmetic the rule never triggers. Plain
+    array operations in a fori_loop, no library call (LAPACK's Cholesky and XLA CPU's
+    triangular solve stall on two host devices, docs/repro/two_host_devices.py); not
+    unrolled (unrolled leaves took 7x the compile time of a 16 x 16 program)."""
     n = S.shape[-1]
     at = jnp.arange(n)
+    eye = jnp.eye(n, dtype=S.dtype)
 
-    def column(k, carry):
-        S, L = carry
+    def step(k, carry):
+        S, L, W = carry
         d = S[..., k, k]
         col = jnp.where(at >= k, S[..., :, k], 0.0) / jnp.sqrt(jnp.maximum(d, 1.0))[..., None]
-        col = jnp.where((d < 1.0)[..., None], (at == k).astype(S.dtype), col)
-        return S - col[..., :, None] * col[..., None, :], L.at[..., :, k].set(col)
+        col = jnp.where((d < 1.0)[..., None], eye[k], col)
+        L = L.at[..., :, k].set(col)
+        lk = jnp.where(at < k, L[..., k, :], 0.0)  # row k of L left of the diagonal
+        wk = (eye[k] - jnp.sum(lk[..., :, None] * W, axis=-2)) / col[..., k, None]
+        return S - col[..., :, None] * col[..., None, :], L, W.at[..., k, :].set(wk)
 
-    return jax.lax.fori_loop(0, n, column, (S, jnp.zeros_like(S)))[1]
+    zero = jnp.zeros_like(S)
+    return jax.lax.fori_loop(0, n, step, (S, zero, zero))[2]
 
 
 def inverse_cholesky(K) -> jax.Array:
-    """W = L^-1 for the lower Cholesky factor L of SPD K (..., n, n), by halves:
-    with K = [[A, B^T], [B, C]], W_A = L_A^-1 (recursively), L_21 = B W_A^T, the
+    """W = L^-1 for the lower Cholesky factor L of K = I + Z Gamma Z^T (..., n, n), by
+    halves: with K = [[A, B^T], [B, C]], W_A = L_A^-1 (recursively), L_21 = B W_A^T, the
     Schur complement S = C - L_21 L_21^T, W_S = L_S^-1 (recursively) and
-    W = [[W_A, 0], [-W_S L_21 W_A, W_S]]. Blocks of at most LEAF rows go to LAPACK
-    (Cholesky, then a triangular solve against I). All the rest is batched matrix
-    products: on XLA CPU 2-3.5x faster than a Cholesky and a triangular solve of the
-    whole K at 64-128 rows (batches of 64), the same accuracy (||W K W^T - I|| ~ 3e-7
-    in float32 either way). The LAPACK leaves stall XLA CPU on two host devices
-    (docs/repro/two_host_devices.py); unrolled leaves ran there but made the posterior
-    1.5-1.8x dearer (docs/results/region.md), so region runs on one CPU device.
+    W = [[W_A, 0], [-W_S L_21 W_A, W_S]]. Blocks of at most LEAF rows are inverted by
+    `_leaf_inverse`; the rest is batched matrix products, so no library call: region
+    programs run on every CPU host device. ||W K W^T - I|| ~ 4e-7 in float32 at 64-128
+    rows (LAPACK's Cholesky and triangular solve: 3e-7).
 
-    Every Schur complement S of K = I + Z Gamma Z^T satisfies S >= I (K >= I, so
-    (K^-1)_22 <= I), so every pivot is >= 1. Where float32 rounding leaves a leaf not
-    positive definite (LAPACK's factor is NaN), that leaf alone takes `_leaf_cholesky`
-    (pivots below 1 mark dependent rows), the same factor in real arithmetic, where it
-    never triggers. Finite leaves keep LAPACK's factor to the bit (both are computed:
-    under vmap a branch is a select)."""
+    Every Schur complement S of K satisfies S >= I (K >= I, so (K^-1)_22 <= I), so every
+    pivot is >= 1; where float32 rounding leaves one below 1 (K's condition grows with
+    gamma / sigma2), `_leaf_inverse` treats its row as dependent instead of breaking
+    down."""
     n = K.shape[-1]
     if n <= LEAF:
-        eye = jnp.broadcast_to(jnp.eye(n, dtype=K.dtype), K.shape)
-        L = jnp.linalg.cholesky(K)
-        ok = jnp.all(jnp.isfinite(L), axis=(-1, -2), keepdims=True)
-        return solve_triangular(jnp.where(ok, L, _leaf_cholesky(K)), eye, lower=True)
+        return _leaf_inverse(K)
     h = n // 2
     A, B, C = K[..., :h, :h], K[..., h:, :h], K[..., h:, h:]
     WA = inverse_cholesky(A)
@@ -586,17 +586,14 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         belief_var=belief_var,
         distances=distances,
         model=model,
-        # One cell at a time in chunks of REGION_CHUNK trials: the dense E-step's
-        # working set then stays in cache (16 x 16, T = 128: 187 decisions/s in chunks
-        # of 32, 146 in one batch of 256), and a trial's arrays do not depend on the
-        # sweep's other cells or, from 32 trials on, on `trials` (its float32 matrix
-        # products round by the batch shape). On CPU host devices one device: its LAPACK
-        # leaves stall with two sharing the CPUs (docs/repro/two_host_devices.py), and
-        # one device keeps a trial's batch, so its rounding, the same on any core count.
+        # One cell at a time in chunks of REGION_CHUNK trials per device: the dense
+        # E-step's working set then stays in cache (16 x 16, T = 128: 187 decisions/s in
+        # chunks of 32, 146 in one batch of 256), and a trial's arrays do not depend on
+        # the sweep's other cells, the number of host devices or, from 32 trials on, on
+        # `trials` (its float32 matrix products round by the batch shape).
         hints=Hints(
             trial_chunk=REGION_CHUNK,
             row_buckets=True,
-            one_cpu_device=True,
             temp_floats=temp_floats,
         ),  # fmt: skip
         point=point if sq.sizes and sq.sizes[0] == (1, 1) else None,
