@@ -202,9 +202,7 @@ def program(
     def batched(f):  # over trials (params shared), then over cells
         return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, axes))
 
-    mesh = jax.sharding.Mesh(
-        np.array(jax.local_devices()[: devices_for(trials)]), ("trials",)
-    )
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials)]), ("trials",))
     by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
     shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
