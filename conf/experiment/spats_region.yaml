@@ -9,7 +9,7 @@ defaults:
   - _self_
 
 T: 128
-trials: 20
+trials: 50  # the SPATS code's count
 mu_s: 16.0
 noise:
   sigma2: 1.0
