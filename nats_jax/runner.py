@@ -67,14 +67,15 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     plans = []
     for (visible, *_), idx in groups.items():
         slots = idx + idx[-1:] * ((1 << (len(idx) - 1).bit_length()) - len(idx))
-        fit = float("inf") if memory_mb is None else max(1, int(memory_mb * 2**20 // (
-            len(slots) * bytes_per_trial(spec, params[idx[0]]))))  # fmt: skip
-        per_chunk = int(min(trials, fit))
+        per_chunk, fit = trials, None
+        if memory_mb is not None:
+            fit = int(memory_mb * 2**20 // (len(slots) * bytes_per_trial(spec, params[idx[0]])))
+            per_chunk = max(1, min(trials, fit))
         n_dev = jax.local_device_count()
         if chunk is not None and per_chunk >= chunk:
             # `chunk` trials on each device, whatever the device count (memory allowing):
             # a trial's batch shape, so its float32 rounding, depends on neither.
-            per_chunk = chunk * n_dev if fit >= chunk * n_dev else chunk
+            per_chunk = chunk * n_dev if fit is None or fit >= chunk * n_dev else chunk
         if n_dev > 1:  # round chunks up to whole devices; the extra trials are cut
             per_chunk = -(-per_chunk // n_dev) * n_dev
         plans.append((visible, idx, slots, per_chunk, travel))
