@@ -173,10 +173,14 @@ def load_jobs(
     if not allow_mixed:
         ref = jobs[0]
         for job in jobs[1:]:
+            # A sensor's own options (sensing.sides, ...) differ only between two jobs of
+            # one sensor: a pyramid job has no sides, a region job no pyramid options.
+            other = ref["cell"]["sensing"] != job["cell"]["sensing"]
             diff = sorted(
                 k
                 for k in set(ref["rest"]) | set(job["rest"])
                 if ref["rest"].get(k) != job["rest"].get(k)
+                and not (other and k.startswith("sensing."))
             )
             if diff:
                 shown = "; ".join(

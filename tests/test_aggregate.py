@@ -137,6 +137,28 @@ def test_travel_and_budget_kinds(tmp_path):
     assert (tmp_path / "b" / "figure.png").stat().st_size > 5000  # one panel per alpha
 
 
+def test_sensor_options_differ_only_within_one_sensor(tmp_path):
+    """A pyramid job (no sensing.sides) beside a region job (sides, shapes) is one table
+    (experiment=sensing_compare); two region jobs with other sides are not."""
+
+    def job(name, full, sensing, **cell):
+        write_job(tmp_path / name, full, **cell)
+        with open(tmp_path / name / "summary.json") as f:
+            summary = json.load(f)
+        summary["config"]["sensing"] = sensing
+        with open(tmp_path / name / "summary.json", "w") as f:
+            json.dump(summary, f)
+
+    job("p", FULL_A, {"kind": "pyramid"})
+    job("r", FULL_B, {"kind": "region", "sides": [1, 2, 4, 8], "shapes": "squares"})
+    jobs = agg.load_jobs([str(tmp_path)])
+    assert sorted(j["cell"]["sensing"] for j in jobs) == ["pyramid", "region"]
+    job("r2", FULL_B, {"kind": "region", "sides": [1, 2], "shapes": "squares"}, k=3)
+    os.remove(tmp_path / "p" / "summary.json")
+    with pytest.raises(agg.AggregateError, match="sensing.sides"):
+        agg.load_jobs([str(tmp_path)])
+
+
 def test_refuses_mixed_versions_and_settings(tmp_path):
     write_job(tmp_path / "a", FULL_A, code="0.1.0+g111")
     write_job(tmp_path / "b", FULL_B, code="0.1.0+g222", **{"k": 3})
