@@ -146,10 +146,11 @@ def test_measurement_space_posterior_is_the_dense_one(x64):
     """Woodbury form vs the (M, M) Cholesky form (sbl.posterior_dense), float64, at the
     paper's gamma0 and the region default."""
     _, _, X = _rows(6, 6)
+    posterior = jax.jit(region.posterior_rows)  # gamma0 traced: one compile per shape
     for gamma0 in (1e8, region.GAMMA0):
         for t in (3, 20, 50):  # fewer and more readings than M = 36
             Z, u = _data(X, t, 0.05, seed=t)
-            post = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u), gamma0=gamma0)
+            post = posterior(jnp.asarray(Z), jnp.asarray(u), gamma0=gamma0)
             mu, cov, gamma = sbl.posterior_dense(
                 jnp.asarray(Z.T @ Z), jnp.asarray(Z.T @ u), gamma0=gamma0
             )
@@ -176,11 +177,12 @@ def test_one_hot_rows_give_the_diagonal_posterior():
 def test_float32_agrees_with_float64(x64):
     _, _, X = _rows(8, 8)
     outs = {}
+    posterior = jax.jit(region.posterior_rows)  # one compile per shape and dtype
     for dt in (np.float64, np.float32):
         for sigma2 in (0.005, 1.0):
             for t in (10, 60, 128):
                 Z, u = _data(X, t, sigma2, seed=t)
-                p = region.posterior_rows(jnp.asarray(Z, dt), jnp.asarray(u, dt))
+                p = posterior(jnp.asarray(Z, dt), jnp.asarray(u, dt))
                 outs[dt, sigma2, t] = np.asarray(p.mu, np.float64)
     for (dt, sigma2, t), mu in outs.items():
         if dt is np.float32:
@@ -336,10 +338,11 @@ def test_inverse_cholesky_is_the_inverse_factor(x64, n):
     Y = rng.normal(size=(3, n, 2 * n)) * np.sqrt(rng.uniform(1, 1e4, (3, 1, 2 * n)))
     K = np.eye(n) + Y @ Y.swapaxes(-1, -2) / (2 * n)
     ref = np.linalg.inv(np.linalg.cholesky(K))
-    W = np.asarray(region.inverse_cholesky(jnp.asarray(K)))
+    factor = jax.jit(region.inverse_cholesky)
+    W = np.asarray(factor(jnp.asarray(K)))
     assert np.abs(W - ref).max() <= 1e-10 * np.abs(ref).max()
     assert np.allclose(np.triu(W, 1), 0.0)
-    W32 = np.asarray(region.inverse_cholesky(jnp.asarray(K, jnp.float32)), np.float64)
+    W32 = np.asarray(factor(jnp.asarray(K, jnp.float32)), np.float64)
     assert np.abs(W32 @ K @ W32.swapaxes(-1, -2) - np.eye(n)).max() < 1e-5
 
 
@@ -461,17 +464,22 @@ def test_float32_factor_survives_an_ill_conditioned_k(x64, monkeypatch):
 
     _, sq, X = _rows(8, 8)
     f32 = jnp.float32
+    # One compile per dtype and leaf: two functions, as jit's traces are cached by the
+    # function (each keeps the leaf it was traced with).
+    posterior = jax.jit(region.posterior_rows)
+    plain_posterior = jax.jit(lambda Z, u: region.posterior_rows(Z, u))
+    factor = jax.jit(region.inverse_cholesky)
     for seed in range(4):
         Z, u = _hot_spots(X, sq, 64, 0.001, seed)
         K = np.eye(64) + 1e4 * Z @ Z.T
         with monkeypatch.context() as m:  # LAPACK's leaves break down
             m.setattr(region, "_leaf_inverse", lapack_leaf)
-            plain = region.posterior_rows(jnp.asarray(Z, f32), jnp.asarray(u, f32))
+            plain = plain_posterior(jnp.asarray(Z, f32), jnp.asarray(u, f32))
             assert not np.isfinite(np.asarray(plain.mu)).all(), seed
-        W = np.asarray(region.inverse_cholesky(jnp.asarray(K, f32)), np.float64)
+        W = np.asarray(factor(jnp.asarray(K, f32)), np.float64)
         assert np.isfinite(W).all()
-        ref = region.posterior_rows(jnp.asarray(Z), jnp.asarray(u))
-        p = region.posterior_rows(jnp.asarray(Z, jnp.float32), jnp.asarray(u, jnp.float32))
+        ref = posterior(jnp.asarray(Z), jnp.asarray(u))
+        p = posterior(jnp.asarray(Z, f32), jnp.asarray(u, f32))
         assert all(np.isfinite(np.asarray(x)).all() for x in p), seed
         assert np.abs(np.asarray(p.mu) - np.asarray(ref.mu)).max() < 1e-4, seed
         assert np.abs(np.asarray(p.var) - np.asarray(ref.var)).max() < 1e-4, seed
