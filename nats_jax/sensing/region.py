@@ -253,12 +253,10 @@ def inverse_cholesky(K) -> jax.Array:
 
 
 class Boxes(NamedTuple):
-    """The actions' geometry for box sums of gamma (`window_table`, `box_gram`)."""
+    """The actions' boxes (`Shapes`) on a grid, for box sums of gamma (`window_table`,
+    `box_gram`)."""
 
-    l0: np.ndarray  # int (A,) left column of each action's box
-    h0: np.ndarray  # int (A,) top row
-    w: np.ndarray  # int (A,) width
-    h: np.ndarray  # int (A,) height
+    sq: Shapes
     n1: int
     n2: int
     smax: int  # the largest side: every intersection of two boxes fits in smax x smax
@@ -266,7 +264,7 @@ class Boxes(NamedTuple):
 
 def boxes(grid: Grid, sq: Shapes) -> Boxes:
     smax = max((max(a, b) for a, b in sq.sizes), default=1)
-    return Boxes(sq.l0, sq.h0, sq.w, sq.h, grid.n1, grid.n2, smax)
+    return Boxes(sq, grid.n1, grid.n2, smax)
 
 
 def _band(n: int, S: int) -> np.ndarray:
@@ -297,7 +295,8 @@ def pair_index(bx: Boxes, action) -> jax.Array:
     """int32 (R, R): where `window_table` holds the sum over the intersection of the
     boxes of actions action_i and action_j (a rectangle; the table's last entry, 0,
     where they do not meet)."""
-    l0, h0, bw, bh = (jnp.asarray(v, jnp.int32)[action] for v in (bx.l0, bx.h0, bx.w, bx.h))
+    sq = bx.sq
+    l0, h0, bw, bh = (jnp.asarray(v, jnp.int32)[action] for v in (sq.l0, sq.h0, sq.w, sq.h))
     lo_l = jnp.maximum(l0[:, None], l0[None])
     lo_h = jnp.maximum(h0[:, None], h0[None])
     w = jnp.minimum((l0 + bw)[:, None], (l0 + bw)[None]) - lo_l
@@ -313,7 +312,7 @@ def box_gram(bx: Boxes, action, scale):
     the two boxes, read from `window_table` (O(S^2 M + R^2) per E-step, not R^2 M). The
     indices and scales are formed once (they do not change over EM)."""
     at = pair_index(bx, action)
-    c = scale / jnp.asarray(np.sqrt(bx.w * bx.h), scale.dtype)[action]
+    c = scale / jnp.asarray(np.sqrt(bx.sq.w * bx.sq.h), scale.dtype)[action]
     cc = c[:, None] * c[None]
 
     def gram(gamma):
