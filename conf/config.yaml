@@ -1,10 +1,10 @@
 # Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005).
 defaults:
   - policy: nats
-  - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
+  - noise: bands       # bands (model §2) | fitted (model §7, from detector samples)
   - _self_
-  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
-  - team: same         # same (every agent senses alike) | ground_aerial (DESIGN 13)
+  - sensing: pyramid   # pyramid (model §2) | region (model §11: s x s squares) | a module
+  - team: same         # same (every agent senses alike) | ground_aerial (model §13)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
   - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure
@@ -16,7 +16,7 @@ trials: 40              # seeded trials; trial i uses fold_in(PRNGKey(seed), i)
 seed: 0
 mu_s: 1.0               # target signal
 precision: float32      # float32 | float64
-estimate: policy        # the support the recovery metrics score: policy = DESIGN 8 (the SBL
+estimate: policy        # the support the recovery metrics score: policy = model §8 (the SBL
                         # estimate mu > max(mu)/2; BinTS's MAP, RSI's declared set), the paper's
                         # metric | llr = every cell's likelihood-ratio test of the pooled data
                         # under the world's noise model, clip masses exact (nats_jax/llr.py)
@@ -27,7 +27,7 @@ grid:
   cell_size: 1.0        # metres per cell (travel)
   start_cell: 0         # cell every agent stands on at time 0
 
-terrain:                # occlusion by a height map (DESIGN 2); none = open ground
+terrain:                # occlusion by a height map (model §2); none = open ground
   kind: none            # none | generated | file
   path: null            # file: .npy (metres) or GeoTIFF (extra nats_jax[geotiff])
   seed: 0               # generated: seeded spectral terrain
@@ -51,11 +51,11 @@ sim:
   memory_mb: 4096       # device memory bound: bigger cells run in chunks of trials
   check_actions: true   # refuse a run whose policy returned an action outside its table or
                         # with no valid slot, or decided from a non-finite belief (a flag per trial)
-  budget: null          # mission time (DESIGN 13): a task ending after it never completes, and
+  budget: null          # mission time (model §13): a task ending after it never completes, and
                         # the metrics repeat their last value; null = no limit (T measurements)
 
 world:
-  targets: uniform      # uniform (DESIGN 2) | stealthy (DESIGN 13: the 40% most concealed cells,
+  targets: uniform      # uniform (model §2) | stealthy (model §13: the 40% most concealed cells,
                         # by 1 / mean visibility; needs a terrain)
 
 sbl:
@@ -68,8 +68,8 @@ sbl:
 reward:
   alpha: 0.0            # travel weight; 0 = no travel term
   radius: null          # NATS candidates: actions within this many metres of the agent
-                        # (the paper's local action set); null = every action (DESIGN 4)
-  risk: 0.0             # STAR's visibility-risk weight w_v (DESIGN 13); 0 = no risk term
+                        # (the paper's local action set); null = every action (model §4)
+  risk: 0.0             # STAR's visibility-risk weight w_v (model §13); 0 = no risk term
 
 report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold

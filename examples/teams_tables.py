@@ -1,4 +1,4 @@
-"""Tables and figures of experiment=guts_field and experiment=star_field (DESIGN 13),
+"""Tables and figures of experiment=guts_field and experiment=star_field (model §13),
 from their multirun folders: docs/results/teams.md.
 
     python examples/teams_tables.py multirun/guts_field multirun/star_field docs/results

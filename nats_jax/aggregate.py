@@ -150,7 +150,7 @@ def load_jobs(
             continue
         flat = _flat(summary["config"])
         cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
-        if cell["sensing"] == "region":  # band scales do not apply (DESIGN 11)
+        if cell["sensing"] == "region":  # band scales do not apply (model §11)
             cell["band_scale"] = None
         rest = {
             k: v

@@ -1,7 +1,7 @@
 """Benchmark: agent decisions per second after warm-up, compile time apart.
 
     python -m nats_jax.bench [--trials 1024] [--repeats 3] [--policies nats,...] [key=value ...]
-    python -m nats_jax.bench --numpy 8          # also DESIGN 10's NumPy loop, same run
+    python -m nats_jax.bench --numpy 8          # also model §10's NumPy loop, same run
     python -m nats_jax.bench --stages grid.n1=64 grid.n2=64 --trials 64
     python -m nats_jax.bench --scaling          # the README's scaling table
     python -m nats_jax.bench --scaling region   # region sensing, 8 x 8 to 32 x 32
@@ -82,7 +82,7 @@ def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: in
 
 
 def numpy_rate(cfg, spec, trials: int) -> float:
-    """Decisions per second of DESIGN 10's plain NumPy loop on the same cell."""
+    """Decisions per second of model §10's plain NumPy loop on the same cell."""
     import numpy as np
 
     from nats_jax.numpy_loop import run_trial
@@ -324,7 +324,7 @@ def main(argv: list[str] | None = None):
         type=int,
         default=0,
         metavar="N",
-        help="also time DESIGN 10's NumPy loop over N trials of the same cell",
+        help="also time model §10's NumPy loop over N trials of the same cell",
     )
     ap.add_argument("--stages", action="store_true", help="stage profile of one NATS event")
     ap.add_argument(

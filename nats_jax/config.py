@@ -45,7 +45,7 @@ def _get(cfg: Mapping, dotted: str, default=_SCHEMA):
     return node
 
 
-ESTIMATES = ("policy", "llr")  # the `estimate` key: DESIGN 8's, or nats_jax.llr's
+ESTIMATES = ("policy", "llr")  # the `estimate` key: model §8's, or nats_jax.llr's
 INT_MAX = 2**31 - 1  # integers are int32 on the device
 
 
@@ -350,7 +350,7 @@ def build(cfg: Mapping) -> Run:
     )
 
 
-TEAM_SENSORS = ("ground", "aerial")  # DESIGN 13's sensors of a team's agents
+TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
 
 
 def _team(v) -> TeamSpec | None:
@@ -378,7 +378,7 @@ def _team(v) -> TeamSpec | None:
 
 
 def _check_team(spec: Spec, params: Params, v: Mapping):
-    """The rules of DESIGN 13's pieces across keys: stealthy targets need a terrain and
+    """The rules of model §13's pieces across keys: stealthy targets need a terrain and
     k <= the candidates; a team's readings are not rebuilt from the history (latency
     0; communication off is p_drop = 1)."""
     if spec.targets == "stealthy":
@@ -634,7 +634,7 @@ def samples_path(name: str) -> str | None:
 
 @functools.lru_cache(maxsize=8)
 def fitted_noise(path: str, mu_s: float):
-    """(distances, confidences, fitted curve) of a samples file (DESIGN 7), fitted once
+    """(distances, confidences, fitted curve) of a samples file (model §7), fitted once
     per process for all jobs and for the plot."""
     from nats_jax import noise_model
 

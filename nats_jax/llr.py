@@ -1,6 +1,6 @@
 """Likelihood-ratio estimate of the support (`estimate: llr`, issue 13).
 
-Every cell holds 0 or mu_s (DESIGN 2). For a reading y of a cell with noise variance s,
+Every cell holds 0 or mu_s (model §2). For a reading y of a cell with noise variance s,
 strictly inside (0, mu_s), the densities are
     one-sided: empty y = |n|: 2 phi_s(y);     target y = mu_s - |n|: 2 phi_s(mu_s - y)
     gaussian:  empty: phi_s(y);                target: phi_s(y - mu_s)   (any y)
@@ -24,7 +24,7 @@ The estimate declares cell m a target when its posterior log-odds under a prior
 P(target) = 1/M (about one target a priori; k is not known, as for NATS) are positive:
     lo_m = -log(M - 1) + mu_s hy_m - mu_s^2 / 2 prec_m + clip_m > 0.
 With the world's variances this is the exact per-cell posterior: it converges to the
-truth in every cell read often enough, whatever sigma2, where DESIGN 8's SBL mean of
+truth in every cell read often enough, whatever sigma2, where model §8's SBL mean of
 one-sided readings keeps empty cells' positive bias E|n| (see README, "Noise
 robustness"). Cells never read have lo = -log(M - 1) <= 0: empty.
 """

@@ -1,4 +1,4 @@
-"""Recovery metrics over trials (DESIGN 8)."""
+"""Recovery metrics over trials (model §8)."""
 
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def time_to_threshold(full: np.ndarray, thr: float, J: int) -> dict:
 
 
 def travel_until_recovery(full: np.ndarray, travel: np.ndarray) -> dict:
-    """Metres travelled per agent until the first full recovery (DESIGN 8).
+    """Metres travelled per agent until the first full recovery (model §8).
 
     full (trials, T) bool, travel (trials, T, J) cumulative metres per agent. Per trial,
     the mean over agents at the first t with full recovery; trials never recovered are
@@ -112,7 +112,7 @@ def found_by_budget(
 
 
 def exposure(per_measurement: np.ndarray) -> dict:
-    """DESIGN 13's exposure of a trial, the sum over its completed measurements of the
+    """model §13's exposure of a trial, the sum over its completed measurements of the
     risk of the position taken under the true targets (per_measurement (trials, T), 0
     for the empty events after a mission's end): mean and standard error over trials."""
     per_trial = np.asarray(per_measurement, float).sum(axis=-1)

@@ -1,8 +1,8 @@
-"""Depth-aware detector noise model: a monotone variance curve fitted to samples (DESIGN 7).
+"""Depth-aware detector noise model: a monotone variance curve fitted to samples (model §7).
 
 A true target (signal ``mu_s``) read at distance ``d`` gives a detector confidence
 
-    c = clip(mu_s - |n|, 0, mu_s),    n ~ N(0, var(d))        (DESIGN 2, one-sided noise)
+    c = clip(mu_s - |n|, 0, mu_s),    n ~ N(0, var(d))        (model §2, one-sided noise)
 
 so ``r = mu_s - c`` is half-normal with scale ``sqrt(var(d))``, censored at ``mu_s``:
 ``c`` has density ``2 N(mu_s - c; 0, var(d))`` on ``(0, mu_s]`` and a point mass
@@ -28,7 +28,7 @@ API
 ``VarianceParams``, ``make_params``, ``from_design``, ``variance``,
 ``log_prob`` / ``neg_log_likelihood``, ``confidence_moments``, ``fit`` (optax adam in
 one jitted ``lax.scan``), ``log_variance_se`` (Fisher-information standard errors),
-``band_variances`` (variances of the FOV rows, DESIGN 7) and ``to_sigma2_band_scale``
+``band_variances`` (variances of the FOV rows, model §7) and ``to_sigma2_band_scale``
 (the same as the config's ``noise.sigma2`` / ``noise.band_scale``), ``load_samples`` /
 ``save_samples`` (CSV ``distance,confidence``), ``generate_samples`` (synthetic data from
 a known curve) and ``plot_fit``.
@@ -387,7 +387,7 @@ def _log_variance_se(theta, d, c, mu_s, dq):
 
 
 # ---------------------------------------------------------------------------------------
-# Simulator hook (DESIGN 7)
+# Simulator hook (model §7)
 # ---------------------------------------------------------------------------------------
 def band_variances(
     params: VarianceParams, cell_size: float, depths: Sequence[float] = (1, 2, 3)

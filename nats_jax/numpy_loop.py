@@ -1,8 +1,8 @@
-"""The plain NumPy NATS loop of DESIGN 10: one trial, one event at a time, no JAX.
+"""The plain NumPy NATS loop of model §10: one trial, one event at a time, no JAX.
 
 It is the benchmark's baseline (`python -m nats_jax.bench` reports the JAX program's
 decisions per second against it, measured in the same run) and an independent
-implementation of DESIGN 2-4, 6 and 8 for the default model (async, latency 0, no
+implementation of model §2-4, 6 and 8 for the default model (async, latency 0, no
 drops, alpha 0, binarized samples, one-sided noise). Only the static action table
 comes from `world`.
 """

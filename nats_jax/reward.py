@@ -1,9 +1,9 @@
-"""NATS design stage: exact expected posterior error of every candidate action (DESIGN 4).
+"""NATS design stage: exact expected posterior error of every candidate action (model §4).
 
 For action a with valid slots (c_q, s_q), Gamma fixed and y ~ N(X_a beta_t, S_a):
     L(a) = ||beta_t - E mu'||^2 + trace(Cov mu').
 With one-hot rows L decomposes per cell, so a decision costs O(M * bands) for a table
-plus one field-of-view stencil sum, O(M * Q) (`make_view_sum`, DESIGN 12).
+plus one field-of-view stencil sum, O(M * Q) (`make_view_sum`, model §12).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def make_view_sum(table: ActionTable, grid: Grid, n_bands: int):
     Every slot of direction d sits at a fixed offset from the agent, so the sum for all
     positions at once is a sum of 12 shifted slices of the (n2, n1) band planes,
     zero-padded by 3 so that slots outside the grid add 0: 48 elementwise adds of
-    (n2, n1) planes, O(M * Q) (DESIGN 12), in slot order whatever the batch. Occlusion
+    (n2, n1) planes, O(M * Q) (model §12), in slot order whatever the batch. Occlusion
     (a validity mask that is not just the grid edge) multiplies each slice by its
     static mask. (A 0/1 matrix product was O(M^2) and a gather slow on XLA CPU.)
     """
@@ -167,7 +167,7 @@ def choose(L, dist, valid, alpha, radius=jnp.inf):
 
     Candidates: the valid actions within `radius` metres of the agent (the paper's
     action set "in a fixed radius surrounding the agent's current location"; inf, the
-    default, keeps every valid action, DESIGN 4), or every valid action when none lies
+    default, keeps every valid action, model §4), or every valid action when none lies
     that close. mean_c is the mean over the candidates (fixed-order sums, so the choice
     does not depend on the batch shape). Ties go to the lowest action index.
 
@@ -187,7 +187,7 @@ def choose(L, dist, valid, alpha, radius=jnp.inf):
 
 
 def choose_risk(L, dist, risk, valid, alpha, radius, w_v):
-    """`choose` with STAR's risk term (DESIGN 13): argmax over the candidates of
+    """`choose` with STAR's risk term (model §13): argmax over the candidates of
     -L/mean_c(L) - alpha dist/mean_c(dist) - w_v risk/mean_c(risk), evaluated as in
     `choose` (times mean_c(L); a zero mean leaves its factor 1)."""
     near = valid & (dist <= radius)

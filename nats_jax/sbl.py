@@ -1,4 +1,4 @@
-"""Sparse Bayesian learning belief (DESIGN 3).
+"""Sparse Bayesian learning belief (model §3).
 
 Prior beta_m ~ N(0, gamma_m), gamma_m ~ InvGamma(a, b). EM from gamma = gamma0 for
 `em_iters` iterations, then a final E-step. Data enter as sufficient statistics:
@@ -28,7 +28,7 @@ def posterior_diag(prec, hy, *, a=0.1, b=1.0, gamma0=1e8, em_iters: int = 30):
     The EM runs on the prior precision r = 1/gamma with one division per cell and
     iteration: with P = r + prec, V = 1/P and mu = hy/P, the M-step
     gamma' = (V + mu^2 + 2b) / (1 + 2a) is r' = (1 + 2a) P^2 / (P + hy^2 + 2b P^2),
-    the same map in exact arithmetic (DESIGN 3), three times fewer divisions (the
+    the same map in exact arithmetic (model §3), three times fewer divisions (the
     divisions were most of a decision's posterior at every grid size).
     """
     prec = jnp.asarray(prec)
@@ -103,6 +103,6 @@ def binarize(beta_t, mu_s):
 
 
 def support_estimate(mu):
-    """est = mu > max(mu)/2, all False if max(mu) <= 0 (DESIGN 8)."""
+    """est = mu > max(mu)/2, all False if max(mu) <= 0 (model §8)."""
     top = jnp.max(mu, axis=-1, keepdims=True)
     return (mu > top / 2) & (top > 0)

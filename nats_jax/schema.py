@@ -134,7 +134,7 @@ class SimConf:
     )
     budget: float | None = key(
         None,
-        "mission time (DESIGN 13): a task ending after it never completes, and\n"
+        "mission time (model §13): a task ending after it never completes, and\n"
         "the metrics repeat their last value; null = no limit (T measurements)",
         Check(lambda v: v > 0, "null (no limit) or a time > 0"),
     )
@@ -142,7 +142,7 @@ class SimConf:
 
 @dataclass(frozen=True)
 class NoiseConf:
-    """Depth bands (DESIGN 2): slot row b has noise variance sigma2 * band_scale[b]."""
+    """Depth bands (model §2): slot row b has noise variance sigma2 * band_scale[b]."""
 
     model: str = key(
         "one_sided",
@@ -160,17 +160,17 @@ class NoiseConf:
         None, "a CSV of (distance, confidence) samples replaces sigma2/band_scale"
     )
     detect_threshold: float | None = key(
-        None, "readings y <= this are reported as 0 (DESIGN 13); null = off"
+        None, "readings y <= this are reported as 0 (model §13); null = off"
     )
 
 
 @dataclass(frozen=True)
 class SensingConf:
-    """Pyramid field-of-view sensing (DESIGN 2): 12 one-hot readings per action."""
+    """Pyramid field-of-view sensing (model §2): 12 one-hot readings per action."""
 
     kind: str = key(
         "pyramid",
-        "pyramid (DESIGN 2) | region (DESIGN 11, sensing=region) | an importable\n"
+        "pyramid (model §2) | region (model §11, sensing=region) | an importable\n"
         "module with make(spec, grid, visibility=None) -> Sensor (nats_jax.sensing);\n"
         "a sensor's own keys sit beside kind (region: sides, shapes)",
     )
@@ -178,7 +178,7 @@ class SensingConf:
 
 @dataclass(frozen=True)
 class TeamConf:
-    """Agents of one kind (DESIGN 13: `same` = every agent uses the configured sensing)."""
+    """Agents of one kind (model §13: `same` = every agent uses the configured sensing)."""
 
     kind: str = key(
         "same",
@@ -186,7 +186,7 @@ class TeamConf:
         "(conf/team/: ground_aerial); a team's J is the length of `agents`",
     )
     agents: tuple = key(
-        (), "sensor per agent slot: ground | aerial (DESIGN 13); empty for same", item=str
+        (), "sensor per agent slot: ground | aerial (model §13); empty for same", item=str
     )
     scales: tuple = key(
         (), "noise scale c_j per agent (its variances times c_j); empty = all 1", item=float
@@ -203,7 +203,7 @@ class TeamConf:
 class WorldConf:
     targets: str = key(
         "uniform",
-        "uniform (DESIGN 2) | stealthy (DESIGN 13: the 40% most concealed cells,\n"
+        "uniform (model §2) | stealthy (model §13: the 40% most concealed cells,\n"
         "by 1 / mean visibility; needs a terrain)",
         one_of("uniform", "stealthy"),
     )
@@ -224,11 +224,11 @@ class RewardConf:
     radius: float | None = key(
         None,
         "NATS candidates: actions within this many metres of the agent\n"
-        "(the paper's local action set); null = every action (DESIGN 4)",
+        "(the paper's local action set); null = every action (model §4)",
         Check(lambda v: v >= 0, "null (all actions) or metres >= 0"),
     )
     risk: float = key(
-        0.0, "STAR's visibility-risk weight w_v (DESIGN 13); 0 = no risk term", at_least(0)
+        0.0, "STAR's visibility-risk weight w_v (model §13); 0 = no risk term", at_least(0)
     )
 
 
@@ -267,7 +267,7 @@ class Config:
     precision: str = key("float32", "float32 | float64", one_of("float32", "float64"))
     estimate: str = key(
         "policy",
-        "the support the recovery metrics score: policy = DESIGN 8 (the SBL\n"
+        "the support the recovery metrics score: policy = model §8 (the SBL\n"
         "estimate mu > max(mu)/2; BinTS's MAP, RSI's declared set), the paper's\n"
         "metric | llr = every cell's likelihood-ratio test of the pooled data\n"
         "under the world's noise model, clip masses exact (nats_jax/llr.py)",
@@ -276,7 +276,7 @@ class Config:
     policy: PolicyConf = group(PolicyConf)
     grid: GridConf = group(GridConf)
     terrain: TerrainConf = group(
-        TerrainConf, "occlusion by a height map (DESIGN 2); none = open ground"
+        TerrainConf, "occlusion by a height map (model §2); none = open ground"
     )
     sim: SimConf = group(SimConf)
     noise: NoiseConf = group(NoiseConf)
@@ -419,10 +419,10 @@ def as_dict() -> dict:
 _HEAD = """\
 defaults:
   - policy: nats
-  - noise: bands       # bands (DESIGN 2) | fitted (DESIGN 7, from detector samples)
+  - noise: bands       # bands (model §2) | fitted (model §7, from detector samples)
   - _self_
-  - sensing: pyramid   # pyramid (DESIGN 2) | region (DESIGN 11: s x s squares) | a module
-  - team: same         # same (every agent senses alike) | ground_aerial (DESIGN 13)
+  - sensing: pyramid   # pyramid (model §2) | region (model §11: s x s squares) | a module
+  - team: same         # same (every agent senses alike) | ground_aerial (model §13)
   - experiment: null   # experiment=NAME (conf/experiment/) runs a paper sweep
   - override hydra/launcher: nats_local   # multiruns: batch cells that share a program
   - override hydra/sweeper: nats_basic    # Hydra's basic sweeper, composing once per structure

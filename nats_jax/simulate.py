@@ -1,4 +1,4 @@
-"""Asynchronous multi-agent event loop with masked updates (DESIGN 6) and metrics (DESIGN 8).
+"""Asynchronous multi-agent event loop with masked updates (model §6) and metrics (model §8).
 
 One trial is a pure function of its key: `init` draws the signal and sets every agent
 due to start at time 0, then `step` is scanned over events (the first ones are the
@@ -24,7 +24,7 @@ together, each from the data that reached it (drops still apply). Agents 0..r-1 
 the last r tasks when fewer than J remain.
 
 Metrics are recorded after every completed measurement, in completion order (ties in
-a sync round by agent index), from the pooled data of all agents: DESIGN 8, or with
+a sync round by agent index), from the pooled data of all agents: model §8, or with
 `spec.estimate == "llr"` the likelihood-ratio estimate of `nats_jax.llr` (it changes
 what is scored, never a decision).
 """
@@ -97,7 +97,7 @@ class Record(NamedTuple):
     action: jax.Array  # int32: its action index
     time: jax.Array  # float: completion time
     travel: jax.Array  # (J,) metres travelled per agent so far
-    exposure: jax.Array  # float: DESIGN 13's risk of its position under the true targets,
+    exposure: jax.Array  # float: model §13's risk of its position under the true targets,
     #                      sum_c [beta_c > 0] v(c, pos) (0 for an empty event)
 
 
@@ -196,8 +196,8 @@ class Simulator:
         tab = self.sensor.table
         self._pos = jnp.asarray(tab.pos)
         self._xy = jnp.asarray(self.grid.xy)
-        self.team = self.sensor.team  # DESIGN 13: per-agent readings and speeds
-        # DESIGN 13's visibility fraction v (exposure; stealthy targets), None: open ground
+        self.team = self.sensor.team  # model §13: per-agent readings and speeds
+        # model §13's visibility fraction v (exposure; stealthy targets), None: open ground
         frac = None
         if spec.terrain is not None:
             from nats_jax.terrain import fraction_for_spec
@@ -225,7 +225,7 @@ class Simulator:
                 self.team, ko, s.beta, a, params, agent, s.pos[agent], self.spec.one_sided
             )
             w = jnp.where(valid, 1.0 / var, 0.0)
-        y = jnp.where(y <= params.detect_threshold, 0.0, y)  # DESIGN 13's detector
+        y = jnp.where(y <= params.detect_threshold, 0.0, y)  # model §13's detector
         keep = self.keep_clip
         one_sided = noise_one_sided(self.spec.one_sided, params)
         wc = llr.clip_evidence(y, w, params.mu_s, one_sided) if keep else None
@@ -310,7 +310,7 @@ class Simulator:
 
     def estimate(self, stats, clip, params: Params, belief=None):
         """bool (M,): the support the metrics score, of pooled statistics: the policy's
-        estimate (DESIGN 8), or with `spec.estimate == "llr"` `llr.estimate` (per-cell
+        estimate (model §8), or with `spec.estimate == "llr"` `llr.estimate` (per-cell
         statistics only)."""
         if self.llr:
             return llr.estimate(stats.prec, stats.hy, clip, params)
@@ -345,7 +345,7 @@ class Simulator:
         )
 
     def _exposure(self, beta, pos):
-        """DESIGN 13's exposure of standing at `pos`: sum_c [beta_c > 0] v(c, pos)
+        """model §13's exposure of standing at `pos`: sum_c [beta_c > 0] v(c, pos)
         (open ground: v = 1, the number of targets)."""
         on = (beta > 0).astype(beta.dtype)
         if self._frac is None:
@@ -364,7 +364,7 @@ class Simulator:
             -jnp.log1p(-u) / jnp.where(params.fail_rate > 0, params.fail_rate, 1.0),
             jnp.inf,
         )
-        # The mission budget (DESIGN 13) ends every agent's work as a failure would.
+        # The mission budget (model §13) ends every agent's work as a failure would.
         return jnp.minimum(jnp.minimum(configured, sampled), params.budget)
 
     def _first_key(self, s: State, agent):
@@ -379,7 +379,7 @@ class Simulator:
         ftype = jnp.result_type(float)
         if self._target_w is None:
             beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
-        else:  # stealthy targets (DESIGN 13)
+        else:  # stealthy targets (model §13)
             beta = sample_weighted(
                 stream(key, Stream.SIGNAL), self._target_w, params.k, params.mu_s
             )

@@ -1,4 +1,4 @@
-"""Terrain height maps and line-of-sight visibility between grid cells (DESIGN 2, occlusion).
+"""Terrain height maps and line-of-sight visibility between grid cells (model §2, occlusion).
 
 A terrain is a fine height map (H, W) in metres over the same field as the coarse search
 grid of `world.make_grid(n1, n2, cell_size)`. Each coarse cell covers `factor x factor`
@@ -11,7 +11,7 @@ Coordinates (metres), matching `world.Grid.xy`:
   covers x in [(l - 1/2) cell_size, (l + 1/2) cell_size], likewise y;
 - fine pixel (i, j) = (row, column) of the height map has its centre at
   x = (j + 1/2) fine_size - cell_size/2, y = (i + 1/2) fine_size - cell_size/2.
-  Row index i grows with y, i.e. with h (north, DESIGN 2 direction d = 0): row 0 of the
+  Row index i grows with y, i.e. with h (north, model §2 direction d = 0): row 0 of the
   array is the southern edge of the field (the GeoTIFF loader flips north-up rasters).
 - ground height between pixel centres is bilinear (edge pixels extend to the border).
 
@@ -418,7 +418,7 @@ def cached_fraction(
 @functools.lru_cache(maxsize=8)
 def fraction_for_spec(tspec) -> np.ndarray:
     """float32 (M, M) visibility fraction frac[p, c] (the share of cell c in sight from
-    cell p) of a `types.TerrainSpec` (DESIGN 13's v(p, c); cached on disk)."""
+    cell p) of a `types.TerrainSpec` (model §13's v(p, c); cached on disk)."""
     terrain = for_spec(tspec)[0]
     return cached_fraction(terrain, tspec.observer_height)
 

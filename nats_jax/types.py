@@ -31,7 +31,7 @@ class TerrainSpec:
 
 @dataclasses.dataclass(frozen=True)
 class TeamSpec:
-    """A team of sensors over one world (DESIGN 13; static): agent slot j has sensor
+    """A team of sensors over one world (model §13; static): agent slot j has sensor
     kinds[j] ("ground" | "aerial"), noise scale scales[j] (its variances times it) and
     speed speeds[j] (a multiple of sim.speed)."""
 
@@ -67,12 +67,12 @@ class Spec:
     terrain: TerrainSpec | None = None  # occlusion; None = open ground, all visible
     J_min: int = 0  # sync mode with padded agents: fewest active agents of any cell run
     #                 by this program (sets the number of rounds); 0 means J
-    sensing: str = _D.sensing.kind  # sensor module: "pyramid" (DESIGN 2), "region"
-    #                                 (DESIGN 11) or a dotted module (nats_jax.sensing)
+    sensing: str = _D.sensing.kind  # sensor module: "pyramid" (model §2), "region"
+    #                                 (model §11) or a dotted module (nats_jax.sensing)
     sensor_options: tuple = ()  # the sensor's own keys, sorted ((key, value), ...)
     check_actions: bool = _D.sim.check_actions  # check every decision (nats_jax.checks)
-    team: TeamSpec | None = None  # a team of sensors (DESIGN 13); None: every agent alike
-    targets: str = _D.world.targets  # "uniform" | "stealthy" (DESIGN 13, needs a terrain)
+    team: TeamSpec | None = None  # a team of sensors (model §13); None: every agent alike
+    targets: str = _D.world.targets  # "uniform" | "stealthy" (model §13, needs a terrain)
 
     @property
     def M(self) -> int:

@@ -1,4 +1,4 @@
-"""The world: grid geometry, the action table, the sparse signal and the sensor (DESIGN 2).
+"""The world: grid geometry, the action table, the sparse signal and the sensor (model §2).
 
 Geometry is static: it depends only on the grid shape (and, later, a visibility
 matrix), so it is built once in NumPy and closed over by the compiled program.
@@ -16,7 +16,7 @@ import numpy as np
 Q = 12  # slots per field of view
 N_BANDS = 3  # depth bands (slot rows 1, 2, 3)
 
-# Field-of-view slot offsets (dl, dh) per direction, exactly as DESIGN 2 lists them:
+# Field-of-view slot offsets (dl, dh) per direction, exactly as model §2 lists them:
 # rows at distance 1, 2, 3 with 2, 4, 6 cells. East and west are north turned by a
 # quarter; south is north turned by a half with each row listed left to right.
 _DL_N = [-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2]
@@ -150,7 +150,7 @@ STEALTHY_FLOOR = 0.01  # weights 1 / max(mean visibility, this)
 
 
 def stealthy_weights(fraction: np.ndarray) -> np.ndarray:
-    """float64 (M,) DESIGN 13's stealthy placement weights of a visibility fraction
+    """float64 (M,) model §13's stealthy placement weights of a visibility fraction
     frac[p, c]: mean visibility m_c = mean over p of frac[p, c] (concealment 1 - m_c);
     the ceil(0.4 M) most concealed cells (ties: lower index) get 1 / max(m_c, 0.01),
     every other cell 0."""

@@ -1,4 +1,4 @@
-"""Why DESIGN 8's estimate fails under one-sided noise (issue 13): per sigma2, the mean
+"""Why model §8's estimate fails under one-sided noise (issue 13): per sigma2, the mean
 reading of empty cells per band against E|n| = sqrt(2 s / pi), the SBL threshold
 max(mu)/2 against the highest empty cell's mu, and whether the failed estimates at
 T hold false alarms or misses (and how the falsely declared cells were read); then the
@@ -86,7 +86,7 @@ def main():
     )
     args = ap.parse_args()
     print(
-        f"{args.policy}, {args.model} noise, {args.trials} trials, DESIGN 8 estimate at "
+        f"{args.policy}, {args.model} noise, {args.trials} trials, model §8 estimate at "
         f"T = {args.T}; empty cells' mean reading (E|n|) [fraction at 1] per band"
     )
     print(

@@ -1,6 +1,6 @@
 """The likelihood-ratio estimate (`estimate: llr`, issue 13): hand-computed log-odds
 with the one-sided clip masses, the model's masses, and a small simulation where it
-recovers under one-sided noise where DESIGN 8's estimate does not."""
+recovers under one-sided noise where model §8's estimate does not."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""Recovery metrics (DESIGN 8) on hand-made arrays."""
+"""Recovery metrics (model §8) on hand-made arrays."""
 
 import numpy as np
 

@@ -1,4 +1,4 @@
-"""Tests for nats_jax/noise_model.py: the depth-aware one-sided noise model (DESIGN 2, 7).
+"""Tests for nats_jax/noise_model.py: the depth-aware one-sided noise model (model §2, 7).
 
 Tolerances come from the sample sizes.  For n half-normal readings the variance MLE has
 relative standard error sqrt(2 / n); a 3-parameter curve fitted to 5,000 samples over

@@ -1,9 +1,9 @@
-"""Tests for the DESIGN 5 baselines (nats_jax/policies/{rnd,point,ig,bints,rsi,nats_flat}.py).
+"""Tests for the model §5 baselines (nats_jax/policies/{rnd,point,ig,bints,rsi,nats_flat}.py).
 
 Every policy runs through the simulator on a tiny cell and may only choose valid
 actions; the closed forms (BinTS posterior and misclassification reward, RSI
 information gain and declarations, IG scores) are checked against independent
-NumPy float64 computations written from DESIGN 5, not from the modules.
+NumPy float64 computations written from model §5, not from the modules.
 """
 
 from __future__ import annotations
@@ -195,7 +195,7 @@ def test_deterministic_given_identical_data(policy):
 
 
 def _numpy_sbl_var(prec, hy, a=0.1, b=1.0, gamma0=1e8, em_iters=30):
-    """DESIGN 3 EM, diagonal: posterior variance V_mm after the final E-step."""
+    """model §3 EM, diagonal: posterior variance V_mm after the final E-step."""
     prec, hy = prec.astype(float), hy.astype(float)
     g = np.full(M, gamma0)
     for _ in range(em_iters):
@@ -260,7 +260,7 @@ def test_bints_posterior_equals_bayes_rule():
 
 def test_bints_decide_minimizes_expected_misclassifications():
     """Decision = argmin over valid views of the expected error count (NumPy, per slot,
-    from the DESIGN 5 formulas) for the Thompson sample the key draws."""
+    from the model §5 formulas) for the Thompson sample the key draws."""
     from scipy.stats import norm
 
     pol = make_policy(_spec("bints"), GRID)
@@ -351,7 +351,7 @@ def test_rsi_information_gain_closed_form(sigma2):
 
 
 def _rsi_numpy(prec, hy, k, mu_s=1.0, err=0.05):
-    """DESIGN 5 loop, literally: one-target posterior over the undeclared cells; declare
+    """model §5 loop, literally: one-target posterior over the undeclared cells; declare
     the argmax while max pi > 1 - err and fewer than k are declared. Returns
     (declared (M,), pi (M,) over the rest)."""
     prec, hy = prec.astype(float), hy.astype(float)

@@ -1,4 +1,4 @@
-"""Region sensing (DESIGN 11): actions, dense posterior, Thompson draws, reward, config,
+"""Region sensing (model §11): actions, dense posterior, Thompson draws, reward, config,
 and runs through the simulator."""
 
 import jax
@@ -160,7 +160,7 @@ def test_measurement_space_posterior_is_the_dense_one(x64):
 
 
 def test_one_hot_rows_give_the_diagonal_posterior():
-    """On one-hot rows (side-1 squares) the dense path is the diagonal one (DESIGN 11)."""
+    """On one-hot rows (side-1 squares) the dense path is the diagonal one (model §11)."""
     _, _, X = _rows(6, 6, (1,))
     Z, u = _data(X, 40, 0.01, seed=3)
     post = region.posterior_rows(jnp.asarray(Z, jnp.float32), jnp.asarray(u, jnp.float32))
@@ -349,7 +349,7 @@ def test_inverse_cholesky_is_the_inverse_factor(x64, n):
 @pytest.mark.parametrize("kind", ["squares", "rectangles"])
 def test_ig_quad_forms_and_reward_are_the_dense_ones(x64, kind):
     """x_a . V x_a of every box by window sums equals the dense V's (float64, 1e-9), and
-    the reward L(a) (`expected_error`) DESIGN 11's formula with the dense V (1e-7)."""
+    the reward L(a) (`expected_error`) model §11's formula with the dense V (1e-7)."""
     grid, sq, X = _rows(6, 5, (1, 2, 3, 5), kind)
     X = X.astype(np.float64)
     X[X > 0] = 1.0 / np.repeat(np.sqrt(sq.w * sq.h), (X > 0).sum(1))

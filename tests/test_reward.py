@@ -1,4 +1,4 @@
-"""Tests for nats_jax/reward.py: the exact expected posterior error L(a) of NATS (DESIGN 4),
+"""Tests for nats_jax/reward.py: the exact expected posterior error L(a) of NATS (model §4),
 its band-table / view-sum evaluation and the action choice."""
 
 from __future__ import annotations

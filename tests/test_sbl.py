@@ -1,5 +1,5 @@
 """Tests for nats_jax/sbl.py: SBL posterior (diagonal and dense), Thompson samples,
-binarize and the support estimate (DESIGN 3 and 8)."""
+binarize and the support estimate (model §3 and 8)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _one_hot_stats(rng, M, R, band_var=(0.005, 0.02, 0.045)):
 
 
 def _numpy_sbl(P, h, a, b, gamma0, em_iters):
-    """Independent reference: the DESIGN 3 EM loop with an explicit inverse."""
+    """Independent reference: the model §3 EM loop with an explicit inverse."""
     M = P.shape[0]
     gamma = np.full(M, gamma0, np.float64)
     for _ in range(em_iters):

@@ -1,4 +1,4 @@
-"""The simulator against DESIGN 10's independent NumPy loop (`nats_jax/numpy_loop.py`):
+"""The simulator against model §10's independent NumPy loop (`nats_jax/numpy_loop.py`):
 the mean full-recovery curve of one NATS cell agrees within 3 standard errors of the
 difference at every checked T (different random streams, so trial for trial they
 differ; the curves estimate the same expectation)."""

@@ -1,5 +1,5 @@
-"""Event-loop semantics (DESIGN 6) on tiny hand-traceable cells, determinism, retracing,
-precision (DESIGN 9)."""
+"""Event-loop semantics (model §6) on tiny hand-traceable cells, determinism, retracing,
+precision (model §9)."""
 
 import jax
 import jax.numpy as jnp

@@ -1,5 +1,5 @@
 """Teams, GUTS's sensors, the detector threshold, stealthy targets, STAR's risk, the
-exposure metric and the mission budget (DESIGN 13), against hand computations,
+exposure metric and the mission budget (model §13), against hand computations,
 closed forms, Monte Carlo and today's arrays."""
 
 import itertools

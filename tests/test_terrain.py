@@ -1,4 +1,4 @@
-"""Tests for nats_jax/terrain.py: height maps, line-of-sight visibility, cache (DESIGN 2)."""
+"""Tests for nats_jax/terrain.py: height maps, line-of-sight visibility, cache (model §2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests for nats_jax/world.py: action geometry, point table, signal and sensor (DESIGN 2)."""
+"""Tests for nats_jax/world.py: action geometry, point table, signal and sensor (model §2)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from nats_jax import world
 
-# DESIGN 2 offsets, written out literally (deliberately not derived with world.fov_offsets).
+# model §2 offsets, written out literally (deliberately not derived with world.fov_offsets).
 # (dl, dh) per direction d in {0: N (+h), 1: E (+l), 2: S (-h), 3: W (-l)}.
 DESIGN_OFFSETS = {
     0: ([-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2], [1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3]),

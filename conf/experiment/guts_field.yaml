@@ -1,5 +1,5 @@
 # @package _global_
-# GUTS's comparison (Bakshi et al., ICRA 2023) in the field (DESIGN 13): mixed teams of
+# GUTS's comparison (Bakshi et al., ICRA 2023) in the field (model §13): mixed teams of
 # ground robots (radius-3 views, variance by terrain visibility) and aerial robots
 # (twice as fast, reading their flight line) over generated terrain of 60 m cells, one
 # cell per time unit, a mission budget; NATS (= GUTS: w_v = 0), RSI, coverage (point)

@@ -1,7 +1,7 @@
 # @package _global_
 # Issue 13: where each policy breaks as the noise grows, and whether knowing the noise
 # helps. sigma2 (band-0 variance; bands (1, 4, 9)) x noise model x all eight policies on
-# the paper cell (16 x 16, k = 5, J = 4), each scored by DESIGN 8's estimate (the
+# the paper cell (16 x 16, k = 5, J = 4), each scored by model §8's estimate (the
 # paper's metric) and by the likelihood-ratio estimate (estimate=llr, nats_jax/llr.py).
 # sigma2 is traced: one program per policy, noise model and estimate (32), each running
 # its 7 sigma2 cells at once.

@@ -1,5 +1,5 @@
 # @package _global_
-# Pyramid (DESIGN 2) against region sensing (DESIGN 11) on one common cell: 16 x 16,
+# Pyramid (model §2) against region sensing (model §11) on one common cell: 16 x 16,
 # k = 5, J = 4, T = 128, mu_s = 16, Gaussian noise with sigma2 = 1 per reading (the
 # pyramid's deeper bands keep their larger variances), sbl.gamma0 = 1e4 for both (the
 # region default), nats and rnd. A pyramid action reads 12 cells, a region action one

@@ -1,1 +1,1 @@
-"""Config group `noise`: `bands` (DESIGN 2 depth bands) or `fitted` (DESIGN 7)."""
+"""Config group `noise`: `bands` (model §2 depth bands) or `fitted` (model §7)."""

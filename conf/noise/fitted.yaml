@@ -1,5 +1,5 @@
 # Depth-aware noise fitted from (distance, confidence) samples of true objects
-# (DESIGN 7): a monotone variance curve var(d) fitted by maximum likelihood of the
+# (model §7): a monotone variance curve var(d) fitted by maximum likelihood of the
 # one-sided Gaussian (nats_jax.noise_model), evaluated at each row's distance times
 # grid.cell_size. It drives both the world's noise and the belief's band variances.
 # The run folder gets noise_fit.png (the fit over the samples).

@@ -1,3 +1,3 @@
-# Noise-Aware Thompson Sampling (DESIGN 3-4): SBL belief, Thompson sample,
+# Noise-Aware Thompson Sampling (model §3-4): SBL belief, Thompson sample,
 # exact expected posterior error of every field-of-view action.
 name: nats

@@ -1,2 +1,2 @@
-# Rnd (DESIGN 5): uniform over the valid field-of-view actions; SBL estimate.
+# Rnd (model §5): uniform over the valid field-of-view actions; SBL estimate.
 name: rnd

@@ -1,5 +1,5 @@
 # @package _global_
-# Region sensing (DESIGN 11, the sensing model of SPATS): an action senses an s x s
+# Region sensing (model §11, the sensing model of SPATS): an action senses an s x s
 # square, one reading y = x . beta + N(0, noise.sigma2) with x = 1/s on its cells; the
 # SBL belief is dense. Plain Gaussian noise (noise.model: gaussian; band scales do not
 # apply). Policies: nats, rnd, point.

@@ -1,5 +1,5 @@
 # @package _global_
-# Four ground robots (DESIGN 13): the one-kind team the mixed guts4 is timed against.
+# Four ground robots (model §13): the one-kind team the mixed guts4 is timed against.
 J: 4                    # J follows the team
 team:
   kind: ground4

@@ -1,5 +1,5 @@
 # @package _global_
-# A GUTS field team of 4 (DESIGN 13): three ground robots and one aerial robot
+# A GUTS field team of 4 (model §13): three ground robots and one aerial robot
 # (twice as fast); J follows the team.
 J: 4                    # J follows the team
 team:

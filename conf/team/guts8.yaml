@@ -1,5 +1,5 @@
 # @package _global_
-# A GUTS field team of 8 (DESIGN 13): six ground robots and two aerial robots
+# A GUTS field team of 8 (model §13): six ground robots and two aerial robots
 # (twice as fast); J follows the team.
 J: 8                    # J follows the team
 team:

@@ -1,4 +1,4 @@
-"""BinTS: binary Thompson sampling with a Bernoulli prior that knows k (DESIGN 5).
+"""BinTS: binary Thompson sampling with a Bernoulli prior that knows k (model §5).
 
 Belief. Every cell independently holds beta_m in {0, mu_s} with prior
 P(beta_m = mu_s) = k/M. A reading y of cell m with belief variance s has the
@@ -29,7 +29,7 @@ and is dropped, the second is an (M, B) table summed by `reward.make_view_sum`.
 Argmin over valid actions, ties to the lowest index. Travel (alpha) is a NATS score
 term and is ignored.
 
-Estimate (DESIGN 8 "each policy's own"): the MAP, pi_m > 1/2, from pooled statistics.
+Estimate (model §8 "each policy's own"): the MAP, pi_m > 1/2, from pooled statistics.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""IG: information-greedy over the field-of-view actions (DESIGN 5).
+"""IG: information-greedy over the field-of-view actions (model §5).
 
 Score of action a: 0.5 log det(I + S_a^-1 X_a V X_a^T), which for one-hot rows and
 the diagonal SBL posterior variance V (Gamma from EM on the agent's visible data) is

@@ -1,10 +1,10 @@
-"""NATS: Noise-Aware Thompson Sampling (DESIGN 3-4, and DESIGN 11 for dense rows).
+"""NATS: Noise-Aware Thompson Sampling (model §3-4, and model §11 for dense rows).
 
 Each decision: the SBL posterior of the agent's visible data, one Thompson sample
 (binarized by default), the exact expected posterior error of every action, plus the
 optional travel term. One decision path for every sensor: the posterior, the draw
 and the expected error are the sensor's (`nats_jax.sensing.BeliefModel`): for the
-pyramid an (M, bands) table and one stencil sum, for region sensing DESIGN 11's
+pyramid an (M, bands) table and one stencil sum, for region sensing model §11's
 one-row reward from the dense posterior's factors.
 """
 
@@ -23,7 +23,7 @@ from nats_jax.world import ActionTable
 
 
 def sbl_belief(spec: Spec):
-    """belief(prec, hy, params) -> (mu, var, gamma): the SBL posterior (DESIGN 3) of
+    """belief(prec, hy, params) -> (mu, var, gamma): the SBL posterior (model §3) of
     per-cell sums (for policies of the older form that build their own table)."""
 
     def belief(prec, hy, params: Params):
@@ -35,7 +35,7 @@ def sbl_belief(spec: Spec):
 
 
 def sbl_estimate(post, params: Params):
-    """Estimate of DESIGN 8: support of the SBL posterior mean (of pooled data)."""
+    """Estimate of model §8: support of the SBL posterior mean (of pooled data)."""
     return sbl.support_estimate(post[0])
 
 
@@ -45,7 +45,7 @@ class Parts(NamedTuple):
 
     table: ActionTable
     belief: Callable  # (*stats, params) -> posterior
-    expected: Callable  # (key, view, posterior, params) -> L (A,), DESIGN 4 / 11
+    expected: Callable  # (key, view, posterior, params) -> L (A,), model §4 / 11
     belief_var: Callable  # params -> (B,) the belief's band variances
     dist_from: Callable  # pos -> (A,) metres
     valid: jax.Array  # bool (A,)
@@ -66,7 +66,7 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
         bt = model.draw(key, post, view.stats)
         if spec.binarize:
             bt = sbl.binarize(bt, params.mu_s)
-        if sensor.team is not None:  # the agent's own readings (DESIGN 13)
+        if sensor.team is not None:  # the agent's own readings (model §13)
             c, var, ok = team.agent_reads(sensor.team, view, params)
             return team.expected_error(bt, post, view.stats, c, var, ok)
         return model.expected_error(bt, post, view.stats, belief_var(params))
@@ -85,7 +85,7 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
 
 
 def risk_of(spec: Spec, sensor: Sensor):
-    """f(mu (M,), params) -> (A,) STAR's risk of each action's position (DESIGN 13):
+    """f(mu (M,), params) -> (A,) STAR's risk of each action's position (model §13):
     risk(p) = sum_c q_c v(c, p), q = clip(mu / mu_s, 0, 1), v the terrain's visibility
     fraction (open ground: v = 1), summed in a fixed order (`reward.fixed_sum`)."""
     pos = jnp.asarray(sensor.table.pos)
@@ -108,7 +108,7 @@ def make(
 ) -> Policy:
     """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`). A Grid for
     `sensor` (the older make(spec, grid, visibility)) means the spec's sensor on it.
-    With `reward.risk` > 0 the score has STAR's risk term (DESIGN 13); star: STAR, the
+    With `reward.risk` > 0 the score has STAR's risk term (model §13); star: STAR, the
     risk term always, with weight reward.risk or 1 where it is 0."""
     sensor = as_sensor(spec, sensor, visibility)
     p = parts(spec, sensor, flat_noise=flat_noise)

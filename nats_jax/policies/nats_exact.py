@@ -1,13 +1,13 @@
 """NATS-exact: NATS's decision from a belief whose likelihood is the world's own (issue 22).
 
-NATS (DESIGN 3-4) decides from an SBL belief with a zero-mean Gaussian likelihood; under
-the one-sided clipped detector of DESIGN 2 an empty cell reads +|n|, and that belief
+NATS (model §3-4) decides from an SBL belief with a zero-mean Gaussian likelihood; under
+the one-sided clipped detector of model §2 an empty cell reads +|n|, and that belief
 takes the bias E|n| for signal (README, "Noise robustness"). This policy keeps NATS's
 structure (a Thompson sample of the belief, the action that minimises the expected
 error of the updated belief against the sample, NATS's travel term and radius) with a
 belief built on the exact likelihood of the readings and a learned sparsity.
 
-Belief. Every cell holds beta_m in {0, mu_s} (DESIGN 2). Given the target fraction rho
+Belief. Every cell holds beta_m in {0, mu_s} (model §2). Given the target fraction rho
 the cells are independent with P(beta_m = mu_s) = rho, and rho has the hyperprior
     rho ~ Beta(A0, B0),  A0 = 2, B0 = 2   (mode 1/2, one pseudo-target and one
                                            pseudo-empty cell: all but flat).
@@ -55,12 +55,12 @@ the mass of each clip point:
 Per slot the expected error after the reading is e(beta_t) + pi e1 + (1 - pi) e0, and
 now [beta_t != MAP] + min(pi, 1 - pi). A view's cells are distinct, so
     L(a) = sum_m cur_m + sum_q valid_q (after[c_q, b_q] - cur_{c_q}),
-an (M, B) table and one `reward.make_view_sum` stencil sum (DESIGN 12); e0 and e1 are
+an (M, B) table and one `reward.make_view_sum` stencil sum (model §12); e0 and e1 are
 tested against Monte Carlo of `world.observe`. L >= 0, so NATS's score
 -L/mean(L) - alpha dist/mean(dist) and radius apply unchanged (`reward.choose_travel`;
 alpha = 0: argmin L, ties to the lowest index).
 
-Estimate (DESIGN 8's "each policy's own"): the posterior support lo > 0 of the pooled
+Estimate (model §8's "each policy's own"): the posterior support lo > 0 of the pooled
 data (rho learned from them too).
 
 Statistics. The belief reads the clip evidence, so the simulator keeps it per agent

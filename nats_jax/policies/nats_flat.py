@@ -1,4 +1,4 @@
-"""NATS with a noise-unaware belief (DESIGN 5): the belief weights every reading with
+"""NATS with a noise-unaware belief (model §5): the belief weights every reading with
 the band-0 variance, while the world keeps its depth-aware noise. Everything else is
 `nats` (`nats.make(..., flat_noise=True)`)."""
 

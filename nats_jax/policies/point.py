@@ -1,4 +1,4 @@
-"""Point: exhaustive point sensing in boustrophedon order (DESIGN 5).
+"""Point: exhaustive point sensing in boustrophedon order (model §5).
 
 Actions are the sensor's single-cell actions (`Sensor.point`): for the pyramid
 `world.point_table`, action m stands on cell m and senses it alone, at band 0

@@ -1,4 +1,4 @@
-"""Rnd: uniform over the valid field-of-view actions (DESIGN 5).
+"""Rnd: uniform over the valid field-of-view actions (model §5).
 
 Validity is static, so the valid action indices are listed once and each decision
 draws one uniform integer index into that list (`jax.random.randint`, whose modulo
@@ -7,7 +7,7 @@ per decision. (A masked argmax of A = 4M uniforms is equally uniform but drawing
 them dominated the step: about 3x slower on the default cell on CPU.)
 The data never enter the decision. SBL belief and estimate, depth-aware
 band variances (the weights 1/s of the statistics only matter for the estimate).
-A team (DESIGN 13): the first maximum of a uniform per action over the deciding
+A team (model §13): the first maximum of a uniform per action over the deciding
 agent's valid actions (they depend on its kind and position).
 """
 
@@ -30,7 +30,7 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     choices = jnp.asarray((valid if valid.size else np.zeros(1)).astype(np.int32))
 
     def decide(key, view: View, post, params: Params):
-        if sensor.team is not None:  # the agent's own valid actions (DESIGN 13)
+        if sensor.team is not None:  # the agent's own valid actions (model §13)
             ok = jnp.any(team.agent_reads(sensor.team, view, params)[2], axis=-1)
             u = jax.random.uniform(key, ok.shape)
             return reward.argmax_first(jnp.where(ok, u, -1.0))

@@ -1,6 +1,6 @@
-"""RSI: Region Sensing Index (Ma, Garnett, Schneider, AAAI 2017), per agent (DESIGN 5).
+"""RSI: Region Sensing Index (Ma, Garnett, Schneider, AAAI 2017), per agent (model §5).
 
-Modelling choices (DESIGN 5 leaves these open; each is tested):
+Modelling choices (model §5 leaves these open; each is tested):
 
 1. One-target belief. RSI's belief is over the location of ONE not-yet-declared
    target, uniform a priori over the cells not declared. The likelihood of "that
@@ -28,7 +28,7 @@ Modelling choices (DESIGN 5 leaves these open; each is tested):
    descending sort of l and a reverse cumulative log-sum-exp, was 4x slower on CPU:
    XLA's batched sort dominates.)
 
-3. Information gain of a view. DESIGN 5's closed form, with p1 = sum of pi over the
+3. Information gain of a view. model §5's closed form, with p1 = sum of pi over the
    view's valid cells, p0 = 1 - p1, lam = mu_s, sigma = sqrt(sigma2) (band 0):
        IG = -p0 log(p0 phi(0) + p1 phi(lam/sigma)) - p1 log(p0 phi(lam/sigma) + p1 phi(0)).
    The view is scored as one region; depth enters through the posterior (the band
@@ -51,7 +51,7 @@ Modelling choices (DESIGN 5 leaves these open; each is tested):
 
 6. Travel (alpha) is a NATS score term and is ignored.
 
-Estimate (DESIGN 8 "each policy's own"): the declared set from pooled statistics.
+Estimate (model §8 "each policy's own"): the declared set from pooled statistics.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def belief(prec, hy, params: Params, err: float = ERR):
 
 
 def info_gain(p1, lam, sigma):
-    """DESIGN 5 closed-form information gain of a region with prior mass p1 (any shape).
+    """model §5 closed-form information gain of a region with prior mass p1 (any shape).
 
     Linear-space mixture densities, each floored at the smallest normal float before
     the log: phi(lam/sigma) may underflow (1e-44 at the defaults), and a density only
@@ -145,7 +145,7 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     belief_var = sensor.belief_var
 
     def decide(key, view: View, post, params: Params):
-        if sensor.team is not None:  # the agent's own views (DESIGN 13)
+        if sensor.team is not None:  # the agent's own views (model §13)
             c, _, ok = team.agent_reads(sensor.team, view, params)
             pi = jnp.append(post[1], 0.0)[jnp.where(ok, c, grid.M)]
             mass, act = reward.fixed_sum(jnp.where(ok, pi, 0.0)), jnp.any(ok, axis=-1)

@@ -1,6 +1,6 @@
-"""STAR: NATS with the visibility-risk term (DESIGN 13; Bakshi et al., CoRL 2023).
+"""STAR: NATS with the visibility-risk term (model §13; Bakshi et al., CoRL 2023).
 
-The score is DESIGN 4's NATS score minus w_v * risk(pos_a) / mean over the candidates
+The score is model §4's NATS score minus w_v * risk(pos_a) / mean over the candidates
 of risk, risk(p) = sum_c q_c v(c, p) with q = clip(mu / mu_s, 0, 1) of the SBL mean and
 v the terrain's visibility fraction (`nats.risk_of`). w_v is `reward.risk`, or 1 where
 it is 0 (STAR with w_v = 0 is NATS, i.e. GUTS). Everything else is NATS's.

@@ -1,8 +1,8 @@
 """Sensors: what differs between sensing models, as values the event loop is handed.
 
 A sensor module exposes `make(spec, grid, visibility=None) -> Sensor`, like a policy
-module: the built-ins are `nats_jax.sensing.pyramid` (DESIGN 2) and
-`nats_jax.sensing.region` (DESIGN 11); any importable module with the same `make` is
+module: the built-ins are `nats_jax.sensing.pyramid` (model §2) and
+`nats_jax.sensing.region` (model §11); any importable module with the same `make` is
 a user's sensor (`sensing=<dotted.module>`, see `load`). The event loop
 (`nats_jax.simulate`), the runner and the program cache ask the sensor and never
 compare its name.
@@ -12,14 +12,14 @@ A `Sensor` is the world side: its action table, how the world answers an action
 `BeliefModel` is the inference side: the sufficient statistics a belief keeps of the
 readings (how one measurement adds to the running sums, how the statistics of a set
 of measurements are gathered from the history), the SBL posterior of those
-statistics, its Thompson draw, DESIGN 4 / 11's expected error of every action and
+statistics, its Thompson draw, model §4 / 11's expected error of every action and
 IG's information of every action. Policies are built on a sensor
 (`nats_jax.policies`), so one NATS decision path (draw, binarize, expected error,
 choice) serves every sensor.
 
 Statistics come in families (`BeliefModel.stats`): "cells", per-cell sums `CellStats`
-(prec, hy) (M,) each, what one-hot rows need (DESIGN 3's diagonal form); "rows", the
-readings' rows and values `RowStats` (Z (R, M), u (R,)), whitened (DESIGN 11's dense
+(prec, hy) (M,) each, what one-hot rows need (model §3's diagonal form); "rows", the
+readings' rows and values `RowStats` (Z (R, M), u (R,)), whitened (model §11's dense
 form). A policy whose belief reads per-cell sums (BinTS, RSI, the llr estimate)
 declares `needs="cells"` and a sensor of another family is refused in one place,
 `require`.
@@ -43,14 +43,14 @@ BUILTIN = ("pyramid", "region")  # modules of this package (conf/sensing/ has a 
 
 
 class CellStats(NamedTuple):
-    """Per-cell sufficient statistics of one-hot readings (DESIGN 3, diagonal form)."""
+    """Per-cell sufficient statistics of one-hot readings (model §3, diagonal form)."""
 
     prec: jax.Array  # (M,) sum of 1/s over the readings of each cell
     hy: jax.Array  # (M,) sum of y/s
 
 
 class RowStats(NamedTuple):
-    """Dense-row statistics (DESIGN 11): the readings' rows and values over the noise
+    """Dense-row statistics (model §11): the readings' rows and values over the noise
     standard deviation; rows of readings not seen (or not made yet) are zero."""
 
     Z: jax.Array  # (R, M) rows x / sqrt(s)
@@ -93,11 +93,11 @@ class BeliefModel(NamedTuple):
     pooled: Callable  # (sums, History, n_rows, n_done=None) -> stats of the first n_done
     #                   readings (None: all completed; `sums` are theirs)
     gather: Callable  # (History, seen bool (T,), n_rows) -> stats of the readings seen
-    posterior: Callable  # (*stats, params) -> posterior pytree (SBL, DESIGN 3)
+    posterior: Callable  # (*stats, params) -> posterior pytree (SBL, model §3)
     mean: Callable  # posterior -> (M,) posterior mean
     draw: Callable  # (key, posterior, stats) -> (M,) Thompson sample (not binarized)
-    expected_error: Callable  # (beta_t, posterior, stats, var) -> (A,) L(a), DESIGN 4 / 11
-    information: Callable  # (posterior, stats, var) -> (A,) IG of each action (DESIGN 5)
+    expected_error: Callable  # (beta_t, posterior, stats, var) -> (A,) L(a), model §4 / 11
+    information: Callable  # (posterior, stats, var) -> (A,) IG of each action (model §5)
 
 
 class Sensor(NamedTuple):
@@ -141,7 +141,7 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
     """`make(spec, grid, visibility)` of the module of `spec.sensing`; SensorError (one
     line naming the module) when it cannot be imported, has no `make`, or its `make`
     returns something that is not a Sensor."""
-    if getattr(spec, "team", None) is not None:  # a team replaces the sensing (DESIGN 13)
+    if getattr(spec, "team", None) is not None:  # a team replaces the sensing (model §13)
         return importlib.import_module("nats_jax.sensing.team").make(spec, grid, visibility)
     name = module_name(spec.sensing)
     _, make = module_make(

@@ -1,10 +1,10 @@
-"""Pyramid field-of-view sensing (DESIGN 2): 12 one-hot readings per action.
+"""Pyramid field-of-view sensing (model §2): 12 one-hot readings per action.
 
 An action stands at a cell and looks in one of 4 directions; each valid slot reads
 one cell with the depth band's noise (one-sided clipped or Gaussian, `spec.one_sided`).
-Readings are one-hot rows, so the belief keeps per-cell sums (`CellStats`, DESIGN 3's
+Readings are one-hot rows, so the belief keeps per-cell sums (`CellStats`, model §3's
 diagonal form): the posterior is `sbl.posterior_diag`, the draw mu + sqrt(V) z, the
-expected error DESIGN 4's (M, bands) table summed over each view by the stencil of
+expected error model §4's (M, bands) table summed over each view by the stencil of
 `reward.make_view_sum`, IG's information sum_q 0.5 log(1 + V_cq / s_q) alike.
 
 `one_hot` builds such a sensor over any table of one-hot views (the point policy's
@@ -81,9 +81,9 @@ def view_sum(grid: Grid, table: ActionTable, n_bands: int):
 def cells_model(
     grid: Grid, table: ActionTable, n_bands: int, em_iters: int, dense: bool = False
 ) -> BeliefModel:
-    """The belief model of one-hot readings: per-cell sums, SBL (DESIGN 3-5).
+    """The belief model of one-hot readings: per-cell sums, SBL (model §3-5).
 
-    dense: the dense SBL forms of DESIGN 11's machinery on the one-hot rows,
+    dense: the dense SBL forms of model §11's machinery on the one-hot rows,
     P = diag(prec): the (M, M) Cholesky E-step (`sbl.posterior_dense`, posterior
     (mu, cov, gamma)), the draw mu + L^-T z (`sbl.thompson_dense`) and the reward by
     Woodbury over each action's rows (`reward.expected_mse_dense`). The same posterior,
@@ -225,12 +225,12 @@ def one_hot(
 
 
 def band_var(params):
-    """(B,) DESIGN 2's band variances sigma2 * band_scale."""
+    """(B,) model §2's band variances sigma2 * band_scale."""
     return params.band_var
 
 
 def make(spec, grid: Grid, visibility=None, *, dense: bool = False) -> Sensor:
-    """The pyramid sensor of DESIGN 2 on `grid` (occlusion: `visibility`)."""
+    """The pyramid sensor of model §2 on `grid` (occlusion: `visibility`)."""
     table = fov_table(grid, visibility)
     return one_hot(
         "pyramid",

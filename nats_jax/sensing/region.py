@@ -1,4 +1,4 @@
-"""Region sensing (DESIGN 11): box actions, the dense SBL belief, the one-row reward.
+"""Region sensing (model §11): box actions, the dense SBL belief, the one-row reward.
 
 `make(spec, grid)` is the sensor (nats_jax.sensing): its statistics are the readings'
 rows by action and scale (`Stats`), gathered from the history, so the loop keeps no
@@ -7,7 +7,7 @@ per-cell sums.
 An action senses an s x s square with one reading y = x . beta + N(0, sigma2), row
 x = 1/s on the square's cells (||x|| = 1); with `sensing.shapes=rectangles` (SPATS's
 action set) every h x w rectangle with h and w in `sensing.sides`, x = 1/sqrt(h w). The
-belief is SBL (DESIGN 3) on dense rows.
+belief is SBL (model §3) on dense rows.
 
 The posterior works in measurement space: with Z (R, M) the visible rows scaled by
 1/sqrt(sigma2) (zero rows for readings not seen) and u (R,) the readings scaled alike,
@@ -16,7 +16,7 @@ with C = W Z
 
     V = Gamma - Gamma C^T C Gamma,   mu = Gamma C^T W u,
 
-the same posterior as the Cholesky of diag(1/gamma) + Z^T Z (DESIGN 11) by Woodbury's
+the same posterior as the Cholesky of diag(1/gamma) + Z^T Z (model §11) by Woodbury's
 identity, at O(R^2 M) per EM sweep instead of O(M^3) while R <= M. Rows are boxes, so
 Z Gamma Z^T is gamma's sums over the boxes' pairwise intersections (`box_gram`, from
 a table of window sums, O(S^2 M + R^2)); C = W Z stays a matrix product (the box forms
@@ -51,7 +51,7 @@ import numpy as np
 from nats_jax.sensing import BeliefModel, Hints, History, Sensor
 from nats_jax.world import ActionTable, Grid
 
-SIDES = (1, 2, 4, 8)  # DESIGN 11's default sensing.sides
+SIDES = (1, 2, 4, 8)  # model §11's default sensing.sides
 GAMMA0 = 1.0e4  # the region default of sbl.gamma0, and the float32 bound (see above)
 # Float32: the largest gamma0 / sigma2 (K's condition grows with it; beyond, the factor's
 # Schur complements lose positivity even with `_leaf_inverse`'s rule, measured).
@@ -68,7 +68,7 @@ SHAPES = ("squares", "rectangles")  # sensing.shapes (default squares)
 
 class Shapes(NamedTuple):
     """The box actions of a grid: each an h x w rectangle, h and w from the sides (squares:
-    h = w). DESIGN 11 order: size (sizes in order), then h0, then l0."""
+    h = w). model §11 order: size (sizes in order), then h0, then l0."""
 
     l0: np.ndarray  # int (A,) left column
     h0: np.ndarray  # int (A,) top row
@@ -339,7 +339,7 @@ def _e_step(Z, u, gamma, gram):
 def posterior_rows(
     Z, u, *, a=0.1, b=1.0, gamma0=GAMMA0, em_iters: int = 30, gram=None
 ) -> Posterior:
-    """SBL posterior (DESIGN 3, dense E-step of DESIGN 11) of whitened rows Z (R, M) and
+    """SBL posterior (model §3, dense E-step of model §11) of whitened rows Z (R, M) and
     readings u (R,) (row and reading of a measurement divided by the noise standard
     deviation; zero rows carry nothing). EM from gamma0 for em_iters sweeps, then a
     final E-step, as `sbl.posterior_diag`. gram: gamma -> Z Gamma Z^T (the box sums of
@@ -367,7 +367,7 @@ def thompson_rows(key, post: Posterior) -> jax.Array:
     and e ~ N(0, I_R), beta_t = mu + xi - Gamma Z^T K^-1 (Z xi + e)
     = mu + xi - D^T L^-1 (Z xi + e), using W = L^-1 from the posterior.
 
-    DESIGN 11 writes the draw as mu + L_A^-T z with L_A L_A^T = diag(1/gamma) + Z^T Z;
+    model §11 writes the draw as mu + L_A^-T z with L_A L_A^T = diag(1/gamma) + Z^T Z;
     both are exact draws of the same Gaussian (the Monte Carlo test checks mean and
     covariance). The (M, M) factor L_A costs O(M^3) per decision, and inside the event
     loop its LAPACK call stalled XLA's CPU runtime (jax 0.10.2: all threads waiting,
@@ -381,7 +381,7 @@ def thompson_rows(key, post: Posterior) -> jax.Array:
 
 
 def expected_error(beta_t, post: Posterior, sigma2, box, X) -> jax.Array:
-    """L(a) of DESIGN 11 for every box action: with v = V x, g = sigma2 + x.v,
+    """L(a) of model §11 for every box action: with v = V x, g = sigma2 + x.v,
     r = beta_t - mu, L(a) = ||r - v (x.r)/g||^2 + sigma2 ||v||^2 / g^2.
 
     box: F (..., M) -> (..., A) box sums (`box_sums`); X (A, M) the rows. With
@@ -480,7 +480,7 @@ def validate(spec, params, options: dict):
 
 
 def make(spec, grid: Grid, visibility=None) -> Sensor:
-    """Region sensing (DESIGN 11) on `grid`: the squares of `sensing.sides` that fit
+    """Region sensing (model §11) on `grid`: the squares of `sensing.sides` that fit
     (`sensing.shapes=rectangles`: every h x w rectangle with h, w in the sides). No
     occlusion (validation refuses a terrain)."""
     sq = shapes(grid.n1, grid.n2, sides_of(spec), shapes_of(spec))
@@ -544,7 +544,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         return expected_error(bt, post, var[0], box, X)
 
     def information(post, stats, var):
-        # The information of one reading: 0.5 log(1 + x.V.x / sigma2) (DESIGN 5's IG on
+        # The information of one reading: 0.5 log(1 + x.V.x / sigma2) (model §5's IG on
         # one dense row).
         xvx = jnp.maximum(quad_forms(post, box(post.D), X), 0.0)
         return 0.5 * jnp.log1p(xvx / var[0])

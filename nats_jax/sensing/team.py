@@ -1,4 +1,4 @@
-"""Teams of sensors over one world (DESIGN 13): GUTS's ground and aerial robots.
+"""Teams of sensors over one world (model §13): GUTS's ground and aerial robots.
 
 A team gives every agent slot j a sensor kind (`ground` | `aerial`), a noise scale c_j
 (its readings' variances are c_j times the sensor's) and a speed v_j (a multiple of
@@ -17,8 +17,8 @@ what an agent reads on arriving (`Team.read`, by kind and position):
 
 Readings carry their variance: the loop weighs a reading of agent j by
 1 / (c_j * variance) (`simulate.Simulator._measure`), so the statistics stay per-cell
-sums of 1/s and y/s and the belief is the SBL of DESIGN 3 (`pyramid.cells_model`'s
-posterior and draw). NATS's expected error of an agent's candidates is DESIGN 4's
+sums of 1/s and y/s and the belief is the SBL of model §3 (`pyramid.cells_model`'s
+posterior and draw). NATS's expected error of an agent's candidates is model §4's
 per-cell sum over its slots with their own variances (`expected_error`), evaluated on
 the agent's (A, Q) reads. A team's history rows hold cells that depend on the
 position (aerial lines), so the history-read belief (latency > 0) is refused by
@@ -122,7 +122,7 @@ def aerial_lines(grid: Grid, R: int | None = None):
 
 
 def expected_error(bt, post, stats, cells, var, valid):
-    """DESIGN 4's L (A,) of actions whose valid slots read cells (A, Q) with variances
+    """model §4's L (A,) of actions whose valid slots read cells (A, Q) with variances
     var (A, Q) (one-hot readings, Gamma fixed): sum_m cur_m + sum_q delta[c_q, s_q]."""
     gamma = post[2]
     P = 1.0 / gamma + stats.prec
@@ -135,7 +135,7 @@ def expected_error(bt, post, stats, cells, var, valid):
 
 def make(spec, grid: Grid, visibility=None) -> Sensor:
     """The team sensor of `spec.team` on `grid` (terrain: `spec.terrain`'s visibility
-    fraction, DESIGN 13's v; `visibility`, the thresholded matrix, is not needed)."""
+    fraction, model §13's v; `visibility`, the thresholded matrix, is not needed)."""
     ts = spec.team
     frac, vf = None, 0.5
     if spec.terrain is not None:
