@@ -70,6 +70,10 @@ reward:
   radius: null          # NATS candidates: actions within this many metres of the agent
                         # (the paper's local action set); null = every action (model §4)
   risk: 0.0             # STAR's visibility-risk weight w_v (model §13); 0 = no risk term
+  normalize: mean       # each term of the score over the candidates: mean = x / mean (model §4,
+                        # the NATS paper) | ptp = (x - min) / (max - min) (model §13, the GUTS/STAR code)
+  threat_prior: 0.05    # STAR's threat level of a cell never read, and the cap where the posterior
+                        # mean is 0 (model §13; the STAR code's threat_prior_inside_sp)
 
 report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold

@@ -58,6 +58,8 @@ CELL_KEYS = {
     "team": "team.kind",  # the team's name stands for its agents, scales and speeds
     "targets": "world.targets",
     "risk": "reward.risk",
+    "normalize": "reward.normalize",
+    "threat_prior": "reward.threat_prior",
     "budget": "sim.budget",
     "detect_threshold": "noise.detect_threshold",
 }

@@ -190,6 +190,8 @@ def values_of(spec: Spec, params: Params) -> dict:
         "reward.alpha": f(params.alpha),
         "reward.radius": None if np.isinf(radius) else radius,
         "reward.risk": f(params.risk),
+        "reward.normalize": spec.normalize,
+        "reward.threat_prior": f(params.threat_prior),
         "noise.detect_threshold": None
         if np.isinf(f(params.detect_threshold))
         else f(params.detect_threshold),
@@ -308,6 +310,7 @@ def build(cfg: Mapping) -> Run:
         check_actions=v["sim.check_actions"],
         team=team,
         targets=v["world.targets"],
+        normalize=v["reward.normalize"],
     )
     if team is not None and slots != J:
         raise ConfigError("sim.J_max", J_max, "null with a team (J follows team.agents)")
@@ -331,6 +334,7 @@ def build(cfg: Mapping) -> Run:
         fail_times=v["sim.fail_times"],
         detect_threshold=v["noise.detect_threshold"],
         risk=v["reward.risk"],
+        threat_prior=v["reward.threat_prior"],
         budget=v["sim.budget"],
         one_sided=v["noise.model"] == "one_sided",
         llr=v["estimate"] == "llr",
@@ -671,6 +675,7 @@ def make_params(
     fail_times=_D.sim.fail_times,
     detect_threshold=_D.noise.detect_threshold,
     risk=_D.reward.risk,
+    threat_prior=_D.reward.threat_prior,
     budget=_D.sim.budget,
     one_sided=_D.noise.model == "one_sided",
     llr=_D.estimate == "llr",
@@ -706,6 +711,7 @@ def make_params(
         ),
         detect_threshold=num(-np.inf if detect_threshold is None else detect_threshold),
         risk=num(risk),
+        threat_prior=num(threat_prior),
         budget=num(np.inf if budget is None else budget),
         one_sided=jnp.asarray(bool(one_sided)),
         llr=jnp.asarray(bool(llr)),

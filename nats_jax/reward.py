@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve
+from jax.scipy.special import ndtr
 
 from nats_jax.world import ActionTable, Grid, Q, fov_offsets, fov_table
 
@@ -162,49 +163,103 @@ def expected_mse_dense(beta_t, mu, cov, X, var):
     return jax.vmap(one)(X, var)
 
 
-def choose(L, dist, valid, alpha, radius=jnp.inf):
-    """argmax over candidates of -L/mean_c(L) - alpha * dist/mean_c(dist).
+def folded_normal_mean(mu, var):
+    """E|b| for b ~ N(mu, var), var > 0: sqrt(var) sqrt(2/pi) exp(-mu^2 / (2 var))
+    + mu (1 - 2 Phi(-mu / sqrt(var)))."""
+    sd = jnp.sqrt(var)
+    return sd * np.sqrt(2.0 / np.pi) * jnp.exp(-(mu * mu) / (2.0 * var)) + mu * (
+        1.0 - 2.0 * ndtr(-mu / sd)
+    )
 
-    Candidates: the valid actions within `radius` metres of the agent (the paper's
-    action set "in a fixed radius surrounding the agent's current location"; inf, the
-    default, keeps every valid action, model §4), or every valid action when none lies
-    that close. mean_c is the mean over the candidates (fixed-order sums, so the choice
-    does not depend on the batch shape). Ties go to the lowest action index.
 
-    The score is evaluated as mean_c(L) times itself, -L - alpha * mean_c(L) /
-    mean_c(dist) * dist: the same argmax (mean_c(L) > 0), with no rounding of -L at
-    alpha = 0, so that the choice is then exactly `argmin L` over the candidates, the
+def threat_level(mu, var, read, prior):
+    """STAR's threat level q_c of each cell (model §13, the STAR code's
+    `get_visibility_cost`): for a cell read at least once (`read`), the folded-normal
+    mean E|beta_c| under the posterior N(mu_c, var_c), clipped to [0, 1], or to
+    [0, prior] where the posterior mean is 0 (pruned, or no signal in its readings);
+    `prior` (`reward.threat_prior`) for a cell never read."""
+    q = folded_normal_mean(mu, var)
+    q = jnp.clip(q, 0.0, jnp.where(mu == 0, prior, 1.0))
+    return jnp.where(read, q, prior)
+
+
+NORMALIZE = ("mean", "ptp")  # `reward.normalize` (model §4, §13)
+
+
+def normalize_ptp(x, cand):
+    """The GUTS/STAR code's `normalize_ptp` over the candidates (model §13):
+    (x - min_c x) / (max_c x - min_c x), x left as is where max_c x = min_c x (a
+    constant term then shifts every score alike). Only candidates (bool, x's shape)
+    enter the min and the max; min and max are exact, so the result does not depend on
+    the batch shape."""
+    lo = jnp.min(jnp.where(cand, x, jnp.inf))
+    hi = jnp.max(jnp.where(cand, x, -jnp.inf))
+    span = hi - lo
+    wide = span > 0
+    return jnp.where(wide, (x - lo) / jnp.where(wide, span, 1.0), x)
+
+
+def score(L, cand, terms=(), normalize: str = "mean"):
+    """The NATS score of every action (model §4, §13): -n(L) - sum_i w_i n(x_i) over the
+    weighted terms ((w_i, x_i), ...): travel (alpha, dist), STAR's risk (w_v, risk).
+
+    normalize (static): "mean", n(x) = x / mean_c(x) over the candidates (the NATS
+    paper), evaluated as mean_c(L) times the score, -L - sum_i w_i mean_c(L) /
+    mean_c(x_i) x_i (the same argmax as mean_c(L) > 0, and no rounding of -L), a zero
+    mean leaving its factor 1 (fixed-order sums, so the score does not depend on the
+    batch shape); "ptp", n = `normalize_ptp` (the GUTS/STAR code). Scores outside the
+    candidates are meaningless: mask them before the argmax."""
+    if normalize == "ptp":
+        s = -normalize_ptp(L, cand)
+        for w, x in terms:
+            s = s - w * normalize_ptp(x, cand)
+        return s
+    if normalize != "mean":
+        raise ValueError(f"reward.normalize must be one of {NORMALIZE}; got {normalize!r}")
+    n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
+    mL = fixed_sum(jnp.where(cand, L, 0.0)) / n
+    scale = jnp.where(mL > 0, mL, 1.0)
+    s = -L
+    for w, x in terms:
+        mx = fixed_sum(jnp.where(cand, x, 0.0)) / n
+        s = s - (w * scale / jnp.where(mx > 0, mx, 1.0)) * x
+    return s
+
+
+def candidates(dist, valid, radius):
+    """The valid actions within `radius` metres of the agent (the paper's action set "in
+    a fixed radius surrounding the agent's current location"; inf keeps every valid
+    action, model §4), or every valid action when none lies that close."""
+    near = valid & (dist <= radius)
+    return jnp.where(jnp.any(near), near, valid)
+
+
+def choose(L, dist, valid, alpha, radius=jnp.inf, normalize: str = "mean"):
+    """argmax over the candidates (`candidates`) of `score`: -n(L) - alpha n(dist).
+    Ties go to the lowest action index.
+
+    With normalize "mean" the score is evaluated as mean_c(L) times itself (`score`),
+    so that at alpha = 0 the choice is exactly `argmin L` over the candidates, the
     shortcut NATS takes when there is no travel term. A zero mean leaves its factor 1
     (all L = 0: travel alone decides; all distances 0: the term is 0).
     """
-    near = valid & (dist <= radius)
-    cand = jnp.where(jnp.any(near), near, valid)
-    n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
-    mL = fixed_sum(jnp.where(cand, L, 0.0)) / n
-    md = fixed_sum(jnp.where(cand, dist, 0.0)) / n
-    coef = alpha * jnp.where(mL > 0, mL, 1.0) / jnp.where(md > 0, md, 1.0)
-    return argmax_first(jnp.where(cand, -L - coef * dist, -jnp.inf))
+    cand = candidates(dist, valid, radius)
+    s = score(L, cand, ((alpha, dist),), normalize)
+    return argmax_first(jnp.where(cand, s, -jnp.inf))
 
 
-def choose_risk(L, dist, risk, valid, alpha, radius, w_v):
+def choose_risk(L, dist, risk, valid, alpha, radius, w_v, normalize: str = "mean"):
     """`choose` with STAR's risk term (model §13): argmax over the candidates of
-    -L/mean_c(L) - alpha dist/mean_c(dist) - w_v risk/mean_c(risk), evaluated as in
-    `choose` (times mean_c(L); a zero mean leaves its factor 1)."""
-    near = valid & (dist <= radius)
-    cand = jnp.where(jnp.any(near), near, valid)
-    n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
-    mL = fixed_sum(jnp.where(cand, L, 0.0)) / n
-    md = fixed_sum(jnp.where(cand, dist, 0.0)) / n
-    mr = fixed_sum(jnp.where(cand, risk, 0.0)) / n
-    scale = jnp.where(mL > 0, mL, 1.0)
-    coef = alpha * scale / jnp.where(md > 0, md, 1.0)
-    coef_r = w_v * scale / jnp.where(mr > 0, mr, 1.0)
-    return argmax_first(jnp.where(cand, -L - coef * dist - coef_r * risk, -jnp.inf))
+    -n(L) - alpha n(dist) - w_v n(risk) (`score`)."""
+    cand = candidates(dist, valid, radius)
+    s = score(L, cand, ((alpha, dist), (w_v, risk)), normalize)
+    return argmax_first(jnp.where(cand, s, -jnp.inf))
 
 
-def choose_travel(L, dist_of, valid, alpha, radius):
+def choose_travel(L, dist_of, valid, alpha, radius, normalize: str = "mean"):
     """NATS's choice: `choose`, or argmin L over the valid actions when there is no
-    travel term (alpha 0, radius inf), which is exactly what `choose` gives then; the
+    travel term (alpha 0, radius inf), which is exactly what `choose` gives then (with
+    "ptp" too: -n(L) is decreasing in L; the shortcut does not round n(L)); the
     shortcut skips the means and the distances (dist_of() -> (A,) metres, evaluated only
     on the travel branch), a third of a decision on the paper cell. A real branch where
     alpha and radius are not batched (the simulator shares them over a program's cells,
@@ -212,5 +267,5 @@ def choose_travel(L, dist_of, valid, alpha, radius):
     return jax.lax.cond(
         (alpha == 0) & (radius == jnp.inf),
         lambda: argmax_first(jnp.where(valid, -L, -jnp.inf)),
-        lambda: choose(L, dist_of(), valid, alpha, radius),
+        lambda: choose(L, dist_of(), valid, alpha, radius, normalize),
     )

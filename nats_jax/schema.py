@@ -230,6 +230,18 @@ class RewardConf:
     risk: float = key(
         0.0, "STAR's visibility-risk weight w_v (model §13); 0 = no risk term", at_least(0)
     )
+    normalize: str = key(
+        "mean",
+        "each term of the score over the candidates: mean = x / mean (model §4,\n"
+        "the NATS paper) | ptp = (x - min) / (max - min) (model §13, the GUTS/STAR code)",
+        one_of("mean", "ptp"),
+    )
+    threat_prior: float = key(
+        0.05,
+        "STAR's threat level of a cell never read, and the cap where the posterior\n"
+        "mean is 0 (model §13; the STAR code's threat_prior_inside_sp)",
+        between(0, 1),
+    )
 
 
 @dataclass(frozen=True)

@@ -73,6 +73,8 @@ class Spec:
     check_actions: bool = _D.sim.check_actions  # check every decision (nats_jax.checks)
     team: TeamSpec | None = None  # a team of sensors (model §13); None: every agent alike
     targets: str = _D.world.targets  # "uniform" | "stealthy" (model §13, needs a terrain)
+    normalize: str = _D.reward.normalize  # the score's terms over the candidates: "mean"
+    #                                       (model §4) | "ptp" (model §13)
 
     @property
     def M(self) -> int:
@@ -102,6 +104,7 @@ class Params(NamedTuple):
     fail_times: jax.Array  # (F,) configured failure time of agents 0..F-1 (inf: never)
     detect_threshold: jax.Array  # (): readings y <= it are reported as 0 (-inf: off)
     risk: jax.Array  # (): STAR's visibility-risk weight w_v in the NATS score (0: none)
+    threat_prior: jax.Array  # (): STAR's threat level of a cell never read (model §13)
     budget: jax.Array  # (): mission time; tasks ending later never complete (inf: none)
     one_sided: jax.Array  # bool (): this cell's noise model, read where the program's spec
     #                       leaves it to the cell (Spec.one_sided None, batch.plan)

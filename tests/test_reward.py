@@ -383,3 +383,142 @@ def test_choose_zero_distances_no_nan():
     # All errors 0: the travel term decides (nearest valid action).
     got = reward.choose(jnp.zeros(4), jnp.array([3.0, 2.0, 1.0, 0.0]), valid, 1.0)
     assert int(got) == 2
+
+
+# ---------------------------------------------------------------- reward.normalize
+
+
+def _old_mean_score(L, dist, risk, cand, alpha, w_v):
+    """The mean-normalised score as `choose_risk` evaluated it before `score` existed
+    (times mean_c(L)): `score(..., "mean")` must give these bits."""
+    n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
+    mL = reward.fixed_sum(jnp.where(cand, L, 0.0)) / n
+    md = reward.fixed_sum(jnp.where(cand, dist, 0.0)) / n
+    mr = reward.fixed_sum(jnp.where(cand, risk, 0.0)) / n
+    scale = jnp.where(mL > 0, mL, 1.0)
+    coef = alpha * scale / jnp.where(md > 0, md, 1.0)
+    coef_r = w_v * scale / jnp.where(mr > 0, mr, 1.0)
+    return -L - coef * dist, -L - coef * dist - coef_r * risk
+
+
+def test_score_mean_is_the_old_evaluation_bit_for_bit():
+    rng = np.random.default_rng(3)
+    new = jax.jit(
+        lambda L, d, r, c, a, w: (
+            reward.score(L, c, ((a, d),)),
+            reward.score(L, c, ((a, d), (w, r))),
+        )
+    )
+    old = jax.jit(_old_mean_score)
+    for _ in range(50):
+        A = int(rng.integers(5, 300))
+        L, d, r = (jnp.asarray(rng.uniform(0, s, A), jnp.float32) for s in (3.0, 500.0, 40.0))
+        c = jnp.asarray(rng.random(A) < 0.8)
+        a, w = float(rng.choice([0.0, 0.1, 2.0])), float(rng.choice([0.0, 0.03, 1.0]))
+        for got, want in zip(new(L, d, r, c, a, w), old(L, d, r, c, a, w), strict=True):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_normalize_ptp_by_hand_ties_constant_and_invalid():
+    # candidates 0-3 (the invalid 4th value 100 must not enter the min or the max)
+    x = jnp.array([3.0, 1.0, 1.0, 5.0, 100.0])
+    cand = jnp.array([True, True, True, True, False])
+    got = np.asarray(reward.normalize_ptp(x, cand))
+    np.testing.assert_allclose(got[:4], [0.5, 0.0, 0.0, 1.0])  # ties stay ties at 0
+    # a constant term over the candidates is left as is (the STAR code's normalize_ptp)
+    c = jnp.array([2.0, 2.0, 2.0, 7.0])
+    np.testing.assert_array_equal(
+        np.asarray(reward.normalize_ptp(c, jnp.array([True, True, True, False])))[:3], 2.0
+    )
+    # no candidate at all: no NaN
+    assert np.isfinite(np.asarray(reward.normalize_ptp(x, jnp.zeros(5, bool)))).all()
+
+
+def test_choose_ptp_by_hand_where_mean_disagrees():
+    """The expected error varies little over the candidates: with mean normalisation
+    travel decides (scores -0.980 - 0.2, -1 - 0.1, -1.0196 - 0: action 2); with ptp both
+    terms span [0, 1] (n(L) = 0, 0.5, 1; n(d) = 1, 0.5, 0; alpha 0.1: scores -0.1,
+    -0.55, -1: action 0)."""
+    L = jnp.array([1.00, 1.02, 1.04])
+    dist = jnp.array([10.0, 5.0, 0.0])
+    ok = jnp.ones(3, bool)
+    assert _np_choose(L, dist, ok, 0.1) == 2
+    assert int(reward.choose(L, dist, ok, 0.1)) == 2
+    assert int(reward.choose(L, dist, ok, 0.1, normalize="ptp")) == 0
+    # an invalid action with a huge error would squash n(L) to ~0 if it counted
+    # (scores -0.1, -0.05, -0.0004: action 2); ignored, action 0 stays
+    L4, d4 = jnp.array([1.00, 1.02, 1.04, 100.0]), jnp.array([10.0, 5.0, 0.0, 0.0])
+    v4 = jnp.array([True, True, True, False])
+    assert int(reward.choose(L4, d4, v4, 0.1, normalize="ptp")) == 0
+    # ties in both terms go to the lowest index: n(L) = 0, 0, 1, n(d) = 1, 1, 0
+    Lt, dt = jnp.array([1.0, 1.0, 2.0]), jnp.array([3.0, 3.0, 0.0])
+    assert int(reward.choose(Lt, dt, ok, 0.5, normalize="ptp")) == 0
+    assert int(reward.choose(Lt, dt, ok, 1.5, normalize="ptp")) == 2  # -1.5 < -1
+    # a constant distance over the candidates: the expected error alone decides
+    Lc = jnp.array([1.3, 0.2, 0.9])
+    assert int(reward.choose(Lc, jnp.full(3, 4.0), ok, 5.0, normalize="ptp")) == 1
+    # the radius narrows the candidates the range is taken over: within 6 m actions 1
+    # and 2 (n(L) = 0, 1; n(d) = 1, 0; alpha 0.1: -0.1 against -1: action 1)
+    assert int(reward.choose(L, dist, ok, 0.1, 6.0, normalize="ptp")) == 1
+    # no travel term: argmin L, through choose_travel's shortcut or not
+    got = reward.choose_travel(L, lambda: dist, ok, 0.0, jnp.inf, "ptp")
+    assert int(got) == 0 == int(reward.choose(L, dist, ok, 0.0, normalize="ptp"))
+
+
+def test_choose_risk_ptp_by_hand():
+    """n(L) = 0, 0.5, 1 and n(risk) = 1, 0.5, 0: w_v = 0.5 scores -0.5, -0.75, -1
+    (action 0), w_v = 2 scores -2, -1.5, -1 (action 2); with mean normalisation w_v =
+    0.5 already gives action 2 (-0.990 - 0.833, -1 - 0.5, -1.0099 - 0.167)."""
+    L, dist = jnp.array([1.0, 1.01, 1.02]), jnp.zeros(3)
+    risk, ok = jnp.array([5.0, 3.0, 1.0]), jnp.ones(3, bool)
+    ptp = lambda w: int(reward.choose_risk(L, dist, risk, ok, 0.0, jnp.inf, w, "ptp"))  # noqa
+    assert ptp(0.5) == 0 and ptp(2.0) == 2 and ptp(0.0) == 0
+    assert int(reward.choose_risk(L, dist, risk, ok, 0.0, jnp.inf, 0.5)) == 2
+    with pytest.raises(ValueError, match="normalize"):
+        reward.score(L, ok, (), "range")
+
+
+# ---------------------------------------------------------------- STAR's threat levels
+
+
+def _folded_np(mu, var):
+    from math import erf, exp, pi, sqrt
+
+    sd = sqrt(var)
+    phi = 0.5 * (1 + erf(-mu / sd / sqrt(2)))  # Phi(-mu / sd)
+    return sd * sqrt(2 / pi) * exp(-(mu**2) / (2 * var)) + mu * (1 - 2 * phi)
+
+
+def test_folded_normal_mean_matches_monte_carlo():
+    """E|b|, b ~ N(mu, var), against 400,000 draws: within 4.5 standard errors of the
+    draws' mean (and the closed form by hand in float64 to 1e-5)."""
+    rng = np.random.default_rng(7)
+    cases = [(0.0, 1.0), (0.8, 0.04), (-0.1, 0.01), (0.3, 0.5), (-2.0, 0.7), (1e-3, 1e-4)]
+    mu = jnp.array([c[0] for c in cases])
+    var = jnp.array([c[1] for c in cases])
+    got = np.asarray(reward.folded_normal_mean(mu, var))
+    for g, (m, v) in zip(got, cases, strict=True):
+        draws = np.abs(rng.normal(m, np.sqrt(v), 400_000))
+        se = draws.std() / np.sqrt(draws.size)
+        assert abs(g - draws.mean()) <= 4.5 * se, (m, v, g, draws.mean(), se)
+        assert abs(g - _folded_np(m, v)) <= 1e-5 * max(1.0, abs(g)), (m, v)
+    assert abs(got[0] - np.sqrt(2 / np.pi)) < 1e-6  # E|N(0, 1)| = sqrt(2/pi)
+
+
+def test_threat_level_clips_prior_for_unread_and_pruned_cells():
+    mu = jnp.array([0.8, 0.0, 0.0, -0.1, 3.0, 0.0])
+    var = jnp.array([0.04, 0.5, 0.5, 0.01, 0.01, 1e-6])
+    read = jnp.array([True, True, False, True, True, True])
+    q = np.asarray(reward.threat_level(mu, var, read, jnp.float32(0.05)))
+    # read, mu != 0: E|beta| clipped to [0, 1]; 0.1 sqrt(2/pi) e^-0.5 + 0.1 (2 Phi(1) - 1)
+    np.testing.assert_allclose(q[0], _folded_np(0.8, 0.04), rtol=1e-5)
+    np.testing.assert_allclose(q[3], 0.0484 + 0.0683, atol=2e-4)
+    assert q[4] == 1.0  # E|beta| = 3 clipped to 1
+    # mu = 0 (pruned): E|beta| = sqrt(0.5 * 2 / pi) = 0.564 capped at the prior; a sure
+    # zero (var 1e-6: 0.0008) stays below it
+    assert q[1] == np.float32(0.05)
+    np.testing.assert_allclose(q[5], 1e-3 * np.sqrt(2 / np.pi), rtol=1e-4)
+    assert q[2] == np.float32(0.05)  # never read: the prior
+    q2 = np.asarray(reward.threat_level(mu, var, read, jnp.float32(0.2)))
+    assert q2[1] == np.float32(0.2) and q2[2] == np.float32(0.2)
+    np.testing.assert_array_equal(q2[[0, 3, 4, 5]], q[[0, 3, 4, 5]])

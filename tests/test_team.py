@@ -224,10 +224,54 @@ def test_an_exposed_position_scores_lower():
     assert int(reward.choose_risk(L, dist, risk, valid, 0.0, jnp.inf, 1.0)) == 3
 
 
+def test_star_risk_by_hand_threat_levels_and_visibility():
+    """model §13's risk(p) = q_p + sum_c v(c, p) q_c of every action's position, q the
+    threat levels of the SBL posterior (read cells: E|beta| clipped; unread: the prior),
+    against NumPy on a 6 x 6 terrain; open ground sums q with v = 1."""
+    from math import erf
+
+    from nats_jax.policies import nats
+    from nats_jax.sensing import CellStats, load
+    from nats_jax.terrain import for_spec, fraction_for_spec
+
+    tspec = TerrainSpec("generated", 6, 6, 30.0, 5.0)
+    rng = np.random.default_rng(5)
+    prec = np.where(rng.random(36) < 0.5, 0.0, rng.uniform(20.0, 200.0, 36)).astype(np.float32)
+    hy = (prec * rng.uniform(-0.1, 1.0, 36)).astype(np.float32)
+    hy[np.flatnonzero(prec > 0)[:2]] = 0.0  # read cells whose posterior mean is 0
+    params = make_params(threat_prior=0.07)
+    for terrain in (tspec, None):
+        spec = Spec(n1=6, n2=6, J=2, T=8, policy="star", cell_size=30.0, terrain=terrain)
+        vis = None if terrain is None else for_spec(terrain)[1]
+        sensor = load(spec, make_grid(6, 6, 30.0), vis)
+        post = sensor.model.posterior(jnp.asarray(prec), jnp.asarray(hy), params)
+        got = np.asarray(nats.risk_of(spec, sensor)(post, CellStats(prec, hy), params))
+        mu, var = (np.asarray(x, np.float64) for x in post[:2])
+        sd = np.sqrt(var)
+        phi = np.array([0.5 * (1 + erf(-m / s / np.sqrt(2))) for m, s in zip(mu, sd)])
+        fn = sd * np.sqrt(2 / np.pi) * np.exp(-(mu**2) / (2 * var)) + mu * (1 - 2 * phi)
+        q = np.where(prec > 0, np.clip(fn, 0, np.where(mu == 0, 0.07, 1.0)), 0.07)
+        assert (mu[hy == 0] == 0).all() and ((hy == 0) & (prec > 0)).sum() == 2
+        v = fraction_for_spec(terrain).astype(np.float64) if terrain else np.ones((36, 36))
+        want = (q + v.T @ q)[np.asarray(sensor.table.pos)]  # v[c, p]: p in sight from c
+        np.testing.assert_allclose(got, want, rtol=2e-5)
+        assert np.ptp(want) > 0
+
+
 # ---------------------------------------------------------------- the experiments
 
 
 TINY = ["grid.n1=6", "grid.n2=6", "T=24", "trials=2", "report_T=[24]", "progress=false"]
+
+
+def test_field_experiments_normalize_by_range_and_the_default_by_mean():
+    for exp in ("guts_field", "star_field"):
+        run_ = config.build(_compose([f"experiment={exp}", *TINY]))
+        assert run_.spec.normalize == "ptp" and float(run_.params.threat_prior) == np.float32(0.05)
+    run_ = config.build(_compose(["T=16", "grid.n1=8", "grid.n2=8", "reward.threat_prior=0.2"]))
+    assert run_.spec.normalize == "mean" and float(run_.params.threat_prior) == np.float32(0.2)
+    with pytest.raises(config.ConfigError, match="reward.normalize"):
+        config.build(_compose(["reward.normalize=range", "grid.n1=8", "grid.n2=8"]))
 
 
 def test_guts_field_runs_end_to_end_at_tiny_size(tmp_path):

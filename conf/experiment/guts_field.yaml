@@ -7,7 +7,8 @@
 # (p_drop = 0) and off (p_drop = 1: no robot receives another's readings). Full
 # recovery within the budget is full_recovery_at[T] (metrics repeat after the end).
 # Sized for a 2-core machine: a 16 x 20 map (their maps are about 31 x 39; pass
-# grid.n1=31 grid.n2=39 for that), docs/results/teams.md.
+# grid.n1=31 grid.n2=39 for that), docs/results/teams.md. The score normalises each
+# term by its range over the candidates (reward.normalize=ptp), as their code does.
 defaults:
   - _sweep
   - override /team: guts4
@@ -28,6 +29,7 @@ terrain:
   relief_m: 60.0
 reward:
   alpha: 0.1
+  normalize: ptp  # each term of the score over its range, as the GUTS/STAR code
 sim:
   speed: 60.0
   sense_time: 1.0

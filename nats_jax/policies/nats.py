@@ -84,10 +84,19 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
     )  # fmt: skip
 
 
+def _diag_var(post, mu):
+    """(M,) posterior variances V_cc of a sensor's posterior: a `var` field (dense
+    rows), else its second entry, (M,) (diagonal SBL) or the covariance (M, M)."""
+    v = post.var if hasattr(post, "var") else post[1]
+    return jnp.diagonal(v, axis1=-2, axis2=-1) if v.ndim == mu.ndim + 1 else v
+
+
 def risk_of(spec: Spec, sensor: Sensor):
-    """f(mu (M,), params) -> (A,) STAR's risk of each action's position (model §13):
-    risk(p) = sum_c q_c v(c, p), q = clip(mu / mu_s, 0, 1), v the terrain's visibility
-    fraction (open ground: v = 1), summed in a fixed order (`reward.fixed_sum`)."""
+    """f(post, stats, params) -> (A,) STAR's risk of each action's position (model §13):
+    risk(p) = q_p + sum_c v(c, p) q_c, q the threat levels of the posterior
+    (`reward.threat_level`; a cell is read where its statistics hold a reading, every
+    cell for statistics without per-cell sums), v the terrain's visibility fraction
+    (open ground: v = 1), summed in a fixed order (`reward.fixed_sum`)."""
     pos = jnp.asarray(sensor.table.pos)
     frac = None
     if spec.terrain is not None:
@@ -95,10 +104,13 @@ def risk_of(spec: Spec, sensor: Sensor):
 
         frac = jnp.asarray(fraction_for_spec(spec.terrain).T)  # [p, c] = v(c, p)
 
-    def risk(mu, params: Params):
-        q = jnp.clip(mu / params.mu_s, 0.0, 1.0)
-        r = reward.fixed_sum(q[None, :] * frac) if frac is not None else reward.fixed_sum(q) + 0 * q
-        return r[pos]
+    def risk(post, stats, params: Params):
+        mu = sensor.model.mean(post)
+        prec = getattr(stats, "prec", None)
+        read = prec > 0 if prec is not None else jnp.ones(mu.shape, bool)
+        q = reward.threat_level(mu, _diag_var(post, mu), read, params.threat_prior)
+        seen = reward.fixed_sum(q[None, :] * frac) if frac is not None else reward.fixed_sum(q)
+        return (q + seen)[pos]
 
     return risk
 
@@ -121,15 +133,17 @@ def make(
 
         def plain():
             return reward.choose_travel(
-                L, lambda: p.dist_from(view.pos), valid, params.alpha, params.radius
-            )
+                L, lambda: p.dist_from(view.pos), valid, params.alpha, params.radius,
+                spec.normalize,
+            )  # fmt: skip
 
         def risky():
             w_v = jnp.where(params.risk > 0, params.risk, 1.0) if star else params.risk
-            r = risk(mean(post), params)
+            r = risk(post, view.stats, params)
             return reward.choose_risk(
-                L, p.dist_from(view.pos), r, valid, params.alpha, params.radius, w_v
-            )
+                L, p.dist_from(view.pos), r, valid, params.alpha, params.radius, w_v,
+                spec.normalize,
+            )  # fmt: skip
 
         if star:
             return risky()

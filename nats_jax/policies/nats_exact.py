@@ -185,7 +185,7 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
         )
         L = reward.fixed_sum(current_error(bt, lo)) + view_sum(tab)
         return reward.choose_travel(
-            L, lambda: dist_from(view.pos), valid, params.alpha, params.radius
+            L, lambda: dist_from(view.pos), valid, params.alpha, params.radius, spec.normalize
         )
 
     def estimate(prec, hy, params: Params, post=None, clip=None):
