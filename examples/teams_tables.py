@@ -29,6 +29,7 @@ def rows(roots: list[str]) -> list[dict]:
             c, cfg = s["cell"], s["config"]
             with np.load(os.path.join(os.path.dirname(f), "results.npz")) as r:
                 full, done = r["full_recovery"][:, -1], (r["agent"] >= 0).sum(axis=1)
+                exp_trial = r["exposure"].sum(axis=1)
                 by_time = _by_time(r["full_recovery"], r["time"], cfg["sim"]["budget"])
             n = len(full)
             risk = float(cfg["reward"]["risk"])
@@ -45,6 +46,7 @@ def rows(roots: list[str]) -> list[dict]:
                     measurements=done.mean(), at_T=int((done >= cfg["T"]).sum()),
                     exposure=s["exposure"]["mean"], exposure_se=s["exposure"]["se"],
                     run_s=s["run_s"], by_time=by_time,
+                    full_trial=full.astype(float), exp_trial=exp_trial,
                 )
             )  # fmt: skip
     keys = ("k", "J", "comm", "policy", "w_v")
@@ -96,6 +98,32 @@ def table(rs: list[dict], star: bool = False) -> str:
         lines.append(
             f"{lead} {x['full']:.2f} ({x['se']:.2f}) | {x['measurements']:.0f} "
             f"| {x['exposure']:.1f} ({x['exposure_se']:.1f}) | {x['trials']} |"
+        )
+    return "\n".join([head, *lines])
+
+
+def paired(rs: list[dict]) -> str:
+    """STAR against NATS trial by trial (the same seeds: the same targets and noise
+    streams): differences of full recovery and exposure, mean (SE of the mean)."""
+    head = (
+        "| k | detector | w_v | recovery STAR - NATS (SE) | exposure STAR - NATS (SE) "
+        "| exposure change |\n|---|---|---|---|---|---|"
+    )
+    lines = []
+    for x in rs:
+        if x["policy"] != "star":
+            continue
+        base = next(
+            b for b in rs if b["policy"] == "nats" and (b["k"], b["tau"]) == (x["k"], x["tau"])
+        )
+        dr = x["full_trial"] - base["full_trial"]
+        de = x["exp_trial"] - base["exp_trial"]
+        se = lambda d: d.std(ddof=1) / np.sqrt(len(d))  # noqa: E731
+        det = "off" if x["tau"] == "off" else f"y > {x['tau']}"
+        rel = 100 * de.mean() / base["exp_trial"].mean()
+        lines.append(
+            f"| {x['k']} | {det} | {x['w_v']:g} | {dr.mean():+.2f} ({se(dr):.2f}) "
+            f"| {de.mean():+.1f} ({se(de):.1f}) | {rel:+.0f}% |"
         )
     return "\n".join([head, *lines])
 
@@ -183,6 +211,7 @@ def main():
                 one = rows([roots_one])
                 print(f"full recovery by mission time, {roots_one}:\n\n{by_time_table(one)}\n")
         if name == "star_field":
+            print(f"{paired(rs)}\n")
             tradeoff(rs, os.path.join(a.out, "teams_star_tradeoff.png"))
         else:
             bars(rs, os.path.join(a.out, f"teams_{name}.png"), name)
