@@ -167,8 +167,10 @@ def tradeoff(rs: list[dict], path: str):
     bars on both), a panel per k and detector setting."""
     plt = _plt()
     panels = sorted({(x["tau"], x["k"]) for x in rs}, key=lambda p: (p[0] != "off", p))
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 3.2), squeeze=False)
-    for ax, (tau, k) in zip(axes[0], panels, strict=True):
+    rows_ = 2 if len(panels) % 2 == 0 and len(panels) > 2 else 1
+    cols = len(panels) // rows_
+    fig, axes = plt.subplots(rows_, cols, figsize=(3.6 * cols, 3.0 * rows_), squeeze=False)
+    for ax, (tau, k) in zip(axes.ravel(), panels, strict=True):
         pts = sorted((x for x in rs if (x["tau"], x["k"]) == (tau, k)), key=lambda x: x["w_v"])
         for x in pts:
             color = "tab:blue" if x["policy"] == "nats" else "tab:red"
