@@ -8,7 +8,9 @@ to the last cell and is recorded as is, and -1 reads as the failed-agent marker.
 policy returns (one line naming the module where it is not one int index: a float, a
 vector, an exception), and in the program, per decision, that the action lies in the
 table, is valid there (at least one valid slot), and that the belief it was handed is
-finite. Each trial keeps its first bad decision in `State.check` (FIELDS): a flag per
+finite, and so are the statistics of the readings it decides from (a sensor's
+measure that returns NaN or inf is named as the culprit, READING). Each trial keeps
+its first bad decision in `State.check` (FIELDS): a flag per
 trial, nothing per step. `refuse` raises after the simulation with one line naming the
 policy, the first bad trial, the decision and the value. `sim.check_actions=false`
 (Spec.check_actions) leaves the per-decision check out of the program.
@@ -54,7 +56,7 @@ class PolicyError(ValueError):
 
 
 FIELDS = ("what", "measurements", "agent", "value")  # State.check: int32 (4,) per trial
-OK, RANGE, INVALID, BELIEF, VARIANT = range(5)  # what: 0 = nothing wrong
+OK, RANGE, INVALID, BELIEF, VARIANT, READING = range(6)  # what: 0 = nothing wrong
 
 
 class ActionError(PolicyError):
@@ -128,10 +130,17 @@ def decide(policy, spec, key, view, params, belief):
         inside, jnp.where(valid[jnp.clip(a, 0, valid.shape[0] - 1)], OK, INVALID), RANGE
     )
     if belief is not None:
-        leaves = [x for x in jax.tree.leaves(belief) if jnp.issubdtype(x.dtype, jnp.inexact)]
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
-        what = jnp.where((what == OK) & ~finite, BELIEF, what)
+        what = jnp.where((what == OK) & ~_finite(belief), BELIEF, what)
+    # The statistics of the readings the agent decides from: a non-finite one is the
+    # sensor's fault (its measure returned NaN or inf), not the policy's.
+    what = jnp.where(_finite(getattr(view, "stats", None)), what, READING)
     return a, what.astype(jnp.int32)
+
+
+def _finite(tree):
+    """bool (): every float leaf of `tree` is finite (True for none)."""
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
 
 
 def guard(pol, name: str, M: int):
@@ -207,6 +216,14 @@ def refuse(spec, check, trial0: int = 0, actions: int | None = None):
             f"trial {trial} ran with params that need another program variant than the "
             f"one its program was made for (latency > 0 or drops); make the program with "
             f"the params it runs (simulate.make(spec, params)), or with make(spec)"
+        )
+    if what == READING:
+        raise ActionError(
+            f"sensor {spec.sensing!r} returned a reading that is not finite (NaN or inf): "
+            f"trial {trial}, agent {agent} decided from it after {done} "
+            f"measurement{'' if done == 1 else 's'}; {bad.size} of {len(check)} trials have "
+            f"one (its measure must return finite readings; sim.check_actions=false skips "
+            f"this check)"
         )
     why = {
         RANGE: f"outside the action table{f' [0, {actions - 1}]' if actions else ''}",

@@ -228,6 +228,8 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
     _check_sensor(spec, params)
     try:
         sensor = sensing.load(spec, make_grid(n1, n2, spec.cell_size), _visibility(spec.terrain))
+        if spec.team is None and spec.sensing not in sensing.BUILTIN:  # a user's sensor
+            sensing.check_sensor(sensor, spec, params)
     except SensorError as e:
         raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({e})") from None
     if not sensor.table.any_valid.any():
@@ -495,7 +497,22 @@ def _check_sensor(spec: Spec, params: Params):
             f"{type(e).__name__}: {e})",
         ) from None  # fmt: skip
     check = getattr(module, "validate", None)
-    bad = check(spec, params, dict(spec.sensor_options)) if callable(check) else None
+    if not callable(check):
+        return
+    label = f"sensor module {name!r}: validate(spec, params, options)"
+    try:
+        bad = check(spec, params, dict(spec.sensor_options))
+    except Exception as e:  # the sensor's own code: one line naming it, not a traceback
+        text = str(e).strip().splitlines()
+        why = f"{label} raised {type(e).__name__}: {text[0] if text else ''}"
+        raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({why})") from None
+    ok = bad is None or (
+        isinstance(bad, (tuple, list)) and len(bad) == 3 and isinstance(bad[0], str)
+        and isinstance(bad[2], str)
+    )  # fmt: skip
+    if not ok:
+        why = f"{label} returned {bad!r:.80}, not None or (key, value, allowed)"
+        raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({why})")
     if bad is not None:
         raise ConfigError(*bad)
 

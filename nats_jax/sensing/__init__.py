@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from nats_jax.checks import module_make
 from nats_jax.world import ActionTable, Grid
@@ -183,6 +184,121 @@ def require(sensor: Sensor, needs: str | None, what: str):
         )
 
 
+def check_sensor(sensor: Sensor, spec, params) -> None:
+    """The one check of a user's sensor before any work: its action table (shapes,
+    dtypes, cells in [0, M] and inside the grid on valid slots, bands of its belief
+    variances, positions on the grid), `belief_var(params)` (a finite vector > 0) and
+    one `measure` of a valid action (traced as the program traces it, then run: a
+    reading of Q slots, integer slots and bands, bool validity, finite float values in
+    range). SensorError (one line naming the module and the first problem). Readings
+    that turn non-finite later are flagged in the program (`checks.decide`, READING)."""
+    name = module_name(spec.sensing)
+    M = sensor.grid.M
+
+    def bad(what):
+        raise SensorError(f"sensor module {name!r}: {what}")
+
+    tab = sensor.table
+    arrays = {f: np.asarray(getattr(tab, f)) for f in tab._fields}
+    cells, band, valid = arrays["cells"], arrays["band"], arrays["valid"]
+    if cells.ndim != 2 or cells.shape[0] < 1:
+        bad(f"table.cells has shape {cells.shape}, not (A, Q) with A >= 1 actions")
+    A, Q = cells.shape
+    for f, kind, shape in (
+        ("cells", "integer", (A, Q)), ("band", "integer", (A, Q)), ("valid", "bool", (A, Q)),
+        ("any_valid", "bool", (A,)), ("pos", "integer", (A,)),
+    ):  # fmt: skip
+        x = arrays[f]
+        ok = x.dtype == np.bool_ if kind == "bool" else np.issubdtype(x.dtype, np.integer)
+        if not ok or x.shape != shape:
+            bad(f"table.{f} is {x.dtype} {x.shape}, not a {kind} array of shape {shape}")
+    if sensor.slots != Q:
+        bad(f"slots={sensor.slots}, but its table has Q={Q} slots per action")
+    var = _call(bad, "belief_var(params)", sensor.belief_var, params)
+    var = _float_vector(bad, "belief_var(params)", var)
+    B = var.shape[0]
+    if not (np.all(np.isfinite(var)) and np.all(var > 0)):
+        bad(f"belief_var(params) returned {var.tolist()}, not finite variances > 0")
+    _in_range(bad, "table.cells", cells, valid, 0, M, f"[0, {M - 1}] (M={M} marks an invalid slot)")
+    _in_range(bad, "table.band", band, valid, 0, B, f"[0, {B - 1}], its belief_var's bands")
+    if np.any((cells < 0) | (cells > M)):
+        a, q = np.argwhere((cells < 0) | (cells > M))[0]
+        bad(f"table.cells[{a}, {q}] = {cells[a, q]} on an invalid slot; allowed: [0, {M}]")
+    pos = arrays["pos"]
+    if np.any((pos < 0) | (pos >= M)):
+        a = int(np.flatnonzero((pos < 0) | (pos >= M))[0])
+        bad(f"table.pos[{a}] = {pos[a]}, not a cell of the grid [0, {M - 1}]")
+    empty = arrays["any_valid"] & ~valid.any(axis=1)
+    if empty.any():
+        a = int(np.flatnonzero(empty)[0])
+        bad(f"table.any_valid[{a}] is true for an action with no valid slot")
+    if not arrays["any_valid"].any():
+        return  # a grid with no action: refused by the caller, naming the grid
+    a = int(np.flatnonzero(arrays["any_valid"])[0])
+    f = jnp.result_type(float)
+    beta = jnp.zeros(M, f).at[cells[a][valid[a]][0]].set(params.mu_s)
+    key = jax.random.PRNGKey(0)
+    args = (key, beta, jnp.int32(a), params)
+    label = "measure(key, beta, action, params)"
+    shapes = _call(bad, label, lambda *x: jax.eval_shape(sensor.measure, *x), *args)
+    want = f"a tuple (slot, band, valid, y) of shape ({Q},) each: int32, int32, bool, float"
+    if not (isinstance(shapes, tuple) and len(shapes) == 4):
+        bad(f"{label} returned {type(shapes).__name__}, not {want}")
+    kinds = ("integer", "integer", "bool", "float")
+    for x, kind in zip(shapes, kinds):
+        dtype, shape = getattr(x, "dtype", None), getattr(x, "shape", None)
+        ok = dtype is not None and (
+            dtype == jnp.bool_ if kind == "bool" else jnp.issubdtype(dtype, jnp.floating)
+            if kind == "float" else jnp.issubdtype(dtype, jnp.integer)
+        )  # fmt: skip
+        if not ok or shape != (Q,):
+            got = ", ".join(f"{getattr(y, 'dtype', type(y).__name__)} {getattr(y, 'shape', '')}"
+                            for y in shapes)  # fmt: skip
+            bad(f"{label} returned ({got}), not {want}")
+    # The readings of (up to 4,096 of) the valid actions, one batched call.
+    acts = np.flatnonzero(arrays["any_valid"])[:4096].astype(np.int32)
+    keys = jax.random.split(key, acts.size)
+    run = jax.vmap(sensor.measure, in_axes=(0, None, 0, None))
+    out = _call(bad, label, run, keys, beta, jnp.asarray(acts), params)
+    slot, b, ok, y = (np.asarray(x) for x in out)
+    for what, x, hi in ((f"{label}'s slot", slot, M), (f"{label}'s band", b, B)):
+        wrong = ok & ((x < 0) | (x >= hi))
+        if wrong.any():
+            i, q = (int(j) for j in np.argwhere(wrong)[0])
+            bad(
+                f"{what} of action {acts[i]} is {x[i, q]} on valid slot {q}; allowed: [0, {hi - 1}]"
+            )
+    wrong = ok & ~np.isfinite(y)
+    if wrong.any():
+        i, q = (int(j) for j in np.argwhere(wrong)[0])
+        bad(f"{label} of action {acts[i]} read {y[i, q]} on valid slot {q}, not a finite reading")
+
+
+def _call(bad, label, fn, *args):
+    try:
+        return fn(*args)
+    except SensorError:
+        raise
+    except Exception as e:  # the sensor's own code: one line naming it, not a traceback
+        text = str(e).strip().splitlines()
+        bad(f"{label} raised {type(e).__name__}: {text[0] if text else ''}")
+
+
+def _float_vector(bad, label, x):
+    dtype, shape = getattr(x, "dtype", None), getattr(x, "shape", None)
+    if dtype is None or not jnp.issubdtype(dtype, jnp.floating) or len(shape) != 1 or not shape[0]:
+        bad(f"{label} returned {dtype or type(x).__name__} {shape or ''}, not a float vector (B,)")
+    return np.asarray(x)
+
+
+def _in_range(bad, label, x, valid, lo, hi, allowed):
+    out = valid & ((x < lo) | (x >= hi))
+    if out.any():
+        a, q = (int(i) for i in np.argwhere(out)[0])
+        where = f"[{a}, {q}]" if x.shape[0] > 1 else f"[{q}]"
+        bad(f"{label}{where} = {x[a, q]} on a valid slot; allowed: {allowed}")
+
+
 def options(spec) -> dict:
     """The sensor's own keys (`sensing.<key>` other than kind) as a dict."""
     return dict(spec.sensor_options)
@@ -203,6 +319,7 @@ __all__ = [
     "RowStats",
     "Sensor",
     "SensorError",
+    "check_sensor",
     "load",
     "require",
     "scatter",
