@@ -240,6 +240,8 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
     _check_team(spec, params, v)
+    if v.get("render"):
+        _check_render(spec, sensor)
     start = v["grid.start_cell"]
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
     _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
@@ -275,7 +277,7 @@ def build(cfg: Mapping) -> Run:
     n1, n2, J, T = v["grid.n1"], v["grid.n2"], v["J"], v["T"]
     team = _team(v)
     if team is not None:
-        J = v["J"] = len(team.kinds)  # J follows the team
+        _check_team_keys(v, team)
     policy = v["policy.name"]
     _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
     samples = v["noise.samples"]
@@ -353,6 +355,33 @@ def build(cfg: Mapping) -> Run:
 
 
 TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
+# The built-in policies that read a team's per-agent readings (Sensor.team); the others
+# would act on the team's static ground table and ignore the team (a user's policy
+# built on the sensor, make(spec, sensor), gets the team and is trusted to read it).
+TEAM_POLICIES = ("nats", "point", "rnd", "rsi", "star")
+
+
+def _check_team_keys(v, team: TeamSpec):
+    """The keys a team sets itself may not say otherwise (they would be stored while the
+    team runs with its own): J is the length of team.agents, the team's sensors replace
+    `sensing` and their variance scales replace noise.band_scale and fitted noise."""
+    n = len(team.kinds)
+    name = f"team.kind={v['team.kind']}"
+    _check(v["J"] == n, "J", v["J"], f"{n} with {name} (J follows team.agents; set J={n})")
+    _check(
+        v["sensing.kind"] == "pyramid", "sensing", v["sensing.kind"],
+        f"pyramid (the default) with {name}: the team's ground and aerial sensors replace it",
+    )  # fmt: skip
+    default, scale = list(schema.default("noise.band_scale")), v["noise.band_scale"]
+    _check(
+        list(scale or default) == default, "noise.band_scale", scale,
+        f"{default} (the default) with {name}: the team's sensors have their own variance "
+        f"scales (sensing/team.py: ground [1/5, 1, 4, 9], aerial 8)",
+    )  # fmt: skip
+    _check(
+        not v["noise.samples"], "noise.samples", v["noise.samples"],
+        f"null with {name}: the team's sensors have their own variance scales",
+    )  # fmt: skip
 
 
 def _team(v) -> TeamSpec | None:
@@ -391,10 +420,62 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
         n = math.ceil(0.4 * spec.M)
         _check(v["k"] <= n, "k", v["k"], f"an integer in [0, {n}] (stealthy: 40% of M={spec.M})")
     if spec.team is not None:
+        from nats_jax.policies import available
+
+        _check(
+            spec.policy in TEAM_POLICIES or spec.policy not in available(), "policy",
+            spec.policy, f"{', '.join(TEAM_POLICIES)} or a policy module built on the sensor "
+            f"with a team ({spec.policy} is not built for a team's per-agent readings)",
+        )  # fmt: skip
+        _check(
+            spec.sensing == "pyramid", "sensing", spec.sensing,
+            "pyramid (the default) with a team: the team's ground and aerial sensors replace it",
+        )  # fmt: skip
+        for key, value in spec.sensor_options:
+            raise ConfigError(
+                f"sensing.{key}", value, "no sensing key with a team: its sensors replace sensing"
+            )
         _check(
             float(params.latency) == 0 or spec.mode == "sync", "sim.latency",
             float(params.latency), "0 with a team (async; communication off: sim.p_drop=1)",
         )  # fmt: skip
+
+
+def _check_render(spec: Spec, sensor):
+    """What `render=true`'s episode picture needs of the sensor, before any work (it is
+    drawn after the simulation, `app._render`): the cells an action senses
+    (`Sensor.render`: bool (M,)) and the statistics of a set of readings rebuilt from the
+    history (`BeliefModel.gather`), which a team's readings are not."""
+    import jax
+    import jax.numpy as jnp
+
+    from nats_jax.sensing import History
+
+    no = "false with "
+    _check(
+        spec.team is None, "render", True,
+        f"{no}a team (the episode picture rebuilds the posterior from the history, which a "
+        f"team's readings are not rebuilt from)",
+    )  # fmt: skip
+    name = f"sensor {sensor.name!r}"
+    _check(
+        callable(sensor.render), "render", True,
+        f"{no}{name}: it cannot draw what an action senses (Sensor.render is None)",
+    )  # fmt: skip
+    T, Q, M = spec.T, sensor.slots, spec.M
+    f = jnp.result_type(float)
+    hist = History(jnp.zeros(T, jnp.int32), jnp.zeros((T, Q), f), jnp.zeros((T, Q), f))
+    try:
+        drawn = jax.eval_shape(sensor.render, jnp.int32(0))
+        jax.eval_shape(lambda h: sensor.model.gather(h, jnp.ones(T, bool), T), hist)
+    except Exception as e:  # what the picture would fail with after the whole run
+        text = str(e).strip().splitlines()
+        raise ConfigError(
+            "render", True, f"{no}{name}: drawing an episode fails ({type(e).__name__}: "
+            f"{text[0] if text else ''})",
+        ) from None  # fmt: skip
+    ok = getattr(drawn, "dtype", None) == jnp.bool_ and getattr(drawn, "shape", None) == (M,)
+    _check(ok, "render", True, f"{no}{name}: its render(action) is not a bool array ({M},)")
 
 
 def _fitted(samples, cell_size: float, mu_s: float):

@@ -1,0 +1,92 @@
+"""Nothing ignored or found out late: settings a team would ignore or override are
+refused, what the outputs need is checked before any work, the Python API refuses
+what the CLI refuses (one ConfigError naming the field), and the smaller cases. Each
+case names the command it stands for; all run in this process (`config.build`, the
+`sim` fixture: what `nats-sim` runs after Hydra composed the config)."""
+
+import os
+
+import pytest
+
+from nats_jax import config
+
+TINY = ["T=8", "trials=2", "grid.n1=5", "grid.n2=5", "k=1", "progress=false"]
+RESULT_FILES = {"results.npz", "summary.json", "recovery.png", "episode.gif", "episode.png"}
+
+
+@pytest.fixture(scope="module")
+def build(compose):
+    return lambda *overrides: config.build(compose(*TINY, *overrides))
+
+
+def refused(build, *overrides):
+    with pytest.raises(config.ConfigError) as e:
+        build(*overrides)
+    assert "\n" not in str(e.value)
+    return e.value
+
+
+# ---------------------------------------------------------------- teams
+
+
+TEAM_CASES = [
+    # ran the team's sensors while summary.json said region
+    (["sensing=region"], "sensing", "the team's ground and aerial sensors replace it"),
+    # ran J = 3 while the stored config (and the aggregate's J column) said 5
+    (["J=5"], "J", "3 with team.kind=ground_aerial (J follows team.agents; set J=3)"),
+    # ran on the team's static table although docs/results/teams.md says refused
+    (["policy=bints"], "policy", "bints is not built for a team's per-agent readings"),
+    (["policy=nats_exact"], "policy", "nats_exact is not built"),
+    (["policy=ig"], "policy", "ig is not built"),
+    (["policy=nats_flat"], "policy", "nats_flat is not built"),
+    # the team's variance scales replace these: ran as if unset
+    (["noise.band_scale=[1,2,3]"], "noise.band_scale", "their own variance scales"),
+    (["noise=fitted"], "noise.samples", "their own variance scales"),
+    (["+sensing.radius=2"], "sensing.radius", "no sensing key with a team"),
+]
+
+
+def test_team_refuses_what_it_ignores_or_overrides(build):
+    for overrides, key, says in TEAM_CASES:
+        e = refused(build, "team=ground_aerial", *overrides)
+        assert e.key == key and says in str(e), (overrides, str(e))
+    for policy in config.TEAM_POLICIES:  # what a team runs
+        run = build("team=ground_aerial", f"policy={policy}")
+        assert run.J == run.spec.J == 3
+    assert build("team=ground_aerial", "J=3").J == 3
+
+
+# ---------------------------------------------------------------- outputs' needs first
+
+
+def test_render_that_cannot_be_drawn_refused_before_any_work(build, sim, tmp_path, capsys):
+    """`nats-sim team=ground_aerial render=true`: computed the whole run, then a 26-31-line
+    traceback, results.npz and recovery.png left without summary.json, the same on every
+    rerun. Now one line before any work, the folder empty; a sensor that cannot draw
+    (Sensor.render None) alike."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        sim(*TINY, "team=ground_aerial", "render=true", out=out)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(
+        "nats-sim: error: invalid config: render=True; allowed: false with a team"
+    )
+    assert "\n" not in err
+    assert not (out.exists() and RESULT_FILES & set(os.listdir(out)))
+    e = refused(build, "render=true", "sensing.kind=noisy_nodraw")
+    assert e.key == "render" and "Sensor.render is None" in str(e)
+    assert build("render=true").spec.sensing == "pyramid"  # the built-ins draw
+
+
+@pytest.fixture(autouse=True)
+def nodraw(tmp_path_factory, monkeypatch):
+    """A user's sensor that cannot draw: the disc sensor with render None."""
+    folder = tmp_path_factory.getbasetemp() / "nodraw"
+    folder.mkdir(exist_ok=True)
+    (folder / "noisy_nodraw.py").write_text(
+        "import disc_sensor\n\n\ndef make(spec, grid, visibility=None):\n"
+        "    return disc_sensor.make(spec, grid, visibility)._replace(render=None)\n"
+    )
+    monkeypatch.syspath_prepend(str(folder))
+    monkeypatch.syspath_prepend(os.path.join(os.path.dirname(__file__), "..", "examples"))
