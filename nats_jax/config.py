@@ -14,6 +14,7 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -210,6 +211,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
     from nats_jax.policies import PolicyError
     from nats_jax.sensing import SensorError
 
+    check_spec(spec)
     v = values_of(spec, params) if values is None else dict(values)
     check_keys(v)
     n1, n2, M, J, T = spec.n1, spec.n2, spec.M, v["J"], spec.T
@@ -263,6 +265,112 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
+
+
+# ---------------------------------------------------------------- the Python API's
+# arguments: Spec's fields, make_params' numbers and run_cells' call, each refused in
+# one ConfigError naming the config key (what `build` checks of a config's values).
+
+SPEC_KEYS = {  # Spec field: (config key, kind) for the fields a config key sets
+    "n1": ("grid.n1", int), "n2": ("grid.n2", int), "J": ("J", int), "T": ("T", int),
+    "em_iters": ("sbl.em_iters", int), "start_cell": ("grid.start_cell", int),
+    "J_min": ("J_min", int), "cell_size": ("grid.cell_size", float),
+    "policy": ("policy", str), "mode": ("sim.mode", str), "sensing": ("sensing.kind", str),
+    "targets": ("world.targets", str), "binarize": ("sbl.binarize", bool),
+    "check_actions": ("sim.check_actions", bool), "one_sided": ("noise.model", (bool, None)),
+    "estimate": ("estimate", (str, None)),
+}  # fmt: skip
+
+
+def check_spec(spec: Spec):
+    """Each Spec field of the type its config key has (an integer is an int, not 12.7,
+    2.0 or '5'; a name a non-empty str; a flag a bool): ConfigError naming the key."""
+    if not isinstance(spec, Spec):
+        raise ConfigError("spec", type(spec).__name__, "a nats_jax.Spec")
+    for field, (key, kind) in SPEC_KEYS.items():
+        v = getattr(spec, field)
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if v is None and None in kinds:
+            continue
+        if int in kinds or float in kinds:
+            ok = not isinstance(v, bool) and isinstance(v, numbers.Integral if int in kinds
+                                                        else numbers.Real)  # fmt: skip
+            ok = ok and (int in kinds or math.isfinite(v))
+            what = "an integer (int)" if int in kinds else "a finite number"
+        elif str in kinds:
+            ok, what = isinstance(v, str) and v != "", "a non-empty name (str)"
+        else:
+            ok, what = isinstance(v, bool), "true or false (bool)"
+        if not ok:
+            null = " or None" if None in kinds else ""
+            raise ConfigError(key, v, f"{what}{null} (Spec.{field})")
+
+
+PARAM_KEYS = {  # make_params argument: config key (scalars unless listed in PARAM_LISTS)
+    "k": "k", "mu_s": "mu_s", "sigma2": "noise.sigma2", "band_scale": "noise.band_scale",
+    "a": "sbl.a", "b": "sbl.b", "gamma0": "sbl.gamma0", "alpha": "reward.alpha",
+    "radius": "reward.radius", "jitter": "sim.jitter", "latency": "sim.latency",
+    "p_drop": "sim.p_drop", "n_agents": "J", "sense_time": "sim.sense_time",
+    "speed": "sim.speed", "fail_rate": "sim.fail_rate", "fail_times": "sim.fail_times",
+    "detect_threshold": "noise.detect_threshold", "risk": "reward.risk",
+    "budget": "sim.budget", "one_sided": "noise.model", "llr": "estimate",
+}  # fmt: skip
+PARAM_LISTS = ("band_scale", "fail_times")
+PARAM_INTS = ("k", "n_agents")
+PARAM_FLAGS = ("one_sided", "llr")
+PARAM_NULLABLE = ("radius", "n_agents", "speed", "detect_threshold", "budget")
+
+
+def check_param_args(**kw):
+    """make_params' arguments of the right kind: numbers (not strings, not bools, not
+    lists) for the scalars, integers for k and n_agents, flags for one_sided and llr,
+    1-D lists of numbers for band_scale and fail_times. Traced or array values pass
+    where their shape is right (they come from a program, not a user's typing)."""
+    for name, v in kw.items():
+        key = PARAM_KEYS[name]
+        if v is None and (name in PARAM_NULLABLE or name == "fail_times"):
+            continue
+        if isinstance(v, jax.Array) or isinstance(v, np.ndarray):
+            want = 1 if name in PARAM_LISTS else 0
+            _check(v.ndim == want, key, np.asarray(v).tolist() if v.size < 9 else v.shape,
+                   "a list of numbers" if want else "one number, not an array")  # fmt: skip
+            continue
+        if name in PARAM_FLAGS:
+            _check(isinstance(v, bool), key, v, f"true or false (make_params({name}=...))")
+        elif name in PARAM_LISTS:
+            ok = isinstance(v, Sequence) and not isinstance(v, (str, bytes))
+            ok = ok and all(
+                (x is None and name == "fail_times")
+                or (isinstance(x, numbers.Real) and not isinstance(x, bool))
+                for x in v
+            )
+            _check(ok, key, v, "a list of numbers")
+        else:
+            kind = int if name in PARAM_INTS else float
+            _check(_number(v, kind) is not None, key, v,
+                   "an integer" if kind is int else "one finite number")  # fmt: skip
+
+
+def check_cells(spec: Spec, params, seeds, trials):
+    """run_cells' arguments, before any work (the runner is called by users too): the
+    spec (`check_spec`), one Params per seed, each one's numbers by their own rules and
+    k within the grid, and trials >= 1 (what `validate` would refuse first; the
+    sensor and the policy are checked where the program is built)."""
+    check_spec(spec)
+    _check(
+        isinstance(trials, numbers.Integral) and not isinstance(trials, bool) and trials >= 1,
+        "trials", trials, "an integer >= 1",
+    )  # fmt: skip
+    seeds = list(seeds)
+    _check(len(seeds) == len(params), "seed", seeds, f"one seed per cell ({len(params)} params)")
+    for seed in seeds:
+        _check(_number(seed, int) is not None, "seed", seed, f"an integer in [0, {INT_MAX}]")
+    for p in params:
+        if not isinstance(p, Params):
+            raise ConfigError("params", type(p).__name__, "nats_jax.make_params(...)")
+        v = values_of(spec, p)
+        check_keys(v)
+        _check(0 <= v["k"] <= spec.M, "k", v["k"], f"an integer in [0, M={spec.M}]")
 
 
 def build(cfg: Mapping) -> Run:
@@ -780,6 +888,7 @@ def make_params(
     means travel takes no time; radius None means every action is a candidate;
     fail_times lists agents 0, 1, ...'s failure times (None or inf: never); one_sided
     and llr are read only by a program whose spec leaves them to the cell (Spec)."""
+    check_param_args(**{k: v for k, v in locals().items() if k in PARAM_KEYS})
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(
