@@ -45,8 +45,8 @@ _API = {
     "Policy": "types",
     "policy": "types",
     "make_params": "api",
-    "run_cell": "runner",
-    "run_cells": "runner",
+    "run_cell": "api",
+    "run_cells": "api",
 }
 
 

@@ -6,7 +6,7 @@ on specs that were validated already)."""
 
 from __future__ import annotations
 
-from nats_jax import config, simulate
+from nats_jax import config, runner, simulate
 from nats_jax.types import Params, Spec
 
 
@@ -23,3 +23,18 @@ def make_params(**kwargs) -> Params:
     params = config.make_params(**kwargs)
     config.check_keys(config.values_of(Spec(), params))
     return params
+
+
+def run_cells(spec: Spec, params: list[Params], seeds: list[int], trials: int, progress=None,
+              memory_mb: float | None = None) -> list[runner.CellResult]:  # fmt: skip
+    """`runner.run_cells(...)` after its arguments' checks (`config.check_cells`: the
+    spec's field types, one seed per cell, each params' rules, k within the grid,
+    trials >= 1), one ConfigError naming the field."""
+    config.check_cells(spec, params, seeds, trials)
+    return runner.run_cells(spec, params, seeds, trials, progress, memory_mb)
+
+
+def run_cell(spec: Spec, params: Params, seed: int, trials: int, progress=None,
+             memory_mb: float | None = None) -> runner.CellResult:  # fmt: skip
+    """`runner.run_cell(...)` after `config.check_cells`."""
+    return run_cells(spec, [params], [seed], trials, progress, memory_mb)[0]

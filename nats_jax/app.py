@@ -273,8 +273,14 @@ def _print_summary(s: dict, out_dir: str):
             f"over the {tr['found']}/{tr['trials']} trials fully recovered at some T"
         )
     if s["decisions_per_s"] is None:
+        budget = ((s.get("config") or {}).get("sim") or {}).get("budget")
+        why = (
+            f"no task ended within sim.budget={budget:g} (or every agent failed before)"
+            if budget is not None
+            else "every agent failed before its first task ended"
+        )
         print(
-            f"  no measurement completed: every agent failed before its first task ended "
+            f"  no measurement completed: {why} "
             f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
         )
     else:

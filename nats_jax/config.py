@@ -242,6 +242,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
     _check_team(spec, params, v)
+    _check_unused(spec, v)
     if v.get("render"):
         _check_render(spec, sensor)
     start = v["grid.start_cell"]
@@ -547,6 +548,24 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
             float(params.latency) == 0 or spec.mode == "sync", "sim.latency",
             float(params.latency), "0 with a team (async; communication off: sim.p_drop=1)",
         )  # fmt: skip
+
+
+def _check_unused(spec: Spec, v: Mapping):
+    """Settings that would run as if unset: STAR's risk weight on open ground (the risk
+    is the terrain's visibility, the same from every cell without one) and a detector
+    threshold at or above the target's signal mu_s (every reading reported as 0)."""
+    risk = v.get("reward.risk") or 0.0
+    _check(
+        risk == 0 or spec.terrain is not None, "reward.risk", risk,
+        "0 without a terrain (STAR's risk is the terrain's visibility, the same from every "
+        "cell on open ground; set terrain.kind=generated or file)",
+    )  # fmt: skip
+    tau, mu_s = v.get("noise.detect_threshold"), v["mu_s"]
+    _check(
+        tau is None or tau < mu_s, "noise.detect_threshold", tau,
+        f"null or a number < mu_s={mu_s:g} (readings y <= it are reported as 0: at or "
+        f"above mu_s a target reads 0 too)",
+    )  # fmt: skip
 
 
 def _check_render(spec: Spec, sensor):

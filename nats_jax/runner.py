@@ -131,11 +131,7 @@ def run_cells(
     """Runs every trial of several cells that share `spec` (see `_run_cells`). A spec
     that records both estimates (Spec.estimate None, `_simulations`) simulates the two
     cells of a pair once and gives each its estimate's scores (and half the times).
-    Bad arguments are refused first, with one ConfigError naming the field
-    (`config.check_cells`)."""
-    from nats_jax.config import check_cells
-
-    check_cells(spec, params, seeds, trials)
+    `nats_jax.run_cells` (`api.run_cells`) checks its arguments first."""
     sims, of = _simulations(spec, params, seeds)
     if spec.estimate is not None:
         return _run_cells(spec, params, seeds, trials, progress, memory_mb)

@@ -90,3 +90,73 @@ def nodraw(tmp_path_factory, monkeypatch):
     )
     monkeypatch.syspath_prepend(str(folder))
     monkeypatch.syspath_prepend(os.path.join(os.path.dirname(__file__), "..", "examples"))
+
+
+# ---------------------------------------------------------------- the Python API
+
+
+def test_python_api_refuses_bad_arguments_naming_the_field():
+    """14-52-line tracebacks (TypeError, IndexError, ZeroDivisionError) before, or
+    silently truncated, coerced, or blamed on the policy; one ConfigError now."""
+    import nats_jax
+    from nats_jax import Spec
+
+    P, small = nats_jax.make_params, dict(n1=5, n2=5, T=8, J=2)
+    cases = [
+        (lambda: nats_jax.make(Spec(T=12.7)), "T", "an integer (int) (Spec.T)"),
+        (lambda: nats_jax.make(Spec(n1="5")), "grid.n1", "(Spec.n1)"),
+        (lambda: nats_jax.make(Spec(J=2.0)), "J", "(Spec.J)"),
+        (lambda: nats_jax.make(Spec(em_iters=2.5)), "sbl.em_iters", "(Spec.em_iters)"),
+        (lambda: nats_jax.make(Spec(n1=5.0)), "grid.n1", "(Spec.n1)"),  # named sensing.kind
+        (lambda: P(sigma2=[0.1, 0.2]), "noise.sigma2", "one finite number"),
+        (lambda: P(k="2"), "k", "an integer"),
+        (lambda: P(band_scale="149"), "noise.band_scale", "a list of numbers"),
+        (lambda: nats_jax.run_cells(Spec(**small), [P(k=1)], [0], 0), "trials", ">= 1"),
+        (lambda: nats_jax.run_cells(Spec(**small), [P(k=1)] * 2, [0], 2), "seed", "one seed per"),
+        (lambda: nats_jax.run_cells(Spec(**small), [config.make_params(k=99)], [0], 2), "k",
+         "[0, M=25]"),
+        (lambda: nats_jax.run_cells(Spec(**small), [config.make_params(sigma2=-1.0)], [0], 2),
+         "noise.sigma2", "> 0"),
+    ]  # fmt: skip
+    for call, key, says in cases:
+        with pytest.raises(config.ConfigError) as e:
+            call()
+        assert e.value.key == key and says in str(e.value) and "\n" not in str(e.value), (
+            key,
+            str(e.value),
+        )
+    rnd = Spec(**small, policy="rnd")  # valid arguments run
+    assert nats_jax.run_cell(rnd, P(k=1), 0, 1).records.full.shape == (1, 8)
+
+
+# ---------------------------------------------------------------- smaller ones
+
+
+def test_settings_that_would_run_as_if_unset(build, sim, tmp_path, capsys):
+    """`reward.risk=1` on open ground and `noise.detect_threshold` at or above mu_s ran
+    as if unset (or with every reading 0); now refused. A budget so small that no task
+    ends said "every agent failed"; now it names the budget."""
+    assert refused(build, "reward.risk=1").key == "reward.risk"
+    e = refused(build, "noise.detect_threshold=1.0")
+    assert e.key == "noise.detect_threshold" and "null or a number < mu_s=1" in str(e)
+    build("noise.detect_threshold=0.5")
+    s = sim(*TINY, "J=2", "sim.budget=0.1", out=tmp_path / "r")
+    assert s["decisions_per_s"] is None
+    assert (
+        "no measurement completed: no task ended within sim.budget=0.1" in capsys.readouterr().out
+    )
+
+
+def test_aggregate_paired_with_a_missing_policy_writes_nothing(sim, tmp_path, capsys):
+    """`aggregate D --paired nats,rnd` where D has no rnd cell: table.csv and the figure
+    were written before the refusal; now --out stays empty."""
+    from nats_jax import aggregate as agg
+
+    sim(*TINY, "J=2", out=tmp_path / "sweep" / "0")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        agg.main([str(tmp_path / "sweep"), "--out", str(tmp_path / "agg"), "--paired", "nats,rnd"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "no cell has results of both policies" in err
+    assert not (tmp_path / "agg").exists() or not os.listdir(tmp_path / "agg")

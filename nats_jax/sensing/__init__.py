@@ -212,8 +212,9 @@ def check_sensor(sensor: Sensor, spec, params) -> None:
         ok = x.dtype == np.bool_ if kind == "bool" else np.issubdtype(x.dtype, np.integer)
         if not ok or x.shape != shape:
             bad(f"table.{f} is {x.dtype} {x.shape}, not a {kind} array of shape {shape}")
-    if sensor.slots != Q:
-        bad(f"slots={sensor.slots}, but its table has Q={Q} slots per action")
+    R = sensor.slots  # history slots of one reading (Q for one-hot views)
+    if not isinstance(R, int) or isinstance(R, bool) or R < 1:
+        bad(f"slots={R!r}, not an integer >= 1 (the history slots of one reading)")
     var = _call(bad, "belief_var(params)", sensor.belief_var, params)
     var = _float_vector(bad, "belief_var(params)", var)
     B = var.shape[0]
@@ -241,7 +242,7 @@ def check_sensor(sensor: Sensor, spec, params) -> None:
     args = (key, beta, jnp.int32(a), params)
     label = "measure(key, beta, action, params)"
     shapes = _call(bad, label, lambda *x: jax.eval_shape(sensor.measure, *x), *args)
-    want = f"a tuple (slot, band, valid, y) of shape ({Q},) each: int32, int32, bool, float"
+    want = f"a tuple (slot, band, valid, y) of shape ({R},) each: int32, int32, bool, float"
     if not (isinstance(shapes, tuple) and len(shapes) == 4):
         bad(f"{label} returned {type(shapes).__name__}, not {want}")
     kinds = ("integer", "integer", "bool", "float")
@@ -251,7 +252,7 @@ def check_sensor(sensor: Sensor, spec, params) -> None:
             dtype == jnp.bool_ if kind == "bool" else jnp.issubdtype(dtype, jnp.floating)
             if kind == "float" else jnp.issubdtype(dtype, jnp.integer)
         )  # fmt: skip
-        if not ok or shape != (Q,):
+        if not ok or shape != (R,):
             got = ", ".join(f"{getattr(y, 'dtype', type(y).__name__)} {getattr(y, 'shape', '')}"
                             for y in shapes)  # fmt: skip
             bad(f"{label} returned ({got}), not {want}")
@@ -261,7 +262,10 @@ def check_sensor(sensor: Sensor, spec, params) -> None:
     run = jax.vmap(sensor.measure, in_axes=(0, None, 0, None))
     out = _call(bad, label, run, keys, beta, jnp.asarray(acts), params)
     slot, b, ok, y = (np.asarray(x) for x in out)
-    for what, x, hi in ((f"{label}'s slot", slot, M), (f"{label}'s band", b, B)):
+    # A slot is the cell a one-hot reading adds to, or the action a row reading is kept
+    # under (BeliefModel.stats "rows").
+    top = M if sensor.model.stats == "cells" else A
+    for what, x, hi in ((f"{label}'s slot", slot, top), (f"{label}'s band", b, B)):
         wrong = ok & ((x < 0) | (x >= hi))
         if wrong.any():
             i, q = (int(j) for j in np.argwhere(wrong)[0])
