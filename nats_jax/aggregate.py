@@ -124,6 +124,9 @@ def _read_job(path: str, needs: tuple[str, ...]) -> dict:
         raise ValueError(f"partial result: no {store.RESULTS}") from None
     except Exception as e:  # zip, zlib, missing keys and OS errors alike: the file is bad
         raise ValueError(f"{store.RESULTS} is unreadable ({type(e).__name__}: {e})") from None
+    why = store.check_digest(path, summary)
+    if why is not None:
+        raise ValueError(why)
     shape = arrays["full_recovery"].shape
     if len(shape) != 2 or any(a.shape[:2] != shape for a in arrays.values()):
         raise ValueError(

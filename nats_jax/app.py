@@ -210,7 +210,7 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
         )
     if cfg.render:
         _render(spec, run_.params, run_.seed, J, out_dir)
-    store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
+    store.save_summary(out_dir, summary)
 
 
 def _render(spec, params, seed: int, J: int, out_dir: str):

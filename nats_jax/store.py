@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import fcntl
 import functools
+import hashlib
 import json
 import os
 import shutil
@@ -79,6 +80,46 @@ def save_npz(path: str, **arrays):
 
 def save_json(path: str, obj):
     atomic_text(path, json.dumps(obj, indent=2, default=_plain))
+
+
+DIGEST = "digest"  # summary.json's key: sha256 of results.npz and of the rest of the summary
+
+
+def digest(folder: str, summary: dict) -> str:
+    """The digest that binds a result's parts: sha256 over results.npz's bytes and the
+    summary's canonical JSON (sorted keys) without the digest itself. A summary edited
+    by hand, or a results.npz from another run, no longer matches."""
+    h = hashlib.sha256()
+    with open(os.path.join(folder, RESULTS), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    rest = {k: v for k, v in summary.items() if k != DIGEST}
+    h.update(json.dumps(json.loads(json.dumps(rest, default=_plain)), sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def save_summary(folder: str, summary: dict):
+    """summary.json (the commit marker, written last) with the digest of the result it
+    completes (`digest`; results.npz must be written already)."""
+    save_json(os.path.join(folder, SUMMARY), {**summary, DIGEST: digest(folder, summary)})
+
+
+def check_digest(folder: str, summary: dict) -> str | None:
+    """Why a result's parts disagree (its recorded digest is not theirs), or None; a
+    summary from before digests were recorded has none and passes."""
+    want = summary.get(DIGEST)
+    if want is None:
+        return None
+    try:
+        got = digest(folder, summary)
+    except OSError as e:
+        return f"{RESULTS} is unreadable ({type(e).__name__}: {e})"
+    if got != want:
+        return (
+            f"{SUMMARY} and {RESULTS} disagree with the digest recorded when they were "
+            f"written (one was edited or replaced)"
+        )
+    return None
 
 
 def _plain(x):
@@ -241,6 +282,9 @@ def load_result(folder: str) -> dict:
         raise
     except Exception as e:  # zip, zlib, pickle and OS errors alike: the file is bad
         raise bad(f"{RESULTS} is unreadable ({type(e).__name__}: {e})") from None
+    why = check_digest(folder, summary)
+    if why is not None:
+        raise bad(why)
     pictures = summary.get("pictures")  # the pictures drawn (config key `figure`)
     if pictures is None:  # a result from before `figure`: it drew them all
         pictures = [PICTURE] + (

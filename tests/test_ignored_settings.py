@@ -160,3 +160,34 @@ def test_aggregate_paired_with_a_missing_policy_writes_nothing(sim, tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "no cell has results of both policies" in err
     assert not (tmp_path / "agg").exists() or not os.listdir(tmp_path / "agg")
+
+
+# ---------------------------------------------------------------- a result's parts agree
+
+
+def test_summary_edited_by_hand_is_not_a_complete_result(sim, tmp_path, capsys):
+    """A summary.json edited by hand (valid JSON) was taken as complete and skipped, and
+    disagreed with results.npz. summary.json records a digest of results.npz and of
+    itself (store.digest): the edited result is recomputed on rerun, and the
+    aggregate skips it with a warning."""
+    import json
+
+    from nats_jax import aggregate as agg
+    from nats_jax import store
+
+    out = tmp_path / "sweep" / "0"
+    sim(*TINY, "J=2", out=out)
+    store.load_result(str(out))  # complete as written
+    summary = json.loads((out / "summary.json").read_text())
+    summary["full_recovery_at"] = {k: 1.0 for k in summary["full_recovery_at"]}
+    (out / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(store.IncompleteResult, match="disagree with the digest"):
+        store.load_result(str(out))
+    capsys.readouterr()
+    with pytest.raises(agg.AggregateError, match="no job results"):
+        agg.load_jobs([str(tmp_path / "sweep")])
+    assert "disagree with the digest" in capsys.readouterr().err
+    again = sim(*TINY, "J=2", out=out)  # recomputed, not skipped
+    assert "skipped" not in capsys.readouterr().out
+    assert again["full_recovery_at"] != summary["full_recovery_at"]
+    store.load_result(str(out))

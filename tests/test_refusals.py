@@ -211,7 +211,7 @@ def test_aggregate_warns_of_a_job_folder_without_result(result, tmp_path, capsys
     shutil.copytree(result, region)
     summary = json.loads((region / "summary.json").read_text())
     summary["config"]["sensing"]["kind"] = "region"
-    (region / "summary.json").write_text(json.dumps(summary))
+    store.save_summary(str(region), summary)  # with its new digest
     jobs = agg.load_jobs([str(sweep)], allow_mixed=True)
     err = capsys.readouterr().err
     assert one_line(err) == (
