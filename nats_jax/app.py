@@ -367,6 +367,8 @@ def _check_output_dir(argv: list[str]):
         if key in ("hydra.run.dir", "hydra.sweep.dir")
     }
     for key, folder in given.items() or [("the working folder", os.getcwd())]:
+        if len(folder) >= 2 and folder[0] == folder[-1] and folder[0] in "'\"":
+            folder = folder[1:-1]  # Hydra takes a quoted value without its quotes
         probe = os.path.abspath(folder)
         while not os.path.exists(probe):
             probe = os.path.dirname(probe)
@@ -396,6 +398,77 @@ def _check_keys(argv: list[str]):
             _fail(f"{bare}: users' own keys are added with a +: +{arg}")
 
 
+GROUPS = ("experiment", "noise", "team")  # config groups whose names Hydra would refuse
+#                                         in 6-22 lines (policy and sensing: any module)
+EXTRAS = {  # what an option needs installed: module -> the extra that installs it
+    "ray": "ray",
+    "submitit": "submitit",
+    "hydra_plugins.hydra_optuna_sweeper": "optuna",
+}
+
+
+def _group_names(group: str) -> list[str]:
+    import importlib.resources
+
+    folder = importlib.resources.files("nats_jax.conf") / group
+    names = (f.name[:-5] for f in folder.iterdir() if f.name.endswith(".yaml"))
+    return sorted(n for n in names if not n.startswith("_"))  # _sweep: a shared base
+
+
+def _check_choices(argv: list[str]):
+    """Choices Hydra would refuse with a traceback-length error, one line each: an
+    unknown name of a config group (`team=`, `noise=`, `experiment=`; every name of a
+    swept list), a sensor's own key set without the + it needs, an option whose extra
+    is not installed (`hydra.launcher.dispatch=ray|submitit`, an experiment's Optuna
+    sweeper)."""
+    import importlib.util
+
+    sensing_keys = {"kind"}
+    for name in _group_names("sensing"):
+        sensing_keys |= set(_yaml_keys(f"sensing/{name}.yaml"))
+    for arg in argv:
+        key, eq, value = arg.partition("=")
+        if not eq or arg.startswith("-") or "(" in value:
+            continue  # flags, sweep functions
+        if key in GROUPS:
+            names = _group_names(key)
+            bad = [v for v in value.split(",") if v not in names and v != "null"]
+            if bad:
+                _fail(f"invalid config: {key}={bad[0]}; allowed: {', '.join(names)}")
+        if key.startswith("sensing.") and key.split(".", 1)[1] not in sensing_keys:
+            _fail(f"{key}: a user's sensor's own keys are added with a +: +{arg}")
+        if key == "hydra.launcher.group_size" and not (value == "null" or value.isdigit()):
+            _fail(f"invalid config: {arg}; allowed: null or an integer >= 1")
+        if key == "hydra.launcher.dispatch":
+            module = {"ray": "ray", "submitit": "submitit"}.get(value)
+            if module and importlib.util.find_spec(module) is None:
+                _fail(_needs_extra(arg, module))
+        if key in ("hydra/sweeper", "+hydra/sweeper") and value == "optuna":
+            if importlib.util.find_spec("hydra_plugins.hydra_optuna_sweeper") is None:
+                _fail(_needs_extra(arg, "hydra_plugins.hydra_optuna_sweeper"))
+
+
+def _needs_extra(arg: str, module: str) -> str:
+    extra = EXTRAS[module]
+    return (
+        f"{arg} needs the {extra!r} extra, which is not installed: "
+        f"pip install -e '.[{extra}]' (module {module} not found)"
+    )
+
+
+def _yaml_keys(rel: str) -> list[str]:
+    import importlib.resources
+
+    import yaml
+
+    try:
+        text = (importlib.resources.files("nats_jax.conf") / rel).read_text()
+        data = yaml.safe_load(text) or {}
+        return list(data.get("sensing") if isinstance(data.get("sensing"), dict) else data)
+    except (OSError, yaml.YAMLError, AttributeError):
+        return []
+
+
 def _experiment_sweeper(argv: list[str]) -> list[str]:
     """An experiment's own sweeper (`override /hydra/sweeper: optuna` in its defaults,
     e.g. tune_travel) as the command-line choice `hydra/sweeper=...`: the primary
@@ -423,10 +496,32 @@ def _experiment_sweeper(argv: list[str]) -> list[str]:
     return argv
 
 
+def _check_platform():
+    """A JAX_PLATFORMS this machine cannot serve (`cuda` without a GPU) fails here in one
+    line, instead of a 46-line bare AssertionError when the first job starts JAX."""
+    wanted = os.environ.get("JAX_PLATFORMS", "")
+    if not wanted or wanted == "cpu":
+        return
+    import jax
+
+    try:
+        jax.devices()
+    except Exception as e:  # jax raises RuntimeError or AssertionError by backend
+        text = str(e).strip().splitlines()
+        _fail(
+            f"JAX_PLATFORMS={wanted}: no such backend on this machine "
+            f"({type(e).__name__}{': ' + text[0] if text else ''}); unset it or use "
+            f"JAX_PLATFORMS=cpu"
+        )
+
+
 def cli():
     nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
+    _check_choices(sys.argv[1:])
     sys.argv[1:] = _experiment_sweeper(_policy_overrides(sys.argv[1:]))
     _check_keys(sys.argv[1:])
+    _check_choices([a for a in sys.argv[1:] if a.startswith("hydra/sweeper=")])
+    _check_platform()
     _check_output_dir(sys.argv[1:])
     nats_local.register()
     main()

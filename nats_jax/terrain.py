@@ -408,8 +408,29 @@ def cached_fraction(
             frac = None
     if frac is None:
         frac = visibility_fraction(terrain, observer_height, **kw)
-        store.save_npz(path, fraction=np.asarray(frac, np.float32), key=np.array(key))
+        try:
+            store.save_npz(path, fraction=np.asarray(frac, np.float32), key=np.array(key))
+        except OSError as e:  # a cache folder that is a file, unwritable, a full disk
+            _warn_no_cache(folder, e)
     return np.asarray(frac, np.float32)
+
+
+_WARNED: set = set()  # cache folders warned of in this process
+
+
+def _warn_no_cache(folder: str, e: OSError):
+    """One line, once per folder: the visibility fractions are not kept on disk (the run
+    goes on without the disk cache, as the compilation cache does)."""
+    if folder not in _WARNED:
+        _WARNED.add(folder)
+        import sys
+
+        print(
+            f"nats_jax: warning: cannot write the visibility cache {folder} "
+            f"({type(e).__name__}: {e.strerror or e}); running without it "
+            f"(set NATS_JAX_CACHE to a writable folder)",
+            file=sys.stderr,
+        )
 
 
 # ---------------------------------------------------------------- from a config

@@ -191,3 +191,77 @@ def test_summary_edited_by_hand_is_not_a_complete_result(sim, tmp_path, capsys):
     assert "skipped" not in capsys.readouterr().out
     assert again["full_recovery_at"] != summary["full_recovery_at"]
     store.load_result(str(out))
+
+
+# ---------------------------------------------------------------- environment and extras
+
+
+def test_unknown_choices_and_missing_extras_one_line(monkeypatch, capsys):
+    """What `cli()` checks before Hydra starts: unknown names of the team, noise and
+    experiment groups (Hydra's 6-22 lines before), a sensor's own key without its +
+    (Hydra's 4-line struct error), a non-numeric group_size, and options whose extra is
+    not installed (`hydra.launcher.dispatch=ray` without ray: 19 lines; an Optuna
+    sweeper without optuna: 11 lines with no word of the extra)."""
+    from nats_jax import app
+
+    def says(argv, text):
+        with pytest.raises(SystemExit) as e:
+            app._check_choices(argv)
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and text in err, err
+
+    says(["team=foo"], "invalid config: team=foo; allowed: ground4, ground_aerial, guts4")
+    says(["noise=x"], "invalid config: noise=x; allowed: bands, fitted")
+    says(["-m", "experiment=paper_k5,nope"], "experiment=nope; allowed: guts_field,")
+    says(["sensing.radius=3"], "a user's sensor's own keys are added with a +: +sensing.radius=3")
+    says(["hydra.launcher.group_size=abc"], "group_size=abc; allowed: null or an integer >= 1")
+    app._check_choices(["team=guts4", "noise=fitted", "experiment=paper_k5", "+sensing.radius=3",
+                        "sensing.sides=[1,2]", "hydra.launcher.group_size=4"])  # fmt: skip
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec",
+        lambda name, *a: None if name in app.EXTRAS else real(name, *a),
+    )  # fmt: skip
+    says(["hydra.launcher.dispatch=ray"], "needs the 'ray' extra, which is not installed: pip")
+    says(["hydra/sweeper=optuna"], "needs the 'optuna' extra")
+    assert app._experiment_sweeper(["experiment=tune_travel"])[-1] == "hydra/sweeper=optuna"
+
+
+def test_platform_without_its_device_one_line(monkeypatch, capsys):
+    """`JAX_PLATFORMS=cuda nats-sim` without a GPU: a 46-line bare AssertionError."""
+    import jax
+
+    from nats_jax import app
+
+    monkeypatch.setenv("JAX_PLATFORMS", "cuda")
+
+    def no_gpu():
+        raise RuntimeError("Unable to initialize backend 'cuda'\\nmore")
+
+    monkeypatch.setattr(jax, "devices", no_gpu)
+    with pytest.raises(SystemExit) as e:
+        app._check_platform()
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err.startswith("nats-sim: error: JAX_PLATFORMS=cuda: no such backend") and "\n" not in err
+    )
+
+
+def test_unwritable_visibility_cache_warns_and_runs(tmp_path, monkeypatch, capsys):
+    """A terrain run with NATS_JAX_CACHE a regular file died with 35-37 lines; now one
+    warning and the run goes on without the disk cache (as the XLA cache does)."""
+    from nats_jax import terrain
+
+    (tmp_path / "file").write_text("x")
+    monkeypatch.setenv("NATS_JAX_CACHE", str(tmp_path / "file"))
+    t = terrain.make_terrain(terrain.generate_height_map(0, (8, 8)), 5.0, 5.0)
+    frac = terrain.cached_fraction(t)
+    assert frac.shape == (t.M, t.M)
+    err = capsys.readouterr().err.strip()
+    assert (
+        err.startswith("nats_jax: warning: cannot write the visibility cache") and "\n" not in err
+    )
