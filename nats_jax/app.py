@@ -515,7 +515,51 @@ def _check_platform():
         )
 
 
+def _stop_on_interrupt():
+    """Ctrl-C (SIGINT, also SIGTERM) stops the process at once with one line and exit
+    code 130 (143), whatever it is doing (compiling, running a chunk, writing). Python
+    runs signal handlers only in the main thread between bytecodes, not while it waits
+    on XLA; so the signal's wakeup byte (`signal.set_wakeup_fd`) wakes a helper thread,
+    which removes what this process was writing in the folders it holds (temporaries,
+    and the files of a result without its summary.json: never complete) and exits
+    without the interpreter's teardown (which crashed with SIGSEGV during a compile).
+    Finished results stay: each is complete. Child processes keep default handlers."""
+    import select
+    import signal
+    import threading
+
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: None)  # the helper thread acts; main goes on meanwhile
+    signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+
+    def wait():
+        select.select([r], [], [])
+        got = os.read(r, 1)[:1]
+        sigint = not got or got[0] == signal.SIGINT
+        try:
+            from nats_jax import store
+
+            for folder in list(store._HELD):
+                store.remove_stale_temporaries(folder)
+                if not os.path.exists(os.path.join(folder, store.SUMMARY)):
+                    store.discard_result(folder)
+        except Exception:
+            pass  # what stays is incomplete (no summary.json): never taken for a result
+        try:
+            sys.stdout.flush()
+        except Exception:
+            pass
+        name = "interrupted (Ctrl-C)" if sigint else "terminated (SIGTERM)"
+        os.write(2, f"nats-sim: {name}: stopped; finished results are kept\n".encode())
+        os._exit(130 if sigint else 143)
+
+    threading.Thread(target=wait, name="nats-sim-interrupt", daemon=True).start()
+
+
 def cli():
+    _stop_on_interrupt()
     nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
     _check_choices(sys.argv[1:])
     sys.argv[1:] = _experiment_sweeper(_policy_overrides(sys.argv[1:]))

@@ -265,3 +265,39 @@ def test_unwritable_visibility_cache_warns_and_runs(tmp_path, monkeypatch, capsy
     assert (
         err.startswith("nats_jax: warning: cannot write the visibility cache") and "\n" not in err
     )
+
+
+# ---------------------------------------------------------------- interrupts
+
+
+@pytest.mark.subprocess
+def test_ctrl_c_one_line_exit_130_nothing_partial(tmp_path):
+    """Ctrl-C during a run printed a 61-236-line KeyboardInterrupt traceback, sometimes
+    ended by SIGSEGV, and took up to 22 s to stop. Now: one line, exit 130 within a few
+    seconds, no result files (app._stop_on_interrupt)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", MPLBACKEND="Agg")
+    repo = os.path.join(os.path.dirname(__file__), "..")
+    args = ["T=4000", "trials=64", "grid.n1=6", "grid.n2=6", "k=1", "J=2", "progress=false"]
+    p = subprocess.Popen(
+        [sys.executable, "-m", "nats_jax", *args, f"hydra.run.dir={out}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=repo,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (out / ".hydra").exists() and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.2)
+    time.sleep(2)  # building, compiling or running the cell
+    assert p.poll() is None, p.communicate()
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert time.monotonic() - t0 < 10
+    assert p.returncode == 130, err
+    assert err.strip() == "nats-sim: interrupted (Ctrl-C): stopped; finished results are kept"
+    assert not {"results.npz", "summary.json", "recovery.png"} & set(os.listdir(out))
+    assert not [f for f in os.listdir(out) if f.startswith(".tmp")]
