@@ -49,6 +49,8 @@ sim:
   J_max: null           # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
                         # compiles once (results identical to the unpadded run)
   memory_mb: 4096       # device memory bound: bigger cells run in chunks of trials
+  max_decisions: 1.0e+08  # refuse a cell of more decisions (trials x T) than this before any work, with an
+                          # estimate of its time; raise it to run such a cell
   check_actions: true   # refuse a run whose policy returned an action outside its table or
                         # with no valid slot, or decided from a non-finite belief (a flag per trial)
   budget: null          # mission time (model §13): a task ending after it never completes, and

@@ -262,6 +262,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             sensing.require(sensor, "cells", "estimate=llr")
         except SensorError as e:
             raise ConfigError("estimate", spec.estimate, f"policy ({e})") from None
+    _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
     try:  # the first build of sensor and policy: a bad module is refused here
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
@@ -784,14 +785,48 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
     # Record fields per measurement: full (bool), found, agent, action (int32), partial,
     # time, exposure (float) and travel (float per agent).
     host_mb = 2 * trials * spec.T * (1 + 3 * 4 + (3 + spec.J) * isz) / 2**20
-    machine_mb = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+    machine_mb = available_mb()
     _check(
         host_mb <= machine_mb,
         "trials",
         trials,
-        f"a number whose records fit in this machine's {machine_mb:,.0f} MB "
+        f"a number whose records fit in this machine's {machine_mb:,.0f} MB of free memory "
         f"(these need about {host_mb:,.0f} MB at T={spec.T}, J={spec.J})",
     )
+
+
+def available_mb() -> float:
+    """The memory this process can have without swapping (MemAvailable of
+    /proc/meminfo; the total where that cannot be read)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+PAPER_RATE = 150_000  # decisions/s of the paper cell on 2 CPU cores (docs/performance.md)
+
+
+def _check_size(spec: Spec, trials: int, max_decisions: float):
+    """A cell of more decisions (trials x T) than sim.max_decisions is refused before any
+    work, with an estimate of its time (a lower bound: the paper cell's rate, which
+    falls with the grid's size)."""
+    n = trials * spec.T
+    if n <= max_decisions:
+        return
+    seconds = n / PAPER_RATE * max(1.0, spec.M / 256)
+    took = f"{seconds / 3600:,.1f} hours" if seconds >= 3600 else f"{seconds / 60:,.0f} minutes"
+    key, value = ("T", spec.T) if spec.T >= trials else ("trials", trials)
+    raise ConfigError(
+        key, value,
+        f"a cell of at most sim.max_decisions={max_decisions:g} decisions (trials x T = "
+        f"{n:.3g} here: at least about {took} at the paper cell's {PAPER_RATE:,} "
+        f"decisions/s on 2 cores); raise sim.max_decisions to run it",
+    )  # fmt: skip
 
 
 def _visibility(terrain: TerrainSpec | None):

@@ -127,6 +127,12 @@ class SimConf:
     memory_mb: float = key(
         4096, "device memory bound: bigger cells run in chunks of trials", above(0)
     )
+    max_decisions: float = key(
+        1e8,
+        "refuse a cell of more decisions (trials x T) than this before any work, with an\n"
+        "estimate of its time; raise it to run such a cell",
+        above(0),
+    )
     check_actions: bool = key(
         True,
         "refuse a run whose policy returned an action outside its table or\n"
