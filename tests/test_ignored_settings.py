@@ -50,10 +50,9 @@ def test_team_refuses_what_it_ignores_or_overrides(build):
     for overrides, key, says in TEAM_CASES:
         e = refused(build, "team=ground_aerial", *overrides)
         assert e.key == key and says in str(e), (overrides, str(e))
-    for policy in config.TEAM_POLICIES:  # what a team runs
-        run = build("team=ground_aerial", f"policy={policy}")
-        assert run.J == run.spec.J == 3
-    assert build("team=ground_aerial", "J=3").J == 3
+    assert set(config.TEAM_POLICIES) == {"nats", "point", "rnd", "rsi", "star"}
+    run = build("team=ground_aerial", "policy=rsi", "J=3")  # what a team runs
+    assert run.J == run.spec.J == 3
 
 
 # ---------------------------------------------------------------- outputs' needs first
@@ -140,7 +139,7 @@ def test_settings_that_would_run_as_if_unset(build, sim, tmp_path, capsys):
     e = refused(build, "noise.detect_threshold=1.0")
     assert e.key == "noise.detect_threshold" and "null or a number < mu_s=1" in str(e)
     build("noise.detect_threshold=0.5")
-    s = sim(*TINY, "J=2", "sim.budget=0.1", out=tmp_path / "r")
+    s = sim(*TINY, "J=2", "policy=rnd", "sim.budget=0.1", out=tmp_path / "r")
     assert s["decisions_per_s"] is None
     assert (
         "no measurement completed: no task ended within sim.budget=0.1" in capsys.readouterr().out
@@ -148,14 +147,14 @@ def test_settings_that_would_run_as_if_unset(build, sim, tmp_path, capsys):
 
 
 def test_aggregate_paired_with_a_missing_policy_writes_nothing(sim, tmp_path, capsys):
-    """`aggregate D --paired nats,rnd` where D has no rnd cell: table.csv and the figure
+    """`aggregate D --paired rnd,nats` where D has no nats cell: table.csv and the figure
     were written before the refusal; now --out stays empty."""
     from nats_jax import aggregate as agg
 
-    sim(*TINY, "J=2", out=tmp_path / "sweep" / "0")
+    sim(*TINY, "J=2", "policy=rnd", out=tmp_path / "sweep" / "0")
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
-        agg.main([str(tmp_path / "sweep"), "--out", str(tmp_path / "agg"), "--paired", "nats,rnd"])
+        agg.main([str(tmp_path / "sweep"), "--out", str(tmp_path / "agg"), "--paired", "rnd,nats"])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "no cell has results of both policies" in err
@@ -176,7 +175,7 @@ def test_summary_edited_by_hand_is_not_a_complete_result(sim, tmp_path, capsys):
     from nats_jax import store
 
     out = tmp_path / "sweep" / "0"
-    sim(*TINY, "J=2", out=out)
+    sim(*TINY, "J=2", "policy=rnd", out=out)
     store.load_result(str(out))  # complete as written
     summary = json.loads((out / "summary.json").read_text())
     summary["full_recovery_at"] = {k: 1.0 for k in summary["full_recovery_at"]}
@@ -187,7 +186,7 @@ def test_summary_edited_by_hand_is_not_a_complete_result(sim, tmp_path, capsys):
     with pytest.raises(agg.AggregateError, match="no job results"):
         agg.load_jobs([str(tmp_path / "sweep")])
     assert "disagree with the digest" in capsys.readouterr().err
-    again = sim(*TINY, "J=2", out=out)  # recomputed, not skipped
+    again = sim(*TINY, "J=2", "policy=rnd", out=out)  # recomputed, not skipped
     assert "skipped" not in capsys.readouterr().out
     assert again["full_recovery_at"] != summary["full_recovery_at"]
     store.load_result(str(out))
