@@ -262,11 +262,11 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             sensing.require(sensor, "cells", "estimate=llr")
         except SensorError as e:
             raise ConfigError("estimate", spec.estimate, f"policy ({e})") from None
-    _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
     try:  # the first build of sensor and policy: a bad module is refused here
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
+    _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
 
 
 # ---------------------------------------------------------------- the Python API's

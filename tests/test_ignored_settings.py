@@ -305,14 +305,16 @@ def test_ctrl_c_one_line_exit_130_nothing_partial(tmp_path):
 # ---------------------------------------------------------------- requests beyond the machine
 
 
-def test_huge_requests_refused_with_an_estimate(build):
+def test_huge_requests_refused_with_an_estimate(build, monkeypatch):
     """`T=10000000` or `trials=10000000` on a 7 x 7 grid: no refusal, no estimate,
     nothing printed for minutes. Now refused before any work past sim.max_decisions,
-    with the time it would take; the records' guard compares with free memory."""
+    with the time it would take; the records' guard (checked first) compares with free
+    memory."""
+    e = refused(build, "T=10000000", "trials=4000", "sim.max_decisions=1e12")
+    assert e.key == "trials" and "of free memory" in str(e)
+    assert 0 < config.available_mb() <= os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    monkeypatch.setattr(config, "available_mb", lambda: 1e9)  # a machine that holds them
     e = refused(build, "grid.n1=7", "grid.n2=7", "T=10000000", "trials=40")
     assert e.key == "T" and "sim.max_decisions=1e+08" in str(e) and "44 minutes" in str(e)
     e = refused(build, "grid.n1=7", "grid.n2=7", "T=128", "trials=10000000")
     assert e.key == "trials" and "2.4 hours" in str(e)
-    e = refused(build, "T=10000000", "trials=40", "sim.max_decisions=1e12")
-    assert e.key == "trials" and "of free memory" in str(e)
-    assert 0 < config.available_mb() <= os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
