@@ -188,10 +188,12 @@ def check_sensor(sensor: Sensor, spec, params) -> None:
     """The one check of a user's sensor before any work: its action table (shapes,
     dtypes, cells in [0, M] and inside the grid on valid slots, bands of its belief
     variances, positions on the grid), `belief_var(params)` (a finite vector > 0) and
-    one `measure` of a valid action (traced as the program traces it, then run: a
-    reading of Q slots, integer slots and bands, bool validity, finite float values in
-    range). SensorError (one line naming the module and the first problem). Readings
-    that turn non-finite later are flagged in the program (`checks.decide`, READING)."""
+    `measure` (traced once as the program traces it: a tuple of `slots` slots, integer
+    slot and band, bool validity, float readings; then run once, batched, on a world
+    with one target for every valid action, up to 4,096: slots and bands in range,
+    finite readings). SensorError (one line naming the module and the first problem).
+    Readings that turn non-finite later are flagged in the program (`checks.decide`,
+    READING). Called once, from `config.validate`, for sensors that are not built-in."""
     name = module_name(spec.sensing)
     M = sensor.grid.M
 
