@@ -349,8 +349,11 @@ def check_param_args(**kw):
             _check(ok, key, v, "a list of numbers")
         else:
             kind = int if name in PARAM_INTS else float
-            _check(_number(v, kind) is not None, key, v,
-                   "an integer" if kind is int else "one finite number")  # fmt: skip
+            ok = _number(v, kind) is not None or (  # inf: the "none" of a nullable number
+                name in PARAM_NULLABLE and kind is float and isinstance(v, numbers.Real)
+                and not isinstance(v, bool) and math.isinf(v)
+            )  # fmt: skip
+            _check(ok, key, v, "an integer" if kind is int else "one finite number")
 
 
 def check_cells(spec: Spec, params, seeds, trials):
