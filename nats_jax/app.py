@@ -210,7 +210,7 @@ def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):
         )
     if cfg.render:
         _render(spec, run_.params, run_.seed, J, out_dir)
-    store.save_json(os.path.join(out_dir, store.SUMMARY), summary)
+    store.save_summary(out_dir, summary)
 
 
 def _render(spec, params, seed: int, J: int, out_dir: str):
@@ -273,8 +273,14 @@ def _print_summary(s: dict, out_dir: str):
             f"over the {tr['found']}/{tr['trials']} trials fully recovered at some T"
         )
     if s["decisions_per_s"] is None:
+        budget = ((s.get("config") or {}).get("sim") or {}).get("budget")
+        why = (
+            f"no task ended within sim.budget={budget:g} (or every agent failed before)"
+            if budget is not None
+            else "every agent failed before its first task ended"
+        )
         print(
-            f"  no measurement completed: every agent failed before its first task ended "
+            f"  no measurement completed: {why} "
             f"({s['run_s']:.2f} s run, {s['compile_s']:.2f} s compile)"
         )
     else:
@@ -361,6 +367,8 @@ def _check_output_dir(argv: list[str]):
         if key in ("hydra.run.dir", "hydra.sweep.dir")
     }
     for key, folder in given.items() or [("the working folder", os.getcwd())]:
+        if len(folder) >= 2 and folder[0] == folder[-1] and folder[0] in "'\"":
+            folder = folder[1:-1]  # Hydra takes a quoted value without its quotes
         probe = os.path.abspath(folder)
         while not os.path.exists(probe):
             probe = os.path.dirname(probe)
@@ -390,6 +398,77 @@ def _check_keys(argv: list[str]):
             _fail(f"{bare}: users' own keys are added with a +: +{arg}")
 
 
+GROUPS = ("experiment", "noise", "team")  # config groups whose names Hydra would refuse
+#                                         in 6-22 lines (policy and sensing: any module)
+EXTRAS = {  # what an option needs installed: module -> the extra that installs it
+    "ray": "ray",
+    "submitit": "submitit",
+    "hydra_plugins.hydra_optuna_sweeper": "optuna",
+}
+
+
+def _group_names(group: str) -> list[str]:
+    import importlib.resources
+
+    folder = importlib.resources.files("nats_jax.conf") / group
+    names = (f.name[:-5] for f in folder.iterdir() if f.name.endswith(".yaml"))
+    return sorted(n for n in names if not n.startswith("_"))  # _sweep: a shared base
+
+
+def _check_choices(argv: list[str]):
+    """Choices Hydra would refuse with a traceback-length error, one line each: an
+    unknown name of a config group (`team=`, `noise=`, `experiment=`; every name of a
+    swept list), a sensor's own key set without the + it needs, an option whose extra
+    is not installed (`hydra.launcher.dispatch=ray|submitit`, an experiment's Optuna
+    sweeper)."""
+    import importlib.util
+
+    sensing_keys = {"kind"}
+    for name in _group_names("sensing"):
+        sensing_keys |= set(_yaml_keys(f"sensing/{name}.yaml"))
+    for arg in argv:
+        key, eq, value = arg.partition("=")
+        if not eq or arg.startswith("-") or "(" in value:
+            continue  # flags, sweep functions
+        if key in GROUPS:
+            names = _group_names(key)
+            bad = [v for v in value.split(",") if v not in names and v != "null"]
+            if bad:
+                _fail(f"invalid config: {key}={bad[0]}; allowed: {', '.join(names)}")
+        if key.startswith("sensing.") and key.split(".", 1)[1] not in sensing_keys:
+            _fail(f"{key}: a user's sensor's own keys are added with a +: +{arg}")
+        if key == "hydra.launcher.group_size" and not (value == "null" or value.isdigit()):
+            _fail(f"invalid config: {arg}; allowed: null or an integer >= 1")
+        if key == "hydra.launcher.dispatch":
+            module = {"ray": "ray", "submitit": "submitit"}.get(value)
+            if module and importlib.util.find_spec(module) is None:
+                _fail(_needs_extra(arg, module))
+        if key in ("hydra/sweeper", "+hydra/sweeper") and value == "optuna":
+            if importlib.util.find_spec("hydra_plugins.hydra_optuna_sweeper") is None:
+                _fail(_needs_extra(arg, "hydra_plugins.hydra_optuna_sweeper"))
+
+
+def _needs_extra(arg: str, module: str) -> str:
+    extra = EXTRAS[module]
+    return (
+        f"{arg} needs the {extra!r} extra, which is not installed: "
+        f"pip install -e '.[{extra}]' (module {module} not found)"
+    )
+
+
+def _yaml_keys(rel: str) -> list[str]:
+    import importlib.resources
+
+    import yaml
+
+    try:
+        text = (importlib.resources.files("nats_jax.conf") / rel).read_text()
+        data = yaml.safe_load(text) or {}
+        return list(data.get("sensing") if isinstance(data.get("sensing"), dict) else data)
+    except (OSError, yaml.YAMLError, AttributeError):
+        return []
+
+
 def _experiment_sweeper(argv: list[str]) -> list[str]:
     """An experiment's own sweeper (`override /hydra/sweeper: optuna` in its defaults,
     e.g. tune_travel) as the command-line choice `hydra/sweeper=...`: the primary
@@ -417,10 +496,76 @@ def _experiment_sweeper(argv: list[str]) -> list[str]:
     return argv
 
 
+def _check_platform():
+    """A JAX_PLATFORMS this machine cannot serve (`cuda` without a GPU) fails here in one
+    line, instead of a 46-line bare AssertionError when the first job starts JAX."""
+    wanted = os.environ.get("JAX_PLATFORMS", "")
+    if not wanted or wanted == "cpu":
+        return
+    import jax
+
+    try:
+        jax.devices()
+    except Exception as e:  # jax raises RuntimeError or AssertionError by backend
+        text = str(e).strip().splitlines()
+        _fail(
+            f"JAX_PLATFORMS={wanted}: no such backend on this machine "
+            f"({type(e).__name__}{': ' + text[0] if text else ''}); unset it or use "
+            f"JAX_PLATFORMS=cpu"
+        )
+
+
+def _stop_on_interrupt():
+    """Ctrl-C (SIGINT, also SIGTERM) stops the process at once with one line and exit
+    code 130 (143), whatever it is doing (compiling, running a chunk, writing). Python
+    runs signal handlers only in the main thread between bytecodes, not while it waits
+    on XLA; so the signal's wakeup byte (`signal.set_wakeup_fd`) wakes a helper thread,
+    which removes what this process was writing in the folders it holds (temporaries,
+    and the files of a result without its summary.json: never complete) and exits
+    without the interpreter's teardown (which crashed with SIGSEGV during a compile).
+    Finished results stay: each is complete. Child processes keep default handlers."""
+    import select
+    import signal
+    import threading
+
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: None)  # the helper thread acts; main goes on meanwhile
+    signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+
+    def wait():
+        select.select([r], [], [])
+        got = os.read(r, 1)[:1]
+        sigint = not got or got[0] == signal.SIGINT
+        try:
+            from nats_jax import store
+
+            for folder in list(store._HELD):
+                store.remove_stale_temporaries(folder)
+                if not os.path.exists(os.path.join(folder, store.SUMMARY)):
+                    store.discard_result(folder)
+        except Exception:
+            pass  # what stays is incomplete (no summary.json): never taken for a result
+        try:
+            sys.stdout.flush()
+        except Exception:
+            pass
+        name = "interrupted (Ctrl-C)" if sigint else "terminated (SIGTERM)"
+        os.write(2, f"nats-sim: {name}: stopped; finished results are kept\n".encode())
+        os._exit(130 if sigint else 143)
+
+    threading.Thread(target=wait, name="nats-sim-interrupt", daemon=True).start()
+
+
 def cli():
+    _stop_on_interrupt()
     nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
+    _check_choices(sys.argv[1:])
     sys.argv[1:] = _experiment_sweeper(_policy_overrides(sys.argv[1:]))
     _check_keys(sys.argv[1:])
+    _check_choices([a for a in sys.argv[1:] if a.startswith("hydra/sweeper=")])
+    _check_platform()
     _check_output_dir(sys.argv[1:])
     nats_local.register()
     main()

@@ -14,6 +14,7 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -212,6 +213,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
     from nats_jax.policies import PolicyError
     from nats_jax.sensing import SensorError
 
+    check_spec(spec)
     v = values_of(spec, params) if values is None else dict(values)
     check_keys(v)
     n1, n2, M, J, T = spec.n1, spec.n2, spec.M, v["J"], spec.T
@@ -230,6 +232,8 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
     _check_sensor(spec, params)
     try:
         sensor = sensing.load(spec, make_grid(n1, n2, spec.cell_size), _visibility(spec.terrain))
+        if spec.team is None and spec.sensing not in sensing.BUILTIN:  # a user's sensor
+            sensing.check_sensor(sensor, spec, params)
     except SensorError as e:
         raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({e})") from None
     if not sensor.table.any_valid.any():
@@ -240,6 +244,9 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
             f"(grid.n1 x grid.n2 = {n1} x {n2} has none; use n1 >= 2 or n2 >= 2)",
         )
     _check_team(spec, params, v)
+    _check_unused(spec, v)
+    if v.get("render"):
+        _check_render(spec, sensor)
     start = v["grid.start_cell"]
     _check(0 <= start < M, "grid.start_cell", start, f"a cell index in [0, {M - 1}]")
     _check(0 <= v["k"] <= M, "k", v["k"], f"an integer in [0, M={M}]")
@@ -261,6 +268,116 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
+    _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
+
+
+# ---------------------------------------------------------------- the Python API's
+# arguments: Spec's fields, make_params' numbers and run_cells' call, each refused in
+# one ConfigError naming the config key (what `build` checks of a config's values).
+
+SPEC_KEYS = {  # Spec field: (config key, kind) for the fields a config key sets
+    "n1": ("grid.n1", int), "n2": ("grid.n2", int), "J": ("J", int), "T": ("T", int),
+    "em_iters": ("sbl.em_iters", int), "start_cell": ("grid.start_cell", int),
+    "J_min": ("J_min", int), "cell_size": ("grid.cell_size", float),
+    "policy": ("policy", str), "mode": ("sim.mode", str), "sensing": ("sensing.kind", str),
+    "targets": ("world.targets", str), "binarize": ("sbl.binarize", bool),
+    "check_actions": ("sim.check_actions", bool), "one_sided": ("noise.model", (bool, None)),
+    "estimate": ("estimate", (str, None)),
+}  # fmt: skip
+
+
+def check_spec(spec: Spec):
+    """Each Spec field of the type its config key has (an integer is an int, not 12.7,
+    2.0 or '5'; a name a non-empty str; a flag a bool): ConfigError naming the key."""
+    if not isinstance(spec, Spec):
+        raise ConfigError("spec", type(spec).__name__, "a nats_jax.Spec")
+    for field, (key, kind) in SPEC_KEYS.items():
+        v = getattr(spec, field)
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if v is None and None in kinds:
+            continue
+        if int in kinds or float in kinds:
+            ok = not isinstance(v, bool) and isinstance(v, numbers.Integral if int in kinds
+                                                        else numbers.Real)  # fmt: skip
+            ok = ok and (int in kinds or math.isfinite(v))
+            what = "an integer (int)" if int in kinds else "a finite number"
+        elif str in kinds:
+            ok, what = isinstance(v, str) and v != "", "a non-empty name (str)"
+        else:
+            ok, what = isinstance(v, bool), "true or false (bool)"
+        if not ok:
+            null = " or None" if None in kinds else ""
+            raise ConfigError(key, v, f"{what}{null} (Spec.{field})")
+
+
+PARAM_KEYS = {  # make_params argument: config key (scalars unless listed in PARAM_LISTS)
+    "k": "k", "mu_s": "mu_s", "sigma2": "noise.sigma2", "band_scale": "noise.band_scale",
+    "a": "sbl.a", "b": "sbl.b", "gamma0": "sbl.gamma0", "alpha": "reward.alpha",
+    "radius": "reward.radius", "jitter": "sim.jitter", "latency": "sim.latency",
+    "p_drop": "sim.p_drop", "n_agents": "J", "sense_time": "sim.sense_time",
+    "speed": "sim.speed", "fail_rate": "sim.fail_rate", "fail_times": "sim.fail_times",
+    "detect_threshold": "noise.detect_threshold", "risk": "reward.risk",
+    "budget": "sim.budget", "one_sided": "noise.model", "llr": "estimate",
+}  # fmt: skip
+PARAM_LISTS = ("band_scale", "fail_times")
+PARAM_INTS = ("k", "n_agents")
+PARAM_FLAGS = ("one_sided", "llr")
+PARAM_NULLABLE = ("radius", "n_agents", "speed", "detect_threshold", "budget")
+
+
+def check_param_args(**kw):
+    """make_params' arguments of the right kind: numbers (not strings, not bools, not
+    lists) for the scalars, integers for k and n_agents, flags for one_sided and llr,
+    1-D lists of numbers for band_scale and fail_times. Traced or array values pass
+    where their shape is right (they come from a program, not a user's typing)."""
+    for name, v in kw.items():
+        key = PARAM_KEYS[name]
+        if v is None and (name in PARAM_NULLABLE or name == "fail_times"):
+            continue
+        if isinstance(v, jax.Array) or isinstance(v, np.ndarray):
+            want = 1 if name in PARAM_LISTS else 0
+            _check(v.ndim == want, key, np.asarray(v).tolist() if v.size < 9 else v.shape,
+                   "a list of numbers" if want else "one number, not an array")  # fmt: skip
+            continue
+        if name in PARAM_FLAGS:
+            _check(isinstance(v, bool), key, v, f"true or false (make_params({name}=...))")
+        elif name in PARAM_LISTS:
+            ok = isinstance(v, Sequence) and not isinstance(v, (str, bytes))
+            ok = ok and all(
+                (x is None and name == "fail_times")
+                or (isinstance(x, numbers.Real) and not isinstance(x, bool))
+                for x in v
+            )
+            _check(ok, key, v, "a list of numbers")
+        else:
+            kind = int if name in PARAM_INTS else float
+            ok = _number(v, kind) is not None or (  # inf: the "none" of a nullable number
+                name in PARAM_NULLABLE and kind is float and isinstance(v, numbers.Real)
+                and not isinstance(v, bool) and math.isinf(v)
+            )  # fmt: skip
+            _check(ok, key, v, "an integer" if kind is int else "one finite number")
+
+
+def check_cells(spec: Spec, params, seeds, trials):
+    """run_cells' arguments, before any work (the runner is called by users too): the
+    spec (`check_spec`), one Params per seed, each one's numbers by their own rules and
+    k within the grid, and trials >= 1 (what `validate` would refuse first; the
+    sensor and the policy are checked where the program is built)."""
+    check_spec(spec)
+    _check(
+        isinstance(trials, numbers.Integral) and not isinstance(trials, bool) and trials >= 1,
+        "trials", trials, "an integer >= 1",
+    )  # fmt: skip
+    seeds = list(seeds)
+    _check(len(seeds) == len(params), "seed", seeds, f"one seed per cell ({len(params)} params)")
+    for seed in seeds:
+        _check(_number(seed, int) is not None, "seed", seed, f"an integer in [0, {INT_MAX}]")
+    for p in params:
+        if not isinstance(p, Params):
+            raise ConfigError("params", type(p).__name__, "nats_jax.make_params(...)")
+        v = values_of(spec, p)
+        check_keys(v)
+        _check(0 <= v["k"] <= spec.M, "k", v["k"], f"an integer in [0, M={spec.M}]")
 
 
 def build(cfg: Mapping) -> Run:
@@ -275,7 +392,7 @@ def build(cfg: Mapping) -> Run:
     n1, n2, J, T = v["grid.n1"], v["grid.n2"], v["J"], v["T"]
     team = _team(v)
     if team is not None:
-        J = v["J"] = len(team.kinds)  # J follows the team
+        _check_team_keys(v, team)
     policy = v["policy.name"]
     _check(isinstance(policy, str) and policy != "", "policy", policy, _policies_allowed())
     samples = v["noise.samples"]
@@ -355,6 +472,33 @@ def build(cfg: Mapping) -> Run:
 
 
 TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
+# The built-in policies that read a team's per-agent readings (Sensor.team); the others
+# would act on the team's static ground table and ignore the team (a user's policy
+# built on the sensor, make(spec, sensor), gets the team and is trusted to read it).
+TEAM_POLICIES = ("nats", "point", "rnd", "rsi", "star")
+
+
+def _check_team_keys(v, team: TeamSpec):
+    """The keys a team sets itself may not say otherwise (they would be stored while the
+    team runs with its own): J is the length of team.agents, the team's sensors replace
+    `sensing` and their variance scales replace noise.band_scale and fitted noise."""
+    n = len(team.kinds)
+    name = f"team.kind={v['team.kind']}"
+    _check(v["J"] == n, "J", v["J"], f"{n} with {name} (J follows team.agents; set J={n})")
+    _check(
+        v["sensing.kind"] == "pyramid", "sensing", v["sensing.kind"],
+        f"pyramid (the default) with {name}: the team's ground and aerial sensors replace it",
+    )  # fmt: skip
+    default, scale = list(schema.default("noise.band_scale")), v["noise.band_scale"]
+    _check(
+        list(scale or default) == default, "noise.band_scale", scale,
+        f"{default} (the default) with {name}: the team's sensors have their own variance "
+        f"scales (sensing/team.py: ground [1/5, 1, 4, 9], aerial 8)",
+    )  # fmt: skip
+    _check(
+        not v["noise.samples"], "noise.samples", v["noise.samples"],
+        f"null with {name}: the team's sensors have their own variance scales",
+    )  # fmt: skip
 
 
 def _team(v) -> TeamSpec | None:
@@ -393,10 +537,80 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
         n = math.ceil(0.4 * spec.M)
         _check(v["k"] <= n, "k", v["k"], f"an integer in [0, {n}] (stealthy: 40% of M={spec.M})")
     if spec.team is not None:
+        from nats_jax.policies import available
+
+        _check(
+            spec.policy in TEAM_POLICIES or spec.policy not in available(), "policy",
+            spec.policy, f"{', '.join(TEAM_POLICIES)} or a policy module built on the sensor "
+            f"with a team ({spec.policy} is not built for a team's per-agent readings)",
+        )  # fmt: skip
+        _check(
+            spec.sensing == "pyramid", "sensing", spec.sensing,
+            "pyramid (the default) with a team: the team's ground and aerial sensors replace it",
+        )  # fmt: skip
+        for key, value in spec.sensor_options:
+            raise ConfigError(
+                f"sensing.{key}", value, "no sensing key with a team: its sensors replace sensing"
+            )
         _check(
             float(params.latency) == 0 or spec.mode == "sync", "sim.latency",
             float(params.latency), "0 with a team (async; communication off: sim.p_drop=1)",
         )  # fmt: skip
+
+
+def _check_unused(spec: Spec, v: Mapping):
+    """Settings that would run as if unset: STAR's risk weight on open ground (the risk
+    is the terrain's visibility, the same from every cell without one) and a detector
+    threshold at or above the target's signal mu_s (every reading reported as 0)."""
+    risk = v.get("reward.risk") or 0.0
+    _check(
+        risk == 0 or spec.terrain is not None, "reward.risk", risk,
+        "0 without a terrain (STAR's risk is the terrain's visibility, the same from every "
+        "cell on open ground; set terrain.kind=generated or file)",
+    )  # fmt: skip
+    tau, mu_s = v.get("noise.detect_threshold"), v["mu_s"]
+    _check(
+        tau is None or tau < mu_s, "noise.detect_threshold", tau,
+        f"null or a number < mu_s={mu_s:g} (readings y <= it are reported as 0: at or "
+        f"above mu_s a target reads 0 too)",
+    )  # fmt: skip
+
+
+def _check_render(spec: Spec, sensor):
+    """What `render=true`'s episode picture needs of the sensor, before any work (it is
+    drawn after the simulation, `app._render`): the cells an action senses
+    (`Sensor.render`: bool (M,)) and the statistics of a set of readings rebuilt from the
+    history (`BeliefModel.gather`), which a team's readings are not."""
+    import jax
+    import jax.numpy as jnp
+
+    from nats_jax.sensing import History
+
+    no = "false with "
+    _check(
+        spec.team is None, "render", True,
+        f"{no}a team (the episode picture rebuilds the posterior from the history, which a "
+        f"team's readings are not rebuilt from)",
+    )  # fmt: skip
+    name = f"sensor {sensor.name!r}"
+    _check(
+        callable(sensor.render), "render", True,
+        f"{no}{name}: it cannot draw what an action senses (Sensor.render is None)",
+    )  # fmt: skip
+    T, Q, M = spec.T, sensor.slots, spec.M
+    f = jnp.result_type(float)
+    hist = History(jnp.zeros(T, jnp.int32), jnp.zeros((T, Q), f), jnp.zeros((T, Q), f))
+    try:
+        drawn = jax.eval_shape(sensor.render, jnp.int32(0))
+        jax.eval_shape(lambda h: sensor.model.gather(h, jnp.ones(T, bool), T), hist)
+    except Exception as e:  # what the picture would fail with after the whole run
+        text = str(e).strip().splitlines()
+        raise ConfigError(
+            "render", True, f"{no}{name}: drawing an episode fails ({type(e).__name__}: "
+            f"{text[0] if text else ''})",
+        ) from None  # fmt: skip
+    ok = getattr(drawn, "dtype", None) == jnp.bool_ and getattr(drawn, "shape", None) == (M,)
+    _check(ok, "render", True, f"{no}{name}: its render(action) is not a bool array ({M},)")
 
 
 def _fitted(samples, cell_size: float, mu_s: float):
@@ -499,7 +713,22 @@ def _check_sensor(spec: Spec, params: Params):
             f"{type(e).__name__}: {e})",
         ) from None  # fmt: skip
     check = getattr(module, "validate", None)
-    bad = check(spec, params, dict(spec.sensor_options)) if callable(check) else None
+    if not callable(check):
+        return
+    label = f"sensor module {name!r}: validate(spec, params, options)"
+    try:
+        bad = check(spec, params, dict(spec.sensor_options))
+    except Exception as e:  # the sensor's own code: one line naming it, not a traceback
+        text = str(e).strip().splitlines()
+        why = f"{label} raised {type(e).__name__}: {text[0] if text else ''}"
+        raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({why})") from None
+    ok = bad is None or (
+        isinstance(bad, (tuple, list)) and len(bad) == 3 and isinstance(bad[0], str)
+        and isinstance(bad[2], str)
+    )  # fmt: skip
+    if not ok:
+        why = f"{label} returned {bad!r:.80}, not None or (key, value, allowed)"
+        raise ConfigError("sensing.kind", spec.sensing, f"{_sensors_allowed()} ({why})")
     if bad is not None:
         raise ConfigError(*bad)
 
@@ -563,14 +792,48 @@ def _check_memory(spec: Spec, params: Params, trials: int, memory_mb: float):
     # Record fields per measurement: full (bool), found, agent, action (int32), partial,
     # time, exposure (float) and travel (float per agent).
     host_mb = 2 * trials * spec.T * (1 + 3 * 4 + (3 + spec.J) * isz) / 2**20
-    machine_mb = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+    machine_mb = available_mb()
     _check(
         host_mb <= machine_mb,
         "trials",
         trials,
-        f"a number whose records fit in this machine's {machine_mb:,.0f} MB "
+        f"a number whose records fit in this machine's {machine_mb:,.0f} MB of free memory "
         f"(these need about {host_mb:,.0f} MB at T={spec.T}, J={spec.J})",
     )
+
+
+def available_mb() -> float:
+    """The memory this process can have without swapping (MemAvailable of
+    /proc/meminfo; the total where that cannot be read)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+PAPER_RATE = 150_000  # decisions/s of the paper cell on 2 CPU cores (docs/performance.md)
+
+
+def _check_size(spec: Spec, trials: int, max_decisions: float):
+    """A cell of more decisions (trials x T) than sim.max_decisions is refused before any
+    work, with an estimate of its time (a lower bound: the paper cell's rate, which
+    falls with the grid's size)."""
+    n = trials * spec.T
+    if n <= max_decisions:
+        return
+    seconds = n / PAPER_RATE * max(1.0, spec.M / 256)
+    took = f"{seconds / 3600:,.1f} hours" if seconds >= 3600 else f"{seconds / 60:,.0f} minutes"
+    key, value = ("T", spec.T) if spec.T >= trials else ("trials", trials)
+    raise ConfigError(
+        key, value,
+        f"a cell of at most sim.max_decisions={max_decisions:g} decisions (trials x T = "
+        f"{n:.3g} here: at least about {took} at the paper cell's {PAPER_RATE:,} "
+        f"decisions/s on 2 cores); raise sim.max_decisions to run it",
+    )  # fmt: skip
 
 
 def _visibility(terrain: TerrainSpec | None):
@@ -687,6 +950,7 @@ def make_params(
     means travel takes no time; radius None means every action is a candidate;
     fail_times lists agents 0, 1, ...'s failure times (None or inf: never); one_sided
     and llr are read only by a program whose spec leaves them to the cell (Spec)."""
+    check_param_args(**{k: v for k, v in locals().items() if k in PARAM_KEYS})
     f = jnp.result_type(float)
     num = lambda x: jnp.asarray(x, f)  # noqa: E731
     return Params(

@@ -130,7 +130,8 @@ def run_cells(
 ) -> list[CellResult]:
     """Runs every trial of several cells that share `spec` (see `_run_cells`). A spec
     that records both estimates (Spec.estimate None, `_simulations`) simulates the two
-    cells of a pair once and gives each its estimate's scores (and half the times)."""
+    cells of a pair once and gives each its estimate's scores (and half the times).
+    `nats_jax.run_cells` (`api.run_cells`) checks its arguments first."""
     sims, of = _simulations(spec, params, seeds)
     if spec.estimate is not None:
         return _run_cells(spec, params, seeds, trials, progress, memory_mb)
