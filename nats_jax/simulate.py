@@ -101,6 +101,20 @@ class Record(NamedTuple):
     #                      sum_c [beta_c > 0] v(c, pos) (0 for an empty event)
 
 
+class Turn(NamedTuple):
+    """The decisions an event (async) or a round (sync) leaves to be taken, over the J
+    agent slots: async, at most the one agent whose task completed; sync, every agent
+    that takes a task in the round."""
+
+    agent: jax.Array  # int32 () the first agent to decide (async: the one whose event it is)
+    now: jax.Array  # () when they decide (sync: the round end)
+    key: jax.Array  # (J, 2) each agent's decision key (async: the same for all slots)
+    go: jax.Array  # bool (J,) agents that take a task now
+    at: jax.Array  # bool (J,) agents whose task is set now (those not going stop where
+    #                `keep` is false)
+    keep: jax.Array  # bool (J,) agents at `at` that do not go keep their current task
+
+
 class Stream(enum.IntEnum):
     """Named streams of a trial key, `fold_in(trial_key, stream)`: each random choice
     of a trial draws from its own stream, so no two share a key. The numbers are part of
@@ -288,18 +302,37 @@ class Simulator:
             clip = scatter(self.spec.M, cells, jnp.where(seen[:, None], s.wc, 0.0))
         return self.model.gather(s.history, seen, n_rows), None, clip
 
-    def _decide(self, key, stats, belief, clip, s: State, agent, params: Params):
-        """Decision of one agent; returns (action, metres to its position, duration,
-        checks.decide's verdict on the action)."""
-        kd, kt = jax.random.split(key)
+    def view(self, s: State, agent, now, pooled, n_rows):
+        """(View, belief or None) of `agent` at `now`: what its decision reads (see
+        `_visible`); the belief is the pooled posterior where the agent sees all data."""
+        stats, belief, clip = self._visible(s, agent, now, pooled, n_rows)
         view = View(stats=stats, pos=s.pos[agent], agent=agent, count=s.count[agent], clip=clip)
-        a, bad = checks.decide(self.policy, self.spec, kd, view, params, belief)
+        return view, belief
+
+    def choose(self, key, view: View, belief, params: Params):
+        """Phase decide: the policy's action from `view` with the decision key `key`
+        (its first half; the second times the task, `task`) and checks.decide's verdict."""
+        kd, _ = jax.random.split(key)
+        return checks.decide(self.policy, self.spec, kd, view, params, belief)
+
+    def task(self, key, s: State, agent, a, params: Params):
+        """(metres to action a's position, the task's duration) for `agent`, timed by
+        the second half of its decision key."""
+        _, kt = jax.random.split(key)
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
         inv = params.inv_speed if self.team is None else params.inv_speed / self.team.speed[agent]
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * inv
-        return a, dist, dur, bad
+        return dist, dur
+
+    def valid_actions(self, s: State, agent, params: Params):
+        """bool (A,): the actions `agent` may take from where it stands (a team's
+        depend on its kind and position, model §13)."""
+        if self.team is None:
+            return jnp.asarray(self.sensor.table.any_valid)
+        view = View(stats=None, pos=s.pos[agent], agent=agent, count=s.count[agent])
+        return jnp.any(team.agent_reads(self.team, view, params)[2], axis=-1)
 
     def belief(self, stats, params: Params, clip=None):
         """The policy's posterior of statistics `stats` (and the clip evidence, for a
@@ -433,9 +466,47 @@ class Simulator:
             count=s.count + (at & go).astype(jnp.int32),
         )
 
-    def step_async(self, s: State, params: Params, n_rows=None):
-        """One event: the earliest finisher completes, the metrics are recorded, and it
-        decides its next task from what it sees (if tasks remain).
+    def commit(self, s: State, turn: Turn, a, dist, dur, bad) -> State:
+        """Phase assign: the agents `turn.go` take actions a (J,) at `turn.now`, finishing
+        after dur; agents `turn.at` that do not go stop for good where `turn.keep` is
+        false; the trial's check keeps the first bad decision."""
+        s = self._assign(s, turn.go, turn.at, turn.now, a, dist, dur, turn.keep)
+        agents = jnp.arange(self.spec.J)
+        return s._replace(check=checks.merge(s.check, bad, turn.go, s.done, agents, a))
+
+    def advance(self, s: State, params: Params, n_rows=None):
+        """Phases complete, deliver, record: one event (async) or one round (sync).
+        Returns (state, records of it, the Turn of decisions it leaves, the pooled data's
+        (stats, belief, clip) that agents seeing all data decide from)."""
+        n_rows = self.spec.T if n_rows is None else n_rows
+        if self.spec.mode == "async":
+            return self._advance_async(s, params, n_rows)
+        return self._advance_sync(s, params, n_rows)
+
+    def step(self, s: State, params: Params, n_rows: int | None = None):
+        """One scan step of the closed loop: advance, then every agent of the turn decides
+        (`choose`, `task`) and the decisions are committed. n_rows: history rows a sensor
+        that reads the history reads (all T by default; `segments` gives the fewest that
+        hold every measurement by then)."""
+        n_rows = self.spec.T if n_rows is None else n_rows
+        s, rec, turn, pooled = self.advance(s, params, n_rows)
+        J = self.spec.J
+
+        def decide(key, j):
+            view, belief = self.view(s, j, turn.now, pooled, n_rows)
+            a, bad = self.choose(key, view, belief, params)
+            return (a, *self.task(key, s, j, a, params), bad)
+
+        if self.spec.mode == "async":  # one agent decides: the turn's first
+            i = turn.agent
+            a, dist, dur, bad = (jnp.broadcast_to(x, (J,)) for x in decide(turn.key[i], i))
+        else:  # a round: every agent decides from the round's data
+            a, dist, dur, bad = jax.vmap(decide)(turn.key, jnp.arange(J))
+        return self.commit(s, turn, a, dist, dur, bad), rec
+
+    def _advance_async(self, s: State, params: Params, n_rows):
+        """One event: the earliest finisher completes and the metrics are recorded; it is
+        the one to decide its next task (if tasks remain).
 
         A task that would end after its agent's failure time never completes, and the
         agent stops for good; the other agents go on until T measurements are done.
@@ -469,22 +540,24 @@ class Simulator:
         stats = self._pooled(s, s.sums, n_rows)  # all completed measurements
         post = self.belief(stats, params, s.clip)
         rec = self._record(s, stats, s.clip, post, i, now, params, valid)
-        # decide
+        # the turn: every active agent starts (T >= J); the start events all come first.
         kd = jnp.where(start, self._first_key(s, i), kd)
-        a, dist, dur, bad = self._decide(
-            kd, *self._visible(s, i, now, (stats, post, s.clip), n_rows), s, i, params
-        )
-        # assign: every active agent starts (T >= J); the start events all come first.
         in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
         go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
-        at_i = jnp.arange(J) == i
-        s = self._assign(s, go, at_i, now, a, dist, dur, ~valid)
-        s = s._replace(check=checks.merge(s.check, bad, go, s.done, i, a))
-        return s, rec
+        at = jnp.arange(J) == i
+        turn = Turn(
+            agent=i.astype(jnp.int32),
+            now=now,
+            key=jnp.broadcast_to(kd, (J,) + kd.shape),
+            go=at & go,
+            at=at,
+            keep=jnp.broadcast_to(~valid, (J,)),
+        )
+        return s, rec, turn, (stats, post, s.clip)
 
-    def step_sync(self, s: State, params: Params, n_rows=None):
-        """One round: all running tasks complete (recorded in finish order), then the
-        agents that still have tasks to start decide together at the round end."""
+    def _advance_sync(self, s: State, params: Params, n_rows):
+        """One round: all running tasks complete (recorded in finish order); the agents
+        that still have tasks to start decide together at the round end."""
         J, T = self.spec.J, self.spec.T
         done0 = s.done
         key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
@@ -520,7 +593,7 @@ class Simulator:
         rec = jax.vmap(lambda x, c, b, j, v: self._record(s, x, c, b, j, s.finish[j], params, v))(
             stats, clips, posts, order, running
         )
-        # decide: everything not dropped has arrived by the round end, so the received
+        # the turn: everything not dropped has arrived by the round end, so the received
         # sums are exact.
         agents = jnp.arange(J)
         alive = (agents < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
@@ -530,13 +603,15 @@ class Simulator:
             lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
         )(agents)
         pooled = jax.tree.map(lambda x: x[-1], (stats, posts, clips))  # all the round's data
-        a, dist, dur, bad = jax.vmap(
-            lambda k, j: self._decide(k, *self._visible(s, j, R, pooled, n_rows), s, j, params)
-        )(keys, agents)
-        # assign
-        s = self._assign(s, go, jnp.ones(J, bool), R, a, dist, dur, jnp.zeros(J, bool))
-        s = s._replace(check=checks.merge(s.check, bad, go, s.done, agents, a))
-        return s, rec
+        turn = Turn(
+            agent=jnp.argmax(go).astype(jnp.int32),
+            now=R,
+            key=keys,
+            go=go,
+            at=jnp.ones(J, bool),
+            keep=jnp.zeros(J, bool),
+        )
+        return s, rec, turn, pooled
 
     def row_buckets(self) -> tuple[int, ...]:
         """Sensors whose statistics are read from the history (`Hints.row_buckets`): the
@@ -562,12 +637,6 @@ class Simulator:
             else:
                 out.append([b, e, e + 1])
         return [tuple(x) for x in out]
-
-    def step(self, s: State, params: Params, n_rows: int | None = None):
-        """One scan step. n_rows: history rows a sensor that reads the history reads (all
-        T by default; `segments` gives the fewest that hold every measurement by then)."""
-        step = self.step_async if self.spec.mode == "async" else self.step_sync
-        return step(s, params, n_rows=self.spec.T if n_rows is None else n_rows)
 
     def finish_records(self, rec: Record, params: Params) -> Record:
         """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order.
