@@ -5,6 +5,9 @@ The functional API (imported lazily, so that `nats-sim` starts before JAX does):
     env = nats_jax.make(spec, params)      # Env of pure functions: init, step, run,
     state, rec = env.rollout(key, params)  # finish, rollout (nats_jax.simulate)
 
+    env = nats_jax.make_env(spec, params)  # the open loop (nats_jax.env): gymnax's
+    obs, state = env.reset(key, params)    # reset / step / step_env, records
+
 Importing it changes no environment variable; `nats_jax.use_host_devices()` (called by
 the CLI and the benchmark) shards trials over one CPU host device per core.
 """
@@ -36,6 +39,8 @@ __version__ = "0.1.0"
 
 _API = {
     "make": "api",
+    "make_env": "api",
+    "SearchEnv": "env",
     "Env": "simulate",
     "validate": "config",
     "build": "config",

@@ -1,8 +1,8 @@
-"""The public functional API (`nats_jax.make`, `nats_jax.make_params`): the same
-validation as `config.build` (`config.validate`), so a cell the CLI refuses is refused
-here too, with the same one-line ConfigError; then the pure trial functions of
-`nats_jax.simulate.make` (the runner and the program cache call that one directly,
-on specs that were validated already)."""
+"""The public functional API (`nats_jax.make`, `nats_jax.make_env`,
+`nats_jax.make_params`): the same validation as `config.build` (`config.validate`), so
+a cell the CLI refuses is refused here too, with the same one-line ConfigError; then
+the pure trial functions of `nats_jax.simulate.make` (the runner and the program cache
+call that one directly, on specs that were validated already)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,16 @@ def make(spec: Spec, params: Params | None = None, **kwargs) -> simulate.Env:
     (spec alone: the parameters' defaults)."""
     config.validate(spec, params if params is not None else config.make_params())
     return simulate.make(spec, params, **kwargs)
+
+
+def make_env(spec: Spec, params: Params | None = None, **kwargs):
+    """`nats_jax.env.make_env(spec, params, **kwargs)` (model §14: the simulator as an
+    environment, gymnax's signatures) after `config.validate(spec, params)`."""
+    from nats_jax import env
+
+    params = params if params is not None else config.make_params()
+    config.validate(spec, params)
+    return env.make_env(spec, params, **kwargs)
 
 
 def make_params(**kwargs) -> Params:

@@ -1,0 +1,194 @@
+"""The open loop (model §14): `make_env` with jit and vmap over trials; a loop of the
+policy's decisions and `step_env` gives `nats_jax.make`'s records bit for bit; done
+exactly when T measurements complete; an episode's return is k - mistakes - cost."""
+
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_module
+
+import nats_jax
+from nats_jax import config
+from nats_jax.config import make_params
+from nats_jax.env import make_env
+from nats_jax.simulate import trial_keys
+from nats_jax.types import Spec
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+EXAMPLES = os.path.join(HERE, "..", "examples")
+REGION = dict(gamma0=100.0, sigma2=0.01)  # float32 region cells (config's rule)
+
+
+def _build(overrides):
+    with initialize_config_module("nats_jax.conf", version_base=None):
+        run = config.build(compose("config", overrides=overrides))
+    return run.spec, run.params
+
+
+def _team(mode):
+    ov = ["team=ground_aerial", "grid.n1=6", "grid.n2=6", "T=10", "k=2", "sim.p_drop=0.2"]
+    return _build(ov + [f"sim.mode={mode}"] + (["sim.latency=0.2"] if mode == "sync" else []))
+
+
+def policy_loop(env, key, params):
+    """The closed loop written as a plain loop over the environment: T decisions."""
+    obs, es = env.reset(key, params)
+
+    def body(c, _):
+        obs, es = c
+        obs, es, _, done, _ = env.step_env(key, es, env.policy_action(obs, params), params)
+        return (obs, es), done
+
+    (_, es), done = jax.lax.scan(body, (obs, es), None, length=env.spec.T)
+    return env.records(es), done
+
+
+def random_loop(env, key, params):
+    """Uniform valid actions; returns (records, dones, rewards, durations, obs.t)."""
+    obs, es = env.reset(key, params)
+
+    def body(c, k):
+        obs, es = c
+        a = jax.random.categorical(k, jnp.where(obs.valid, 0.0, -jnp.inf))
+        obs, es, r, done, info = env.step_env(k, es, a, params)
+        return (obs, es), (done, r, info["duration"], obs.t)
+
+    ks = jax.random.split(jax.random.fold_in(key, 7), env.spec.T)
+    (_, es), out = jax.lax.scan(body, (obs, es), ks)
+    return (env.records(es), *out)
+
+
+def _same_as_closed_loop(spec, params, trials=3):
+    env = make_env(spec, params)
+    keys = trial_keys(0, trials)
+    rec, done = jax.jit(jax.vmap(lambda k: policy_loop(env, k, params)))(keys)
+    _, ref = jax.jit(jax.vmap(nats_jax.make(spec, params).rollout, in_axes=(0, None)))(keys, params)
+    for f in ref._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(rec, f)), np.asarray(getattr(ref, f)), f)
+    done = np.asarray(done)  # done exactly at the last decision
+    assert (done[:, -1]).all() and not done[:, :-1].any()
+
+
+POLICIES = ["bints", "ig", "nats", "nats_exact", "nats_flat", "point", "rnd", "rsi", "star"]
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+@pytest.mark.parametrize("name", POLICIES)
+def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
+    """Every built-in policy, async with latency and drops, sync with drops (sync waits
+    for the round's data, so latency only shifts its times: also on)."""
+    spec = Spec(n1=6, n2=5, J=3, T=9, policy=name, mode=mode)
+    _same_as_closed_loop(spec, make_params(k=2, latency=0.3, p_drop=0.3, jitter=0.5))
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+@pytest.mark.parametrize("name", ["nats", "rnd", "ig", "point"])
+def test_policy_loop_is_the_closed_loop_region(name, mode):
+    spec = Spec(n1=6, n2=6, J=2, T=10, policy=name, mode=mode, sensing="region", one_sided=False)
+    _same_as_closed_loop(spec, make_params(k=2, p_drop=0.3, **REGION))
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+@pytest.mark.parametrize("name", ["nats", "rnd", "star"])
+def test_policy_loop_is_the_closed_loop_team(name, mode):
+    spec, params = _team(mode)
+    spec = Spec(**{**spec.__dict__, "policy": name})
+    _same_as_closed_loop(spec, params)
+
+
+def test_policy_loop_with_pooled_data_and_no_latency():
+    """The pooled variant (the decision reuses the metric's posterior)."""
+    _same_as_closed_loop(Spec(n1=6, n2=5, J=3, T=9, policy="nats"), make_params(k=2))
+    _same_as_closed_loop(Spec(n1=6, n2=5, J=3, T=9, policy="nats", mode="sync"), make_params(k=2))
+
+
+def _cells():
+    sys.path.insert(0, EXAMPLES)
+    yield "pyramid", Spec(n1=6, n2=5, J=3, T=12, policy="rnd"), make_params(k=2, latency=0.2)
+    yield (
+        "region",
+        Spec(n1=6, n2=6, J=2, T=10, policy="rnd", sensing="region", one_sided=False),
+        make_params(k=2, **REGION),
+    )
+    yield "team", *_team("async")
+    yield (
+        "disc",
+        Spec(n1=6, n2=6, J=2, T=10, policy="rnd", sensing="disc_sensor"),
+        make_params(k=2),
+    )
+
+
+@pytest.mark.parametrize("mode", ["async", "sync"])
+def test_jit_vmap_done_and_return(mode):
+    """Random valid actions through jit(vmap(...)) for pyramid, region, a team and the disc
+    example sensor: done exactly when the T-th measurement completes, every record a
+    completion, and the return k - final mistakes (from the records) - cost x durations."""
+    cost = 0.05
+    for name, spec, params in _cells():
+        spec = Spec(**{**spec.__dict__, "mode": mode})
+        if spec.team is not None and mode == "sync":
+            spec, params = _team("sync")
+        env = make_env(spec, params, cost=cost)
+        rec, done, r, dur, t = jax.jit(jax.vmap(lambda k, e=env, p=params: random_loop(e, k, p)))(
+            trial_keys(1, 4)
+        )
+        rec, done, r, dur, t = (jax.tree.map(np.asarray, x) for x in (rec, done, r, dur, t))
+        T, M = spec.T, spec.M
+        assert (rec.agent >= 0).all() and np.isfinite(rec.time).all(), name
+        assert (np.diff(rec.time, axis=1) >= 0).all(), name  # completion order
+        assert done[:, -1].all() and not done[:, :-1].any(), name
+        assert (t[:, -1] == T).all() and (t[:, :-1] < T).all(), name
+        k = int(params.k)
+        final = M - np.round(rec.partial[:, -1] * M)
+        np.testing.assert_allclose(
+            r.sum(1), k - final - cost * dur.sum(1), rtol=1e-5, atol=1e-4, err_msg=name
+        )
+
+
+def test_step_auto_resets_and_spaces():
+    spec = Spec(n1=6, n2=5, J=2, T=6, policy="rnd")
+    params = make_params(k=1)
+    env = make_env(spec, params)
+    key = jax.random.PRNGKey(3)
+    obs, es = env.reset(key, params)
+    assert env.action_space(params).n == 4 * spec.M == obs.valid.shape[0]
+    space = env.observation_space(params)
+    assert space["mean"].shape == obs.mean.shape == (spec.M,)
+    assert obs.t == 0 and obs.agent == 0 and np.all(np.asarray(obs.var) > 0)
+    step = jax.jit(env.step)
+    dones = []
+    for i in range(spec.T + 1):
+        a = env.policy_action(obs, params)
+        obs, es, r, done, info = step(jax.random.PRNGKey(100 + i), es, a, params)
+        dones.append(bool(done))
+    assert dones == [False] * (spec.T - 1) + [True, False]
+    # after the reset: a fresh trial from the step's key, one start decision taken
+    o2, _ = env.reset(jax.random.PRNGKey(100 + spec.T - 1), params)
+    assert int(obs.t) == 0 and int(obs.agent) == 1
+    assert int(o2.agent) == 0
+    img = env.image(obs)
+    assert img.shape == (spec.n2, spec.n1, 8) and np.isfinite(np.asarray(img)).all()
+    assert float(img[..., 2].sum()) == 1.0  # the agent's cell
+
+
+def test_trial_does_not_depend_on_who_decides():
+    """The trial's randomness is its own: the same actions give the same records whatever
+    key the steps are given."""
+    spec = Spec(n1=6, n2=5, J=2, T=6, policy="rnd")
+    params = make_params(k=1)
+    env = make_env(spec, params)
+
+    def run(step_key):
+        obs, es = env.reset(jax.random.PRNGKey(0), params)
+        for i in range(spec.T):
+            a = env.policy_action(obs, params)
+            obs, es, *_ = env.step_env(jax.random.fold_in(step_key, i), es, a, params)
+        return env.records(es)
+
+    a, b = run(jax.random.PRNGKey(1)), run(jax.random.PRNGKey(2))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
