@@ -2,6 +2,7 @@
 
     python -m nats_jax.bench [--trials 1024] [--repeats 3] [--policies nats,...] [key=value ...]
     python -m nats_jax.bench --numpy 8          # also model §10's NumPy loop, same run
+    python -m nats_jax.bench --env --trials 256 # random actions through make_env vs rnd
     python -m nats_jax.bench --stages grid.n1=64 grid.n2=64 --trials 64
     python -m nats_jax.bench --scaling          # the README's scaling table
     python -m nats_jax.bench --scaling region   # region sensing, 8 x 8 to 32 x 32
@@ -79,6 +80,67 @@ def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: in
         out["numpy_decisions_per_s"] = round(numpy_rate(cfg, spec, numpy_trials))
         out["speedup_vs_numpy"] = round(out["decisions_per_s"] / out["numpy_decisions_per_s"], 1)
     return out
+
+
+def env_rate(overrides: list[str], trials: int, repeats: int, auto_reset: bool = False) -> dict:
+    """Decisions/s of a vmapped random-action rollout through `make_env` (T valid actions
+    drawn uniformly per trial, `step_env`, or `step` with its auto-reset), trials sharded
+    over the host devices as the runner does; beside the closed loop's rate for rnd on
+    the same cell."""
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from nats_jax.env import make_env
+    from nats_jax.simulate import trial_keys
+
+    ov = [o for o in overrides if not o.startswith("policy=")] + ["policy=rnd"]
+    closed = bench_cell(ov, trials, repeats)
+    cfg, spec, params = _compose(ov, trials)
+    env = make_env(spec, params)
+    step = env.step if auto_reset else env.step_env
+
+    def rollout(key):
+        obs, es = env.reset(key, params)
+
+        def body(c, k):
+            obs, es = c
+            a = jax.random.categorical(k, jnp.where(obs.valid, 0.0, -jnp.inf))
+            obs, es, r, done, _ = step(k, es, a, params)
+            return (obs, es), r
+
+        ks = jax.random.split(jax.random.fold_in(key, 1), spec.T)
+        (_, es), r = jax.lax.scan(body, (obs, es), ks)
+        return r.sum(), es.loop.done
+
+    mesh = Mesh(jax.devices(), ("t",))
+    fn = jax.jit(jax.vmap(rollout))
+    put = lambda seed: jax.device_put(  # noqa: E731
+        trial_keys(seed, trials), NamedSharding(mesh, PartitionSpec("t"))
+    )
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(put(int(cfg.seed))))
+    compile_s = time.perf_counter() - t0
+    runs = []
+    for r in range(repeats):
+        keys = put(int(cfg.seed) + 1 + r)
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(keys))
+        runs.append(time.perf_counter() - t0)
+    run_s = statistics.median(runs)
+    rate = round(trials * spec.T / run_s)
+    return {
+        "grid": f"{spec.n1}x{spec.n2}",
+        "J": spec.J,
+        "T": spec.T,
+        "trials": trials,
+        "step": "step" if auto_reset else "step_env",
+        "env_decisions_per_s": rate,
+        "env_first_call_s": round(compile_s, 2),
+        "closed_loop_rnd_decisions_per_s": closed["decisions_per_s"],
+        "ratio": round(rate / closed["decisions_per_s"], 3),
+        "devices": jax.local_device_count(),
+    }
 
 
 def numpy_rate(cfg, spec, trials: int) -> float:
@@ -328,6 +390,14 @@ def main(argv: list[str] | None = None):
     )
     ap.add_argument("--stages", action="store_true", help="stage profile of one NATS event")
     ap.add_argument(
+        "--env",
+        nargs="?",
+        const="step_env",
+        choices=["step_env", "step"],
+        help="a random-action rollout through make_env (step: with the auto-reset) "
+        "beside the closed loop's rnd",
+    )
+    ap.add_argument(
         "--scaling",
         nargs="?",
         const="pyramid",
@@ -357,6 +427,10 @@ def main(argv: list[str] | None = None):
         rows = (scaling_region if args.scaling == "region" else scaling)(args.repeats)
         if args.json:
             print(json.dumps(rows))
+        return
+    if args.env:
+        r = env_rate(args.overrides, args.trials, args.repeats, args.env == "step")
+        print(json.dumps(r))
         return
     if args.stages:
         prof = stages(args.overrides, args.trials)

@@ -192,3 +192,35 @@ def test_trial_does_not_depend_on_who_decides():
     a, b = run(jax.random.PRNGKey(1)), run(jax.random.PRNGKey(2))
     for x, y in zip(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_gymnax_wrappers_run_on_as_gymnax():
+    """gymnax's LogWrapper over FlattenObservationWrapper over `as_gymnax`: episodes end
+    when the trial does and the logged return is the environment's."""
+    from gymnax.wrappers import FlattenObservationWrapper, LogWrapper
+
+    from nats_jax.env import as_gymnax
+
+    spec = Spec(n1=5, n2=4, J=2, T=5, policy="rnd")
+    params = make_params(k=1)
+    env = make_env(spec, params, cost=0.1)
+    genv = LogWrapper(FlattenObservationWrapper(as_gymnax(env)))
+    shape = genv.observation_space(params).shape
+    assert shape == (spec.M * 8,) and genv.action_space(params).n == 4 * spec.M
+    obs, state = genv.reset(jax.random.PRNGKey(0), params)
+    assert obs.shape == shape
+
+    def body(c, k):
+        obs, state, ret = c
+        a = jax.random.randint(k, (), 0, 4 * spec.M)
+        obs, state, r, term, trunc, info = genv.step(k, state, a, params)
+        return (obs, state, ret + r), (term, trunc, info["returned_episode_returns"], r)
+
+    ks = jax.random.split(jax.random.PRNGKey(1), spec.T + 2)
+    (_, state, _), (term, trunc, logged, r) = jax.jit(
+        lambda ks: jax.lax.scan(body, (obs, state, 0.0), ks)
+    )(ks)
+    term, trunc, logged, r = (np.asarray(x) for x in (term, trunc, logged, r))
+    assert term.tolist() == [False] * (spec.T - 1) + [True, False, False]
+    assert not trunc.any()
+    np.testing.assert_allclose(logged[-1], r[: spec.T].sum(), rtol=1e-5)  # the episode's
