@@ -86,9 +86,10 @@ def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
 
 
 # Region NATS: the environment's loop and make's differ in one record's `full` at the
-# end of a trial (6 x 6, T = 10, drops): the float32 dense posterior is compiled in two
-# different programs (the decision outside the step against inside it) and its last
-# bits differ. Known, not yet resolved: strict xfail, so a fix shows.
+# end of a trial (6 x 6, T = 10, drops; the first field compared that differs). The
+# likely cause, not yet confirmed: the float32 dense posterior compiled in two different
+# programs (the decision outside the step against inside it) differs in its last bits.
+# Known, not yet resolved: strict xfail, so a fix shows.
 _REGION_NATS = pytest.mark.xfail(strict=True, reason="dense float32 posterior bits differ")
 
 
