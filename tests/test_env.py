@@ -204,7 +204,9 @@ def test_trial_does_not_depend_on_who_decides():
 
 def test_gymnax_wrappers_run_on_as_gymnax():
     """gymnax's LogWrapper over FlattenObservationWrapper over `as_gymnax`: episodes end
-    when the trial does and the logged return is the environment's."""
+    when the trial does and the logged return is the environment's (the `rl` extra, which
+    CI installs)."""
+    pytest.importorskip("gymnax", reason="extra: nats_jax[rl]")
     from gymnax.wrappers import FlattenObservationWrapper, LogWrapper
 
     from nats_jax.env import as_gymnax
