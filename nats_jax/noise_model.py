@@ -17,7 +17,7 @@ Variance curve (distance ``d`` in metres, ``d >= 0``)::
 i.e. ``floor + scale * d**power`` with ``floor, scale, power > 0``.  Every parameter
 value gives a positive curve that is strictly increasing on ``d > 0`` (its derivative
 ``scale * power * d**(power - 1)`` is positive), so the fit cannot leave the monotone
-family.  ``floor`` is the variance at the camera, ``power`` the growth rate: the DESIGN
+family.  ``floor`` is the variance at the camera, ``power`` the growth rate: the model §2
 default bands ``sigma2 * (1, 4, 9)`` at rows 1, 2, 3 are ``power = 2``,
 ``scale = sigma2 / cell_size**2`` and a negligible floor (`from_design`).  The fit runs
 on distances divided by a reference distance (better conditioned: ``log_scale`` and
@@ -102,7 +102,7 @@ class VarianceParams(NamedTuple):
 
     log_floor: float  # log of the variance at d = 0
     log_scale: float  # log of the coefficient of d**power (units: variance / m**power)
-    log_power: float  # log of the growth exponent (power = 2: quadratic, as DESIGN's bands)
+    log_power: float  # log of the growth exponent (power = 2: quadratic, as model §2's bands)
 
     @property
     def floor(self) -> float:
@@ -138,7 +138,7 @@ def curve_through(var_at: float, d_at: float, floor: float, power: float) -> Var
 def from_design(
     sigma2: float = 0.005, cell_size: float = 1.0, rel_floor: float = 1e-9
 ) -> VarianceParams:
-    """The DESIGN default bands as a curve: ``var(r * cell_size) = sigma2 * r**2``.
+    """The default bands of model §2 as a curve: ``var(r * cell_size) = sigma2 * r**2``.
 
     (A floor of ``rel_floor * sigma2`` keeps every parameter finite.)"""
     return make_params(rel_floor * sigma2, sigma2 / cell_size**2, 2.0)

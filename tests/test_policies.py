@@ -27,7 +27,7 @@ NEW = ["rnd", "point", "ig", "bints", "rsi", "nats_flat"]
 N1, N2, J = 6, 5, 2
 M = N1 * N2
 GRID = make_grid(N1, N2)
-BAND_VAR = np.array([1.0, 4.0, 9.0]) * 0.005  # DESIGN defaults
+BAND_VAR = np.array([1.0, 4.0, 9.0]) * 0.005  # model §2 defaults
 T_POINT = M + 6  # point runs past M to see the wrap
 TRIALS = 3  # one batch size everywhere, so run_cell reuses compiled programs
 

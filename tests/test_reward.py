@@ -184,7 +184,7 @@ def test_delta_table_formula():
     s = BAND_VAR[None, :]
     bt, h, Pm = beta_t[:, None], hy[:, None], P[:, None]
     exp = (bt - (h + bt / s) / (Pm + 1 / s)) ** 2 + (1 / s) / (Pm + 1 / s) ** 2 - cur[:, None]
-    # float32 table vs float64 DESIGN formula: atol 1e-5 (entries are O(1)).
+    # float32 table vs float64 model §4 formula: atol 1e-5 (entries are O(1)).
     np.testing.assert_allclose(D, exp, rtol=1e-4, atol=1e-5)
 
 

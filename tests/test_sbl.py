@@ -10,7 +10,7 @@ import pytest
 
 from nats_jax import sbl
 
-A_HYP, B_HYP = 0.1, 1.0  # DESIGN defaults of the InvGamma hyperprior
+A_HYP, B_HYP = 0.1, 1.0  # model §3 defaults of the InvGamma hyperprior
 
 
 def _one_hot_stats(rng, M, R, band_var=(0.005, 0.02, 0.045)):
@@ -98,7 +98,7 @@ def test_posterior_diag_matches_numpy(x64):
 @pytest.mark.parametrize(
     "R,gamma0,a,b,em_iters",
     [
-        (20, 1e8, 0.1, 1.0, 30),  # overdetermined, DESIGN defaults
+        (20, 1e8, 0.1, 1.0, 30),  # overdetermined, model §3 defaults
         (5, 1.0, 0.1, 1.0, 30),  # underdetermined rows, moderate gamma0
         (20, 3.0, 0.5, 0.2, 7),  # other hyperparameters
     ],

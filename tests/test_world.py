@@ -11,7 +11,7 @@ from nats_jax import world
 
 # model §2 offsets, written out literally (deliberately not derived with world.fov_offsets).
 # (dl, dh) per direction d in {0: N (+h), 1: E (+l), 2: S (-h), 3: W (-l)}.
-DESIGN_OFFSETS = {
+MODEL_OFFSETS = {
     0: ([-1, 0, -2, -1, 0, 1, -3, -2, -1, 0, 1, 2], [1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3]),
     1: ([1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3], [1, 0, 2, 1, 0, -1, 3, 2, 1, 0, -1, -2]),
     2: ([0, 1, -1, 0, 1, 2, -2, -1, 0, 1, 2, 3], [-1, -1, -2, -2, -2, -2, -3, -3, -3, -3, -3, -3]),
@@ -24,8 +24,8 @@ ROW_SLOTS = [slice(0, 2), slice(2, 6), slice(6, 12)]  # slots of rows 1, 2, 3
 
 
 def _expected_cells_by_row(n1, n2, h, l, d):
-    """Per FOV row, the set of in-grid cell indices the DESIGN offsets give from (h, l)."""
-    dl, dh = DESIGN_OFFSETS[d]
+    """Per FOV row, the set of in-grid cell indices the model §2 offsets give from (h, l)."""
+    dl, dh = MODEL_OFFSETS[d]
     rows = []
     for sl in ROW_SLOTS:
         cells = set()
@@ -58,7 +58,7 @@ def test_fov_table_shapes_and_valid_count(n1, n2):
 @pytest.mark.parametrize("n1,n2", [(6, 5), (5, 3)])
 def test_fov_table_matches_design_offsets_everywhere(n1, n2):
     """Every action a = (h*n1 + l)*4 + d: pos, per-row cell sets from the literal offsets,
-    and slot by slot the exact order DESIGN lists (which noise draw goes with which cell)."""
+    and slot by slot the exact order model §2 lists (which noise draw goes with which cell)."""
     grid = world.make_grid(n1, n2)
     M = grid.M
     t = world.fov_table(grid)
@@ -73,7 +73,7 @@ def test_fov_table_matches_design_offsets_everywhere(n1, n2):
                     assert set(c[v].tolist()) == exp, (h, l, d)
                     assert len(c[v]) == len(exp)  # no duplicated cells
                     assert np.all(c[~v] == M)  # invalid slots point at the dummy cell
-                dl, dh = DESIGN_OFFSETS[d]
+                dl, dh = MODEL_OFFSETS[d]
                 for q in range(world.Q):
                     hh, ll = h + dh[q], l + dl[q]
                     inside = 0 <= hh < n2 and 0 <= ll < n1

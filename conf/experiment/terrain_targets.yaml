@@ -4,7 +4,7 @@
 # time unit, fitted depth-aware noise: targets located against the travel budget per
 # agent, for NATS, NATS ignoring the depth noise (nats_flat) and exhaustive search
 # (point; it ignores alpha, so its panels agree). The paper runs alpha = 1; under
-# DESIGN's score -L/mean(L) - alpha * dist/mean(dist) the error term spans only about
+# model §4's score -L/mean(L) - alpha * dist/mean(dist) the error term spans only about
 # 0.15 of its mean across the actions of a 17 x 17 grid while the travel term spans
 # about 1.8, so alpha = 1 pins the agents near their start: the sweep shows alpha =
 # 0.1, 0.3 and 1 side by side (README, "The field").

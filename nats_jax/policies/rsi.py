@@ -78,7 +78,7 @@ def scores(prec, hy, mu_s):
 def declared(prec, hy, params: Params, err: float = ERR):
     """bool (M,): cells declared as targets (choice 2 of the module docstring).
 
-    The DESIGN loop itself: while fewer than k are declared and the largest posterior
+    model §5's loop itself: while fewer than k are declared and the largest posterior
     over the undeclared cells exceeds 1 - err, declare its argmax. A `lax.while_loop`
     (O(M) per step) that stops after at most min(k, M) + 1 steps; under vmap it runs
     until every trial of the batch has stopped, finished trials standing still.

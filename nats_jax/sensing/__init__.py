@@ -124,8 +124,8 @@ class Sensor(NamedTuple):
     render: Callable | None = None  # (action) -> bool (M,) the cells an action senses
     on_table: Callable | None = None  # (ActionTable) -> Sensor: the same model over another
     #                                   table of one-hot views (a policy's own table)
-    team: Any = None  # a team's per-agent readings (`nats_jax.sensing.team.Team`, DESIGN
-    #                   13): the loop and the policies then read by agent and position
+    team: Any = None  # a team's per-agent readings (`nats_jax.sensing.team.Team`, model
+    #                   §13): the loop and the policies then read by agent and position
 
 
 class SensorError(ValueError):
