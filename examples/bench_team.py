@@ -1,5 +1,5 @@
 """Decisions per second of the mixed-team field cell against the same cell with one
-sensor kind (model §13, issue 21 item 6), measured alternately, back to back.
+sensor kind (model §13), measured alternately, back to back.
 
     JAX_PLATFORMS=cpu python examples/bench_team.py [--trials 50] [--rounds 3]
 

@@ -1,4 +1,4 @@
-"""Likelihood-ratio estimate of the support (`estimate: llr`, issue 13).
+"""Likelihood-ratio estimate of the support (`estimate: llr`).
 
 Every cell holds 0 or mu_s (model §2). For a reading y of a cell with noise variance s,
 strictly inside (0, mu_s), the densities are

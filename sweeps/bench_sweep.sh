@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Benchmark of issue 4: a 3 x 3 x 3 (k x J x noise) sweep of NATS, 16 x 16, 200 trials
+# Benchmark: a 3 x 3 x 3 (k x J x noise) sweep of NATS, 16 x 16, 200 trials
 # per cell, T = 128.
 #   1. the default batched local launcher (one process, cells sharing a program batched)
 #   2. one process per cell (27 separate `nats-sim` runs)

@@ -1,4 +1,4 @@
-"""Why model §8's estimate fails under one-sided noise (issue 13): per sigma2, the mean
+"""Why model §8's estimate fails under one-sided noise: per sigma2, the mean
 reading of empty cells per band against E|n| = sqrt(2 s / pi), the SBL threshold
 max(mu)/2 against the highest empty cell's mu, and whether the failed estimates at
 T hold false alarms or misses (and how the falsely declared cells were read); then the

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 13's noise sweep (conf/experiment/noise_robustness.yaml): 8 policies x 2 noise
+# The noise sweep (conf/experiment/noise_robustness.yaml): 8 policies x 2 noise
 # models x 7 sigma2 x 2 estimates, one Hydra job per cell in multirun/noise_robustness/,
 # then table.csv, thresholds.csv and figure.{png,pdf} there. Extra arguments are Hydra
 # overrides (e.g. trials=400).

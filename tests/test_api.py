@@ -1,4 +1,4 @@
-"""The functional API (`nats_jax.make`) and external policies (issue 10): the API
+"""The functional API (`nats_jax.make`) and external policies: the API
 reproduces the runner bit for bit; a module outside the package runs like a built-in,
 through `nats-sim`, every launcher and aggregation; bad modules are refused."""
 
@@ -204,8 +204,8 @@ def test_readme_python_api_example(tmp_path, monkeypatch):
     "spec_kw,params_kw,key",
     [
         ({}, {"k": 300}, "k"),  # k > M = 256
-        ({"n1": 8, "n2": 8}, {"k": 100}, "k"),  # k > M = 64 (issue 23's case)
-        ({"J": 0}, {}, "J"),  # Spec(J=0) (issue 23's case)
+        ({"n1": 8, "n2": 8}, {"k": 100}, "k"),  # k > M = 64
+        ({"J": 0}, {}, "J"),  # Spec(J=0)
         ({"T": 2}, {}, "T"),  # T < J
         ({"start_cell": 999}, {}, "grid.start_cell"),
         ({"policy": "bints", "sensing": "region", "one_sided": False}, {"gamma0": 1e4}, "policy"),
@@ -217,7 +217,7 @@ def test_readme_python_api_example(tmp_path, monkeypatch):
 )
 def test_python_api_validates_what_build_validates(spec_kw, params_kw, key):
     """nats_jax.make refuses, with config.build's one-line ConfigError, what the CLI
-    refuses (issue 23's "The Python API validates what config.build validates")."""
+    refuses (the Python API validates what config.build validates)."""
     with pytest.raises(config.ConfigError) as e:
         nats_jax.make(Spec(**spec_kw), nats_jax.make_params(**params_kw))
     assert e.value.key == key and "\n" not in str(e.value), str(e.value)

@@ -1,4 +1,4 @@
-"""One home for the defaults (issue 10): the YAML composes to the schema's defaults,
+"""One home for the defaults: the YAML composes to the schema's defaults,
 make_params and Spec take theirs from it, and build returns everything a run needs."""
 
 import dataclasses

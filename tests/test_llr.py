@@ -1,4 +1,4 @@
-"""The likelihood-ratio estimate (`estimate: llr`, issue 13): hand-computed log-odds
+"""The likelihood-ratio estimate (`estimate: llr`): hand-computed log-odds
 with the one-sided clip masses, the model's masses, and a small simulation where it
 recovers under one-sided noise where model §8's estimate does not."""
 

@@ -1,4 +1,4 @@
-"""Tests for nats_exact (issue 22, nats_jax/policies/nats_exact.py).
+"""Tests for nats_exact (nats_jax/policies/nats_exact.py).
 
 The posterior is checked against a hand computation from the noise densities (scipy)
 and a plain full-M EM in NumPy; the per-slot expected MAP error against Monte Carlo of

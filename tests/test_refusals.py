@@ -1,6 +1,6 @@
-"""Nothing silently wrong (issue 23): results never replaced without a word, one-line
+"""Nothing silently wrong: results never replaced without a word, one-line
 errors where tracebacks were, unknown keys refused, the compilation cache never left
-truncated, and the messages of item 7. Each test names the command it stands for."""
+truncated, and the messages of a bad input. Each test names the command it stands for."""
 
 import json
 import os

@@ -1,4 +1,4 @@
-"""Nothing lost, nothing silently wrong (issue 11): every bad input refused before any
+"""Nothing lost, nothing silently wrong: every bad input refused before any
 work with one line, results complete or recomputed, atomic files, per-group writes of the
 batched launcher, two processes on one sweep folder, aggregation of a bad cell."""
 

@@ -1,4 +1,4 @@
-"""Sensing as a component (issue 18): the sensor interface, users' own sensors
+"""Sensing as a component: the sensor interface, users' own sensors
 (a module on the path, through `nats-sim`, a batched multirun and the re-export
 wrappers), refusals of bad sensor modules, the disc example, render under region
 sensing, and the import graph (no cycles, also none in function-level imports)."""

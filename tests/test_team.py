@@ -31,7 +31,7 @@ def _compose(overrides):
 # ---------------------------------------------------------------- team=same: today
 
 
-# The cells of tests/data/team_same_base.npz, written by main 3c64530 (before teams):
+# The cells of tests/data/team_same_base.npz, written by the simulator before teams existed:
 # run_cell(Spec(**spec), make_params(**params), seed 0, 3 trials).
 BASE_CELLS = {
     "nats": (dict(n1=8, n2=8, J=2, T=24, policy="nats"), dict(k=2)),

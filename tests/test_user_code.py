@@ -1,4 +1,4 @@
-"""Users' code checked (issue 23): broken policies refused in one line naming the module,
+"""Users' code checked: broken policies refused in one line naming the module,
 every decision checked inside the program at a flag per trial (bit-identical results
 when the actions are fine), and params that need another program variant refused.
 

@@ -1,5 +1,5 @@
 # @package _global_
-# Issue 13: where each policy breaks as the noise grows, and whether knowing the noise
+# Where each policy breaks as the noise grows, and whether knowing the noise
 # helps. sigma2 (band-0 variance; bands (1, 4, 9)) x noise model x all eight policies on
 # the paper cell (16 x 16, k = 5, J = 4), each scored by model §8's estimate (the
 # paper's metric) and by the likelihood-ratio estimate (estimate=llr, nats_jax/llr.py).

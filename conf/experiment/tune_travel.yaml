@@ -1,5 +1,5 @@
 # @package _global_
-# Issue 19: a study that searches. Optuna (hydra/sweeper=optuna, the `optuna` extra)
+# A study that searches. Optuna (hydra/sweeper=optuna, the `optuna` extra)
 # tunes NATS's travel settings reward.alpha and reward.radius on the six-target terrain
 # field of terrain_targets (510 m x 510 m, 17 x 17 cells of 30 m, k = 6, J = 2, T = 256,
 # fitted noise, travel at 1 m per time unit), maximising the targets located within a

@@ -1,4 +1,4 @@
-# NATS-exact (issue 22): NATS's Thompson sample and expected-error decision from a
+# NATS-exact: NATS's Thompson sample and expected-error decision from a
 # Bernoulli belief with the world's exact likelihood (one-sided clip masses or Gaussian,
 # depth-aware bands) and a target fraction learned by EM (Beta(21, 81) prior, mode 0.2; k unknown).
 name: nats_exact

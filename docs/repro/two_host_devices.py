@@ -1,4 +1,4 @@
-"""Minimal reproducer: library calls in a vmapped scan on two XLA CPU host devices (issue 20).
+"""Minimal reproducer: library calls in a vmapped scan on two XLA CPU host devices.
 
     JAX_PLATFORMS=cpu timeout 90 python docs/repro/two_host_devices.py lapack     # hangs
     JAX_PLATFORMS=cpu timeout 90 python docs/repro/two_host_devices.py cholesky   # hangs

@@ -1,4 +1,4 @@
-"""NATS-exact: NATS's decision from a belief whose likelihood is the world's own (issue 22).
+"""NATS-exact: NATS's decision from a belief whose likelihood is the world's own.
 
 NATS (model §3-4) decides from an SBL belief with a zero-mean Gaussian likelihood; under
 the one-sided clipped detector of model §2 an empty cell reads +|n|, and that belief
