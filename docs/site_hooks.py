@@ -20,7 +20,7 @@ def _rewrite(text: str) -> str:
         if re.match(r"[a-z]+://", target):
             return m.group(0)
         if target.startswith("docs/"):
-            return f"[{label}]({target[len('docs/'):]}{anchor})"
+            return f"[{label}]({target[len('docs/') :]}{anchor})"
         return label if label.startswith("`") else f"`{label}`"
 
     return LINK.sub(one, text)
