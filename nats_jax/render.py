@@ -296,33 +296,30 @@ def _blit_frames(fig, update, dynamic, frames, dpi):
     ]
 
 
-def _build_figure(
-    grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title
-):
-    """The figure with every artist made once, update(t) that sets them to frame t, and
-    the artists that update changes (or that lie above one that it changes)."""
-    n1, n2, cs, M = int(grid.n1), int(grid.n2), float(grid.cell_size), int(grid.M)
-    xy = np.asarray(grid.xy, np.float64)
-    T = agent.shape[0]
-    extent = (-cs / 2, (n1 - 0.5) * cs, -cs / 2, (n2 - 0.5) * cs)
-    colours = _agent_colours(J)
-
-    # Axes about 6 inches on the long side, the field's aspect kept; room for the colour
-    # bar on the right and the legend below.
+def _layout(n1, n2):
+    """The figure and its axes: about 6 inches on the long side, the field's aspect kept;
+    room for the colour bar on the right and the legend below. Returns (fig, ax, cax,
+    ax_w, ax_h), the axes' size in inches."""
     aspect = n2 / n1
     ax_w, ax_h = (6.0, 6.0 * aspect) if aspect <= 1 else (6.0 / aspect, 6.0)
     ax_w, ax_h = max(ax_w, 1.0), max(ax_h, 1.0)
-    n_leg_rows = 2
     content_w = 0.75 + ax_w + 0.2 + 0.18 + 0.8  # tick labels, axes, gap, colour bar, its labels
     fig_w = max(content_w, 7.2)  # wide enough for the title and the legend
-    fig_h = ax_h + 1.35 + 0.3 * n_leg_rows
+    fig_h = ax_h + 1.35 + 0.3 * _LEGEND_ROWS
     fig = plt.figure(figsize=(fig_w, fig_h))
-    left, bottom = (0.75 + (fig_w - content_w) / 2) / fig_w, (0.55 + 0.3 * n_leg_rows) / fig_h
+    left, bottom = (0.75 + (fig_w - content_w) / 2) / fig_w, (0.55 + 0.3 * _LEGEND_ROWS) / fig_h
     ax = fig.add_axes((left, bottom, ax_w / fig_w, ax_h / fig_h))
     cax = fig.add_axes((left + (ax_w + 0.2) / fig_w, bottom, 0.18 / fig_w, ax_h / fig_h))
+    return fig, ax, cax, ax_w, ax_h
 
-    # Background: hillshade of the height map (shaded north-up so the light comes from the
-    # north-west as seen) with light contour lines, or plain.
+
+_LEGEND_ROWS = 2
+
+
+def _draw_background(ax, heights, fine_size, n1, n2, cs, extent):
+    """Hillshade of the height map (shaded north-up so the light comes from the north-west
+    as seen) with light contour lines, or a plain background; then the cell boundaries
+    on small grids."""
     if heights is not None:
         span = max(float(np.ptp(heights)), 1e-9)
         field = min(n1, n2) * cs
@@ -347,8 +344,6 @@ def _build_figure(
             ax.contour(xs, ys, heights, levels=8, colors="k", linewidths=0.4, alpha=0.35, zorder=1)
     else:
         ax.set_facecolor("#e6e6e6")
-
-    # Cell boundaries on small grids.
     if max(n1, n2) <= 60:
         kw = dict(color="k", linewidth=0.3, alpha=0.25, zorder=2)
         for b in (np.arange(n1 + 1) - 0.5) * cs:
@@ -356,7 +351,9 @@ def _build_figure(
         for b in (np.arange(n2 + 1) - 0.5) * cs:
             ax.axhline(b, **kw)
 
-    # Posterior mean heat map, fixed colour scale over the episode.
+
+def _draw_heat(fig, ax, cax, mu, beta, n1, n2, extent):
+    """The posterior mean heat map (fixed colour scale over the episode) and its colour bar."""
     vmax = float(max(np.nanmax(mu), np.max(beta), 1e-12))
     vmin = float(min(np.nanmin(mu), 0.0))
     heat = ax.imshow(
@@ -372,13 +369,11 @@ def _build_figure(
     cb = fig.colorbar(heat, cax=cax)
     cb.set_label("posterior mean", fontsize=9)
     cb.ax.tick_params(labelsize=8)
+    return heat
 
-    # Squares of every cell: (M, 4, 2) corners, full size and inset.
-    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
-    full_sq = xy[:, None, :] + corners[None] * cs
-    inset_sq = xy[:, None, :] + corners[None] * (0.82 * cs)
 
-    # Fields of view, one collection per agent.
+def _draw_fields_of_view(ax, colours, J):
+    """One (empty) polygon collection per agent for its current field of view."""
     fov = []
     for j in range(J):
         face = colours[j].copy()
@@ -388,15 +383,18 @@ def _build_figure(
         )
         ax.add_collection(pc)
         fov.append(pc)
+    return fov
 
-    # Declared cells and true targets.
+
+def _draw_targets(ax, beta, xy, cell_pt):
+    """The declared cells (an empty collection of red outlines) and the true targets
+    (white stars). Returns (declared, stars)."""
     halo = patheffects.withStroke(linewidth=3.4, foreground="white")
     declared = PolyCollection(
         [], facecolors="none", edgecolors="red", linewidths=1.8, zorder=6, path_effects=[halo]
     )
     ax.add_collection(declared)
     tgt = np.flatnonzero(beta > 0)
-    cell_pt = 72.0 * ax_w / n1  # one cell's side in points
     star_size = float(np.clip((0.75 * cell_pt) ** 2, 25.0, 400.0))
     stars = ax.scatter(
         xy[tgt, 0],
@@ -408,8 +406,11 @@ def _build_figure(
         linewidths=0.8,
         zorder=7,
     )
+    return declared, stars
 
-    # Tracks and current positions.
+
+def _draw_tracks(ax, colours, J, cell_pt):
+    """Per agent an (empty) track line and current-position marker. Returns (tracks, heads)."""
     track_ms = float(np.clip(0.2 * cell_pt, 1.5, 4.0))
     cur_ms = float(np.clip(0.5 * cell_pt, 4.0, 11.0))
     tracks, heads = [], []
@@ -437,16 +438,23 @@ def _build_figure(
         )
         tracks.append(tr)
         heads.append(hd)
+    return tracks, heads
 
+
+def _style_axes(ax, extent):
+    """Limits, aspect and labels; returns the (empty) title artist that frames update."""
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)", fontsize=9)
     ax.set_ylabel("y (m)", fontsize=9)
     ax.tick_params(labelsize=8)
-    head_title = ax.set_title("", fontsize=10)
+    return ax.set_title("", fontsize=10)
 
-    # Legend below the axes.
+
+def _draw_legend(ax, colours, J, ax_h):
+    """The legend below the axes: the agents (one entry past _MAX_LEGEND_AGENTS), field
+    of view, target, declared."""
     handles = []
     if J <= _MAX_LEGEND_AGENTS:
         handles += [
@@ -488,7 +496,7 @@ def _build_figure(
             label="declared",
         ),
     ]
-    ncol = int(np.ceil(len(handles) / n_leg_rows))
+    ncol = int(np.ceil(len(handles) / _LEGEND_ROWS))
     ax.legend(
         handles=handles,
         loc="upper center",
@@ -500,10 +508,36 @@ def _build_figure(
         columnspacing=1.0,
     )
 
+
+def _build_figure(
+    grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title
+):
+    """The figure with every artist made once, update(t) that sets them to frame t, and
+    the artists that update changes (or that lie above one that it changes)."""
+    n1, n2, cs, M = int(grid.n1), int(grid.n2), float(grid.cell_size), int(grid.M)
+    xy = np.asarray(grid.xy, np.float64)
+    T = agent.shape[0]
+    extent = (-cs / 2, (n1 - 0.5) * cs, -cs / 2, (n2 - 0.5) * cs)
+    colours = _agent_colours(J)
+
+    fig, ax, cax, ax_w, ax_h = _layout(n1, n2)
+    _draw_background(ax, heights, fine_size, n1, n2, cs, extent)
+    heat = _draw_heat(fig, ax, cax, mu, beta, n1, n2, extent)
+    # Squares of every cell: (M, 4, 2) corners, full size and inset.
+    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    full_sq = xy[:, None, :] + corners[None] * cs
+    inset_sq = xy[:, None, :] + corners[None] * (0.82 * cs)
+    fov = _draw_fields_of_view(ax, colours, J)
+    cell_pt = 72.0 * ax_w / n1  # one cell's side in points
+    declared, stars = _draw_targets(ax, beta, xy, cell_pt)
+    tracks, heads = _draw_tracks(ax, colours, J, cell_pt)
+    head_title = _style_axes(ax, extent)
+    _draw_legend(ax, colours, J, ax_h)
+
     # Per agent, the measurements it completed, in order.
     done = [np.flatnonzero(agent == j) for j in range(J)]
-    k = int(tgt.size)
     truth = beta > 0
+    k = int(np.count_nonzero(truth))
 
     def update(t: int):
         heat.set_data(mu[t].reshape(n2, n1))
