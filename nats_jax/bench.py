@@ -250,7 +250,7 @@ def study(args: list[str], t0: float) -> dict:
     per-cell time outside compile and simulation."""
     import tempfile
 
-    from hydra_plugins.nats_jax_launcher import nats_local
+    from hydra_plugins.nats_jax_launcher import timing
     from nats_jax import app
 
     if not any(a.startswith("hydra.sweep.dir=") for a in args):
@@ -264,7 +264,7 @@ def study(args: list[str], t0: float) -> dict:
     finally:
         sys.argv[1:] = argv
     wall = time.perf_counter() - t0
-    st = nats_local.STUDY
+    st = timing.STUDY
     out = {
         "start-up": st.get("first", t0) - t0,
         "composition": st["compose"],

@@ -16,12 +16,10 @@ computes only the cells whose folder lock it gets: a second process on the same 
 folder leaves them to the first and waits for their results in their jobs.
 """
 
-import contextlib
 import logging
 import os
 import sys
 import time
-from collections import defaultdict
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -48,27 +46,9 @@ from hydra_plugins.nats_jax_launcher import (
     compose,
     nats_sweeper,  # noqa: F401  (stores its config)
 )
+from hydra_plugins.nats_jax_launcher.timing import STUDY, timed
 
 log = logging.getLogger(__name__)
-
-# Seconds this process spent in each stage of its sweeps, for `nats-bench --study`:
-# compose (cells' configs), check (validation and planning), compile (the launcher
-# compiling or waiting for a compile; compile_threads: the compile threads' seconds,
-# summed), run (simulation), jobs (each cell's job: writing its files, .hydra
-# included), and `first` the clock (perf_counter) when the first batch was checked.
-STUDY: dict[str, float] = defaultdict(float)
-
-
-@contextlib.contextmanager
-def timed(stage: str):
-    """Adds the block's wall seconds to STUDY[stage] and this thread's CPU seconds to
-    STUDY[stage + "_cpu"] (what a loaded machine does not inflate)."""
-    t0, c0 = time.perf_counter(), time.thread_time()
-    try:
-        yield
-    finally:
-        STUDY[stage] += time.perf_counter() - t0
-        STUDY[stage + "_cpu"] += time.thread_time() - c0
 
 
 @dataclass

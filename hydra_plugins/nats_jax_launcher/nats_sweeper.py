@@ -14,6 +14,7 @@ from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.config_store import ConfigStore
 
 from hydra_plugins.nats_jax_launcher import compose
+from hydra_plugins.nats_jax_launcher.timing import STUDY, timed
 
 
 @dataclass
@@ -40,8 +41,6 @@ class NatsBasicSweeper(BasicSweeper):
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         assert self.hydra_context is not None and self.config is not None
-        from hydra_plugins.nats_jax_launcher.nats_local import STUDY, timed
-
         STUDY.setdefault("first", time.perf_counter())
         with timed("compose"):
             compose.composer(self.hydra_context.config_loader, self.config).keep(batch)
