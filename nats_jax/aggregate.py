@@ -33,34 +33,13 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from nats_jax import metrics, store
+from nats_jax import metrics, schema, store
 from nats_jax.store import REPORT_ONLY, atomic_text
 
-# Cell coordinates: config keys a sweep may vary; each becomes a table column.
-CELL_KEYS = {
-    "policy": "policy.name",
-    "n1": "grid.n1",
-    "n2": "grid.n2",
-    "k": "k",
-    "J": "J",
-    "sigma2": "noise.sigma2",
-    "band_scale": "noise.band_scale",
-    "noise_model": "noise.model",
-    "mode": "sim.mode",
-    "jitter": "sim.jitter",
-    "latency": "sim.latency",
-    "p_drop": "sim.p_drop",
-    "alpha": "reward.alpha",
-    "radius": "reward.radius",
-    "mu_s": "mu_s",
-    "estimate": "estimate",
-    "sensing": "sensing.kind",
-    "team": "team.kind",  # the team's name stands for its agents, scales and speeds
-    "targets": "world.targets",
-    "risk": "reward.risk",
-    "budget": "sim.budget",
-    "detect_threshold": "noise.detect_threshold",
-}
+# Cell coordinates: config keys a sweep may vary; each becomes a table column (the
+# `column=` of its schema entry). team.kind: the team's name stands for its agents,
+# scales and speeds.
+CELL_KEYS = schema.cell_columns()
 THRESHOLDS = (0.5, 0.7)
 KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")
 

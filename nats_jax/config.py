@@ -154,48 +154,27 @@ def check_keys(values: Mapping[str, Any]):
 
 def values_of(spec: Spec, params: Params) -> dict:
     """The config keys' values that a (Spec, Params) pair holds (what `nats_jax.make`
-    validates for API users; inverse of build's mapping, up to float rounding)."""
-    f = lambda x: float(np.asarray(x))  # noqa: E731
-    inv = f(params.inv_speed)
-    radius = f(params.radius)
-    n = int(np.asarray(params.n_agents))
-    return {
-        "grid.n1": spec.n1,
-        "grid.n2": spec.n2,
-        "grid.cell_size": spec.cell_size,
-        "grid.start_cell": spec.start_cell,
-        "k": int(np.asarray(params.k)),
-        "J": min(spec.J, n),
-        "T": spec.T,
-        "policy.name": spec.policy,
-        "sim.mode": spec.mode,
-        "sim.jitter": f(params.jitter),
-        "sim.latency": f(params.latency),
-        "sim.p_drop": f(params.p_drop),
-        "sim.sense_time": f(params.sense_time),
-        "sim.speed": None if inv == 0 else 1.0 / inv,
-        "sim.fail_rate": f(params.fail_rate),
-        "sim.fail_times": tuple(
-            None if np.isinf(t) else float(t) for t in np.asarray(params.fail_times).ravel()
-        ),
-        "mu_s": f(params.mu_s),
-        "noise.model": "one_sided" if spec.one_sided else "gaussian",
-        "noise.sigma2": f(params.sigma2),
-        "noise.band_scale": tuple(float(x) for x in np.asarray(params.band_scale).ravel()),
-        "estimate": spec.estimate,
-        "sbl.a": f(params.a),
-        "sbl.b": f(params.b),
-        "sbl.gamma0": f(params.gamma0),
-        "sbl.em_iters": spec.em_iters,
-        "reward.alpha": f(params.alpha),
-        "reward.radius": None if np.isinf(radius) else radius,
-        "reward.risk": f(params.risk),
-        "noise.detect_threshold": None
-        if np.isinf(f(params.detect_threshold))
-        else f(params.detect_threshold),
-        "sim.budget": None if np.isinf(f(params.budget)) else f(params.budget),
-        "precision": "float64" if params.gamma0.dtype == np.float64 else "float32",
-    }
+    validates for API users): the inverse of build's mapping, up to float rounding, read
+    from the schema's targets (`schema.param_keys`, `schema.spec_keys`; a key that sets
+    both, such as noise.model, is read from the Spec)."""
+    out = {}
+    for dotted, p in schema.param_keys():
+        x = np.asarray(getattr(params, p.field))
+        out[dotted] = p.back(x) if p.back else _BACK[p.dtype](x)
+    for dotted, f in schema.spec_keys():
+        x = getattr(spec, f.field)
+        out[dotted] = f.back(x) if f.back else x
+    out["J"] = min(spec.J, int(np.asarray(params.n_agents)))
+    out["precision"] = "float64" if params.gamma0.dtype == np.float64 else "float32"
+    return out
+
+
+_BACK = {  # a traced number's config value where its key names no conversion
+    "float": lambda x: float(x),
+    "int32": lambda x: int(x),
+    "bool": lambda x: bool(x),
+    "floats": lambda x: tuple(float(t) for t in x.ravel()),
+}
 
 
 def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: int = 1,
@@ -289,52 +268,19 @@ def build(cfg: Mapping) -> Run:
     # Agent slots: padded to sim.J_max in async mode so that a sweep over J shares one
     # program (sync rounds would pay for the idle slots, so sync is never padded).
     slots = J_max if (J_max is not None and J_max >= J and mode == "async") else J
+    direct = {f.field: f.to(v[d]) if f.to else v[d] for d, f in schema.spec_keys()}
     spec = Spec(
-        n1=n1,
-        n2=n2,
+        **direct,
         J=slots,
-        T=T,
-        policy=policy,
-        mode=mode,
-        em_iters=v["sbl.em_iters"],
-        binarize=v["sbl.binarize"],
-        one_sided=v["noise.model"] == "one_sided",
-        estimate=v["estimate"],
-        cell_size=v["grid.cell_size"],
-        start_cell=v["grid.start_cell"],
         terrain=terrain,
         sensing=sensing_kind,
         sensor_options=sensor_options,
-        check_actions=v["sim.check_actions"],
         team=team,
-        targets=v["world.targets"],
     )
     if team is not None and slots != J:
         raise ConfigError("sim.J_max", J_max, "null with a team (J follows team.agents)")
-    params = make_params(
-        k=v["k"],
-        mu_s=v["mu_s"],
-        sigma2=sigma2,
-        band_scale=scale,
-        a=v["sbl.a"],
-        b=v["sbl.b"],
-        gamma0=v["sbl.gamma0"],
-        alpha=v["reward.alpha"],
-        radius=v["reward.radius"],
-        jitter=v["sim.jitter"],
-        latency=v["sim.latency"],
-        p_drop=v["sim.p_drop"],
-        n_agents=J,
-        sense_time=v["sim.sense_time"],
-        speed=v["sim.speed"],
-        fail_rate=v["sim.fail_rate"],
-        fail_times=v["sim.fail_times"],
-        detect_threshold=v["noise.detect_threshold"],
-        risk=v["reward.risk"],
-        budget=v["sim.budget"],
-        one_sided=v["noise.model"] == "one_sided",
-        llr=v["estimate"] == "llr",
-    )
+    args = {p.arg or p.field: p.of(v[d]) if p.of else v[d] for d, p in schema.param_keys()}
+    params = make_params(**{**args, "sigma2": sigma2, "band_scale": scale}, n_agents=J)
     validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
     return Run(
         spec=spec,
@@ -650,63 +596,46 @@ def fitted_band_variances(path: str, cell_size: float, mu_s: float) -> tuple[flo
     return tuple(float(v) for v in noise_model.band_variances(params, cell_size))
 
 
-def make_params(
-    *,
-    k=_D.k,
-    mu_s=_D.mu_s,
-    sigma2=_D.noise.sigma2,
-    band_scale=_D.noise.band_scale,
-    a=_D.sbl.a,
-    b=_D.sbl.b,
-    gamma0=_D.sbl.gamma0,
-    alpha=_D.reward.alpha,
-    radius=_D.reward.radius,
-    jitter=_D.sim.jitter,
-    latency=_D.sim.latency,
-    p_drop=_D.sim.p_drop,
-    n_agents=None,
-    sense_time=_D.sim.sense_time,
-    speed=_D.sim.speed,
-    fail_rate=_D.sim.fail_rate,
-    fail_times=_D.sim.fail_times,
-    detect_threshold=_D.noise.detect_threshold,
-    risk=_D.reward.risk,
-    budget=_D.sim.budget,
-    one_sided=_D.noise.model == "one_sided",
-    llr=_D.estimate == "llr",
-) -> Params:
-    """Traced parameters as arrays of the current default float dtype (set x64 first);
-    defaults those of the schema (the paper's cell).
+def make_params(*, n_agents=None, **kwargs) -> Params:
+    """Traced parameters as arrays of the current default float dtype (set x64 first).
 
-    n_agents None means every one of the spec's J agent slots takes part; speed None
-    means travel takes no time; radius None means every action is a candidate;
-    fail_times lists agents 0, 1, ...'s failure times (None or inf: never); one_sided
-    and llr are read only by a program whose spec leaves them to the cell (Spec)."""
+    One keyword per traced config key (`schema.param_keys`: k, mu_s, sigma2, band_scale,
+    a, b, gamma0, alpha, radius, jitter, latency, p_drop, sense_time, speed, fail_rate,
+    fail_times, detect_threshold, risk, budget, one_sided, llr), each defaulting to the
+    schema's (the paper's cell) and converted as the schema says: speed None means travel
+    takes no time; radius None means every action is a candidate; fail_times lists
+    agents 0, 1, ...'s failure times (None or inf: never); one_sided and llr are read
+    only by a program whose spec leaves them to the cell (Spec). n_agents None means
+    every one of the spec's J agent slots takes part."""
     f = jnp.result_type(float)
-    num = lambda x: jnp.asarray(x, f)  # noqa: E731
-    return Params(
-        k=jnp.asarray(k, jnp.int32),
-        mu_s=num(mu_s),
-        sigma2=num(sigma2),
-        band_scale=num(np.asarray(band_scale, float)),
-        a=num(a),
-        b=num(b),
-        gamma0=num(gamma0),
-        alpha=num(alpha),
-        radius=num(np.inf if radius is None else radius),
-        jitter=num(jitter),
-        latency=num(latency),
-        p_drop=num(p_drop),
-        n_agents=jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32),
-        sense_time=num(sense_time),
-        inv_speed=num(0.0 if not speed else 1.0 / speed),
-        fail_rate=num(fail_rate),
-        fail_times=num(
-            np.array([np.inf if t is None else t for t in fail_times], dtype=float).reshape(-1)
-        ),
-        detect_threshold=num(-np.inf if detect_threshold is None else detect_threshold),
-        risk=num(risk),
-        budget=num(np.inf if budget is None else budget),
-        one_sided=jnp.asarray(bool(one_sided)),
-        llr=jnp.asarray(bool(llr)),
-    )
+    known = _param_args()
+    for name in kwargs:
+        if name not in known:
+            raise TypeError(f"make_params() got an unexpected keyword argument {name!r}")
+    fields = {}
+    for name, (dotted, p) in known.items():
+        v = kwargs[name] if name in kwargs else _arg_default(dotted, p)
+        fields[p.field] = _as_array(p.to(v) if p.to else v, p.dtype, f)
+    fields["n_agents"] = jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32)
+    return Params(**fields)
+
+
+@functools.cache
+def _param_args() -> dict:
+    """make_params's keyword -> (dotted key, schema.Param)."""
+    return {p.arg or p.field: (dotted, p) for dotted, p in schema.param_keys()}
+
+
+def _arg_default(dotted: str, p: schema.Param):
+    d = schema.default(dotted)
+    return p.of(d) if p.of else d
+
+
+def _as_array(v, dtype: str, f):
+    if dtype == "int32":
+        return jnp.asarray(v, jnp.int32)
+    if dtype == "bool":
+        return jnp.asarray(bool(v))
+    if dtype == "floats":
+        return jnp.asarray(np.asarray(v, dtype=float).reshape(-1), f)
+    return jnp.asarray(v, f)

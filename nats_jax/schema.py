@@ -12,6 +12,7 @@ conf/experiment/) are overrides written by hand.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -53,11 +54,82 @@ def each(rule: Callable[[Any], bool], allowed: str, length: int | None = None) -
     return Check(ok, allowed)
 
 
-def key(default, doc: str = "", check: Check | None = None, item: type | None = None):
+class Param(NamedTuple):
+    """Where a key's value goes among the traced numbers (`types.Params`): the field, its
+    array type, and the conversions `config.make_params`, `config.build` and
+    `config.values_of` apply (each None: the value as it is)."""
+
+    field: str  # the Params field
+    dtype: str = "float"  # float (the default float dtype) | floats (a 1-d list) | int32 | bool
+    to: Callable | None = None  # make_params's argument -> the array's value
+    back: Callable | None = None  # the array's value (a NumPy scalar or array) -> the key's
+    arg: str | None = None  # make_params's keyword (None: the field's name)
+    of: Callable | None = None  # the key's value -> make_params's argument
+
+
+class SpecField(NamedTuple):
+    """Where a key's value goes in the program's structure (`types.Spec`), and back."""
+
+    field: str
+    to: Callable | None = None  # the key's value -> the Spec field's
+    back: Callable | None = None  # the Spec field's value -> the key's
+
+
+class Column(NamedTuple):
+    """A cell coordinate of the aggregated tables: its column name and its place among
+    the columns (`aggregate.CELL_KEYS`, in increasing `at`)."""
+
+    name: str
+    at: int
+
+
+def _inf_none(x):
+    return None if math.isinf(float(x)) else float(x)
+
+
+def none_to(value: float) -> Callable:
+    """None -> value (an 'off' that the program reads as +-inf)."""
+    return lambda v: value if v is None else v
+
+
+# The conversions of the keys whose config value is not the traced number itself.
+INF_IS_NONE = dict(to=none_to(math.inf), back=_inf_none)  # null = no limit
+SPEED = dict(
+    to=lambda v: 0.0 if not v else 1.0 / v,  # time per metre; 0: travel takes no time
+    back=lambda x: None if float(x) == 0 else 1.0 / float(x),
+)
+FAIL_TIMES = dict(
+    to=lambda v: [math.inf if t is None else t for t in v],
+    back=lambda x: tuple(_inf_none(t) for t in x.ravel()),
+)
+
+
+def _noise_model(one_sided) -> str:
+    return "one_sided" if one_sided else "gaussian"
+
+
+def key(
+    default,
+    doc: str = "",
+    check: Check | None = None,
+    item: type | None = None,
+    *,
+    spec: SpecField | str | None = None,
+    param: Param | str | None = None,
+    column: Column | None = None,
+):
     """A config key: its default, its documentation (a line of conf/config.yaml; a doc
     may hold several lines), its own rule `check` (applied by `config.check_keys`, with
-    every other key's, in one loop) and, for a list, the type of its elements."""
-    return field(default=default, metadata={"doc": doc, "check": check, "item": item})
+    every other key's, in one loop), for a list the type of its elements, and where its
+    value goes: the `Spec` field (`spec`) and/or the `Params` field (`param`, a traced
+    number) with their conversions, and its `column` as a cell coordinate of the
+    aggregated tables. A new traced number is one such entry plus its use."""
+    if isinstance(spec, str):
+        spec = SpecField(spec)
+    if isinstance(param, str):
+        param = Param(param)
+    meta = {"doc": doc, "check": check, "item": item, "spec": spec, "param": param}
+    return field(default=default, metadata={**meta, "column": column})
 
 
 def group(cls, doc: str = ""):
@@ -67,15 +139,24 @@ def group(cls, doc: str = ""):
 
 @dataclass(frozen=True)
 class PolicyConf:
-    name: str = key("nats", "a built-in (conf/policy/) or an importable module with make()")
+    name: str = key(
+        "nats",
+        "a built-in (conf/policy/) or an importable module with make()",
+        spec="policy",
+        column=Column("policy", 0),
+    )
 
 
 @dataclass(frozen=True)
 class GridConf:
-    n1: int = key(16, "columns (index l)", at_least(1, "an integer"))
-    n2: int = key(16, "rows (index h)", at_least(1, "an integer"))
-    cell_size: float = key(1.0, "metres per cell (travel)", above(0))
-    start_cell: int = key(0, "cell every agent stands on at time 0")
+    n1: int = key(
+        16, "columns (index l)", at_least(1, "an integer"), spec="n1", column=Column("n1", 1)
+    )
+    n2: int = key(
+        16, "rows (index h)", at_least(1, "an integer"), spec="n2", column=Column("n2", 2)
+    )
+    cell_size: float = key(1.0, "metres per cell (travel)", above(0), spec="cell_size")
+    start_cell: int = key(0, "cell every agent stands on at time 0", spec="start_cell")
 
 
 @dataclass(frozen=True)
@@ -97,27 +178,50 @@ class TerrainConf:
 
 @dataclass(frozen=True)
 class SimConf:
-    mode: str = key("async", "async | sync", one_of("async", "sync"))
-    jitter: float = key(
-        0.5, "task duration 1 + U(-jitter, jitter), jitter in [0, 1)", between(0, 1, hi_open=True)
+    mode: str = key(
+        "async", "async | sync", one_of("async", "sync"), spec="mode", column=Column("mode", 8)
     )
-    latency: float = key(0.0, "others see a measurement this long after it completes", at_least(0))
-    p_drop: float = key(0.0, "probability a measurement never reaches another agent", between(0, 1))
-    sense_time: float = key(1.0, "base task duration", above(0))
+    jitter: float = key(
+        0.5,
+        "task duration 1 + U(-jitter, jitter), jitter in [0, 1)",
+        between(0, 1, hi_open=True),
+        param="jitter",
+        column=Column("jitter", 9),
+    )
+    latency: float = key(
+        0.0,
+        "others see a measurement this long after it completes",
+        at_least(0),
+        param="latency",
+        column=Column("latency", 10),
+    )
+    p_drop: float = key(
+        0.0,
+        "probability a measurement never reaches another agent",
+        between(0, 1),
+        param="p_drop",
+        column=Column("p_drop", 11),
+    )
+    sense_time: float = key(1.0, "base task duration", above(0), param="sense_time")
     speed: float | None = key(
         None,
         "metres per time unit; null = travel takes no time (durations\n"
         "are sense_time * (1 + U(-jitter, jitter)) + distance / speed)",
         Check(lambda v: v > 0, "null (travel takes no time) or a number > 0"),
+        param=Param("inv_speed", arg="speed", **SPEED),
     )
     fail_rate: float = key(
-        0.0, "agents fail for good at Exponential(fail_rate) times (0: never)", at_least(0)
+        0.0,
+        "agents fail for good at Exponential(fail_rate) times (0: never)",
+        at_least(0),
+        param="fail_rate",
     )
     fail_times: tuple = key(
         (),
         "or at configured times, agents 0, 1, ... (null: never)",
         each(lambda t: t >= 0, "a list of times >= 0 (null: never fails)"),
         item=float,
+        param=Param("fail_times", "floats", **FAIL_TIMES),
     )
     J_max: int | None = key(
         None,
@@ -131,12 +235,15 @@ class SimConf:
         True,
         "refuse a run whose policy returned an action outside its table or\n"
         "with no valid slot, or decided from a non-finite belief (a flag per trial)",
+        spec="check_actions",
     )
     budget: float | None = key(
         None,
         "mission time (model §13): a task ending after it never completes, and\n"
         "the metrics repeat their last value; null = no limit (T measurements)",
         Check(lambda v: v > 0, "null (no limit) or a time > 0"),
+        param=Param("budget", **INF_IS_NONE),
+        column=Column("budget", 20),
     )
 
 
@@ -148,19 +255,29 @@ class NoiseConf:
         "one_sided",
         "one_sided (clipped, detector-like) | gaussian",
         one_of("one_sided", "gaussian"),
+        spec=SpecField("one_sided", to=lambda v: v == "one_sided", back=_noise_model),
+        param=Param("one_sided", "bool", of=lambda v: v == "one_sided"),
+        column=Column("noise_model", 7),
     )
-    sigma2: float | None = key(0.005, "band-0 noise variance", above(0))
+    sigma2: float | None = key(
+        0.005, "band-0 noise variance", above(0), param="sigma2", column=Column("sigma2", 5)
+    )
     band_scale: tuple | None = key(
         (1.0, 4.0, 9.0),
         "per-band variance multipliers",
         each(lambda x: x > 0, "a list of 3 finite numbers > 0", length=3),
         item=float,
+        param=Param("band_scale", "floats"),
+        column=Column("band_scale", 6),
     )
     samples: str | None = key(
         None, "a CSV of (distance, confidence) samples replaces sigma2/band_scale"
     )
     detect_threshold: float | None = key(
-        None, "readings y <= this are reported as 0 (model §13); null = off"
+        None,
+        "readings y <= this are reported as 0 (model §13); null = off",
+        param=Param("detect_threshold", to=none_to(-math.inf), back=_inf_none),
+        column=Column("detect_threshold", 21),
     )
 
 
@@ -173,6 +290,7 @@ class SensingConf:
         "pyramid (model §2) | region (model §11, sensing=region) | an importable\n"
         "module with make(spec, grid, visibility=None) -> Sensor (nats_jax.sensing);\n"
         "a sensor's own keys sit beside kind (region: sides, shapes)",
+        column=Column("sensing", 16),
     )
 
 
@@ -184,6 +302,7 @@ class TeamConf:
         "same",
         "same (every agent uses `sensing`, as without a team) | a team's name\n"
         "(conf/team/: ground_aerial); a team's J is the length of `agents`",
+        column=Column("team", 17),
     )
     agents: tuple = key(
         (), "sensor per agent slot: ground | aerial (model §13); empty for same", item=str
@@ -206,29 +325,43 @@ class WorldConf:
         "uniform (model §2) | stealthy (model §13: the 40% most concealed cells,\n"
         "by 1 / mean visibility; needs a terrain)",
         one_of("uniform", "stealthy"),
+        spec="targets",
+        column=Column("targets", 18),
     )
 
 
 @dataclass(frozen=True)
 class SBLConf:
-    a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances", above(0))
-    b: float = key(1.0, "", at_least(0))
-    gamma0: float = key(1.0e8, "EM starts from gamma = gamma0", above(0))
-    em_iters: int = key(30, "", at_least(0, "an integer"))
-    binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}")
+    a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances", above(0), param="a")
+    b: float = key(1.0, "", at_least(0), param="b")
+    gamma0: float = key(1.0e8, "EM starts from gamma = gamma0", above(0), param="gamma0")
+    em_iters: int = key(30, "", at_least(0, "an integer"), spec="em_iters")
+    binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}", spec="binarize")
 
 
 @dataclass(frozen=True)
 class RewardConf:
-    alpha: float = key(0.0, "travel weight; 0 = no travel term", at_least(0))
+    alpha: float = key(
+        0.0,
+        "travel weight; 0 = no travel term",
+        at_least(0),
+        param="alpha",
+        column=Column("alpha", 12),
+    )
     radius: float | None = key(
         None,
         "NATS candidates: actions within this many metres of the agent\n"
         "(the paper's local action set); null = every action (model §4)",
         Check(lambda v: v >= 0, "null (all actions) or metres >= 0"),
+        param=Param("radius", **INF_IS_NONE),
+        column=Column("radius", 13),
     )
     risk: float = key(
-        0.0, "STAR's visibility-risk weight w_v (model §13); 0 = no risk term", at_least(0)
+        0.0,
+        "STAR's visibility-risk weight w_v (model §13); 0 = no risk term",
+        at_least(0),
+        param="risk",
+        column=Column("risk", 19),
     )
 
 
@@ -256,14 +389,16 @@ class ObjectiveConf:
 class Config:
     """Default run = the paper's synthetic cell (16 x 16, k = 5, J = 4, sigma2 = 0.005)."""
 
-    k: int = key(5, "number of targets (0 <= k <= M)")
-    J: int = key(4, "agents", at_least(1, "an integer"))
-    T: int = key(128, "measurements per trial, all agents together (T >= J)")
+    k: int = key(
+        5, "number of targets (0 <= k <= M)", param=Param("k", "int32"), column=Column("k", 3)
+    )
+    J: int = key(4, "agents", at_least(1, "an integer"), column=Column("J", 4))
+    T: int = key(128, "measurements per trial, all agents together (T >= J)", spec="T")
     trials: int = key(
         40, "seeded trials; trial i uses fold_in(PRNGKey(seed), i)", at_least(1, "an integer")
     )
     seed: int = key(0)
-    mu_s: float = key(1.0, "target signal", above(0))
+    mu_s: float = key(1.0, "target signal", above(0), param="mu_s", column=Column("mu_s", 14))
     precision: str = key("float32", "float32 | float64", one_of("float32", "float64"))
     estimate: str = key(
         "policy",
@@ -272,6 +407,9 @@ class Config:
         "metric | llr = every cell's likelihood-ratio test of the pooled data\n"
         "under the world's noise model, clip masses exact (nats_jax/llr.py)",
         one_of("policy", "llr"),
+        spec="estimate",
+        param=Param("llr", "bool", of=lambda v: v == "llr"),
+        column=Column("estimate", 15),
     )
     policy: PolicyConf = group(PolicyConf)
     grid: GridConf = group(GridConf)
@@ -397,6 +535,25 @@ def leaves(node=None, prefix: str = ""):
             yield from leaves(v, f"{prefix}{f.name}.")
         else:
             yield f"{prefix}{f.name}", f
+
+
+def param_keys() -> list[tuple[str, Param]]:
+    """(dotted key, Param) of every key that sets a traced number, in schema order: what
+    `config.make_params` takes and `config.values_of` reads back."""
+    return [(k, f.metadata["param"]) for k, f in leaves() if f.metadata.get("param")]
+
+
+def spec_keys() -> list[tuple[str, SpecField]]:
+    """(dotted key, SpecField) of every key that sets a `Spec` field directly (J, the
+    terrain, the team and the sensor, which take several keys, are `config.build`'s)."""
+    return [(k, f.metadata["spec"]) for k, f in leaves() if f.metadata.get("spec")]
+
+
+def cell_columns() -> dict[str, str]:
+    """Column name -> dotted key of every cell coordinate of the aggregated tables,
+    in column order."""
+    cols = [(f.metadata["column"], k) for k, f in leaves() if f.metadata.get("column")]
+    return {c.name: k for c, k in sorted(cols, key=lambda ck: ck[0].at)}
 
 
 def number_type(dotted: str) -> type:
