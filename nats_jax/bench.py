@@ -27,7 +27,6 @@ import time
 # --scaling: (grid side, trials) for NATS, and the grids every policy runs on.
 SCALING_NATS = [(8, 1024), (16, 1024), (32, 256), (64, 64), (128, 16)]
 SCALING_ALL = [(16, 1024), (64, 64)]
-POLICIES = ["nats", "nats_flat", "rnd", "point", "ig", "bints", "rsi"]
 # --scaling region: (grid side, sensing.sides, T, trials), region NATS async J = 4, k = 5.
 SCALING_REGION = [
     (8, [1, 2, 4, 8], 64, 256),
@@ -187,8 +186,10 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
 def scaling(repeats: int, log=print) -> list[dict]:
     """NATS over SCALING_NATS and every policy over SCALING_ALL, each row in a fresh
     process (its own compile and peak RSS)."""
+    from nats_jax.policies import available  # every built-in (conf/policy/), none by hand
+
     rows = [("nats", g, n) for g, n in SCALING_NATS]
-    rows += [(p, g, n) for g, n in SCALING_ALL for p in POLICIES if p != "nats"]
+    rows += [(p, g, n) for g, n in SCALING_ALL for p in available() if p != "nats"]
     out = []
     for pol, g, n in rows:
         cmd = [

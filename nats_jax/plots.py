@@ -64,46 +64,62 @@ STYLE = {
     "ig": ("IG", "tab:orange"),
     "point": ("Point", "tab:gray"),
     "rnd": ("Rnd", "tab:green"),
+    "star": ("STAR", "tab:olive"),
 }
 
 
 LLR = " +llr"  # suffix of a line whose cells score the llr estimate (`estimate: llr`)
-REGION = " +region"  # suffix of a line of region sensing cells (`sensing=region`)
+SENSOR = " +"  # separates a line's policy from its sensor, where not the default sensor
+
+
+def _default_sensor() -> str:
+    from nats_jax import schema
+
+    return schema.DEFAULTS.sensing.kind
 
 
 def _line(row: dict) -> str:
-    """The figure line of a table row: its policy, with LLR appended for the llr
-    estimate and REGION for region sensing."""
+    """The figure line of a table row: its policy, with " +<sensor>" appended for cells
+    of a sensor other than the default (`sensing=region`: " +region") and LLR for the
+    llr estimate."""
+    sensor = row.get("sensing")
+    other = sensor and sensor != _default_sensor()
     return (
         row["policy"]
-        + (REGION if row.get("sensing") == "region" else "")
+        + (f"{SENSOR}{sensor}" if other else "")
         + (LLR if row.get("estimate") == "llr" else "")
     )
 
 
-def _base(line: str) -> str:
-    return line.removesuffix(LLR).removesuffix(REGION)
+def _parts(line: str) -> tuple[str, str | None, bool]:
+    """(policy, sensor or None for the default, llr) of a figure line."""
+    llr = line.endswith(LLR)
+    rest = line.removesuffix(LLR)
+    policy, _, sensor = rest.partition(SENSOR)
+    return policy, sensor or None, llr
 
 
 def _style(line: str):
-    """(label, colour, line style): a policy's own; the same colour dashed for the llr
-    estimate, dotted for region sensing."""
-    label, color = STYLE.get(_base(line), (_base(line), None))
+    """(label, colour, line style): a policy's own; the same colour dotted for a sensor
+    other than the default, dashed for the llr estimate."""
+    policy, sensor, llr = _parts(line)
+    label, color = STYLE.get(policy, (policy, None))
     ls = "-"
-    if REGION in line:
-        label, ls = f"{label}, region sensing", ":"
-    if line.endswith(LLR):
+    if sensor:
+        label, ls = f"{label}, {sensor} sensing", ":"
+    if llr:
         label, ls = f"{label}, LLR estimate", "--" if ls == "-" else "-."
     return label, color, ls
 
 
 def _order(lines):
-    """Policies in STYLE's order (others after, by name), each before its llr line."""
+    """Policies in STYLE's order (others after, by name), each before its other-sensor
+    and llr lines."""
     known = list(STYLE)
 
     def key(line):
-        b = _base(line)
-        return (known.index(b) if b in known else len(known), b, REGION in line, line.endswith(LLR))
+        b, sensor, llr = _parts(line)
+        return (known.index(b) if b in known else len(known), b, sensor or "", llr)
 
     return sorted(set(lines), key=key)
 
