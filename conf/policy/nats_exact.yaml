@@ -1,4 +1,4 @@
 # NATS-exact: NATS's Thompson sample and expected-error decision from a
 # Bernoulli belief with the world's exact likelihood (one-sided clip masses or Gaussian,
-# depth-aware bands) and a target fraction learned by EM (Beta(21, 81) prior, mode 0.2; k unknown).
+# depth-aware bands) and a target fraction learned by EM (Beta(2, 2) prior, mode 1/2; k unknown).
 name: nats_exact
