@@ -40,8 +40,8 @@ from nats_jax.store import REPORT_ONLY, atomic_text
 # `column=` of its schema entry). team.kind: the team's name stands for its agents,
 # scales and speeds.
 CELL_KEYS = schema.cell_columns()
-THRESHOLDS = (0.5, 0.7)
-KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")
+THRESHOLDS = schema.THRESHOLDS
+KINDS = schema.AGGREGATE_KINDS
 
 
 class AggregateError(ValueError):

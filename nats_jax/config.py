@@ -462,12 +462,11 @@ def _reporting(cfg, T: int):
         )
     figure = _get(cfg, "figure")
     _check(figure is None or isinstance(figure, bool), "figure", figure, "null, true, false")
-    from nats_jax.aggregate import KINDS, THRESHOLDS
-
+    kinds, levels = schema.AGGREGATE_KINDS, schema.THRESHOLDS
     kind = _get(cfg, "aggregate.kind")
-    _check(kind in KINDS, "aggregate.kind", kind, ", ".join(KINDS))
+    _check(kind in kinds, "aggregate.kind", kind, ", ".join(kinds))
     thr = _num(cfg, "aggregate.threshold")
-    _check(thr in THRESHOLDS, "aggregate.threshold", thr, ", ".join(map(str, THRESHOLDS)))
+    _check(thr in levels, "aggregate.threshold", thr, ", ".join(map(str, levels)))
     paired = _get(cfg, "aggregate.paired")
     two = isinstance(paired, Sequence) and not isinstance(paired, str) and len(paired) == 2
     _check(

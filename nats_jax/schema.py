@@ -365,6 +365,10 @@ class RewardConf:
     )
 
 
+AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")  # figures
+THRESHOLDS = (0.5, 0.7)  # the recovery levels the tables report times to
+
+
 @dataclass(frozen=True)
 class AggregateConf:
     kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise")
