@@ -6,8 +6,11 @@ name the module,
     PYTHONPATH=examples nats-sim policy=ucb_search
     PYTHONPATH=examples nats-sim -m policy=nats,ucb_search k=1,5
 
-Like every policy it is a module with `make(spec, grid, visibility=None) -> Policy`
-(see `nats_jax.types.Policy` and the README's "Writing a policy").
+Like every policy it is a module with `make(spec, sensor) -> Policy` (see
+`nats_jax.types.Policy` and the README's "Writing a policy"), built on the sensor it
+acts with: its actions, its belief model and its band variances. It reads per-cell
+sums (`needs="cells"`: one-hot sensors, the pyramid or examples/disc_sensor.py) and
+declares how its lines show in figures (`label`, `color`).
 
 The rule: the value of a reading of cell c at band variance s is the optimistic signal
 `mu_c + KAPPA * sqrt(V_c)` weighted by the Kalman gain `V_c / (V_c + s)`, the share of
@@ -22,26 +25,31 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from nats_jax import reward
-from nats_jax.policies.nats import sbl_belief, sbl_estimate
+from nats_jax import reward, sbl
+from nats_jax.sensing import Sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View, policy
-from nats_jax.world import N_BANDS, Grid, fov_table
+from nats_jax.world import N_BANDS
 
 KAPPA = 1.0  # weight of the uncertainty bonus
 
 
-def make(spec: Spec, grid: Grid, visibility=None, kappa: float = KAPPA) -> Policy:
-    table = fov_table(grid, visibility)  # the 4 M pyramid actions (occlusion applied)
-    view_sum = reward.make_view_sum(table, grid, N_BANDS)  # (M, B) table -> (A,) sums
+def make(spec: Spec, sensor: Sensor, kappa: float = KAPPA) -> Policy:
+    table, model = sensor.table, sensor.model  # the pyramid: 4 M views, occlusion applied
+    view_sum = pyramid.view_sum(sensor.grid, table, N_BANDS)  # (M, B) table -> (A,) sums
     valid = jnp.asarray(table.any_valid)
-
-    def belief_var(params: Params):  # (B,) band variances the belief assumes
-        return params.band_var
 
     def decide(key, view: View, post, params: Params):
         mu, var, _ = post  # SBL posterior (M,) each, of this agent's visible data
-        gain = var[:, None] / (var[:, None] + belief_var(params)[None, :])  # (M, B)
+        s = sensor.belief_var(params)  # (B,) band variances the belief assumes
+        gain = var[:, None] / (var[:, None] + s[None, :])  # (M, B)
         value = (mu + kappa * jnp.sqrt(var))[:, None] * gain
         return reward.argmax_first(jnp.where(valid, view_sum(value), -jnp.inf))
 
-    return policy(table, sbl_belief(spec), decide, sbl_estimate, belief_var)
+    def estimate(post, params: Params):
+        return sbl.support_estimate(model.mean(post))
+
+    return policy(
+        table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
+        needs="cells",  # the posterior is (mu, V, gamma) of per-cell sums
+        label="UCB", color="tab:pink",
+    )  # fmt: skip

@@ -70,7 +70,7 @@ def plan(configs: list[dict]) -> list[Group]:
         run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
-        noise = spec.one_sided if _static_noise_model(spec.policy) else None
+        noise = spec.one_sided if _static_noise_model(spec) else None
         key = (
             dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=noise, estimate=None),
             run.trials,
@@ -96,21 +96,18 @@ def plan(configs: list[dict]) -> list[Group]:
     ]
 
 
-def _static_noise_model(policy: str) -> bool:
-    """The policy's module sets STATIC_NOISE_MODEL: its cells keep one program per noise
-    model, where with the model traced its arrays were not bit for bit the static
-    program's (a select of both models' readings changes how XLA fuses and rounds the
-    policy's transcendental terms: nats_exact's error table, rsi under Gaussian noise in
-    experiment=noise_robustness)."""
-    import importlib
+def _static_noise_model(spec: Spec) -> bool:
+    """The cell's policy declares `static_noise_model` (`Policy.static_noise_model`): its
+    cells keep one program per noise model, where with the model traced its arrays were
+    not bit for bit the static program's (a select of both models' readings changes how
+    XLA fuses and rounds the policy's transcendental terms: nats_exact's error table,
+    rsi under Gaussian noise in experiment=noise_robustness). Read from the policy built
+    on the cell's spec (`policies.declared`, once per spec): plan runs before any program
+    is built, and building a policy is cheap, so the declaration stays on the Policy
+    rather than in a second place (a config key, a module constant) read here."""
+    from nats_jax.policies import declared
 
-    from nats_jax.policies import module_name
-
-    try:
-        module = importlib.import_module(module_name(policy))
-    except ImportError:
-        return False
-    return bool(getattr(module, "STATIC_NOISE_MODEL", False))
+    return bool(declared(spec).static_noise_model)
 
 
 def _same(values):

@@ -141,7 +141,7 @@ def guard(pol, name: str, M: int):
     Values pass through unchanged."""
 
     def guarded(fn, label, check=None):
-        @functools.wraps(fn)  # keeps the function's attributes (belief.uses_clip)
+        @functools.wraps(fn)  # keeps the function's name and attributes
         def call(*args, **kwargs):
             try:
                 out = fn(*args, **kwargs)

@@ -380,8 +380,7 @@ def _policies_allowed() -> str:
     from nats_jax.policies import available
 
     return (
-        f"{', '.join(available())}, or an importable module exposing "
-        f"make(spec, grid, visibility=None) -> Policy"
+        f"{', '.join(available())}, or an importable module exposing make(spec, sensor) -> Policy"
     )
 
 

@@ -54,7 +54,7 @@ class State(NamedTuple):
     The per-agent received sums exist only where decisions read them (Simulator
     `visible="received"`), the history only where it is kept (`visible="history"`,
     `keep_history`, or a sensor without running sums), the clip evidence only for the
-    llr estimate (`spec.estimate`) or a belief that reads it (`belief.uses_clip`, e.g.
+    llr estimate (`spec.estimate`) or a belief that reads it (`Policy.clip`, e.g.
     nats_exact; per agent `rx_clip` where decisions read received sums); otherwise those
     fields have a leading axis of length 0.
     """
@@ -183,9 +183,9 @@ class Simulator:
         self.model = self.sensor.model
         if self.llr or self.both:
             require(self.sensor, "cells", "estimate=llr")
-        # A belief that reads the clip evidence (`belief.uses_clip`, nats_exact) is called
+        # A belief that reads the clip evidence (`Policy.clip`, nats_exact) is called
         # belief(*stats, params, clip), and its View carries the agent's clip sums.
-        self.clip_belief = bool(getattr(self.policy.belief, "uses_clip", False))
+        self.clip_belief = bool(self.policy.clip)
         if self.clip_belief:
             require(self.sensor, "cells", f"policy {spec.policy!r}")
         self.keep_clip = self.llr or self.both or self.clip_belief
@@ -678,27 +678,3 @@ def make(
         estimate=sim.estimate,
         sensor=sim.sensor,
     )
-
-
-# Names that moved out of this module when the runtime layer was split by concern.
-_MOVED = {
-    "program": "programs",
-    "Program": "programs",
-    "stack_params": "programs",
-    "SHARED": "programs",
-    "CELL_AXES": "programs",
-    "run_cell": "runner",
-    "run_cells": "runner",
-    "CellResult": "runner",
-    "bytes_per_trial": "runner",
-    "trace_trial": "trace",
-    "Trace": "trace",
-}
-
-
-def __getattr__(name):  # `simulate.run_cell` and the like keep working
-    if name in _MOVED:
-        import importlib
-
-        return getattr(importlib.import_module(f"nats_jax.{_MOVED[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

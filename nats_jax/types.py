@@ -125,7 +125,7 @@ class View(NamedTuple):
     agent: jax.Array  # int32 (): agent index j
     count: jax.Array  # int32 (): decisions this agent made before this one
     clip: Any = None  # (M,) clip evidence of the visible readings (llr.clip_evidence), for
-    #                   a belief that reads it (`belief.uses_clip`); None otherwise
+    #                   a belief that reads it (`Policy.clip`); None otherwise
 
     @property
     def prec(self) -> jax.Array:
@@ -179,9 +179,12 @@ class Policy(NamedTuple):
     simulator passes the pooled posterior when the deciding agent sees all data
     (latency 0, no drops), so one posterior serves the metric and the decision; with
     belief None they compute it. Build one with `policy(...)`. A policy module
-    (built-in or external) exposes `make(spec, sensor) -> Policy` (or, the older form,
-    `make(spec, grid, visibility=None)` over one-hot views: it gets the spec's sensor
-    rebuilt on its own table).
+    (built-in or external) exposes `make(spec, sensor) -> Policy`.
+
+    The last fields are what the policy declares of itself, in this one place: what it
+    needs (`needs`, `clip`, `static_noise_model`: read by the simulator, the sensor
+    check and the sweep's batching) and how it shows (`label`, `color`: read by the
+    figures). They do not depend on the cell (`nats_jax.policies.declared`).
     """
 
     table: ActionTable  # candidate actions (the sensor's table)
@@ -191,6 +194,12 @@ class Policy(NamedTuple):
     belief_var: BeliefVar
     sensor: Any = None  # the nats_jax.sensing.Sensor it acts with (None: the spec's)
     needs: str | None = None  # statistics family its belief reads ("cells"; None: any)
+    clip: bool = False  # the belief reads the clip evidence: belief(*stats, params, clip),
+    #                     and its View carries the agent's clip sums (View.clip)
+    static_noise_model: bool = False  # one program per noise model in a sweep (batch.plan):
+    #                                   with the model traced its arrays would differ
+    label: str | None = None  # its name in figures (None: the policy's name)
+    color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
 
 
 def policy(
@@ -202,11 +211,15 @@ def policy(
     *,
     sensor=None,
     needs: str | None = None,
+    static_noise_model: bool = False,
+    label: str | None = None,
+    color: str | None = None,
 ) -> Policy:
     """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
     the belief b = belief_fn(*stats, params); it is computed when the caller passes none.
     sensor: the Sensor the policy acts with (`nats_jax.sensing`; its table is `table`);
-    needs: "cells" where the belief reads per-cell sums (refused with other sensors)."""
+    needs: "cells" where the belief reads per-cell sums (refused with other sensors);
+    static_noise_model, label, color: the `Policy` fields of those names."""
 
     def decide(key, view: View, params, belief=None):
         b = belief_fn(*view.stats, params) if belief is None else belief
@@ -223,4 +236,7 @@ def policy(
         belief_var=belief_var,
         sensor=sensor,
         needs=needs,
+        static_noise_model=static_noise_model,
+        label=label,
+        color=color,
     )

@@ -25,8 +25,8 @@ WRAPPER = '''"""NATS through an external module: must reproduce policy=nats bit 
 from nats_jax.policies import nats
 
 
-def make(spec, grid, visibility=None):
-    return nats.make(spec, grid, visibility)
+def make(spec, sensor):
+    return nats.make(spec, sensor)._replace(label="NATS (wrapped)", color="tab:pink")
 '''
 
 
@@ -78,7 +78,7 @@ def test_external_wrapper_reproduces_builtin(wrapper):
     [
         (None, "no_such_module.policy", "cannot be imported"),
         ("x = 1\n", "nomake", "has no function make"),
-        ("def make(spec, grid, visibility=None):\n    return 3\n", "badmake", "returned int"),
+        ("def make(spec, sensor):\n    return 3\n", "badmake", "returned int"),
         ("import no_such_dependency\n", "badimport", "No module named 'no_such_dependency'"),
     ],
 )

@@ -18,8 +18,8 @@ import pytest
 
 from nats_jax.config import make_params
 from nats_jax.policies import available, bints, make_policy, rsi
+from nats_jax.runner import run_cell
 from nats_jax.sensing import CellStats
-from nats_jax.simulate import run_cell
 from nats_jax.types import Policy, Spec, View
 from nats_jax.world import fov_table, make_grid
 

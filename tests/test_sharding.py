@@ -17,7 +17,7 @@ import sys
 import jax
 import numpy as np
 from nats_jax.config import make_params
-from nats_jax.simulate import run_cells
+from nats_jax.runner import run_cells
 from nats_jax.types import Spec
 
 assert jax.local_device_count() == int(sys.argv[2]), jax.devices()
@@ -34,7 +34,7 @@ import sys
 import jax
 import numpy as np
 from nats_jax import config
-from nats_jax.simulate import run_cells
+from nats_jax.runner import run_cells
 
 assert jax.local_device_count() == int(sys.argv[2]), jax.devices()
 run = config.build({"grid": {"n1": 6, "n2": 6}, "T": 12, "k": 2, "J": 2,

@@ -127,7 +127,7 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
 
 
 def test_a_policy_with_a_static_noise_model_keeps_a_program_per_model():
-    """nats_exact (and rsi) set STATIC_NOISE_MODEL: with the model traced their arrays
+    """nats_exact (and rsi) declare static_noise_model: with the model traced their arrays
     were not bit for bit the static program's (nats_exact's error table rounds its
     normal tails differently in a select of two fused sides), so their cells keep one
     program per noise model; the estimate is still traced."""

@@ -49,7 +49,7 @@ def refused(sim, capsys, tmp_path, *args):
         ("nan", "at trial 0, agent 0, after 0 measurements: decided from a belief that is not"),
         # A float action: a 56-line traceback; make() raising: 29 lines (exit 1).
         ("float", "policy module 'bad_float': decide returned float32 (), not an integer"),
-        ("make_raises", "make(spec, grid, visibility) raised RuntimeError: no such sensor"),
+        ("make_raises", "make(spec, sensor) raised RuntimeError: no such sensor"),
         ("decide_raises", "decide(key, view, params, belief) raised ValueError: decide is not"),
         # A float support compared with the truth elementwise, silently, before.
         ("estimate_float", "estimate(prec, hy, params, belief) returned float32 (12,), not a "),

@@ -3,16 +3,18 @@
 Module `nats_jax.policies.<name>` exposes `make(spec, sensor) -> Policy`: it is built on
 the sensor it acts with (`nats_jax.sensing`), so one module serves every sensor. Any
 other importable module that exposes a `make` is an external policy:
-`policy.name=<dotted.module>` (or `policy=<dotted.module>`) runs it; the older form
-`make(spec, grid, visibility=None)` over one-hot views keeps working (`attach`).
-A policy whose belief reads per-cell sums declares it (`NEEDS = "cells"` in its module,
-`Policy.needs`: BinTS, RSI), and `sensing.require` refuses it with any other sensor, in
-one line.
+`policy.name=<dotted.module>` (or `policy=<dotted.module>`) runs it.
+What a policy needs and how it shows are fields of the Policy its `make` returns,
+declared there once (`needs`, `clip`, `static_noise_model`, `label`, `color`; see
+`nats_jax.types.Policy`): a policy whose belief reads per-cell sums says
+`needs="cells"` (BinTS, RSI, nats_exact) and `sensing.require` refuses it with any
+other sensor, in one line. Code that has no cell's policy at hand (the figures, a
+sweep's batching) reads them from `declared`.
 """
 
 from __future__ import annotations
 
-import inspect
+import functools
 from importlib import resources
 
 from nats_jax import sensing
@@ -32,33 +34,23 @@ def module_name(name: str) -> str:
     return f"nats_jax.policies.{name}" if name in available() else name
 
 
-def _takes_sensor(make) -> bool:
-    """make(spec, sensor, ...) rather than the older make(spec, grid, visibility=None)."""
-    try:
-        params = list(inspect.signature(make).parameters)
-    except (TypeError, ValueError):
-        return False
-    return len(params) >= 2 and params[1] == "sensor"
-
-
 def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
     """The policy of `spec.policy` built on `sensor` (default: the spec's,
     `sensing.load`); PolicyError (one line naming the module) when it cannot be
     imported, has no `make`, its `make` returns something that is not a Policy, or it
     cannot act with the sensor (`attach`)."""
     name = module_name(spec.policy)
-    module, make = module_make(name, "policy", PolicyError, "make(spec, sensor) -> Policy")
+    _, make = module_make(name, "policy", PolicyError, "make(spec, sensor) -> Policy")
     if sensor is None:
         sensor = sensing.load(spec, grid, visibility)
-    _require(sensor, getattr(module, "NEEDS", None), spec)
-    takes = _takes_sensor(make)
     try:
-        pol = make(spec, sensor) if takes else make(spec, grid, visibility)
+        pol = make(spec, sensor)
+    except sensing.SensorError as e:  # the policy refuses the sensor, in its own words
+        raise PolicyError(str(e)) from None
     except Exception as e:  # the policy's own code: one line naming it, not a traceback
         text = str(e).strip().splitlines()
-        args = "spec, sensor" if takes else "spec, grid, visibility"
         raise PolicyError(
-            f"policy module {name!r}: make({args}) raised "
+            f"policy module {name!r}: make(spec, sensor) raised "
             f"{type(e).__name__}: {text[0] if text else ''}"
         ) from None
     if not (
@@ -78,8 +70,9 @@ def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
 def attach(pol: Policy, spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
     """`pol` with the sensor it acts with: its own, or the spec's (`sensor`, else
     `sensing.load`) rebuilt on the policy's table where the policy made its own table of
-    one-hot views (the older `make(spec, grid, visibility)`). The one place a policy's
-    declared statistics (`Policy.needs`) meet the sensor's: PolicyError on a mismatch."""
+    one-hot views (a Policy handed to `simulate.make` without a sensor). The one place a
+    policy's declared statistics (`Policy.needs`) meet the sensor's: PolicyError on a
+    mismatch."""
     if pol.sensor is None:
         sensor = sensor if sensor is not None else sensing.load(spec, grid, visibility)
         if pol.table is not sensor.table:
@@ -99,3 +92,22 @@ def _require(sensor, needs, spec: Spec):
         sensing.require(sensor, needs, f"policy {spec.policy!r}")
     except sensing.SensorError as e:
         raise PolicyError(str(e)) from None
+
+
+@functools.lru_cache(maxsize=64)
+def declared(spec: Spec) -> Policy:
+    """The policy of `spec` (`make_policy`, on the spec's own grid and terrain), built
+    once per spec, for what it declares of itself (`Policy.needs`, `clip`,
+    `static_noise_model`, `label`, `color`) where no cell's policy is at hand: a sweep's
+    batching (`batch.plan`, before any program is built) and the figures (on
+    `Spec(policy=name)`). Building one is cheap (the sensor's tables and the policy's
+    closures, no compile), so the declarations live only on the Policy, beside the code
+    they describe, and are read nowhere else. PolicyError / SensorError as make_policy."""
+    from nats_jax.world import make_grid
+
+    visibility = None
+    if spec.terrain is not None:
+        from nats_jax.terrain import for_spec
+
+        visibility = for_spec(spec.terrain)[1]
+    return make_policy(spec, make_grid(spec.n1, spec.n2, spec.cell_size), visibility)

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from jax.scipy.special import ndtr
 
 from nats_jax import reward
-from nats_jax.sensing import Sensor, as_sensor, pyramid
+from nats_jax.sensing import Sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import N_BANDS
 
@@ -71,11 +71,7 @@ def error_table(beta_t, lo, band_var, mu_s):
     return after - cur
 
 
-NEEDS = "cells"  # the belief reads per-cell sums (refused with other sensors)
-
-
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
-    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
+def make(spec: Spec, sensor: Sensor) -> Policy:
     table, grid = sensor.table, sensor.grid
     M = grid.M
     view_sum = pyramid.view_sum(grid, table, N_BANDS)
@@ -94,4 +90,8 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     def estimate(lo, params: Params):
         return lo > 0
 
-    return policy(table, belief, decide, estimate, belief_var, sensor=sensor, needs=NEEDS)
+    return policy(
+        table, belief, decide, estimate, belief_var, sensor=sensor,
+        needs="cells",  # the belief reads per-cell sums (refused with other sensors)
+        label="BinTS", color="tab:purple",
+    )  # fmt: skip

@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor, as_sensor
+from nats_jax.sensing import Sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
@@ -29,8 +29,7 @@ def gain_table(var, band_var):
     return 0.5 * jnp.log1p(var[:, None] / band_var[None, :])
 
 
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
-    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
+def make(spec: Spec, sensor: Sensor) -> Policy:
     model = sensor.model
     valid = jnp.asarray(sensor.table.any_valid)
 
@@ -41,4 +40,7 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     def estimate(post, params: Params):
         return sbl.support_estimate(model.mean(post))
 
-    return policy(sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor)
+    return policy(
+        sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
+        label="IG", color="tab:orange",
+    )  # fmt: skip

@@ -17,14 +17,14 @@ import jax
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor, as_sensor, team
+from nats_jax.sensing import Sensor, team
 from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import ActionTable
 
 
 def sbl_belief(spec: Spec):
     """belief(prec, hy, params) -> (mu, var, gamma): the SBL posterior (model §3) of
-    per-cell sums (for policies of the older form that build their own table)."""
+    per-cell sums (for a policy that builds its own table of one-hot views)."""
 
     def belief(prec, hy, params: Params):
         return sbl.posterior_diag(
@@ -103,14 +103,10 @@ def risk_of(spec: Spec, sensor: Sensor):
     return risk
 
 
-def make(
-    spec: Spec, sensor: Sensor, visibility=None, *, flat_noise: bool = False, star: bool = False
-) -> Policy:
-    """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`). A Grid for
-    `sensor` (the older make(spec, grid, visibility)) means the spec's sensor on it.
-    With `reward.risk` > 0 the score has STAR's risk term (model §13); star: STAR, the
-    risk term always, with weight reward.risk or 1 where it is 0."""
-    sensor = as_sensor(spec, sensor, visibility)
+def make(spec: Spec, sensor: Sensor, *, flat_noise: bool = False, star: bool = False) -> Policy:
+    """NATS over the sensor's actions (`parts`; flat_noise: `nats_flat`). With
+    `reward.risk` > 0 the score has STAR's risk term (model §13); star: STAR, the risk
+    term always, with weight reward.risk or 1 where it is 0."""
     p = parts(spec, sensor, flat_noise=flat_noise)
     mean = sensor.model.mean
     risk = risk_of(spec, sensor)
@@ -138,4 +134,7 @@ def make(
     def estimate(post, params: Params):
         return sbl.support_estimate(mean(post))
 
-    return policy(p.table, p.belief, decide, estimate, p.belief_var, sensor=sensor)
+    return policy(
+        p.table, p.belief, decide, estimate, p.belief_var, sensor=sensor,
+        label="NATS", color="tab:blue",  # nats_flat and star show as themselves
+    )  # fmt: skip

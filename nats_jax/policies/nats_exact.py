@@ -64,7 +64,7 @@ Estimate (model §8's "each policy's own"): the posterior support lo > 0 of the 
 data (rho learned from them too).
 
 Statistics. The belief reads the clip evidence, so the simulator keeps it per agent
-(`belief.uses_clip`, View.clip) and calls belief(prec, hy, params, clip).
+(`Policy.clip`, View.clip) and calls belief(prec, hy, params, clip).
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ import jax.numpy as jnp
 from jax.scipy.special import ndtr
 
 from nats_jax import llr, reward
-from nats_jax.sensing import Sensor, as_sensor, pyramid
+from nats_jax.sensing import Sensor, pyramid
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import N_BANDS, noise_one_sided
 
@@ -154,15 +154,10 @@ def error_table(beta_t, lo, band_var, mu_s, one_sided: bool):
     return sample + pi * e1 + (1.0 - pi) * e0 - current_error(beta_t, lo)[:, None]
 
 
-NEEDS = "cells"  # the belief reads per-cell sums and clip evidence (one-hot readings)
-STATIC_NOISE_MODEL = True  # one program per noise model (batch.plan): not traced
-
-
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
+def make(spec: Spec, sensor: Sensor) -> Policy:
     """NATS-exact over the sensor's one-hot actions (module docstring). Its belief is
-    belief(prec, hy, params, clip) -> (lo, rho) and carries `uses_clip`: the simulator
+    belief(prec, hy, params, clip) -> (lo, rho) and it declares `clip`: the simulator
     keeps the clip evidence and passes it (View.clip)."""
-    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
     table, grid = sensor.table, sensor.grid
     view_sum = pyramid.view_sum(grid, table, N_BANDS)
     valid = jnp.asarray(table.any_valid)
@@ -173,8 +168,6 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
 
     def belief(prec, hy, params: Params, clip=None):
         return posterior(prec, hy, params, clip)
-
-    belief.uses_clip = True  # the simulator keeps the clip evidence and passes it
 
     def decide(key, view: View, params: Params, post=None):
         lo, _ = belief(view.prec, view.hy, params, view.clip) if post is None else post
@@ -199,5 +192,9 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
         estimate=estimate,
         belief_var=belief_var,
         sensor=sensor,
-        needs=NEEDS,
+        needs="cells",  # the belief reads per-cell sums and clip evidence (one-hot readings)
+        clip=True,  # the simulator keeps the clip evidence and passes it
+        static_noise_model=True,  # one program per noise model (batch.plan): not traced
+        label="NATS-exact",
+        color="tab:brown",
     )

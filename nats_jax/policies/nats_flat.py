@@ -9,5 +9,6 @@ from nats_jax.sensing import Sensor
 from nats_jax.types import Policy, Spec
 
 
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
-    return nats.make(spec, sensor, visibility, flat_noise=True)
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    pol = nats.make(spec, sensor, flat_noise=True)
+    return pol._replace(label="NATS (noise-unaware)", color="tab:cyan")

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import sbl
-from nats_jax.sensing import Sensor, SensorError, as_sensor
+from nats_jax.sensing import Sensor, SensorError
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
@@ -34,8 +34,7 @@ def boustrophedon(n1: int, n2: int) -> np.ndarray:
     return rows.reshape(-1).astype(np.int32)
 
 
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
-    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
+def make(spec: Spec, sensor: Sensor) -> Policy:
     if sensor.point is None:
         raise SensorError(
             f"policy 'point' needs single-cell actions; sensor {sensor.name!r} has none"
@@ -54,4 +53,7 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     def estimate(post, params: Params):
         return sbl.support_estimate(model.mean(post))
 
-    return policy(sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor)
+    return policy(
+        sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
+        label="Point", color="tab:gray",
+    )  # fmt: skip

@@ -18,12 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor, as_sensor, team
+from nats_jax.sensing import Sensor, team
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
-    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
+def make(spec: Spec, sensor: Sensor) -> Policy:
     model = sensor.model
     valid = np.flatnonzero(sensor.table.any_valid)
     # A table without valid actions is rejected at config validation; keep shapes legal.
@@ -39,4 +38,7 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     def estimate(post, params: Params):
         return sbl.support_estimate(model.mean(post))
 
-    return policy(sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor)
+    return policy(
+        sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
+        label="Rnd", color="tab:green",
+    )  # fmt: skip

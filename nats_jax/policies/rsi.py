@@ -61,13 +61,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward
-from nats_jax.sensing import Sensor, as_sensor, pyramid, team
+from nats_jax.sensing import Sensor, pyramid, team
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
-
-
-STATIC_NOISE_MODEL = True  # one program per noise model (batch.plan): not traced
 
 
 def scores(prec, hy, mu_s):
@@ -132,11 +129,7 @@ def info_gain(p1, lam, sigma):
     return -p0 * t0 - p1 * t1
 
 
-NEEDS = "cells"  # the belief reads per-cell sums (refused with other sensors)
-
-
-def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
-    sensor = as_sensor(spec, sensor, visibility)  # or the older (spec, grid, visibility)
+def make(spec: Spec, sensor: Sensor) -> Policy:
     table, grid = sensor.table, sensor.grid
     # The view's mass ignores bands: sum pi over the valid cells (a one-band table).
     view_mass = pyramid.view_sum(grid, table._replace(band=np.zeros_like(table.band)), 1)
@@ -157,4 +150,9 @@ def make(spec: Spec, sensor: Sensor, visibility=None) -> Policy:
     def estimate(post, params: Params):
         return post[0]
 
-    return policy(table, belief, decide, estimate, belief_var, sensor=sensor, needs=NEEDS)
+    return policy(
+        table, belief, decide, estimate, belief_var, sensor=sensor,
+        needs="cells",  # the belief reads per-cell sums (refused with other sensors)
+        static_noise_model=True,  # one program per noise model (batch.plan): not traced
+        label="RSI", color="tab:red",
+    )  # fmt: skip

@@ -14,4 +14,4 @@ from nats_jax.types import Policy, Spec
 
 
 def make(spec: Spec, sensor: Sensor) -> Policy:
-    return nats.make(spec, sensor, star=True)
+    return nats.make(spec, sensor, star=True)._replace(label="STAR", color="tab:olive")

@@ -67,14 +67,16 @@ class History(NamedTuple):
 
 
 class Hints(NamedTuple):
-    """What the runner and the program cache need to know of a sensor (instead of its
-    name). The defaults suit a cheap sensor with running sums."""
+    """What the runner, the program cache and the tables need to know of a sensor
+    (instead of its name). The defaults suit a cheap sensor with running sums."""
 
     trial_chunk: int | None = None  # run cells one at a time in chunks of this many
     #                                 trials per device (fewer: all of them; None: any batch)
     row_buckets: bool = False  # steps read only the history rows that can be filled by
     #                            then (Simulator.segments); a trial runs as one chunk
     temp_floats: Callable | None = None  # spec -> extra per-trial temporaries, in floats
+    band_scale: bool = True  # readings follow the world's band variances (model §2); False:
+    #                          the cell's band_scale does not apply and tables show none
 
 
 class BeliefModel(NamedTuple):
@@ -165,12 +167,6 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
             f"{type(sensor).__name__}, not a nats_jax.sensing.Sensor"
         )
     return sensor
-
-
-def as_sensor(spec, sensor, visibility=None) -> Sensor:
-    """`sensor`, or where a caller of the older `make(spec, grid, visibility)` passes a
-    Grid, the spec's sensor on that grid (`load`)."""
-    return load(spec, sensor, visibility) if isinstance(sensor, Grid) else sensor
 
 
 def require(sensor: Sensor, needs: str | None, what: str):

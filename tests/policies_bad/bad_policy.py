@@ -19,10 +19,10 @@ WHAT = (
 
 
 def make_broken(what: str):
-    def make(spec, grid, visibility=None) -> Policy:
+    def make(spec, sensor) -> Policy:
         if what == "make_raises":
             raise RuntimeError("no such sensor")
-        pol = rnd.make(spec, grid, visibility)
+        pol = rnd.make(spec, sensor)
         A = pol.table.any_valid.shape[0]
         first_invalid = int(jnp.argmin(jnp.asarray(pol.table.any_valid)))
         inner = pol.decide
