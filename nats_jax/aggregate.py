@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import os
 import sys
@@ -112,6 +113,23 @@ def _read_job(path: str, needs: tuple[str, ...]) -> dict:
     return summary
 
 
+@functools.cache
+def _band_scale_applies(sensing: str) -> bool:
+    """The sensor's own hint (`sensing.Hints.band_scale`, of the sensor built on the
+    default cell): whether its readings follow the band scales, so that the column means
+    something; True where the sensor cannot be built here (a module not on the path)."""
+    from nats_jax import sensing as sensing_mod
+    from nats_jax.types import Spec
+    from nats_jax.world import make_grid
+
+    spec = Spec(sensing=sensing)
+    try:
+        sensor = sensing_mod.load(spec, make_grid(spec.n1, spec.n2, spec.cell_size))
+    except Exception:  # any failure of a user's module: keep the column
+        return True
+    return bool(sensor.hints.band_scale)
+
+
 def load_jobs(
     dirs: Iterable[str], allow_mixed: bool = False, needs: tuple[str, ...] = ()
 ) -> list[dict]:
@@ -129,7 +147,7 @@ def load_jobs(
             continue
         flat = _flat(summary["config"])
         cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
-        if cell["sensing"] == "region":  # band scales do not apply (model §11)
+        if not _band_scale_applies(cell["sensing"]):  # e.g. region sensing (model §11)
             cell["band_scale"] = None
         rest = {
             k: v

@@ -184,12 +184,14 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
 
 
 def scaling(repeats: int, log=print) -> list[dict]:
-    """NATS over SCALING_NATS and every policy over SCALING_ALL, each row in a fresh
-    process (its own compile and peak RSS)."""
+    """The default policy (NATS) over SCALING_NATS and every other built-in over
+    SCALING_ALL, each row in a fresh process (its own compile and peak RSS)."""
+    from nats_jax import schema
     from nats_jax.policies import available  # every built-in (conf/policy/), none by hand
 
-    rows = [("nats", g, n) for g, n in SCALING_NATS]
-    rows += [(p, g, n) for g, n in SCALING_ALL for p in available() if p != "nats"]
+    first = schema.DEFAULTS.policy.name
+    rows = [(first, g, n) for g, n in SCALING_NATS]
+    rows += [(p, g, n) for g, n in SCALING_ALL for p in available() if p != first]
     out = []
     for pol, g, n in rows:
         cmd = [
@@ -314,6 +316,9 @@ def _line(r: dict) -> str:
     )
 
 
+SCALINGS = {"pyramid": scaling, "region": scaling_region}  # --scaling's tables
+
+
 def main(argv: list[str] | None = None):
     t0 = time.perf_counter()
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -332,7 +337,7 @@ def main(argv: list[str] | None = None):
         "--scaling",
         nargs="?",
         const="pyramid",
-        choices=["pyramid", "region"],
+        choices=list(SCALINGS),
         help="the README's scaling table (region: region sensing, 8 x 8 to 32 x 32)",
     )
     ap.add_argument(
@@ -355,7 +360,7 @@ def main(argv: list[str] | None = None):
         print(json.dumps(r) if args.json else "\n".join(_study_lines(r)))
         return
     if args.scaling:
-        rows = (scaling_region if args.scaling == "region" else scaling)(args.repeats)
+        rows = SCALINGS[args.scaling](args.repeats)
         if args.json:
             print(json.dumps(rows))
         return

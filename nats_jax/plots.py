@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -54,18 +56,20 @@ def recovery_figure(
     plt.close(fig)
 
 
-# One colour and label per policy, the same in every figure.
-STYLE = {
-    "nats": ("NATS", "tab:blue"),
-    "nats_flat": ("NATS (noise-unaware)", "tab:cyan"),
-    "nats_exact": ("NATS-exact", "tab:brown"),
-    "rsi": ("RSI", "tab:red"),
-    "bints": ("BinTS", "tab:purple"),
-    "ig": ("IG", "tab:orange"),
-    "point": ("Point", "tab:gray"),
-    "rnd": ("Rnd", "tab:green"),
-    "star": ("STAR", "tab:olive"),
-}
+@functools.cache
+def _shown(policy: str) -> tuple[str, str | None]:
+    """(label, colour) a policy declares of itself (`Policy.label`, `Policy.color`, read
+    through `policies.declared` on the default cell), the same in every figure; its name
+    and no colour where it declares none or cannot be built here (a module not on the
+    path)."""
+    from nats_jax.policies import declared
+    from nats_jax.types import Spec
+
+    try:
+        pol = declared(Spec(policy=policy))
+    except Exception:  # any failure of a user's module: the figure still draws
+        return policy, None
+    return pol.label or policy, pol.color
 
 
 LLR = " +llr"  # suffix of a line whose cells score the llr estimate (`estimate: llr`)
@@ -103,7 +107,7 @@ def _style(line: str):
     """(label, colour, line style): a policy's own; the same colour dotted for a sensor
     other than the default, dashed for the llr estimate."""
     policy, sensor, llr = _parts(line)
-    label, color = STYLE.get(policy, (policy, None))
+    label, color = _shown(policy)
     ls = "-"
     if sensor:
         label, ls = f"{label}, {sensor} sensing", ":"
@@ -113,9 +117,11 @@ def _style(line: str):
 
 
 def _order(lines):
-    """Policies in STYLE's order (others after, by name), each before its other-sensor
-    and llr lines."""
-    known = list(STYLE)
+    """Built-in policies in their order (`policies.available`, others after, by name),
+    each before its other-sensor and llr lines."""
+    from nats_jax.policies import available
+
+    known = available()
 
     def key(line):
         b, sensor, llr = _parts(line)

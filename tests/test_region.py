@@ -269,11 +269,12 @@ def _build(**kw):
         ({"sbl.gamma0": 1e8}, "sbl.gamma0"),
         ({"noise.sigma2": 0.001}, "noise.sigma2"),
         ({"sensing.shapes": "circles"}, "sensing.shapes"),
+        # No side-1 squares: no single-cell actions, which the point policy refuses.
         (
             {"policy.name": "point", "sensing.shapes": "rectangles", "sensing.sides": [2, 4]},
-            "sensing.sides",
+            "policy",
         ),
-        ({"policy.name": "point", "sensing.sides": [2, 4]}, "sensing.sides"),
+        ({"policy.name": "point", "sensing.sides": [2, 4]}, "policy"),
         ({"sensing.kind": "cones"}, "sensing.kind"),
         ({"estimate": "llr"}, "estimate"),
     ],

@@ -420,9 +420,10 @@ def shapes_of(spec) -> str:
 def validate(spec, params, options: dict):
     """This sensor's own rules, as (key, value, allowed) of the first broken one (None:
     all hold): `shapes` one of SHAPES; `sides` a list of integers >= 1 of which one fits
-    the grid (and starting with 1 for policy=point); plain Gaussian noise; no terrain; in
-    float32 a gamma0 of at most GAMMA0 (the E-step cancels beyond, see the module
-    docstring) and gamma0 / sigma2 of at most RATIO."""
+    the grid; plain Gaussian noise; no terrain; in float32 a gamma0 of at most GAMMA0
+    (the E-step cancels beyond, see the module docstring) and gamma0 / sigma2 of at
+    most RATIO. Sides starting with 1 give single-cell actions (`Sensor.point`), which
+    a policy may need (it refuses the sensor itself)."""
     kind = options.get("shapes", "squares")
     if kind not in SHAPES:
         return "sensing.shapes", kind, " | ".join(SHAPES)
@@ -439,12 +440,6 @@ def validate(spec, params, options: dict):
             "sensing.sides",
             sides,
             f"at least one side <= min(grid.n1, grid.n2) = {min(spec.n1, spec.n2)}",
-        )
-    if spec.policy == "point" and fit[0] != (1, 1):
-        return (
-            "sensing.sides",
-            sides,
-            "a list starting with 1 for policy=point (it senses the side-1 squares)",
         )
     unknown = sorted(set(options) - {"sides", "shapes"})
     if unknown:
@@ -585,16 +580,16 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         belief_var=belief_var,
         distances=distances,
         model=model,
-        # One cell at a time in chunks of REGION_CHUNK trials per device: the dense
-        # E-step's working set then stays in cache (16 x 16, T = 128: 187 decisions/s in
-        # chunks of 32, 146 in one batch of 256), and a trial's arrays do not depend on
-        # the sweep's other cells, the number of host devices or, from 32 trials on, on
-        # `trials` (its float32 matrix products round by the batch shape).
+        # One cell at a time in chunks of REGION_CHUNK trials per device: the dense E-step's
+        # working set stays in cache (16 x 16, T = 128: 187 decisions/s in chunks of 32, 146
+        # in one batch of 256), and a trial's arrays do not depend on the sweep's other cells,
+        # the host devices or, from 32 trials on, `trials` (float32 products round by batch).
         hints=Hints(
             trial_chunk=REGION_CHUNK,
             row_buckets=True,
             temp_floats=temp_floats,
-        ),  # fmt: skip
+            band_scale=False,  # one band, variance sigma2 (model §11)
+        ),
         point=point if sq.sizes and sq.sizes[0] == (1, 1) else None,
         render=render,
     )
