@@ -17,7 +17,7 @@ from scipy.stats import norm
 import nats_jax
 from nats_jax import llr, world
 from nats_jax.policies import nats_exact as ne
-from nats_jax.sensing import CellStats
+from nats_jax.sensing import CellStats, pyramid
 from nats_jax.simulate import make
 from nats_jax.types import View
 
@@ -101,7 +101,8 @@ def test_k_never_reaches_the_belief():
     prec = jnp.array(rng.uniform(0, 50, M) * (rng.uniform(size=M) < 0.6), jnp.float32)
     hy = prec * jnp.array(rng.uniform(0, 1, M), jnp.float32)
     clip = jnp.array(rng.choice([0.0, 35.0, -35.0], M), jnp.float32) * (prec > 0)
-    pol = ne.make(nats_jax.Spec(n1=6, n2=5), world.make_grid(6, 5))
+    spec = nats_jax.Spec(n1=6, n2=5)
+    pol = ne.make(spec, pyramid.make(spec, world.make_grid(6, 5)))
     p1 = nats_jax.make_params(k=1, sigma2=0.05)
 
     def of_k(k):
