@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import os
 import sys
@@ -33,38 +34,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from nats_jax import metrics, store
+from nats_jax import metrics, schema, store
 from nats_jax.store import REPORT_ONLY, atomic_text
 
-# Cell coordinates: config keys a sweep may vary; each becomes a table column.
-CELL_KEYS = {
-    "policy": "policy.name",
-    "n1": "grid.n1",
-    "n2": "grid.n2",
-    "k": "k",
-    "J": "J",
-    "sigma2": "noise.sigma2",
-    "band_scale": "noise.band_scale",
-    "noise_model": "noise.model",
-    "mode": "sim.mode",
-    "jitter": "sim.jitter",
-    "latency": "sim.latency",
-    "p_drop": "sim.p_drop",
-    "alpha": "reward.alpha",
-    "radius": "reward.radius",
-    "mu_s": "mu_s",
-    "estimate": "estimate",
-    "sensing": "sensing.kind",
-    "team": "team.kind",  # the team's name stands for its agents, scales and speeds
-    "targets": "world.targets",
-    "risk": "reward.risk",
-    "normalize": "reward.normalize",
-    "threat_prior": "reward.threat_prior",
-    "budget": "sim.budget",
-    "detect_threshold": "noise.detect_threshold",
-}
-THRESHOLDS = (0.5, 0.7)
-KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")
+# Cell coordinates: config keys a sweep may vary; each becomes a table column (the
+# `column=` of its schema entry). team.kind: the team's name stands for its agents,
+# scales and speeds.
+CELL_KEYS = schema.cell_columns()
+THRESHOLDS = schema.THRESHOLDS
+KINDS = schema.AGGREGATE_KINDS
 
 
 class AggregateError(ValueError):
@@ -126,9 +104,6 @@ def _read_job(path: str, needs: tuple[str, ...]) -> dict:
         raise ValueError(f"partial result: no {store.RESULTS}") from None
     except Exception as e:  # zip, zlib, missing keys and OS errors alike: the file is bad
         raise ValueError(f"{store.RESULTS} is unreadable ({type(e).__name__}: {e})") from None
-    why = store.check_digest(path, summary)
-    if why is not None:
-        raise ValueError(why)
     shape = arrays["full_recovery"].shape
     if len(shape) != 2 or any(a.shape[:2] != shape for a in arrays.values()):
         raise ValueError(
@@ -136,6 +111,23 @@ def _read_job(path: str, needs: tuple[str, ...]) -> dict:
             f"{ {k: a.shape for k, a in arrays.items()} }"
         )
     return summary
+
+
+@functools.cache
+def _band_scale_applies(sensing: str) -> bool:
+    """The sensor's own hint (`sensing.Hints.band_scale`, of the sensor built on the
+    default cell): whether its readings follow the band scales, so that the column means
+    something; True where the sensor cannot be built here (a module not on the path)."""
+    from nats_jax import sensing as sensing_mod
+    from nats_jax.types import Spec
+    from nats_jax.world import make_grid
+
+    spec = Spec(sensing=sensing)
+    try:
+        sensor = sensing_mod.load(spec, make_grid(spec.n1, spec.n2, spec.cell_size))
+    except Exception:  # any failure of a user's module: keep the column
+        return True
+    return bool(sensor.hints.band_scale)
 
 
 def load_jobs(
@@ -155,7 +147,7 @@ def load_jobs(
             continue
         flat = _flat(summary["config"])
         cell = {col: _cell_value(flat.get(key)) for col, key in CELL_KEYS.items()}
-        if cell["sensing"] == "region":  # band scales do not apply (model §11)
+        if not _band_scale_applies(cell["sensing"]):  # e.g. region sensing (model §11)
             cell["band_scale"] = None
         rest = {
             k: v
@@ -389,12 +381,7 @@ def aggregate(
 
     if os.path.exists(out) and not os.path.isdir(out):
         raise AggregateError(f"--out {out} is a file, not a folder")
-    if kind not in KINDS:
-        raise AggregateError(f"unknown figure kind {kind!r}; allowed: {', '.join(KINDS)}")
     jobs = load_jobs(dirs, allow_mixed, needs=NEEDS.get(kind, ()))
-    # The paired comparison is computed before anything is written: a policy it names
-    # that the folders lack refuses the whole call, leaving --out as it was.
-    pairs = paired_rows(jobs, *paired) if paired else None
     if cell_figures:
         draw_cell_figures(jobs)
     per_t, per_thr = rows(jobs)
@@ -430,7 +417,8 @@ def aggregate(
         "figure": base + ".png",
     }
     if paired:
-        p_t, p_time = pairs
+        a, b = paired
+        p_t, p_time = paired_rows(jobs, a, b)
         write_csv(os.path.join(out, "paired.csv"), p_t)
         write_csv(os.path.join(out, "paired_time.csv"), p_time)
         plots.paired_figure(p_t, os.path.join(out, "paired"), title=title)

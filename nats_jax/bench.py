@@ -28,7 +28,6 @@ import time
 # --scaling: (grid side, trials) for NATS, and the grids every policy runs on.
 SCALING_NATS = [(8, 1024), (16, 1024), (32, 256), (64, 64), (128, 16)]
 SCALING_ALL = [(16, 1024), (64, 64)]
-POLICIES = ["nats", "nats_flat", "rnd", "point", "ig", "bints", "rsi"]
 # --scaling region: (grid side, sensing.sides, T, trials), region NATS async J = 4, k = 5.
 SCALING_REGION = [
     (8, [1, 2, 4, 8], 64, 256),
@@ -247,10 +246,14 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
 
 
 def scaling(repeats: int, log=print) -> list[dict]:
-    """NATS over SCALING_NATS and every policy over SCALING_ALL, each row in a fresh
-    process (its own compile and peak RSS)."""
-    rows = [("nats", g, n) for g, n in SCALING_NATS]
-    rows += [(p, g, n) for g, n in SCALING_ALL for p in POLICIES if p != "nats"]
+    """The default policy (NATS) over SCALING_NATS and every other built-in over
+    SCALING_ALL, each row in a fresh process (its own compile and peak RSS)."""
+    from nats_jax import schema
+    from nats_jax.policies import available  # every built-in (conf/policy/), none by hand
+
+    first = schema.DEFAULTS.policy.name
+    rows = [(first, g, n) for g, n in SCALING_NATS]
+    rows += [(p, g, n) for g, n in SCALING_ALL for p in available() if p != first]
     out = []
     for pol, g, n in rows:
         cmd = [
@@ -312,7 +315,7 @@ def study(args: list[str], t0: float) -> dict:
     per-cell time outside compile and simulation."""
     import tempfile
 
-    from hydra_plugins.nats_jax_launcher import nats_local
+    from hydra_plugins.nats_jax_launcher import timing
     from nats_jax import app
 
     if not any(a.startswith("hydra.sweep.dir=") for a in args):
@@ -326,7 +329,7 @@ def study(args: list[str], t0: float) -> dict:
     finally:
         sys.argv[1:] = argv
     wall = time.perf_counter() - t0
-    st = nats_local.STUDY
+    st = timing.STUDY
     out = {
         "start-up": st.get("first", t0) - t0,
         "composition": st["compose"],
@@ -375,6 +378,9 @@ def _line(r: dict) -> str:
     )
 
 
+SCALINGS = {"pyramid": scaling, "region": scaling_region}  # --scaling's tables
+
+
 def main(argv: list[str] | None = None):
     t0 = time.perf_counter()
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -401,7 +407,7 @@ def main(argv: list[str] | None = None):
         "--scaling",
         nargs="?",
         const="pyramid",
-        choices=["pyramid", "region"],
+        choices=list(SCALINGS),
         help="the README's scaling table (region: region sensing, 8 x 8 to 32 x 32)",
     )
     ap.add_argument(
@@ -424,7 +430,7 @@ def main(argv: list[str] | None = None):
         print(json.dumps(r) if args.json else "\n".join(_study_lines(r)))
         return
     if args.scaling:
-        rows = (scaling_region if args.scaling == "region" else scaling)(args.repeats)
+        rows = SCALINGS[args.scaling](args.repeats)
         if args.json:
             print(json.dumps(rows))
         return
