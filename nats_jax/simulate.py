@@ -718,10 +718,35 @@ def make(
     sim = Simulator(spec, grid, visibility, policy, visible=visible, keep_history=keep_history)
     steps = n_steps(spec)
 
+    def own(s: State, params: Params):
+        """Refuse a State this spec's init does not make (e.g. one of a spec with another
+        T): its arrays would be read with this spec's shapes. Shapes are static, so the
+        check runs once per trace and costs nothing in the program."""
+        abstract = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
+        key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+        want = jax.eval_shape(sim.init, key, jax.tree.map(abstract, params))
+        ok = jax.tree.structure(s) == jax.tree.structure(want) and all(
+            jnp.shape(a) == b.shape for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(want))
+        )
+        if not ok:
+            from nats_jax.config import ConfigError  # config imports this module
+
+            raise ConfigError(
+                "state", "a State of another spec", f"a State made by this Env's init (T={spec.T})"
+            )
+
+    def step(s: State, params: Params, n_rows: int | None = None):
+        own(s, params)
+        return sim.step(s, params, n_rows)
+
     def run(s: State, params: Params, length: int, start: int = 0):
         """`length` steps from step `start` (steps done before; a sensor that reads the
         history (`Hints.row_buckets`) reads only the rows that can be filled by then,
         one scan per row count)."""
+        own(s, params)
+        return _run(s, params, length, start)
+
+    def _run(s: State, params: Params, length: int, start: int = 0):
         if not sim.sensor.hints.row_buckets:
             return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=length)
         recs = []
@@ -732,7 +757,7 @@ def make(
         return s, jax.tree.map(lambda *xs: jnp.concatenate(xs), *recs)
 
     def rollout(key, params: Params):
-        s, rec = run(sim.init(key, params), params, steps)
+        s, rec = _run(sim.init(key, params), params, steps)
         return s, sim.finish_records(rec, params)
 
     return Env(
@@ -740,7 +765,7 @@ def make(
         policy=sim.policy,
         n_steps=steps,
         init=sim.init,
-        step=sim.step,
+        step=step,
         run=run,
         finish=sim.finish_records,
         rollout=rollout,

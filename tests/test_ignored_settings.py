@@ -318,3 +318,31 @@ def test_huge_requests_refused_with_an_estimate(build, monkeypatch):
     assert e.key == "T" and "sim.max_decisions=1e+08" in str(e) and "44 minutes" in str(e)
     e = refused(build, "grid.n1=7", "grid.n2=7", "T=128", "trials=10000000")
     assert e.key == "trials" and "2.4 hours" in str(e)
+
+
+def test_a_state_of_another_spec_is_refused():
+    """`nats_jax.make(spec_T20).run` and `.step` given the State of a T = 12 spec whose
+    variant keeps the history (latency > 0: (T, ...) buffers): one ConfigError naming
+    the state, since its arrays would be read with the other shapes; the spec's own
+    State passes. Where the variant keeps no T axis (no latency), a T = 12 trial's
+    State is also a valid State of the T = 20 trial (the same events so far) and runs.
+    Traced only (eval_shape): nothing compiles."""
+    import jax
+
+    import nats_jax
+    from nats_jax.types import Spec
+
+    key = jax.random.PRNGKey(0)
+    params = nats_jax.make_params(k=1, latency=0.5)
+    env12 = nats_jax.make(Spec(n1=5, n2=4, J=2, T=12, policy="rnd"), params)
+    env20 = nats_jax.make(Spec(n1=5, n2=4, J=2, T=20, policy="rnd"), params)
+    s12 = jax.eval_shape(env12.init, key, params)
+    jax.eval_shape(lambda s: env12.run(s, params, 2), s12)  # its own spec's state
+    jax.eval_shape(lambda s: env12.step(s, params), s12)
+    for call in (lambda s: env20.run(s, params, 2), lambda s: env20.step(s, params)):
+        with pytest.raises(config.ConfigError, match=r"^invalid config: state=.*T=20"):
+            jax.eval_shape(call, s12)
+    pooled = nats_jax.make_params(k=1)
+    short = nats_jax.make(Spec(n1=5, n2=4, J=2, T=12, policy="rnd"), pooled)
+    long = nats_jax.make(Spec(n1=5, n2=4, J=2, T=20, policy="rnd"), pooled)
+    jax.eval_shape(lambda s: long.run(s, pooled, 2), jax.eval_shape(short.init, key, pooled))
