@@ -104,6 +104,9 @@ def _read_job(path: str, needs: tuple[str, ...]) -> dict:
         raise ValueError(f"partial result: no {store.RESULTS}") from None
     except Exception as e:  # zip, zlib, missing keys and OS errors alike: the file is bad
         raise ValueError(f"{store.RESULTS} is unreadable ({type(e).__name__}: {e})") from None
+    why = store.check_digest(path, summary)
+    if why is not None:
+        raise ValueError(why)
     shape = arrays["full_recovery"].shape
     if len(shape) != 2 or any(a.shape[:2] != shape for a in arrays.values()):
         raise ValueError(
@@ -381,7 +384,12 @@ def aggregate(
 
     if os.path.exists(out) and not os.path.isdir(out):
         raise AggregateError(f"--out {out} is a file, not a folder")
+    if kind not in KINDS:
+        raise AggregateError(f"unknown figure kind {kind!r}; allowed: {', '.join(KINDS)}")
     jobs = load_jobs(dirs, allow_mixed, needs=NEEDS.get(kind, ()))
+    # The paired comparison is computed before anything is written: a policy it names
+    # that the folders lack refuses the whole call, leaving --out as it was.
+    pairs = paired_rows(jobs, *paired) if paired else None
     if cell_figures:
         draw_cell_figures(jobs)
     per_t, per_thr = rows(jobs)
@@ -417,8 +425,7 @@ def aggregate(
         "figure": base + ".png",
     }
     if paired:
-        a, b = paired
-        p_t, p_time = paired_rows(jobs, a, b)
+        p_t, p_time = pairs
         write_csv(os.path.join(out, "paired.csv"), p_t)
         write_csv(os.path.join(out, "paired_time.csv"), p_time)
         plots.paired_figure(p_t, os.path.join(out, "paired"), title=title)

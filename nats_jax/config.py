@@ -423,9 +423,10 @@ def _check_team_keys(v, team: TeamSpec):
     n = len(team.kinds)
     name = f"team.kind={v['team.kind']}"
     _check(v["J"] == n, "J", v["J"], f"{n} with {name} (J follows team.agents; set J={n})")
+    plain = schema.default("sensing.kind")  # the sensor a team's agents replace
     _check(
-        v["sensing.kind"] == "pyramid", "sensing", v["sensing.kind"],
-        f"pyramid (the default) with {name}: the team's ground and aerial sensors replace it",
+        v["sensing.kind"] == plain, "sensing", v["sensing.kind"],
+        f"{plain} (the default) with {name}: the team's ground and aerial sensors replace it",
     )  # fmt: skip
     default, scale = list(schema.default("noise.band_scale")), v["noise.band_scale"]
     _check(
@@ -482,9 +483,10 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
             spec.policy, f"{', '.join(TEAM_POLICIES)} or a policy module built on the sensor "
             f"with a team ({spec.policy} is not built for a team's per-agent readings)",
         )  # fmt: skip
+        plain = schema.default("sensing.kind")  # the sensor a team's agents replace
         _check(
-            spec.sensing == "pyramid", "sensing", spec.sensing,
-            "pyramid (the default) with a team: the team's ground and aerial sensors replace it",
+            spec.sensing == plain, "sensing", spec.sensing,
+            f"{plain} (the default) with a team: the team's ground and aerial sensors replace it",
         )  # fmt: skip
         for key, value in spec.sensor_options:
             raise ConfigError(

@@ -144,25 +144,12 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
     A = int(sim.sensor.table.any_valid.shape[0])
     agents = jnp.arange(J)
     check_valid = jnp.asarray(np.asarray(sim.sensor.table.any_valid, bool))
-
-    def mistakes_of(rec: Record):
-        """Cells wrong, from a record's fraction right (exact: an integer over M)."""
-        return (M - jnp.round(rec.partial * M)).astype(jnp.int32)
-
-    def write(es: EnvState, done0, rec: Record) -> EnvState:
-        """Writes an advance's valid records at rows done0.. and updates the mistakes."""
-        rec = rec if spec.mode == "sync" else jax.tree.map(lambda x: x[None], rec)
-        valid = rec.agent >= 0
-        rows = jnp.where(valid, done0 + jnp.cumsum(valid) - 1, T)  # T: dropped
-        records = jax.tree.map(lambda b, r: b.at[rows].set(r, mode="drop"), es.records, rec)
-        last = jnp.argmax(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
-        now = mistakes_of(jax.tree.map(lambda x: x[last], rec))
-        mistakes = jnp.where(jnp.any(valid), now, es.mistakes)
-        return es._replace(records=records, mistakes=mistakes)
-
-    def remaining(s: State):
-        """Tasks that will still complete or start (the trial is not over)."""
-        return jnp.any(jnp.isfinite(s.finish) & ((s.finish <= s.fail) | (s.action < 0)))
+    write, remaining = _bookkeeping(spec)
+    verdict = _verdict(spec, A, check_valid)
+    records = _records(T)
+    image = _image(sim, spec, A)
+    observation_space = _observation_space(J, M, T, A)
+    policy_action = _policy_action(sim)
 
     def commit_and_advance(es: EnvState, params: Params) -> EnvState:
         """Commits the turn's decisions, then runs the next event (round)."""
@@ -208,41 +195,9 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         )
 
     def reset_env(key, params: Params):
-        s = sim.init(key, params)
-        ftype = jnp.result_type(float)
-        _, rec0, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
-        zeros = lambda x: jnp.zeros(x.shape, x.dtype)  # noqa: E731
-        lead = 0 if spec.mode == "async" else 1  # a sync round's records are (J, ...)
-        none = Turn(
-            agent=jnp.int32(0),
-            now=jnp.zeros((), ftype),
-            key=jnp.zeros(turn0.key.shape, turn0.key.dtype),
-            go=jnp.zeros(J, bool),
-            at=jnp.zeros(J, bool),
-            keep=jnp.ones(J, bool),
-        )
-        es = EnvState(
-            loop=s,
-            turn=none,
-            pooled=jax.tree.map(zeros, pooled0),
-            left=jnp.zeros(J, bool),
-            act=jnp.zeros(J, jnp.int32),
-            dist=jnp.zeros(J, ftype),
-            dur=jnp.zeros(J, ftype),
-            bad=jnp.zeros(J, jnp.int32),
-            records=jax.tree.map(lambda x: jnp.zeros((T,) + x.shape[lead:], x.dtype), rec0),
-            mistakes=jnp.sum(s.beta > 0, dtype=jnp.int32),  # the empty estimate's
-            over=jnp.bool_(False),
-        )
+        es = _first_state(sim, spec, sim.init(key, params), params)
         es = run_turn(es, params)
         return observe(es, params), es
-
-    def verdict(a):
-        if not spec.check_actions:
-            return jnp.int32(checks.OK)
-        inside = (a >= 0) & (a < A)
-        ok = check_valid[jnp.clip(a, 0, A - 1)]
-        return jnp.where(inside, jnp.where(ok, checks.OK, checks.INVALID), checks.RANGE)
 
     def step_env(key, es: EnvState, action, params: Params):
         """The deciding agent takes `action`; events run to the next decision point."""
@@ -271,6 +226,106 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         pick = lambda r, x: jax.tree.map(lambda u, v: jnp.where(done, u, v), r, x)  # noqa: E731
         return pick(obs_r, obs), pick(es_r, es), reward, done, info
 
+    def action_space(params: Params | None = None):
+        return Discrete(A)
+
+    return SearchEnv(
+        spec=spec,
+        sim=sim,
+        default_params=params,
+        cost=float(cost),
+        reset=reset_env,
+        step=step,
+        step_env=step_env,
+        records=records,
+        policy_action=policy_action,
+        action_space=action_space,
+        observation_space=observation_space,
+        image=image,
+        num_actions=A,
+    )
+
+
+def _bookkeeping(spec: Spec):
+    """The environment's record keeping: mistakes of a record, writing an advance's
+    records, whether a trial has tasks left."""
+    T, M = spec.T, spec.M
+
+    def mistakes_of(rec: Record):
+        """Cells wrong, from a record's fraction right (exact: an integer over M)."""
+        return (M - jnp.round(rec.partial * M)).astype(jnp.int32)
+
+    def write(es: EnvState, done0, rec: Record) -> EnvState:
+        """Writes an advance's valid records at rows done0.. and updates the mistakes."""
+        rec = rec if spec.mode == "sync" else jax.tree.map(lambda x: x[None], rec)
+        valid = rec.agent >= 0
+        rows = jnp.where(valid, done0 + jnp.cumsum(valid) - 1, T)  # T: dropped
+        records = jax.tree.map(lambda b, r: b.at[rows].set(r, mode="drop"), es.records, rec)
+        last = jnp.argmax(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
+        now = mistakes_of(jax.tree.map(lambda x: x[last], rec))
+        mistakes = jnp.where(jnp.any(valid), now, es.mistakes)
+        return es._replace(records=records, mistakes=mistakes)
+
+    def remaining(s: State):
+        """Tasks that will still complete or start (the trial is not over)."""
+        return jnp.any(jnp.isfinite(s.finish) & ((s.finish <= s.fail) | (s.action < 0)))
+
+    return write, remaining
+
+
+def _first_state(sim: Simulator, spec: Spec, s: State, params: Params) -> EnvState:
+    """The EnvState of a trial's initial State before its first events run."""
+    J, T = spec.J, spec.T
+    ftype = jnp.result_type(float)
+    _, rec0, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
+    zeros = lambda x: jnp.zeros(x.shape, x.dtype)  # noqa: E731
+    lead = 0 if spec.mode == "async" else 1  # a sync round's records are (J, ...)
+    none = Turn(
+        agent=jnp.int32(0),
+        now=jnp.zeros((), ftype),
+        key=jnp.zeros(turn0.key.shape, turn0.key.dtype),
+        go=jnp.zeros(J, bool),
+        at=jnp.zeros(J, bool),
+        keep=jnp.ones(J, bool),
+    )
+    es = EnvState(
+        loop=s,
+        turn=none,
+        pooled=jax.tree.map(zeros, pooled0),
+        left=jnp.zeros(J, bool),
+        act=jnp.zeros(J, jnp.int32),
+        dist=jnp.zeros(J, ftype),
+        dur=jnp.zeros(J, ftype),
+        bad=jnp.zeros(J, jnp.int32),
+        records=jax.tree.map(lambda x: jnp.zeros((T,) + x.shape[lead:], x.dtype), rec0),
+        mistakes=jnp.sum(s.beta > 0, dtype=jnp.int32),  # the empty estimate's
+        over=jnp.bool_(False),
+    )
+    return es
+
+
+def _policy_action(sim: Simulator):
+    def policy_action(obs: Observation, params: Params):
+        """The decision the spec's policy takes from `obs` (with its trial's key)."""
+        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
+        a, _ = sim.choose(obs.key, view, obs.belief, params)
+        return a
+
+    return policy_action
+
+
+def _verdict(spec: Spec, A: int, check_valid):
+    def verdict(a):
+        if not spec.check_actions:
+            return jnp.int32(checks.OK)
+        inside = (a >= 0) & (a < A)
+        ok = check_valid[jnp.clip(a, 0, A - 1)]
+        return jnp.where(inside, jnp.where(ok, checks.OK, checks.INVALID), checks.RANGE)
+
+    return verdict
+
+
+def _records(T: int):
     def records(es: EnvState) -> Record:
         """Records of the completed measurements, completion order (T, ...); rows past
         the last completion (every agent failed) repeat the last metrics with agent -1,
@@ -296,11 +351,11 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
             exposure=fill(r.exposure, None, 0.0),
         )
 
-    def policy_action(obs: Observation, params: Params):
-        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
-        a, _ = sim.choose(obs.key, view, obs.belief, params)
-        return a
+    return records
 
+
+def _image(sim: Simulator, spec: Spec, A: int):
+    M, T = spec.M, spec.T
     # The image's per-cell action channels: the valid actions standing at each cell;
     # where the table has c actions per cell in cell order (the pyramid's 4 directions),
     # one channel per direction, else the share of the cell's actions that are valid.
@@ -327,9 +382,10 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
             chans.append(share)
         return jnp.stack(chans, axis=-1).reshape(spec.n2, spec.n1, len(chans))
 
-    def action_space(params: Params | None = None):
-        return Discrete(A)
+    return image
 
+
+def _observation_space(J: int, M: int, T: int, A: int):
     def observation_space(params: Params | None = None):
         f = jnp.result_type(float)
         return {
@@ -342,21 +398,7 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
             "valid": Box(0, 1, (A,), jnp.bool_),
         }
 
-    return SearchEnv(
-        spec=spec,
-        sim=sim,
-        default_params=params,
-        cost=float(cost),
-        reset=reset_env,
-        step=step,
-        step_env=step_env,
-        records=records,
-        policy_action=policy_action,
-        action_space=action_space,
-        observation_space=observation_space,
-        image=image,
-        num_actions=A,
-    )
+    return observation_space
 
 
 def as_gymnax(env: SearchEnv):

@@ -249,7 +249,7 @@ class SimConf:
         "the metrics repeat their last value; null = no limit (T measurements)",
         Check(lambda v: v > 0, "null (no limit) or a time > 0"),
         param=Param("budget", **INF_IS_NONE),
-        column=Column("budget", 20),
+        column=Column("budget", 22),
     )
 
 
@@ -283,7 +283,7 @@ class NoiseConf:
         None,
         "readings y <= this are reported as 0 (model §13); null = off",
         param=Param("detect_threshold", to=none_to(-math.inf), back=_inf_none),
-        column=Column("detect_threshold", 21),
+        column=Column("detect_threshold", 23),
     )
 
 
@@ -375,7 +375,7 @@ class RewardConf:
         "the NATS paper) | ptp = (x - min) / (max - min) (model §13, the GUTS/STAR code)",
         one_of("mean", "ptp"),
         spec="normalize",
-        column=Column("normalize", 22),
+        column=Column("normalize", 20),
     )
     threat_prior: float = key(
         0.05,
@@ -383,7 +383,7 @@ class RewardConf:
         "mean is 0 (model §13; the STAR code's threat_prior_inside_sp)",
         between(0, 1),
         param="threat_prior",
-        column=Column("threat_prior", 23),
+        column=Column("threat_prior", 21),
     )
 
 

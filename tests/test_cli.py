@@ -165,8 +165,10 @@ def test_summary_is_a_function_of_the_result(tmp_path, sim, compose):
         run, res, OmegaConf.to_container(cfg, resolve=True), wall_s=1.0, provenance={}
     )
     assert summary["wall_s"] == 1.0 and summary["provenance"] == {}
-    timing = {"decisions_per_s", "compile_s", "run_s", "wall_s", "provenance"}
+    # the digest is store.save_summary's, over the bytes written (checked, not compared)
+    timing = {"decisions_per_s", "compile_s", "run_s", "wall_s", "provenance", "digest"}
     written = json.loads((tmp_path / "summary.json").read_text())
+    assert store.check_digest(str(tmp_path), written) is None
     summary = json.loads(json.dumps(summary, default=store._plain))
     assert {k: v for k, v in summary.items() if k not in timing} == {
         k: v for k, v in written.items() if k not in timing

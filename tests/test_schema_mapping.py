@@ -24,7 +24,8 @@ OVERRIDES = [
     "k=3",
     "noise.band_scale=[1,2,3]",
     "sbl.binarize=false",
-    "reward.risk=0.5",
+    "reward.threat_prior=0.2",
+    "reward.normalize=ptp",
 ]
 
 
@@ -88,6 +89,8 @@ def test_cell_keys_are_the_schema_s_columns_in_their_order():
         ("team", "team.kind"),
         ("targets", "world.targets"),
         ("risk", "reward.risk"),
+        ("normalize", "reward.normalize"),
+        ("threat_prior", "reward.threat_prior"),
         ("budget", "sim.budget"),
         ("detect_threshold", "noise.detect_threshold"),
     ]
