@@ -287,6 +287,7 @@ def check_spec(spec: Spec):
             raise ConfigError(key, v, f"{what}{null} (Spec.{field})")
 
 
+@functools.cache
 def _param_rules() -> tuple[dict, tuple, tuple, tuple, tuple]:
     """make_params' argument -> config key, and which arguments are lists, integers,
     flags and nullable numbers: read from the schema's targets (`schema.param_keys`)."""
