@@ -19,17 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import schema
+from nats_jax.schema import ConfigError  # noqa: F401  (defined beside the rules it reports)
 from nats_jax.types import Params, Spec, TeamSpec, TerrainSpec
 from nats_jax.world import make_grid
-
-
-class ConfigError(ValueError):
-    """Bad configuration value; str() is one line: key, value, what is allowed."""
-
-    def __init__(self, key: str, value: Any, allowed: str):
-        super().__init__(f"invalid config: {key}={value!r}; allowed: {allowed}")
-        self.key, self.value, self.allowed = key, value, allowed
-
 
 _SCHEMA = object()
 _D = schema.DEFAULTS

@@ -18,6 +18,14 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 
+class ConfigError(ValueError):
+    """Bad configuration value; str() is one line: key, value, what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        super().__init__(f"invalid config: {key}={value!r}; allowed: {allowed}")
+        self.key, self.value, self.allowed = key, value, allowed
+
+
 class Check(NamedTuple):
     """A key's own rule: `ok(value)` for a value of the key's type (null values of a
     nullable key are not checked), and what is allowed (the error's text)."""

@@ -39,7 +39,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nats_jax import checks, llr
+from nats_jax import checks, llr, schema
 from nats_jax.policies import attach, make_policy
 from nats_jax.sensing import History, Sensor, require, scatter, team
 from nats_jax.types import Params, Policy, Spec, View
@@ -729,9 +729,7 @@ def make(
             jnp.shape(a) == b.shape for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(want))
         )
         if not ok:
-            from nats_jax.config import ConfigError  # config imports this module
-
-            raise ConfigError(
+            raise schema.ConfigError(
                 "state", "a State of another spec", f"a State made by this Env's init (T={spec.T})"
             )
 
