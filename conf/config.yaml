@@ -59,6 +59,12 @@ sim:
 world:
   targets: uniform      # uniform (model §2) | stealthy (model §13: the 40% most concealed cells,
                         # by 1 / mean visibility; needs a terrain)
+  motion: static        # static (targets never move) | walk (model §16: Poisson steps between events)
+  move_rate: 0.0        # walk: steps per time unit of each target (Poisson); 0 = no motion
+  max_steps: 3          # walk: at most this many steps per target between two events
+
+metrics:                # metrics for moving targets (model §16)
+  ospa_cutoff: 3.0      # OSPA's cutoff c in cells (order 1; world.motion=walk)
 
 sbl:
   a: 0.1                # InvGamma(a, b) hyperprior on the prior variances
@@ -66,6 +72,8 @@ sbl:
   gamma0: 1.0e+08       # EM starts from gamma = gamma0
   em_iters: 30
   binarize: true        # post-process Thompson samples to {0, mu_s}
+  forget: null          # tau (model §16): each reading's 1/s and y/s weigh exp(-age / tau) (policies on
+                        # cell statistics); null = off (every reading counts for good)
 
 reward:
   alpha: 0.0            # travel weight; 0 = no travel term

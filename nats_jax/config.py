@@ -238,6 +238,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
     except PolicyError as e:
         raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
     _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
+    _check_motion(spec, params)
 
 
 # ---------------------------------------------------------------- the Python API's
@@ -252,6 +253,8 @@ SPEC_KEYS = {  # Spec field: (config key, kind) for the fields a config key sets
     "targets": ("world.targets", str), "binarize": ("sbl.binarize", bool),
     "check_actions": ("sim.check_actions", bool), "one_sided": ("noise.model", (bool, None)),
     "estimate": ("estimate", (str, None)),
+    "motion": ("world.motion", str), "max_steps": ("world.max_steps", int),
+    "forget": ("sbl.forget", (float, None)),
 }  # fmt: skip
 
 
@@ -400,6 +403,17 @@ def build(cfg: Mapping) -> Run:
         report_T=report_points(cfg, T),
         thresholds=thresholds,
     )
+
+
+def _check_motion(spec: Spec, params: Params):
+    """model §16: a belief that predicts moving targets runs on running sums, which an
+    async run with latency (decisions from the history) does not decide from."""
+    from nats_jax.policies import declared
+
+    if spec.mode == "async" and float(params.latency) > 0 and declared(spec).predict:
+        raise ConfigError(
+            "sim.latency", float(params.latency), f"0 with policy={spec.policy} in async mode"
+        )
 
 
 TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents

@@ -342,6 +342,31 @@ class WorldConf:
         spec="targets",
         column=Column("targets", 18),
     )
+    motion: str = key(
+        "static",
+        "static (targets never move) | walk (model §16: Poisson steps between events)",
+        one_of("static", "walk"),
+        spec="motion",
+        column=Column("motion", 24),
+    )
+    move_rate: float = key(
+        0.0,
+        "walk: steps per time unit of each target (Poisson); 0 = no motion",
+        at_least(0),
+        param="move_rate",
+        column=Column("move_rate", 25),
+    )
+    max_steps: int = key(
+        3,
+        "walk: at most this many steps per target between two events",
+        at_least(0, "an integer"),
+        spec="max_steps",
+    )
+
+
+@dataclass(frozen=True)
+class MetricsConf:
+    ospa_cutoff: float = key(3.0, "OSPA's cutoff c in cells (order 1; world.motion=walk)", above(0))
 
 
 @dataclass(frozen=True)
@@ -351,6 +376,14 @@ class SBLConf:
     gamma0: float = key(1.0e8, "EM starts from gamma = gamma0", above(0), param="gamma0")
     em_iters: int = key(30, "", at_least(0, "an integer"), spec="em_iters")
     binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}", spec="binarize")
+    forget: float | None = key(
+        None,
+        "tau (model §16): each reading's 1/s and y/s weigh exp(-age / tau) (policies on\n"
+        "cell statistics); null = off (every reading counts for good)",
+        Check(lambda v: v > 0, "null (off) or a time > 0"),
+        spec="forget",
+        column=Column("forget", 26),
+    )
 
 
 @dataclass(frozen=True)
@@ -455,6 +488,7 @@ class Config:
     sensing: SensingConf = group(SensingConf)
     team: TeamConf = group(TeamConf)
     world: WorldConf = group(WorldConf)
+    metrics: MetricsConf = group(MetricsConf, "metrics for moving targets (model §16)")
     sbl: SBLConf = group(SBLConf)
     reward: RewardConf = group(RewardConf)
     report_T: tuple | None = key(

@@ -39,7 +39,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nats_jax import checks, llr, schema
+from nats_jax import checks, llr, motion, schema
 from nats_jax.policies import attach, make_policy
 from nats_jax.sensing import History, Sensor, require, scatter, team
 from nats_jax.types import Params, Policy, Spec, View
@@ -80,6 +80,8 @@ class State(NamedTuple):
     arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
     wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate, clip belief)
     check: jax.Array  # int32 (4,) the trial's first bad decision (checks.FIELDS); 0: none
+    clock: Any = 0.0  # () time the world and the running sums were last moved to
+    #                   (model §16: motion and forgetting between events)
 
     @property
     def history(self) -> History:
@@ -99,6 +101,9 @@ class Record(NamedTuple):
     travel: jax.Array  # (J,) metres travelled per agent so far
     exposure: jax.Array  # float: model §13's risk of its position under the true targets,
     #                      sum_c [beta_c > 0] v(c, pos) (0 for an empty event)
+    truth: Any = None  # uint8 (ceil(M / 8),) packed bits of the true support at the
+    #                    completion (world.motion=walk; else None)
+    est: Any = None  # uint8 (ceil(M / 8),) packed bits of the estimated support (walk)
 
 
 class Turn(NamedTuple):
@@ -124,6 +129,7 @@ class Stream(enum.IntEnum):
     FIRST_DECISION = 1  # each agent's first decision: fold_in(stream, agent)
     EVENT = 2  # event e: fold_in(stream, measurements done), split into measure, decide
     FAILURE = 3  # exponential failure times: per-agent uniforms
+    MOTION = 4  # the targets' walk (model §16): fold_in(stream, measurements done)
 
 
 def stream(key, name: Stream):
@@ -207,6 +213,7 @@ class Simulator:
             visible = "history"  # no running sums to keep per agent: the same data
         self.visible = visible
         self.keep_history = keep_history or visible == "history" or not self.model.running
+        self._moving(spec)
         tab = self.sensor.table
         self._pos = jnp.asarray(tab.pos)
         self._xy = jnp.asarray(self.grid.xy)
@@ -224,19 +231,62 @@ class Simulator:
 
             self._target_w = jnp.asarray(stealthy_weights(frac))
 
+    def _moving(self, spec: Spec):
+        """model §16's static choices: the world's walk, forgetting, the policy's
+        prediction; each needs running sums to move (region sensing refits its dense
+        belief from the history, which it cannot age cheaply)."""
+        self.walk = spec.motion == "walk"
+        if spec.motion not in motion.MOTIONS:
+            raise schema.ConfigError("world.motion", spec.motion, ", ".join(motion.MOTIONS))
+        self.forget = spec.forget
+        self.predict = self.policy.predict
+        self.aging = self.forget is not None or self.predict is not None
+        if (self.walk or self.aging) and not self.model.running:
+            key, value = ("world.motion", "walk") if self.walk else ("sbl.forget", spec.forget)
+            raise schema.ConfigError(
+                key, value, f"a sensor with running sums (not sensing={spec.sensing}; model §16)"
+            )
+
+    def _move(self, key, beta, t0, t1, live, params: Params):
+        """The signal after the targets' walk from t0 to t1 (model §16; `live` false or
+        a static world: beta unchanged)."""
+        if not self.walk:
+            return beta
+        mean = params.move_rate * jnp.where(live, t1 - t0, 0.0)
+        n1, n2 = self.spec.n1, self.spec.n2
+        occ = motion.walk(key, beta > 0, n1, n2, mean.astype(beta.dtype), self.spec.max_steps)
+        return jnp.where(occ, jnp.max(beta), 0.0).astype(beta.dtype)
+
+    def _age(self, sums, clip, rx, rx_clip, dt, params: Params):
+        """The running sums (pooled and received) dt later: model §16's forgetting,
+        every reading's weight times exp(-dt / tau), then the policy's prediction."""
+        if self.forget is not None:
+            f = jnp.exp(-dt / self.forget)
+            scale = lambda x: x * f.astype(x.dtype)  # noqa: E731
+            sums, clip = jax.tree.map(scale, sums), scale(clip)
+            rx, rx_clip = jax.tree.map(scale, rx), scale(rx_clip)
+        if self.predict is not None:
+            c = clip if self.clip_belief else None
+            sums, c = self.predict(sums, c, dt, params)
+            if self.visible == "received":
+                rc = rx_clip if self.clip_belief else None
+                rx, _ = jax.vmap(lambda x, y: self.predict(x, y, dt, params))(rx, rc)
+        return sums, clip, rx, rx_clip
+
     # ---- phases -----------------------------------------------------------------
-    def _measure(self, key, s: State, agent, now, params: Params):
+    def _measure(self, key, s: State, agent, now, params: Params, beta=None):
         """Completes `agent`'s task at `now`: its action, per slot the statistics' key
         (`Sensor.measure`), weights w = 1/s and w y, the clip evidence (llr estimate;
-        else None), and arrival times."""
+        else None), and arrival times. beta: the world read (None: the state's)."""
         ko, kp = jax.random.split(key)
+        beta = s.beta if beta is None else beta
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
         if self.team is None:
-            cells, band, valid, y = self.sensor.measure(ko, s.beta, a, params)
+            cells, band, valid, y = self.sensor.measure(ko, beta, a, params)
             w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
         else:  # readings carry their variance: the agent's kind, position and noise scale
             cells, var, valid, y = team.measure(
-                self.team, ko, s.beta, a, params, agent, s.pos[agent], self.spec.one_sided
+                self.team, ko, beta, a, params, agent, s.pos[agent], self.spec.one_sided
             )
             w = jnp.where(valid, 1.0 / var, 0.0)
         y = jnp.where(y <= params.detect_threshold, 0.0, y)  # model §13's detector
@@ -249,14 +299,25 @@ class Simulator:
         arr = jnp.where(jnp.arange(J) == agent, now, arr)
         return a, cells, w, w * y, wc, arr
 
-    def _deliver(self, s: State, acts, cells, w, wy, wc, arr, rows):
+    def _deliver(
+        self, s: State, acts, cells, w, wy, wc, arr, rows, times=None, live=None, params=None
+    ):
         """Adds completed measurements (leading axis n, in order) to the pooled sums and,
         where kept, to every receiver that is not dropped (arrival < inf), and writes
         them to history rows `rows` (row T and beyond: dropped). Elementwise adds in
-        measurement order. Returns (state, [(pooled sums, clip) after each])."""
+        measurement order. times, live (n,): completion times and which complete, the
+        clock moved to them and, with model §16's aging, the sums aged before each
+        (None: neither; params: the traced numbers aging reads). Returns (state,
+        [(pooled sums, clip) after each])."""
         sums, clip, rx, rx_clip = s.sums, s.clip, s.rx, s.rx_clip
         after = []
+        clock = s.clock
         for n in range(cells.shape[0]):
+            if times is not None:
+                if self.aging:
+                    dt = jnp.where(live[n], times[n] - clock, 0.0)
+                    sums, clip, rx, rx_clip = self._age(sums, clip, rx, rx_clip, dt, params)
+                clock = jnp.where(live[n], times[n], clock)
             d = self.model.add(cells[n], w[n], wy[n])
             sums = jax.tree.map(jnp.add, sums, d)
             if self.keep_clip:
@@ -269,6 +330,8 @@ class Simulator:
                 if self.clip_belief:
                     rx_clip = rx_clip + got.astype(dc.dtype) * dc
         s = s._replace(sums=sums, clip=clip, rx=rx, rx_clip=rx_clip)
+        if times is not None:
+            s = s._replace(clock=clock.astype(s.clock.dtype))
         if self.keep_history:
             s = s._replace(
                 measured=s.measured.at[rows].set(acts, mode="drop"),
@@ -296,11 +359,16 @@ class Simulator:
         if self.visible == "received":
             clip = s.rx_clip[agent] if self.clip_belief else None
             return jax.tree.map(lambda x: x[agent], s.rx), None, clip
+        hist, wc = s.history, s.wc
+        if self.forget is not None:  # model §16: a row weighs exp(-age / tau)
+            t = jnp.where(seen, jnp.min(s.arrival, axis=1), now)  # completion times
+            f = jnp.where(seen, jnp.exp(-(now - t) / self.forget), 0.0)[:, None]
+            hist, wc = History(s.measured, s.w * f, s.wy * f), wc * f[: wc.shape[0]]
         clip = None
         if self.clip_belief:  # one-hot cells: the slots' cells from the action table
             cells = jnp.asarray(self.sensor.table.cells)[s.measured]
-            clip = scatter(self.spec.M, cells, jnp.where(seen[:, None], s.wc, 0.0))
-        return self.model.gather(s.history, seen, n_rows), None, clip
+            clip = scatter(self.spec.M, cells, jnp.where(seen[:, None], wc, 0.0))
+        return self.model.gather(hist, seen, n_rows), None, clip
 
     def view(self, s: State, agent, now, pooled, n_rows):
         """(View, belief or None) of `agent` at `now`: what its decision reads (see
@@ -354,9 +422,13 @@ class Simulator:
             est = jnp.where(params.llr, llr.estimate(stats.prec, stats.hy, clip, params), est)
         return est
 
-    def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid=True):
-        """Metrics of the pooled data after a completion; an event with no completion
-        (every agent has failed) repeats them with agent -1 and time inf."""
+    def _record(
+        self, s: State, stats, clip, belief, agent, now, params: Params, valid=True, beta=None
+    ):
+        """Metrics of the pooled data after a completion against the world `beta` then
+        (None: the state's); an event with no completion (every agent has failed)
+        repeats them with agent -1 and time inf."""
+        beta = s.beta if beta is None else beta
         # Both estimates scored where the spec leaves it to the cells, stacked (2,):
         # [policy, llr] (runner.run_cells keeps each cell's; a pair shares one simulation)
         both = (0, 1) if self.both else (None,)
@@ -364,17 +436,21 @@ class Simulator:
             self.estimate(stats, clip, params if x is None else params._replace(llr=x), belief)
             for x in both
         ]
-        scores = [(est == (s.beta > 0), est & (s.beta > 0)) for est in ests]
+        scores = [(est == (beta > 0), est & (beta > 0)) for est in ests]
         pick = (lambda x: x[0]) if len(ests) == 1 else jnp.stack
+        packed = {}
+        if self.walk:  # model §16: the supports, for the host's OSPA and the tracks
+            packed = dict(truth=jnp.packbits(beta > 0), est=pick([jnp.packbits(e) for e in ests]))
         return Record(
+            **packed,
             full=pick([jnp.all(right) for right, _ in scores]),
-            partial=pick([jnp.mean(right.astype(s.beta.dtype)) for right, _ in scores]),
+            partial=pick([jnp.mean(right.astype(beta.dtype)) for right, _ in scores]),
             found=pick([jnp.sum(hit, dtype=jnp.int32) for _, hit in scores]),
             agent=jnp.where(valid, agent, -1),
             action=jnp.where(valid, s.action[agent], -1),
             time=jnp.where(valid, now, jnp.inf),
             travel=s.travel,
-            exposure=jnp.where(valid, self._exposure(s.beta, s.pos[agent]), 0.0),
+            exposure=jnp.where(valid, self._exposure(beta, s.pos[agent]), 0.0),
         )
 
     def _exposure(self, beta, pos):
@@ -445,6 +521,7 @@ class Simulator:
             arrival=jnp.full((Th, J), jnp.inf, ftype),
             wc=jnp.zeros((Tc, Qn), ftype),
             check=checks.initial(spec, self.visible, params),
+            clock=jnp.zeros((), ftype),
         )
 
     @staticmethod
@@ -526,11 +603,14 @@ class Simulator:
         valid = completes[i] & ~start
         now = eff[i]
         me = (jnp.arange(J) == i) & valid
-        # complete, deliver
+        # the world moves to now (model §16), then complete, deliver
+        if self.walk:
+            kw = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
+            s = s._replace(beta=self._move(kw, s.beta, s.clock, now, valid, params))
         done = self._mask(valid, *self._measure(km, s, i, now, params))
         done = jax.tree.map(lambda x: x[None], done)
         e = jnp.where(valid, s.done, T)  # row T: write dropped
-        s, _ = self._deliver(s, *done, e[None])
+        s, _ = self._deliver(s, *done, e[None], now[None], valid[None], params)
         s = s._replace(
             pos=jnp.where(me, self._pos[s.action[i]], s.pos),
             travel=s.travel + jnp.where(me, s.leg, 0.0),
@@ -572,12 +652,16 @@ class Simulator:
             first, 0.0, jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
         )
         # complete, deliver (pooled statistics after each completion, for the metrics)
+        betas = self._walk_round(s, order, running, params)
         done = jax.vmap(
-            lambda j: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params)
-        )(order)
+            lambda j, b: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params, b)
+        )(order, betas)
         done = self._mask(running[:, None], *done)
         rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
-        s, after = self._deliver(s, *done, rows)
+        times = s.finish[order]
+        s, after = self._deliver(s, *done, rows, times, running, params)
+        if betas is not None:
+            s = s._replace(beta=betas[-1])
         new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
         s = s._replace(
             pos=s.pos.at[order].set(new_pos),
@@ -590,9 +674,9 @@ class Simulator:
             sums, done0 + jnp.arange(1, J + 1)
         )
         posts = jax.vmap(lambda x, c: self.belief(x, params, c))(stats, clips)
-        rec = jax.vmap(lambda x, c, b, j, v: self._record(s, x, c, b, j, s.finish[j], params, v))(
-            stats, clips, posts, order, running
-        )
+        rec = jax.vmap(
+            lambda x, c, b, j, v, w: self._record(s, x, c, b, j, s.finish[j], params, v, w)
+        )(stats, clips, posts, order, running, betas)
         # the turn: everything not dropped has arrived by the round end, so the received
         # sums are exact.
         agents = jnp.arange(J)
@@ -612,6 +696,20 @@ class Simulator:
             keep=jnp.zeros(J, bool),
         )
         return s, rec, turn, pooled
+
+    def _walk_round(self, s: State, order, running, params: Params):
+        """(J, M) the world at each completion of a sync round, in finish order (model
+        §16); None in a static world."""
+        if not self.walk:
+            return None
+        key = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
+        beta, t, out = s.beta, s.clock, []
+        for n in range(self.spec.J):
+            tn = s.finish[order[n]]
+            beta = self._move(jax.random.fold_in(key, n), beta, t, tn, running[n], params)
+            t = jnp.where(running[n], tn, t)
+            out.append(beta)
+        return jnp.stack(out)
 
     def row_buckets(self) -> tuple[int, ...]:
         """Sensors whose statistics are read from the history (`Hints.row_buckets`): the

@@ -75,6 +75,9 @@ class Spec:
     targets: str = _D.world.targets  # "uniform" | "stealthy" (model §13, needs a terrain)
     normalize: str = _D.reward.normalize  # the score's terms over the candidates: "mean"
     #                                       (model §4) | "ptp" (model §13)
+    motion: str = _D.world.motion  # "static" | "walk" (model §16: targets move)
+    max_steps: int = _D.world.max_steps  # walk: steps per target between events, at most
+    forget: float | None = _D.sbl.forget  # tau of model §16's forgetting (None: off)
 
     @property
     def M(self) -> int:
@@ -110,6 +113,7 @@ class Params(NamedTuple):
     #                       leaves it to the cell (Spec.one_sided None, batch.plan)
     llr: jax.Array  # bool (): this cell scores the llr estimate, read where the spec
     #                 leaves it to the cell (Spec.estimate None)
+    move_rate: jax.Array = 0.0  # (): model §16's steps per time unit of a walking target
 
     @property
     def band_var(self):
@@ -203,6 +207,9 @@ class Policy(NamedTuple):
     #                                   with the model traced its arrays would differ
     label: str | None = None  # its name in figures (None: the policy's name)
     color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
+    predict: Callable | None = None  # model §16's prediction of moving targets:
+    #   predict(stats, clip, dt, params) -> (stats, clip), the statistics dt later,
+    #   applied by the simulator before each update and decision (None: static belief)
 
 
 def policy(
