@@ -177,7 +177,24 @@ def summarize(
         partial_mean=p_mean,
         partial_se=p_se,
     )
+    if rec.truth is not None:  # world.motion=walk: model §16's supports and metrics
+        _moving(summary, arrays, rec, spec, config)
     return summary, arrays
+
+
+def _moving(summary: dict, arrays: dict, rec, spec, config: dict):
+    """OSPA and located per trial and measurement, the packed supports, and their
+    second-half means in the summary (model §16)."""
+    from nats_jax import metrics
+
+    cutoff = float((config.get("metrics") or {}).get("ospa_cutoff", 3.0))
+    est = rec.est if rec.est.ndim == 3 else rec.est[..., 0, :]  # both estimates: the policy's
+    o, loc = metrics.support_metrics(rec.truth, est, spec.n1, cutoff)
+    arrays.update(ospa=o, located=loc, truth=rec.truth, estimate=est)
+    arrays.update(ospa_mean=o.mean(0), located_mean=loc.mean(0))
+    summary["ospa_second_half"] = metrics.second_half(o)
+    summary["located_second_half"] = metrics.second_half(loc)
+    summary["ospa_cutoff"] = cutoff
 
 
 def _write(cfg, run_, summary: dict, arrays: dict, out_dir: str):

@@ -119,3 +119,99 @@ def exposure(per_measurement: np.ndarray) -> dict:
     n = per_trial.shape[0]
     se = float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0
     return {"mean": float(per_trial.mean()) if n else 0.0, "se": se}
+
+
+# ---------------------------------------------------------------- moving targets (model §16)
+
+
+def _assignment_cost(C: np.ndarray) -> float:
+    """Least total cost of matching every row of C (n, m), n <= m, to a distinct
+    column: the Hungarian algorithm with potentials (Kuhn-Munkres, O(n^2 m))."""
+    n, m = C.shape
+    u, v = np.zeros(n + 1), np.zeros(m + 1)
+    p = np.zeros(m + 1, dtype=int)  # p[j]: the row matched to column j (0: none)
+    way = np.zeros(m + 1, dtype=int)
+    for i in range(1, n + 1):
+        p[0], j0 = i, 0
+        minv = np.full(m + 1, np.inf)
+        used = np.zeros(m + 1, dtype=bool)
+        while True:
+            used[j0] = True
+            i0 = p[j0]
+            cur = C[i0 - 1] - u[i0] - v[1:]
+            free = ~used[1:]
+            better = free & (cur < minv[1:])
+            minv[1:][better] = cur[better]
+            way[1:][better] = j0
+            cand = np.where(free, minv[1:], np.inf)
+            j1 = int(np.argmin(cand)) + 1
+            delta = cand[j1 - 1]
+            u[p[used]] += delta
+            v[used] -= delta
+            minv[1:][free] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+    cols = np.flatnonzero(p[1:]) + 1
+    return float(C[p[cols] - 1, cols - 1].sum())
+
+
+def ospa(X: np.ndarray, Y: np.ndarray, cutoff: float) -> float:
+    """OSPA of order 1 with cutoff c between point sets X (m, 2) and Y (n, 2) (model
+    §16): with m <= n, (min over matchings of sum min(d, c) + c (n - m)) / n, d the
+    Euclidean distance; 0 for two empty sets, c when one is empty."""
+    X, Y = np.asarray(X, float).reshape(-1, 2), np.asarray(Y, float).reshape(-1, 2)
+    if len(X) > len(Y):
+        X, Y = Y, X
+    m, n = len(X), len(Y)
+    if n == 0:
+        return 0.0
+    if m == 0:
+        return float(cutoff)
+    D = np.minimum(np.hypot(*(X[:, None, :] - Y[None, :, :]).transpose(2, 0, 1)), cutoff)
+    return (_assignment_cost(D) + cutoff * (n - m)) / n
+
+
+def located(truth_xy: np.ndarray, est_xy: np.ndarray) -> float:
+    """Share of the true targets within Chebyshev distance 1 of an estimated cell
+    (model §16); 1 where there is no target."""
+    T, E = np.asarray(truth_xy).reshape(-1, 2), np.asarray(est_xy).reshape(-1, 2)
+    if len(T) == 0:
+        return 1.0
+    if len(E) == 0:
+        return 0.0
+    cheb = np.abs(T[:, None, :] - E[None, :, :]).max(axis=-1)
+    return float((cheb.min(axis=1) <= 1).mean())
+
+
+def support_metrics(truth, est, n1: int, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ospa, located), each (trials, T), of packed supports truth, est (trials, T,
+    ceil(M / 8)) uint8 (`simulate.Record`) on a grid of n1 columns: cell m at (l, h) =
+    (m mod n1, m div n1), distances in cells. Repeated pairs are computed once."""
+    truth, est = np.asarray(truth, np.uint8), np.asarray(est, np.uint8)
+    out_o = np.zeros(truth.shape[:2])
+    out_l = np.zeros(truth.shape[:2])
+    memo: dict = {}
+    for idx in np.ndindex(*truth.shape[:2]):
+        key = (truth[idx].tobytes(), est[idx].tobytes())
+        if key not in memo:
+            t, e = (np.flatnonzero(np.unpackbits(x)) for x in (truth[idx], est[idx]))
+            txy = np.stack([t % n1, t // n1], axis=-1)
+            exy = np.stack([e % n1, e // n1], axis=-1)
+            memo[key] = (ospa(txy, exy, cutoff), located(txy, exy))
+        out_o[idx], out_l[idx] = memo[key]
+    return out_o, out_l
+
+
+def second_half(x: np.ndarray) -> dict:
+    """Mean and standard error over trials of each trial's mean over the second half of
+    its measurements (x (trials, T))."""
+    x = np.asarray(x, float)
+    per_trial = x[:, x.shape[1] // 2 :].mean(axis=1)
+    n = per_trial.shape[0]
+    se = float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0
+    return {"mean": float(per_trial.mean()), "se": se}
