@@ -247,6 +247,35 @@ def travel_rows(jobs: list[dict]) -> list[dict]:
     return out
 
 
+def moving_rows(jobs: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(one row per job, one per job x T) of model §16's metrics, for the jobs whose
+    results hold them (world.motion=walk): the second-half means of OSPA and of the
+    located share (mean and SE over trials), and their mean curves."""
+    per_job, per_t = [], []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], "results.npz")) as r:
+            if "ospa" not in r.files:
+                continue
+            o, loc = r["ospa"], r["located"]
+        ho, hl = metrics.second_half(o), metrics.second_half(loc)
+        per_job.append(
+            {
+                **job["cell"],
+                "ospa_half_mean": ho["mean"],
+                "ospa_half_se": ho["se"],
+                "located_half_mean": hl["mean"],
+                "located_half_se": hl["se"],
+                "n": o.shape[0],
+            }
+        )
+        om, lm = o.mean(axis=0), loc.mean(axis=0)
+        per_t += [
+            {**job["cell"], "T": t + 1, "ospa_mean": om[t], "located_mean": lm[t]}
+            for t in range(o.shape[1])
+        ]
+    return per_job, per_t
+
+
 def budget_rows(jobs: list[dict], step: float) -> list[dict]:
     """Rows per job x travel budget (0, step, 2 step, ... up to the longest travel):
     targets located within the budget, mean and SE over trials."""
@@ -396,6 +425,10 @@ def aggregate(
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "table.csv"), per_t)
     write_csv(os.path.join(out, "thresholds.csv"), per_thr)
+    moving, moving_t = moving_rows(jobs)
+    if moving:  # model §16's metrics (world.motion=walk)
+        write_csv(os.path.join(out, "moving.csv"), moving)
+        write_csv(os.path.join(out, "moving_t.csv"), moving_t)
     base = os.path.join(out, "figure")
     if kind == "curves":
         plots.curves_figure(per_t, base, title=title)
