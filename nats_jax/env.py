@@ -349,6 +349,11 @@ def _records(T: int):
             time=fill(r.time, None, jnp.inf),
             travel=fill(r.travel, None, es.loop.travel),
             exposure=fill(r.exposure, None, 0.0),
+            **{  # model §16's packed supports (world.motion=walk)
+                f: fill(getattr(r, f), None, getattr(last, f))
+                for f in ("truth", "est")
+                if getattr(r, f) is not None
+            },
         )
 
     return records

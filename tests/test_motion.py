@@ -120,3 +120,35 @@ def test_region_sensing_refuses_the_walk_in_one_line():
     run_ = config.build({**cfg, "T": 8, "grid": {"n1": 8, "n2": 8}})
     with pytest.raises(ConfigError, match="world.motion"):
         config.validate(Spec(**{**run_.spec.__dict__, "motion": "walk"}), run_.params, trials=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["async", "sync"])
+def test_env_loop_is_the_closed_loop_with_walking_targets(mode):
+    """nats_jax.make_env runs the simulator's phases: with walking targets (and
+    forgetting) its records equal the closed loop's, the supports included."""
+    import nats_jax
+    from nats_jax.simulate import trial_keys
+
+    spec = Spec(n1=6, n2=5, J=3, T=9, policy="rnd", mode=mode, motion="walk", forget=4.0)
+    params = config.make_params(k=2, latency=0.3, p_drop=0.3, move_rate=0.8)
+    env = nats_jax.make_env(spec, params)
+    keys = trial_keys(0, 3)
+
+    def loop(key):
+        obs, es = env.reset(key, params)
+
+        def body(c, _):
+            obs, es = c
+            a = env.policy_action(obs, params)
+            obs, es, _, done, _ = env.step_env(key, es, a, params)
+            return (obs, es), done
+
+        (_, es), _ = jax.lax.scan(body, (obs, es), None, length=spec.T)
+        return env.records(es)
+
+    rec = jax.jit(jax.vmap(loop))(keys)
+    _, ref = jax.jit(jax.vmap(nats_jax.make(spec, params).rollout, in_axes=(0, None)))(keys, params)
+    for f in ref._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(rec, f)), np.asarray(getattr(ref, f)), f)
+    assert np.any(np.diff(np.unpackbits(np.asarray(ref.truth), axis=-1), axis=1))
