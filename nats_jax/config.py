@@ -412,7 +412,9 @@ def _check_motion(spec: Spec, params: Params):
 
     if spec.mode == "async" and float(params.latency) > 0 and declared(spec).predict:
         raise ConfigError(
-            "sim.latency", float(f"{float(params.latency):.6g}"), f"0 with policy={spec.policy} in async mode"
+            "sim.latency",
+            float(f"{float(params.latency):.6g}"),
+            f"0 with policy={spec.policy} in async mode",
         )
 
 
