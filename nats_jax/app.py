@@ -258,6 +258,7 @@ def _render(spec, params, seed: int, J: int, out_dir: str):
             heights=heights,
             fine_size=fine,
             title=f"{spec.policy}, trial 0",
+            truth=tr.truth,
         ),
     )
     print("  episode: " + ", ".join(paths))

@@ -175,6 +175,7 @@ def render_episode(
     title: str = "",
     dpi: int = 100,
     png_dpi: int = 150,
+    truth=None,
 ) -> list[str]:
     """Animate one episode; returns the written paths [animation, still] (still only for fmt="png").
 
@@ -198,6 +199,9 @@ def render_episode(
         first and the last measurement always drawn.
     title: first line of every frame's title.
     dpi, png_dpi: resolution of the animation frames and of the still.
+    truth: optional (T, M) bool, the targets' cells after measurement t (moving targets,
+        model §16): the stars follow them and each frame draws their tracks so far
+        (small white dots); None: the targets of beta, still.
 
     Each frame (state after measurement t) shows: the terrain hillshade (or a plain
     background); mu[t] as a semi-transparent heat map over the cell squares; each agent's
@@ -226,8 +230,12 @@ def render_episode(
     if folder:
         os.makedirs(folder, exist_ok=True)
 
+    if truth is not None:
+        truth = np.asarray(truth, bool)
+        if truth.shape != (agent.shape[0], int(grid.M)):
+            raise ValueError(f"truth must have shape (T, M), got {truth.shape}")
     fig, update, dynamic = _build_figure(
-        grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title
+        grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title, truth
     )
     written = []
     try:
@@ -510,7 +518,7 @@ def _draw_legend(ax, colours, J, ax_h):
 
 
 def _build_figure(
-    grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title
+    grid, beta, agent, action_cells, action_pos, mu, est, J, heights, fine_size, title, moving=None
 ):
     """The figure with every artist made once, update(t) that sets them to frame t, and
     the artists that update changes (or that lie above one that it changes)."""
@@ -538,8 +546,17 @@ def _build_figure(
     done = [np.flatnonzero(agent == j) for j in range(J)]
     truth = beta > 0
     k = int(np.count_nonzero(truth))
+    trail = None
+    if moving is not None:  # model §16: the targets' tracks, white dots under the stars
+        size = float(np.clip((0.25 * cell_pt) ** 2, 9.0, 60.0))
+        trail = ax.scatter([], [], s=size, c="white", edgecolors="k", linewidths=0.5, zorder=7)
 
     def update(t: int):
+        nonlocal truth
+        if moving is not None:
+            truth = moving[t]
+            stars.set_offsets(xy[truth])
+            trail.set_offsets(xy[np.flatnonzero(moving[: t + 1].any(axis=0))])
         heat.set_data(mu[t].reshape(n2, n1))
         for j in range(J):
             mine = done[j][: np.searchsorted(done[j], t, side="right")]
@@ -566,4 +583,6 @@ def _build_figure(
 
     update(0)
     dynamic = [heat, *fov, declared, stars, *tracks, *heads, head_title]
+    if trail is not None:
+        dynamic.insert(3, trail)
     return fig, update, dynamic

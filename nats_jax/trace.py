@@ -23,6 +23,8 @@ class Trace(NamedTuple):
     pos: np.ndarray  # int (T,) cell the agent stood on
     mu: np.ndarray  # (T, M) posterior mean of the pooled data after t
     est: np.ndarray  # bool (T, M) the scored support after t (Env.estimate)
+    truth: np.ndarray | None = None  # bool (T, M) the targets' cells after t (moving
+    #                                  targets, model §16; None: beta's, still)
 
 
 def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
@@ -57,4 +59,10 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
     for t, row in enumerate(sensed):
         c = np.flatnonzero(row)
         cells[t, : c.size] = c
-    return Trace(rec, beta, cells, pos, mu, est)
+    truth = None
+    if rec.truth is not None:  # model §16: the recorded supports (aged or predicted
+        #                       statistics are not the history's, so est is the record's)
+        truth = np.unpackbits(rec.truth, axis=-1)[:, :M].astype(bool)
+        est = np.unpackbits(rec.est if rec.est.ndim == 2 else rec.est[:, 0], axis=-1)[:, :M]
+        est = est.astype(bool)
+    return Trace(rec, beta, cells, pos, mu, est, truth)
