@@ -290,6 +290,12 @@ def _print_summary(s: dict, out_dir: str):
             f"  metres per agent until the first full recovery: {tr['mean']:.1f}{se}, "
             f"over the {tr['found']}/{tr['trials']} trials fully recovered at some T"
         )
+    if "ospa_second_half" in s:  # model §16 (world.motion=walk)
+        o, loc = s["ospa_second_half"], s["located_second_half"]
+        print(
+            f"  second half: mean OSPA {o['mean']:.3f} (SE {o['se']:.3f}, cutoff "
+            f"{s['ospa_cutoff']:g}), located {loc['mean']:.3f} (SE {loc['se']:.3f})"
+        )
     if s["decisions_per_s"] is None:
         budget = ((s.get("config") or {}).get("sim") or {}).get("budget")
         why = (
