@@ -205,11 +205,11 @@ class Policy(NamedTuple):
     #                     and its View carries the agent's clip sums (View.clip)
     static_noise_model: bool = False  # one program per noise model in a sweep (batch.plan):
     #                                   with the model traced its arrays would differ
-    label: str | None = None  # its name in figures (None: the policy's name)
-    color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
     predict: Callable | None = None  # model §16's prediction of moving targets:
     #   predict(stats, clip, dt, params) -> (stats, clip), the statistics dt later,
     #   applied by the simulator before each update and decision (None: static belief)
+    label: str | None = None  # its name in figures (None: the policy's name)
+    color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
 
 
 def policy(

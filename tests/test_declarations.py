@@ -68,9 +68,12 @@ def test_labels_and_colours_are_distinct():
 
 def test_what_policies_need_is_on_the_policy():
     need = {n: declared(Spec(policy=n)) for n in available()}
-    assert {n for n, p in need.items() if p.needs == "cells"} == {"bints", "nats_exact", "rsi"}
-    assert {n for n, p in need.items() if p.clip} == {"nats_exact"}
-    assert {n for n, p in need.items() if p.static_noise_model} == {"nats_exact", "rsi"}
+    cells = {"bints", "nats_exact", "nats_track", "rsi"}
+    assert {n for n, p in need.items() if p.needs == "cells"} == cells
+    assert {n for n, p in need.items() if p.clip} == {"nats_exact", "nats_track"}
+    static = {"nats_exact", "nats_track", "rsi"}
+    assert {n for n, p in need.items() if p.static_noise_model} == static
+    assert {n for n, p in need.items() if p.predict} == {"nats_track"}
 
 
 def test_a_policy_the_figures_cannot_build_shows_by_its_name():

@@ -60,5 +60,5 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     return base._replace(
         predict=make_predict(spec.n1, spec.n2, spec.max_steps),
         label="NATS-track",
-        color="tab:olive",
+        color="darkgoldenrod",
     )
