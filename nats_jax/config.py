@@ -509,8 +509,9 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
 
 def _check_unused(spec: Spec, v: Mapping):
     """Settings that would run as if unset: STAR's risk weight on open ground (the risk
-    is the terrain's visibility, the same from every cell without one) and a detector
-    threshold at or above the target's signal mu_s (every reading reported as 0)."""
+    is the terrain's visibility, the same from every cell without one), a detector
+    threshold at or above the target's signal mu_s (every reading reported as 0) and a
+    move rate in a static world."""
     risk = v.get("reward.risk") or 0.0
     _check(
         risk == 0 or spec.terrain is not None, "reward.risk", risk,
@@ -522,6 +523,11 @@ def _check_unused(spec: Spec, v: Mapping):
         tau is None or tau < mu_s, "noise.detect_threshold", tau,
         f"null or a number < mu_s={mu_s:g} (readings y <= it are reported as 0: at or "
         f"above mu_s a target reads 0 too)",
+    )  # fmt: skip
+    rate = v.get("world.move_rate") or 0.0
+    _check(
+        rate == 0 or spec.motion == "walk", "world.move_rate", rate,
+        "0 with world.motion=static (the targets stay; set world.motion=walk, model §16)",
     )  # fmt: skip
 
 
