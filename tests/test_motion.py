@@ -155,3 +155,25 @@ def test_env_loop_is_the_closed_loop_with_walking_targets(mode):
     for f in ref._fields:
         np.testing.assert_array_equal(np.asarray(getattr(rec, f)), np.asarray(getattr(ref, f)), f)
     assert np.any(np.diff(np.unpackbits(np.asarray(ref.truth), axis=-1), axis=1))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "policy_name,forget", [("nats_track", None), ("nats", 6.0)], ids=["track", "forget"]
+)
+def test_aged_received_sums_equal_the_pooled_ones(policy_name, forget):
+    """Latency 0, no drops: the agents' received sums, aged (predicted or forgotten) at
+    every event as the pooled ones are, give bit-identical records; the walk moves."""
+    from nats_jax import simulate
+    from nats_jax.simulate import trial_keys
+
+    spec = Spec(n1=7, n2=6, J=3, T=20, policy=policy_name, motion="walk", forget=forget)
+    params = config.make_params(k=2, move_rate=0.4)
+    runs = []
+    for visible in ("pooled", "received"):
+        env = simulate.make(spec, visible=visible)
+        rec = jax.jit(jax.vmap(lambda k, env=env: env.rollout(k, params)[1]))(trial_keys(4, 4))
+        runs.append(jax.tree.map(np.asarray, rec))
+    for x, y in zip(*runs):
+        np.testing.assert_array_equal(x, y)
+    assert np.any(np.diff(np.unpackbits(runs[0].truth, axis=-1), axis=1))
