@@ -403,10 +403,17 @@ def build(cfg: Mapping) -> Run:
 
 
 TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
-# The built-in policies that read a team's per-agent readings (Sensor.team); the others
-# would act on the team's static ground table and ignore the team (a user's policy
-# built on the sensor, make(spec, sensor), gets the team and is trusted to read it).
-TEAM_POLICIES = ("nats", "point", "rnd", "rsi", "star")
+
+
+@functools.cache
+def team_policies() -> tuple[str, ...]:
+    """The built-in policies that read a team's per-agent readings (`Policy.teams`); the
+    others would act on the team's static ground table and ignore the team (a user's
+    policy built on the sensor, make(spec, sensor), gets the team and is trusted to read
+    it)."""
+    from nats_jax.policies import available, declared
+
+    return tuple(name for name in available() if declared(Spec(policy=name)).teams)
 
 
 def _check_team_keys(v, team: TeamSpec):
@@ -471,9 +478,10 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
     if spec.team is not None:
         from nats_jax.policies import available
 
+        names = team_policies()
         _check(
-            spec.policy in TEAM_POLICIES or spec.policy not in available(), "policy",
-            spec.policy, f"{', '.join(TEAM_POLICIES)} or a policy module built on the sensor "
+            spec.policy in names or spec.policy not in available(), "policy",
+            spec.policy, f"{', '.join(names)} or a policy module built on the sensor "
             f"with a team ({spec.policy} is not built for a team's per-agent readings)",
         )  # fmt: skip
         plain = schema.default("sensing.kind")  # the sensor a team's agents replace

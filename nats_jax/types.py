@@ -185,9 +185,10 @@ class Policy(NamedTuple):
     (built-in or external) exposes `make(spec, sensor) -> Policy`.
 
     The last fields are what the policy declares of itself, in this one place: what it
-    needs (`needs`, `clip`, `static_noise_model`: read by the simulator, the sensor
-    check and the sweep's batching) and how it shows (`label`, `color`: read by the
-    figures). They do not depend on the cell (`nats_jax.policies.declared`).
+    needs (`needs`, `clip`, `static_noise_model`, `teams`: read by the simulator, the
+    sensor check, the config's team check and the sweep's batching) and how it shows
+    (`label`, `color`: read by the figures). They do not depend on the cell
+    (`nats_jax.policies.declared`).
     """
 
     table: ActionTable  # candidate actions (the sensor's table)
@@ -203,6 +204,8 @@ class Policy(NamedTuple):
     #                                   with the model traced its arrays would differ
     label: str | None = None  # its name in figures (None: the policy's name)
     color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
+    teams: bool = False  # it reads a team's per-agent readings (Sensor.team, model §13);
+    #                      a built-in without it is refused with a team
 
 
 def policy(
@@ -217,12 +220,13 @@ def policy(
     static_noise_model: bool = False,
     label: str | None = None,
     color: str | None = None,
+    teams: bool = False,
 ) -> Policy:
     """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
     the belief b = belief_fn(*stats, params); it is computed when the caller passes none.
     sensor: the Sensor the policy acts with (`nats_jax.sensing`; its table is `table`);
     needs: "cells" where the belief reads per-cell sums (refused with other sensors);
-    static_noise_model, label, color: the `Policy` fields of those names."""
+    static_noise_model, label, color, teams: the `Policy` fields of those names."""
 
     def decide(key, view: View, params, belief=None):
         b = belief_fn(*view.stats, params) if belief is None else belief
@@ -242,4 +246,5 @@ def policy(
         static_noise_model=static_noise_model,
         label=label,
         color=color,
+        teams=teams,
     )

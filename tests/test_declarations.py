@@ -61,7 +61,7 @@ def test_every_built_in_policy_declares_how_it_shows(name):
 
 
 def test_labels_and_colours_are_distinct():
-    shown = [declared(Spec(policy=n))[-2:] for n in available()]
+    shown = [(p.label, p.color) for p in (declared(Spec(policy=n)) for n in available())]
     assert len({label for label, _ in shown}) == len(shown)
     assert len({color for _, color in shown}) == len(shown)
 
@@ -71,6 +71,7 @@ def test_what_policies_need_is_on_the_policy():
     assert {n for n, p in need.items() if p.needs == "cells"} == {"bints", "nats_exact", "rsi"}
     assert {n for n, p in need.items() if p.clip} == {"nats_exact"}
     assert {n for n, p in need.items() if p.static_noise_model} == {"nats_exact", "rsi"}
+    assert {n for n, p in need.items() if p.teams} == {"nats", "point", "rnd", "rsi", "star"}
 
 
 def test_a_policy_the_figures_cannot_build_shows_by_its_name():

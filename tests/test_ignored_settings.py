@@ -50,7 +50,7 @@ def test_team_refuses_what_it_ignores_or_overrides(build):
     for overrides, key, says in TEAM_CASES:
         e = refused(build, "team=ground_aerial", *overrides)
         assert e.key == key and says in str(e), (overrides, str(e))
-    assert set(config.TEAM_POLICIES) == {"nats", "point", "rnd", "rsi", "star"}
+    assert set(config.team_policies()) == {"nats", "point", "rnd", "rsi", "star"}
     run = build("team=ground_aerial", "policy=rsi", "J=3")  # what a team runs
     assert run.J == run.spec.J == 3
 

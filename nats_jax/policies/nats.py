@@ -151,4 +151,5 @@ def make(spec: Spec, sensor: Sensor, *, flat_noise: bool = False, star: bool = F
     return policy(
         p.table, p.belief, decide, estimate, p.belief_var, sensor=sensor,
         label="NATS", color="tab:blue",  # nats_flat and star show as themselves
+        teams=True,
     )  # fmt: skip

@@ -11,4 +11,5 @@ from nats_jax.types import Policy, Spec
 
 def make(spec: Spec, sensor: Sensor) -> Policy:
     pol = nats.make(spec, sensor, flat_noise=True)
-    return pol._replace(label="NATS (noise-unaware)", color="tab:cyan")
+    # its flat belief is not built for a team's per-agent readings: refused with a team
+    return pol._replace(label="NATS (noise-unaware)", color="tab:cyan", teams=False)

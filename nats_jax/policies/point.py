@@ -55,5 +55,5 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
 
     return policy(
         sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
-        label="Point", color="tab:gray",
+        label="Point", color="tab:gray", teams=True,
     )  # fmt: skip

@@ -40,5 +40,5 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
 
     return policy(
         sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
-        label="Rnd", color="tab:green",
+        label="Rnd", color="tab:green", teams=True,
     )  # fmt: skip

@@ -154,5 +154,5 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
         table, belief, decide, estimate, belief_var, sensor=sensor,
         needs="cells",  # the belief reads per-cell sums (refused with other sensors)
         static_noise_model=True,  # one program per noise model (batch.plan): not traced
-        label="RSI", color="tab:red",
+        label="RSI", color="tab:red", teams=True,
     )  # fmt: skip
