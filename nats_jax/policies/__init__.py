@@ -5,7 +5,7 @@ the sensor it acts with (`nats_jax.sensing`), so one module serves every sensor.
 other importable module that exposes a `make` is an external policy:
 `policy.name=<dotted.module>` (or `policy=<dotted.module>`) runs it.
 What a policy needs and how it shows are fields of the Policy its `make` returns,
-declared there once (`needs`, `clip`, `static_noise_model`, `label`, `color`; see
+declared there once (`needs`, `clip`, `static_noise_model`, `teams`, `label`, `color`; see
 `nats_jax.types.Policy`): a policy whose belief reads per-cell sums says
 `needs="cells"` (BinTS, RSI, nats_exact) and `sensing.require` refuses it with any
 other sensor, in one line. Code that has no cell's policy at hand (the figures, a
@@ -98,8 +98,9 @@ def _require(sensor, needs, spec: Spec):
 def declared(spec: Spec) -> Policy:
     """The policy of `spec` (`make_policy`, on the spec's own grid and terrain), built
     once per spec, for what it declares of itself (`Policy.needs`, `clip`,
-    `static_noise_model`, `label`, `color`) where no cell's policy is at hand: a sweep's
-    batching (`batch.plan`, before any program is built) and the figures (on
+    `static_noise_model`, `teams`, `label`, `color`) where no cell's policy is at hand: a
+    sweep's batching (`batch.plan`, before any program is built), the team check and the
+    figures (on
     `Spec(policy=name)`). Building one is cheap (the sensor's tables and the policy's
     closures, no compile), so the declarations live only on the Policy, beside the code
     they describe, and are read nowhere else. PolicyError / SensorError as make_policy."""
