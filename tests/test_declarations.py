@@ -61,7 +61,7 @@ def test_every_built_in_policy_declares_how_it_shows(name):
 
 
 def test_labels_and_colours_are_distinct():
-    shown = [declared(Spec(policy=n))[-2:] for n in available()]
+    shown = [(p.label, p.color) for p in (declared(Spec(policy=n)) for n in available())]
     assert len({label for label, _ in shown}) == len(shown)
     assert len({color for _, color in shown}) == len(shown)
 
@@ -74,6 +74,7 @@ def test_what_policies_need_is_on_the_policy():
     static = {"nats_exact", "nats_track", "rsi"}
     assert {n for n, p in need.items() if p.static_noise_model} == static
     assert {n for n, p in need.items() if p.predict} == {"nats_track"}
+    assert {n for n, p in need.items() if p.teams} == {"nats", "point", "rnd", "rsi", "star"}
 
 
 def test_a_policy_the_figures_cannot_build_shows_by_its_name():
