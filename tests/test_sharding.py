@@ -25,7 +25,8 @@ spec = Spec(n1=9, n2=8, J=3, T=30)
 cells = [make_params(k=2), make_params(k=4, sigma2=0.02, p_drop=0.2)]
 res = run_cells(spec, cells, [0, 5], trials=5)  # 5 trials: rounded up to 6 and cut
 np.savez(sys.argv[1], **{f"{c}_{name}": np.asarray(getattr(r.records, name))
-                         for c, r in enumerate(res) for name in r.records._fields})
+                         for c, r in enumerate(res) for name in r.records._fields
+                         if getattr(r.records, name) is not None})
 """
 
 
@@ -42,7 +43,8 @@ run = config.build({"grid": {"n1": 6, "n2": 6}, "T": 12, "k": 2, "J": 2,
                     "noise": {"model": "gaussian", "sigma2": 0.5}})
 res = run_cells(run.spec, [run.params], [3], trials=40)  # 32 per device, then 8
 np.savez(sys.argv[1], **{f"0_{name}": np.asarray(getattr(res[0].records, name))
-                         for name in res[0].records._fields})
+                         for name in res[0].records._fields
+                         if getattr(res[0].records, name) is not None})
 """
 
 
@@ -67,7 +69,8 @@ def _run(tmp_path, devices: int, script: str = SCRIPT) -> dict:
 
 def test_two_host_devices_equal_one(tmp_path):
     one, two = _run(tmp_path, 1), _run(tmp_path, 2)
-    assert one.keys() == two.keys() and len(one) == 2 * len(Record._fields)
+    static = [f for f in Record._fields if f not in ("truth", "est")]  # walk only
+    assert one.keys() == two.keys() and len(one) == 2 * len(static)
     for k in one:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
     assert one["0_full"].shape == (5, 30)

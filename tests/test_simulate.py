@@ -163,6 +163,8 @@ def test_determinism_and_adding_trials():
     c = run_cell(spec, params, seed=3, trials=5).records
     d = run_cell(spec, params, seed=4, trials=3).records
     for x, y, z in zip(a, b, c):
+        if x is None:  # a field of moving targets only (Record.truth, est)
+            continue
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         np.testing.assert_array_equal(np.asarray(x), np.asarray(z)[:3])
     assert not np.array_equal(np.asarray(a.action), np.asarray(d.action))
