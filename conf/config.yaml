@@ -76,6 +76,12 @@ reward:
                         # the NATS paper) | ptp = (x - min) / (max - min) (model §13, the GUTS/STAR code)
   threat_prior: 0.05    # STAR's threat level of a cell never read, and the cap where the posterior
                         # mean is 0 (model §13; the STAR code's threat_prior_inside_sp)
+  cost: 0.0             # CAST's cost weight lambda: a search step's reward is the error it removes
+                        # minus lambda x its task duration (model §15; policy=cast)
+
+cast:                   # cost-aware lookahead (model §15; policy=cast)
+  simulations: 32       # policy=cast: tree-search simulations per decision (model §15)
+  depth: 3              # policy=cast: imagined actions per search path
 
 report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold

@@ -393,6 +393,30 @@ class RewardConf:
         param="threat_prior",
         column=Column("threat_prior", 21),
     )
+    cost: float = key(
+        0.0,
+        "CAST's cost weight lambda: a search step's reward is the error it removes\n"
+        "minus lambda x its task duration (model §15; policy=cast)",
+        at_least(0),
+        param="cost",
+        column=Column("cost", 24),
+    )
+
+
+@dataclass(frozen=True)
+class CastConf:
+    simulations: int = key(
+        32,
+        "policy=cast: tree-search simulations per decision (model §15)",
+        at_least(1, "an integer"),
+        spec="cast_simulations",
+    )
+    depth: int = key(
+        3,
+        "policy=cast: imagined actions per search path",
+        at_least(1, "an integer"),
+        spec="cast_depth",
+    )
 
 
 AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")  # figures
@@ -457,6 +481,7 @@ class Config:
     world: WorldConf = group(WorldConf)
     sbl: SBLConf = group(SBLConf)
     reward: RewardConf = group(RewardConf)
+    cast: CastConf = group(CastConf, "cost-aware lookahead (model §15; policy=cast)")
     report_T: tuple | None = key(
         None, "recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T", item=int
     )

@@ -75,6 +75,8 @@ class Spec:
     targets: str = _D.world.targets  # "uniform" | "stealthy" (model §13, needs a terrain)
     normalize: str = _D.reward.normalize  # the score's terms over the candidates: "mean"
     #                                       (model §4) | "ptp" (model §13)
+    cast_simulations: int = _D.cast.simulations  # policy=cast: search simulations (model §15)
+    cast_depth: int = _D.cast.depth  # policy=cast: imagined actions per search path
 
     @property
     def M(self) -> int:
@@ -110,6 +112,7 @@ class Params(NamedTuple):
     #                       leaves it to the cell (Spec.one_sided None, batch.plan)
     llr: jax.Array  # bool (): this cell scores the llr estimate, read where the spec
     #                 leaves it to the cell (Spec.estimate None)
+    cost: jax.Array  # (): CAST's cost weight lambda (model §15; 0: no cost)
 
     @property
     def band_var(self):

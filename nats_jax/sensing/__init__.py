@@ -101,6 +101,9 @@ class BeliefModel(NamedTuple):
     draw: Callable  # (key, posterior, stats) -> (M,) Thompson sample (not binarized)
     expected_error: Callable  # (beta_t, posterior, stats, var) -> (A,) L(a), model §4 / 11
     information: Callable  # (posterior, stats, var) -> (A,) IG of each action (model §5)
+    fixed: Callable | None = None  # (posterior, stats) -> the posterior of `stats` with the
+    #                                prior variances Gamma of `posterior` held fixed (one
+    #                                E-step; model §15's frozen-Gamma model); None: none
 
 
 class Sensor(NamedTuple):

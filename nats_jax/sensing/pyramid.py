@@ -131,6 +131,12 @@ def cells_model(
             tab = reward.delta_table(bt, stats.prec, stats.hy, gamma, var)
             return reward.current_error(bt, stats.prec, stats.hy, gamma) + sum_views(tab)
 
+        def fixed(post, stats: CellStats):
+            # model §3's E-step with gamma held: V = 1 / (1/gamma + prec), mu = V hy
+            gamma = post[2]
+            var = 1.0 / (1.0 / gamma + stats.prec)
+            return var * stats.hy, var, gamma
+
     else:
         ok = np.asarray(table.valid)
         X = np.zeros(table.cells.shape + (M + 1,), np.float32)
@@ -154,6 +160,8 @@ def cells_model(
         def information(post, stats, var):
             return sum_views(0.5 * jnp.log1p(jnp.diag(post[1])[:, None] / var[None, :]))
 
+        fixed = None  # the dense path is a check of the simulator, not a setting
+
     return BeliefModel(
         stats="cells",
         running=True,
@@ -166,6 +174,7 @@ def cells_model(
         draw=draw,
         expected_error=expected_error,
         information=information,
+        fixed=fixed,
     )
 
 

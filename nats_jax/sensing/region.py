@@ -535,6 +535,14 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
             gram=box_gram(bx, rows.action, rows.scale) if grid.M >= BOX_CELLS else None,
         )
 
+    def fixed(post, stats: Stats):
+        # model §11's E-step with the prior variances of `post` held (model §15)
+        rows = stats.rows
+        Z = X[rows.action] * rows.scale[:, None]
+        gram = box_gram(bx, rows.action, rows.scale) if grid.M >= BOX_CELLS else _dense_gram(Z)
+        mu, var, D, W = _e_step(Z, stats.u, post.gamma, gram)
+        return Posterior(mu, var, post.gamma, D, W)
+
     def expected(bt, post, stats, var):
         return expected_error(bt, post, var[0], box, X)
 
@@ -556,6 +564,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         draw=lambda key, post, stats: thompson_rows(key, post),
         expected_error=expected,
         information=information,
+        fixed=fixed,
     )
     M = grid.M
 

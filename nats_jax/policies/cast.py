@@ -1,0 +1,201 @@
+"""CAST: cost-aware lookahead by tree search over a Thompson sample (model §15).
+
+Each decision: NATS's belief and Thompson sample (binarized as NATS's; drawn with the
+decision key itself, so at the same key CAST and NATS plan against the same beta_t),
+then `mctx.gumbel_muzero_policy` over the agent's next actions, `cast.simulations`
+simulations, paths of at most `cast.depth` imagined actions. The model of an imagined
+step is the sensor's own (`nats_jax.sensing`): the reading of action a under beta_t
+(`Sensor.measure`, or a team agent's reading at the node's position), detector
+threshold applied; its statistics added to the node's (`BeliefModel.add` for running
+sums; for row statistics the reading's row is written into one of `cast.depth` spare
+rows, `BeliefModel.gather` of the one reading); the posterior of the result with the
+root's prior variances Gamma held (`BeliefModel.fixed`). The step's reward is
+
+    Err(node) - Err(child) - lambda (dist / speed + sense_time),   Err = ||beta_t - mu||^2
+
+with mu the frozen-Gamma posterior mean, dist the metres from the node's position to
+the action's (the simulator's travel timing: `sim.speed`, a team agent's speed
+multiple; the jitter's mean 0 left out) and lambda = `reward.cost`. Prior logits at
+every node: -L(a) / mean_C(L) over the candidate actions C of that node (model §4's
+expected error under the node's statistics and Gamma; `reward.candidates` with
+`reward.radius`), others masked; leaf value 0, discount 1.
+
+Modelling choices model §15 leaves open:
+- `gumbel_scale` 0: the root's considered actions are the 16 best by the prior (mctx's
+  `max_num_considered_actions`) and the choice is argmax(prior logit + sigma(q)) among
+  them; the Thompson sample is the exploration. With Gumbel noise of scale 1 on logits
+  that span a few hundredths (L varies little around its mean), the 16 actions would be
+  close to a uniform pick among the A.
+- No risk term (`reward.risk` does not enter) and no mission-budget look-ahead (the
+  budget still ends the trial, model §13).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mctx
+
+from nats_jax import reward, sbl
+from nats_jax.policies import nats
+from nats_jax.sensing import History, Sensor, SensorError, team
+from nats_jax.types import Params, Policy, Spec, View, policy
+
+
+class Node(NamedTuple):
+    """A search node's state (mctx's embedding), per agent."""
+
+    stats: Any  # the sensor's statistics: the agent's visible data and the imagined readings
+    pos: jax.Array  # int32 () the cell the agent stands on
+    time: jax.Array  # () simulated time spent since the root
+    n: jax.Array  # int32 () imagined readings so far
+    err: jax.Array  # () Err = ||beta_t - mu||^2 of the frozen-Gamma posterior mean
+
+
+class Model(NamedTuple):
+    """The imagined step of model §15 over one sensor: pure functions, per agent."""
+
+    root: Any  # (key, view, post, params) -> (beta_t, Node, prior logits (A,), cand (A,))
+    step: Any  # (key, beta_t, post0, agent, node, a, params) -> (reward, Node, logits (A,))
+
+
+def _sq_err(bt, mu):
+    d = bt - mu
+    return reward.fixed_sum(d * d)
+
+
+def model(spec: Spec, sensor: Sensor) -> Model:
+    """model §15's search model on `sensor` (see the module docstring); SensorError
+    where the sensor's belief has no frozen-Gamma posterior (`BeliefModel.fixed`)."""
+    bm = sensor.model
+    if bm.fixed is None:
+        raise SensorError(
+            f"policy 'cast' needs a posterior with Gamma held (BeliefModel.fixed); "
+            f"sensor {sensor.name!r} has none"
+        )
+    p = nats.parts(spec, sensor)
+    tm = sensor.team
+    depth = spec.cast_depth
+    xy = jnp.asarray(sensor.grid.xy)
+    at = jnp.asarray(sensor.table.pos)
+
+    def expected(bt, post, stats, pos, agent, params):
+        """(L (A,), valid (A,)) at a node: model §4 / 11's expected error, the valid
+        actions of the agent standing at pos."""
+        if tm is None:
+            return bm.expected_error(bt, post, stats, p.belief_var(params)), p.valid
+        c, var, ok = team.agent_reads(tm, View(None, pos, agent, jnp.int32(0)), params)
+        return team.expected_error(bt, post, stats, c, var, ok), jnp.any(ok, axis=-1)
+
+    def logits_of(L, valid, pos, params):
+        """(-L / mean_C(L) masked outside C, C): the prior logits of a node."""
+        cand = reward.candidates(p.dist_from(pos), valid, params.radius)
+        n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
+        mL = reward.fixed_sum(jnp.where(cand, L, 0.0)) / n
+        s = -L / jnp.where(mL > 0, mL, 1.0)
+        return jnp.where(cand, s, jnp.finfo(L.dtype).min), cand
+
+    def root(key, view: View, post, params: Params):
+        bt = bm.draw(key, post, view.stats)
+        if spec.binarize:
+            bt = sbl.binarize(bt, params.mu_s)
+        stats = view.stats
+        if not bm.running:  # spare rows for the imagined readings, zero until written
+            stats = jax.tree.map(
+                lambda x: jnp.concatenate([x, jnp.zeros((depth,) + x.shape[1:], x.dtype)]),
+                stats,
+            )
+        L, valid = expected(bt, post, view.stats, view.pos, view.agent, params)
+        logits, cand = logits_of(L, valid, view.pos, params)
+        f = bt.dtype
+        node = Node(stats, view.pos, jnp.zeros((), f), jnp.int32(0), _sq_err(bt, bm.mean(post)))
+        return bt, node, logits, cand
+
+    def read(key, bt, agent, pos, a, params):
+        """(slots, w, wy) of action a's imagined reading under beta_t."""
+        if tm is None:
+            c, band, ok, y = sensor.measure(key, bt, a, params)
+            var = p.belief_var(params)[band]
+        else:
+            c, var, ok, y = team.measure(tm, key, bt, a, params, agent, pos, spec.one_sided)
+        y = jnp.where(y <= params.detect_threshold, 0.0, y)  # model §13's detector
+        w = jnp.where(ok, 1.0 / var, 0.0)
+        return c, w, w * y
+
+    def add(stats, n, a, c, w, wy):
+        if bm.running:
+            return jax.tree.map(jnp.add, stats, bm.add(c, w, wy))
+        one = bm.gather(History(a[None], w[None], wy[None]), jnp.ones(1, bool), 1)
+        R0 = jax.tree.leaves(stats)[0].shape[0] - depth
+        return jax.tree.map(
+            lambda x, r: jax.lax.dynamic_update_slice_in_dim(x, r.astype(x.dtype), R0 + n, 0),
+            stats,
+            one,
+        )
+
+    def step(key, bt, post0, agent, node: Node, a, params: Params):
+        c, w, wy = read(key, bt, agent, node.pos, a, params)
+        stats = add(node.stats, node.n, a, c, w, wy)
+        post = bm.fixed(post0, stats)
+        err = _sq_err(bt, bm.mean(post))
+        here, there = xy[node.pos], xy[at[a]]
+        dx, dy = there[0] - here[0], there[1] - here[1]
+        inv = params.inv_speed if tm is None else params.inv_speed / tm.speed[agent]
+        dur = params.sense_time + jnp.sqrt(dx * dx + dy * dy) * inv
+        r = node.err - err - params.cost * dur
+        child = Node(stats, at[a], node.time + dur, node.n + 1, err)
+        L, valid = expected(bt, post, stats, child.pos, agent, params)
+        return r, child, logits_of(L, valid, child.pos, params)[0]
+
+    return Model(root, step)
+
+
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    """CAST over the sensor's actions (model §15): NATS's belief and estimate, the
+    decision by `mctx.gumbel_muzero_policy` over `model`'s imagined steps."""
+    m = model(spec, sensor)
+    base = nats.parts(spec, sensor)
+
+    def recurrent_fn(ctx, key, action, emb: Node):
+        bt, post0, agent, params = ctx
+
+        def one(k, a, node):
+            return m.step(k, bt, post0, agent, node, a, params)
+
+        keys = jax.random.split(key, action.shape[0])
+        r, child, logits = jax.vmap(one)(keys, action, emb)
+        zero = jnp.zeros_like(r)
+        out = mctx.RecurrentFnOutput(
+            reward=r, discount=jnp.ones_like(r), prior_logits=logits, value=zero
+        )
+        return out, child
+
+    def decide(key, view: View, post, params: Params):
+        bt, node, logits, cand = m.root(key, view, post, params)
+        batch = lambda x: x[None]  # noqa: E731 - mctx searches a batch: here one agent
+        root = mctx.RootFnOutput(
+            prior_logits=batch(logits),
+            value=jnp.zeros((1,), logits.dtype),
+            embedding=jax.tree.map(batch, node),
+        )
+        out = mctx.gumbel_muzero_policy(
+            (bt, post, view.agent, params),
+            jax.random.fold_in(key, 1),
+            root,
+            recurrent_fn,
+            num_simulations=spec.cast_simulations,
+            invalid_actions=batch(~cand),
+            max_depth=spec.cast_depth,
+            gumbel_scale=0.0,
+        )
+        return out.action[0].astype(jnp.int32)
+
+    def estimate(post, params: Params):
+        return sbl.support_estimate(sensor.model.mean(post))
+
+    return policy(
+        base.table, base.belief, decide, estimate, base.belief_var, sensor=sensor,
+        label="CAST", color="tab:purple",
+    )  # fmt: skip
