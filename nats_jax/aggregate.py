@@ -247,6 +247,36 @@ def travel_rows(jobs: list[dict]) -> list[dict]:
     return out
 
 
+def cost_rows(jobs: list[dict]) -> list[dict]:
+    """One row per job, for every policy: the simulated time and the metres per agent
+    until the first full recovery, and to mean full recovery at each of THRESHOLDS
+    (`metrics.cost_until_recovery`)."""
+    out = []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+            c = metrics.cost_until_recovery(r["full_recovery"], r["time"], r["travel"], THRESHOLDS)
+        out.append({**job["cell"], **c})
+    return out
+
+
+def time_rows(jobs: list[dict], points: int = 200) -> list[dict]:
+    """Rows per job x simulated time (a common grid up to the latest completion): mean
+    full recovery over trials and its SE at that time (`metrics.recovery_by_time`)."""
+    loaded = []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+            loaded.append((job, r["full_recovery"], r["time"]))
+    grid = metrics.time_grid(np.concatenate([t.ravel() for _, _, t in loaded])[None], points)
+    out = []
+    for job, full, time in loaded:
+        mean, se = metrics.recovery_by_time(full, time, grid)
+        out += [
+            {**job["cell"], "sim_time": g, "mean": m, "se": e, "n": full.shape[0]}
+            for g, m, e in zip(grid, mean, se)
+        ]
+    return out
+
+
 def budget_rows(jobs: list[dict], step: float) -> list[dict]:
     """Rows per job x travel budget (0, step, 2 step, ... up to the longest travel):
     targets located within the budget, mean and SE over trials."""
@@ -396,6 +426,7 @@ def aggregate(
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "table.csv"), per_t)
     write_csv(os.path.join(out, "thresholds.csv"), per_thr)
+    write_csv(os.path.join(out, "cost.csv"), cost_rows(jobs))  # every policy (model §15)
     base = os.path.join(out, "figure")
     if kind == "curves":
         plots.curves_figure(per_t, base, title=title)
@@ -403,6 +434,10 @@ def aggregate(
         travel = travel_rows(jobs)
         write_csv(os.path.join(out, "travel.csv"), travel)
         plots.travel_figure(travel, base, title=title)
+    elif kind == "cost":
+        by_time = time_rows(jobs)
+        write_csv(os.path.join(out, "recovery_time.csv"), by_time)
+        plots.time_figure(by_time, base, title=title)
     elif kind == "budget":
         budget = budget_rows(jobs, step=50.0)
         write_csv(os.path.join(out, "budget.csv"), budget)

@@ -406,7 +406,7 @@ TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
 # The built-in policies that read a team's per-agent readings (Sensor.team); the others
 # would act on the team's static ground table and ignore the team (a user's policy
 # built on the sensor, make(spec, sensor), gets the team and is trusted to read it).
-TEAM_POLICIES = ("nats", "point", "rnd", "rsi", "star")
+TEAM_POLICIES = ("nats", "point", "rnd", "rsi", "star", "cast")
 
 
 def _check_team_keys(v, team: TeamSpec):

@@ -119,3 +119,74 @@ def exposure(per_measurement: np.ndarray) -> dict:
     n = per_trial.shape[0]
     se = float(per_trial.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0
     return {"mean": float(per_trial.mean()) if n else 0.0, "se": se}
+
+
+def completed_by(time: np.ndarray, budgets) -> np.ndarray:
+    """(trials, B): how many of a trial's records (time (trials, T), completion order,
+    inf for empty events) completed by each simulated time in `budgets` (B,), counted as
+    a prefix of the running maximum of the completion times (a sync round records its
+    completions in agent order)."""
+    t = np.asarray(time, float)
+    t = np.maximum.accumulate(np.where(np.isnan(t), np.inf, t), axis=1)
+    return (t[:, :, None] <= np.asarray(budgets, float)[None, None, :]).sum(axis=1)
+
+
+def at_times(x: np.ndarray, time: np.ndarray, budgets, before=0.0) -> np.ndarray:
+    """x (trials, T, ...) at the last record completed by each simulated time in
+    `budgets` (`completed_by`): (trials, B, ...); `before` where none had completed."""
+    x = np.asarray(x, float)
+    n = completed_by(time, budgets)
+    v = x[np.arange(x.shape[0])[:, None], np.maximum(n - 1, 0)]
+    return np.where((n > 0).reshape(n.shape + (1,) * (v.ndim - 2)), v, before)
+
+
+def recovery_by_time(full: np.ndarray, time: np.ndarray, budgets):
+    """Full recovery at each simulated-time budget (model §15's cost metrics): per trial
+    the full recovery of its last record completed by the budget (0 before any), mean
+    and SE over trials (B,)."""
+    return mean_se(at_times(full, time, budgets))
+
+
+def time_grid(time: np.ndarray, points: int = 400) -> np.ndarray:
+    """`points` simulated times from 0 to the latest finite completion time."""
+    t = np.asarray(time, float)
+    top = float(t[np.isfinite(t)].max()) if np.isfinite(t).any() else 1.0
+    return np.linspace(0.0, top, points)
+
+
+def cost_until_recovery(
+    full: np.ndarray, time: np.ndarray, travel: np.ndarray, thresholds=(0.5, 0.7), points=400
+) -> dict:
+    """What full recovery costs, for any policy (model §8, §15): full (trials, T) bool,
+    time (trials, T) completion times, travel (trials, T, J) cumulative metres per agent.
+
+    Per trial until its first full recovery: the simulated time (completion time of that
+    record) and the metres per agent (`travel_until_recovery`); trials never recovered
+    are left out and counted (`found`). Per threshold thr: the first simulated time of
+    the grid (`time_grid`) at which mean full recovery over trials exceeds thr, with the
+    band of mean +- se (`crossing`, in time units), and the mean metres per agent
+    travelled by then."""
+    full = np.asarray(full, bool)
+    hit = full.any(axis=1)
+    first = np.argmax(full, axis=1)
+    t_first = np.asarray(time, float)[np.arange(full.shape[0]), first][hit]
+    n = int(hit.sum())
+    tr = travel_until_recovery(full, travel)
+    out = {
+        "time_mean": float(t_first.mean()) if n else None,
+        "time_se": float(t_first.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
+        "metres_mean": tr["mean"],
+        "metres_se": tr["se"],
+        "found": n,
+        "trials": int(full.shape[0]),
+    }
+    grid = time_grid(time, points)
+    mean, se = recovery_by_time(full, time, grid)
+    metres = at_times(np.asarray(travel, float).mean(axis=-1), time, grid).mean(axis=0)
+    for thr in thresholds:
+        i, lo, hi = (first_above(c, thr) for c in (mean, mean + se, mean - se))
+        out[f"time_{thr:g}"] = None if i is None else float(grid[i - 1])
+        out[f"time_{thr:g}_early"] = None if lo is None else float(grid[lo - 1])
+        out[f"time_{thr:g}_late"] = None if hi is None else float(grid[hi - 1])
+        out[f"metres_{thr:g}"] = None if i is None else float(metres[i - 1])
+    return out

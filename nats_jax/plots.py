@@ -162,6 +162,43 @@ def curves_figure(table: list[dict], base: str, title: str = ""):
     _save(fig, base)
 
 
+def time_figure(table: list[dict], base: str, title: str = ""):
+    """Full recovery against simulated time (model §15's cost metrics), mean with a
+    standard-error band, one line per policy and travel or cost weight (alpha,
+    lambda = reward.cost where set). Writes base.png and base.pdf."""
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+
+    def weight(r):
+        return (r.get("alpha") or 0.0, r.get("cost") or 0.0)
+
+    lines = {(_line(r), weight(r)) for r in table}
+    order = _order({line for line, _ in lines})
+    styles = ("-", "--", "-.", ":")
+    for line in order:
+        ws = sorted(w for ln, w in lines if ln == line)
+        for i, w in enumerate(ws):
+            rs = sorted(
+                (r for r in table if _line(r) == line and weight(r) == w),
+                key=lambda r: r["sim_time"],
+            )
+            label, color, _ = _style(line)
+            parts = [f"alpha = {w[0]:g}" if w[0] else "", f"lambda = {w[1]:g}" if w[1] else ""]
+            label = ", ".join([label] + [p for p in parts if p])
+            x = np.array([r["sim_time"] for r in rs])
+            mean = np.array([r["mean"] for r in rs])
+            se = np.array([r["se"] for r in rs])
+            se_band(ax, x, mean, se, label=label, color=color, ls=styles[i % len(styles)])
+    ax.set_xlabel("simulated time (task durations, travel included)")
+    ax.set_ylabel("full recovery rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=7)
+    n = table[0]["n"] if table else 0
+    fig.suptitle(f"{title} ({n} trials, mean and standard error)".strip(), fontsize=10)
+    fig.tight_layout()
+    _save(fig, base)
+
+
 def threshold_figure(thr_rows: list[dict], x: str, base: str, title: str = ""):
     """Time T/J to reach mean full recovery > threshold against x ("J" or "k"), one line
     per policy; the bars span the standard-error band of the crossing. Cells where a

@@ -419,13 +419,13 @@ class CastConf:
     )
 
 
-AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")  # figures
+AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise", "cost")  # figures
 THRESHOLDS = (0.5, 0.7)  # the recovery levels the tables report times to
 
 
 @dataclass(frozen=True)
 class AggregateConf:
-    kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise")
+    kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise | cost")
     threshold: float = key(0.7)
     title: str = key("")
     paired: tuple | None = key(None, "[a, b]: also trial-by-trial differences a - b (paired.csv)")

@@ -1,0 +1,190 @@
+"""policy=cast (model §15): one imagined step against a hand computation (pyramid and
+region statistics), the search's agreement with NATS at depth 1 without cost, its
+determinism, and that it never takes an invalid action."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nats_jax import make, make_params
+from nats_jax.policies import cast, nats
+from nats_jax.sensing import CellStats, pyramid, region
+from nats_jax.types import Spec, TeamSpec, View
+from nats_jax.world import make_grid, sample_signal
+
+
+def _hand_L(bt, prec, hy, gamma, cells, band, valid, var):
+    """model §4's one-hot L(a) of every action, written out in NumPy."""
+    P = 1.0 / gamma + prec
+    cur = (bt - hy / P) ** 2
+    out = np.full(cells.shape[0], cur.sum())
+    for a in range(cells.shape[0]):
+        for c, b, ok in zip(cells[a], band[a], valid[a]):
+            if ok:
+                s = var[b]
+                m1 = (hy[c] + bt[c] / s) / (P[c] + 1.0 / s)
+                out[a] += (bt[c] - m1) ** 2 + (1.0 / s) / (P[c] + 1.0 / s) ** 2 - cur[c]
+    return out
+
+
+def test_one_imagined_pyramid_step_against_a_hand_computation():
+    spec = Spec(n1=4, n2=4, J=1, T=8, policy="cast", cast_depth=2)
+    grid = make_grid(4, 4, 1.0)
+    sensor = pyramid.make(spec, grid)
+    m = cast.model(spec, sensor)
+    params = make_params(speed=2.0, sense_time=1.0, cost=0.3)
+    rng = np.random.default_rng(0)
+    prec = np.where(rng.random(16) < 0.5, 200.0, 0.0).astype(np.float32)
+    hy = (prec * rng.uniform(0, 0.3, 16)).astype(np.float32)
+    view = View(CellStats(jnp.asarray(prec), jnp.asarray(hy)), jnp.int32(5), jnp.int32(0), 0)
+    post = sensor.model.posterior(view.prec, view.hy, params)
+    bt, node, logits, cand = jax.jit(m.root)(jax.random.PRNGKey(1), view, post, params)
+    bt, gamma = np.asarray(bt), np.asarray(post[2], np.float64)
+    mu0 = hy / (1.0 / gamma + prec)
+    np.testing.assert_allclose(float(node.err), np.sum((bt - mu0) ** 2), rtol=1e-5)
+    tab = sensor.table
+    var = np.asarray(params.band_var, np.float64)
+    L = _hand_L(bt, prec, hy, gamma, tab.cells, tab.band, tab.valid, var)
+    valid = np.asarray(tab.any_valid)
+    want = -L / L[valid].mean()
+    np.testing.assert_allclose(np.asarray(logits)[valid], want[valid], rtol=1e-4)
+    assert np.all(np.asarray(logits)[~valid] < -1e30) and np.array_equal(cand, valid)
+
+    a = 10 * 4 + 0  # stand on cell 10 = (h 2, l 2), look north
+    step = jax.jit(m.step)
+    r, child, logits1 = step(jax.random.PRNGKey(2), jnp.asarray(bt), post, 0, node, a, params)
+    cells, ok, band = tab.cells[a], tab.valid[a], tab.band[a]
+    w = np.zeros(16)
+    np.add.at(w, cells[ok], 1.0 / var[band[ok]])
+    prec1, hy1 = np.asarray(child.stats.prec), np.asarray(child.stats.hy)
+    np.testing.assert_allclose(prec1 - prec, w, rtol=1e-5, atol=1e-3)
+    read = w > 0
+    y = (hy1 - hy)[read] / w[read]
+    assert np.all(np.where(bt[read] > 0, y <= 1.0, y >= 0.0))  # one-sided readings under bt
+    assert np.all(np.abs(y - bt[read]) < 6 * np.sqrt(var.max()))
+    np.testing.assert_array_equal((hy1 - hy)[~read], 0.0)
+    mu1 = hy1 / (1.0 / gamma + prec1)  # Gamma held at the root's
+    err1 = np.sum((bt - mu1) ** 2)
+    dist = np.hypot(*(grid.xy[10] - grid.xy[5]))
+    dur = 1.0 + dist / 2.0
+    assert int(child.pos) == 10 and int(child.n) == 1
+    np.testing.assert_allclose(float(child.time), dur, rtol=1e-6)
+    np.testing.assert_allclose(float(child.err), err1, rtol=1e-4)
+    np.testing.assert_allclose(float(r), float(node.err) - err1 - 0.3 * dur, rtol=1e-4, atol=1e-5)
+    L1 = _hand_L(bt, prec1, hy1, gamma, tab.cells, tab.band, tab.valid, var)
+    want1 = (-L1 / L1[valid].mean())[valid]
+    np.testing.assert_allclose(np.asarray(logits1)[valid], want1, rtol=1e-4)
+
+
+def test_one_imagined_region_step_against_a_dense_posterior():
+    spec = Spec(n1=4, n2=4, J=1, T=6, policy="cast", sensing="region", cast_depth=2)
+    grid = make_grid(4, 4, 1.0)
+    sensor = region.make(spec, grid)
+    m = cast.model(spec, sensor)
+    params = make_params(sigma2=0.01, gamma0=1e4, cost=0.0)
+    X = region.rows(grid, region.shapes(4, 4))
+    R = 6
+    acts = np.array([16, 20, 3, 25, 0, 0], np.int32)
+    scale = np.array([10.0] * 4 + [0.0, 0.0], np.float32)  # 1/sqrt(sigma2); two unused rows
+    beta = np.zeros(16, np.float32)
+    beta[[5, 9]] = 1.0
+    u = np.where(scale > 0, scale * (X[acts] @ beta + 0.05), 0.0).astype(np.float32)
+    stats = region.Stats(region.Rows(jnp.asarray(acts), jnp.asarray(scale)), jnp.asarray(u))
+    view = View(stats, jnp.int32(0), jnp.int32(0), 0)
+    post = sensor.model.posterior(stats.rows, stats.u, params)
+    bt, node, _, _ = jax.jit(m.root)(jax.random.PRNGKey(3), view, post, params)
+    a = 18
+    r, child, _ = jax.jit(m.step)(jax.random.PRNGKey(4), bt, post, 0, node, a, params)
+    rows = child.stats.rows
+    assert rows.action.shape == (R + 2,) and int(rows.action[R]) == a
+    np.testing.assert_allclose(float(rows.scale[R]), 10.0, rtol=1e-6)
+    assert float(rows.scale[R + 1]) == 0.0
+    y = float(child.stats.u[R]) / 10.0
+    bt = np.asarray(bt, np.float64)
+    assert abs(y - X[a] @ bt) < 6 * 0.1  # the reading x_a . beta_t + N(0, sigma2)
+    gamma = np.asarray(post.gamma, np.float64)
+    Z = np.asarray(X[np.asarray(rows.action)] * np.asarray(rows.scale)[:, None], np.float64)
+    V = np.linalg.inv(np.diag(1.0 / gamma) + Z.T @ Z)
+    mu1 = V @ Z.T @ np.asarray(child.stats.u, np.float64)
+    np.testing.assert_allclose(np.asarray(child.stats.u)[:R], u)
+    err1 = np.sum((bt - mu1) ** 2)
+    np.testing.assert_allclose(float(child.err), err1, rtol=2e-3, atol=1e-4)
+    np.testing.assert_allclose(float(r), float(node.err) - err1, rtol=2e-3, atol=1e-3)
+
+
+def _views(sensor, params, key, n_max):
+    """A random view: k targets, up to n_max readings of random valid actions."""
+    M = sensor.grid.M
+    valid = jnp.asarray(np.flatnonzero(sensor.table.any_valid), jnp.int32)
+    ks, kn, kr = jax.random.split(key, 3)
+    beta = sample_signal(ks, M, params.k, params.mu_s)
+    n = jax.random.randint(kn, (), 0, n_max + 1)
+
+    def add(st, i):
+        ka, km = jax.random.split(jax.random.fold_in(kr, i))
+        a = valid[jax.random.randint(ka, (), 0, valid.shape[0])]
+        c, band, ok, y = sensor.measure(km, beta, a, params)
+        w = jnp.where(ok & (i < n), 1.0 / params.band_var[band], 0.0)
+        d = sensor.model.add(c, w, w * y)
+        return jax.tree.map(jnp.add, st, d), None
+
+    st, _ = jax.lax.scan(add, sensor.model.empty(jnp.float32), jnp.arange(n_max))
+    return View(st, valid[0] // 4, jnp.int32(0), jnp.int32(0))
+
+
+@pytest.mark.slow
+def test_depth_one_without_cost_mostly_chooses_like_nats():
+    """Same decision key, so the same Thompson sample: CAST at depth 1 and lambda 0
+    re-ranks NATS's 16 best actions by one imagined reading each. Measured: 0.61 of
+    200 decisions on 8 x 8, k = 3, 32 simulations (0.625 of 400); asserted > 0.45.
+    The same keys give the same actions twice, all valid."""
+    spec = Spec(n1=8, n2=8, J=1, T=8, policy="cast", cast_depth=1, cast_simulations=32)
+    sensor = pyramid.make(spec, make_grid(8, 8, 1.0))
+    pc, pn = cast.make(spec, sensor), nats.make(spec, sensor)
+    params = make_params(k=3, cost=0.0)
+
+    def both(key):
+        view = _views(sensor, params, key, 24)
+        kd = jax.random.fold_in(key, 7)
+        return pc.decide(kd, view, params), pn.decide(kd, view, params)
+
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(0), i))(jnp.arange(200))
+    run = jax.jit(jax.vmap(both))
+    ac, an = (np.asarray(x) for x in run(keys))
+    rate = float(np.mean(ac == an))
+    print(f"agreement with nats: {rate:.3f}")
+    assert rate > 0.45
+    assert np.all(sensor.table.any_valid[ac])
+    np.testing.assert_array_equal(np.asarray(run(keys)[0]), ac)
+
+
+@pytest.mark.slow
+def test_a_team_search_is_deterministic_and_takes_only_valid_actions():
+    """A team (ground and aerial, model §13), async with latency and drops (decisions
+    from the history), travel timing: the same records twice; no bad decision flagged
+    (checks.decide: an invalid action of the deciding agent is one)."""
+    ts = TeamSpec(("ground", "aerial"), (1.0, 1.0), (1.0, 2.0), 2)
+    spec = Spec(n1=6, n2=6, J=2, T=12, policy="cast", cast_simulations=8, cast_depth=2, team=ts)
+    params = make_params(k=2, speed=2.0, latency=0.5, p_drop=0.2, cost=0.3)
+    env = make(spec, params)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(5), i))(jnp.arange(3))
+    run = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))
+    (s1, r1), (_, r2) = run(keys, params), run(keys, params)
+    for x, y in zip(jax.tree.leaves(r1), jax.tree.leaves(r2)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert np.all(np.asarray(s1.check) == 0) and np.all(np.asarray(r1.action) >= 0)
+
+
+@pytest.mark.slow
+def test_cast_runs_with_region_sensing_in_sync_rounds_under_a_budget():
+    spec = Spec(
+        n1=6, n2=6, J=2, T=12, policy="cast", cast_simulations=4, cast_depth=2,
+        sensing="region", mode="sync",
+    )  # fmt: skip
+    params = make_params(k=2, cost=0.1, sigma2=0.005, gamma0=1e4, speed=2.0, budget=12.0)
+    env = make(spec, params)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(6), i))(jnp.arange(2))
+    s, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(keys, params)
+    assert np.all(np.asarray(s.check) == 0) and np.isfinite(np.asarray(rec.partial)).all()
+    assert np.asarray(rec.time)[np.asarray(rec.agent) >= 0].max() <= 12.0
