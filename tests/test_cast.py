@@ -39,7 +39,7 @@ def test_one_imagined_pyramid_step_against_a_hand_computation():
     hy = (prec * rng.uniform(0, 0.3, 16)).astype(np.float32)
     view = View(CellStats(jnp.asarray(prec), jnp.asarray(hy)), jnp.int32(5), jnp.int32(0), 0)
     post = sensor.model.posterior(view.prec, view.hy, params)
-    bt, node, logits, cand = jax.jit(m.root)(jax.random.PRNGKey(1), view, post, params)
+    bt, node, logits, ok = jax.jit(m.root)(jax.random.PRNGKey(1), view, post, params)
     bt, gamma = np.asarray(bt), np.asarray(post[2], np.float64)
     mu0 = hy / (1.0 / gamma + prec)
     np.testing.assert_allclose(float(node.err), np.sum((bt - mu0) ** 2), rtol=1e-5)
@@ -47,9 +47,11 @@ def test_one_imagined_pyramid_step_against_a_hand_computation():
     var = np.asarray(params.band_var, np.float64)
     L = _hand_L(bt, prec, hy, gamma, tab.cells, tab.band, tab.valid, var)
     valid = np.asarray(tab.any_valid)
-    want = -L / L[valid].mean()
-    np.testing.assert_allclose(np.asarray(logits)[valid], want[valid], rtol=1e-4)
-    assert np.all(np.asarray(logits)[~valid] < -1e30) and np.array_equal(cand, valid)
+    want = np.where(valid, -L / L[valid].mean(), -np.inf)
+    acts = np.asarray(node.acts)  # the root's branches: its K = 16 best by the prior
+    assert m.K == 16 and acts.shape == (16,) and np.all(valid[acts]) and np.all(ok)
+    np.testing.assert_allclose(np.asarray(logits), want[acts], rtol=1e-4)
+    np.testing.assert_allclose(np.sort(want)[::-1][:16], want[acts], rtol=1e-4)
 
     a = 10 * 4 + 0  # stand on cell 10 = (h 2, l 2), look north
     step = jax.jit(m.step)
@@ -73,8 +75,9 @@ def test_one_imagined_pyramid_step_against_a_hand_computation():
     np.testing.assert_allclose(float(child.err), err1, rtol=1e-4)
     np.testing.assert_allclose(float(r), float(node.err) - err1 - 0.3 * dur, rtol=1e-4, atol=1e-5)
     L1 = _hand_L(bt, prec1, hy1, gamma, tab.cells, tab.band, tab.valid, var)
-    want1 = (-L1 / L1[valid].mean())[valid]
-    np.testing.assert_allclose(np.asarray(logits1)[valid], want1, rtol=1e-4)
+    want1 = np.where(valid, -L1 / L1[valid].mean(), -np.inf)
+    np.testing.assert_allclose(np.asarray(logits1), want1[np.asarray(child.acts)], rtol=1e-4)
+    np.testing.assert_allclose(np.sort(want1)[::-1][:16], np.asarray(logits1), rtol=1e-4)
 
 
 def test_one_imagined_region_step_against_a_dense_posterior():
@@ -137,7 +140,7 @@ def _views(sensor, params, key, n_max):
 def test_depth_one_without_cost_mostly_chooses_like_nats():
     """Same decision key, so the same Thompson sample: CAST at depth 1 and lambda 0
     re-ranks NATS's 16 best actions by one imagined reading each. Measured: 0.61 of
-    200 decisions on 8 x 8, k = 3, 32 simulations (0.625 of 400); asserted > 0.45.
+    200 decisions on 8 x 8, k = 3, 32 simulations; asserted > 0.45.
     The same keys give the same actions twice, all valid."""
     spec = Spec(n1=8, n2=8, J=1, T=8, policy="cast", cast_depth=1, cast_simulations=32)
     sensor = pyramid.make(spec, make_grid(8, 8, 1.0))

@@ -21,6 +21,13 @@ expected error under the node's statistics and Gamma; `reward.candidates` with
 `reward.radius`), others masked; leaf value 0, discount 1.
 
 Modelling choices model §15 leaves open:
+- A node's branches are its K = 16 actions of highest prior (`BRANCHES`, mctx's default
+  number of actions the root considers; fewer where the table has fewer): the search
+  runs over K actions, not A. At the root this is what mctx would consider anyway; an
+  interior node's selection over all A actions would spread over a nearly flat prior
+  (L varies little around its mean), and mctx's per-simulation work is O(A) per node:
+  with A = 1,024 (16 x 16 pyramid) mctx alone took 8.6 ms per decision in a batch of
+  128 trials, 11x the whole search over K = 16.
 - `gumbel_scale` 0: the root's considered actions are the 16 best by the prior (mctx's
   `max_num_considered_actions`) and the choice is argmax(prior logit + sigma(q)) among
   them; the Thompson sample is the exploration. With Gumbel noise of scale 1 on logits
@@ -52,13 +59,18 @@ class Node(NamedTuple):
     time: jax.Array  # () simulated time spent since the root
     n: jax.Array  # int32 () imagined readings so far
     err: jax.Array  # () Err = ||beta_t - mu||^2 of the frozen-Gamma posterior mean
+    acts: jax.Array  # int32 (K,) the node's branches: its K actions of highest prior
 
 
 class Model(NamedTuple):
     """The imagined step of model §15 over one sensor: pure functions, per agent."""
 
-    root: Any  # (key, view, post, params) -> (beta_t, Node, prior logits (A,), cand (A,))
-    step: Any  # (key, beta_t, post0, agent, node, a, params) -> (reward, Node, logits (A,))
+    root: Any  # (key, view, post, params) -> (beta_t, Node, logits (K,), valid (K,))
+    step: Any  # (key, beta_t, post0, agent, node, a, params) -> (reward, Node, logits (K,))
+    K: int  # branches per node
+
+
+BRANCHES = 16  # a node's branches: its actions of highest prior (mctx's considered number)
 
 
 def _sq_err(bt, mu):
@@ -78,6 +90,7 @@ def model(spec: Spec, sensor: Sensor) -> Model:
     p = nats.parts(spec, sensor)
     tm = sensor.team
     depth = spec.cast_depth
+    K = min(BRANCHES, sensor.table.pos.size)
     xy = jnp.asarray(sensor.grid.xy)
     at = jnp.asarray(sensor.table.pos)
 
@@ -90,12 +103,14 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         return team.expected_error(bt, post, stats, c, var, ok), jnp.any(ok, axis=-1)
 
     def logits_of(L, valid, pos, params):
-        """(-L / mean_C(L) masked outside C, C): the prior logits of a node."""
+        """(the node's K actions of highest prior, their prior logits, in C): the prior
+        logit of action a is -L(a) / mean_C(L), masked outside the candidates C."""
         cand = reward.candidates(p.dist_from(pos), valid, params.radius)
         n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
         mL = reward.fixed_sum(jnp.where(cand, L, 0.0)) / n
-        s = -L / jnp.where(mL > 0, mL, 1.0)
-        return jnp.where(cand, s, jnp.finfo(L.dtype).min), cand
+        s = jnp.where(cand, -L / jnp.where(mL > 0, mL, 1.0), jnp.finfo(L.dtype).min)
+        top, acts = jax.lax.top_k(s, K)
+        return acts.astype(jnp.int32), top, cand[acts]
 
     def root(key, view: View, post, params: Params):
         bt = bm.draw(key, post, view.stats)
@@ -108,10 +123,11 @@ def model(spec: Spec, sensor: Sensor) -> Model:
                 stats,
             )
         L, valid = expected(bt, post, view.stats, view.pos, view.agent, params)
-        logits, cand = logits_of(L, valid, view.pos, params)
+        acts, logits, ok = logits_of(L, valid, view.pos, params)
         f = bt.dtype
-        node = Node(stats, view.pos, jnp.zeros((), f), jnp.int32(0), _sq_err(bt, bm.mean(post)))
-        return bt, node, logits, cand
+        err = _sq_err(bt, bm.mean(post))
+        node = Node(stats, view.pos, jnp.zeros((), f), jnp.int32(0), err, acts)
+        return bt, node, logits, ok
 
     def read(key, bt, agent, pos, a, params):
         """(slots, w, wy) of action a's imagined reading under beta_t."""
@@ -145,11 +161,12 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         inv = params.inv_speed if tm is None else params.inv_speed / tm.speed[agent]
         dur = params.sense_time + jnp.sqrt(dx * dx + dy * dy) * inv
         r = node.err - err - params.cost * dur
-        child = Node(stats, at[a], node.time + dur, node.n + 1, err)
-        L, valid = expected(bt, post, stats, child.pos, agent, params)
-        return r, child, logits_of(L, valid, child.pos, params)[0]
+        L, valid = expected(bt, post, stats, at[a], agent, params)
+        acts, logits, _ = logits_of(L, valid, at[a], params)
+        child = Node(stats, at[a], node.time + dur, node.n + 1, err, acts)
+        return r, child, logits
 
-    return Model(root, step)
+    return Model(root, step, K)
 
 
 def make(spec: Spec, sensor: Sensor) -> Policy:
@@ -161,8 +178,8 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     def recurrent_fn(ctx, key, action, emb: Node):
         bt, post0, agent, params = ctx
 
-        def one(k, a, node):
-            return m.step(k, bt, post0, agent, node, a, params)
+        def one(k, i, node):  # branch i of the node: its action node.acts[i]
+            return m.step(k, bt, post0, agent, node, node.acts[i], params)
 
         keys = jax.random.split(key, action.shape[0])
         r, child, logits = jax.vmap(one)(keys, action, emb)
@@ -173,7 +190,7 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
         return out, child
 
     def decide(key, view: View, post, params: Params):
-        bt, node, logits, cand = m.root(key, view, post, params)
+        bt, node, logits, ok = m.root(key, view, post, params)
         batch = lambda x: x[None]  # noqa: E731 - mctx searches a batch: here one agent
         root = mctx.RootFnOutput(
             prior_logits=batch(logits),
@@ -186,11 +203,11 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
             root,
             recurrent_fn,
             num_simulations=spec.cast_simulations,
-            invalid_actions=batch(~cand),
+            invalid_actions=batch(~ok),
             max_depth=spec.cast_depth,
             gumbel_scale=0.0,
         )
-        return out.action[0].astype(jnp.int32)
+        return node.acts[out.action[0]]
 
     def estimate(post, params: Params):
         return sbl.support_estimate(sensor.model.mean(post))
