@@ -164,12 +164,13 @@ def test_depth_one_without_cost_mostly_chooses_like_nats():
 
 @pytest.mark.slow
 def test_a_team_search_is_deterministic_and_takes_only_valid_actions():
-    """A team (ground and aerial, model §13), async with latency and drops (decisions
-    from the history), travel timing: the same records twice; no bad decision flagged
-    (checks.decide: an invalid action of the deciding agent is one)."""
+    """A team (ground and aerial, model §13), async with drops (decisions from the
+    received sums; a team runs without latency), travel timing: the same records
+    twice; no bad decision flagged (checks.decide: an invalid action of the deciding
+    agent is one)."""
     ts = TeamSpec(("ground", "aerial"), (1.0, 1.0), (1.0, 2.0), 2)
     spec = Spec(n1=6, n2=6, J=2, T=12, policy="cast", cast_simulations=8, cast_depth=2, team=ts)
-    params = make_params(k=2, speed=2.0, latency=0.5, p_drop=0.2, cost=0.3)
+    params = make_params(k=2, speed=2.0, p_drop=0.2, cost=0.3)
     env = make(spec, params)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(5), i))(jnp.arange(3))
     run = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))
@@ -183,7 +184,7 @@ def test_a_team_search_is_deterministic_and_takes_only_valid_actions():
 def test_cast_runs_with_region_sensing_in_sync_rounds_under_a_budget():
     spec = Spec(
         n1=6, n2=6, J=2, T=12, policy="cast", cast_simulations=4, cast_depth=2,
-        sensing="region", mode="sync",
+        sensing="region", mode="sync", one_sided=False,
     )  # fmt: skip
     params = make_params(k=2, cost=0.1, sigma2=0.005, gamma0=1e4, speed=2.0, budget=12.0)
     env = make(spec, params)
