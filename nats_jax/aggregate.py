@@ -306,19 +306,26 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
     difference of the time to full recovery (restricted to T_max, metrics.restricted_time,
     in time units T/J). Refuses (AggregateError) a pair whose seeds, trial counts or T
     differ: then trial i of the two is not the same world."""
+    sides = [_side(x) for x in (a, b)]
+    chosen = {"policy"} | {c for _, sel in sides for c in sel}
     by: dict = {}
     for job in jobs:
-        coords = tuple((k, v) for k, v in job["cell"].items() if k != "policy")
-        by.setdefault(coords, {})[job["cell"]["policy"]] = job
+        coords = tuple((k, v) for k, v in job["cell"].items() if k not in chosen)
+        for side, (name, sel) in zip((a, b), sides):
+            if job["cell"]["policy"] == name and all(
+                _same(job["cell"].get(c), v) for c, v in sel.items()
+            ):
+                by.setdefault(coords, {})[side] = job
     per_t, per_time = [], []
     for coords, policies in by.items():
         if a not in policies or b not in policies:
             continue
         ja, jb = policies[a], policies[b]
-        full = []
+        full, when = [], []
         for job in (ja, jb):
             with np.load(os.path.join(job["path"], store.RESULTS)) as r:
                 full.append(r["full_recovery"])
+                when.append(r["time"])
         for what, va, vb in (
             ("seed", ja["summary"]["cell"].get("seed"), jb["summary"]["cell"].get("seed")),
             ("trials", full[0].shape[0], full[1].shape[0]),
@@ -359,6 +366,15 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
                 "recovered_a": int(full[0].any(axis=1).sum()),
                 "recovered_b": int(full[1].any(axis=1).sum()),
                 "T_max": full[0].shape[1],
+                # simulated time to mean full recovery thr (model §15), paired bootstrap
+                **{
+                    f"sim_{k}_{thr:g}": v
+                    for thr in THRESHOLDS
+                    for k, v in metrics.paired_crossing(
+                        full[0], when[0], full[1], when[1], thr
+                    ).items()
+                    if k != "threshold"
+                },
             }
         )
     if not per_t:
@@ -367,6 +383,25 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
             f"(policies found: {sorted({j['cell']['policy'] for j in jobs})})"
         )
     return per_t, per_time
+
+
+def _side(text: str) -> tuple[str, dict]:
+    """A side of --paired: a policy, optionally with cell coordinates that pick its
+    cell, `cast@cost=0.3` (policy cast, column cost 0.3); the chosen columns are left
+    out of the pairing (`cast@cost=0.3,nats@alpha=0.1` pairs those two cells)."""
+    name, *sel = text.split("@")
+    pairs = [x.partition("=") for x in sel]
+    if any(not c or not eq for c, eq, _ in pairs):
+        raise AggregateError(f"paired side {text!r}: give POLICY or POLICY@COLUMN=VALUE[@...]")
+    return name, {c: v for c, _, v in pairs}
+
+
+def _same(value, text: str) -> bool:
+    """A cell coordinate equals a selector's text (numbers compared as numbers)."""
+    try:
+        return value is not None and float(value) == float(text)
+    except (TypeError, ValueError):
+        return str(value) == text
 
 
 def write_csv(path: str, table: list[dict]):

@@ -190,3 +190,41 @@ def cost_until_recovery(
         out[f"time_{thr:g}_late"] = None if hi is None else float(grid[hi - 1])
         out[f"metres_{thr:g}"] = None if i is None else float(metres[i - 1])
     return out
+
+
+def paired_crossing(full_a, time_a, full_b, time_b, thr: float, n_boot=400, seed=0) -> dict:
+    """The first simulated time at which mean full recovery exceeds thr, of a and of b
+    (trials paired: trial i of both sees the same world), on one grid (`time_grid`),
+    with a paired bootstrap over trials (the same resampled trials for both) of the
+    difference a - b and the ratio a / b: their standard errors over the resamples in
+    which both cross (`boot_n` of `n_boot`). None where a curve never crosses."""
+    both = np.concatenate([np.asarray(time_a, float).ravel(), np.asarray(time_b, float).ravel()])
+    grid = time_grid(both[None])
+    at_a, at_b = at_times(full_a, time_a, grid), at_times(full_b, time_b, grid)
+
+    def cross(x):
+        i = first_above(x.mean(axis=0), thr)
+        return None if i is None else float(grid[i - 1])
+
+    ta, tb = cross(at_a), cross(at_b)
+    rng = np.random.default_rng(seed)
+    n = at_a.shape[0]
+    diffs, ratios = [], []
+    for _ in range(n_boot):
+        idx = rng.integers(0, n, n)
+        a, b = cross(at_a[idx]), cross(at_b[idx])
+        if a is not None and b is not None and b > 0:
+            diffs.append(a - b)
+            ratios.append(a / b)
+    sd = lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else None  # noqa: E731
+    ok = ta is not None and tb is not None and tb > 0
+    return {
+        "threshold": thr,
+        "time_a": ta,
+        "time_b": tb,
+        "diff": ta - tb if ok else None,
+        "diff_se": sd(diffs),
+        "ratio": ta / tb if ok else None,
+        "ratio_se": sd(ratios),
+        "boot_n": len(diffs),
+    }

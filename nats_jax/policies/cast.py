@@ -18,7 +18,9 @@ the action's (the simulator's travel timing: `sim.speed`, a team agent's speed
 multiple; the jitter's mean 0 left out) and lambda = `reward.cost`. Prior logits at
 every node: -L(a) / mean_C(L) over the candidate actions C of that node (model §4's
 expected error under the node's statistics and Gamma; `reward.candidates` with
-`reward.radius`), others masked; leaf value 0, discount 1.
+`reward.radius`), others masked, minus NATS's travel term alpha dist(a) / mean_C(dist)
+where `reward.alpha` > 0 (0 by default: the prior is model §15's); leaf value 0,
+discount 1.
 
 Modelling choices model §15 leaves open:
 - A node's branches are its K = 16 actions of highest prior (`BRANCHES`, mctx's default
@@ -104,11 +106,15 @@ def model(spec: Spec, sensor: Sensor) -> Model:
 
     def logits_of(L, valid, pos, params):
         """(the node's K actions of highest prior, their prior logits, in C): the prior
-        logit of action a is -L(a) / mean_C(L), masked outside the candidates C."""
-        cand = reward.candidates(p.dist_from(pos), valid, params.radius)
+        logit of action a is NATS's score -L(a) / mean_C(L) - alpha dist(a) / mean_C(dist)
+        (model §4; alpha = reward.alpha, 0 by default), masked outside the candidates C."""
+        dist = p.dist_from(pos)
+        cand = reward.candidates(dist, valid, params.radius)
         n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
         mL = reward.fixed_sum(jnp.where(cand, L, 0.0)) / n
-        s = jnp.where(cand, -L / jnp.where(mL > 0, mL, 1.0), jnp.finfo(L.dtype).min)
+        md = reward.fixed_sum(jnp.where(cand, dist, 0.0)) / n
+        s = -L / jnp.where(mL > 0, mL, 1.0) - params.alpha * dist / jnp.where(md > 0, md, 1.0)
+        s = jnp.where(cand, s, jnp.finfo(L.dtype).min)
         top, acts = jax.lax.top_k(s, K)
         return acts.astype(jnp.int32), top, cand[acts]
 
