@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nats_jax import make, make_params
+from nats_jax import make, make_params, metrics
 from nats_jax.policies import cast, nats
 from nats_jax.sensing import CellStats, pyramid, region
 from nats_jax.types import Spec, TeamSpec, View
@@ -192,3 +192,21 @@ def test_cast_runs_with_region_sensing_in_sync_rounds_under_a_budget():
     s, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(keys, params)
     assert np.all(np.asarray(s.check) == 0) and np.isfinite(np.asarray(rec.partial)).all()
     assert np.asarray(rec.time)[np.asarray(rec.agent) >= 0].max() <= 12.0
+
+
+def test_the_cost_of_recovery_against_a_hand_count():
+    """metrics.cost_until_recovery and recovery_by_time on three trials written out:
+    first full recovery at t = 3 and 1.5 (trial 3 never), one metre per record."""
+    full = np.array([[0, 0, 1, 1], [0, 1, 1, 1], [0, 0, 0, 0]], bool)
+    time = np.array([[1, 2, 3, 4], [0.5, 1.5, 2.5, np.inf], [1, 2, 3, 4.0]])
+    travel = np.cumsum(np.ones((3, 4, 2)), axis=1)
+    c = metrics.cost_until_recovery(full, time, travel, (0.5,), points=9)  # grid step 0.5
+    assert (c["found"], c["trials"]) == (2, 3)
+    np.testing.assert_allclose([c["time_mean"], c["metres_mean"]], [2.25, 2.5])
+    # mean recovery 1/3 from t = 1.5, 2/3 from t = 3: above 0.5 first at t = 3, when
+    # every trial has made 3 records (3 m per agent)
+    assert c["time_0.5"] == 3.0 and c["metres_0.5"] == 3.0 and c["time_0.5_early"] == 1.5
+    mean, _ = metrics.recovery_by_time(full, time, [0.0, 1.0, 1.5, 3.0, 5.0])
+    np.testing.assert_allclose(mean, [0, 0, 1 / 3, 2 / 3, 2 / 3])
+    p = metrics.paired_crossing(full, time, full[[1, 0, 2]], time[[1, 0, 2]], 0.5, n_boot=20)
+    assert p["diff"] == 0.0 and p["ratio"] == 1.0  # the same trials in another order
