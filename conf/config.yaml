@@ -93,7 +93,7 @@ resume: true            # skip when the run folder holds a complete result of th
                         # same config and code version; false reruns (--force)
 
 aggregate:              # figure drawn when a multirun is aggregated
-  kind: curves          # curves | agents | sparsity | travel | budget | noise
+  kind: curves          # curves | agents | sparsity | travel | budget | noise | cost
   threshold: 0.7
   title: ""
   paired: null          # [a, b]: also trial-by-trial differences a - b (paired.csv)

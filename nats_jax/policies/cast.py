@@ -220,5 +220,5 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
 
     return policy(
         base.table, base.belief, decide, estimate, base.belief_var, sensor=sensor,
-        label="CAST", color="tab:purple",
+        label="CAST", color="tab:pink",
     )  # fmt: skip

@@ -474,6 +474,20 @@ def validate(spec, params, options: dict):
     return None
 
 
+def held_gamma(X, bx: Boxes, M: int):
+    """fixed(post, stats) -> Posterior: model §11's E-step of the rows `stats` with the
+    prior variances of `post` held (model §15's frozen-Gamma model; X (A, M) the rows)."""
+
+    def fixed(post: Posterior, stats: Stats) -> Posterior:
+        rows = stats.rows
+        Z = X[rows.action] * rows.scale[:, None]
+        gram = box_gram(bx, rows.action, rows.scale) if M >= BOX_CELLS else _dense_gram(Z)
+        mu, var, D, W = _e_step(Z, stats.u, post.gamma, gram)
+        return Posterior(mu, var, post.gamma, D, W)
+
+    return fixed
+
+
 def make(spec, grid: Grid, visibility=None) -> Sensor:
     """Region sensing (model §11) on `grid`: the squares of `sensing.sides` that fit
     (`sensing.shapes=rectangles`: every h x w rectangle with h, w in the sides). No
@@ -535,14 +549,6 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
             gram=box_gram(bx, rows.action, rows.scale) if grid.M >= BOX_CELLS else None,
         )
 
-    def fixed(post, stats: Stats):
-        # model §11's E-step with the prior variances of `post` held (model §15)
-        rows = stats.rows
-        Z = X[rows.action] * rows.scale[:, None]
-        gram = box_gram(bx, rows.action, rows.scale) if grid.M >= BOX_CELLS else _dense_gram(Z)
-        mu, var, D, W = _e_step(Z, stats.u, post.gamma, gram)
-        return Posterior(mu, var, post.gamma, D, W)
-
     def expected(bt, post, stats, var):
         return expected_error(bt, post, var[0], box, X)
 
@@ -564,7 +570,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         draw=lambda key, post, stats: thompson_rows(key, post),
         expected_error=expected,
         information=information,
-        fixed=fixed,
+        fixed=held_gamma(X, bx, grid.M),
     )
     M = grid.M
 
