@@ -494,9 +494,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     occlusion (validation refuses a terrain)."""
     sq = shapes(grid.n1, grid.n2, sides_of(spec), shapes_of(spec))
     tab = table(grid, sides_of(spec), shapes_of(spec))
-    X = jnp.asarray(rows(grid, sq))
-    bx = boxes(grid, sq)
-    A = tab.pos.size
+    X, bx, A = jnp.asarray(rows(grid, sq)), boxes(grid, sq), tab.pos.size
     xy, pos = jnp.asarray(grid.xy), jnp.asarray(tab.pos)
 
     def box(F):
