@@ -254,6 +254,8 @@ def cost_rows(jobs: list[dict]) -> list[dict]:
     out = []
     for job in jobs:
         with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+            if not {"time", "travel"} <= set(r.files):
+                continue  # a result written without them (none the app writes)
             c = metrics.cost_until_recovery(r["full_recovery"], r["time"], r["travel"], THRESHOLDS)
         out.append({**job["cell"], **c})
     return out
@@ -325,7 +327,7 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
         for job in (ja, jb):
             with np.load(os.path.join(job["path"], store.RESULTS)) as r:
                 full.append(r["full_recovery"])
-                when.append(r["time"])
+                when.append(r["time"] if "time" in r.files else None)
         for what, va, vb in (
             ("seed", ja["summary"]["cell"].get("seed"), jb["summary"]["cell"].get("seed")),
             ("trials", full[0].shape[0], full[1].shape[0]),
@@ -369,7 +371,7 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
                 # simulated time to mean full recovery thr (model §15), paired bootstrap
                 **{
                     f"sim_{k}_{thr:g}": v
-                    for thr in THRESHOLDS
+                    for thr in (THRESHOLDS if all(w is not None for w in when) else ())
                     for k, v in metrics.paired_crossing(
                         full[0], when[0], full[1], when[1], thr
                     ).items()
@@ -461,7 +463,9 @@ def aggregate(
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "table.csv"), per_t)
     write_csv(os.path.join(out, "thresholds.csv"), per_thr)
-    write_csv(os.path.join(out, "cost.csv"), cost_rows(jobs))  # every policy (model §15)
+    cost = cost_rows(jobs)  # every policy (model §15)
+    if cost:
+        write_csv(os.path.join(out, "cost.csv"), cost)
     base = os.path.join(out, "figure")
     if kind == "curves":
         plots.curves_figure(per_t, base, title=title)

@@ -93,4 +93,5 @@ def test_cell_keys_are_the_schema_s_columns_in_their_order():
         ("threat_prior", "reward.threat_prior"),
         ("budget", "sim.budget"),
         ("detect_threshold", "noise.detect_threshold"),
+        ("cost", "reward.cost"),
     ]
