@@ -173,7 +173,7 @@ def time_figure(table: list[dict], base: str, title: str = ""):
 
     lines = {(_line(r), weight(r)) for r in table}
     order = _order({line for line, _ in lines})
-    styles = ("-", "--", "-.", ":")
+    styles = ("-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
     for line in order:
         ws = sorted(w for ln, w in lines if ln == line)
         for i, w in enumerate(ws):

@@ -22,7 +22,7 @@ sim:
   sense_time: 1.0
 aggregate:
   kind: cost
-  title: "16 x 16, k=5, J=4, speed 2: full recovery against simulated time"
+  title: "cast_cost: 16 x 16, k=5, J=4, speed 2"
 
 hydra:
   sweep:
