@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nats_jax import make, make_params, metrics
+from nats_jax import aggregate, make, make_params, metrics
 from nats_jax.policies import cast, nats
 from nats_jax.sensing import CellStats, pyramid, region
 from nats_jax.types import Spec, TeamSpec, View
@@ -210,3 +210,11 @@ def test_the_cost_of_recovery_against_a_hand_count():
     np.testing.assert_allclose(mean, [0, 0, 1 / 3, 2 / 3, 2 / 3])
     p = metrics.paired_crossing(full, time, full[[1, 0, 2]], time[[1, 0, 2]], 0.5, n_boot=20)
     assert p["diff"] == 0.0 and p["ratio"] == 1.0  # the same trials in another order
+
+
+def test_a_paired_side_picks_its_cell():
+    assert aggregate._side("cast@cost=0.3@alpha=0") == ("cast", {"cost": "0.3", "alpha": "0"})
+    assert aggregate._same(0.3, "0.3") and aggregate._same(0.0, "0") and aggregate._same("a", "a")
+    assert not aggregate._same(None, "0") and not aggregate._same(1.0, "0.3")
+    with pytest.raises(aggregate.AggregateError, match="POLICY@COLUMN=VALUE"):
+        aggregate._side("cast@cost")
