@@ -64,6 +64,7 @@ nav:
       - The field: results/field.md
       - Teams: results/teams.md
       - Moving targets: results/moving.md
+      - Cost-aware lookahead (CAST): results/cast.md
   - API reference:
       - Overview: reference/index.md
       - make and Env: reference/make.md

@@ -276,6 +276,38 @@ def moving_rows(jobs: list[dict]) -> tuple[list[dict], list[dict]]:
     return per_job, per_t
 
 
+def cost_rows(jobs: list[dict]) -> list[dict]:
+    """One row per job, for every policy: the simulated time and the metres per agent
+    until the first full recovery, and to mean full recovery at each of THRESHOLDS
+    (`metrics.cost_until_recovery`)."""
+    out = []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+            if not {"time", "travel"} <= set(r.files):
+                continue  # a result written without them (none the app writes)
+            c = metrics.cost_until_recovery(r["full_recovery"], r["time"], r["travel"], THRESHOLDS)
+        out.append({**job["cell"], **c})
+    return out
+
+
+def time_rows(jobs: list[dict], points: int = 200) -> list[dict]:
+    """Rows per job x simulated time (a common grid up to the latest completion): mean
+    full recovery over trials and its SE at that time (`metrics.recovery_by_time`)."""
+    loaded = []
+    for job in jobs:
+        with np.load(os.path.join(job["path"], store.RESULTS)) as r:
+            loaded.append((job, r["full_recovery"], r["time"]))
+    grid = metrics.time_grid(np.concatenate([t.ravel() for _, _, t in loaded])[None], points)
+    out = []
+    for job, full, time in loaded:
+        mean, se = metrics.recovery_by_time(full, time, grid)
+        out += [
+            {**job["cell"], "sim_time": g, "mean": m, "se": e, "n": full.shape[0]}
+            for g, m, e in zip(grid, mean, se)
+        ]
+    return out
+
+
 def budget_rows(jobs: list[dict], step: float) -> list[dict]:
     """Rows per job x travel budget (0, step, 2 step, ... up to the longest travel):
     targets located within the budget, mean and SE over trials."""
@@ -305,19 +337,26 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
     difference of the time to full recovery (restricted to T_max, metrics.restricted_time,
     in time units T/J). Refuses (AggregateError) a pair whose seeds, trial counts or T
     differ: then trial i of the two is not the same world."""
+    sides = [_side(x) for x in (a, b)]
+    chosen = {"policy"} | {c for _, sel in sides for c in sel}
     by: dict = {}
     for job in jobs:
-        coords = tuple((k, v) for k, v in job["cell"].items() if k != "policy")
-        by.setdefault(coords, {})[job["cell"]["policy"]] = job
+        coords = tuple((k, v) for k, v in job["cell"].items() if k not in chosen)
+        for side, (name, sel) in zip((a, b), sides):
+            if job["cell"]["policy"] == name and all(
+                _same(job["cell"].get(c), v) for c, v in sel.items()
+            ):
+                by.setdefault(coords, {})[side] = job
     per_t, per_time = [], []
     for coords, policies in by.items():
         if a not in policies or b not in policies:
             continue
         ja, jb = policies[a], policies[b]
-        full = []
+        full, when = [], []
         for job in (ja, jb):
             with np.load(os.path.join(job["path"], store.RESULTS)) as r:
                 full.append(r["full_recovery"])
+                when.append(r["time"] if "time" in r.files else None)
         for what, va, vb in (
             ("seed", ja["summary"]["cell"].get("seed"), jb["summary"]["cell"].get("seed")),
             ("trials", full[0].shape[0], full[1].shape[0]),
@@ -358,6 +397,15 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
                 "recovered_a": int(full[0].any(axis=1).sum()),
                 "recovered_b": int(full[1].any(axis=1).sum()),
                 "T_max": full[0].shape[1],
+                # simulated time to mean full recovery thr (model §15), paired bootstrap
+                **{
+                    f"sim_{k}_{thr:g}": v
+                    for thr in (THRESHOLDS if all(w is not None for w in when) else ())
+                    for k, v in metrics.paired_crossing(
+                        full[0], when[0], full[1], when[1], thr
+                    ).items()
+                    if k != "threshold"
+                },
             }
         )
     if not per_t:
@@ -366,6 +414,25 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
             f"(policies found: {sorted({j['cell']['policy'] for j in jobs})})"
         )
     return per_t, per_time
+
+
+def _side(text: str) -> tuple[str, dict]:
+    """A side of --paired: a policy, optionally with cell coordinates that pick its
+    cell, `cast@cost=0.3` (policy cast, column cost 0.3); the chosen columns are left
+    out of the pairing (`cast@cost=0.3,nats@alpha=0.1` pairs those two cells)."""
+    name, *sel = text.split("@")
+    pairs = [x.partition("=") for x in sel]
+    if any(not c or not eq for c, eq, _ in pairs):
+        raise AggregateError(f"paired side {text!r}: give POLICY or POLICY@COLUMN=VALUE[@...]")
+    return name, {c: v for c, _, v in pairs}
+
+
+def _same(value, text: str) -> bool:
+    """A cell coordinate equals a selector's text (numbers compared as numbers)."""
+    try:
+        return value is not None and float(value) == float(text)
+    except (TypeError, ValueError):
+        return str(value) == text
 
 
 def write_csv(path: str, table: list[dict]):
@@ -429,6 +496,9 @@ def aggregate(
     if moving:  # model §16's metrics (world.motion=walk)
         write_csv(os.path.join(out, "moving.csv"), moving)
         write_csv(os.path.join(out, "moving_t.csv"), moving_t)
+    cost = cost_rows(jobs)  # every policy (model §15)
+    if cost:
+        write_csv(os.path.join(out, "cost.csv"), cost)
     base = os.path.join(out, "figure")
     if kind == "curves":
         plots.curves_figure(per_t, base, title=title)
@@ -436,6 +506,10 @@ def aggregate(
         travel = travel_rows(jobs)
         write_csv(os.path.join(out, "travel.csv"), travel)
         plots.travel_figure(travel, base, title=title)
+    elif kind == "cost":
+        by_time = time_rows(jobs)
+        write_csv(os.path.join(out, "recovery_time.csv"), by_time)
+        plots.time_figure(by_time, base, title=title)
     elif kind == "budget":
         budget = budget_rows(jobs, step=50.0)
         write_csv(os.path.join(out, "budget.csv"), budget)

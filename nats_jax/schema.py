@@ -426,15 +426,39 @@ class RewardConf:
         param="threat_prior",
         column=Column("threat_prior", 21),
     )
+    cost: float = key(
+        0.0,
+        "CAST's cost weight lambda: a search step's reward is the error it removes\n"
+        "minus lambda x its task duration (model §15; policy=cast)",
+        at_least(0),
+        param="cost",
+        column=Column("cost", 27),
+    )
 
 
-AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise")  # figures
+@dataclass(frozen=True)
+class CastConf:
+    simulations: int = key(
+        32,
+        "policy=cast: tree-search simulations per decision (model §15)",
+        at_least(1, "an integer"),
+        spec="cast_simulations",
+    )
+    depth: int = key(
+        3,
+        "policy=cast: imagined actions per search path",
+        at_least(1, "an integer"),
+        spec="cast_depth",
+    )
+
+
+AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise", "cost")  # figures
 THRESHOLDS = (0.5, 0.7)  # the recovery levels the tables report times to
 
 
 @dataclass(frozen=True)
 class AggregateConf:
-    kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise")
+    kind: str = key("curves", "curves | agents | sparsity | travel | budget | noise | cost")
     threshold: float = key(0.7)
     title: str = key("")
     paired: tuple | None = key(None, "[a, b]: also trial-by-trial differences a - b (paired.csv)")
@@ -491,6 +515,7 @@ class Config:
     metrics: MetricsConf = group(MetricsConf, "metrics for moving targets (model §16)")
     sbl: SBLConf = group(SBLConf)
     reward: RewardConf = group(RewardConf)
+    cast: CastConf = group(CastConf, "cost-aware lookahead (model §15; policy=cast)")
     report_T: tuple | None = key(
         None, "recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T", item=int
     )

@@ -78,6 +78,8 @@ class Spec:
     motion: str = _D.world.motion  # "static" | "walk" (model §16: targets move)
     max_steps: int = _D.world.max_steps  # walk: steps per target between events, at most
     forget: float | None = _D.sbl.forget  # tau of model §16's forgetting (None: off)
+    cast_simulations: int = _D.cast.simulations  # policy=cast: search simulations (model §15)
+    cast_depth: int = _D.cast.depth  # policy=cast: imagined actions per search path
 
     @property
     def M(self) -> int:
@@ -113,6 +115,7 @@ class Params(NamedTuple):
     #                       leaves it to the cell (Spec.one_sided None, batch.plan)
     llr: jax.Array  # bool (): this cell scores the llr estimate, read where the spec
     #                 leaves it to the cell (Spec.estimate None)
+    cost: jax.Array  # (): CAST's cost weight lambda (model §15; 0: no cost)
     move_rate: jax.Array = 0.0  # (): model §16's steps per time unit of a walking target
 
     @property

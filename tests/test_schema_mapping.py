@@ -96,4 +96,5 @@ def test_cell_keys_are_the_schema_s_columns_in_their_order():
         ("motion", "world.motion"),
         ("move_rate", "world.move_rate"),
         ("forget", "sbl.forget"),
+        ("cost", "reward.cost"),
     ]

@@ -474,15 +474,27 @@ def validate(spec, params, options: dict):
     return None
 
 
+def held_gamma(X, bx: Boxes, M: int):
+    """fixed(post, stats) -> Posterior: model §11's E-step of the rows `stats` with the
+    prior variances of `post` held (model §15's frozen-Gamma model; X (A, M) the rows)."""
+
+    def fixed(post: Posterior, stats: Stats) -> Posterior:
+        rows = stats.rows
+        Z = X[rows.action] * rows.scale[:, None]
+        gram = box_gram(bx, rows.action, rows.scale) if M >= BOX_CELLS else _dense_gram(Z)
+        mu, var, D, W = _e_step(Z, stats.u, post.gamma, gram)
+        return Posterior(mu, var, post.gamma, D, W)
+
+    return fixed
+
+
 def make(spec, grid: Grid, visibility=None) -> Sensor:
     """Region sensing (model §11) on `grid`: the squares of `sensing.sides` that fit
     (`sensing.shapes=rectangles`: every h x w rectangle with h, w in the sides). No
     occlusion (validation refuses a terrain)."""
     sq = shapes(grid.n1, grid.n2, sides_of(spec), shapes_of(spec))
     tab = table(grid, sides_of(spec), shapes_of(spec))
-    X = jnp.asarray(rows(grid, sq))
-    bx = boxes(grid, sq)
-    A = tab.pos.size
+    X, bx, A = jnp.asarray(rows(grid, sq)), boxes(grid, sq), tab.pos.size
     xy, pos = jnp.asarray(grid.xy), jnp.asarray(tab.pos)
 
     def box(F):
@@ -556,6 +568,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         draw=lambda key, post, stats: thompson_rows(key, post),
         expected_error=expected,
         information=information,
+        fixed=held_gamma(X, bx, grid.M),
     )
     M = grid.M
 
