@@ -74,7 +74,7 @@ def test_what_policies_need_is_on_the_policy():
     static = {"nats_exact", "nats_track", "rsi"}
     assert {n for n, p in need.items() if p.static_noise_model} == static
     assert {n for n, p in need.items() if p.predict} == {"nats_track"}
-    assert {n for n, p in need.items() if p.teams} == {"nats", "point", "rnd", "rsi", "star"}
+    assert {n for n, p in need.items() if p.teams} == {"nats", "point", "rnd", "rsi", "star", "cast"}
 
 
 def test_a_policy_the_figures_cannot_build_shows_by_its_name():
