@@ -174,11 +174,16 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         es, _ = jax.lax.while_loop(cond, body, (es, ~jnp.any(es.left)))
         return es._replace(over=~jnp.any(es.left))
 
+    # The observation's posterior is the pooled belief the loop has computed where the
+    # agent sees the pooled data and the policy's belief is the sensor's posterior.
+    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
+    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
+
     def observe(es: EnvState, params: Params) -> Observation:
         s, j = es.loop, jnp.argmax(es.left).astype(jnp.int32)
         pooled = es.pooled
         view, belief = sim.view(s, j, es.turn.now, pooled, T)
-        post = sim.model.posterior(*view.stats, params)
+        post = belief if reuse else sim.model.posterior(*view.stats, params)
         var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
         return Observation(
             agent=j,
@@ -246,6 +251,24 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
     )
 
 
+def random_action(key, valid):
+    """A uniform draw among the valid actions `valid` (bool (A,)) from one random
+    integer: the u-th valid action, u uniform below their number (action 0 where none is
+    valid). The u-th is found in blocks of about sqrt(A) actions (the block, then the
+    action in it), so a draw costs O(A) where a draw per action (a masked
+    `jax.random.categorical`) costs more than an event of the trial on CPU."""
+    A = valid.shape[0]
+    B = max(int(np.ceil(np.sqrt(A))), 1)
+    v = jnp.zeros(B * B, jnp.int32).at[:A].set(valid.astype(jnp.int32)).reshape(B, B)
+    per = jnp.sum(v, axis=1)
+    upto = jnp.cumsum(per)  # valid actions up to the end of each block
+    u = jax.random.randint(key, (), 0, jnp.maximum(upto[-1], 1))
+    blk = jnp.argmax(upto > u)
+    inner = u - (upto[blk] - per[blk])  # its rank inside the block
+    a = blk * B + jnp.argmax(jnp.cumsum(v[blk]) > inner)
+    return jnp.where(upto[-1] > 0, a, 0).astype(jnp.int32)
+
+
 def _bookkeeping(spec: Spec):
     """The environment's record keeping: mistakes of a record, writing an advance's
     records, whether a trial has tasks left."""
@@ -260,7 +283,16 @@ def _bookkeeping(spec: Spec):
         rec = rec if spec.mode == "sync" else jax.tree.map(lambda x: x[None], rec)
         valid = rec.agent >= 0
         rows = jnp.where(valid, done0 + jnp.cumsum(valid) - 1, T)  # T: dropped
-        records = jax.tree.map(lambda b, r: b.at[rows].set(r, mode="drop"), es.records, rec)
+        # masked elementwise writes (a scatter at per-trial rows under vmap is slower)
+        at = jnp.arange(T)
+
+        def put(b, r):
+            for n in range(rows.shape[0]):
+                hit = (at == rows[n]).reshape((T,) + (1,) * (b.ndim - 1))
+                b = jnp.where(hit, r[n], b)
+            return b
+
+        records = jax.tree.map(put, es.records, rec)
         last = jnp.argmax(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
         now = mistakes_of(jax.tree.map(lambda x: x[last], rec))
         mistakes = jnp.where(jnp.any(valid), now, es.mistakes)
