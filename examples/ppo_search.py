@@ -1,0 +1,342 @@
+"""A learned search policy: PPO on nats_jax's environment (model §14), then evaluated
+through `nats-sim` as a user policy.
+
+Train (PureJaxRL's structure: vmapped environments, one jitted update of rollout, GAE
+and minibatch epochs; optax, a flax network), then evaluate beside the built-ins:
+
+    .venv/bin/python examples/ppo_search.py --minutes 15         # writes PARAMS, CURVE
+    PYTHONPATH=examples nats-sim policy=ppo_search grid.n1=8 grid.n2=8 k=2 J=2 T=40 \\
+        trials=500
+
+One network is shared by all agents: it reads the deciding agent's observation as
+`SearchEnv.image` (n2, n1, C) and scores every action: a fully convolutional policy
+whose 4 output channels per cell are the pyramid's 4 actions there (action 4 c + d,
+the table's order), invalid actions masked, and a value head on the pooled features.
+The image's t channel is the agent's own decisions times J over T (what a `View`
+holds, so the policy reads the same image in `nats-sim`, where it decides from the
+View). Reward: the environment's (the decrease in misclassified cells) plus 1 for
+every measurement after which the estimate is exact, whose sum is T times the area
+under the trial's full-recovery curve, what the evaluation compares.
+
+As a policy module (`make(spec, sensor)`), it loads the parameters from
+$PPO_SEARCH_PARAMS (default: PARAMS beside this file); the belief and estimate are
+SBL's, as rnd's and nats's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import serialization
+
+from nats_jax import sbl
+from nats_jax.sensing import Sensor
+from nats_jax.types import Params, Policy, Spec, View, policy
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+PARAMS = os.path.join(HERE, "ppo_search_params.msgpack")
+CURVE = os.path.join(HERE, "ppo_search_curve.json")
+CELL = ["grid.n1=8", "grid.n2=8", "k=2", "J=2", "T=40", "noise.model=one_sided"]
+CELL += ["noise.sigma2=0.005"]
+
+
+def patches(x):
+    """(..., n2, n1, C) -> (..., n2, n1, 9 C): each cell's 3 x 3 neighbourhood (zero
+    padded), so a 3 x 3 convolution is one matrix product (faster on CPU than XLA's
+    convolution and its gradient)."""
+    pad = [(0, 0)] * (x.ndim - 3) + [(1, 1), (1, 1), (0, 0)]
+    xp = jnp.pad(x, pad)
+    n2, n1 = x.shape[-3], x.shape[-2]
+    shifts = [xp[..., i : i + n2, j : j + n1, :] for i in range(3) for j in range(3)]
+    return jnp.concatenate(shifts, axis=-1)
+
+
+class Net(nn.Module):
+    """(n2, n1, C) image -> (logits (n2 n1 per,), value ()); per actions per cell: two
+    3 x 3 convolutions, then per cell its features and the image's mean features."""
+
+    per: int = 4
+    width: int = 32
+
+    @nn.compact
+    def __call__(self, x):
+        h = nn.relu(nn.Dense(self.width)(patches(x)))
+        h = nn.relu(nn.Dense(self.width)(patches(h)))
+        g = jnp.broadcast_to(h.mean(axis=(-3, -2), keepdims=True), h.shape)
+        h = nn.relu(nn.Dense(self.width)(jnp.concatenate([h, g], axis=-1)))
+        logits = nn.Dense(self.per, kernel_init=nn.initializers.orthogonal(0.01))(h)
+        v = jnp.concatenate([h.mean(axis=(-3, -2)), h.max(axis=(-3, -2))], axis=-1)
+        v = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(nn.relu(nn.Dense(64)(v)))
+        return logits.reshape(logits.shape[:-3] + (-1,)), v[..., 0]
+
+
+class Config(NamedTuple):
+    envs: int = 64  # parallel trials per update
+    epochs: int = 4
+    minibatches: int = 4
+    lr: float = 1e-3
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    ent: float = 0.01
+    vf: float = 0.5
+    max_grad_norm: float = 0.5
+
+
+DEFAULT = Config()
+
+
+def image_of(env, obs):
+    """The network's input: `env.image` with t = the agent's decisions times J."""
+    t = jnp.minimum(obs.count * env.spec.J, env.spec.T)
+    return env.image(obs._replace(t=t.astype(obs.t.dtype)))
+
+
+def masked(logits, valid):
+    return jnp.where(valid, logits, -1e9)
+
+
+def make_train(env, params, cfg: Config = DEFAULT):
+    """(init(key) -> runner, update(runner) -> (runner, metrics)), update jitted whole.
+
+    A rollout is one whole trial per environment (T decisions, `step_env`: every trial
+    of a cell lasts T decisions, so no reset is needed within it)."""
+    net = Net(per=env.num_actions // env.spec.M)
+    T = env.spec.T
+    n = cfg.envs * T
+    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr, eps=1e-5))
+
+    def init(key):
+        kn, kr = jax.random.split(key)
+        obs, _ = jax.eval_shape(env.reset, kn, params)
+        x = jnp.zeros(jax.eval_shape(lambda o: image_of(env, o), obs).shape)
+        theta = net.init(kn, x)
+        return theta, tx.init(theta), kr
+
+    def rollout(theta, key):
+        def one(k):
+            kr, ks = jax.random.split(k)
+            obs, es = env.reset(kr, params)
+
+            def body(c, kk):
+                obs, es = c
+                x = image_of(env, obs)
+                logits, v = net.apply(theta, x)
+                logits = masked(logits, obs.valid)
+                a = jax.random.categorical(kk, logits)
+                logp = jax.nn.log_softmax(logits)[a]
+                obs2, es2, r, done, _ = env.step_env(kk, es, a, params)
+                r = r + (es2.mistakes == 0).astype(r.dtype) * (es2.loop.done > es.loop.done)
+                return (obs2, es2), (x, obs.valid, a, logp, v, r, done)
+
+            _, out = jax.lax.scan(body, (obs, es), jax.random.split(ks, T))
+            return out
+
+        return jax.vmap(one)(jax.random.split(key, cfg.envs))
+
+    def gae(v, r, done):
+        def back(c, z):
+            adv, nv = c
+            v_t, r_t, d_t = z
+            delta = r_t + cfg.gamma * nv * (1 - d_t) - v_t
+            adv = delta + cfg.gamma * cfg.lam * (1 - d_t) * adv
+            return (adv, v_t), adv
+
+        z = (v.T, r.T, done.T.astype(v.dtype))  # time-major
+        zero = jnp.zeros(v.shape[0], v.dtype)
+        _, adv = jax.lax.scan(back, (zero, zero), z, reverse=True)
+        return adv.T, adv.T + v
+
+    def loss_fn(theta, b):
+        x, valid, a, logp0, v0, adv, ret = b
+        logits, v = net.apply(theta, x)
+        logits = masked(logits, valid)
+        lp = jax.nn.log_softmax(logits)
+        logp = jnp.take_along_axis(lp, a[:, None], axis=-1)[:, 0]
+        ratio = jnp.exp(logp - logp0)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+        vc = v0 + jnp.clip(v - v0, -cfg.clip, cfg.clip)
+        vl = 0.5 * jnp.maximum((v - ret) ** 2, (vc - ret) ** 2).mean()
+        p = jnp.exp(lp)
+        ent = -jnp.sum(jnp.where(valid, p * lp, 0.0), axis=-1).mean()
+        return pg + cfg.vf * vl - cfg.ent * ent, (pg, vl, ent)
+
+    @jax.jit
+    def update(runner):
+        theta, opt, key = runner
+        key, kr, ke = jax.random.split(key, 3)
+        x, valid, a, logp, v, r, done = rollout(theta, kr)
+        adv, ret = gae(v, r, done)
+        flat = jax.tree.map(lambda z: z.reshape((n,) + z.shape[2:]), (x, valid, a, logp, v))
+        batch = (*flat, adv.reshape(n), ret.reshape(n))
+
+        def epoch(c, k):
+            theta, opt = c
+            perm = jax.random.permutation(k, n).reshape(cfg.minibatches, -1)
+
+            def mb(c, idx):
+                theta, opt = c
+                b = jax.tree.map(lambda z: z[idx], batch)
+                (loss, aux), g = jax.value_and_grad(loss_fn, has_aux=True)(theta, b)
+                upd, opt = tx.update(g, opt, theta)
+                return (optax.apply_updates(theta, upd), opt), (loss, *aux)
+
+            return jax.lax.scan(mb, (theta, opt), perm)
+
+        (theta, opt), (loss, pg, vl, ent) = jax.lax.scan(
+            epoch, (theta, opt), jax.random.split(ke, cfg.epochs)
+        )
+        # the rollout's episodes: their return and area under the full-recovery curve
+        metrics = {
+            "loss": loss.mean(),
+            "entropy": ent.mean(),
+            "value_loss": vl.mean(),
+            "episode_return": r.sum(axis=1).mean(),
+        }
+        return (theta, opt, key), metrics
+
+    return init, update
+
+
+def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
+    """Trains for `minutes` of wall time (compile included); returns (theta, curve)."""
+    import nats_jax
+    from nats_jax.bench import _compose
+
+    _, spec, params = _compose(CELL + ["policy=rnd"], cfg.envs)
+    env = nats_jax.make_env(spec, params)
+    init, update = make_train(env, params, cfg)
+    runner = init(jax.random.PRNGKey(seed))
+    t0 = time.perf_counter()
+    curve = []
+    i = 0
+    while time.perf_counter() - t0 < 60 * minutes:
+        runner, m = update(runner)
+        m = {k: float(v) for k, v in m.items()}
+        i += 1
+        m.update(update=i, trials=i * cfg.envs, seconds=round(time.perf_counter() - t0, 1))
+        curve.append(m)
+        if i % 10 == 0 or i == 1:
+            log(json.dumps(m), flush=True)
+    return runner[0], curve
+
+
+def _features(spec: Spec, sensor: Sensor):
+    """The View's image, as `image_of` makes it from an Observation."""
+    from nats_jax.env import Observation, _image
+
+    class _Sim(NamedTuple):
+        sensor: Sensor
+
+    A = int(sensor.table.any_valid.shape[0])
+    image = _image(_Sim(sensor), spec, A)
+    valid = jnp.asarray(np.asarray(sensor.table.any_valid, bool))
+
+    def features(view: View, post):
+        mu, var, _ = post
+        t = jnp.minimum(view.count * spec.J, spec.T)
+        obs = Observation(
+            agent=view.agent, pos=view.pos, count=view.count, t=t, mean=mu, var=var,
+            valid=valid, stats=None, clip=None, key=None, belief=None,
+        )  # fmt: skip
+        return image(obs), valid
+
+    return features
+
+
+def make(spec: Spec, sensor: Sensor) -> Policy:
+    """The trained policy (greedy: the most probable valid action)."""
+    path = os.environ.get("PPO_SEARCH_PARAMS", PARAMS)
+    A = int(sensor.table.any_valid.shape[0])
+    net = Net(per=A // spec.M)
+    template = net.init(jax.random.PRNGKey(0), jnp.zeros((spec.n2, spec.n1, 4 + A // spec.M)))
+    with open(path, "rb") as f:
+        theta = serialization.from_bytes(template, f.read())
+    features = _features(spec, sensor)
+    model = sensor.model
+
+    def decide(key, view: View, post, params: Params):
+        x, valid = features(view, post)
+        logits, _ = net.apply(theta, x.astype(jnp.float32))
+        return jnp.argmax(masked(logits, valid)).astype(jnp.int32)
+
+    def estimate(post, params: Params):
+        return sbl.support_estimate(model.mean(post))
+
+    return policy(
+        sensor.table, model.posterior, decide, estimate, sensor.belief_var, sensor=sensor,
+        needs="cells", label="PPO", color="tab:olive",
+    )  # fmt: skip
+
+
+def report(runs: dict, curve_path: str, out: str):
+    """The learning curve and the evaluated full-recovery curves (`runs`: label ->
+    nats-sim output folder) in one PNG; returns {label: area under the mean curve}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(curve_path) as f:
+        curve = json.load(f)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    sec = np.array([c["seconds"] for c in curve]) / 60
+    ret = np.array([c["episode_return"] for c in curve])
+    w = max(len(ret) // 50, 1)
+    a.plot(sec, ret, color="0.8", lw=0.8)
+    a.plot(sec[w - 1 :], np.convolve(ret, np.ones(w) / w, mode="valid"), color="tab:olive")
+    a.set(xlabel="training wall time (min)", ylabel="mean episode return (training)")
+    areas = {}
+    for label, d in runs.items():
+        z = np.load(os.path.join(d, "results.npz"))
+        m, se = z["full_mean"], z["full_se"]
+        t = np.arange(1, m.size + 1)
+        areas[label] = float(m.mean())
+        b.plot(t, m, label=f"{label} (area {m.mean():.3f})")
+        b.fill_between(t, m - se, m + se, alpha=0.2)
+    b.set(xlabel="measurements", ylabel="mean full recovery", ylim=(0, 1.02))
+    b.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    return areas
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=15.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=PARAMS)
+    ap.add_argument("--curve", default=CURVE)
+    ap.add_argument(
+        "--report",
+        nargs="+",
+        metavar="LABEL=DIR",
+        help="no training: the PNG (--png) of the learning curve and nats-sim's runs",
+    )
+    ap.add_argument("--png", default="learned.png")
+    args = ap.parse_args(argv)
+    if args.report:
+        runs = dict(r.split("=", 1) for r in args.report)
+        print(json.dumps(report(runs, args.curve, args.png)))
+        return
+    theta, curve = train(args.minutes, args.seed)
+    with open(args.out, "wb") as f:
+        f.write(serialization.to_bytes(theta))
+    with open(args.curve, "w") as f:
+        json.dump(curve, f)
+    print(f"{len(curve)} updates; parameters in {args.out}, curve in {args.curve}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
