@@ -83,13 +83,13 @@ def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: in
 
 def env_rate(overrides: list[str], trials: int, repeats: int, auto_reset: bool = False) -> dict:
     """Decisions/s of a vmapped random-action rollout through `make_env` (T valid actions
-    drawn uniformly per trial by `nats_jax.env.random_action`, `step_env`, or `step`
+    drawn uniformly per trial by `env.random_action`, `step_env`, or `step`
     with its auto-reset), trials sharded over the host devices as the runner does;
     beside the closed loop's rate for rnd on the same cell."""
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from nats_jax.env import make_env, random_action
+    from nats_jax.env import make_env
     from nats_jax.simulate import trial_keys
 
     ov = [o for o in overrides if not o.startswith("policy=")] + ["policy=rnd"]
@@ -103,7 +103,7 @@ def env_rate(overrides: list[str], trials: int, repeats: int, auto_reset: bool =
 
         def body(c, k):
             obs, es = c
-            obs, es, r, done, _ = step(k, es, random_action(k, obs.valid), params)
+            obs, es, r, done, _ = step(k, es, env.random_action(k, obs), params)
             return (obs, es), r
 
         ks = jax.random.split(jax.random.fold_in(key, 1), spec.T)

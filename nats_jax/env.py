@@ -124,6 +124,7 @@ class SearchEnv(NamedTuple):
     observation_space: Callable  # params -> {field: Box} of the Observation's arrays
     image: Callable  # Observation -> (n2, n1, C) float image (`image_channels`)
     num_actions: int
+    random_action: Callable  # (key, Observation) -> int32 (): uniform over obs.valid
 
 
 def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, policy=None):
@@ -174,30 +175,7 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         es, _ = jax.lax.while_loop(cond, body, (es, ~jnp.any(es.left)))
         return es._replace(over=~jnp.any(es.left))
 
-    # The observation's posterior is the pooled belief the loop has computed where the
-    # agent sees the pooled data and the policy's belief is the sensor's posterior.
-    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
-    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
-
-    def observe(es: EnvState, params: Params) -> Observation:
-        s, j = es.loop, jnp.argmax(es.left).astype(jnp.int32)
-        pooled = es.pooled
-        view, belief = sim.view(s, j, es.turn.now, pooled, T)
-        post = belief if reuse else sim.model.posterior(*view.stats, params)
-        var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
-        return Observation(
-            agent=j,
-            pos=view.pos,
-            count=view.count,
-            t=s.done,
-            mean=sim.model.mean(post),
-            var=var,
-            valid=sim.valid_actions(s, j, params),
-            stats=view.stats,
-            clip=view.clip,
-            key=es.turn.key[j],
-            belief=belief,
-        )
+    observe = _observer(sim, T)
 
     def reset_env(key, params: Params):
         es = _first_state(sim, spec, sim.init(key, params), params)
@@ -248,7 +226,50 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         observation_space=observation_space,
         image=image,
         num_actions=A,
+        random_action=_sampler(sim),
     )
+
+
+def _observer(sim: Simulator, T: int):
+    # The observation's posterior is the pooled belief the loop has computed where the
+    # agent sees the pooled data and the policy's belief is the sensor's posterior.
+    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
+    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
+
+    def observe(es: EnvState, params: Params) -> Observation:
+        s, j = es.loop, jnp.argmax(es.left).astype(jnp.int32)
+        pooled = es.pooled
+        view, belief = sim.view(s, j, es.turn.now, pooled, T)
+        post = belief if reuse else sim.model.posterior(*view.stats, params)
+        var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
+        return Observation(
+            agent=j,
+            pos=view.pos,
+            count=view.count,
+            t=s.done,
+            mean=sim.model.mean(post),
+            var=var,
+            valid=sim.valid_actions(s, j, params),
+            stats=view.stats,
+            clip=view.clip,
+            key=es.turn.key[j],
+            belief=belief,
+        )
+
+    return observe
+
+
+def _sampler(sim: Simulator):
+    # Valid actions that do not depend on the agent (no team): listed once, one draw.
+    fixed = np.flatnonzero(np.asarray(sim.sensor.table.any_valid, bool)).astype(np.int32)
+
+    def sample(key, obs: Observation):
+        """A uniform draw among the observation's valid actions."""
+        if sim.team is None and fixed.size:
+            return jnp.asarray(fixed)[jax.random.randint(key, (), 0, fixed.size)]
+        return random_action(key, obs.valid)
+
+    return sample
 
 
 def random_action(key, valid):

@@ -234,3 +234,23 @@ def test_gymnax_wrappers_run_on_as_gymnax():
     assert term.tolist() == [False] * (spec.T - 1) + [True, False, False]
     assert not trunc.any()
     np.testing.assert_allclose(logged[-1], r[: spec.T].sum(), rtol=1e-5)  # the episode's
+
+
+def test_random_action_is_uniform_over_the_valid_actions():
+    """`random_action` (one draw, blocks of sqrt(A)) against the uniform law over a mask
+    of 23 valid actions among 37 (A not a square): each frequency within 5 standard
+    errors of 1/23 over 46,000 draws, invalid actions never; an empty mask gives 0."""
+    from nats_jax.env import random_action
+
+    valid = np.random.default_rng(0).permutation(np.r_[np.ones(23), np.zeros(14)]).astype(bool)
+    n = 46_000
+    a = np.asarray(
+        jax.jit(jax.vmap(lambda k: random_action(k, jnp.asarray(valid))))(
+            jax.random.split(jax.random.PRNGKey(0), n)
+        )
+    )
+    freq = np.bincount(a, minlength=37) / n
+    assert (freq[~valid] == 0).all()
+    p = 1 / 23
+    assert np.abs(freq[valid] - p).max() < 5 * np.sqrt(p * (1 - p) / n)
+    assert int(random_action(jax.random.PRNGKey(1), jnp.zeros(37, bool))) == 0
