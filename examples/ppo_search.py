@@ -48,6 +48,7 @@ PARAMS = os.path.join(HERE, "ppo_search_params.msgpack")
 CURVE = os.path.join(HERE, "ppo_search_curve.json")
 CELL = ["grid.n1=8", "grid.n2=8", "k=2", "J=2", "T=40", "noise.model=one_sided"]
 CELL += ["noise.sigma2=0.005"]
+GREEDY = os.environ.get("PPO_SEARCH_GREEDY", "0") == "1"
 
 
 def patches(x):
@@ -62,33 +63,68 @@ def patches(x):
 
 
 class Net(nn.Module):
-    """(n2, n1, C) image -> (logits (n2 n1 per,), value ()); per actions per cell: two
-    3 x 3 convolutions, then per cell its features and the image's mean features."""
+    """(image (n2, n1, C), action features (A, F)) -> (logits (A,), value ()), action a at
+    cell a // per (the table's order): two 3 x 3 convolutions of the image, then per
+    action its cell's features, the image's mean features, its direction and its own
+    features, scored by a small per-action MLP (the same weights for every action)."""
 
     per: int = 4
     width: int = 32
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, f):
         h = nn.relu(nn.Dense(self.width)(patches(x)))
         h = nn.relu(nn.Dense(self.width)(patches(h)))
-        g = jnp.broadcast_to(h.mean(axis=(-3, -2), keepdims=True), h.shape)
-        h = nn.relu(nn.Dense(self.width)(jnp.concatenate([h, g], axis=-1)))
-        logits = nn.Dense(self.per, kernel_init=nn.initializers.orthogonal(0.01))(h)
-        v = jnp.concatenate([h.mean(axis=(-3, -2)), h.max(axis=(-3, -2))], axis=-1)
+        lead = h.shape[:-3]
+        h = h.reshape(lead + (-1, self.width))  # (..., M, W)
+        g = jnp.broadcast_to(h.mean(axis=-2, keepdims=True), h.shape)
+        cell = jnp.repeat(jnp.concatenate([h, g], axis=-1), self.per, axis=-2)  # (.., A, 2W)
+        A = cell.shape[-2]
+        d = jnp.broadcast_to(
+            jax.nn.one_hot(jnp.arange(A) % self.per, self.per), lead + (A, self.per)
+        )
+        z = nn.relu(nn.Dense(self.width)(jnp.concatenate([cell, f, d], axis=-1)))
+        logits = nn.Dense(1, kernel_init=nn.initializers.orthogonal(0.01))(z)[..., 0]
+        v = jnp.concatenate([h.mean(axis=-2), h.max(axis=-2), f.mean(axis=-2)], axis=-1)
         v = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(nn.relu(nn.Dense(64)(v)))
-        return logits.reshape(logits.shape[:-3] + (-1,)), v[..., 0]
+        return logits, v[..., 0]
+
+
+def action_features(sensor: Sensor):
+    """f(mean, var, params) -> (A, 4): per action the sums over its view of the
+    posterior variance and mean, each also weighted by the Kalman gain var / (var + s_b)
+    of a reading at band variance s_b (the share of a cell's uncertainty the reading
+    would remove), each feature scaled by its largest magnitude over the actions."""
+    from nats_jax.sensing import pyramid
+    from nats_jax.world import N_BANDS
+
+    view_sum = pyramid.view_sum(sensor.grid, sensor.table, N_BANDS)
+
+    def f(mean, var, params):
+        s = sensor.belief_var(params)
+        gain = var[:, None] / (var[:, None] + s[None, :])
+        ones = jnp.ones_like(gain)
+        tabs = [
+            var[:, None] * gain,
+            mean[:, None] * gain,
+            var[:, None] * ones,
+            mean[:, None] * ones,
+        ]
+        out = jnp.stack([view_sum(t) for t in tabs], axis=-1)
+        return out / (jnp.max(jnp.abs(out), axis=0, keepdims=True) + 1e-12)
+
+    return f
 
 
 class Config(NamedTuple):
-    envs: int = 64  # parallel trials per update
+    envs: int = 32  # parallel trials per update
     epochs: int = 4
     minibatches: int = 4
     lr: float = 1e-3
-    gamma: float = 0.99
-    lam: float = 0.95
+    gamma: float = 0.95
+    lam: float = 0.9
     clip: float = 0.2
-    ent: float = 0.01
+    ent: float = 0.003
     vf: float = 0.5
     max_grad_norm: float = 0.5
 
@@ -96,10 +132,12 @@ class Config(NamedTuple):
 DEFAULT = Config()
 
 
-def image_of(env, obs):
-    """The network's input: `env.image` with t = the agent's decisions times J."""
+def inputs_of(env, feats, obs, params):
+    """The network's input: `env.image` with t = the agent's decisions times J, and the
+    action features (`action_features`)."""
     t = jnp.minimum(obs.count * env.spec.J, env.spec.T)
-    return env.image(obs._replace(t=t.astype(obs.t.dtype)))
+    x = env.image(obs._replace(t=t.astype(obs.t.dtype)))
+    return x.astype(jnp.float32), feats(obs.mean, obs.var, params).astype(jnp.float32)
 
 
 def masked(logits, valid):
@@ -112,6 +150,7 @@ def make_train(env, params, cfg: Config = DEFAULT):
     A rollout is one whole trial per environment (T decisions, `step_env`: every trial
     of a cell lasts T decisions, so no reset is needed within it)."""
     net = Net(per=env.num_actions // env.spec.M)
+    feats = action_features(env.sim.sensor)
     T = env.spec.T
     n = cfg.envs * T
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr, eps=1e-5))
@@ -119,8 +158,8 @@ def make_train(env, params, cfg: Config = DEFAULT):
     def init(key):
         kn, kr = jax.random.split(key)
         obs, _ = jax.eval_shape(env.reset, kn, params)
-        x = jnp.zeros(jax.eval_shape(lambda o: image_of(env, o), obs).shape)
-        theta = net.init(kn, x)
+        x = jax.eval_shape(lambda o: inputs_of(env, feats, o, params), obs)
+        theta = net.init(kn, *(jnp.zeros(z.shape) for z in x))
         return theta, tx.init(theta), kr
 
     def rollout(theta, key):
@@ -130,8 +169,8 @@ def make_train(env, params, cfg: Config = DEFAULT):
 
             def body(c, kk):
                 obs, es = c
-                x = image_of(env, obs)
-                logits, v = net.apply(theta, x)
+                x = inputs_of(env, feats, obs, params)
+                logits, v = net.apply(theta, *x)
                 logits = masked(logits, obs.valid)
                 a = jax.random.categorical(kk, logits)
                 logp = jax.nn.log_softmax(logits)[a]
@@ -159,7 +198,7 @@ def make_train(env, params, cfg: Config = DEFAULT):
 
     def loss_fn(theta, b):
         x, valid, a, logp0, v0, adv, ret = b
-        logits, v = net.apply(theta, x)
+        logits, v = net.apply(theta, *x)
         logits = masked(logits, valid)
         lp = jax.nn.log_softmax(logits)
         logp = jnp.take_along_axis(lp, a[:, None], axis=-1)[:, 0]
@@ -233,7 +272,8 @@ def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
 
 
 def _features(spec: Spec, sensor: Sensor):
-    """The View's image, as `image_of` makes it from an Observation."""
+    """f(view, post, params) -> the network's inputs and the valid actions, as
+    `inputs_of` makes them from an Observation."""
     from nats_jax.env import Observation, _image
 
     class _Sim(NamedTuple):
@@ -242,34 +282,40 @@ def _features(spec: Spec, sensor: Sensor):
     A = int(sensor.table.any_valid.shape[0])
     image = _image(_Sim(sensor), spec, A)
     valid = jnp.asarray(np.asarray(sensor.table.any_valid, bool))
+    feats = action_features(sensor)
 
-    def features(view: View, post):
+    def features(view: View, post, params):
         mu, var, _ = post
         t = jnp.minimum(view.count * spec.J, spec.T)
         obs = Observation(
             agent=view.agent, pos=view.pos, count=view.count, t=t, mean=mu, var=var,
             valid=valid, stats=None, clip=None, key=None, belief=None,
         )  # fmt: skip
-        return image(obs), valid
+        x = (image(obs).astype(jnp.float32), feats(mu, var, params).astype(jnp.float32))
+        return x, valid
 
     return features
 
 
 def make(spec: Spec, sensor: Sensor) -> Policy:
-    """The trained policy (greedy: the most probable valid action)."""
+    """The trained policy: a draw from its action probabilities (as trained), or with
+    $PPO_SEARCH_GREEDY=1 the most probable valid action."""
     path = os.environ.get("PPO_SEARCH_PARAMS", PARAMS)
     A = int(sensor.table.any_valid.shape[0])
     net = Net(per=A // spec.M)
-    template = net.init(jax.random.PRNGKey(0), jnp.zeros((spec.n2, spec.n1, 4 + A // spec.M)))
+    x = (jnp.zeros((spec.n2, spec.n1, 4 + A // spec.M)), jnp.zeros((A, 4)))
+    template = net.init(jax.random.PRNGKey(0), *x)
     with open(path, "rb") as f:
         theta = serialization.from_bytes(template, f.read())
     features = _features(spec, sensor)
     model = sensor.model
 
     def decide(key, view: View, post, params: Params):
-        x, valid = features(view, post)
-        logits, _ = net.apply(theta, x.astype(jnp.float32))
-        return jnp.argmax(masked(logits, valid)).astype(jnp.int32)
+        x, valid = features(view, post, params)
+        logits, _ = net.apply(theta, *x)
+        if GREEDY:
+            return jnp.argmax(masked(logits, valid)).astype(jnp.int32)
+        return jax.random.categorical(key, masked(logits, valid)).astype(jnp.int32)
 
     def estimate(post, params: Params):
         return sbl.support_estimate(model.mean(post))
