@@ -63,6 +63,7 @@ nav:
       - Region sensing: results/region.md
       - The field: results/field.md
       - Teams: results/teams.md
+      - A learned policy (PPO): results/learned.md
   - API reference:
       - Overview: reference/index.md
       - make and Env: reference/make.md
