@@ -18,6 +18,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 EXAMPLES = os.path.join(HERE, "..", "examples")
 
 
+@pytest.mark.slow  # about 25 s on 2 cores: the jitted update's compile dominates
 def test_ppo_trains_and_loads_as_a_policy(tmp_path, monkeypatch):
     pytest.importorskip("flax", reason="extra: nats_jax[rl]")
     pytest.importorskip("optax", reason="extra: nats_jax[rl]")
