@@ -9,9 +9,10 @@ and minibatch epochs; optax, a flax network), then evaluate beside the built-ins
         trials=500
 
 One network is shared by all agents: it reads the deciding agent's observation as
-`SearchEnv.image` (n2, n1, C) and scores every action: a fully convolutional policy
-whose 4 output channels per cell are the pyramid's 4 actions there (action 4 c + d,
-the table's order), invalid actions masked, and a value head on the pooled features.
+`SearchEnv.image` (n2, n1, C) plus four view-summed posterior features per action
+(`action_features`) and scores every action with one small MLP shared by the actions
+(`Net`: action 4 c + d is direction d at cell c, the table's order), invalid actions
+masked, and a value head on the pooled features.
 The image's t channel is the agent's own decisions times J over T (what a `View`
 holds, so the policy reads the same image in `nats-sim`, where it decides from the
 View). Reward: the environment's (the decrease in misclassified cells) plus 1 for
