@@ -65,6 +65,7 @@ nav:
       - Teams: results/teams.md
       - Moving targets: results/moving.md
       - Cost-aware lookahead (CAST): results/cast.md
+      - A learned policy (PPO): results/learned.md
   - API reference:
       - Overview: reference/index.md
       - make and Env: reference/make.md

@@ -124,6 +124,7 @@ class SearchEnv(NamedTuple):
     observation_space: Callable  # params -> {field: Box} of the Observation's arrays
     image: Callable  # Observation -> (n2, n1, C) float image (`image_channels`)
     num_actions: int
+    random_action: Callable  # (key, Observation) -> int32 (): uniform over obs.valid
 
 
 def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, policy=None):
@@ -174,25 +175,7 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         es, _ = jax.lax.while_loop(cond, body, (es, ~jnp.any(es.left)))
         return es._replace(over=~jnp.any(es.left))
 
-    def observe(es: EnvState, params: Params) -> Observation:
-        s, j = es.loop, jnp.argmax(es.left).astype(jnp.int32)
-        pooled = es.pooled
-        view, belief = sim.view(s, j, es.turn.now, pooled, T)
-        post = sim.model.posterior(*view.stats, params)
-        var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
-        return Observation(
-            agent=j,
-            pos=view.pos,
-            count=view.count,
-            t=s.done,
-            mean=sim.model.mean(post),
-            var=var,
-            valid=sim.valid_actions(s, j, params),
-            stats=view.stats,
-            clip=view.clip,
-            key=es.turn.key[j],
-            belief=belief,
-        )
+    observe = _observer(sim, T)
 
     def reset_env(key, params: Params):
         es = _first_state(sim, spec, sim.init(key, params), params)
@@ -243,7 +226,68 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         observation_space=observation_space,
         image=image,
         num_actions=A,
+        random_action=_sampler(sim),
     )
+
+
+def _observer(sim: Simulator, T: int):
+    # The observation's posterior is the pooled belief the loop has computed where the
+    # agent sees the pooled data and the policy's belief is the sensor's posterior.
+    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
+    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
+
+    def observe(es: EnvState, params: Params) -> Observation:
+        s, j = es.loop, jnp.argmax(es.left).astype(jnp.int32)
+        pooled = es.pooled
+        view, belief = sim.view(s, j, es.turn.now, pooled, T)
+        post = belief if reuse else sim.model.posterior(*view.stats, params)
+        var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
+        return Observation(
+            agent=j,
+            pos=view.pos,
+            count=view.count,
+            t=s.done,
+            mean=sim.model.mean(post),
+            var=var,
+            valid=sim.valid_actions(s, j, params),
+            stats=view.stats,
+            clip=view.clip,
+            key=es.turn.key[j],
+            belief=belief,
+        )
+
+    return observe
+
+
+def _sampler(sim: Simulator):
+    # Valid actions that do not depend on the agent (no team): listed once, one draw.
+    fixed = np.flatnonzero(np.asarray(sim.sensor.table.any_valid, bool)).astype(np.int32)
+
+    def sample(key, obs: Observation):
+        """A uniform draw among the observation's valid actions."""
+        if sim.team is None and fixed.size:
+            return jnp.asarray(fixed)[jax.random.randint(key, (), 0, fixed.size)]
+        return random_action(key, obs.valid)
+
+    return sample
+
+
+def random_action(key, valid):
+    """A uniform draw among the valid actions `valid` (bool (A,)) from one random
+    integer: the u-th valid action, u uniform below their number (action 0 where none is
+    valid). The u-th is found in blocks of about sqrt(A) actions (the block, then the
+    action in it), so a draw costs O(A) where a draw per action (a masked
+    `jax.random.categorical`) costs more than an event of the trial on CPU."""
+    A = valid.shape[0]
+    B = max(int(np.ceil(np.sqrt(A))), 1)
+    v = jnp.zeros(B * B, jnp.int32).at[:A].set(valid.astype(jnp.int32)).reshape(B, B)
+    per = jnp.sum(v, axis=1)
+    upto = jnp.cumsum(per)  # valid actions up to the end of each block
+    u = jax.random.randint(key, (), 0, jnp.maximum(upto[-1], 1))
+    blk = jnp.argmax(upto > u)
+    inner = u - (upto[blk] - per[blk])  # its rank inside the block
+    a = blk * B + jnp.argmax(jnp.cumsum(v[blk]) > inner)
+    return jnp.where(upto[-1] > 0, a, 0).astype(jnp.int32)
 
 
 def _bookkeeping(spec: Spec):
@@ -260,7 +304,16 @@ def _bookkeeping(spec: Spec):
         rec = rec if spec.mode == "sync" else jax.tree.map(lambda x: x[None], rec)
         valid = rec.agent >= 0
         rows = jnp.where(valid, done0 + jnp.cumsum(valid) - 1, T)  # T: dropped
-        records = jax.tree.map(lambda b, r: b.at[rows].set(r, mode="drop"), es.records, rec)
+        # masked elementwise writes (a scatter at per-trial rows under vmap is slower)
+        at = jnp.arange(T)
+
+        def put(b, r):
+            for n in range(rows.shape[0]):
+                hit = (at == rows[n]).reshape((T,) + (1,) * (b.ndim - 1))
+                b = jnp.where(hit, r[n], b)
+            return b
+
+        records = jax.tree.map(put, es.records, rec)
         last = jnp.argmax(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
         now = mistakes_of(jax.tree.map(lambda x: x[last], rec))
         mistakes = jnp.where(jnp.any(valid), now, es.mistakes)
