@@ -398,9 +398,12 @@ def test_region_trials_do_not_depend_on_the_sweep(monkeypatch, box):
     alone = runner.run_cells(run.spec, [run.params], [0], 70)[0].records
     fewer = runner.run_cells(run.spec, [other], [1], 33)[0].records
     for a, b in zip(two[0].records, alone):
+        if a is None:  # a field of moving targets only (Record.truth, est)
+            continue
         np.testing.assert_array_equal(a, b[:40])
     for a, b in zip(two[1].records, fewer):
-        np.testing.assert_array_equal(a[:33], b)
+        if a is not None:
+            np.testing.assert_array_equal(a[:33], b)
 
 
 def test_one_posterior_per_event_where_the_agent_sees_all(monkeypatch):
