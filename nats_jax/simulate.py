@@ -281,15 +281,10 @@ class Simulator:
         ko, kp = jax.random.split(key)
         beta = s.beta if beta is None else beta
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
-        if self.team is None:
-            cells, band, valid, y = self.sensor.measure(ko, beta, a, params)
-            w = jnp.where(valid, 1.0 / self.policy.belief_var(params)[band], 0.0)
-        else:  # readings carry their variance: the agent's kind, position and noise scale
-            cells, var, valid, y = team.measure(
-                self.team, ko, beta, a, params, agent, s.pos[agent], self.spec.one_sided
-            )
-            w = jnp.where(valid, 1.0 / var, 0.0)
-        y = jnp.where(y <= params.detect_threshold, 0.0, y)  # model §13's detector
+        cells, w, y = team.reading(
+            self.sensor, self.policy.belief_var, ko, beta, a, params, agent, s.pos[agent],
+            self.spec.one_sided,
+        )  # fmt: skip
         keep = self.keep_clip
         one_sided = noise_one_sided(self.spec.one_sided, params)
         wc = llr.clip_evidence(y, w, params.mu_s, one_sided) if keep else None
@@ -390,7 +385,7 @@ class Simulator:
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
-        inv = params.inv_speed if self.team is None else params.inv_speed / self.team.speed[agent]
+        inv = team.time_per_metre(self.sensor, agent, params)
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * inv
         return dist, dur
 

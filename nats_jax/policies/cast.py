@@ -90,7 +90,6 @@ def model(spec: Spec, sensor: Sensor) -> Model:
             f"sensor {sensor.name!r} has none"
         )
     p = nats.parts(spec, sensor)
-    tm = sensor.team
     depth = spec.cast_depth
     K = min(BRANCHES, sensor.table.pos.size)
     xy = jnp.asarray(sensor.grid.xy)
@@ -99,10 +98,8 @@ def model(spec: Spec, sensor: Sensor) -> Model:
     def expected(bt, post, stats, pos, agent, params):
         """(L (A,), valid (A,)) at a node: model §4 / 11's expected error, the valid
         actions of the agent standing at pos."""
-        if tm is None:
-            return bm.expected_error(bt, post, stats, p.belief_var(params)), p.valid
-        c, var, ok = team.agent_reads(tm, View(None, pos, agent, jnp.int32(0)), params)
-        return team.expected_error(bt, post, stats, c, var, ok), jnp.any(ok, axis=-1)
+        view = View(stats, pos, agent, jnp.int32(0))
+        return p.error(bt, post, stats, view, params), p.valid_of(view, params)
 
     def logits_of(L, valid, pos, params):
         """(the node's K actions of highest prior, their prior logits, in C): the prior
@@ -119,9 +116,7 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         return acts.astype(jnp.int32), top, cand[acts]
 
     def root(key, view: View, post, params: Params):
-        bt = bm.draw(key, post, view.stats)
-        if spec.binarize:
-            bt = sbl.binarize(bt, params.mu_s)
+        bt = p.sample(key, view, post, params)
         stats = view.stats
         if not bm.running:  # spare rows for the imagined readings, zero until written
             stats = jax.tree.map(
@@ -135,17 +130,6 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         node = Node(stats, view.pos, jnp.zeros((), f), jnp.int32(0), err, acts)
         return bt, node, logits, ok
 
-    def read(key, bt, agent, pos, a, params):
-        """(slots, w, wy) of action a's imagined reading under beta_t."""
-        if tm is None:
-            c, band, ok, y = sensor.measure(key, bt, a, params)
-            var = p.belief_var(params)[band]
-        else:
-            c, var, ok, y = team.measure(tm, key, bt, a, params, agent, pos, spec.one_sided)
-        y = jnp.where(y <= params.detect_threshold, 0.0, y)  # model §13's detector
-        w = jnp.where(ok, 1.0 / var, 0.0)
-        return c, w, w * y
-
     def add(stats, n, a, c, w, wy):
         if bm.running:
             return jax.tree.map(jnp.add, stats, bm.add(c, w, wy))
@@ -158,13 +142,15 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         )
 
     def step(key, bt, post0, agent, node: Node, a, params: Params):
-        c, w, wy = read(key, bt, agent, node.pos, a, params)
-        stats = add(node.stats, node.n, a, c, w, wy)
+        c, w, y = team.reading(
+            sensor, p.belief_var, key, bt, a, params, agent, node.pos, spec.one_sided
+        )
+        stats = add(node.stats, node.n, a, c, w, w * y)
         post = bm.fixed(post0, stats)
         err = _sq_err(bt, bm.mean(post))
         here, there = xy[node.pos], xy[at[a]]
         dx, dy = there[0] - here[0], there[1] - here[1]
-        inv = params.inv_speed if tm is None else params.inv_speed / tm.speed[agent]
+        inv = team.time_per_metre(sensor, agent, params)
         dur = params.sense_time + jnp.sqrt(dx * dx + dy * dy) * inv
         r = node.err - err - params.cost * dur
         L, valid = expected(bt, post, stats, at[a], agent, params)

@@ -46,11 +46,15 @@ class Parts(NamedTuple):
     table: ActionTable
     belief: Callable  # (*stats, params) -> posterior
     expected: Callable  # (key, view, posterior, params) -> L (A,), model §4 / 11
+    #                     = error(sample(key, view, posterior, params), ...)
     belief_var: Callable  # params -> (B,) the belief's band variances
     dist_from: Callable  # pos -> (A,) metres
     valid: jax.Array  # bool (A,)
     sensor: Sensor
     valid_of: Callable  # (view, params) -> bool (A,): the deciding agent's valid actions
+    sample: Callable  # (key, view, posterior, params) -> beta_t, model §3's Thompson sample
+    error: Callable  # (beta_t, posterior, stats, view, params) -> L (A,) of the view's
+    #                  agent at its position, for the statistics `stats`
 
 
 def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
@@ -62,14 +66,18 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
         bv = sensor.belief_var(params)
         return jnp.full_like(bv, bv[0]) if flat_noise else bv
 
-    def expected(key, view: View, post, params: Params):
+    def sample(key, view: View, post, params: Params):
         bt = model.draw(key, post, view.stats)
-        if spec.binarize:
-            bt = sbl.binarize(bt, params.mu_s)
+        return sbl.binarize(bt, params.mu_s) if spec.binarize else bt
+
+    def error(bt, post, stats, view: View, params: Params):
         if sensor.team is not None:  # the agent's own readings (model §13)
             c, var, ok = team.agent_reads(sensor.team, view, params)
-            return team.expected_error(bt, post, view.stats, c, var, ok)
-        return model.expected_error(bt, post, view.stats, belief_var(params))
+            return team.expected_error(bt, post, stats, c, var, ok)
+        return model.expected_error(bt, post, stats, belief_var(params))
+
+    def expected(key, view: View, post, params: Params):
+        return error(sample(key, view, post, params), post, view.stats, view, params)
 
     valid = jnp.asarray(sensor.table.any_valid)
 
@@ -80,7 +88,7 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
 
     return Parts(
         sensor.table, model.posterior, expected, belief_var, sensor.distances, valid, sensor,
-        valid_of,
+        valid_of, sample, error,
     )  # fmt: skip
 
 

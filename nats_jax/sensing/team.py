@@ -247,6 +247,29 @@ def measure(team: Team, key, beta, a, params, agent, pos, one_sided: bool | None
     return c, var, ok, observe(key, beta, c, ok, var, params.mu_s, one_sided)
 
 
+def reading(sensor: Sensor, belief_var, key, beta, a, params, agent, pos, one_sided):
+    """Agent `agent`'s reading of action a under beta (standing at cell pos), as a belief
+    weighs it: (cells (Q,), w (Q,), y (Q,)), w = 1/variance on valid slots (a team
+    agent's reading carries its own variance; a sensor's, the belief's band variance
+    `belief_var(params)[band]`) and y after model §13's detector (readings at most
+    noise.detect_threshold read 0). The simulator's completions and CAST's imagined
+    steps read with it."""
+    if sensor.team is None:
+        cells, band, valid, y = sensor.measure(key, beta, a, params)
+        w = jnp.where(valid, 1.0 / belief_var(params)[band], 0.0)
+    else:
+        cells, var, valid, y = measure(sensor.team, key, beta, a, params, agent, pos, one_sided)
+        w = jnp.where(valid, 1.0 / var, 0.0)
+    return cells, w, jnp.where(y <= params.detect_threshold, 0.0, y)
+
+
+def time_per_metre(sensor: Sensor, agent, params):
+    """(): travel time per metre of `agent` (model §6; a team agent's speed multiple)."""
+    if sensor.team is None:
+        return params.inv_speed
+    return params.inv_speed / sensor.team.speed[agent]
+
+
 def agent_reads(team: Team, view, params):
     """(cells, var, valid) (A, Q) of the deciding agent's candidate actions (its kind,
     its position, its noise scale)."""
