@@ -171,7 +171,7 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
 
     from nats_jax import reward, sbl
     from nats_jax.sensing.pyramid import cell_distances
-    from nats_jax.simulate import Simulator, trial_keys, visible_source
+    from nats_jax.simulate import Completions, Simulator, trial_keys, visible_source
 
     _, spec, params = _compose(overrides, trials)
     sim = Simulator(spec, visible=visible_source(spec, params))
@@ -201,9 +201,14 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     valid, dist = jnp.asarray(pol.table.any_valid), cell_distances(sim.grid)
 
     def deliver(s):
-        done = sim._measure(jax.random.PRNGKey(1), s, 0, s.finish[0], params)
+        key = jax.random.PRNGKey(1)
+        done = sim._measure(key, s, 0, s.finish[0], params)
         done = jax.tree.map(lambda x: x[None], done)
-        return sim._deliver(s, *done, s.done[None])[0]
+        one = Completions(
+            agent=jnp.zeros(1, jnp.int32), live=jnp.ones(1, bool), time=s.finish[:1],
+            key=key[None], motion=key[None], row=s.done[None], n_done=None,
+        )  # fmt: skip
+        return sim._deliver(s, *done, one, params)[0]
 
     def scan16(s):
         return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=16)
@@ -211,7 +216,9 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     parts = {
         "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), prec, hy),
         "record (estimate, metrics)": (
-            jax.vmap(lambda x, b, st: sim._record(st, x, st.clip, b, 0, 1.0, params)),
+            jax.vmap(
+                lambda x, b, st: sim._record(st, x, st.clip, b, 0, 1.0, params, True, st.beta)
+            ),
             s.sums,
             post,
             s,

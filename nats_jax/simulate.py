@@ -39,11 +39,11 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nats_jax import checks, llr, motion, schema
+from nats_jax import checks, loop, motion, schema
 from nats_jax.policies import attach, make_policy
-from nats_jax.sensing import History, Sensor, require, scatter, team
+from nats_jax.sensing import History, Sensor, require, team
 from nats_jax.types import Params, Policy, Spec, View
-from nats_jax.world import Grid, make_grid, noise_one_sided, sample_signal, sample_weighted
+from nats_jax.world import Grid, make_grid, sample_signal, sample_weighted
 
 
 class State(NamedTuple):
@@ -51,12 +51,11 @@ class State(NamedTuple):
     M cells. `sums` are the sensor's running statistics (`BeliefModel.empty`: e.g.
     `CellStats` (M,) each; () for a sensor that gathers its statistics from the history).
 
-    The per-agent received sums exist only where decisions read them (Simulator
-    `visible="received"`), the history only where it is kept (`visible="history"`,
-    `keep_history`, or a sensor without running sums), the clip evidence only for the
-    llr estimate (`spec.estimate`) or a belief that reads it (`Policy.clip`, e.g.
-    nats_exact; per agent `rx_clip` where decisions read received sums); otherwise those
-    fields have a leading axis of length 0.
+    `clip`, `rx` and `log` belong to the loop's components (`nats_jax.loop`) and are
+    `()` where the component keeps nothing: the pooled clip evidence (the llr estimate,
+    or a belief that reads it: `Policy.clip`, e.g. nats_exact), every agent's received
+    sums (decisions read them: visible "received") and the measurement log (visible
+    "history", a sensor without running sums, or `keep_history`).
     """
 
     key: jax.Array  # trial key
@@ -70,23 +69,18 @@ class State(NamedTuple):
     fail: jax.Array  # (J,) time the agent stops for good (inf: never)
     done: jax.Array  # int32 () measurements completed
     sums: Any  # the sensor's running statistics of all completed measurements (pooled)
-    clip: jax.Array  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence)
-    rx: Any  # (J, ...) the `sums` each agent has received, delivery taken as
-    #          instantaneous: exact whenever latency is 0, and in sync mode
-    rx_clip: jax.Array  # (J, M) the clip evidence each agent has received (as rx)
-    measured: jax.Array  # int32 (T,) history: the action of measurement t (0: none yet)
-    w: jax.Array  # (T, Q) history: 1/s per slot (0 for invalid)
-    wy: jax.Array  # (T, Q) history: y/s per slot
-    arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
-    wc: jax.Array  # (T, Q) history: clip evidence per slot (llr estimate, clip belief)
+    clip: Any  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence), or ()
+    rx: Any  # loop.Received: what each agent has received, or ()
+    log: Any  # loop.Log: the measurement history, or ()
     check: jax.Array  # int32 (4,) the trial's first bad decision (checks.FIELDS); 0: none
     clock: Any = 0.0  # () time the world and the running sums were last moved to
     #                   (model §16: motion and forgetting between events)
 
     @property
-    def history(self) -> History:
-        """The measurement history (`nats_jax.sensing.History`)."""
-        return History(self.measured, self.w, self.wy)
+    def history(self) -> History | None:
+        """The measurement history (`nats_jax.sensing.History`; None where no log is
+        kept)."""
+        return None if self.log == () else self.log.history
 
 
 class Record(NamedTuple):
@@ -165,11 +159,91 @@ def _hypot(dx, dy):
     return jnp.sqrt(dx * dx + dy * dy)  # elementwise: the same bits in any batch
 
 
+def _check_motion(spec: Spec, policy: Policy, model):
+    """model §16's static choices (the world's walk, forgetting, the policy's
+    prediction) each need running sums to move: region sensing refits its dense belief
+    from the history, which it cannot age cheaply. ConfigError otherwise."""
+    if spec.motion not in motion.MOTIONS:
+        raise schema.ConfigError("world.motion", spec.motion, ", ".join(motion.MOTIONS))
+    walk = spec.motion == "walk"
+    if (walk or spec.forget is not None or policy.predict is not None) and not model.running:
+        key, value = ("world.motion", "walk") if walk else ("sbl.forget", spec.forget)
+        raise schema.ConfigError(
+            key, value, f"a sensor with running sums (not sensing={spec.sensing}; model §16)"
+        )
+
+
+def _exposure(spec: Spec):
+    """(beta, pos) -> model §13's exposure of standing at `pos`: sum_c [beta_c > 0]
+    v(c, pos), v the terrain's visibility fraction (open ground: v = 1, the number of
+    targets)."""
+    if spec.terrain is None:
+        return lambda beta, pos: jnp.sum((beta > 0).astype(beta.dtype))
+    from nats_jax.terrain import fraction_for_spec
+
+    frac = jnp.asarray(fraction_for_spec(spec.terrain))
+    return lambda beta, pos: jnp.sum(
+        (beta > 0).astype(beta.dtype) * frac[:, pos].astype(beta.dtype)
+    )
+
+
+def _signal(spec: Spec):
+    """(key, params) -> (M,) the true signal: k targets uniformly, or model §13's
+    stealthy targets (weighted by how hidden each cell is)."""
+    if spec.targets != "stealthy":
+        return lambda key, params: sample_signal(key, spec.M, params.k, params.mu_s)
+    from nats_jax.terrain import fraction_for_spec
+    from nats_jax.world import stealthy_weights
+
+    frac = fraction_for_spec(spec.terrain) if spec.terrain is not None else None
+    w = jnp.asarray(stealthy_weights(frac))
+    return lambda key, params: sample_weighted(key, w, params.k, params.mu_s)
+
+
+class Completions(NamedTuple):
+    """The measurements one step completes, in completion order: n = 1 per event
+    (async) or n = J per round (sync). Everything after choosing them is one code path."""
+
+    agent: jax.Array  # int32 (n,) whose task completes
+    live: jax.Array  # bool (n,) which really complete (the others weigh 0, never arrive)
+    time: jax.Array  # (n,) completion times
+    key: jax.Array  # (n, 2) their measurement keys
+    motion: jax.Array  # (n, 2) keys of the world's walk up to each (model §16)
+    row: jax.Array  # int32 (n,) their history rows (T: none)
+    n_done: Any  # int32 (n,) measurements the statistics after each count (None: all)
+
+
+def _one(f):
+    """f over a leading axis of length 1 without vmap: an event's one completion."""
+
+    def g(*xs):
+        out = f(*jax.tree.map(lambda x: x[0], xs))
+        return jax.tree.map(lambda x: x[None], out)
+
+    return g
+
+
+def _decide_first(decide, turn: Turn, J: int):
+    """An event's decision: the turn's first agent decides, broadcast over the J slots."""
+    i = turn.agent
+    return tuple(jnp.broadcast_to(x, (J,)) for x in decide(turn.key[i], i))
+
+
+def _decide_all(decide, turn: Turn, J: int):
+    """A round's decisions: every agent decides from the round's data."""
+    return jax.vmap(decide)(turn.key, jnp.arange(J))
+
+
 class Simulator:
     """Builds the pure per-trial functions for one static spec, sensor and policy.
 
     The sensor (`nats_jax.sensing`) is the policy's (`Policy.sensor`): the loop asks it
-    for readings, statistics and hints and never for its name.
+    for readings, statistics and hints and never for its name. The loop's switches are
+    components (`nats_jax.loop`) picked here once: what a deciding agent sees (`seen`),
+    the clip evidence (`clipc`), the log (`keep`), what the metrics score (`scoring`),
+    the world's walk and the sums' aging; the two modes differ only in which
+    completions a step takes and which agents then decide (`_take_async`,
+    `_take_sync`).
     visible: one of VISIBLE (see `visible_source`; a sensor without running sums reads
     "received" data from the history, which gives the same data); keep_history: keep
     the measurement history in the state even where decisions do not read it.
@@ -188,9 +262,6 @@ class Simulator:
         if visible not in VISIBLE:
             raise ValueError(f"visible={visible!r}; allowed: {', '.join(VISIBLE)}")
         self.spec = spec
-        self.llr = spec.estimate == "llr"
-        self.both = spec.estimate is None  # a program for both estimates (batch.plan):
-        #                                    each cell's traced params.llr picks one
         self.grid = grid if grid is not None else make_grid(spec.n1, spec.n2, spec.cell_size)
         if visibility is None and spec.terrain is not None:
             from nats_jax.terrain import for_spec
@@ -201,83 +272,58 @@ class Simulator:
         )
         self.sensor: Sensor = self.policy.sensor
         self.model = self.sensor.model
-        if self.llr or self.both:
+        if spec.estimate != "policy":  # llr, or both (a cell's traced params.llr picks)
             require(self.sensor, "cells", "estimate=llr")
         # A belief that reads the clip evidence (`Policy.clip`, nats_exact) is called
         # belief(*stats, params, clip), and its View carries the agent's clip sums.
         self.clip_belief = bool(self.policy.clip)
         if self.clip_belief:
             require(self.sensor, "cells", f"policy {spec.policy!r}")
-        self.keep_clip = self.llr or self.both or self.clip_belief
         if visible == "received" and not self.model.running:
             visible = "history"  # no running sums to keep per agent: the same data
         self.visible = visible
-        self.keep_history = keep_history or visible == "history" or not self.model.running
-        self._moving(spec)
-        tab = self.sensor.table
-        self._pos = jnp.asarray(tab.pos)
+        _check_motion(spec, self.policy, self.model)
+        self._pos = jnp.asarray(self.sensor.table.pos)
         self._xy = jnp.asarray(self.grid.xy)
         self.team = self.sensor.team  # model §13: per-agent readings and speeds
-        # model §13's visibility fraction v (exposure; stealthy targets), None: open ground
-        frac = None
-        if spec.terrain is not None:
-            from nats_jax.terrain import fraction_for_spec
+        self._parts(spec, visible, keep_history)
 
-            frac = fraction_for_spec(spec.terrain)
-        self._frac = None if frac is None else jnp.asarray(frac)
-        self._target_w = None
-        if spec.targets == "stealthy":
-            from nats_jax.world import stealthy_weights
+    def _parts(self, spec: Spec, visible: str, keep_history: bool):
+        """The components and the closures chosen once for this spec."""
+        clip_belief, pol = self.clip_belief, self.policy
+        self.clipc = loop.clip_part(spec.estimate != "policy" or clip_belief, spec.one_sided)
+        self.keep = loop.keep_part(keep_history or visible == "history" or not self.model.running)
+        self.seen = loop.seen_part(
+            visible, self.model, clip_belief=clip_belief, forget=spec.forget,
+            cells=self.sensor.table.cells, M=spec.M,
+        )  # fmt: skip
+        self.world = loop.world_part(spec.motion == "walk", spec.n1, spec.n2, spec.max_steps)
+        self.age = loop.aging_part(spec.forget, pol.predict, self.seen, clip_belief)
+        if clip_belief:
+            self.belief = lambda stats, params, clip=None: pol.belief(*stats, params, clip)
+        else:
+            self.belief = lambda stats, params, clip=None: pol.belief(*stats, params)
 
-            self._target_w = jnp.asarray(stealthy_weights(frac))
+        def policy_estimate(stats, clip, params, belief=None):
+            if belief is None and clip_belief:
+                belief = self.belief(stats, params, clip)
+            return pol.estimate(*stats, params, belief)
 
-    def _moving(self, spec: Spec):
-        """model §16's static choices: the world's walk, forgetting, the policy's
-        prediction; each needs running sums to move (region sensing refits its dense
-        belief from the history, which it cannot age cheaply)."""
-        self.walk = spec.motion == "walk"
-        if spec.motion not in motion.MOTIONS:
-            raise schema.ConfigError("world.motion", spec.motion, ", ".join(motion.MOTIONS))
-        self.forget = spec.forget
-        self.predict = self.policy.predict
-        self.aging = self.forget is not None or self.predict is not None
-        if (self.walk or self.aging) and not self.model.running:
-            key, value = ("world.motion", "walk") if self.walk else ("sbl.forget", spec.forget)
-            raise schema.ConfigError(
-                key, value, f"a sensor with running sums (not sensing={spec.sensing}; model §16)"
-            )
-
-    def _move(self, key, beta, t0, t1, live, params: Params):
-        """The signal after the targets' walk from t0 to t1 (model §16; `live` false or
-        a static world: beta unchanged)."""
-        if not self.walk:
-            return beta
-        mean = params.move_rate * jnp.where(live, t1 - t0, 0.0)
-        n1, n2 = self.spec.n1, self.spec.n2
-        occ = motion.walk(key, beta > 0, n1, n2, mean.astype(beta.dtype), self.spec.max_steps)
-        return jnp.where(occ, jnp.max(beta), 0.0).astype(beta.dtype)
-
-    def _age(self, sums, clip, rx, rx_clip, dt, params: Params):
-        """The running sums (pooled and received) dt later: model §16's forgetting,
-        every reading's weight times exp(-dt / tau), then the policy's prediction."""
-        if self.forget is not None:
-            f = jnp.exp(-dt / self.forget)
-            scale = lambda x: x * f.astype(x.dtype)  # noqa: E731
-            sums, clip = jax.tree.map(scale, sums), scale(clip)
-            rx, rx_clip = jax.tree.map(scale, rx), scale(rx_clip)
-        if self.predict is not None:
-            c = clip if self.clip_belief else None
-            sums, c = self.predict(sums, c, dt, params)
-            if self.visible == "received":
-                rc = rx_clip if self.clip_belief else None
-                rx, _ = jax.vmap(lambda x, y: self.predict(x, y, dt, params))(rx, rc)
-        return sums, clip, rx, rx_clip
+        self.scoring = loop.scoring(spec.estimate, policy_estimate)
+        self.estimate = self.scoring.estimate  # (stats, clip, params, belief=None) -> (M,)
+        self._exposure, self._signal = _exposure(spec), _signal(spec)
+        if spec.mode == "async":
+            self._take, self._each, self._out = self._take_async, _one, lambda r: r[0]
+            self._decide = _decide_first
+        else:
+            self._take, self._each, self._out = self._take_sync, jax.vmap, lambda r: r
+            self._decide = _decide_all
 
     # ---- phases -----------------------------------------------------------------
     def _measure(self, key, s: State, agent, now, params: Params, beta=None):
-        """Completes `agent`'s task at `now`: its action, per slot the statistics' key
-        (`Sensor.measure`), weights w = 1/s and w y, the clip evidence (llr estimate;
-        else None), and arrival times. beta: the world read (None: the state's)."""
+        """Completes `agent`'s task at `now` in the world `beta` (None: the state's): its
+        action, per slot the statistics' key (`Sensor.measure`), weights w = 1/s and
+        w y, the clip evidence (where kept, else ()), and arrival times."""
         ko, kp = jax.random.split(key)
         beta = s.beta if beta is None else beta
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
@@ -285,56 +331,33 @@ class Simulator:
             self.sensor, self.policy.belief_var, ko, beta, a, params, agent, s.pos[agent],
             self.spec.one_sided,
         )  # fmt: skip
-        keep = self.keep_clip
-        one_sided = noise_one_sided(self.spec.one_sided, params)
-        wc = llr.clip_evidence(y, w, params.mu_s, one_sided) if keep else None
+        wc = self.clipc.evidence(y, w, params)
         J = self.spec.J
         dropped = _per_agent_uniform(kp, J) < params.p_drop
         arr = jnp.where(dropped, jnp.inf, now + params.latency)
         arr = jnp.where(jnp.arange(J) == agent, now, arr)
         return a, cells, w, w * y, wc, arr
 
-    def _deliver(
-        self, s: State, acts, cells, w, wy, wc, arr, rows, times=None, live=None, params=None
-    ):
-        """Adds completed measurements (leading axis n, in order) to the pooled sums and,
-        where kept, to every receiver that is not dropped (arrival < inf), and writes
-        them to history rows `rows` (row T and beyond: dropped). Elementwise adds in
-        measurement order. times, live (n,): completion times and which complete, the
-        clock moved to them and, with model §16's aging, the sums aged before each
-        (None: neither; params: the traced numbers aging reads). Returns (state,
-        [(pooled sums, clip) after each])."""
-        sums, clip, rx, rx_clip = s.sums, s.clip, s.rx, s.rx_clip
+    def _deliver(self, s: State, acts, cells, w, wy, wc, arr, c: Completions, params: Params):
+        """Adds completed measurements (leading axis n, in order) to the pooled sums and
+        the clip evidence, to every receiver's data (`seen`), and writes them to the log
+        at rows `c.row` (row T and beyond: dropped). Elementwise adds in measurement
+        order; the clock moves to each completion time and the sums age to it (model
+        §16; no aging: unchanged). Returns (state, [(pooled sums, clip) after each])."""
+        sums, clip, rx = s.sums, s.clip, s.rx
         after = []
         clock = s.clock
         for n in range(cells.shape[0]):
-            if times is not None:
-                if self.aging:
-                    dt = jnp.where(live[n], times[n] - clock, 0.0)
-                    sums, clip, rx, rx_clip = self._age(sums, clip, rx, rx_clip, dt, params)
-                clock = jnp.where(live[n], times[n], clock)
+            dt = jnp.where(c.live[n], c.time[n] - clock, 0.0)
+            sums, clip, rx = self.age(sums, clip, rx, dt, params)
+            clock = jnp.where(c.live[n], c.time[n], clock)
             d = self.model.add(cells[n], w[n], wy[n])
             sums = jax.tree.map(jnp.add, sums, d)
-            if self.keep_clip:
-                dc = scatter(self.spec.M, cells[n], wc[n])
-                clip = clip + dc
+            clip, dc = self.clipc.add(clip, cells[n], jax.tree.map(lambda x, n=n: x[n], wc))
             after.append((sums, clip))
-            if self.visible == "received":
-                got = jnp.isfinite(arr[n])[:, None]
-                rx = jax.tree.map(lambda r, x, g=got: r + g.astype(x.dtype) * x, rx, d)
-                if self.clip_belief:
-                    rx_clip = rx_clip + got.astype(dc.dtype) * dc
-        s = s._replace(sums=sums, clip=clip, rx=rx, rx_clip=rx_clip)
-        if times is not None:
-            s = s._replace(clock=clock.astype(s.clock.dtype))
-        if self.keep_history:
-            s = s._replace(
-                measured=s.measured.at[rows].set(acts, mode="drop"),
-                w=s.w.at[rows].set(w, mode="drop"),
-                wy=s.wy.at[rows].set(wy, mode="drop"),
-                arrival=s.arrival.at[rows].set(arr, mode="drop"),
-                wc=s.wc.at[rows].set(wc, mode="drop") if self.keep_clip else s.wc,
-            )
+            rx = self.seen.deliver(rx, d, dc, arr[n])
+        log = self.keep.write(s.log, c.row, loop.Log(acts, w, wy, arr, wc))
+        s = s._replace(sums=sums, clip=clip, rx=rx, log=log, clock=clock.astype(s.clock.dtype))
         return s, after
 
     def _pooled(self, s: State, sums, n_rows, n_done=None):
@@ -342,33 +365,11 @@ class Simulator:
         (`BeliefModel.pooled`)."""
         return self.model.pooled(sums, s.history, n_rows, n_done)
 
-    def _visible(self, s: State, agent, now, pooled, n_rows):
-        """(stats, belief or None, clip or None) of the measurements that reached `agent`
-        by `now`; `pooled` is the pooled data's (stats, belief, clip), what every agent
-        sees with visible="pooled". clip: the (M,) clip evidence, for a belief that reads
-        it (else None)."""
-        if self.visible == "pooled":
-            stats, post, clip = pooled
-            return stats, post, clip if self.clip_belief else None
-        seen = s.arrival[:, agent] <= now
-        if self.visible == "received":
-            clip = s.rx_clip[agent] if self.clip_belief else None
-            return jax.tree.map(lambda x: x[agent], s.rx), None, clip
-        hist, wc = s.history, s.wc
-        if self.forget is not None:  # model §16: a row weighs exp(-age / tau)
-            t = jnp.where(seen, jnp.min(s.arrival, axis=1), now)  # completion times
-            f = jnp.where(seen, jnp.exp(-(now - t) / self.forget), 0.0)[:, None]
-            hist, wc = History(s.measured, s.w * f, s.wy * f), wc * f[: wc.shape[0]]
-        clip = None
-        if self.clip_belief:  # one-hot cells: the slots' cells from the action table
-            cells = jnp.asarray(self.sensor.table.cells)[s.measured]
-            clip = scatter(self.spec.M, cells, jnp.where(seen[:, None], wc, 0.0))
-        return self.model.gather(hist, seen, n_rows), None, clip
-
     def view(self, s: State, agent, now, pooled, n_rows):
-        """(View, belief or None) of `agent` at `now`: what its decision reads (see
-        `_visible`); the belief is the pooled posterior where the agent sees all data."""
-        stats, belief, clip = self._visible(s, agent, now, pooled, n_rows)
+        """(View, belief or None) of `agent` at `now`: what its decision reads (`seen`);
+        `pooled` is the pooled data's (stats, belief, clip), and the belief is the pooled
+        posterior where the agent sees all data."""
+        stats, belief, clip = self.seen.view(s, agent, now, pooled, n_rows)
         view = View(stats=stats, pos=s.pos[agent], agent=agent, count=s.count[agent], clip=clip)
         return view, belief
 
@@ -397,47 +398,16 @@ class Simulator:
         view = View(stats=None, pos=s.pos[agent], agent=agent, count=s.count[agent])
         return jnp.any(team.agent_reads(self.team, view, params)[2], axis=-1)
 
-    def belief(self, stats, params: Params, clip=None):
-        """The policy's posterior of statistics `stats` (and the clip evidence, for a
-        belief that reads it)."""
-        if self.clip_belief:
-            return self.policy.belief(*stats, params, clip)
-        return self.policy.belief(*stats, params)
-
-    def estimate(self, stats, clip, params: Params, belief=None):
-        """bool (M,): the support the metrics score, of pooled statistics: the policy's
-        estimate (model §8), or with `spec.estimate == "llr"` `llr.estimate` (per-cell
-        statistics only)."""
-        if self.llr:
-            return llr.estimate(stats.prec, stats.hy, clip, params)
-        if belief is None and self.clip_belief:
-            belief = self.belief(stats, params, clip)
-        est = self.policy.estimate(*stats, params, belief)
-        if self.both:  # both computed, the cell's selected: the arrays of either program
-            est = jnp.where(params.llr, llr.estimate(stats.prec, stats.hy, clip, params), est)
-        return est
-
-    def _record(
-        self, s: State, stats, clip, belief, agent, now, params: Params, valid=True, beta=None
-    ):
-        """Metrics of the pooled data after a completion against the world `beta` then
-        (None: the state's); an event with no completion (every agent has failed)
-        repeats them with agent -1 and time inf."""
-        beta = s.beta if beta is None else beta
-        # Both estimates scored where the spec leaves it to the cells, stacked (2,):
-        # [policy, llr] (runner.run_cells keeps each cell's; a pair shares one simulation)
-        both = (0, 1) if self.both else (None,)
-        ests = [
-            self.estimate(stats, clip, params if x is None else params._replace(llr=x), belief)
-            for x in both
-        ]
+    def _record(self, s: State, stats, clip, belief, agent, now, params: Params, valid, beta):
+        """Metrics of the pooled data after a completion against the world `beta` then;
+        an event with no completion (every agent has failed) repeats them with agent -1
+        and time inf. Both estimates are scored, stacked (2,) [policy, llr], where the
+        spec leaves the choice to the cells (runner.run_cells keeps each cell's)."""
+        ests = self.scoring.estimates(stats, clip, params, belief)
         scores = [(est == (beta > 0), est & (beta > 0)) for est in ests]
-        pick = (lambda x: x[0]) if len(ests) == 1 else jnp.stack
-        packed = {}
-        if self.walk:  # model §16: the supports, for the host's OSPA and the tracks
-            packed = dict(truth=jnp.packbits(beta > 0), est=pick([jnp.packbits(e) for e in ests]))
+        pick = self.scoring.pick
         return Record(
-            **packed,
+            **self.world.supports(beta, ests, pick),
             full=pick([jnp.all(right) for right, _ in scores]),
             partial=pick([jnp.mean(right.astype(beta.dtype)) for right, _ in scores]),
             found=pick([jnp.sum(hit, dtype=jnp.int32) for _, hit in scores]),
@@ -447,14 +417,6 @@ class Simulator:
             travel=s.travel,
             exposure=jnp.where(valid, self._exposure(beta, s.pos[agent]), 0.0),
         )
-
-    def _exposure(self, beta, pos):
-        """model §13's exposure of standing at `pos`: sum_c [beta_c > 0] v(c, pos)
-        (open ground: v = 1, the number of targets)."""
-        on = (beta > 0).astype(beta.dtype)
-        if self._frac is None:
-            return jnp.sum(on)
-        return jnp.sum(on * self._frac[:, pos].astype(beta.dtype))
 
     def _failure_times(self, key, params: Params):
         """(J,) configured failure times (padded with inf), each capped by an
@@ -479,25 +441,15 @@ class Simulator:
     def init(self, key, params: Params) -> State:
         """Signal, empty history, and every active agent due to start at time 0."""
         spec, M, J, T = self.spec, self.spec.M, self.spec.J, self.spec.T
-        Qn = self.sensor.slots
         ftype = jnp.result_type(float)
-        if self._target_w is None:
-            beta = sample_signal(stream(key, Stream.SIGNAL), M, params.k, params.mu_s)
-        else:  # stealthy targets (model §13)
-            beta = sample_weighted(
-                stream(key, Stream.SIGNAL), self._target_w, params.k, params.mu_s
-            )
         sums = self.model.empty(ftype)
-        Jr = J if self.visible == "received" else 0
-        Th = T if self.keep_history else 0
-        Mc, Tc = (M, Th) if self.keep_clip else (0, 0)
-        Jc = Jr if self.clip_belief else 0
+        clip = self.clipc.init(M, ftype)
         # Every active agent takes its first task at a start event at time 0 (the first
         # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
         return State(
             key=key,
-            beta=beta,
+            beta=self._signal(stream(key, Stream.SIGNAL), params),
             finish=jnp.where(active, 0.0, jnp.inf).astype(ftype),
             action=jnp.full(J, -1, jnp.int32),
             pos=jnp.full(J, spec.start_cell, jnp.int32),
@@ -507,14 +459,9 @@ class Simulator:
             fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
             done=jnp.int32(0),
             sums=sums,
-            clip=jnp.zeros(Mc, ftype),
-            rx=jax.tree.map(lambda x: jnp.zeros((Jr,) + x.shape, x.dtype), sums),
-            rx_clip=jnp.zeros((Jc, M if Jc else 0), ftype),
-            measured=jnp.zeros(Th, jnp.int32),
-            w=jnp.zeros((Th, Qn), ftype),
-            wy=jnp.zeros((Th, Qn), ftype),
-            arrival=jnp.full((Th, J), jnp.inf, ftype),
-            wc=jnp.zeros((Tc, Qn), ftype),
+            clip=clip,
+            rx=self.seen.init(sums, J, M, ftype),
+            log=self.keep.init(T, self.sensor.slots, J, ftype, clip),
             check=checks.initial(spec, self.visible, params),
             clock=jnp.zeros((), ftype),
         )
@@ -523,7 +470,7 @@ class Simulator:
     def _mask(m, a, cells, w, wy, wc, arr):
         """The readings of tasks that really complete (`m`, broadcast over slots and
         receivers); others weigh 0 and never arrive."""
-        wc = None if wc is None else jnp.where(m, wc, 0.0)
+        wc = jax.tree.map(lambda x: jnp.where(m, x, 0.0), wc)
         return a, cells, jnp.where(m, w, 0.0), jnp.where(m, wy, 0.0), wc, jnp.where(m, arr, jnp.inf)
 
     def _assign(self, s: State, go, at, now, a, dist, dur, keep):
@@ -547,13 +494,38 @@ class Simulator:
         return s._replace(check=checks.merge(s.check, bad, turn.go, s.done, agents, a))
 
     def advance(self, s: State, params: Params, n_rows=None):
-        """Phases complete, deliver, record: one event (async) or one round (sync).
-        Returns (state, records of it, the Turn of decisions it leaves, the pooled data's
-        (stats, belief, clip) that agents seeing all data decide from)."""
+        """Phases complete, deliver, record of the step's completions (`_take`: one event
+        in async mode, one round in sync): the world moves to each (model §16), each is
+        measured, delivered and recorded from the pooled data after it. Returns (state,
+        records of it, the Turn of decisions it leaves, the pooled data's (stats, belief,
+        clip) that agents seeing all data decide from)."""
         n_rows = self.spec.T if n_rows is None else n_rows
-        if self.spec.mode == "async":
-            return self._advance_async(s, params, n_rows)
-        return self._advance_sync(s, params, n_rows)
+        J, each = self.spec.J, self._each
+        key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
+        km, kd = jax.random.split(key)
+        c, turn_of = self._take(s, params, km, kd)
+        betas = self.world.moves(c.motion, s.beta, s.clock, c.time, c.live, params)
+        done = each(lambda j, k, t, b: self._measure(k, s, j, t, params, b))(
+            c.agent, c.key, c.time, betas
+        )
+        done = self._mask(c.live[:, None], *done)
+        s, after = self._deliver(s, *done, c, params)
+        hit = jnp.any((c.agent[:, None] == jnp.arange(J)) & c.live[:, None], axis=0)
+        s = s._replace(
+            beta=betas[-1],
+            pos=jnp.where(hit, self._pos[s.action], s.pos),
+            travel=s.travel + jnp.where(hit, s.leg, 0.0),
+            done=s.done + jnp.sum(c.live, dtype=jnp.int32),
+        )
+        # record, from the pooled data after each completion
+        sums, clips = (jax.tree.map(lambda *x: jnp.stack(x), *z) for z in zip(*after))
+        stats = each(lambda x, n: self._pooled(s, x, n_rows, n))(sums, c.n_done)
+        posts = each(lambda x, cl: self.belief(x, params, cl))(stats, clips)
+        rec = each(lambda x, cl, b, j, v, t, w: self._record(s, x, cl, b, j, t, params, v, w))(
+            stats, clips, posts, c.agent, c.live, c.time, betas
+        )
+        pooled = jax.tree.map(lambda x: x[-1], (stats, posts, clips))  # all the step's data
+        return s, jax.tree.map(self._out, rec), turn_of(s), pooled
 
     def step(self, s: State, params: Params, n_rows: int | None = None):
         """One scan step of the closed loop: advance, then every agent of the turn decides
@@ -569,76 +541,51 @@ class Simulator:
             a, bad = self.choose(key, view, belief, params)
             return (a, *self.task(key, s, j, a, params), bad)
 
-        if self.spec.mode == "async":  # one agent decides: the turn's first
-            i = turn.agent
-            a, dist, dur, bad = (jnp.broadcast_to(x, (J,)) for x in decide(turn.key[i], i))
-        else:  # a round: every agent decides from the round's data
-            a, dist, dur, bad = jax.vmap(decide)(turn.key, jnp.arange(J))
+        a, dist, dur, bad = self._decide(decide, turn, J)
         return self.commit(s, turn, a, dist, dur, bad), rec
 
-    def _advance_async(self, s: State, params: Params, n_rows):
-        """One event: the earliest finisher completes and the metrics are recorded; it is
-        the one to decide its next task (if tasks remain).
+    def _take_async(self, s: State, params: Params, km, kd):
+        """One event: the earliest finisher completes (ties: lowest index) and is the one
+        to decide its next task (if tasks remain). Returns (Completions, state -> Turn).
 
         A task that would end after its agent's failure time never completes, and the
         agent stops for good; the other agents go on until T measurements are done.
         When every agent has failed, the remaining events are empty (see `_record`).
         The first events are the active agents' start events at time 0 (first decisions,
-        no measurement), whose records `finish_records` drops.
-        Per-agent updates are masked elementwise writes over the J slots (a dynamic
-        index write would become a scatter under vmap)."""
+        no measurement), whose records `finish_records` drops."""
         T, J = self.spec.T, self.spec.J
-        key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
-        km, kd = jax.random.split(key)
         starts = jnp.isfinite(s.finish) & (s.action < 0)  # due to take a first task
         completes = starts | (jnp.isfinite(s.finish) & (s.finish <= s.fail))
         eff = jnp.where(completes, s.finish, jnp.inf)
-        i = jnp.argmin(eff)  # ties: lowest index
+        i = jnp.argmin(eff)
         start = starts[i]  # a start event: no measurement, only the first decision
         valid = completes[i] & ~start
         now = eff[i]
-        me = (jnp.arange(J) == i) & valid
-        # the world moves to now (model §16), then complete, deliver
-        if self.walk:
-            kw = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
-            s = s._replace(beta=self._move(kw, s.beta, s.clock, now, valid, params))
-        done = self._mask(valid, *self._measure(km, s, i, now, params))
-        done = jax.tree.map(lambda x: x[None], done)
-        e = jnp.where(valid, s.done, T)  # row T: write dropped
-        s, _ = self._deliver(s, *done, e[None], now[None], valid[None], params)
-        s = s._replace(
-            pos=jnp.where(me, self._pos[s.action[i]], s.pos),
-            travel=s.travel + jnp.where(me, s.leg, 0.0),
-            done=s.done + valid.astype(jnp.int32),
-        )
-        # record
-        stats = self._pooled(s, s.sums, n_rows)  # all completed measurements
-        post = self.belief(stats, params, s.clip)
-        rec = self._record(s, stats, s.clip, post, i, now, params, valid)
-        # the turn: every active agent starts (T >= J); the start events all come first.
-        kd = jnp.where(start, self._first_key(s, i), kd)
-        in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
-        go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
-        at = jnp.arange(J) == i
-        turn = Turn(
-            agent=i.astype(jnp.int32),
-            now=now,
-            key=jnp.broadcast_to(kd, (J,) + kd.shape),
-            go=at & go,
-            at=at,
-            keep=jnp.broadcast_to(~valid, (J,)),
-        )
-        return s, rec, turn, (stats, post, s.clip)
+        kw = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
+        c = Completions(
+            agent=i[None], live=valid[None], time=now[None], key=km[None], motion=kw[None],
+            row=jnp.where(valid, s.done, T)[None], n_done=None,
+        )  # fmt: skip
 
-    def _advance_sync(self, s: State, params: Params, n_rows):
-        """One round: all running tasks complete (recorded in finish order); the agents
-        that still have tasks to start decide together at the round end."""
+        def turn(s: State) -> Turn:  # every active agent starts (T >= J), starts first
+            k = jnp.where(start, self._first_key(s, i), kd)
+            in_flight = jnp.sum(completes) - 1  # others' tasks that will still complete
+            go = start | (valid & (s.done + in_flight < T) & (now < s.fail[i]))
+            at = jnp.arange(J) == i
+            return Turn(
+                agent=i.astype(jnp.int32), now=now, key=jnp.broadcast_to(k, (J,) + k.shape),
+                go=at & go, at=at, keep=jnp.broadcast_to(~valid, (J,)),
+            )  # fmt: skip
+
+        return c, turn
+
+    def _take_sync(self, s: State, params: Params, km, kd):
+        """One round: all running tasks complete (in finish order; a failed agent's is
+        lost); the agents that still have tasks to start decide together at the round
+        end, when everything not dropped has arrived (so received sums are exact)."""
         J, T = self.spec.J, self.spec.T
-        done0 = s.done
-        key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
-        km, kd = jax.random.split(key)
         first = jnp.all(s.action < 0)  # the start round: every agent takes its first task
-        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail) & ~first  # failed: lost
+        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail) & ~first
         eff = jnp.where(completes, s.finish, jnp.inf)
         order = jnp.argsort(eff, stable=True)  # idle or failed agents last
         running = completes[order]
@@ -646,65 +593,28 @@ class Simulator:
         R = jnp.where(
             first, 0.0, jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
         )
-        # complete, deliver (pooled statistics after each completion, for the metrics)
-        betas = self._walk_round(s, order, running, params)
-        done = jax.vmap(
-            lambda j, b: self._measure(jax.random.fold_in(km, j), s, j, s.finish[j], params, b)
-        )(order, betas)
-        done = self._mask(running[:, None], *done)
-        rows = jnp.where(running, s.done + jnp.arange(J), T)  # T: dropped write
-        times = s.finish[order]
-        s, after = self._deliver(s, *done, rows, times, running, params)
-        if betas is not None:
-            s = s._replace(beta=betas[-1])
-        new_pos = jnp.where(running, self._pos[s.action[order]], s.pos[order])
-        s = s._replace(
-            pos=s.pos.at[order].set(new_pos),
-            travel=s.travel + jnp.where(completes, s.leg, 0.0),
-            done=s.done + n_run,
-        )
-        # record
-        sums, clips = (jax.tree.map(lambda *x: jnp.stack(x), *z) for z in zip(*after))
-        stats = jax.vmap(lambda x, n: self._pooled(s, x, n_rows, n))(
-            sums, done0 + jnp.arange(1, J + 1)
-        )
-        posts = jax.vmap(lambda x, c: self.belief(x, params, c))(stats, clips)
-        rec = jax.vmap(
-            lambda x, c, b, j, v, w: self._record(s, x, c, b, j, s.finish[j], params, v, w)
-        )(stats, clips, posts, order, running, betas)
-        # the turn: everything not dropped has arrived by the round end, so the received
-        # sums are exact.
-        agents = jnp.arange(J)
-        alive = (agents < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
-        rank = jnp.cumsum(alive) - 1  # the first remaining tasks go to the lowest indices
-        go = alive & (s.done + rank < T)
-        keys = jax.vmap(
-            lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
-        )(agents)
-        pooled = jax.tree.map(lambda x: x[-1], (stats, posts, clips))  # all the round's data
-        turn = Turn(
-            agent=jnp.argmax(go).astype(jnp.int32),
-            now=R,
-            key=keys,
-            go=go,
-            at=jnp.ones(J, bool),
-            keep=jnp.zeros(J, bool),
-        )
-        return s, rec, turn, pooled
+        kw = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
+        n = jnp.arange(J)
+        c = Completions(
+            agent=order, live=running, time=s.finish[order],
+            key=jax.vmap(lambda j: jax.random.fold_in(km, j))(order),
+            motion=jax.vmap(lambda m: jax.random.fold_in(kw, m))(n),
+            row=jnp.where(running, s.done + n, T), n_done=s.done + n + 1,
+        )  # fmt: skip
 
-    def _walk_round(self, s: State, order, running, params: Params):
-        """(J, M) the world at each completion of a sync round, in finish order (model
-        §16); None in a static world."""
-        if not self.walk:
-            return None
-        key = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
-        beta, t, out = s.beta, s.clock, []
-        for n in range(self.spec.J):
-            tn = s.finish[order[n]]
-            beta = self._move(jax.random.fold_in(key, n), beta, t, tn, running[n], params)
-            t = jnp.where(running[n], tn, t)
-            out.append(beta)
-        return jnp.stack(out)
+        def turn(s: State) -> Turn:
+            alive = (n < params.n_agents) & (first | ((s.fail > R) & (n_run > 0)))
+            rank = jnp.cumsum(alive) - 1  # the first remaining tasks go to the lowest indices
+            go = alive & (s.done + rank < T)
+            keys = jax.vmap(
+                lambda j: jnp.where(first, self._first_key(s, j), jax.random.fold_in(kd, j))
+            )(n)
+            return Turn(
+                agent=jnp.argmax(go).astype(jnp.int32), now=R, key=keys, go=go,
+                at=jnp.ones(J, bool), keep=jnp.zeros(J, bool),
+            )  # fmt: skip
+
+        return c, turn
 
     def row_buckets(self) -> tuple[int, ...]:
         """Sensors whose statistics are read from the history (`Hints.row_buckets`): the

@@ -42,11 +42,11 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         hist = s.history
         # The statistics of the first t + 1 measurements, for every t (the sensor's own).
         stats = jax.vmap(lambda t: model.gather(hist, jnp.arange(T) <= t, T))(jnp.arange(T))
-        if s.wc.shape[0]:  # clip evidence in the history (llr, or a belief that reads it)
-            cells = jnp.asarray(sensor.table.cells)[s.measured]
-            clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(cells, s.wc), axis=0)
+        if s.log.clip != ():  # clip evidence in the log (llr, or a belief that reads it)
+            cells = jnp.asarray(sensor.table.cells)[s.log.measured]
+            clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(cells, s.log.clip), axis=0)
         else:
-            clip = jnp.zeros((T, 0), s.w.dtype)
+            clip = jnp.zeros((T, 0), s.log.w.dtype)
         mu = jax.vmap(lambda x: model.mean(model.posterior(*x, params)))(stats)
         est = jax.vmap(lambda x, c: env.estimate(x, c, params))(stats, clip)
         sensed = jax.vmap(sensor.render)(jnp.maximum(rec.action, 0))

@@ -121,7 +121,7 @@ def test_the_option_changes_only_what_is_scored(small_runs):
         np.testing.assert_array_equal(getattr(r0, f), getattr(r1, f), err_msg=f)
     np.testing.assert_array_equal(s0.sums.prec, s1.sums.prec)
     np.testing.assert_array_equal(s0.sums.hy, s1.sums.hy)
-    assert s0.clip.shape == (16, 0) and s1.clip.shape == (16, 64)
+    assert s0.clip == () and s1.clip.shape == (16, 64)  # kept only for the llr estimate
     assert not np.array_equal(r0.full, r1.full)
 
 

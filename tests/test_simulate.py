@@ -86,7 +86,7 @@ def test_async_jitter_earliest_finisher_and_visibility():
             np.testing.assert_array_equal(act[events[1:]], events[:-1] + 1)
             assert act[events[0]] == 0
         # Arrivals: own at completion time, others at the same time (latency 0).
-        np.testing.assert_allclose(st.arrival[b], np.repeat(t[:, None], spec.J, 1))
+        np.testing.assert_allclose(st.log.arrival[b], np.repeat(t[:, None], spec.J, 1))
 
 
 def test_async_latency_and_drops():
@@ -97,7 +97,7 @@ def test_async_latency_and_drops():
     rec, st = run_probe(spec, params, trials=6)
     n_drop = n_other = 0
     for b in range(6):
-        t, ag, act, arr = rec.time[b], rec.agent[b], rec.action[b], st.arrival[b]
+        t, ag, act, arr = rec.time[b], rec.agent[b], rec.action[b], st.log.arrival[b]
         for e in range(spec.T):
             i = ag[e]
             assert arr[e, i] == t[e]  # own data at once
@@ -147,7 +147,7 @@ def test_sync_partial_last_round_and_drops():
     spec = Spec(n1=6, n2=5, J=3, T=8, mode="sync")
     rec, st = run_probe(spec, make_params(k=2, jitter=0.5, p_drop=0.5), trials=4)
     for b in range(4):
-        ag, act, arr = rec.agent[b], rec.action[b], st.arrival[b]
+        ag, act, arr = rec.agent[b], rec.action[b], st.log.arrival[b]
         assert sorted(ag[6:8]) == [0, 1]
         for r in range(1, 3):
             for j in range(3) if r < 2 else range(2):

@@ -1,0 +1,273 @@
+"""The event loop's components (model §6-8, §16), each picked once per program.
+
+A switch of the loop that changes which parts of the trial state exist is a component
+here: a small bundle of pure functions that owns its part of `simulate.State` (`()`
+where it keeps nothing, so no field has a leading axis of length 0), chosen when the
+loop is built (`simulate.Simulator`) and called without asking which it is:
+
+- `Seen`: what a deciding agent's data are (model §6): the pooled data ("pooled"), its
+  running received sums ("received", `State.rx`) or the history rows that reached it
+  ("history", read from the log).
+- `Clip`: the clip evidence of one-sided readings (`llr.clip_evidence`), pooled in
+  `State.clip`, kept where the llr estimate or a belief that reads it needs it.
+- `Keep`: the measurement log (`State.log`), kept where decisions, a history-read
+  sensor or a replay read it.
+- `Scoring`: the support the metrics score (model §8): the policy's estimate, the llr
+  estimate, or both where each cell picks one (`Params.llr`).
+- `World` and `Aging`: the targets' walk and the running sums' forgetting and
+  prediction between events (model §16); a static world and no aging change nothing.
+
+The parts a component owns are pytrees that `jax.tree.map` walks together with the
+values a phase adds to them, so an absent part (`()`) takes no code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from nats_jax import llr, motion
+from nats_jax.sensing import History, scatter
+from nats_jax.world import noise_one_sided
+
+
+class Log(NamedTuple):
+    """The measurement history (`State.log`): T rows in completion order (rows not yet
+    written weigh 0)."""
+
+    measured: jax.Array  # int32 (T,) the action of measurement t (0: none yet)
+    w: jax.Array  # (T, Q) 1/s per slot (0 for invalid)
+    wy: jax.Array  # (T, Q) y/s per slot
+    arrival: jax.Array  # (T, J) time measurement t reaches agent i (inf: not yet / never)
+    clip: Any  # (T, Q) clip evidence per slot where the clip evidence is kept, else ()
+
+    @property
+    def history(self) -> History:
+        """The rows as a sensor reads them (`nats_jax.sensing.History`)."""
+        return History(self.measured, self.w, self.wy)
+
+
+class Received(NamedTuple):
+    """Every agent's received data (`State.rx`, visible "received"): delivery taken as
+    instantaneous, exact whenever latency is 0, and in sync mode."""
+
+    sums: Any  # (J, ...) the running sums each agent has received
+    clip: Any  # (J, M) the clip evidence it has received, where its belief reads it; else ()
+
+
+# ---- the clip evidence --------------------------------------------------------------
+class Clip(NamedTuple):
+    """The pooled clip evidence (`State.clip`: (M,) where kept, else ())."""
+
+    init: Callable  # (M, dtype) -> the part
+    evidence: Callable  # (y, w, params) -> (Q,) of one reading, or ()
+    add: Callable  # (clip, cells (Q,), wc) -> (clip, what it adds (M,) or ())
+
+
+def clip_part(kept: bool, one_sided: bool | None) -> Clip:
+    """Clip evidence kept (`kept`: the llr estimate, or a belief that reads it) or not."""
+    if not kept:
+        return Clip(lambda M, dtype: (), lambda y, w, params: (), lambda c, cells, wc: (c, ()))
+
+    def evidence(y, w, params):
+        return llr.clip_evidence(y, w, params.mu_s, noise_one_sided(one_sided, params))
+
+    def add(clip, cells, wc):
+        dc = scatter(clip.shape[0], cells, wc)
+        return clip + dc, dc
+
+    return Clip(lambda M, dtype: jnp.zeros(M, dtype), evidence, add)
+
+
+# ---- the measurement log ------------------------------------------------------------
+class Keep(NamedTuple):
+    """The measurement log (`State.log`: a Log where kept, else ())."""
+
+    init: Callable  # (T, Q, J, dtype, clip part) -> the part
+    write: Callable  # (log, rows (n,), Log of the n readings) -> log (row T on: dropped)
+
+
+def keep_part(kept: bool) -> Keep:
+    """The log kept (decisions or the sensor read the history, or a replay) or not."""
+    if not kept:
+        return Keep(lambda T, Q, J, dtype, clip: (), lambda log, rows, new: log)
+
+    def init(T, Q, J, dtype, clip):
+        wc = jax.tree.map(lambda _: jnp.zeros((T, Q), dtype), clip)  # () where no clip
+        z = jnp.zeros((T, Q), dtype)
+        return Log(jnp.zeros(T, jnp.int32), z, z, jnp.full((T, J), jnp.inf, dtype), wc)
+
+    def write(log, rows, new):
+        return jax.tree.map(lambda h, x: h.at[rows].set(x, mode="drop"), log, new)
+
+    return Keep(init, write)
+
+
+# ---- what a deciding agent sees -------------------------------------------------------
+class Seen(NamedTuple):
+    """Where a deciding agent's data come from (`simulate.visible_source`), and the
+    part of the state that keeps them (`State.rx`)."""
+
+    name: str  # "pooled" | "received" | "history" (the program variant, `checks`)
+    init: Callable  # (sums, J, M, dtype) -> the part (() but for "received")
+    deliver: Callable  # (rx, d, dc, arrival (J,)) -> rx with reading d (clip dc) added
+    #                    for every receiver it reaches (arrival < inf)
+    predict: Callable  # (rx, fn, dt, params) -> rx moved dt on by the policy's prediction
+    view: Callable  # (state, agent, now, pooled, n_rows) -> (stats, belief or None, clip
+    #                 or None): the data that reached `agent` by `now`; `pooled` is the
+    #                 pooled data's (stats, belief, clip); clip for a belief that reads it
+
+
+def seen_part(name: str, model, *, clip_belief: bool, forget, cells, M: int) -> Seen:
+    """The `Seen` of source `name` for a sensor's belief model; clip_belief: the belief
+    reads the clip evidence; forget: model §16's tau (None: off); cells: (A, Q) the
+    action table's cells (the clip of history rows)."""
+
+    def nothing(rx, *_):
+        return rx
+
+    if name == "pooled":
+
+        def view_pooled(s, agent, now, pooled, n_rows):
+            stats, post, clip = pooled
+            return stats, post, clip if clip_belief else None
+
+        return Seen(name, lambda sums, J, M, dtype: (), nothing, nothing, view_pooled)
+    if name == "received":
+        return _received(clip_belief)
+
+    def view_history(s, agent, now, pooled, n_rows):
+        log = s.log
+        seen = log.arrival[:, agent] <= now
+        hist, wc = log.history, log.clip
+        if forget is not None:  # model §16: a row weighs exp(-age / tau)
+            t = jnp.where(seen, jnp.min(log.arrival, axis=1), now)  # completion times
+            f = jnp.where(seen, jnp.exp(-(now - t) / forget), 0.0)[:, None]
+            hist, wc = (
+                History(log.measured, log.w * f, log.wy * f),
+                jax.tree.map(lambda x: x * f, wc),
+            )
+        clip = None
+        if clip_belief:  # one-hot cells: the slots' cells from the action table
+            c = jnp.asarray(cells)[log.measured]
+            clip = scatter(M, c, jnp.where(seen[:, None], wc, 0.0))
+        return model.gather(hist, seen, n_rows), None, clip
+
+    return Seen(name, lambda sums, J, M, dtype: (), nothing, nothing, view_history)
+
+
+def _received(clip_belief: bool) -> Seen:
+    def init(sums, J, M, dtype):
+        rx = jax.tree.map(lambda x: jnp.zeros((J,) + x.shape, x.dtype), sums)
+        return Received(rx, jnp.zeros((J, M), dtype) if clip_belief else ())
+
+    def deliver(rx, d, dc, arrival):
+        got = jnp.isfinite(arrival)[:, None]
+        add = Received(d, dc if clip_belief else ())
+        return jax.tree.map(lambda r, x: r + got.astype(x.dtype) * x, rx, add)
+
+    def predict(rx, fn, dt, params):
+        clip = rx.clip if clip_belief else None
+        sums, _ = jax.vmap(lambda x, y: fn(x, y, dt, params))(rx.sums, clip)
+        return rx._replace(sums=sums)
+
+    def view(s, agent, now, pooled, n_rows):
+        stats = jax.tree.map(lambda x: x[agent], s.rx.sums)
+        return stats, None, s.rx.clip[agent] if clip_belief else None
+
+    return Seen("received", init, deliver, predict, view)
+
+
+# ---- what the metrics score -----------------------------------------------------------
+class Scoring(NamedTuple):
+    """The support the metrics score, of pooled statistics (model §8)."""
+
+    estimate: Callable  # (stats, clip, params, belief=None) -> bool (M,)
+    estimates: Callable  # (stats, clip, params, belief) -> [bool (M,)]: what a record
+    #                      scores, one or (a program for both estimates) [policy, llr]
+    pick: Callable  # [x] -> the record's field: x, or the pair stacked (2,)
+
+
+def scoring(kind: str | None, policy_estimate: Callable) -> Scoring:
+    """kind: "llr" (`llr.estimate`, per-cell statistics), "policy" (`policy_estimate`
+    (stats, clip, params, belief)), or None: both, each cell's traced `params.llr`
+    picking what `estimate` returns."""
+
+    def of_llr(stats, clip, params, belief=None):
+        return llr.estimate(stats.prec, stats.hy, clip, params)
+
+    if kind == "llr":
+        return Scoring(of_llr, lambda *a: [of_llr(*a)], lambda x: x[0])
+    if kind == "policy":
+        return Scoring(policy_estimate, lambda *a: [policy_estimate(*a)], lambda x: x[0])
+
+    def either(stats, clip, params, belief=None):
+        est = policy_estimate(stats, clip, params, belief)
+        return jnp.where(params.llr, of_llr(stats, clip, params), est)
+
+    def estimates(stats, clip, params, belief):
+        return [either(stats, clip, params._replace(llr=x), belief) for x in (0, 1)]
+
+    return Scoring(either, estimates, jnp.stack)
+
+
+# ---- the world and the sums between events (model §16) --------------------------------
+class World(NamedTuple):
+    """The targets between events: still, or a walk (`world.motion`)."""
+
+    moves: Callable  # (keys (n, 2), beta, t0, times (n,), live (n,), params) -> (n, M)
+    #                  the world at each completion (a static world: beta each time)
+    supports: Callable  # (beta, [est], pick) -> the Record fields of the supports ({}
+    #                     in a static world)
+
+
+def world_part(walk: bool, n1: int, n2: int, max_steps) -> World:
+    """A static world, or model §16's walk of the targets (a key per completion)."""
+    if not walk:
+
+        def still(keys, beta, t, times, live, params):
+            return jnp.broadcast_to(beta, times.shape + beta.shape)
+
+        return World(still, lambda beta, ests, pick: {})
+
+    def move(key, beta, t0, t1, live, params):
+        mean = params.move_rate * jnp.where(live, t1 - t0, 0.0)
+        occ = motion.walk(key, beta > 0, n1, n2, mean.astype(beta.dtype), max_steps)
+        return jnp.where(occ, jnp.max(beta), 0.0).astype(beta.dtype)
+
+    def moves(keys, beta, t, times, live, params):
+        out = []
+        for n in range(times.shape[0]):
+            beta = move(keys[n], beta, t, times[n], live[n], params)
+            t = jnp.where(live[n], times[n], t)
+            out.append(beta)
+        return jnp.stack(out)
+
+    def supports(beta, ests, pick):  # for the host's OSPA and the tracks
+        return dict(truth=jnp.packbits(beta > 0), est=pick([jnp.packbits(e) for e in ests]))
+
+    return World(moves, supports)
+
+
+Aging = Callable  # (sums, clip, rx, dt, params) -> (sums, clip, rx) dt later
+
+
+def aging_part(forget, predict, seen: Seen, clip_belief: bool) -> Aging:
+    """model §16's forgetting (every reading's weight times exp(-dt / tau)) and then the
+    policy's prediction, of the pooled and the received sums; neither: unchanged."""
+    if forget is None and predict is None:
+        return lambda sums, clip, rx, dt, params: (sums, clip, rx)
+
+    def age(sums, clip, rx, dt, params):
+        if forget is not None:
+            f = jnp.exp(-dt / forget)
+            sums, clip, rx = jax.tree.map(lambda x: x * f.astype(x.dtype), (sums, clip, rx))
+        if predict is not None:
+            sums, _ = predict(sums, clip if clip_belief else None, dt, params)
+            rx = seen.predict(rx, predict, dt, params)
+        return sums, clip, rx
+
+    return age
