@@ -42,7 +42,7 @@ def trace_trial(spec: Spec, params: Params, seed: int, trial: int = 0) -> Trace:
         hist = s.history
         # The statistics of the first t + 1 measurements, for every t (the sensor's own).
         stats = jax.vmap(lambda t: model.gather(hist, jnp.arange(T) <= t, T))(jnp.arange(T))
-        if s.log.clip != ():  # clip evidence in the log (llr, or a belief that reads it)
+        if jax.tree.leaves(s.log.clip):  # clip evidence in the log (llr, or a belief that reads it)
             cells = jnp.asarray(sensor.table.cells)[s.log.measured]
             clip = jnp.cumsum(jax.vmap(lambda c, v: scatter(M, c, v))(cells, s.log.clip), axis=0)
         else:
