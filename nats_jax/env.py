@@ -260,13 +260,8 @@ def _observer(sim: Simulator, T: int):
 
 
 def _sampler(sim: Simulator):
-    # Valid actions that do not depend on the agent (no team): listed once, one draw.
-    fixed = np.flatnonzero(np.asarray(sim.sensor.table.any_valid, bool)).astype(np.int32)
-
     def sample(key, obs: Observation):
-        """A uniform draw among the observation's valid actions."""
-        if sim.team is None and fixed.size:
-            return jnp.asarray(fixed)[jax.random.randint(key, (), 0, fixed.size)]
+        """A uniform draw among the observation's valid actions (`random_action`)."""
         return random_action(key, obs.valid)
 
     return sample

@@ -40,8 +40,8 @@ import jax
 import jax.numpy as jnp
 
 from nats_jax import checks, llr, motion, schema
-from nats_jax.policies import attach, make_policy
-from nats_jax.sensing import History, Sensor, require, scatter, team
+from nats_jax.policies import build
+from nats_jax.sensing import History, Sensor, scatter
 from nats_jax.types import Params, Policy, Spec, View
 from nats_jax.world import Grid, make_grid, noise_one_sided, sample_signal, sample_weighted
 
@@ -196,18 +196,13 @@ class Simulator:
             from nats_jax.terrain import for_spec
 
             visibility = for_spec(spec.terrain)[1]
-        self.policy: Policy = attach(
-            policy or make_policy(spec, self.grid, visibility), spec, self.grid, visibility
-        )
+        # The sensor loaded once, the policy built on it, their needs checked once.
+        self.policy: Policy = build(spec, self.grid, visibility, policy)
         self.sensor: Sensor = self.policy.sensor
         self.model = self.sensor.model
-        if self.llr or self.both:
-            require(self.sensor, "cells", "estimate=llr")
         # A belief that reads the clip evidence (`Policy.clip`, nats_exact) is called
         # belief(*stats, params, clip), and its View carries the agent's clip sums.
         self.clip_belief = bool(self.policy.clip)
-        if self.clip_belief:
-            require(self.sensor, "cells", f"policy {spec.policy!r}")
         self.keep_clip = self.llr or self.both or self.clip_belief
         if visible == "received" and not self.model.running:
             visible = "history"  # no running sums to keep per agent: the same data
@@ -217,7 +212,6 @@ class Simulator:
         tab = self.sensor.table
         self._pos = jnp.asarray(tab.pos)
         self._xy = jnp.asarray(self.grid.xy)
-        self.team = self.sensor.team  # model §13: per-agent readings and speeds
         # model §13's visibility fraction v (exposure; stealthy targets), None: open ground
         frac = None
         if spec.terrain is not None:
@@ -281,10 +275,8 @@ class Simulator:
         ko, kp = jax.random.split(key)
         beta = s.beta if beta is None else beta
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
-        cells, w, y = team.reading(
-            self.sensor, self.policy.belief_var, ko, beta, a, params, agent, s.pos[agent],
-            self.spec.one_sided,
-        )  # fmt: skip
+        var = self.policy.belief_var(params)
+        cells, w, y = self.sensor.reading(ko, beta, a, params, agent, s.pos[agent], var)
         keep = self.keep_clip
         one_sided = noise_one_sided(self.spec.one_sided, params)
         wc = llr.clip_evidence(y, w, params.mu_s, one_sided) if keep else None
@@ -385,17 +377,14 @@ class Simulator:
         here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
         dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
-        inv = team.time_per_metre(self.sensor, agent, params)
+        inv = self.sensor.time_per_metre(agent, params)
         dur = params.sense_time * (1.0 + params.jitter * u) + dist * inv
         return dist, dur
 
     def valid_actions(self, s: State, agent, params: Params):
-        """bool (A,): the actions `agent` may take from where it stands (a team's
-        depend on its kind and position, model §13)."""
-        if self.team is None:
-            return jnp.asarray(self.sensor.table.any_valid)
-        view = View(stats=None, pos=s.pos[agent], agent=agent, count=s.count[agent])
-        return jnp.any(team.agent_reads(self.team, view, params)[2], axis=-1)
+        """bool (A,): the actions `agent` may take from where it stands (the sensor's,
+        `Sensor.valid_actions`: a team's depend on its kind and position, model §13)."""
+        return self.sensor.valid_actions(agent, s.pos[agent], params)
 
     def belief(self, stats, params: Params, clip=None):
         """The policy's posterior of statistics `stats` (and the clip evidence, for a

@@ -19,7 +19,7 @@ import pytest
 from nats_jax.config import make_params
 from nats_jax.policies import available, bints, make_policy, rsi
 from nats_jax.runner import run_cell
-from nats_jax.sensing import CellStats
+from nats_jax.sensing import CellStats, load
 from nats_jax.types import Policy, Spec, View
 from nats_jax.world import fov_table, make_grid
 
@@ -34,6 +34,11 @@ TRIALS = 3  # one batch size everywhere, so run_cell reuses compiled programs
 
 def _spec(policy, T=12, **kw):
     return Spec(n1=N1, n2=N2, J=J, T=T, policy=policy, **kw)
+
+
+def _policy(spec):
+    """The policy of `spec` built on its sensor over GRID."""
+    return make_policy(spec, load(spec, GRID))
 
 
 def _boustrophedon_numpy(n1, n2):
@@ -82,7 +87,7 @@ def test_module_and_config(policy):
     text = (resources.files("nats_jax.conf.policy") / f"{policy}.yaml").read_text()
     assert f"name: {policy}" in text.splitlines()
     assert text.lstrip().startswith("#")  # a comment line says what it is
-    pol = make_policy(_spec(policy), GRID)
+    pol = _policy(_spec(policy))
     assert isinstance(pol, Policy)
 
 
@@ -94,7 +99,7 @@ def test_simulated_actions_are_valid(policy, mode):
     T = T_POINT if policy == "point" else 12
     spec = _spec(policy, T=T, mode=mode)
     res = run_cell(spec, make_params(k=2), seed=0, trials=TRIALS)
-    any_valid = make_policy(spec, GRID).table.any_valid
+    any_valid = _policy(spec).table.any_valid
     a = np.asarray(res.records.action)
     assert a.shape == (TRIALS, T)
     assert ((a >= 0) & (a < any_valid.shape[0])).all()
@@ -107,7 +112,7 @@ def test_simulated_actions_are_valid(policy, mode):
 
 
 def test_rnd_is_uniform_over_valid_actions():
-    pol = make_policy(_spec("rnd"), GRID)
+    pol = _policy(_spec("rnd"))
     valid = pol.table.any_valid
     n = 40_000
     prec, hy, _ = _random_stats(np.random.default_rng(0), 20)
@@ -125,7 +130,7 @@ def test_rnd_is_uniform_over_valid_actions():
 
 
 def test_point_decide_follows_boustrophedon_per_agent():
-    pol = make_policy(_spec("point"), GRID)
+    pol = _policy(_spec("point"))
     order = _boustrophedon_numpy(N1, N2)
     assert order[: N1 + 1].tolist() == [0, 1, 2, 3, 4, 5, 11]
     decide = jax.jit(pol.decide)
@@ -170,7 +175,7 @@ def test_deterministic_given_identical_data(policy):
     """Identical data give identical actions whatever the key. Point's action depends on
     (agent, count) by design, so those are held fixed; ig and rsi also ignore them, so
     all agents with the same data choose the same action."""
-    pol = make_policy(_spec(policy), GRID)
+    pol = _policy(_spec(policy))
     p = make_params(k=3)
     n = 8
     keys = jax.random.split(jax.random.PRNGKey(0), n)
@@ -205,7 +210,7 @@ def _numpy_sbl_var(prec, hy, a=0.1, b=1.0, gamma0=1e8, em_iters=30):
 
 
 def test_ig_maximizes_the_information_gain():
-    pol = make_policy(_spec("ig"), GRID)
+    pol = _policy(_spec("ig"))
     table = pol.table
     decide = jax.jit(pol.decide)
     p = make_params()
@@ -251,7 +256,7 @@ def test_bints_posterior_equals_bayes_rule():
     assert (pi_hand < 0.01).any() and (pi_hand > 0.99).any()
     assert ((pi_hand > 0.2) & (pi_hand < 0.8)).sum() > 3
     est = np.asarray(
-        make_policy(_spec("bints"), GRID).estimate(
+        _policy(_spec("bints")).estimate(
             jnp.asarray(prec, jnp.float32), jnp.asarray(hy, jnp.float32), p
         )
     )
@@ -263,7 +268,7 @@ def test_bints_decide_minimizes_expected_misclassifications():
     from the model §5 formulas) for the Thompson sample the key draws."""
     from scipy.stats import norm
 
-    pol = make_policy(_spec("bints"), GRID)
+    pol = _policy(_spec("bints"))
     table = pol.table
     decide = jax.jit(pol.decide)
     rng = np.random.default_rng(29)
@@ -292,7 +297,7 @@ def test_bints_decide_minimizes_expected_misclassifications():
 def test_bints_extreme_priors_are_finite(k):
     prec, hy, _ = _random_stats(np.random.default_rng(0), 50)
     p = make_params(k=k)
-    pol = make_policy(_spec("bints"), GRID)
+    pol = _policy(_spec("bints"))
     lo = np.asarray(bints.log_odds(jnp.asarray(prec), jnp.asarray(hy), p, M))
     assert np.isfinite(lo).all() and (np.abs(lo) <= bints.LOGIT_CLIP).all()
     est = np.asarray(pol.estimate(jnp.asarray(prec), jnp.asarray(hy), p))
@@ -384,7 +389,7 @@ def _planted_stats(rng, targets, n_read):
 
 def test_rsi_declarations_match_the_design_loop():
     rng = np.random.default_rng(13)
-    est = jax.jit(make_policy(_spec("rsi"), GRID).estimate)
+    est = jax.jit(_policy(_spec("rsi")).estimate)
     n_declared = []
     for trial in range(60):
         targets = rng.choice(M, rng.integers(0, 5), replace=False)
@@ -406,7 +411,7 @@ def test_rsi_stops_at_k():
     targets = [20, 3, 11]  # strongest first: 3, 2 and 1 band-0 readings of 0.9
     for n, c in zip((3, 2, 1), targets):
         prec[c], hy[c] = n / BAND_VAR[0], n * 0.9 / BAND_VAR[0]
-    est = jax.jit(make_policy(_spec("rsi"), GRID).estimate)
+    est = jax.jit(_policy(_spec("rsi")).estimate)
     for k in range(6):
         got = np.asarray(est(jnp.asarray(prec), jnp.asarray(hy), make_params(k=k)))
         assert set(np.flatnonzero(got)) == set(targets[: min(k, 3)]), k
@@ -416,7 +421,7 @@ def test_rsi_stops_at_k():
 
 
 def test_rsi_decide_maximizes_information_gain():
-    pol = make_policy(_spec("rsi"), GRID)
+    pol = _policy(_spec("rsi"))
     table = pol.table
     decide = jax.jit(pol.decide)
     rng = np.random.default_rng(19)
@@ -437,8 +442,8 @@ def test_rsi_decide_maximizes_information_gain():
 
 def test_nats_flat_belief_is_flat_and_world_is_not():
     p = make_params(sigma2=0.01, band_scale=(1.0, 4.0, 9.0))
-    flat = make_policy(_spec("nats_flat"), GRID)
-    aware = make_policy(_spec("nats"), GRID)
+    flat = _policy(_spec("nats_flat"))
+    aware = _policy(_spec("nats"))
     np.testing.assert_allclose(np.asarray(flat.belief_var(p)), [0.01] * 3, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(aware.belief_var(p)), [0.01, 0.04, 0.09], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(p.band_var), [0.01, 0.04, 0.09], rtol=1e-6)
@@ -450,7 +455,7 @@ def test_nats_flat_belief_is_flat_and_world_is_not():
 
 @pytest.mark.parametrize("policy", NEW)
 def test_decide_and_estimate_in_float64(x64, policy):
-    pol = make_policy(_spec(policy), GRID)
+    pol = _policy(_spec(policy))
     p = make_params(k=3)
     prec, hy, _ = _random_stats(np.random.default_rng(23), 40)
     prec, hy = prec.astype(np.float64), hy.astype(np.float64)

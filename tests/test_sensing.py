@@ -64,6 +64,48 @@ def test_reexported_sensor_is_bit_identical(wrappers, builtin, wrapper, extra, p
     assert np.asarray(ref.partial).std() > 0  # not a run that does nothing
 
 
+def test_per_agent_candidates_of_a_users_sensor(monkeypatch):
+    """tests/sensors_user/parity_sensor.py: agent j may take only actions of parity j
+    (`Sensor.agent_candidates`). Through the config check and the loop, nats and rnd
+    agents keep to their parity; nats's error of an agent's candidates
+    (`sensing.candidate_error`, their own variances) equals the belief model's
+    (`BeliefModel.expected_error`, the table's band variances: the same sigma2) on
+    them, and rnd's agents draw uniformly among theirs (chi-square)."""
+    import jax
+    import jax.numpy as jnp
+
+    from nats_jax import sensing
+    from nats_jax.sensing import CellStats
+    from nats_jax.types import Spec
+    from nats_jax.world import make_grid
+
+    monkeypatch.syspath_prepend(str(REPO / "tests" / "sensors_user"))
+    base = {"grid": {"n1": 4, "n2": 4}, "T": 40, "J": 2, "k": 2, "trials": 4}
+    for policy in ("nats", "rnd"):
+        rec = _records({**base, "policy": {"name": policy}, "sensing": {"kind": "parity_sensor"}})
+        agent, action = np.asarray(rec.agent), np.asarray(rec.action)
+        assert set(np.unique(agent)) == {0, 1}, policy
+        assert (action % 2 == agent % 2).all(), policy
+        if policy == "rnd":  # 8 actions per agent, 160 draws: uniform (chi2, 7 dof, p = 0.001)
+            counts = np.bincount(action[agent == 0] // 2, minlength=8)
+            want = counts.sum() / 8
+            assert ((counts - want) ** 2 / want).sum() < 24.3, counts
+    spec = Spec(n1=4, n2=4, J=2, sensing="parity_sensor")
+    sensor = sensing.load(spec, make_grid(4, 4))
+    params = config.make_params(k=2)
+    key = jax.random.PRNGKey(3)
+    stats = CellStats(jax.random.uniform(key, (16,)) * 400, jax.random.normal(key, (16,)) * 9)
+    post = sensor.model.posterior(*stats, params)
+    bt = (jax.random.uniform(jax.random.PRNGKey(4), (16,)) < 0.2) * params.mu_s
+    var = sensor.belief_var(params)
+    whole = np.asarray(sensor.model.expected_error(bt, post, stats, var))
+    for j in (0, 1):
+        L = np.asarray(sensor.expected_error(bt, post, stats, var, jnp.int32(j), 0, params))
+        ok = np.asarray(sensor.valid_actions(jnp.int32(j), 0, params))
+        assert (ok == (np.arange(16) % 2 == j)).all()
+        np.testing.assert_allclose(L[ok], whole[ok], rtol=1e-5)
+
+
 @pytest.mark.parametrize("policy", ["nats", "rnd", "ig", "bints", "point"])
 def test_disc_sensor_runs_every_policy(monkeypatch, policy):
     """examples/disc_sensor.py with built-in policies, on the path like a user's module;

@@ -138,13 +138,13 @@ def test_aerial_reading_is_its_flight_line_at_8_sigma2():
     for rng, ok in ((None, True), (2, False)):
         spec = Spec(n1=5, n2=5, J=1, T=4, team=TeamSpec(("aerial",), (1.0,), (1.0,), rng))
         sensor = team.make(spec, make_grid(5, 5))
-        c, var, v = sensor.team.read(0, 0, 2 * 5 + 4, params)
+        c, var, v = (x[2 * 5 + 4] for x in sensor.candidates(0, 0, params, None))
         if ok:
             assert sorted(np.asarray(c)[np.asarray(v)].tolist()) == [0, 1, 7, 8, 14]
             np.testing.assert_allclose(np.asarray(var)[np.asarray(v)], 8 * SIGMA2, rtol=1e-6)
         else:
             assert not np.asarray(v).any()
-            c, var, v = sensor.team.read(0, 0, 1 * 5 + 2, params)  # (2, 1)
+            c, var, v = (x[1 * 5 + 2] for x in sensor.candidates(0, 0, params, None))  # (2, 1)
             assert sorted(np.asarray(c)[np.asarray(v)].tolist()) == [0, 1, 7]
 
 

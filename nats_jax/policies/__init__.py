@@ -34,15 +34,30 @@ def module_name(name: str) -> str:
     return f"nats_jax.policies.{name}" if name in available() else name
 
 
-def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
-    """The policy of `spec.policy` built on `sensor` (default: the spec's,
-    `sensing.load`); PolicyError (one line naming the module) when it cannot be
-    imported, has no `make`, its `make` returns something that is not a Policy, or it
-    cannot act with the sensor (`attach`)."""
+def build(spec: Spec, grid: Grid, visibility=None, policy: Policy | None = None) -> Policy:
+    """The policy a run acts with, on the sensor it acts with (the Policy's `sensor`):
+    `spec.policy`'s built on the spec's sensor, loaded once (`sensing.load`,
+    `make_policy`), or `policy` (a user's, handed to `simulate.make`) with its own
+    sensor, or the spec's where it has none (`attach`). What the run reads of the
+    sensor's statistics is checked once (`check_needs`)."""
+    if policy is not None and policy.sensor is not None:
+        check_needs(policy, spec)
+        return policy
+    sensor = sensing.load(spec, grid, visibility)
+    if policy is None:
+        return make_policy(spec, sensor)
+    pol = attach(policy, spec, sensor)
+    check_needs(pol, spec)
+    return pol
+
+
+def make_policy(spec: Spec, sensor: sensing.Sensor) -> Policy:
+    """The policy of `spec.policy` built on `sensor` (`sensing.load`'s); PolicyError (one
+    line naming the module) when it cannot be imported, has no `make`, its `make`
+    returns something that is not a Policy, or it cannot act with the sensor (`attach`,
+    `check_needs`)."""
     name = module_name(spec.policy)
     _, make = module_make(name, "policy", PolicyError, "make(spec, sensor) -> Policy")
-    if sensor is None:
-        sensor = sensing.load(spec, grid, visibility)
     try:
         pol = make(spec, sensor)
     except sensing.SensorError as e:  # the policy refuses the sensor, in its own words
@@ -63,40 +78,46 @@ def make_policy(spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
             f"{type(pol).__name__}, not a nats_jax.types.Policy (build one "
             f"with nats_jax.types.policy(...))"
         )
-    # one line where its functions misbehave
-    return guard(attach(pol, spec, grid, visibility, sensor), name, spec.M)
+    pol = attach(pol, spec, sensor)
+    check_needs(pol, spec)
+    return guard(pol, name, spec.M)  # one line where its functions misbehave
 
 
-def attach(pol: Policy, spec: Spec, grid: Grid, visibility=None, sensor=None) -> Policy:
-    """`pol` with the sensor it acts with: its own, or the spec's (`sensor`, else
-    `sensing.load`) rebuilt on the policy's table where the policy made its own table of
-    one-hot views (a Policy handed to `simulate.make` without a sensor). The one place a
-    policy's declared statistics (`Policy.needs`) meet the sensor's: PolicyError on a
-    mismatch."""
-    if pol.sensor is None:
-        sensor = sensor if sensor is not None else sensing.load(spec, grid, visibility)
-        if pol.table is not sensor.table:
-            if sensor.on_table is None:
-                raise PolicyError(
-                    f"policy {spec.policy!r} builds its own action table; sensor "
-                    f"{sensor.name!r} needs a policy built on it, make(spec, sensor)"
-                )
-            sensor = sensor.on_table(pol.table)
-        pol = pol._replace(sensor=sensor)
-    _require(pol.sensor, pol.needs, spec)
-    return pol
+def attach(pol: Policy, spec: Spec, sensor: sensing.Sensor) -> Policy:
+    """`pol` with the sensor it acts with: its own, or `sensor` rebuilt on the policy's
+    table where the policy made its own table of one-hot views (a Policy made without a
+    sensor); PolicyError where `sensor` cannot be."""
+    if pol.sensor is not None:
+        return pol
+    if pol.table is not sensor.table:
+        if sensor.on_table is None:
+            raise PolicyError(
+                f"policy {spec.policy!r} builds its own action table; sensor "
+                f"{sensor.name!r} needs a policy built on it, make(spec, sensor)"
+            )
+        sensor = sensor.on_table(pol.table)
+    return pol._replace(sensor=sensor)
 
 
-def _require(sensor, needs, spec: Spec):
+def check_needs(pol: Policy, spec: Spec):
+    """The one check of what a run reads of the sensor's statistics against what the
+    sensor keeps (`sensing.require`): the policy's declared family (`Policy.needs`;
+    per-cell sums for a belief that reads the clip evidence, `Policy.clip`) is refused
+    with PolicyError, the llr estimate's (per-cell sums, `spec.estimate` "llr" or None,
+    both) with SensorError, each in one line."""
+    needs = pol.needs if pol.needs is not None or not pol.clip else "cells"
     try:
-        sensing.require(sensor, needs, f"policy {spec.policy!r}")
+        sensing.require(pol.sensor, needs, f"policy {spec.policy!r}")
     except sensing.SensorError as e:
         raise PolicyError(str(e)) from None
+    if spec.estimate != "policy":
+        sensing.require(pol.sensor, "cells", "estimate=llr")
 
 
 @functools.lru_cache(maxsize=64)
 def declared(spec: Spec) -> Policy:
-    """The policy of `spec` (`make_policy`, on the spec's own grid and terrain), built
+    """The policy of `spec` (`make_policy` on the spec's sensor, on its own grid and
+    terrain), built
     once per spec, for what it declares of itself (`Policy.needs`, `clip`,
     `static_noise_model`, `teams`, `label`, `color`) where no cell's policy is at hand: a
     sweep's batching (`batch.plan`, before any program is built), the team check and the
@@ -111,4 +132,5 @@ def declared(spec: Spec) -> Policy:
         from nats_jax.terrain import for_spec
 
         visibility = for_spec(spec.terrain)[1]
-    return make_policy(spec, make_grid(spec.n1, spec.n2, spec.cell_size), visibility)
+    grid = make_grid(spec.n1, spec.n2, spec.cell_size)
+    return make_policy(spec, sensing.load(spec, grid, visibility))

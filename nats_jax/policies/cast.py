@@ -49,7 +49,7 @@ import mctx
 
 from nats_jax import reward, sbl
 from nats_jax.policies import nats
-from nats_jax.sensing import History, Sensor, SensorError, team
+from nats_jax.sensing import History, Sensor, SensorError
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 
@@ -142,15 +142,13 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         )
 
     def step(key, bt, post0, agent, node: Node, a, params: Params):
-        c, w, y = team.reading(
-            sensor, p.belief_var, key, bt, a, params, agent, node.pos, spec.one_sided
-        )
+        c, w, y = sensor.reading(key, bt, a, params, agent, node.pos, p.belief_var(params))
         stats = add(node.stats, node.n, a, c, w, w * y)
         post = bm.fixed(post0, stats)
         err = _sq_err(bt, bm.mean(post))
         here, there = xy[node.pos], xy[at[a]]
         dx, dy = there[0] - here[0], there[1] - here[1]
-        inv = team.time_per_metre(sensor, agent, params)
+        inv = sensor.time_per_metre(agent, params)
         dur = params.sense_time + jnp.sqrt(dx * dx + dy * dy) * inv
         r = node.err - err - params.cost * dur
         L, valid = expected(bt, post, stats, at[a], agent, params)

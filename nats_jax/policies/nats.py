@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import Sensor, team
+from nats_jax.sensing import Sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 from nats_jax.world import ActionTable
 
@@ -71,10 +71,8 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
         return sbl.binarize(bt, params.mu_s) if spec.binarize else bt
 
     def error(bt, post, stats, view: View, params: Params):
-        if sensor.team is not None:  # the agent's own readings (model §13)
-            c, var, ok = team.agent_reads(sensor.team, view, params)
-            return team.expected_error(bt, post, stats, c, var, ok)
-        return model.expected_error(bt, post, stats, belief_var(params))
+        var = belief_var(params)
+        return sensor.expected_error(bt, post, stats, var, view.agent, view.pos, params)
 
     def expected(key, view: View, post, params: Params):
         return error(sample(key, view, post, params), post, view.stats, view, params)
@@ -82,9 +80,7 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
     valid = jnp.asarray(sensor.table.any_valid)
 
     def valid_of(view: View, params: Params):
-        if sensor.team is None:
-            return valid
-        return jnp.any(team.agent_reads(sensor.team, view, params)[2], axis=-1)
+        return sensor.valid_actions(view.agent, view.pos, params)
 
     return Parts(
         sensor.table, model.posterior, expected, belief_var, sensor.distances, valid, sensor,

@@ -58,10 +58,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from nats_jax import reward
-from nats_jax.sensing import Sensor, pyramid, team
+from nats_jax.sensing import Sensor
 from nats_jax.types import Params, Policy, Spec, View, policy
 
 ERR = 0.05  # declare a target when its posterior exceeds 1 - ERR
@@ -130,20 +129,13 @@ def info_gain(p1, lam, sigma):
 
 
 def make(spec: Spec, sensor: Sensor) -> Policy:
-    table, grid = sensor.table, sensor.grid
-    # The view's mass ignores bands: sum pi over the valid cells (a one-band table).
-    view_mass = pyramid.view_sum(grid, table._replace(band=np.zeros_like(table.band)), 1)
-    valid = jnp.asarray(table.any_valid)
-
+    table = sensor.table
     belief_var = sensor.belief_var
 
     def decide(key, view: View, post, params: Params):
-        if sensor.team is not None:  # the agent's own views (model §13)
-            c, _, ok = team.agent_reads(sensor.team, view, params)
-            pi = jnp.append(post[1], 0.0)[jnp.where(ok, c, grid.M)]
-            mass, act = reward.fixed_sum(jnp.where(ok, pi, 0.0)), jnp.any(ok, axis=-1)
-        else:
-            mass, act = view_mass(post[1][:, None]), valid
+        # The view's mass ignores bands: pi summed over the agent's candidates' cells.
+        mass = sensor.candidate_sum(post[1], view.agent, view.pos, params)
+        act = sensor.valid_actions(view.agent, view.pos, params)
         ig = info_gain(mass, params.mu_s, jnp.sqrt(params.sigma2))
         return reward.argmax_first(jnp.where(act, ig, -jnp.inf))
 

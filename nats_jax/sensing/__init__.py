@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nats_jax import reward
 from nats_jax.checks import module_make
 from nats_jax.world import ActionTable, Grid
 
@@ -114,6 +115,17 @@ class Sensor(NamedTuple):
     reading's statistics are added under (`BeliefModel.add`: the cell for one-hot
     readings, M for an invalid slot). A reading of band b enters the statistics with
     weight 1 / var[b], var a policy's `belief_var(params)`.
+
+    Per agent. The loop and the policies ask every sensor by agent and position, with
+    the methods below (`reading`, `candidates`, `valid_actions`, `expected_error`,
+    `candidate_sum`, `uniform_action`, `time_per_metre`). A sensor whose agents differ
+    (model §13's teams; any user's sensor) supplies up to three hooks: `agent_read`,
+    its agents' readings with their own variances; `agent_candidates`, each agent's
+    candidate actions where it stands (per-cell statistics, a posterior (mu, var,
+    gamma) as `pyramid.cells_model`'s); `agent_pace`, its agents' travel time per
+    metre. Without them (the built-in pyramid and region, examples/disc_sensor.py)
+    every agent reads `measure` with the belief's band variances, its candidates are
+    the table's, and travels at `sim.speed`.
     """
 
     name: str  # the module that made it (for messages; the loop never tests it)
@@ -130,8 +142,86 @@ class Sensor(NamedTuple):
     render: Callable | None = None  # (action) -> bool (M,) the cells an action senses
     on_table: Callable | None = None  # (ActionTable) -> Sensor: the same model over another
     #                                   table of one-hot views (a policy's own table)
-    team: Any = None  # a team's per-agent readings (`nats_jax.sensing.team.Team`, model
-    #                   §13): the loop and the policies then read by agent and position
+    agent_read: Callable | None = None  # (key, beta, a, params, agent, pos) -> (cells (Q,),
+    #   var (Q,), valid (Q,), y (Q,)): `agent`'s reading of action a standing at cell pos,
+    #   each slot with its own variance; None: `measure`, the belief's band variances
+    agent_candidates: Callable | None = None  # (agent, pos, params) -> (cells, var, valid)
+    #   (A, Q): the actions as `agent` reads them from cell pos (per-cell statistics);
+    #   None: the table's, the same for every agent and position
+    agent_pace: Callable | None = None  # (agent, params) -> () travel time per metre of
+    #   `agent` (model §6); None: params.inv_speed for every agent
+
+    # ---- per agent: what the loop and the policies call (hooks or the table's) ----
+    def reading(self, key, beta, a, params, agent, pos, var):
+        """`agent`'s reading of action a under beta standing at cell pos, as a belief
+        weighs it: (cells (Q,), w (Q,), y (Q,)), w = 1/variance on valid slots (the
+        reading's own variance, `agent_read`, else var[band], var (B,) the belief's
+        band variances) and y after model §13's detector (readings at most
+        noise.detect_threshold read 0). The loop's completions and CAST's imagined
+        steps read with it."""
+        if self.agent_read is None:
+            cells, band, valid, y = self.measure(key, beta, a, params)
+            s = var[band]
+        else:
+            cells, s, valid, y = self.agent_read(key, beta, a, params, agent, pos)
+        w = jnp.where(valid, 1.0 / s, 0.0)
+        return cells, w, jnp.where(y <= params.detect_threshold, 0.0, y)
+
+    def candidates(self, agent, pos, params, var):
+        """(cells, var, valid) (A, Q): the actions as `agent` reads them from cell pos
+        (`agent_candidates`; else the table's slots with variances var[band])."""
+        if self.agent_candidates is None:
+            tab = self.table
+            return jnp.asarray(tab.cells), var[jnp.asarray(tab.band)], jnp.asarray(tab.valid)
+        return self.agent_candidates(agent, pos, params)
+
+    def valid_actions(self, agent, pos, params):
+        """bool (A,): the actions `agent` may take standing at cell pos."""
+        if self.agent_candidates is None:
+            return jnp.asarray(self.table.any_valid)
+        return jnp.any(self.agent_candidates(agent, pos, params)[2], axis=-1)
+
+    def expected_error(self, bt, post, stats, var, agent, pos, params):
+        """(A,) model §4 / 11's L(a) of `agent`'s candidates at cell pos under the
+        Thompson sample bt: the belief model's (`BeliefModel.expected_error`, band
+        variances var (B,)), or over `agent_candidates`' slots with their own variances
+        (`candidate_error`)."""
+        if self.agent_candidates is None:
+            return self.model.expected_error(bt, post, stats, var)
+        c, s, ok = self.agent_candidates(agent, pos, params)
+        return candidate_error(bt, post, stats, c, s, ok)
+
+    def candidate_sum(self, x, agent, pos, params):
+        """(A,): the sum of x (M,) over the valid slots' cells of each of `agent`'s
+        candidates at cell pos (the table's: `view_sum`, the pyramid's stencil; else a
+        gather over `agent_candidates`' slots, `reward.fixed_sum`)."""
+        if self.agent_candidates is None:
+            tab = self.table
+            return view_sum(self.grid, tab._replace(band=np.zeros_like(tab.band)), 1)(x[:, None])
+        c, _, ok = self.agent_candidates(agent, pos, params)
+        got = jnp.append(x, jnp.zeros((), x.dtype))[jnp.where(ok, c, self.grid.M)]
+        return reward.fixed_sum(jnp.where(ok, got, 0.0))
+
+    def uniform_action(self, key, agent, pos, params):
+        """int32 (): a uniform draw among `agent`'s valid actions at cell pos. The
+        table's: one uniform index into the list of its valid actions
+        (`jax.random.randint`); per-agent candidates: the first maximum of a uniform per
+        valid action."""
+        if self.agent_candidates is None:
+            valid = np.flatnonzero(self.table.any_valid)
+            # A table without valid actions is refused at validation; shapes kept legal.
+            choices = jnp.asarray((valid if valid.size else np.zeros(1)).astype(np.int32))
+            return choices[jax.random.randint(key, (), 0, choices.shape[0])]
+        ok = self.valid_actions(agent, pos, params)
+        u = jax.random.uniform(key, ok.shape)
+        return reward.argmax_first(jnp.where(ok, u, -1.0))
+
+    def time_per_metre(self, agent, params):
+        """(): `agent`'s travel time per metre (model §6; `agent_pace`, else
+        params.inv_speed)."""
+        if self.agent_pace is None:
+            return params.inv_speed
+        return self.agent_pace(agent, params)
 
 
 class SensorError(ValueError):
@@ -169,6 +259,11 @@ def load(spec, grid: Grid, visibility=None) -> Sensor:
         raise SensorError(
             f"sensor module {name!r}: make(spec, grid, visibility) returned "
             f"{type(sensor).__name__}, not a nats_jax.sensing.Sensor"
+        )
+    if sensor.agent_candidates is not None and sensor.model.stats != "cells":
+        raise SensorError(
+            f"sensor module {name!r}: agent_candidates needs per-cell statistics "
+            f"(model.stats 'cells'), not {sensor.model.stats!r}"
         )
     return sensor
 
@@ -315,6 +410,40 @@ def scatter(M, cells, vals):
     return jnp.zeros(M + 1, vals.dtype).at[cells.reshape(-1)].add(vals.reshape(-1))[:M]
 
 
+def gather_sum(table: ActionTable):
+    """f(tab (M, B)) -> (A,): sum over each action's valid slots of tab[cell, band], by a
+    gather over the (A, Q) slots (any one-hot table; slower than the pyramid stencil)."""
+    cells = jnp.asarray(np.where(table.valid, table.cells, 0))
+    band, valid = jnp.asarray(table.band), jnp.asarray(table.valid)
+
+    def view_sum(tab):
+        return jnp.sum(jnp.where(valid, tab[cells, band], 0.0), axis=-1)
+
+    return view_sum
+
+
+def view_sum(grid: Grid, table: ActionTable, n_bands: int):
+    """f(tab (M, B)) -> (A,): the sum over each action's valid slots of tab[cell, band]:
+    the stencil of `reward.make_view_sum` for the pyramid views, else `gather_sum`."""
+    try:
+        return reward.make_view_sum(table, grid, n_bands)
+    except ValueError:  # not the 4 M pyramid views
+        return gather_sum(table)
+
+
+def candidate_error(bt, post, stats, cells, var, valid):
+    """model §4's L (A,) of actions whose valid slots read cells (A, Q) with variances
+    var (A, Q) (one-hot readings, per-cell statistics, Gamma = post[2] fixed):
+    sum_m cur_m + sum_q delta[c_q, s_q]."""
+    gamma = post[2]
+    P = 1.0 / gamma + stats.prec
+    pad = lambda x, v: jnp.append(x, jnp.asarray(v, x.dtype))  # noqa: E731 - cell M
+    c = jnp.where(valid, cells, bt.shape[0])
+    d = reward._delta(pad(bt, 0.0)[c], pad(stats.hy, 0.0)[c], pad(P, 1.0)[c], var)
+    total = reward.current_error(bt, stats.prec, stats.hy, gamma)
+    return total + reward.fixed_sum(jnp.where(valid, d, 0.0))
+
+
 __all__ = [
     "BUILTIN",
     "BeliefModel",
@@ -324,8 +453,11 @@ __all__ = [
     "RowStats",
     "Sensor",
     "SensorError",
+    "candidate_error",
     "check_sensor",
+    "gather_sum",
     "load",
     "require",
     "scatter",
+    "view_sum",
 ]

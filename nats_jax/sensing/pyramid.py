@@ -20,7 +20,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import reward, sbl
-from nats_jax.sensing import BeliefModel, CellStats, Hints, History, Sensor, scatter
+from nats_jax.sensing import (  # noqa: F401 - gather_sum, view_sum: their names here too
+    BeliefModel,
+    CellStats,
+    Hints,
+    History,
+    Sensor,
+    gather_sum,
+    scatter,
+    view_sum,
+)
 from nats_jax.world import (
     N_BANDS,
     ActionTable,
@@ -55,27 +64,6 @@ def table_distances(grid: Grid, table: ActionTable):
         return jnp.sqrt((x[at] - x[pos]) ** 2 + (y[at] - y[pos]) ** 2)
 
     return dist
-
-
-def gather_sum(table: ActionTable):
-    """f(tab (M, B)) -> (A,): sum over each action's valid slots of tab[cell, band], by a
-    gather over the (A, Q) slots (any one-hot table; slower than the pyramid stencil)."""
-    cells = jnp.asarray(np.where(table.valid, table.cells, 0))
-    band, valid = jnp.asarray(table.band), jnp.asarray(table.valid)
-
-    def view_sum(tab):
-        return jnp.sum(jnp.where(valid, tab[cells, band], 0.0), axis=-1)
-
-    return view_sum
-
-
-def view_sum(grid: Grid, table: ActionTable, n_bands: int):
-    """f(tab (M, B)) -> (A,): the sum over each action's valid slots of tab[cell, band]:
-    the stencil of `reward.make_view_sum` for the pyramid views, else `gather_sum`."""
-    try:
-        return reward.make_view_sum(table, grid, n_bands)
-    except ValueError:  # not the 4 M pyramid views
-        return gather_sum(table)
 
 
 def cells_model(

@@ -15,46 +15,32 @@ what an agent reads on arriving (`Team.read`, by kind and position):
   `team.aerial_range` cells (Chebyshev) are invalid. The lines are a static table
   over the relative offsets, so a reading is a gather.
 
-Readings carry their variance: the loop weighs a reading of agent j by
-1 / (c_j * variance) (`simulate.Simulator._measure`), so the statistics stay per-cell
-sums of 1/s and y/s and the belief is the SBL of model §3 (`pyramid.cells_model`'s
-posterior and draw). NATS's expected error of an agent's candidates is model §4's
-per-cell sum over its slots with their own variances (`expected_error`), evaluated on
-the agent's (A, Q) reads. A team's history rows hold cells that depend on the
-position (aerial lines), so the history-read belief (latency > 0) is refused by
-`validate`; communication off is p_drop = 1 ("received" sums).
+A team is an ordinary sensor with its own per-agent hooks (`nats_jax.sensing.Sensor`):
+`agent_read`, agent j's reading by its kind and position, each slot with its variance
+times c_j, so the loop weighs it by 1 / (c_j * variance) (`Sensor.reading`) and the
+statistics stay per-cell sums of 1/s and y/s, the belief the SBL of model §3
+(`pyramid.cells_model`'s posterior and draw); `agent_candidates`, its (A, Q) reads of
+every action, on which NATS's expected error is model §4's per-cell sum over the slots
+with their own variances (`sensing.candidate_error`) and the valid actions those with
+a valid slot; `agent_pace`, inv_speed / v_j. A team's history rows hold cells that
+depend on the position (aerial lines), so the history-read belief (latency > 0) is
+refused by `validate`; communication off is p_drop = 1 ("received" sums).
 
 Built when `spec.team` is set (`sensing.load`): `make(spec, grid, visibility)`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax import reward
 from nats_jax.sensing import Sensor, pyramid
 from nats_jax.world import ActionTable, Grid, noise_one_sided, observe
 
 KINDS = ("ground", "aerial")
 GROUND_SCALE = (0.2, 1.0, 4.0, 9.0)  # variance / sigma2 at Chebyshev distance d = 0..3
 AERIAL_SCALE = 8.0  # aerial readings: variance 8 sigma2
-
-
-class Team(NamedTuple):
-    """The per-agent side of a team sensor (`Sensor.team`)."""
-
-    kind: jax.Array  # int32 (J,) index into `kinds` per agent slot
-    kinds: tuple  # the kinds present, in index order
-    scale: jax.Array  # (J,) noise scale c_j
-    speed: jax.Array  # (J,) speed multiplier v_j
-    read: Callable  # (kind, pos, a, params) -> (cells (Q,), var (Q,), valid (Q,)): the
-    #                 reading of action a by an agent of `kind` at cell pos (var of c = 1)
-    reads: Callable  # (kind, pos, params) -> (cells, var, valid) (A, Q): every action's
 
 
 def ground_slots(grid: Grid, fraction=None, visible_fraction: float = 0.5, R: int = 3):
@@ -121,18 +107,6 @@ def aerial_lines(grid: Grid, R: int | None = None):
     return DL, DH, V
 
 
-def expected_error(bt, post, stats, cells, var, valid):
-    """model §4's L (A,) of actions whose valid slots read cells (A, Q) with variances
-    var (A, Q) (one-hot readings, Gamma fixed): sum_m cur_m + sum_q delta[c_q, s_q]."""
-    gamma = post[2]
-    P = 1.0 / gamma + stats.prec
-    pad = lambda x, v: jnp.append(x, jnp.asarray(v, x.dtype))  # noqa: E731 - cell M
-    c = jnp.where(valid, cells, bt.shape[0])
-    d = reward._delta(pad(bt, 0.0)[c], pad(stats.hy, 0.0)[c], pad(P, 1.0)[c], var)
-    total = reward.current_error(bt, stats.prec, stats.hy, gamma)
-    return total + reward.fixed_sum(jnp.where(valid, d, 0.0))
-
-
 def make(spec, grid: Grid, visibility=None) -> Sensor:
     """The team sensor of `spec.team` on `grid` (terrain: `spec.terrain`'s visibility
     fraction, model §13's v; `visibility`, the thresholded matrix, is not needed)."""
@@ -177,14 +151,24 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         return jax.vmap(lambda a: read(kind, pos, a, params))(jnp.arange(M))
 
     kind = jnp.asarray([kinds.index(k) for k in ts.kinds], jnp.int32)
-    team = Team(
-        kind=kind,
-        kinds=kinds,
-        scale=jnp.asarray(ts.scales),
-        speed=jnp.asarray(ts.speeds),
-        read=read,
-        reads=reads,
-    )
+    scale, speed = jnp.asarray(ts.scales), jnp.asarray(ts.speeds)
+
+    def agent_read(key, beta, a, params, agent, pos):
+        """Agent `agent`'s reading (its kind, at cell pos, its noise scale c_j)."""
+        c, var, ok = read(kind[agent], pos, a, params)
+        var = var * scale[agent].astype(var.dtype)
+        one_sided = noise_one_sided(spec.one_sided, params)
+        return c, var, ok, observe(key, beta, c, ok, var, params.mu_s, one_sided)
+
+    def agent_candidates(agent, pos, params):
+        """(cells, var, valid) (A, Q) of every action of `agent` (its kind, at cell pos,
+        its noise scale)."""
+        c, var, ok = reads(kind[agent], pos, params)
+        return c, var * scale[agent].astype(var.dtype), ok
+
+    def agent_pace(agent, params):
+        return params.inv_speed / speed[agent]
+
     # The static table: actions are cells (pos = a); its slots are the ground view
     # (what `render` and the checks read; every cell can be stood on or flown to).
     cells0 = np.asarray(gc)
@@ -232,46 +216,8 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         model=model,
         point=point,
         render=render,
-        team=team,
+        agent_read=agent_read,
+        agent_candidates=agent_candidates,
+        agent_pace=agent_pace,
     )
     return sensor
-
-
-def measure(team: Team, key, beta, a, params, agent, pos, one_sided: bool | None):
-    """The reading of agent `agent` (of its kind, at cell pos) taking action a:
-    (cells (Q,), var (Q,) with its noise scale, valid (Q,), y (Q,)); one_sided None: the
-    cell's traced noise model (`world.noise_one_sided`)."""
-    c, var, ok = team.read(team.kind[agent], pos, a, params)
-    var = var * team.scale[agent].astype(var.dtype)
-    one_sided = noise_one_sided(one_sided, params)
-    return c, var, ok, observe(key, beta, c, ok, var, params.mu_s, one_sided)
-
-
-def reading(sensor: Sensor, belief_var, key, beta, a, params, agent, pos, one_sided):
-    """Agent `agent`'s reading of action a under beta (standing at cell pos), as a belief
-    weighs it: (cells (Q,), w (Q,), y (Q,)), w = 1/variance on valid slots (a team
-    agent's reading carries its own variance; a sensor's, the belief's band variance
-    `belief_var(params)[band]`) and y after model §13's detector (readings at most
-    noise.detect_threshold read 0). The simulator's completions and CAST's imagined
-    steps read with it."""
-    if sensor.team is None:
-        cells, band, valid, y = sensor.measure(key, beta, a, params)
-        w = jnp.where(valid, 1.0 / belief_var(params)[band], 0.0)
-    else:
-        cells, var, valid, y = measure(sensor.team, key, beta, a, params, agent, pos, one_sided)
-        w = jnp.where(valid, 1.0 / var, 0.0)
-    return cells, w, jnp.where(y <= params.detect_threshold, 0.0, y)
-
-
-def time_per_metre(sensor: Sensor, agent, params):
-    """(): travel time per metre of `agent` (model §6; a team agent's speed multiple)."""
-    if sensor.team is None:
-        return params.inv_speed
-    return params.inv_speed / sensor.team.speed[agent]
-
-
-def agent_reads(team: Team, view, params):
-    """(cells, var, valid) (A, Q) of the deciding agent's candidate actions (its kind,
-    its position, its noise scale)."""
-    c, var, ok = team.reads(team.kind[view.agent], view.pos, params)
-    return c, var * team.scale[view.agent].astype(var.dtype), ok
