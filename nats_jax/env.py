@@ -261,8 +261,10 @@ def _observer(sim: Simulator, T: int):
 
 def _sampler(sim: Simulator):
     def sample(key, obs: Observation):
-        """A uniform draw among the observation's valid actions (`random_action`)."""
-        return random_action(key, obs.valid)
+        """A uniform draw among the observation's valid actions: the sensor's
+        (`Sensor.uniform_action`: one listed draw where every agent has the table's
+        actions), else `random_action`."""
+        return sim.sensor.uniform_action(key, obs.valid, random_action)
 
     return sample
 

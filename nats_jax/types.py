@@ -214,8 +214,8 @@ class Policy(NamedTuple):
     #   applied by the simulator before each update and decision (None: static belief)
     label: str | None = None  # its name in figures (None: the policy's name)
     color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
-    teams: bool = False  # it reads a team's per-agent readings (Sensor.team, model §13);
-    #                      a built-in without it is refused with a team
+    teams: bool = False  # it reads the per-agent readings of a team (the Sensor methods by
+    #                      agent, model §13); a built-in without it is refused with a team
 
 
 def policy(

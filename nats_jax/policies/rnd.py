@@ -22,7 +22,8 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     model = sensor.model
 
     def decide(key, view: View, post, params: Params):
-        return sensor.uniform_action(key, view.agent, view.pos, params)
+        valid = sensor.valid_actions(view.agent, view.pos, params)
+        return sensor.uniform_action(key, valid)
 
     def estimate(post, params: Params):
         return sbl.support_estimate(model.mean(post))

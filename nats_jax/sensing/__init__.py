@@ -202,19 +202,21 @@ class Sensor(NamedTuple):
         got = jnp.append(x, jnp.zeros((), x.dtype))[jnp.where(ok, c, self.grid.M)]
         return reward.fixed_sum(jnp.where(ok, got, 0.0))
 
-    def uniform_action(self, key, agent, pos, params):
-        """int32 (): a uniform draw among `agent`'s valid actions at cell pos. The
-        table's: one uniform index into the list of its valid actions
-        (`jax.random.randint`); per-agent candidates: the first maximum of a uniform per
-        valid action."""
+    def uniform_action(self, key, valid, draw=None):
+        """int32 (): a uniform draw among an agent's valid actions, valid (A,) its
+        `valid_actions`. The table's (the same for every agent): one uniform index
+        into the list of its valid actions (`jax.random.randint`; valid is that list's
+        mask); per-agent candidates: draw(key, valid), by default the first maximum of
+        a uniform per valid action."""
         if self.agent_candidates is None:
-            valid = np.flatnonzero(self.table.any_valid)
+            ok = np.flatnonzero(self.table.any_valid)
             # A table without valid actions is refused at validation; shapes kept legal.
-            choices = jnp.asarray((valid if valid.size else np.zeros(1)).astype(np.int32))
+            choices = jnp.asarray((ok if ok.size else np.zeros(1)).astype(np.int32))
             return choices[jax.random.randint(key, (), 0, choices.shape[0])]
-        ok = self.valid_actions(agent, pos, params)
-        u = jax.random.uniform(key, ok.shape)
-        return reward.argmax_first(jnp.where(ok, u, -1.0))
+        if draw is not None:
+            return draw(key, valid)
+        u = jax.random.uniform(key, valid.shape)
+        return reward.argmax_first(jnp.where(valid, u, -1.0))
 
     def time_per_metre(self, agent, params):
         """(): `agent`'s travel time per metre (model §6; `agent_pace`, else
