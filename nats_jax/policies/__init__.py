@@ -7,9 +7,13 @@ other importable module that exposes a `make` is an external policy:
 What a policy needs and how it shows are fields of the Policy its `make` returns,
 declared there once (`needs`, `clip`, `static_noise_model`, `teams`, `label`, `color`; see
 `nats_jax.types.Policy`): a policy whose belief reads per-cell sums says
-`needs="cells"` (BinTS, RSI, nats_exact) and `sensing.require` refuses it with any
+`needs="cells"` (BinTS, RSI, nats_exact) and `check_needs` refuses it with any
 other sensor, in one line. Code that has no cell's policy at hand (the figures, a
 sweep's batching) reads them from `declared`.
+
+A run's policy comes from `build`: the spec's sensor loaded once (`sensing.load`), the
+policy built on it (`make_policy(spec, sensor)`), its needs checked once; the loop reads
+the sensor from the policy (`Policy.sensor`).
 """
 
 from __future__ import annotations
