@@ -260,14 +260,11 @@ def _observer(sim: Simulator, T: int):
 
 
 def _sampler(sim: Simulator):
-    # Valid actions that do not depend on the agent (no team): listed once, one draw.
-    fixed = np.flatnonzero(np.asarray(sim.sensor.table.any_valid, bool)).astype(np.int32)
-
     def sample(key, obs: Observation):
-        """A uniform draw among the observation's valid actions."""
-        if sim.team is None and fixed.size:
-            return jnp.asarray(fixed)[jax.random.randint(key, (), 0, fixed.size)]
-        return random_action(key, obs.valid)
+        """A uniform draw among the observation's valid actions: the sensor's
+        (`Sensor.uniform_action`: one listed draw where every agent has the table's
+        actions), else `random_action`."""
+        return sim.sensor.uniform_action(key, obs.valid, random_action)
 
     return sample
 
