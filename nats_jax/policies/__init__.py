@@ -121,14 +121,13 @@ def check_needs(pol: Policy, spec: Spec):
 @functools.lru_cache(maxsize=64)
 def declared(spec: Spec) -> Policy:
     """The policy of `spec` (`make_policy` on the spec's sensor, on its own grid and
-    terrain), built
-    once per spec, for what it declares of itself (`Policy.needs`, `clip`,
-    `static_noise_model`, `teams`, `label`, `color`) where no cell's policy is at hand: a
-    sweep's batching (`batch.plan`, before any program is built), the team check and the
-    figures (on
-    `Spec(policy=name)`). Building one is cheap (the sensor's tables and the policy's
-    closures, no compile), so the declarations live only on the Policy, beside the code
-    they describe, and are read nowhere else. PolicyError / SensorError as make_policy."""
+    terrain), built once per spec, for what it declares of itself (`Policy.needs`,
+    `clip`, `static_noise_model`, `teams`, `label`, `color`) where no cell's policy is at
+    hand: a sweep's batching (`batch.plan`, before any program is built), the team check
+    and the figures (on `Spec(policy=name)`). Building one is cheap (the sensor's tables
+    and the policy's closures, no compile), so the declarations live only on the Policy,
+    beside the code they describe, and are read nowhere else. PolicyError / SensorError
+    as make_policy."""
     from nats_jax.world import make_grid
 
     visibility = None
