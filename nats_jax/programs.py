@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nats_jax.policies import declared
 from nats_jax.sensing import Hints
 from nats_jax.simulate import Env, make, n_steps, trial_keys
 from nats_jax.types import Params, Spec
@@ -112,13 +113,10 @@ def chunk_length(n: int, pieces: int = 8) -> int:
 
 
 def hints(spec: Spec) -> Hints:
-    """The hints of the spec's sensor (`nats_jax.sensing.Hints`), built once per spec."""
-    if spec not in _HINTS:
-        _HINTS[spec] = make(spec).sensor.hints
-    return _HINTS[spec]
-
-
-_HINTS: dict = {}
+    """The hints of the spec's sensor (`nats_jax.sensing.Hints`: plain values), read off
+    the spec's declared policy (`policies.declared`, built once per spec) rather than a
+    loop of their own."""
+    return declared(spec).sensor.hints
 
 
 def chunk_steps(spec: Spec) -> int:
