@@ -74,10 +74,28 @@ def _same_as_closed_loop(spec, params, trials=3):
 
 
 POLICIES = ["bints", "ig", "nats", "nats_exact", "nats_flat", "point", "rnd", "rsi", "star"]
+# Both modes run one code path (`Simulator.advance`; they differ only in which
+# completions a step takes and who then decides), and no policy knows the mode: nats and
+# rnd run in both, every other policy in one, alternating. NATS_JAX_FULL=1 runs the
+# other mode of each too (each case compiles two programs, ~30 s on 2 cores).
+FULL = os.environ.get("NATS_JAX_FULL") == "1"
+_OTHER = pytest.mark.skipif(not FULL, reason="the policy's other mode: NATS_JAX_FULL=1 runs it")
 
 
-@pytest.mark.parametrize("mode", ["async", "sync"])
-@pytest.mark.parametrize("name", POLICIES)
+def _cases(names, both=("nats", "rnd"), marks=None):
+    """(name, mode) cases: `both` in each mode, the others alternating (the other mode
+    under NATS_JAX_FULL=1); marks: extra marks per name."""
+    out = []
+    for i, name in enumerate(names):
+        for j, mode in enumerate(("async", "sync")):
+            m = list((marks or {}).get(name, ()))
+            if name not in both and j != i % 2:
+                m.append(_OTHER)
+            out.append(pytest.param(name, mode, marks=m, id=f"{name}-{mode}"))
+    return out
+
+
+@pytest.mark.parametrize(("name", "mode"), _cases(POLICIES))
 def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
     """Every built-in policy, async with latency and drops, sync with drops (sync waits
     for the round's data, so latency only shifts its times: also on)."""
@@ -93,15 +111,15 @@ def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
 _REGION_NATS = pytest.mark.xfail(strict=True, reason="dense float32 posterior bits differ")
 
 
-@pytest.mark.parametrize("mode", ["async", "sync"])
-@pytest.mark.parametrize("name", [pytest.param("nats", marks=_REGION_NATS), "rnd", "ig", "point"])
+@pytest.mark.parametrize(
+    ("name", "mode"), _cases(["nats", "rnd", "ig", "point"], marks={"nats": [_REGION_NATS]})
+)
 def test_policy_loop_is_the_closed_loop_region(name, mode):
     spec = Spec(n1=6, n2=6, J=2, T=10, policy=name, mode=mode, sensing="region", one_sided=False)
     _same_as_closed_loop(spec, make_params(k=2, p_drop=0.3, **REGION))
 
 
-@pytest.mark.parametrize("mode", ["async", "sync"])
-@pytest.mark.parametrize("name", ["nats", "rnd", "star"])
+@pytest.mark.parametrize(("name", "mode"), _cases(["nats", "rnd", "star"], both=("nats",)))
 def test_policy_loop_is_the_closed_loop_team(name, mode):
     spec, params = _team(mode)
     spec = Spec(**{**spec.__dict__, "policy": name})
