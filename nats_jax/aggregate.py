@@ -12,7 +12,9 @@ until located) and `budget` budget.csv (targets located by a travel budget); kin
 column per noise model. Cells that score the llr estimate (`estimate: llr`) are
 lines of their own (dashed) in every figure. Jobs must
 come from the same code version and agree on every setting that is not a cell
-coordinate, unless `--allow-mixed`.
+coordinate, unless `--allow-mixed`; with it, a setting that differs (a sweep over
+`cast.simulations`, say) is a column of its own, named by its key. Two jobs are one
+cell (refused: "appears twice") only where their whole configs agree.
 
 Multiruns draw no per-cell recovery.png (config key `figure`); `--cell-figures` draws
 it into every job folder that lacks one, from its results.npz.
@@ -61,7 +63,9 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 
 def _cell_value(v):
-    return "-".join(f"{x:g}" for x in v) if isinstance(v, list) else v
+    if not isinstance(v, list):
+        return v
+    return "-".join(f"{x:g}" if isinstance(x, (int, float)) else str(x) for x in v)
 
 
 def find_jobs(dirs: Iterable[str]) -> list[str]:
@@ -164,9 +168,13 @@ def load_jobs(
     if not jobs:
         raise AggregateError(f"no job results (summary.json + results.npz) under {list(dirs)}")
 
+    # A cell's identity is its whole result config (every key but the report-only ones:
+    # its coordinates and `rest`), so two jobs are one cell only where a rerun would take
+    # one for the other (store.result_identity), whatever key a sweep varies.
     seen = {}
     for job in jobs:
-        key = tuple(job["cell"].values())
+        rest = {k: v for k, v in job["rest"].items() if k != "code version"}
+        key = json.dumps([job["cell"], rest], sort_keys=True, default=str)
         if key in seen:
             raise AggregateError(f"cell {job['cell']} appears twice: {seen[key]} and {job['path']}")
         seen[key] = job["path"]
@@ -192,6 +200,15 @@ def load_jobs(
                     f"jobs differ in settings that are not cell coordinates "
                     f"({shown}); pass --allow-mixed to aggregate anyway"
                 )
+    # A key outside the columns that differs between the jobs (a sweep over
+    # cast.simulations, say) is a column of its own, named by the key, so that the
+    # tables tell the cells apart.
+    keys = sorted({k for job in jobs for k in job["rest"]} - {"code version"})
+    for k in keys:
+        values = [json.dumps(job["rest"].get(k), sort_keys=True, default=str) for job in jobs]
+        if len(set(values)) > 1:
+            for job in jobs:
+                job["cell"][k] = _cell_value(job["rest"].get(k))
     return jobs
 
 
@@ -338,7 +355,8 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
     in time units T/J). Refuses (AggregateError) a pair whose seeds, trial counts or T
     differ: then trial i of the two is not the same world."""
     sides = [_side(x) for x in (a, b)]
-    chosen = {"policy"} | {c for _, sel in sides for c in sel}
+    # seed and trials (columns where they differ) are checked below, not paired on.
+    chosen = {"policy", "seed", "trials"} | {c for _, sel in sides for c in sel}
     by: dict = {}
     for job in jobs:
         coords = tuple((k, v) for k, v in job["cell"].items() if k not in chosen)

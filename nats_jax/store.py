@@ -105,11 +105,15 @@ def save_summary(folder: str, summary: dict):
 
 
 def check_digest(folder: str, summary: dict) -> str | None:
-    """Why a result's parts disagree (its recorded digest is not theirs), or None; a
-    summary from before digests were recorded has none and passes."""
+    """Why a result's parts are not trusted, or None: no recorded digest (a summary
+    written before digests were recorded, or with them removed: `redigest` accepts
+    such a result on purpose), or one that is not theirs."""
     want = summary.get(DIGEST)
-    if want is None:
-        return None
+    if not isinstance(want, str):
+        return (
+            f"{SUMMARY} has no digest of its {RESULTS} (written by an older version, or "
+            f"edited); `python -m nats_jax.store --redigest FOLDER` accepts it on purpose"
+        )
     try:
         got = digest(folder, summary)
     except OSError as e:
@@ -120,6 +124,27 @@ def check_digest(folder: str, summary: dict) -> str | None:
             f"written (one was edited or replaced)"
         )
     return None
+
+
+def redigest(folder: str) -> str:
+    """Records the digest of a result written without one (by a version before digests,
+    see `check_digest`), after checking that its files are otherwise complete
+    (`load_result`); one line saying what was done. A result whose recorded digest is
+    not its own is left as it is (IncompleteResult: recompute it instead)."""
+    try:
+        with open(os.path.join(folder, SUMMARY)) as f:
+            summary = json.load(f)
+    except (OSError, ValueError) as e:
+        why = f"{SUMMARY} is unreadable ({type(e).__name__}: {e})"
+        raise IncompleteResult(f"{folder}: {why}") from None
+    if not isinstance(summary, dict):
+        raise IncompleteResult(f"{folder}: {SUMMARY} is not a JSON object")
+    if isinstance(summary.get(DIGEST), str):
+        load_result(folder)  # its own digest, or IncompleteResult naming the disagreement
+        return f"{folder}: has its digest already"
+    load_result(folder, digests=False)
+    save_summary(folder, {k: v for k, v in summary.items() if k != DIGEST})
+    return f"{folder}: digest recorded"
 
 
 def _plain(x):
@@ -239,11 +264,12 @@ class IncompleteResult(ValueError):
     """A folder whose result is partial or unreadable; str() is one line naming it."""
 
 
-def load_result(folder: str) -> dict:
+def load_result(folder: str, digests: bool = True) -> dict:
     """The summary of the result in `folder` after checking that every file it promises
     is there and loads: summary.json parses, results.npz holds every array with the
-    shape of the summary's cell, the picture (and the noise-fit picture of fitted noise)
-    exists. Raises IncompleteResult otherwise."""
+    shape of the summary's cell, the digest binds them (`check_digest`; not checked
+    with digests=False, for `redigest`), the picture (and the noise-fit picture of
+    fitted noise) exists. Raises IncompleteResult otherwise."""
 
     def bad(why):
         return IncompleteResult(f"{folder}: {why}")
@@ -282,7 +308,7 @@ def load_result(folder: str) -> dict:
         raise
     except Exception as e:  # zip, zlib, pickle and OS errors alike: the file is bad
         raise bad(f"{RESULTS} is unreadable ({type(e).__name__}: {e})") from None
-    why = check_digest(folder, summary)
+    why = check_digest(folder, summary) if digests else None
     if why is not None:
         raise bad(why)
     pictures = summary.get("pictures")  # the pictures drawn (config key `figure`)
@@ -375,3 +401,33 @@ def unlock(folder: str):
     if held[1] == 0:
         del _HELD[os.path.abspath(folder)]
         os.close(held[0])
+
+
+def main(argv: list[str] | None = None):
+    """`python -m nats_jax.store --redigest DIR [DIR ...]`: accepts on purpose the results
+    under DIR written without digests (`redigest`), one line per result folder; exit 1
+    if any could not be accepted (its line says why)."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m nats_jax.store", description=main.__doc__)
+    ap.add_argument("--redigest", nargs="+", metavar="DIR", required=True)
+    args = ap.parse_args(argv)
+    failed = 0
+    for top in args.redigest:
+        if not os.path.isdir(top):
+            ap.error(f"no such folder: {top}")
+        for root, subdirs, files in os.walk(top):
+            subdirs[:] = sorted(d for d in subdirs if d != ".hydra" and not d.startswith(TMP))
+            if SUMMARY not in files:
+                continue
+            try:
+                print(redigest(root))
+            except IncompleteResult as e:
+                print(f"not accepted: {e}", file=sys.stderr)
+                failed += 1
+    sys.exit(1 if failed else 0)
+
+
+if __name__ == "__main__":
+    main()

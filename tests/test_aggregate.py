@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from nats_jax import aggregate as agg
+from nats_jax import store
 
 
 def base_config(**cell):
@@ -40,14 +41,13 @@ def write_job(path, full, code="0.1.0+gabc", extra=None, **cell):
     os.makedirs(path, exist_ok=True)
     full = np.asarray(full, bool)
     cfg = base_config(**cell)
-    with open(os.path.join(path, "summary.json"), "w") as f:
-        json.dump({"config": cfg, "provenance": {"code": code}}, f)
     np.savez(
         os.path.join(path, "results.npz"),
         full_recovery=full,
         partial_recovery=full.astype(float) * 0.5 + 0.5,
         **(extra or {}),
     )
+    store.save_summary(str(path), {"config": cfg, "provenance": {"code": code}})
 
 
 FULL_A = [[0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1]]  # 3 trials, T = 6
@@ -146,8 +146,7 @@ def test_sensor_options_differ_only_within_one_sensor(tmp_path):
         with open(tmp_path / name / "summary.json") as f:
             summary = json.load(f)
         summary["config"]["sensing"] = sensing
-        with open(tmp_path / name / "summary.json", "w") as f:
-            json.dump(summary, f)
+        store.save_summary(str(tmp_path / name), summary)
 
     job("p", FULL_A, {"kind": "pyramid"})
     job("r", FULL_B, {"kind": "region", "sides": [1, 2, 4, 8], "shapes": "squares"})
@@ -243,3 +242,37 @@ def test_teams_are_cell_coordinates(tmp_path):
     write_job(tmp_path / "x", FULL_A, team=x, world={"targets": "stealthy"})
     with pytest.raises(agg.AggregateError, match="appears twice"):
         agg.aggregate([str(tmp_path)], str(tmp_path / "out2"), kind="curves")
+
+
+@pytest.mark.parametrize(
+    "key,values",
+    [
+        ("cast.simulations", (8, 16)),
+        ("cast.depth", (1, 3)),
+        ("world.max_steps", (3, 10)),
+        ("metrics.ospa_cutoff", (1.0, 3.0)),
+        ("sim.speed", (1.0, 2.0)),
+    ],
+)
+def test_a_sweep_over_any_key_is_cells_of_their_own(tmp_path, key, values):
+    """A multirun over cast.simulations (or cast.depth, world.max_steps,
+    metrics.ospa_cutoff, any key that is not a column) ran, then the aggregate refused it
+    ("cell ... appears twice", even with --allow-mixed). A cell's identity is its whole
+    config: the jobs are two cells, refused without --allow-mixed by naming the key, and
+    with it the key is a column of the tables."""
+    group, name = key.split(".")
+    for v, full in zip(values, (FULL_A, FULL_B)):
+        write_job(tmp_path / f"{name}{v}", full, **{group: {name: v}})
+    with pytest.raises(agg.AggregateError, match=f"not cell coordinates \\({key}: ") as e:
+        agg.load_jobs([str(tmp_path)])
+    assert "twice" not in str(e.value)
+    info = agg.aggregate([str(tmp_path)], str(tmp_path / "out"), allow_mixed=True)
+    assert info["jobs"] == 2
+    rows = agg.read_csv(str(tmp_path / "out" / "table.csv"))
+    for v, full in zip(values, (FULL_A, FULL_B)):
+        got = sorted((r for r in rows if r[key] == v), key=lambda r: r["T"])
+        np.testing.assert_allclose([r["mean"] for r in got], np.array(full, float).mean(0))
+    # the same config twice is still one cell twice
+    write_job(tmp_path / "again", FULL_A, **{group: {name: values[0]}})
+    with pytest.raises(agg.AggregateError, match="appears twice"):
+        agg.load_jobs([str(tmp_path)], allow_mixed=True)

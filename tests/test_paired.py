@@ -1,14 +1,13 @@
 """aggregate's paired comparison (trial i of two policies sees the same world) against
 a hand computation on a small table, and its refusal of cells that are not paired."""
 
-import json
 import os
 
 import numpy as np
 import pytest
 
 from nats_jax import aggregate as agg
-from nats_jax import metrics
+from nats_jax import metrics, store
 
 # full recovery (trials=4, T=3) of two policies on one cell, J = 2
 A = np.array([[0, 1, 1], [0, 0, 1], [1, 1, 1], [0, 0, 0]], bool)
@@ -25,9 +24,8 @@ def job(root, name, policy, full, seed=0, sigma2=0.005):
         "config": config,
         "provenance": {"code": "test"},
     }
-    with open(os.path.join(path, "summary.json"), "w") as f:
-        json.dump(summary, f)
     np.savez(os.path.join(path, "results.npz"), full_recovery=full, partial_recovery=full * 1.0)
+    store.save_summary(path, summary)
     return path
 
 

@@ -270,6 +270,14 @@ def wrong_shape(p):
     np.savez(p, **arrays)
 
 
+def _edit_summary(p, **fields):
+    """summary.json with `fields` set (a None: the field removed)."""
+    summary = json.loads(p.read_text())
+    for k, v in fields.items():
+        summary.pop(k, None) if v is None else summary.__setitem__(k, v)
+    p.write_text(json.dumps(summary))
+
+
 def missing_array(p):
     with np.load(p) as r:
         arrays = {k: v for k, v in r.items() if k != "travel"}
@@ -287,6 +295,8 @@ def missing_array(p):
         ("summary.json", lambda p: p.write_text('{"cell": '), "summary.json"),
         ("summary.json", os.unlink, "partial"),
         ("recovery.png", os.unlink, "recovery.png"),
+        ("summary.json", lambda p: _edit_summary(p, digest=None), "has no digest"),
+        ("summary.json", lambda p: _edit_summary(p, digest="0" * 64), "disagree with the digest"),
     ],
     ids=[
         "truncated npz",
@@ -297,6 +307,8 @@ def missing_array(p):
         "bad summary",
         "no summary",
         "no picture",
+        "no digest",
+        "another digest",
     ],
 )
 def test_incomplete_result_is_not_complete(result, tmp_path, name, spoil, why):
@@ -317,6 +329,36 @@ def test_resume_recomputes_a_truncated_result(result, tmp_path, sim, capsys):
     store.load_result(str(run))
     sim(*TINY, out=run)
     assert "skipped" in capsys.readouterr().out
+
+
+def test_result_without_digest_is_recomputed_or_accepted_on_purpose(result, tmp_path, sim, capsys):
+    """A summary.json whose digest was removed (or one written before digests) was
+    trusted by a rerun (skipped) and by the aggregate. Now a rerun computes the cell
+    again and the aggregate skips it by name; `python -m nats_jax.store --redigest`
+    accepts such a result on purpose, and refuses one whose digest is another's."""
+    run = copy_of(result, tmp_path)
+    _edit_summary(run / "summary.json", digest=None)
+    capsys.readouterr()
+    with pytest.raises(agg.AggregateError, match="no job results"):
+        agg.load_jobs([str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"skipped {run}: summary.json has no digest" in err[0]
+    sim(*TINY, out=run)
+    assert "skipped" not in capsys.readouterr().out
+    assert store.load_result(str(run))["digest"]
+
+    old = copy_of(result, tmp_path / "old")
+    _edit_summary(old / "summary.json", digest=None)
+    forged = copy_of(result, tmp_path / "forged")
+    _edit_summary(forged / "summary.json", digest="0" * 64)
+    with pytest.raises(SystemExit) as e:
+        store.main(["--redigest", str(tmp_path / "old"), str(tmp_path / "forged")])
+    assert e.value.code == 1
+    out, err = capsys.readouterr()
+    assert out.strip() == f"{old}: digest recorded"
+    assert err.count("\n") == 1 and f"not accepted: {forged}: " in err and "disagree" in err
+    assert store.load_result(str(old))["digest"]  # checked against its files
+    assert len(agg.load_jobs([str(tmp_path / "old")])) == 1
 
 
 def test_file_modes_follow_the_umask(tmp_path):
