@@ -55,10 +55,12 @@ def step_law(mean, cap: int):
 
 def step_counts(key, n_cells: int, mean, cap: int):
     """int32 (n_cells,) iid min(Poisson(mean), cap) by inverting the CDF of `step_law`
-    (mean 0: all 0)."""
+    (mean 0: all 0): the number of CDF values <= u, found by bisection (the CDF is a
+    cumulative sum of probabilities >= 0, so it never decreases), not by an
+    (n_cells, cap) comparison."""
     cdf = jnp.cumsum(step_law(mean, cap)[:cap])
     u = jax.random.uniform(key, (n_cells,), dtype=jnp.asarray(mean).dtype)
-    return jnp.sum(u[:, None] >= cdf[None, :], axis=-1, dtype=jnp.int32)
+    return jnp.searchsorted(cdf, u, side="right").astype(jnp.int32)
 
 
 def walk(key, occ, n1: int, n2: int, mean, cap: int):
@@ -70,9 +72,10 @@ def walk(key, occ, n1: int, n2: int, mean, cap: int):
     deg = jnp.sum(ok, axis=-1)
     cum = jnp.cumsum(ok, axis=-1)  # the j-th in-grid neighbour is the first with cum > j
     kc, kd = jax.random.split(key)
-    n = step_counts(kc, M, mean, cap)
     cells = jnp.arange(M, dtype=jnp.int32)
-    for r in range(cap):
+
+    def sub_step(carry):  # sub-step r: every target with n > r steps
+        r, occ, n = carry
         u = jax.random.uniform(jax.random.fold_in(kd, r), (M,))
         j = jnp.minimum((u * deg).astype(jnp.int32), deg - 1)
         d = jnp.argmax(cum > j[:, None], axis=-1)
@@ -83,7 +86,16 @@ def walk(key, occ, n1: int, n2: int, mean, cap: int):
         to = jnp.where(go, dest, M)
         occ = (occ & ~go).at[to].set(True, mode="drop")
         n = jnp.where(go, 0, n).at[to].set(n, mode="drop")  # the counts go with the target
-    return occ
+        return r + 1, occ, n
+
+    def more(carry):  # a sub-step moves nothing once no target has n > r: stop there
+        r, occ, n = carry
+        return (r < cap) & jnp.any(occ & (n > r))
+
+    # A loop, not `cap` copies of the sub-step in the program (world.max_steps=50 took
+    # 43 s to compile unrolled); the sub-steps it skips would change nothing.
+    n = step_counts(kc, M, mean, cap)
+    return jax.lax.while_loop(more, sub_step, (jnp.int32(0), occ, n))[1]
 
 
 def push(p, n1: int, n2: int):
@@ -109,6 +121,8 @@ def predict(p, n1: int, n2: int, mean, cap: int):
     """P_dt^T p (module docstring) of per-cell probabilities p (M,), mean = rate dt."""
     law = step_law(mean, cap).astype(p.dtype)
     out, q = law[0] * p, p
+    # Unrolled, not a loop as in `walk`: XLA fuses the unrolled sum with other roundings
+    # (a last-bit difference from a loop), and the reference results are this one's.
     for n in range(1, cap + 1):
         q = push(q, n1, n2)
         out = out + law[n] * q

@@ -66,6 +66,48 @@ def test_step_counts_follow_the_capped_poisson_law():
     assert not np.any(np.asarray(motion.step_counts(jax.random.PRNGKey(0), 1000, 0.0, cap)))
 
 
+def _walk_unrolled(key, occ, n1, n2, mean, cap):
+    """The walk as it was written before its loop (model §16): `cap` sub-steps unrolled
+    in Python, every target's step count by a comparison with the whole CDF."""
+    M = n1 * n2
+    nbr_np, ok_np = motion.neighbours(n1, n2)
+    nbr, ok = jnp.asarray(nbr_np), jnp.asarray(ok_np)
+    deg, cum = jnp.sum(ok, axis=-1), jnp.cumsum(ok, axis=-1)
+    kc, kd = jax.random.split(key)
+    cdf = jnp.cumsum(motion.step_law(mean, cap)[:cap])
+    u = jax.random.uniform(kc, (M,), dtype=jnp.asarray(mean).dtype)
+    n = jnp.sum(u[:, None] >= cdf[None, :], axis=-1, dtype=jnp.int32)
+    cells = jnp.arange(M, dtype=jnp.int32)
+    for r in range(cap):
+        u = jax.random.uniform(jax.random.fold_in(kd, r), (M,))
+        j = jnp.minimum((u * deg).astype(jnp.int32), deg - 1)
+        d = jnp.argmax(cum > j[:, None], axis=-1)
+        dest = jnp.take_along_axis(nbr, d[:, None], axis=-1)[:, 0]
+        mover = occ & (n > r)
+        first = jnp.full(M, M, jnp.int32).at[jnp.where(mover, dest, M)].min(cells, mode="drop")
+        go = mover & ~occ[dest] & (first[dest] == cells)
+        to = jnp.where(go, dest, M)
+        occ = (occ & ~go).at[to].set(True, mode="drop")
+        n = jnp.where(go, 0, n).at[to].set(n, mode="drop")
+    return occ
+
+
+def test_walk_loop_equals_the_unrolled_sub_steps():
+    """The walk's sub-steps are a loop (world.max_steps=50 compiled for 43 s unrolled)
+    that stops once no target has steps left: bit for bit the unrolled walk, under vmap
+    too (a batch runs until its last trial is done)."""
+    n1, n2 = 7, 5
+    for cap in (1, 4):
+        new = jax.jit(jax.vmap(lambda k, o, m, cap=cap: motion.walk(k, o, n1, n2, m, cap)))
+        old = jax.vmap(lambda k, o, m, cap=cap: _walk_unrolled(k, o, n1, n2, m, cap))  # op by op
+        keys = jax.random.split(jax.random.PRNGKey(cap), 64)
+        occ = jax.random.uniform(jax.random.PRNGKey(9), (64, n1 * n2)) < 0.3
+        mean = jnp.tile(jnp.array([0.0, 0.3, 2.0, 15.0]), 16)
+        got, want = new(keys, occ, mean), old(keys, occ, mean)
+        assert np.array_equal(got, want), cap
+        assert np.array_equal(got.sum(axis=1), occ.sum(axis=1))  # no target lost or made
+
+
 def test_prediction_kernel_matches_monte_carlo_of_the_walk():
     """A lone target's walk on a 4 x 3 grid from a corner and from an edge cell: the
     histogram of 40000 walks against motion.predict of the point mass (4 sigma per cell),
@@ -73,7 +115,9 @@ def test_prediction_kernel_matches_monte_carlo_of_the_walk():
     n1, n2, cap, mean, N = 4, 3, 3, 1.3, 40_000
     M = n1 * n2
     keys = jax.random.split(jax.random.PRNGKey(5), N)
-    walks = jax.jit(jax.vmap(lambda k, o, m: motion.walk(k, o, n1, n2, m, cap), (0, None, None)))
+    walks = jax.jit(
+        jax.vmap(lambda k, o, m, cap=cap: motion.walk(k, o, n1, n2, m, cap), (0, None, None))
+    )
     for start in (0, 5):
         occ = jnp.zeros(M, bool).at[start].set(True)
         ends = walks(keys, occ, mean)
