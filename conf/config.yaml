@@ -49,8 +49,9 @@ sim:
   J_max: null           # async: pad the agent axis to J_max slots, so a sweep over J <= J_max
                         # compiles once (results identical to the unpadded run)
   memory_mb: 4096       # device memory bound: bigger cells run in chunks of trials
-  max_decisions: 1.0e+08  # refuse a cell of more decisions (trials x T) than this before any work, with an
-                          # estimate of its time; raise it to run such a cell
+  max_decisions: 1.0e+08  # refuse a cell of more decisions (trials x T, each weighed by its work: grid,
+                          # sbl.em_iters, cast.simulations, world.max_steps) than this before any work, with
+                          # an estimate of its time; raise it to run such a cell
   check_actions: true   # refuse a run whose policy returned an action outside its table or
                         # with no valid slot, or decided from a non-finite belief (a flag per trial)
   budget: null          # mission time (model §13): a task ending after it never completes, and
@@ -61,7 +62,8 @@ world:
                         # by 1 / mean visibility; needs a terrain)
   motion: static        # static (targets never move) | walk (model §16: Poisson steps between events)
   move_rate: 0.0        # walk: steps per time unit of each target (Poisson); 0 = no motion
-  max_steps: 3          # walk: at most this many steps per target between two events
+  max_steps: 3          # walk: at most this many steps per target between two events (at most 100:
+                        # a target that walks further between two events is spread over any grid)
 
 metrics:                # metrics for moving targets (model §16)
   ospa_cutoff: 3.0      # OSPA's cutoff c in cells (order 1; world.motion=walk)
@@ -70,7 +72,7 @@ sbl:
   a: 0.1                # InvGamma(a, b) hyperprior on the prior variances
   b: 1.0
   gamma0: 1.0e+08       # EM starts from gamma = gamma0
-  em_iters: 30
+  em_iters: 30          # EM iterations (at most 1000)
   binarize: true        # post-process Thompson samples to {0, mu_s}
   forget: null          # tau (model §16): each reading's 1/s and y/s weigh exp(-age / tau) (policies on
                         # cell statistics); null = off (every reading counts for good)
@@ -88,8 +90,9 @@ reward:
                         # minus lambda x its task duration (model §15; policy=cast)
 
 cast:                   # cost-aware lookahead (model §15; policy=cast)
-  simulations: 32       # policy=cast: tree-search simulations per decision (model §15)
-  depth: 3              # policy=cast: imagined actions per search path
+  simulations: 32       # policy=cast: tree-search simulations per decision (model §15; at most 10000:
+                        # a decision of 10000 takes about 8000 NATS decisions' time)
+  depth: 3              # policy=cast: imagined actions per search path (at most 1000)
 
 report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold

@@ -237,7 +237,7 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
-    _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
+    _check_size(spec, params, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
     _check_motion(spec, params)
 
 
@@ -779,21 +779,32 @@ def available_mb() -> float:
 PAPER_RATE = 150_000  # decisions/s of the paper cell on 2 CPU cores (docs/performance.md)
 
 
-def _check_size(spec: Spec, trials: int, max_decisions: float):
-    """A cell of more decisions (trials x T) than sim.max_decisions is refused before any
-    work, with an estimate of its time (a lower bound: the paper cell's rate, which
-    falls with the grid's size)."""
+def _check_size(spec: Spec, params: Params, trials: int, max_decisions: float):
+    """A cell of more work than sim.max_decisions decisions of the paper cell (trials x T
+    decisions, each weighed by `runner.work_per_decision`: the grid, EM iterations,
+    CAST's simulations, the walk's sub-steps) is refused before any work, with an
+    estimate of its time (a lower bound: the paper cell's rate)."""
+    from nats_jax.runner import work_per_decision
+
     n = trials * spec.T
-    if n <= max_decisions:
+    factors = work_per_decision(spec, params)
+    work = float(np.prod(list(factors.values())))
+    if n * work <= max_decisions:
         return
-    seconds = n / PAPER_RATE * max(1.0, spec.M / 256)
+    seconds = n * work / PAPER_RATE
     took = f"{seconds / 3600:,.1f} hours" if seconds >= 3600 else f"{seconds / 60:,.0f} minutes"
-    key, value = ("T", spec.T) if spec.T >= trials else ("trials", trials)
+    each = f"{work:,.0f}" if work >= 100 else f"{work:.3g}"
+    if n > max_decisions or work < 2:
+        key, value = ("T", spec.T) if spec.T >= trials else ("trials", trials)
+    else:  # the decisions alone would fit: name the size that makes each one costly
+        key = max(factors, key=factors.get)
+        value = getattr(spec, dict(schema.spec_keys())[key].field)
     raise ConfigError(
         key, value,
-        f"a cell of at most sim.max_decisions={max_decisions:g} decisions (trials x T = "
-        f"{n:.3g} here: at least about {took} at the paper cell's {PAPER_RATE:,} "
-        f"decisions/s on 2 cores); raise sim.max_decisions to run it",
+        f"a cell of at most sim.max_decisions={max_decisions:g} decisions of the paper "
+        f"cell's work (trials x T = {n:.3g} decisions of {each} each here: at least "
+        f"about {took} at the paper cell's {PAPER_RATE:,} decisions/s on 2 cores); raise "
+        f"sim.max_decisions to run it",
     )  # fmt: skip
 
 

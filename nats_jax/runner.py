@@ -24,10 +24,30 @@ class CellResult(NamedTuple):
 
 def bytes_per_trial(spec: Spec, params: Params) -> int:
     """Rough device memory one trial needs at once: its state twice (the scan carry is
-    updated out of place at chunk boundaries), its records, and per-decision temporaries
-    over the A candidate actions. It depends on the values only through the program
-    variant, so it is computed once per (spec, variant, parameter shapes, precision):
-    validation asks for every cell of a sweep."""
+    updated out of place at chunk boundaries), its records, per-decision temporaries
+    over the A candidate actions, the sensor's own (`Hints.temp_floats`) and the
+    policy's (`Policy.sizes`: CAST's search tree, for every agent deciding at once).
+    It depends on the values only through the program variant, so it is computed once
+    per (spec, variant, parameter shapes, precision): validation asks for every cell of
+    a sweep."""
+    return _sizes(spec, params)[0]
+
+
+def work_per_decision(spec: Spec, params: Params) -> dict[str, float]:
+    """One decision's time relative to the paper cell's NATS decision, as factors (each
+    at least 1; their product is the work) by the config key that sets them, for
+    `config.validate`'s time estimate (a lower bound of the cell's cost): the grid's
+    size (grid.n1: M / 256), the EM iterations every belief and estimate runs
+    (sbl.em_iters / 30), for moving targets up to world.max_steps sub-steps of the walk
+    between two events (WALK_STEP_WORK each), and the policy's own work
+    (`Policy.sizes`: CAST's simulations, under the key it names)."""
+    return _sizes(spec, params)[1]
+
+
+WALK_STEP_WORK = 1 / 20  # a walk sub-step (a few (M,) operations) against a NATS decision
+
+
+def _sizes(spec: Spec, params: Params) -> tuple[int, dict[str, float]]:
     key = (
         spec,
         visible_source(spec, params),
@@ -44,7 +64,27 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
         temp = 16 * A
         if env.sensor.hints.temp_floats is not None:  # the sensor's own temporaries
             temp += env.sensor.hints.temp_floats(spec)
-        _BYTES[key] = 2 * nbytes + rec + temp * isz
+        work = {"grid.n1": spec.M / 256, "sbl.em_iters": spec.em_iters / 30}
+        if spec.motion == "walk":
+            work["world.max_steps"] = 1 + spec.max_steps * WALK_STEP_WORK
+        extra = 0
+        sizes = env.policy.sizes
+        if sizes is not None:
+            bm = env.sensor.model
+            if bm.running:  # an agent's statistics: its running sums, or T gathered rows
+                stats = jax.eval_shape(lambda: bm.empty(jnp.result_type(float)))
+                stats_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(stats))
+                row_bytes = 0
+            elif bm.stats == "cells":
+                stats_bytes, row_bytes = 2 * (spec.M + 1) * isz, 0
+            else:  # RowStats: a row of M cells and its reading
+                row_bytes = (spec.M + 1) * isz
+                stats_bytes = spec.T * row_bytes
+            name, w, b = sizes(spec, stats_bytes, row_bytes)
+            work[name] = w
+            extra = b * (spec.J if spec.mode == "sync" else 1)  # sync: every agent at once
+        work = {k: max(1.0, f) for k, f in work.items()}
+        _BYTES[key] = (2 * nbytes + rec + temp * isz + extra, work)
     return _BYTES[key]
 
 

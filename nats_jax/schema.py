@@ -145,6 +145,14 @@ def group(cls, doc: str = ""):
     return field(default_factory=cls, metadata={"doc": doc})
 
 
+# Upper bounds of the static sizes (each one compiled into the program's shapes or loop
+# counts; `config.validate` then estimates the memory and time of what they allow).
+MAX_STEPS = 100  # world.max_steps
+MAX_EM_ITERS = 1000  # sbl.em_iters
+MAX_SIMULATIONS = 10_000  # cast.simulations
+MAX_DEPTH = 1000  # cast.depth
+
+
 @dataclass(frozen=True)
 class PolicyConf:
     name: str = key(
@@ -241,8 +249,9 @@ class SimConf:
     )
     max_decisions: float = key(
         1e8,
-        "refuse a cell of more decisions (trials x T) than this before any work, with an\n"
-        "estimate of its time; raise it to run such a cell",
+        "refuse a cell of more decisions (trials x T, each weighed by its work: grid,\n"
+        "sbl.em_iters, cast.simulations, world.max_steps) than this before any work, with\n"
+        "an estimate of its time; raise it to run such a cell",
         above(0),
     )
     check_actions: bool = key(
@@ -358,8 +367,9 @@ class WorldConf:
     )
     max_steps: int = key(
         3,
-        "walk: at most this many steps per target between two events",
-        at_least(0, "an integer"),
+        "walk: at most this many steps per target between two events (at most 100:\n"
+        "a target that walks further between two events is spread over any grid)",
+        between(0, MAX_STEPS, "an integer"),
         spec="max_steps",
     )
 
@@ -374,7 +384,9 @@ class SBLConf:
     a: float = key(0.1, "InvGamma(a, b) hyperprior on the prior variances", above(0), param="a")
     b: float = key(1.0, "", at_least(0), param="b")
     gamma0: float = key(1.0e8, "EM starts from gamma = gamma0", above(0), param="gamma0")
-    em_iters: int = key(30, "", at_least(0, "an integer"), spec="em_iters")
+    em_iters: int = key(
+        30, "EM iterations (at most 1000)", between(0, MAX_EM_ITERS, "an integer"), spec="em_iters"
+    )
     binarize: bool = key(True, "post-process Thompson samples to {0, mu_s}", spec="binarize")
     forget: float | None = key(
         None,
@@ -440,14 +452,15 @@ class RewardConf:
 class CastConf:
     simulations: int = key(
         32,
-        "policy=cast: tree-search simulations per decision (model §15)",
-        at_least(1, "an integer"),
+        "policy=cast: tree-search simulations per decision (model §15; at most 10000:\n"
+        "a decision of 10000 takes about 8000 NATS decisions' time)",
+        between(1, MAX_SIMULATIONS, "an integer"),
         spec="cast_simulations",
     )
     depth: int = key(
         3,
-        "policy=cast: imagined actions per search path",
-        at_least(1, "an integer"),
+        "policy=cast: imagined actions per search path (at most 1000)",
+        between(1, MAX_DEPTH, "an integer"),
         spec="cast_depth",
     )
 

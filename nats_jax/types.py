@@ -216,6 +216,13 @@ class Policy(NamedTuple):
     color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
     teams: bool = False  # it reads the per-agent readings of a team (the Sensor methods by
     #                      agent, model §13); a built-in without it is refused with a team
+    sizes: Callable | None = None  # (spec, stats_bytes, row_bytes) -> (key, work, bytes):
+    #   one agent's decision's time relative to NATS's (set by the config key `key`:
+    #   the refusal names it) and the bytes it holds at once beyond
+    #   the A-sized scores (CAST's search tree), given the bytes of the agent's
+    #   statistics and of one row of row statistics (0: running sums); read by the
+    #   memory and time estimates of `config.validate`, before anything is compiled
+    #   (None: work 1, no bytes)
 
 
 def policy(
@@ -231,12 +238,13 @@ def policy(
     label: str | None = None,
     color: str | None = None,
     teams: bool = False,
+    sizes: Callable | None = None,
 ) -> Policy:
     """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
     the belief b = belief_fn(*stats, params); it is computed when the caller passes none.
     sensor: the Sensor the policy acts with (`nats_jax.sensing`; its table is `table`);
     needs: "cells" where the belief reads per-cell sums (refused with other sensors);
-    static_noise_model, label, color, teams: the `Policy` fields of those names."""
+    static_noise_model, label, color, teams, sizes: the `Policy` fields of those names."""
 
     def decide(key, view: View, params, belief=None):
         b = belief_fn(*view.stats, params) if belief is None else belief
@@ -257,4 +265,5 @@ def policy(
         label=label,
         color=color,
         teams=teams,
+        sizes=sizes,
     )

@@ -28,6 +28,13 @@ def build(compose):
     return lambda *overrides: config.build(compose(*overrides))
 
 
+def refused(build, *overrides):
+    with pytest.raises(config.ConfigError) as e:
+        build(*overrides)
+    assert "\n" not in str(e.value)
+    return e.value
+
+
 def nats_sim(*args, cwd=None):
     return subprocess.run(
         [sys.executable, "-m", "nats_jax", *args],
@@ -142,6 +149,59 @@ GOOD = [
 def test_valid_extremes_accepted(build, overrides, holds):
     """Accepted, and the Run carries the extreme value (not a default in its place)."""
     assert holds(build(*overrides))
+
+
+# ---------------------------------------------------------------- sizes estimated before work
+
+
+@pytest.mark.parametrize(
+    "override,key,bound",
+    [
+        ("cast.simulations=100000000", "cast.simulations", "[1, 10000]"),
+        ("cast.depth=100000", "cast.depth", "[1, 1000]"),
+        ("world.max_steps=100000", "world.max_steps", "[0, 100]"),
+        ("sbl.em_iters=1000000000", "sbl.em_iters", "[0, 1000]"),
+    ],
+)
+def test_static_sizes_have_upper_bounds(build, override, key, bound):
+    """`cast.simulations=1e8` compiled for 3 minutes and was killed at 21.7 GB;
+    `world.max_steps=100000` made no progress for 5 minutes. Each static size has an
+    upper bound in the schema: one line naming the key, at once (nothing is built)."""
+    t = time.perf_counter()
+    e = refused(build, "policy=cast" if key.startswith("cast") else "k=5", override)
+    assert e.key == key and f"an integer in {bound}" in str(e)
+    assert time.perf_counter() - t < 10
+
+
+def test_search_tree_and_walk_are_in_the_estimates(build, monkeypatch):
+    """The memory guard and sim.max_decisions saw neither CAST's search nor the walk.
+    Now the memory of a trial counts mctx's tree (simulations + 1 nodes of the agent's
+    statistics and branches, for every agent deciding at once) and the work of a
+    decision its simulations and the walk's sub-steps: a cell that would not fit is
+    refused before anything is compiled, in one line with the estimate."""
+    from nats_jax.runner import bytes_per_trial, work_per_decision
+
+    cells = "grid.n1=8 grid.n2=8 k=2 J=2 T=16 trials=2".split()
+    run = build(*cells, "policy=cast", "cast.simulations=10000")
+    base = build(*cells, "policy=cast", "cast.simulations=1")
+    M, isz, K = 64, 4, 16
+    node = 2 * M * isz + 4 * (4 + K) + 4 * (5 + 6 * K)  # pyramid: running sums (M,) x 2
+    grew = bytes_per_trial(run.spec, run.params) - bytes_per_trial(base.spec, base.params)
+    assert abs(grew - 2 * 9999 * node) <= 2 * 9999 * 2 * isz  # the sums' dummy cell, if any
+    work = work_per_decision(run.spec, run.params)
+    assert work == {"grid.n1": 1, "sbl.em_iters": 1, "cast.simulations": 0.8125 * 10000}
+    e = refused(build, *cells, "policy=cast", "cast.simulations=10000", "sim.memory_mb=10")
+    assert e.key == "sim.memory_mb" and "what one trial of this cell needs" in str(e)
+    e = refused(build, *cells, "policy=cast", "cast.simulations=10000", "trials=1000")
+    assert e.key == "cast.simulations" and "1.6e+04 decisions of 8,125 each" in str(e)
+    assert "about 14 minutes" in str(e)  # 1.6e4 x 8125 / 150,000 decisions/s
+    monkeypatch.setattr(config, "available_mb", lambda: 1e9)  # the records fit
+    walk = "world.motion=walk world.move_rate=1".split()
+    e = refused(build, "T=20000", "trials=1000", *walk, "world.max_steps=100")
+    assert e.key == "world.max_steps" and "decisions of 6 each" in str(e)
+    build("T=20000", "trials=1000", *walk, "world.max_steps=3")  # 1.15 each: it fits
+    e = refused(build, "T=10000", "trials=1000", "sbl.em_iters=1000")
+    assert e.key == "sbl.em_iters" and "decisions of 33.3 each" in str(e)
 
 
 def test_default_report_points_lie_within_T(compose):

@@ -73,6 +73,23 @@ class Model(NamedTuple):
 
 
 BRANCHES = 16  # a node's branches: its actions of highest prior (mctx's considered number)
+# A decision of the default search (32 simulations) took 26 NATS decisions' time at
+# 16 x 16 (701 against 18,461 decisions/s, docs/results/cast.md): per simulation 26/32.
+WORK_PER_SIMULATION = 26 / 32
+
+
+def sizes(spec: Spec, stats_bytes: int, row_bytes: int, K: int = BRANCHES):
+    """("cast.simulations", work, bytes) of one agent's decision (`Policy.sizes`): the time of
+    cast.simulations simulations (WORK_PER_SIMULATION each, in NATS decisions), and
+    mctx's tree, held at once: simulations + 1 nodes, each an embedding (`Node`: the
+    agent's statistics, stats_bytes, plus cast.depth spare rows of row_bytes for row
+    statistics; 4 scalars and K branches) and 5 numbers per node and 6 per branch of 4
+    bytes (visits, values, parents, rewards, ...), twice (the search loop's carry is
+    updated out of place)."""
+    nodes = spec.cast_simulations + 1
+    node = stats_bytes + spec.cast_depth * row_bytes + 4 * (4 + K)
+    per_node = node + 4 * (5 + 6 * K)
+    return "cast.simulations", WORK_PER_SIMULATION * spec.cast_simulations, 2 * nodes * per_node
 
 
 def _sq_err(bt, mu):
@@ -205,4 +222,5 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     return policy(
         base.table, base.belief, decide, estimate, base.belief_var, sensor=sensor,
         label="CAST", color="tab:pink", teams=True,
+        sizes=lambda spec, stats_bytes, row_bytes: sizes(spec, stats_bytes, row_bytes, m.K),
     )  # fmt: skip
