@@ -36,11 +36,11 @@ def bytes_per_trial(spec: Spec, params: Params) -> int:
 def work_per_decision(spec: Spec, params: Params) -> dict[str, float]:
     """One decision's time relative to the paper cell's NATS decision, as factors (each
     at least 1; their product is the work) by the config key that sets them, for
-    `config.validate`'s time estimate (a lower bound of the cell's cost): the grid's
-    size (grid.n1: M / 256), the EM iterations every belief and estimate runs
-    (sbl.em_iters / 30), for moving targets up to world.max_steps sub-steps of the walk
-    between two events (WALK_STEP_WORK each), and the policy's own work
-    (`Policy.sizes`: CAST's simulations, under the key it names)."""
+    `config.validate`'s time estimate: the grid's size (grid.n1: M / 256), the EM
+    iterations every belief and estimate runs (sbl.em_iters / 30), for moving targets
+    the walk's world.max_steps sub-steps between two events (WALK_STEP_WORK each; the
+    cap, where the loop stops once no target has steps left), and the policy's own
+    work (`Policy.sizes`: CAST's simulations, under the key it names)."""
     return _sizes(spec, params)[1]
 
 

@@ -155,21 +155,28 @@ def test_valid_extremes_accepted(build, overrides, holds):
 
 
 @pytest.mark.parametrize(
-    "override,key,bound",
+    "override,key,bound,field",
     [
-        ("cast.simulations=100000000", "cast.simulations", "[1, 10000]"),
-        ("cast.depth=100000", "cast.depth", "[1, 1000]"),
-        ("world.max_steps=100000", "world.max_steps", "[0, 100]"),
-        ("sbl.em_iters=1000000000", "sbl.em_iters", "[0, 1000]"),
+        ("cast.simulations=100000000", "cast.simulations", "[1, 10000]", "cast_simulations"),
+        ("cast.depth=100000", "cast.depth", "[1, 1000]", "cast_depth"),
+        ("world.max_steps=100000", "world.max_steps", "[0, 100]", "max_steps"),
+        ("sbl.em_iters=1000000000", "sbl.em_iters", "[0, 1000]", "em_iters"),
     ],
 )
-def test_static_sizes_have_upper_bounds(build, override, key, bound):
+def test_static_sizes_have_upper_bounds(build, override, key, bound, field):
     """`cast.simulations=1e8` compiled for 3 minutes and was killed at 21.7 GB;
     `world.max_steps=100000` made no progress for 5 minutes. Each static size has an
-    upper bound in the schema: one line naming the key, at once (nothing is built)."""
+    upper bound in the schema: one line naming the key, at once (nothing is built),
+    from the CLI's config and from the Python API's Spec alike."""
+    import nats_jax
+    from nats_jax.types import Spec
+
     t = time.perf_counter()
     e = refused(build, "policy=cast" if key.startswith("cast") else "k=5", override)
     assert e.key == key and f"an integer in {bound}" in str(e)
+    value = int(float(override.split("=")[1]))
+    with pytest.raises(config.ConfigError, match=f"{key}={value}; allowed: an integer in"):
+        nats_jax.make(Spec(policy="cast", motion="walk", **{field: value}))
     assert time.perf_counter() - t < 10
 
 
