@@ -798,7 +798,8 @@ def _check_size(spec: Spec, params: Params, trials: int, max_decisions: float):
         key, value = ("T", spec.T) if spec.T >= trials else ("trials", trials)
     else:  # the decisions alone would fit: name the size that makes each one costly
         key = max(factors, key=factors.get)
-        value = getattr(spec, dict(schema.spec_keys())[key].field)
+        field = dict(schema.spec_keys()).get(key)  # a user's policy may name another key
+        value = getattr(spec, field.field) if field is not None else work
     raise ConfigError(
         key, value,
         f"a cell of at most sim.max_decisions={max_decisions:g} decisions of the paper "
