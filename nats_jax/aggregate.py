@@ -202,11 +202,16 @@ def load_jobs(
                 )
     # A key outside the columns that differs between the jobs (a sweep over
     # cast.simulations, say) is a column of its own, named by the key, so that the
-    # tables tell the cells apart.
+    # tables tell the cells apart; a sensor's own options only where they differ
+    # between jobs of one sensor (the sensing column tells the others apart).
     keys = sorted({k for job in jobs for k in job["rest"]} - {"code version"})
     for k in keys:
-        values = [json.dumps(job["rest"].get(k), sort_keys=True, default=str) for job in jobs]
-        if len(set(values)) > 1:
+        seen: dict = {}
+        for job in jobs:
+            group = job["cell"]["sensing"] if k.startswith("sensing.") else None
+            value = json.dumps(job["rest"].get(k), sort_keys=True, default=str)
+            seen.setdefault(group, set()).add(value)
+        if any(len(values) > 1 for values in seen.values()):
             for job in jobs:
                 job["cell"][k] = _cell_value(job["rest"].get(k))
     return jobs

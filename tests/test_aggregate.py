@@ -152,6 +152,7 @@ def test_sensor_options_differ_only_within_one_sensor(tmp_path):
     job("r", FULL_B, {"kind": "region", "sides": [1, 2, 4, 8], "shapes": "squares"})
     jobs = agg.load_jobs([str(tmp_path)])
     assert sorted(j["cell"]["sensing"] for j in jobs) == ["pyramid", "region"]
+    assert not any(c.startswith("sensing.") for c in jobs[0]["cell"])  # no column of its own
     job("r2", FULL_B, {"kind": "region", "sides": [1, 2], "shapes": "squares"}, k=3)
     os.remove(tmp_path / "p" / "summary.json")
     with pytest.raises(agg.AggregateError, match="sensing.sides"):
