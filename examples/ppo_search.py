@@ -172,12 +172,12 @@ def make_train(env, params, cfg: Config = DEFAULT):
                 obs, es = c
                 x = inputs_of(env, feats, obs, params)
                 logits, v = net.apply(theta, *x)
-                logits = masked(logits, obs.valid)
+                logits = masked(logits, obs.action_mask)
                 a = jax.random.categorical(kk, logits)
                 logp = jax.nn.log_softmax(logits)[a]
                 obs2, es2, r, done, _ = env.step_env(kk, es, a, params)
                 r = r + (es2.mistakes == 0).astype(r.dtype) * (es2.loop.done > es.loop.done)
-                return (obs2, es2), (x, obs.valid, a, logp, v, r, done)
+                return (obs2, es2), (x, obs.action_mask, a, logp, v, r, done)
 
             _, out = jax.lax.scan(body, (obs, es), jax.random.split(ks, T))
             return out
@@ -252,10 +252,10 @@ def make_train(env, params, cfg: Config = DEFAULT):
 def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
     """Trains for `minutes` of wall time (compile included); returns (theta, curve)."""
     import nats_jax
-    from nats_jax.bench import _compose
 
-    _, spec, params = _compose(CELL + ["policy=rnd"], cfg.envs)
-    env = nats_jax.make_env(spec, params)
+    run = nats_jax.compose(CELL + ["policy=rnd"])
+    env = nats_jax.make_env(run.spec, run.params)
+    params = run.params
     init, update = make_train(env, params, cfg)
     runner = init(jax.random.PRNGKey(seed))
     t0 = time.perf_counter()
@@ -274,26 +274,18 @@ def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
 
 def _features(spec: Spec, sensor: Sensor):
     """f(view, post, params) -> the network's inputs and the valid actions, as
-    `inputs_of` makes them from an Observation."""
-    from nats_jax.env import Observation, _image
+    `inputs_of` makes them from the environment's Observation (`nats_jax.env.observation`
+    builds it from the View, t the agent's decisions times J)."""
+    from nats_jax.env import make_image, observation
 
-    class _Sim(NamedTuple):
-        sensor: Sensor
-
-    A = int(sensor.table.any_valid.shape[0])
-    image = _image(_Sim(sensor), spec, A)
-    valid = jnp.asarray(np.asarray(sensor.table.any_valid, bool))
+    observe, image = observation(spec, sensor), make_image(spec, sensor)
     feats = action_features(sensor)
 
     def features(view: View, post, params):
-        mu, var, _ = post
         t = jnp.minimum(view.count * spec.J, spec.T)
-        obs = Observation(
-            agent=view.agent, pos=view.pos, count=view.count, t=t, mean=mu, var=var,
-            valid=valid, stats=None, clip=None, key=None, belief=None,
-        )  # fmt: skip
-        x = (image(obs).astype(jnp.float32), feats(mu, var, params).astype(jnp.float32))
-        return x, valid
+        obs = observe(view, post, params, t)
+        x = (image(obs).astype(jnp.float32), feats(obs.mean, obs.var, params).astype(jnp.float32))
+        return x, obs.action_mask
 
     return features
 

@@ -5,8 +5,11 @@ The functional API (imported lazily, so that `nats-sim` starts before JAX does):
     env = nats_jax.make(spec, params)      # Env of pure functions: init, step, run,
     state, rec = env.rollout(key, params)  # finish, rollout (nats_jax.simulate)
 
-    env = nats_jax.make_env(spec, params)  # the open loop (nats_jax.env): gymnax's
-    obs, state = env.reset(key, params)    # reset / step / step_env, records
+    env = nats_jax.make_env(spec, params)  # the open loop (nats_jax.env): reset / step
+    obs, state = env.reset(key, params)    # / step_env, records; nats_jax.env.as_gymnax,
+                                           # nats_jax.env.as_jaxmarl: the adapters
+    run = nats_jax.compose(["k=2", "J=3"])  # a validated spec and params from the app's
+                                           # overrides (run.spec, run.params)
 
 Importing it changes no environment variable; `nats_jax.use_host_devices()` (called by
 the CLI and the benchmark) shards trials over one CPU host device per core.
@@ -50,14 +53,20 @@ _API = {
     "Policy": "types",
     "policy": "types",
     "make_params": "api",
+    "compose": "config",
     "run_cell": "api",
     "run_cells": "api",
 }
 
 
-def __getattr__(name):
-    if name in _API:
-        import importlib
+_MODULES = ("env",)  # submodules `nats_jax.<name>` reaches without importing them first
 
+
+def __getattr__(name):
+    import importlib
+
+    if name in _API:
         return getattr(importlib.import_module(f"nats_jax.{_API[name]}"), name)
+    if name in _MODULES:
+        return importlib.import_module(f"nats_jax.{name}")
     raise AttributeError(f"module 'nats_jax' has no attribute {name!r}")

@@ -7,8 +7,9 @@ to the last cell and is recorded as is, and -1 reads as the failed-agent marker.
 `decide` (the simulator's one call of `Policy.decide`) checks, at trace time, what the
 policy returns (one line naming the module where it is not one int index: a float, a
 vector, an exception), and in the program, per decision, that the action lies in the
-table, is valid there (at least one valid slot), and that the belief it was handed is
-finite, and so are the statistics of the readings it decides from (a sensor's
+table, is valid for the deciding agent where it stands (`verdict`: the one mask,
+`Sensor.valid_actions`, that the environment's step reads too), and that the belief it
+was handed is finite, and so are the statistics of the readings it decides from (a sensor's
 measure that returns NaN or inf is named as the culprit, READING). Each trial keeps
 its first bad decision in `State.check` (FIELDS): a flag per
 trial, nothing per step. `refuse` raises after the simulation with one line naming the
@@ -19,7 +20,9 @@ The program variant (`simulate.visible_source`) is fixed when the program is mad
 the params given to `simulate.make`; a trial run with params that need another one
 (latency > 0 on the latency-0 program, drops on the no-drop one) would silently give
 the other variant's actions. `initial` raises at once for such params where they are
-known (not traced), and otherwise flags every trial (VARIANT), always.
+known (not traced), and otherwise flags every trial (VARIANT), always. So do params
+outside the rules `make` checks on the host (`params_check`: k in [0, M]; PARAMS):
+they would run (k = 99 on 36 cells makes every cell a target).
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ class PolicyError(ValueError):
 
 
 FIELDS = ("what", "measurements", "agent", "value")  # State.check: int32 (4,) per trial
-OK, RANGE, INVALID, BELIEF, VARIANT, READING = range(6)  # what: 0 = nothing wrong
+OK, RANGE, INVALID, BELIEF, VARIANT, READING, PARAMS = range(7)  # what: 0 = nothing wrong
 
 
 class ActionError(PolicyError):
@@ -67,11 +70,38 @@ class ActionError(PolicyError):
 def initial(spec, visible: str, params) -> jax.Array:
     """int32 (4,) the check of a trial before its first decision: VARIANT if `params`
     need another program variant than `visible` (raises at once, one line, where the
-    params are concrete), else zeros."""
+    params are concrete), else `params_check`'s."""
     need = needs_other_variant(spec, visible, params)
     if not isinstance(need, jax.core.Tracer) and bool(need):
         raise ActionError(_variant_message(spec, visible, params))
-    return jnp.where(need, jnp.array([VARIANT, 0, -1, 0], jnp.int32), jnp.zeros(4, jnp.int32))
+    variant = jnp.array([VARIANT, 0, -1, 0], jnp.int32)
+    return jnp.where(need, variant, params_check(spec, params))
+
+
+def params_check(spec, params) -> jax.Array:
+    """int32 (4,): PARAMS (value: k) where `params` break the rules `make` checks on the
+    host (`config.validate`) that a trial would otherwise run with: k in [0, M]; else
+    zeros. Where the params are concrete (not traced) a broken rule raises ConfigError
+    at once (one line naming the key)."""
+    from nats_jax.schema import ConfigError
+
+    M = spec.M
+    bad = (params.k < 0) | (params.k > M)
+    if not isinstance(bad, jax.core.Tracer) and bool(bad):
+        raise ConfigError("k", int(params.k), f"an integer in [0, M={M}]")
+    flag = jnp.stack([jnp.int32(PARAMS), jnp.int32(0), jnp.int32(-1), params.k.astype(jnp.int32)])
+    return jnp.where(bad, flag, jnp.zeros(4, jnp.int32))
+
+
+def verdict(mask, a) -> jax.Array:
+    """int32 (): OK, RANGE (a outside [0, A)) or INVALID (mask[a] false) of action a,
+    mask bool (A,) the deciding agent's valid actions where it stands
+    (`Sensor.valid_actions`). The one verdict: the closed loop's (`decide`) and the
+    environment's step (`nats_jax.env`) both call it."""
+    A = mask.shape[0]
+    inside = (a >= 0) & (a < A)
+    ok = mask[jnp.clip(a, 0, A - 1)]
+    return jnp.where(inside, jnp.where(ok, OK, INVALID), RANGE).astype(jnp.int32)
 
 
 def needs_other_variant(spec, visible: str, params):
@@ -98,10 +128,11 @@ def _variant_message(spec, visible, params, trial=None) -> str:
 
 def decide(policy, spec, key, view, params, belief):
     """(action int32 (), what int32 ()) of `policy.decide(key, view, params, belief)`:
-    what is OK, RANGE (outside the table), INVALID (no valid slot) or BELIEF (`belief`
-    given and not finite), or OK always when spec.check_actions is false. Raises
-    PolicyError (one line naming the module) where decide raises or returns something
-    that is not one integer index, at trace time."""
+    what is `verdict`'s (RANGE: outside the table; INVALID: not valid for the agent
+    where it stands, `Sensor.valid_actions`) or BELIEF (`belief` given and not
+    finite), or OK always when spec.check_actions is false. Raises PolicyError (one
+    line naming the module) where decide raises or returns something that is not one
+    integer index, at trace time."""
     name = spec.policy
     try:
         a = policy.decide(key, view, params, belief)
@@ -124,11 +155,7 @@ def decide(policy, spec, key, view, params, belief):
     a = a.astype(jnp.int32)
     if not spec.check_actions:
         return a, jnp.int32(OK)
-    valid = jnp.asarray(np.asarray(policy.table.any_valid, bool))
-    inside = (a >= 0) & (a < valid.shape[0])
-    what = jnp.where(
-        inside, jnp.where(valid[jnp.clip(a, 0, valid.shape[0] - 1)], OK, INVALID), RANGE
-    )
+    what = verdict(policy.sensor.valid_actions(view.agent, view.pos, params), a)
     if belief is not None:
         what = jnp.where((what == OK) & ~_finite(belief), BELIEF, what)
     # The statistics of the readings the agent decides from: a non-finite one is the
@@ -200,10 +227,11 @@ def merge(check, what, go, done, agent, action):
     return jnp.where((check[0] == OK) & bad[j], new, check)
 
 
-def refuse(spec, check, trial0: int = 0, actions: int | None = None):
+def refuse(spec, check, trial0: int = 0, actions: int | None = None, who: str | None = None):
     """Raises ActionError (one line) if any trial's check (trials, 4) is bad, naming the
     first such trial (numbered from trial0), its decision and value; `actions`: the
-    size of the policy's table, for the message."""
+    size of the policy's table, for the message; who: what took the decisions (default:
+    the spec's policy)."""
     check = np.asarray(check).reshape(-1, len(FIELDS))
     bad = np.flatnonzero(check[:, 0] != OK)
     if not bad.size:
@@ -217,6 +245,11 @@ def refuse(spec, check, trial0: int = 0, actions: int | None = None):
             f"one its program was made for (latency > 0 or drops); make the program with "
             f"the params it runs (simulate.make(spec, params)), or with make(spec)"
         )
+    if what == PARAMS:
+        raise ActionError(
+            f"trial {trial} ran with params outside their rules: k={value}, allowed an "
+            f"integer in [0, M={spec.M}]; {bad.size} of {len(check)} trials are flagged"
+        )
     if what == READING:
         raise ActionError(
             f"sensor {spec.sensing!r} returned a reading that is not finite (NaN or inf): "
@@ -227,11 +260,12 @@ def refuse(spec, check, trial0: int = 0, actions: int | None = None):
         )
     why = {
         RANGE: f"outside the action table{f' [0, {actions - 1}]' if actions else ''}",
-        INVALID: "an action with no valid slot (world.ActionTable.any_valid)",
+        INVALID: "an action not valid for the agent where it stands (Sensor.valid_actions)",
         BELIEF: "decided from a belief that is not finite (NaN or inf)",
     }[what]
+    who = who or f"policy {spec.policy!r} returned"
     raise ActionError(
-        f"policy {spec.policy!r} returned action {value} at trial {trial}, agent {agent}, "
+        f"{who} action {value} at trial {trial}, agent {agent}, "
         f"after {done} measurement{'' if done == 1 else 's'}: {why}; {bad.size} of "
         f"{len(check)} trials have a bad decision (sim.check_actions=false skips this check)"
     )

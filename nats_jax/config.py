@@ -349,6 +349,19 @@ def check_cells(spec: Spec, params, seeds, trials):
         _check(0 <= v["k"] <= spec.M, "k", v["k"], f"an integer in [0, M={spec.M}]")
 
 
+def compose(overrides=()) -> Run:
+    """A validated Run (`build`) from the app's overrides (`["k=2", "grid.n1=8", ...]`,
+    as on `nats-sim`'s command line) over conf/config.yaml: the public way to compose a
+    spec and params (run.spec, run.params). The cell's precision is run.precision: set
+    `jax_enable_x64` from it before making arrays for a float64 cell (`nats-sim` does)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+
+    with initialize_config_module("nats_jax.conf", version_base="1.3"):
+        cfg = hydra_compose("config", overrides=list(overrides))
+    return build(cfg)
+
+
 def build(cfg: Mapping) -> Run:
     """A validated Run from a (Dict)Config with the keys of conf/config.yaml (keys it
     lacks take the schema's defaults): values of the right types (`read`), each key's

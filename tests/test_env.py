@@ -53,7 +53,7 @@ def random_loop(env, key, params):
 
     def body(c, k):
         obs, es = c
-        a = jax.random.categorical(k, jnp.where(obs.valid, 0.0, -jnp.inf))
+        a = jax.random.categorical(k, jnp.where(obs.action_mask, 0.0, -jnp.inf))
         obs, es, r, done, info = env.step_env(k, es, a, params)
         return (obs, es), (done, r, info["duration"], obs.t)
 
@@ -181,7 +181,7 @@ def test_step_auto_resets_and_spaces():
     env = make_env(spec, params)
     key = jax.random.PRNGKey(3)
     obs, es = env.reset(key, params)
-    assert env.action_space(params).n == 4 * spec.M == obs.valid.shape[0]
+    assert env.action_space(params).n == 4 * spec.M == obs.action_mask.shape[0]
     space = env.observation_space(params)
     assert space["mean"].shape == obs.mean.shape == (spec.M,)
     assert obs.t == 0 and obs.agent == 0 and np.all(np.asarray(obs.var) > 0)
@@ -221,43 +221,50 @@ def test_trial_does_not_depend_on_who_decides():
 
 
 def test_gymnax_wrappers_run_on_as_gymnax():
-    """gymnax's LogWrapper over FlattenObservationWrapper over `as_gymnax`: episodes end
-    when the trial does and the logged return is the environment's (the `rl` extra, which
-    CI installs)."""
+    """gymnax's LogWrapper over `as_gymnax`, a masked draw from obs["action_mask"] (as a
+    masked PPO reads it): episodes end when the trial does, the step has gymnax 1.1's six
+    values, no action is invalid, and the logged return is the environment's."""
     pytest.importorskip("gymnax", reason="extra: nats_jax[rl]")
-    from gymnax.wrappers import FlattenObservationWrapper, LogWrapper
+    from gymnax.wrappers import LogWrapper
 
     from nats_jax.env import as_gymnax
 
     spec = Spec(n1=5, n2=4, J=2, T=5, policy="rnd")
     params = make_params(k=1)
     env = make_env(spec, params, cost=0.1)
-    genv = LogWrapper(FlattenObservationWrapper(as_gymnax(env)))
-    shape = genv.observation_space(params).shape
-    assert shape == (spec.M * 8,) and genv.action_space(params).n == 4 * spec.M
+    genv = LogWrapper(as_gymnax(env))
+    space = genv.observation_space(params)
+    shape = space.spaces["observation"].shape
+    assert shape == (spec.n2, spec.n1, 8) and genv.action_space(params).n == 4 * spec.M
+    assert space.spaces["action_mask"].shape == (4 * spec.M,)
     obs, state = genv.reset(jax.random.PRNGKey(0), params)
-    assert obs.shape == shape
+    assert obs["observation"].shape == shape
 
     def body(c, k):
         obs, state, ret = c
-        a = jax.random.randint(k, (), 0, 4 * spec.M)
-        obs, state, r, term, trunc, info = genv.step(k, state, a, params)
-        return (obs, state, ret + r), (term, trunc, info["returned_episode_returns"], r)
+        logits = jnp.where(obs["action_mask"], 0.0, -jnp.inf)
+        a = jax.random.categorical(k, logits)
+        out = genv.step(k, state, a, params)
+        assert len(out) == 6
+        obs, state, r, term, trunc, info = out
+        return (obs, state, ret + r), (term, trunc, info["returned_episode_returns"], r, info)
 
     ks = jax.random.split(jax.random.PRNGKey(1), spec.T + 2)
-    (_, state, _), (term, trunc, logged, r) = jax.jit(
+    (_, state, _), (term, trunc, logged, r, info) = jax.jit(
         lambda ks: jax.lax.scan(body, (obs, state, 0.0), ks)
     )(ks)
     term, trunc, logged, r = (np.asarray(x) for x in (term, trunc, logged, r))
     assert term.tolist() == [False] * (spec.T - 1) + [True, False, False]
-    assert not trunc.any()
+    assert not trunc.any() and not np.asarray(info["invalid"]).any()
+    assert np.isfinite(np.asarray(info["time"])).all()
     np.testing.assert_allclose(logged[-1], r[: spec.T].sum(), rtol=1e-5)  # the episode's
 
 
 def test_random_action_is_uniform_over_the_valid_actions():
     """`random_action` (one draw, blocks of sqrt(A)) against the uniform law over a mask
     of 23 valid actions among 37 (A not a square): each frequency within 5 standard
-    errors of 1/23 over 46,000 draws, invalid actions never; an empty mask gives 0."""
+    errors of 1/23 over 46,000 draws, invalid actions never; an empty mask gives -1
+    (an invalid action, never a silent one)."""
     from nats_jax.env import random_action
 
     valid = np.random.default_rng(0).permutation(np.r_[np.ones(23), np.zeros(14)]).astype(bool)
@@ -271,4 +278,4 @@ def test_random_action_is_uniform_over_the_valid_actions():
     assert (freq[~valid] == 0).all()
     p = 1 / 23
     assert np.abs(freq[valid] - p).max() < 5 * np.sqrt(p * (1 - p) / n)
-    assert int(random_action(jax.random.PRNGKey(1), jnp.zeros(37, bool))) == 0
+    assert int(random_action(jax.random.PRNGKey(1), jnp.zeros(37, bool))) == -1
