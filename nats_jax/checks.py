@@ -263,11 +263,12 @@ def refuse(spec, check, trial0: int = 0, actions: int | None = None, who: str | 
         INVALID: "an action not valid for the agent where it stands (Sensor.valid_actions)",
         BELIEF: "decided from a belief that is not finite (NaN or inf)",
     }[what]
+    skip = "" if who else " (sim.check_actions=false skips this check)"
     who = who or f"policy {spec.policy!r} returned"
     raise ActionError(
         f"{who} action {value} at trial {trial}, agent {agent}, "
         f"after {done} measurement{'' if done == 1 else 's'}: {why}; {bad.size} of "
-        f"{len(check)} trials have a bad decision (sim.check_actions=false skips this check)"
+        f"{len(check)} trials have a bad decision{skip}"
     )
 
 

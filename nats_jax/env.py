@@ -243,10 +243,8 @@ def make_env(
         off = invalid | es.over  # no task is taken
         dist, dur = jnp.where(off, 0.0, dist), jnp.where(off, 0.0, dur)
         me = (agents == j) & ~off
-        s = s._replace(
-            check=jnp.where(s.check[0] == checks.OK, check, s.check),
-        )
-        s = s._replace(check=checks.merge(s.check, what, invalid, s.done, j, a))
+        check = jnp.where(s.check[0] == checks.OK, check, s.check)  # the first flag kept
+        s = s._replace(check=checks.merge(check, what, invalid, s.done, j, a))
         es = es._replace(
             loop=s,
             left=es.left & ~me,
@@ -282,11 +280,10 @@ def make_env(
     def action_space(params: Params | None = None):
         return Discrete(A)
 
-    def observation_space(params: Params | None = None):
-        obs, _ = jax.eval_shape(reset_env, jax.random.PRNGKey(0), env_params)
+    def observation_space(p: Params | None = None):
+        obs, _ = jax.eval_shape(reset_env, jax.random.PRNGKey(0), params if p is None else p)
         return _observation_space(obs, J, M, T)
 
-    env_params = params
     return SearchEnv(
         spec=spec,
         sim=sim,
