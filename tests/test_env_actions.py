@@ -207,9 +207,10 @@ def test_the_reward_estimate_is_the_environments_not_the_policys():
     """The same actions (the trial's randomness is its own) under bints and nats give the
     same rewards with the default SBL estimate, whose return is k minus the final
     mistakes of the SBL records (nats scores SBL's support); estimate="metrics" scores
-    bints' own estimate (its records)."""
+    bints' own estimate (its records), which differs on this trial (what the reward
+    scored before for every policy)."""
     params = make_params(k=2)
-    key = jax.random.PRNGKey(3)
+    key = jax.random.split(jax.random.PRNGKey(3), 8)[1]  # a trial where they differ
     spec = Spec(n1=6, n2=6, J=2, T=8, policy="nats")
     r_nats, t, rec = _rewards(make_env(spec, params), params, key, spec.T)
     bints = Spec(**{**spec.__dict__, "policy": "bints"})
@@ -220,6 +221,7 @@ def test_the_reward_estimate_is_the_environments_not_the_policys():
     np.testing.assert_allclose(np.asarray(r_nats).sum(), 2 - final, atol=1e-4)
     assert np.isfinite(np.asarray(t)).all()  # info["time"] at the end too
     r_m, _, rec_b = _rewards(make_env(bints, params, estimate="metrics"), params, key, spec.T)
+    assert (np.asarray(r_m) != np.asarray(r_nats)).any()  # bints' own estimate differs
     final_b = M - np.round(np.asarray(rec_b.partial)[-1] * M)
     np.testing.assert_allclose(np.asarray(r_m).sum(), 2 - final_b, atol=1e-4)
 
