@@ -171,21 +171,7 @@ def make_env(
     of the pooled data, model §8: the same for every policy) or "metrics" (the one the
     records score: spec.estimate's, the policy's own or llr). policy: a Policy for
     `policy_action` instead of `spec.policy`'s (its sensor is the environment's)."""
-    if spec.estimate is None:
-        raise ValueError("make_env needs one estimate (spec.estimate 'policy' or 'llr')")
-    if estimate not in ESTIMATES:
-        raise ConfigError("estimate", estimate, ", ".join(ESTIMATES))
-    try:
-        ok = bool(np.isfinite(cost) and cost >= 0)
-    except TypeError:
-        ok = False
-    if not ok:
-        raise ConfigError("cost", cost, "a finite number >= 0 (the price of a time unit)")
-    if params is None:
-        from nats_jax.config import make_params
-
-        params = make_params()
-    checks.params_check(spec, params)  # raises where the params break make's rules
+    params = _check_args(spec, params, cost, estimate)
     sim = Simulator(spec, policy=policy, visible=visible_source(spec, params))
     J, T, M = spec.J, spec.T, spec.M
     A = int(sim.sensor.table.any_valid.shape[0])
@@ -262,12 +248,68 @@ def make_env(
         info = {"duration": dur, "measurements": es.loop.done, "time": now, "invalid": invalid}
         return observe(es, params), es, reward, es.over, info
 
+    def observation_space(p: Params | None = None):
+        obs, _ = jax.eval_shape(reset_env, jax.random.PRNGKey(0), params if p is None else p)
+        return _observation_space(obs, J, M, T)
+
+    refuse, records = _refusal(spec, A, records_of)
+    return SearchEnv(
+        spec=spec,
+        sim=sim,
+        default_params=params,
+        cost=float(cost),
+        estimate=estimate,
+        reset=reset_env,
+        step=_auto_reset(step_env, reset_env),
+        step_env=step_env,
+        records=records,
+        refuse=refuse,
+        policy_action=policy_action,
+        action_space=lambda params=None: Discrete(A),
+        observation_space=observation_space,
+        image=image,
+        observe=observe,
+        num_actions=A,
+        random_action=lambda key, obs: random_action(key, obs.action_mask),
+    )
+
+
+def _check_args(spec: Spec, params: Params | None, cost, estimate: str) -> Params:
+    """make_env's arguments checked (one line each); returns the params (the defaults
+    where None)."""
+    if spec.estimate is None:
+        raise ValueError("make_env needs one estimate (spec.estimate 'policy' or 'llr')")
+    if estimate not in ESTIMATES:
+        raise ConfigError("estimate", estimate, ", ".join(ESTIMATES))
+    try:
+        ok = bool(np.isfinite(cost) and cost >= 0)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise ConfigError("cost", cost, "a finite number >= 0 (the price of a time unit)")
+    if params is None:
+        from nats_jax.config import make_params
+
+        params = make_params()
+    checks.params_check(spec, params)  # raises where the params break make's rules
+    return params
+
+
+def _auto_reset(step_env: Callable, reset_env: Callable) -> Callable:
     def step(key, es: EnvState, action, params: Params):
         """step_env, and a fresh trial from `key` where the trial is done (gymnax)."""
         obs, es, reward, done, info = step_env(key, es, action, params)
         obs_r, es_r = reset_env(key, params)
         pick = lambda r, x: jax.tree.map(lambda u, v: jnp.where(done, u, v), r, x)  # noqa: E731
         return pick(obs_r, obs), pick(es_r, es), reward, done, info
+
+    return step
+
+
+def _refusal(spec: Spec, A: int, records_of: Callable):
+    """(refuse, records): `refuse(state)` raises ActionError (one line) for a flagged
+    trial of any batch shape; `records(state)` refuses first where the state is
+    concrete (inside jit it cannot: call `refuse` on the result)."""
 
     def refuse(es: EnvState):
         checks.refuse(spec, np.asarray(es.loop.check), actions=A, who="step was given")
@@ -277,32 +319,7 @@ def make_env(
             refuse(es)
         return records_of(es)
 
-    def action_space(params: Params | None = None):
-        return Discrete(A)
-
-    def observation_space(p: Params | None = None):
-        obs, _ = jax.eval_shape(reset_env, jax.random.PRNGKey(0), params if p is None else p)
-        return _observation_space(obs, J, M, T)
-
-    return SearchEnv(
-        spec=spec,
-        sim=sim,
-        default_params=params,
-        cost=float(cost),
-        estimate=estimate,
-        reset=reset_env,
-        step=step,
-        step_env=step_env,
-        records=records,
-        refuse=refuse,
-        policy_action=policy_action,
-        action_space=action_space,
-        observation_space=observation_space,
-        image=image,
-        observe=observe,
-        num_actions=A,
-        random_action=lambda key, obs: random_action(key, obs.action_mask),
-    )
+    return refuse, records
 
 
 def _action(action) -> jax.Array:
