@@ -18,8 +18,13 @@ policy, the first bad trial, the decision and the value. `sim.check_actions=fals
 The program variant (`simulate.visible_source`) is fixed when the program is made, by
 the params given to `simulate.make`; a trial run with params that need another one
 (latency > 0 on the latency-0 program, drops on the no-drop one) would silently give
-the other variant's actions. `initial` raises at once for such params where they are
-known (not traced), and otherwise flags every trial (VARIANT), always.
+the other variant's actions. Likewise params that contradict the spec's static choices
+(a move rate in a static world; latency in async mode with a policy that predicts
+moving targets, which decides from running sums) would run as if unset, where
+`config.validate` refuses them. `against` (at a trial's init and at every `step` and
+`run` of `simulate.make`'s Env) raises at once for such params where they are known
+(not traced: the CLI's ConfigError for the spec's choices), and otherwise flags every
+trial (VARIANT, STATIC), always.
 """
 
 from __future__ import annotations
@@ -56,7 +61,7 @@ class PolicyError(ValueError):
 
 
 FIELDS = ("what", "measurements", "agent", "value")  # State.check: int32 (4,) per trial
-OK, RANGE, INVALID, BELIEF, VARIANT, READING = range(6)  # what: 0 = nothing wrong
+OK, RANGE, INVALID, BELIEF, VARIANT, READING, STATIC = range(7)  # what: 0 = nothing wrong
 
 
 class ActionError(PolicyError):
@@ -64,14 +69,36 @@ class ActionError(PolicyError):
     ran on the wrong program variant; str() is one line."""
 
 
-def initial(spec, visible: str, params) -> jax.Array:
-    """int32 (4,) the check of a trial before its first decision: VARIANT if `params`
-    need another program variant than `visible` (raises at once, one line, where the
-    params are concrete), else zeros."""
+def initial(spec, visible: str, params, predict: bool = False) -> jax.Array:
+    """int32 (4,) the check of a trial before its first decision: `against` of zeros."""
+    return against(jnp.zeros(4, jnp.int32), spec, visible, params, predict)
+
+
+def against(check, spec, visible: str, params, predict: bool = False) -> jax.Array:
+    """`check` (int32 (4,)) with the params a trial runs with checked against its program:
+    VARIANT if they need another program variant than `visible`, STATIC if they
+    contradict the spec's static choices (`contradicts`; predict: the policy predicts
+    moving targets, `Policy.predict`). Where the params are concrete it raises at once
+    instead, one line (ActionError; the CLI's ConfigError for the spec's choices)."""
     need = needs_other_variant(spec, visible, params)
-    if not isinstance(need, jax.core.Tracer) and bool(need):
-        raise ActionError(_variant_message(spec, visible, params))
-    return jnp.where(need, jnp.array([VARIANT, 0, -1, 0], jnp.int32), jnp.zeros(4, jnp.int32))
+    static = contradicts(spec, params, predict)
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params)):
+        from nats_jax import config
+
+        config.check_static_params(spec, params, predict)
+        if bool(need):
+            raise ActionError(_variant_message(spec, visible, params))
+    what = jnp.where(need, VARIANT, jnp.where(static, STATIC, OK)).astype(jnp.int32)
+    flag = jnp.stack([what, jnp.int32(0), jnp.int32(-1), jnp.int32(0)])
+    return jnp.where((check[0] == OK) & (what != OK), flag, check)
+
+
+def contradicts(spec, params, predict: bool):
+    """bool (): params the spec's static choices leave unread (`config.check_static_params`
+    refuses them where concrete): a move rate in a static world, latency in async mode
+    with a policy that predicts moving targets."""
+    moving = (params.move_rate > 0) & (spec.motion != "walk")
+    return moving | ((params.latency > 0) & (spec.mode == "async" and predict))
 
 
 def needs_other_variant(spec, visible: str, params):
@@ -216,6 +243,13 @@ def refuse(spec, check, trial0: int = 0, actions: int | None = None):
             f"trial {trial} ran with params that need another program variant than the "
             f"one its program was made for (latency > 0 or drops); make the program with "
             f"the params it runs (simulate.make(spec, params)), or with make(spec)"
+        )
+    if what == STATIC:
+        raise ActionError(
+            f"trial {trial} ran with params that contradict its spec's static choices "
+            f"(world.move_rate > 0 with world.motion={spec.motion}, or sim.latency > 0 with "
+            f"policy={spec.policy} in {spec.mode} mode), which would run as if unset; "
+            f"change the spec (nats_jax.make refuses such params where they are known)"
         )
     if what == READING:
         raise ActionError(

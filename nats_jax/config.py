@@ -7,6 +7,7 @@ bad value and what is allowed.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import numbers
@@ -237,6 +238,9 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
         _check_memory(spec, params, trials, memory_mb)
     except PolicyError as e:
         raise ConfigError("policy", spec.policy, f"{_policies_allowed()} ({e})") from None
+    # After the policy is built (a policy that cannot act with the sensor is the first
+    # thing wrong): every key's value read by some part of this run.
+    check_readers(spec, v, sensor)
     _check_size(spec, trials, v.get("sim.max_decisions") or _D.sim.max_decisions)
     _check_motion(spec, params)
 
@@ -245,41 +249,47 @@ def validate(spec: Spec, params: Params, values: Mapping | None = None, trials: 
 # arguments: Spec's fields, make_params' numbers and run_cells' call, each refused in
 # one ConfigError naming the config key (what `build` checks of a config's values).
 
-SPEC_KEYS = {  # Spec field: (config key, kind) for the fields a config key sets
-    "n1": ("grid.n1", int), "n2": ("grid.n2", int), "J": ("J", int), "T": ("T", int),
-    "em_iters": ("sbl.em_iters", int), "start_cell": ("grid.start_cell", int),
-    "J_min": ("J_min", int), "cell_size": ("grid.cell_size", float),
-    "policy": ("policy", str), "mode": ("sim.mode", str), "sensing": ("sensing.kind", str),
-    "targets": ("world.targets", str), "binarize": ("sbl.binarize", bool),
-    "check_actions": ("sim.check_actions", bool), "one_sided": ("noise.model", (bool, None)),
-    "estimate": ("estimate", (str, None)),
-    "motion": ("world.motion", str), "max_steps": ("world.max_steps", int),
-    "forget": ("sbl.forget", (float, None)),
-}  # fmt: skip
+
+def _spec_kind(field: str) -> tuple[type, bool]:
+    """(int | float | str | bool, may be None) of a Spec field, read from its annotation."""
+    text = str(next(f.type for f in dataclasses.fields(Spec) if f.name == field))
+    kinds = {"int": int, "float": float, "str": str, "bool": bool}
+    return kinds[text.split("|")[0].strip()], "None" in text
 
 
 def check_spec(spec: Spec):
-    """Each Spec field of the type its config key has (an integer is an int, not 12.7,
-    2.0 or '5'; a name a non-empty str; a flag a bool): ConfigError naming the key."""
+    """Each Spec field a config key sets (`schema.spec_fields`) of the type its
+    annotation says (an integer is an int, not 12.7, 2.0 or '5', and in the int32
+    range; a number finite; a name a non-empty str; a flag a bool; None only where the
+    annotation allows it), then by its key's own rule (`check=` in nats_jax/schema.py:
+    ranges, choices): ConfigError naming the key and the field, as `build` checks the
+    config's values."""
     if not isinstance(spec, Spec):
         raise ConfigError("spec", type(spec).__name__, "a nats_jax.Spec")
-    for field, (key, kind) in SPEC_KEYS.items():
+    for key, field, target in schema.spec_fields():
         v = getattr(spec, field)
-        kinds = kind if isinstance(kind, tuple) else (kind,)
-        if v is None and None in kinds:
+        kind, nullable = _spec_kind(field)
+        if v is None and nullable:
             continue
-        if int in kinds or float in kinds:
-            ok = not isinstance(v, bool) and isinstance(v, numbers.Integral if int in kinds
-                                                        else numbers.Real)  # fmt: skip
-            ok = ok and (int in kinds or math.isfinite(v))
-            what = "an integer (int)" if int in kinds else "a finite number"
-        elif str in kinds:
+        null = " or None" if nullable else ""
+        if kind in (int, float):
+            integral = isinstance(v, numbers.Integral) and not isinstance(v, bool)
+            ok = _number(v, kind) is not None and (kind is float or integral)
+            what = "a finite number"
+            if kind is int:  # the int32 range only where it is an int
+                what = f"an integer (int){f' in [-{INT_MAX + 1}, {INT_MAX}]' if integral else ''}"
+        elif kind is str:
             ok, what = isinstance(v, str) and v != "", "a non-empty name (str)"
         else:
             ok, what = isinstance(v, bool), "true or false (bool)"
-        if not ok:
-            null = " or None" if None in kinds else ""
-            raise ConfigError(key, v, f"{what}{null} (Spec.{field})")
+        _check(ok, key, v, f"{what}{null} (Spec.{field})")
+        rule = schema._field(key)[0].metadata.get("check")
+        value = target.back(v) if target is not None and target.back else v
+        if rule is not None:
+            _check(rule.ok(value), key, v, f"{rule.allowed} (Spec.{field})")
+    J_min = spec.J_min  # the runner's own field (sync rounds of padded agents), no key's
+    ok = isinstance(J_min, numbers.Integral) and not isinstance(J_min, bool) and J_min >= 0
+    _check(ok, "J_min", J_min, "an integer >= 0 (Spec.J_min; 0 means J)")
 
 
 @functools.cache
@@ -390,7 +400,9 @@ def build(cfg: Mapping) -> Run:
         raise ConfigError("sim.J_max", J_max, "null with a team (J follows team.agents)")
     args = {p.arg or p.field: p.of(v[d]) if p.of else v[d] for d, p in schema.param_keys()}
     params = make_params(**{**args, "sigma2": sigma2, "band_scale": scale}, n_agents=J)
-    validate(spec, params, {**v, "noise.sigma2": sigma2}, v["trials"], v["sim.memory_mb"])
+    # The config's own values (noise.sigma2 null with fitted noise: the fit's, checked
+    # by `_fitted`, replaces it): a sigma2 set beside a samples file is read by nothing.
+    validate(spec, params, v, v["trials"], v["sim.memory_mb"])
     return Run(
         spec=spec,
         params=params,
@@ -405,17 +417,31 @@ def build(cfg: Mapping) -> Run:
     )
 
 
-def _check_motion(spec: Spec, params: Params):
+def _check_motion(spec: Spec, params: Params, predict: bool | None = None):
     """model §16: a belief that predicts moving targets runs on running sums, which an
-    async run with latency (decisions from the history) does not decide from."""
+    async run with latency (decisions from the history) does not decide from. predict:
+    whether the policy predicts (None: the spec's policy's declaration)."""
     from nats_jax.policies import declared
 
-    if spec.mode == "async" and float(params.latency) > 0 and declared(spec).predict:
+    if predict is None:
+        predict = declared(spec).predict is not None
+    if spec.mode == "async" and float(params.latency) > 0 and predict:
         raise ConfigError(
             "sim.latency",
             float(f"{float(params.latency):.6g}"),
             f"0 with policy={spec.policy} in async mode",
         )
+
+
+def check_static_params(spec: Spec, params: Params, predict: bool):
+    """What `validate` refuses of concrete params against the spec's static choices, for
+    params handed to a program made already (`simulate.make`'s init, step and run, via
+    `checks.against`): a move rate in a static world (`check_readers`), latency in async
+    mode with a policy that predicts moving targets (`_check_motion`). The same
+    ConfigError as the CLI's."""
+    rate = float(f"{float(params.move_rate):.6g}")  # a float32's value as it was typed
+    check_readers(spec, {"world.move_rate": rate}, None)
+    _check_motion(spec, params, predict)
 
 
 TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
@@ -516,10 +542,11 @@ def _check_team(spec: Spec, params: Params, v: Mapping):
 
 
 def _check_unused(spec: Spec, v: Mapping):
-    """Settings that would run as if unset: STAR's risk weight on open ground (the risk
-    is the terrain's visibility, the same from every cell without one), a detector
-    threshold at or above the target's signal mu_s (every reading reported as 0) and a
-    move rate in a static world."""
+    """Settings that would run as if unset beyond what reads a key (`check_readers`):
+    STAR's risk weight on open ground (the risk is the terrain's visibility, the same
+    from every cell without one), a detector threshold at or above the target's signal
+    mu_s (every reading reported as 0), a walk of at most 0 steps (the targets never
+    move) and a search deeper than its simulations can reach."""
     risk = v.get("reward.risk") or 0.0
     _check(
         risk == 0 or spec.terrain is not None, "reward.risk", risk,
@@ -532,11 +559,141 @@ def _check_unused(spec: Spec, v: Mapping):
         f"null or a number < mu_s={mu_s:g} (readings y <= it are reported as 0: at or "
         f"above mu_s a target reads 0 too)",
     )  # fmt: skip
-    rate = v.get("world.move_rate") or 0.0
+    steps = v.get("world.max_steps", spec.max_steps)
     _check(
-        rate == 0 or spec.motion == "walk", "world.move_rate", rate,
-        "0 with world.motion=static (the targets stay; set world.motion=walk, model §16)",
+        spec.motion != "walk" or steps >= 1, "world.max_steps", steps,
+        "an integer >= 1 with world.motion=walk (at most 0 steps: the targets never move; "
+        "world.motion=static is that world)",
     )  # fmt: skip
+    sims, depth = (
+        v.get("cast.simulations", spec.cast_simulations),
+        v.get("cast.depth", spec.cast_depth),
+    )
+    _check(
+        spec.policy != "cast" or depth <= sims, "cast.depth", depth,
+        f"an integer in [1, cast.simulations={sims}] (each simulation adds one node to "
+        f"the tree: no path is longer, and a deeper limit searches as {sims} does)",
+    )  # fmt: skip
+
+
+def _builtin(name: str) -> bool:
+    from nats_jax.policies import available
+
+    return name in available()
+
+
+class Reader(NamedTuple):
+    """A part of a run that reads keys (`schema.READ_BY`): whether this run has it, from
+    the spec, the keys' values and the sensor, and how to say so (for the refusal)."""
+
+    on: Any  # (spec, values, sensor) -> bool
+    says: str  # the condition, e.g. "world.motion=walk"
+
+
+def _policy_named(*names):
+    """A built-in policy's own part; a user's policy module may read anything a policy
+    can (its `make` gets the spec and its functions the params)."""
+    return lambda spec, v, sensor: spec.policy in names or not _builtin(spec.policy)
+
+
+_ALWAYS = lambda spec, v, sensor: True  # noqa: E731
+READERS = {
+    "run": Reader(_ALWAYS, "the runner"),
+    "world": Reader(_ALWAYS, "the world"),
+    "sensor": Reader(_ALWAYS, "the sensor"),
+    "loop": Reader(_ALWAYS, "the event loop"),
+    "metrics": Reader(_ALWAYS, "the metrics"),
+    "report": Reader(_ALWAYS, "the summary and figures"),
+    "aggregate": Reader(_ALWAYS, "the aggregate"),
+    "async": Reader(lambda spec, v, sensor: spec.mode == "async", "sim.mode=async"),
+    "terrain": Reader(
+        lambda spec, v, sensor: spec.terrain is not None,
+        "a terrain (terrain.kind generated or file)",
+    ),
+    "generated terrain": Reader(
+        lambda spec, v, sensor: spec.terrain is not None and spec.terrain.kind == "generated",
+        "terrain.kind=generated",
+    ),
+    "file terrain": Reader(
+        lambda spec, v, sensor: spec.terrain is not None and spec.terrain.kind == "file",
+        "terrain.kind=file",
+    ),
+    "team": Reader(lambda spec, v, sensor: spec.team is not None, "a team (team.kind not same)"),
+    "walk": Reader(lambda spec, v, sensor: spec.motion == "walk", "world.motion=walk (model §16)"),
+    "band noise": Reader(
+        lambda spec, v, sensor: not v.get("noise.samples"),
+        "noise.samples null (a samples file's fit replaces it)",
+    ),
+    "depth bands": Reader(
+        lambda spec, v, sensor: not v.get("noise.samples") and sensor.hints.band_scale,
+        "noise.samples null and a sensor whose readings follow the depth bands (not one "
+        "band, as sensing=region's)",
+    ),
+    "objective": Reader(
+        lambda spec, v, sensor: v.get("objective.metric") is not None, "objective.metric set"
+    ),
+    "risk term": Reader(
+        lambda spec, v, sensor: (
+            _policy_named("star")(spec, v, sensor)
+            or (spec.policy in ("nats", "nats_flat") and (v.get("reward.risk") or 0) > 0)
+        ),
+        "STAR's risk term (policy=star, or nats / nats_flat with reward.risk > 0)",
+    ),
+    "cast travel": Reader(
+        lambda spec, v, sensor: (
+            (spec.policy == "cast" and v.get("sim.speed") is not None) or not _builtin(spec.policy)
+        ),
+        "policy=cast and sim.speed set (without travel timing a task's duration does not "
+        "depend on its distance: the cost cannot price travel)",
+    ),
+}
+
+
+def _reader(name: str) -> Reader:
+    """`READERS[name]`, or a built-in policy's own part (a name of conf/policy/)."""
+    if name in READERS:
+        return READERS[name]
+    return Reader(_policy_named(name), f"policy={name}")
+
+
+def _is_default(value, default) -> bool:
+    """value equals the key's default (numbers up to the float32 rounding of Params; a
+    null of a key whose default is not null is 'not given': conf/noise/fitted.yaml's
+    sigma2 and band_scale)."""
+    if value is None:
+        return True
+    if isinstance(value, (str, bool)) or isinstance(default, (str, bool)) or default is None:
+        return value == default
+    a, b = np.asarray(value, dtype=object), np.asarray(default, dtype=object)
+    if a.shape != b.shape:
+        return False
+    pairs = zip(a.ravel().tolist(), b.ravel().tolist())
+    return all(x == y or (x is not None and y is not None and math.isclose(x, y, rel_tol=1e-6))
+               for x, y in pairs)  # fmt: skip
+
+
+def check_readers(spec: Spec, v: Mapping, sensor):
+    """Every key's value other than its default is read by some part this run has
+    (`schema.READ_BY`, `READERS`): one that none reads would run as if unset and be
+    stored as if it took effect. ConfigError for the first such key (in schema order),
+    naming what would read it. Keys `v` lacks are skipped (the Python API's values hold
+    the Spec's and the Params' keys)."""
+    for key, readers in schema.READ_BY.items():
+        if key not in v or _is_default(v[key], schema.default(key)):
+            continue
+        parts = [_reader(name) for name in readers]
+        if any(r.on(spec, v, sensor) for r in parts):
+            continue
+        policies = [n for n in readers if n not in READERS]
+        says = [r.says for n, r in zip(readers, parts) if n in READERS]
+        if policies:
+            says.insert(0, "policy=" + ", ".join(policies))
+        value = v[key]
+        raise ConfigError(
+            key, list(value) if isinstance(value, tuple) else value,
+            f"{schema._scalar(schema.default(key))} (the default): nothing in this run reads "
+            f"it; read with {' or '.join(says)}",
+        )  # fmt: skip
 
 
 def _check_render(spec: Spec, sensor):

@@ -285,14 +285,20 @@ def _setting_label(alpha: float, radius: float) -> str:
 
 def budget_figure(rows: list[dict], base: str, title: str = ""):
     """Targets located against the travel budget per agent, mean and SE per policy;
-    one panel per travel setting (alpha, radius) when the cells vary it."""
-    settings = sorted({_setting(r) for r in rows})
+    one panel per travel setting (alpha, radius) when the cells vary it. A policy with
+    no travel term (run only at the default setting, alpha 0 and no radius, while other
+    policies vary it: point in terrain_targets) is drawn in every panel."""
+    plain = (0.0, np.inf)
+    varied = {r["policy"] for r in rows if _setting(r) != plain}
+    reference = [r for r in rows if r["policy"] not in varied]
+    settings = sorted({_setting(r) for r in rows if r["policy"] in varied}) or [plain]
     n = len(settings)
     fig, axes = plt.subplots(
         1, n, figsize=(5.5 if n == 1 else 4.2 * n, 3.8), dpi=120, sharey=True, squeeze=False
     )
     for ax, setting in zip(axes[0], settings):
-        mine = [r for r in rows if _setting(r) == setting]
+        mine = [r for r in rows if _setting(r) == setting and r["policy"] in varied]
+        mine += reference
         for pol in _order({r["policy"] for r in mine}):
             rs = sorted((r for r in mine if r["policy"] == pol), key=lambda r: r["budget_m"])
             label, color, _ = _style(pol)

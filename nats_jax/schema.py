@@ -544,6 +544,110 @@ class Config:
 DEFAULTS = Config()
 
 
+# ---------------------------------------------------------------- who reads each key
+# Every key names the parts of a run that read it: a built-in policy's name (conf/policy/:
+# only that policy reads it; a user's policy module may read anything a policy can), or
+# a component of `config.READERS`: the always-present `run` (the runner and its sizes),
+# `world` (targets, signal, noise), `sensor`, `loop` (the event loop: timing,
+# communication, faults), `metrics`, `report` (what is printed, stored and drawn) and
+# `aggregate`, and the parts a setting switches on (`walk`, `terrain`, `team`, ...). A
+# value other than the default that none of its readers in a run reads would run as if
+# unset: `config.validate` refuses it (`config.check_readers`), naming the readers.
+# tests/test_schema_mapping.py fails for a key without an entry here.
+SBL = ("nats", "nats_flat", "star", "cast", "rnd", "point", "ig")  # SBL belief (model §3)
+THOMPSON = ("nats", "nats_flat", "star", "cast")  # an SBL Thompson sample (binarized)
+SCORE = ("nats", "nats_flat", "star", "nats_exact", "nats_track")  # model §4's score terms
+TRAVEL = (*SCORE, "cast")  # the travel term and the candidates (cast: its prior)
+READ_BY: dict[str, tuple[str, ...]] = {
+    "k": ("world",),
+    "J": ("loop",),
+    "T": ("loop",),
+    "trials": ("run",),
+    "seed": ("run",),
+    "mu_s": ("world",),
+    "precision": ("run",),
+    "estimate": ("metrics",),
+    "policy.name": ("loop",),
+    "grid.n1": ("world",),
+    "grid.n2": ("world",),
+    "grid.cell_size": ("sensor",),  # metres of travel
+    "grid.start_cell": ("loop",),
+    "terrain.kind": ("world",),
+    "terrain.path": ("file terrain",),
+    "terrain.seed": ("generated terrain",),
+    "terrain.relief_m": ("generated terrain",),
+    "terrain.fine_size": ("terrain",),
+    "terrain.observer_height": ("terrain",),
+    "terrain.visible_fraction": ("terrain",),
+    "sim.mode": ("loop",),
+    "sim.jitter": ("loop",),
+    "sim.latency": ("loop",),
+    "sim.p_drop": ("loop",),
+    "sim.sense_time": ("loop",),
+    "sim.speed": ("loop",),
+    "sim.fail_rate": ("loop",),
+    "sim.fail_times": ("loop",),
+    "sim.J_max": ("async",),  # sync rounds are never padded
+    "sim.memory_mb": ("run",),
+    "sim.max_decisions": ("run",),
+    "sim.check_actions": ("run",),
+    "sim.budget": ("loop",),
+    "noise.model": ("world",),
+    "noise.sigma2": ("band noise",),
+    "noise.band_scale": ("depth bands",),
+    "noise.samples": ("world",),
+    "noise.detect_threshold": ("world",),
+    "sensing.kind": ("sensor",),
+    "team.kind": ("sensor",),
+    "team.agents": ("team",),
+    "team.scales": ("team",),
+    "team.speeds": ("team",),
+    "team.aerial_range": ("team",),
+    "world.targets": ("world",),
+    "world.motion": ("world",),
+    "world.move_rate": ("walk",),
+    "world.max_steps": ("walk",),
+    "metrics.ospa_cutoff": ("walk",),  # OSPA is scored for moving targets only
+    "sbl.a": SBL,
+    "sbl.b": SBL,
+    "sbl.gamma0": SBL,
+    "sbl.em_iters": SBL,
+    "sbl.binarize": THOMPSON,
+    "sbl.forget": ("loop",),  # the loop ages every reading's statistics
+    "reward.alpha": TRAVEL,
+    "reward.radius": TRAVEL,
+    "reward.risk": ("nats", "nats_flat", "star"),
+    "reward.normalize": SCORE,
+    "reward.threat_prior": ("risk term",),
+    "reward.cost": ("cast travel",),
+    "cast.simulations": ("cast",),
+    "cast.depth": ("cast",),
+    "report_T": ("report",),
+    "thresholds": ("report",),
+    "progress": ("report",),
+    "render": ("report",),
+    "figure": ("report",),
+    "resume": ("run",),
+    "aggregate.kind": ("aggregate",),
+    "aggregate.threshold": ("aggregate",),
+    "aggregate.title": ("aggregate",),
+    "aggregate.paired": ("aggregate",),
+    "objective.metric": ("report",),
+    "objective.at": ("objective",),
+}
+# Spec fields that `config.build` sets from a key and more (J: padded to sim.J_max;
+# sensing: with the sensor's own keys), beside `spec_keys`'s: `config.check_spec` checks
+# them by the key's rules too.
+SPEC_BUILT = {"J": "J", "sensing.kind": "sensing"}
+
+
+def spec_fields() -> list[tuple[str, str, SpecField | None]]:
+    """(dotted key, Spec field, SpecField or None for `SPEC_BUILT`'s) of every Spec field a
+    key sets: what `config.check_spec` checks, by the key's rules."""
+    out = [(k, f.field, f) for k, f in spec_keys()]
+    return out + [(k, name, None) for k, name in SPEC_BUILT.items()]
+
+
 def _field(dotted: str) -> tuple[dataclasses.Field, Any]:
     """(field, default) of a dotted key (`"grid.n1"` -> its field, 16); KeyError for an
     unknown key."""

@@ -451,7 +451,7 @@ class Simulator:
             clip=clip,
             rx=self.seen.init(sums, J, M, ftype),
             log=self.keep.init(T, self.sensor.slots, J, ftype, clip),
-            check=checks.initial(spec, self.visible, params),
+            check=checks.initial(spec, self.visible, params, self.policy.predict is not None),
             clock=jnp.zeros((), ftype),
         )
 
@@ -725,16 +725,22 @@ def make(
                 "state", "a State of another spec", f"a State made by this Env's init (T={spec.T})"
             )
 
+    def against(s: State, params: Params) -> State:
+        """s with the params it now runs with checked (`checks.against`): raises where
+        they are concrete, flags the trial where traced."""
+        predict = sim.policy.predict is not None
+        return s._replace(check=checks.against(s.check, spec, sim.visible, params, predict))
+
     def step(s: State, params: Params, n_rows: int | None = None):
         own(s, params)
-        return sim.step(s, params, n_rows)
+        return sim.step(against(s, params), params, n_rows)
 
     def run(s: State, params: Params, length: int, start: int = 0):
         """`length` steps from step `start` (steps done before; a sensor that reads the
         history (`Hints.row_buckets`) reads only the rows that can be filled by then,
         one scan per row count)."""
         own(s, params)
-        return _run(s, params, length, start)
+        return _run(against(s, params), params, length, start)
 
     def _run(s: State, params: Params, length: int, start: int = 0):
         if not sim.sensor.hints.row_buckets:

@@ -115,3 +115,37 @@ def test_a_bad_value_override_fails_as_in_hydra():
         loader.load_sweep_config(master, cells[0])
     with pytest.raises(type(hydra_err.value)):
         Composer(loader, master)(cells[0])
+
+
+SMALL = ["grid.n1=6", "grid.n2=6", "T=24", "trials=2", "report_T=[24]", "progress=false"]
+
+
+def _structures(cells):
+    """The first and last cell of each structure (policy, team, sensing) of a sweep: every
+    policy with the first and the last values of the other swept keys."""
+    by = {}
+    for cell in cells:
+        by.setdefault(tuple(o for o in cell if o.split("=")[0] in ("policy", "sensing", "team")),
+                      []).append(cell)  # fmt: skip
+    return [c for group in by.values() for c in {id(x): x for x in (group[0], group[-1])}.values()]
+
+
+@pytest.mark.parametrize("experiment", [*EXPERIMENTS, "tune_travel"])
+def test_shipped_experiments_cells_validate(experiment):
+    """Every structure of every shipped experiment (at a small size) passes `config.build`:
+    no setting that a cell's policy does not read (issue 40: such a setting is refused),
+    so the sweeps run as shipped. tune_travel (Optuna's proposals): its base config."""
+    from nats_jax import config
+
+    args = [f"experiment={experiment}", *SMALL]
+    if experiment == "tune_travel":
+        loader = ConfigLoaderImpl(create_config_search_path("pkg://nats_jax.conf"))
+        args = app._experiment_sweeper(args)  # its own sweeper (Optuna)
+        cfg = loader.load_configuration("config", args, run_mode=RunMode.RUN)
+        config.build({k: v for k, v in cfg.items() if k != "hydra"})
+        return
+    loader, master, cells = _sweep(args)
+    c = Composer(loader, master)
+    for cell in _structures(cells):
+        cfg = c(cell)
+        config.build({k: v for k, v in cfg.items() if k != "hydra"})

@@ -346,3 +346,150 @@ def test_a_state_of_another_spec_is_refused():
     short = nats_jax.make(Spec(n1=5, n2=4, J=2, T=12, policy="rnd"), pooled)
     long = nats_jax.make(Spec(n1=5, n2=4, J=2, T=20, policy="rnd"), pooled)
     jax.eval_shape(lambda s: long.run(s, pooled, 2), jax.eval_shape(short.init, key, pooled))
+
+
+# ---------------------------------------------------------------- settings nothing reads
+# issue 40: each ran, exited 0 and was stored in summary.json as if it took effect.
+# `config.check_readers` refuses a key's value other than its default where no part of
+# the run reads it (schema.READ_BY); the rest are rules across keys (`_check_unused`).
+
+NOBODY = "nothing in this run reads it; read with"
+UNREAD = [
+    (["reward.cost=0.5"], "reward.cost", f"{NOBODY} policy=cast and sim.speed set"),
+    (["policy=rnd", "reward.cost=0.5", "sim.speed=2"], "reward.cost", NOBODY),
+    (["policy=cast", "reward.cost=0.5"], "reward.cost", "the cost cannot price travel"),
+    (["cast.simulations=8"], "cast.simulations", f"32 (the default): {NOBODY} policy=cast"),
+    (["policy=ig", "cast.depth=2"], "cast.depth", f"{NOBODY} policy=cast"),
+    (["world.max_steps=5"], "world.max_steps", f"{NOBODY} world.motion=walk"),
+    (["metrics.ospa_cutoff=2"], "metrics.ospa_cutoff", f"{NOBODY} world.motion=walk"),
+    (["world.move_rate=0.1"], "world.move_rate", f"{NOBODY} world.motion=walk"),
+    (["policy=rnd", "reward.normalize=ptp"], "reward.normalize", "mean (the default): "),
+    (["reward.threat_prior=0.2"], "reward.threat_prior", "policy=star, or nats / nats_flat"),
+    (["policy=point", "reward.alpha=0.3"], "reward.alpha", f"{NOBODY} policy=nats, nats_flat"),
+    (["policy=bints", "sbl.gamma0=1e4"], "sbl.gamma0", NOBODY),
+    (["policy=ig", "sbl.binarize=false"], "sbl.binarize", NOBODY),
+    (["sim.mode=sync", "sim.J_max=8"], "sim.J_max", f"{NOBODY} sim.mode=async"),
+    (["terrain.seed=3"], "terrain.seed", f"{NOBODY} terrain.kind=generated"),
+    (["objective.at=3"], "objective.at", f"{NOBODY} objective.metric set"),
+    (["noise=fitted", "noise.sigma2=0.01"], "noise.sigma2", "noise.samples null"),
+    (["sensing=region", "noise.band_scale=[1,2,3]"], "noise.band_scale", "depth bands"),
+    # rules across keys
+    (["policy=cast", "cast.depth=1000", "cast.simulations=8"], "cast.depth",
+     "an integer in [1, cast.simulations=8]"),
+    (["world.motion=walk", "world.max_steps=0"], "world.max_steps",
+     "an integer >= 1 with world.motion=walk"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("overrides,key,says", UNREAD, ids=[" ".join(o) for o, _, _ in UNREAD])
+def test_a_setting_nothing_reads_is_refused(build, overrides, key, says):
+    e = refused(build, *overrides)
+    assert e.key == key and says in str(e), str(e)
+
+
+READ = [
+    ["policy=cast", "reward.cost=0.5", "sim.speed=2", "cast.simulations=8", "cast.depth=8"],
+    ["world.motion=walk", "world.move_rate=0.1", "world.max_steps=5", "metrics.ospa_cutoff=2"],
+    ["world.motion=walk", "world.move_rate=0"],  # a walk at rate 0 is documented (no motion)
+    ["policy=nats_exact", "reward.normalize=ptp", "reward.alpha=0.3"],
+    ["policy=star", "reward.threat_prior=0.2"],
+    [
+        "policy=nats",
+        "reward.threat_prior=0.2",
+        "reward.risk=1",
+        "terrain.kind=generated",
+        "terrain.fine_size=1",
+    ],
+    ["policy=rnd", "sbl.gamma0=1e4", "sim.J_max=8"],
+    ["noise=fitted"],  # its sigma2 and band_scale null: replaced by the fit, not set
+    ["terrain.kind=generated", "terrain.fine_size=1", "terrain.seed=3"],
+    ["policy.name=ucb_search", "reward.cost=0.5"],  # a user's policy may read any key
+]
+
+
+@pytest.mark.parametrize("overrides", READ, ids=[" ".join(o) for o in READ])
+def test_a_setting_something_reads_runs(build, overrides):
+    build(*overrides)
+
+
+# ---------------------------------------------------------------- the API checks from the schema
+
+
+SPEC_CASES = [
+    # issue 40: the first failed when traced with no key named, the second ran
+    (dict(policy="cast", cast_simulations=2.5), "cast.simulations", "an integer (int)"),
+    (dict(policy="cast", cast_depth=1.5), "cast.depth", "an integer (int) (Spec.cast_depth)"),
+    (dict(policy="cast", cast_simulations="8"), "cast.simulations", "(Spec.cast_simulations)"),
+    (dict(normalize=None), "reward.normalize", "a non-empty name (str) (Spec.normalize)"),
+    # and every field by its key's rule (range, choices), as the CLI checks it
+    (dict(normalize="range"), "reward.normalize", "mean, ptp (Spec.normalize)"),
+    (dict(policy="cast", cast_simulations=0), "cast.simulations", "an integer >= 1"),
+    (dict(max_steps=-1), "world.max_steps", "an integer >= 0 (Spec.max_steps)"),
+    (dict(forget=-1.0), "sbl.forget", "null (off) or a time > 0 (Spec.forget)"),
+    (dict(mode="batch"), "sim.mode", "async, sync (Spec.mode)"),
+    (dict(cell_size=0.0), "grid.cell_size", "a number > 0 (Spec.cell_size)"),
+    (dict(J=2**40), "J", "an integer (int) in [-2147483648, 2147483647] (Spec.J)"),
+    # a Spec field nothing reads, as the CLI refuses it
+    (dict(cast_simulations=8), "cast.simulations", f"{NOBODY} policy=cast"),
+    (dict(policy="cast", cast_depth=9, cast_simulations=8), "cast.depth",
+     "[1, cast.simulations=8]"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("fields,key,says", SPEC_CASES, ids=[str(f) for f, _, _ in SPEC_CASES])
+def test_make_checks_every_spec_field_from_the_schema(fields, key, says):
+    import nats_jax
+    from nats_jax import Spec
+
+    with pytest.raises(config.ConfigError) as e:
+        nats_jax.make(Spec(**{"n1": 5, "n2": 5, "T": 8, "J": 2, **fields}))
+    assert e.value.key == key and says in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_params_that_contradict_the_spec_are_refused_by_make_run_and_step():
+    """`make(spec, params)` refuses params a spec's choices leave unread (as the CLI);
+    `run` and `step` of an Env made already refuse them at once where they are concrete
+    (a move rate in a static world; latency with nats_track in async mode) and flag the
+    trial where they are traced (checks.STATIC, refused after the run by checks.refuse).
+    Nothing compiles but the flag's one small function."""
+    import jax
+    import numpy as np
+
+    import nats_jax
+    from nats_jax import Spec, checks
+
+    P, small = nats_jax.make_params, dict(n1=5, n2=5, T=8, J=2)
+    with pytest.raises(config.ConfigError, match="reward.cost=0.5; allowed: 0.0 "):
+        nats_jax.make(Spec(**small), P(k=1, cost=0.5))
+    with pytest.raises(config.ConfigError, match="world.move_rate"):
+        nats_jax.make(Spec(**small), P(k=1, move_rate=0.1))
+    key = jax.random.PRNGKey(0)
+    env = nats_jax.make(Spec(**small, policy="rnd"), P(k=1))
+    s = env.init(key, P(k=1))
+    moving = P(k=1, move_rate=0.1)
+    for call in (
+        lambda: env.step(s, moving),
+        lambda: env.run(s, moving, 2),
+        lambda: env.init(key, moving),
+    ):
+        with pytest.raises(
+            config.ConfigError,
+            match=f"world.move_rate=0.1; allowed: 0.0 .*{NOBODY} world.motion=walk",
+        ):
+            call()  # fmt: skip
+    track = Spec(**small, policy="nats_track", motion="walk")
+    tenv = nats_jax.make(track, P(k=1, move_rate=0.1))
+    ts = tenv.init(key, P(k=1, move_rate=0.1))
+    with pytest.raises(
+        config.ConfigError, match="sim.latency=0.5; allowed: 0 with policy=nats_track in async"
+    ):
+        tenv.step(ts, P(k=1, move_rate=0.1, latency=0.5))  # fmt: skip
+    flag = jax.jit(lambda p: checks.against(np.zeros(4, np.int32), env.spec, "history", p))(moving)
+    assert int(flag[0]) == checks.STATIC
+    with pytest.raises(
+        checks.ActionError, match="trial 0 ran with params that contradict its spec"
+    ):
+        checks.refuse(env.spec, np.asarray(flag)[None])
+    late = jax.jit(lambda p: checks.against(np.zeros(4, np.int32), track, "history", p, True))
+    assert int(late(P(k=1, latency=0.5))[0]) == checks.STATIC
+    assert int(late(P(k=1, move_rate=0.1))[0]) == checks.OK  # the walk reads its rate

@@ -117,7 +117,11 @@ def test_nats_track_at_rate_zero_is_nats_exact_in_sync_mode():
 
 def test_region_sensing_refuses_the_walk_in_one_line():
     """And a move rate in a static world (it would run as if unset)."""
-    with pytest.raises(ConfigError, match="move_rate=0.1; allowed: 0 with world.motion=static"):
+    with pytest.raises(
+        ConfigError,
+        match=r"move_rate=0.1; allowed: 0.0 \(the default\): nothing in this run reads it; "
+        r"read with world.motion=walk",
+    ):
         config.build({"world": {"move_rate": 0.1}, "T": 8})
     cfg = {"sensing": {"kind": "region"}, "noise": {"model": "gaussian"}, "sbl": {"gamma0": 1e4}}
     run_ = config.build({**cfg, "T": 8, "grid": {"n1": 8, "n2": 8}})

@@ -26,6 +26,7 @@ OVERRIDES = [
     "sbl.binarize=false",
     "reward.threat_prior=0.2",
     "reward.normalize=ptp",
+    "policy=star",  # reads the threat prior (a key nothing reads is refused)
 ]
 
 
@@ -98,3 +99,29 @@ def test_cell_keys_are_the_schema_s_columns_in_their_order():
         ("forget", "sbl.forget"),
         ("cost", "reward.cost"),
     ]
+
+
+def test_every_key_declares_its_readers():
+    """Each key names the parts of a run that read it (schema.READ_BY): a built-in
+    policy or a component `config.READERS` knows. A key added without an entry fails
+    here (issue 40: a setting nothing reads would run as if unset)."""
+    from nats_jax.policies import available
+
+    keys = [k for k, _ in schema.leaves()]
+    assert list(schema.READ_BY) == keys  # every key, in schema order
+    for key, readers in schema.READ_BY.items():
+        assert readers and len(set(readers)) == len(readers), key
+        unknown = [r for r in readers if r not in config.READERS and r not in available()]
+        assert not unknown, (key, unknown)
+    # every component is somebody's reader
+    used = {r for readers in schema.READ_BY.values() for r in readers}
+    assert set(config.READERS) <= used
+
+
+def test_spec_fields_checked_are_the_schema_s():
+    """check_spec reads the Spec fields a key sets from the schema (no hand list): every
+    Spec field but those build makes of several keys, and J_min (no key's)."""
+    fields = {f for _, f, _ in schema.spec_fields()}
+    assert fields == {f.name for f in dataclasses.fields(Spec)} - {
+        "terrain", "sensor_options", "team", "J_min"
+    }  # fmt: skip

@@ -268,7 +268,9 @@ def test_field_experiments_normalize_by_range_and_the_default_by_mean():
     for exp in ("guts_field", "star_field"):
         run_ = config.build(_compose([f"experiment={exp}", *TINY]))
         assert run_.spec.normalize == "ptp" and float(run_.params.threat_prior) == np.float32(0.05)
-    run_ = config.build(_compose(["T=16", "grid.n1=8", "grid.n2=8", "reward.threat_prior=0.2"]))
+    run_ = config.build(
+        _compose(["T=16", "grid.n1=8", "grid.n2=8", "policy=star", "reward.threat_prior=0.2"])
+    )
     assert run_.spec.normalize == "mean" and float(run_.params.threat_prior) == np.float32(0.2)
     with pytest.raises(config.ConfigError, match="reward.normalize"):
         config.build(_compose(["reward.normalize=range", "grid.n1=8", "grid.n2=8"]))

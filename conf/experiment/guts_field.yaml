@@ -28,8 +28,15 @@ terrain:
   fine_size: 60.0
   relief_m: 60.0
 reward:
-  alpha: 0.1
-  normalize: ptp  # each term of the score over its range, as the GUTS/STAR code
+  # NATS's score (nats; star in star_field): travel weight 0.1, each term over its range
+  # (ptp), as the GUTS/STAR code. rsi, point and rnd have no score: a setting nothing in
+  # a cell reads is refused, so theirs stay at the defaults (0, mean).
+  alpha: ${oc.select:extra.score.${policy.name}.alpha,0.0}
+  normalize: ${oc.select:extra.score.${policy.name}.normalize,mean}
+extra:
+  score:  # the score's settings of the policies that have one
+    nats: {alpha: 0.1, normalize: ptp}
+    star: {alpha: 0.1, normalize: ptp}
 sim:
   speed: 60.0
   sense_time: 1.0

@@ -2,12 +2,14 @@
 # The paper's six-target field case in simulation: 510 m x 510 m (17 x 17 cells of 30 m,
 # generated terrain with 21 m relief), six targets, two agents, travel timing at 1 m per
 # time unit, fitted depth-aware noise: targets located against the travel budget per
-# agent, for NATS, NATS ignoring the depth noise (nats_flat) and exhaustive search
-# (point; it ignores alpha, so its panels agree). The paper runs alpha = 1; under
-# model §4's score -L/mean(L) - alpha * dist/mean(dist) the error term spans only about
-# 0.15 of its mean across the actions of a 17 x 17 grid while the travel term spans
-# about 1.8, so alpha = 1 pins the agents near their start: the sweep shows alpha =
-# 0.1, 0.3 and 1 side by side (README, "The field").
+# agent, for NATS, NATS ignoring the depth noise (nats_flat) and NATS-exact; exhaustive
+# search (point) has no travel term, so it is not swept over alpha (a setting nothing in a
+# cell reads is refused): sweeps/terrain_targets.sh runs it once beside, with
+# `policy=point reward.alpha=0`, and the figure draws it in every panel. The paper runs
+# alpha = 1; under model §4's score -L/mean(L) - alpha * dist/mean(dist) the error term
+# spans only about 0.15 of its mean across the actions of a 17 x 17 grid while the
+# travel term spans about 1.8, so alpha = 1 pins the agents near their start: the sweep
+# shows alpha = 0.1, 0.3 and 1 side by side (README, "The field").
 defaults:
   - _sweep
   - override /noise: fitted
@@ -41,5 +43,5 @@ hydra:
     dir: multirun/terrain_targets
   sweeper:
     params:
-      policy: nats,nats_flat,point,nats_exact
+      policy: nats,nats_flat,nats_exact
       reward.alpha: 0.1,0.3,1

@@ -24,7 +24,11 @@ terrain:
   kind: generated
   seed: 0
 reward:
-  alpha: 1.0
+  # the travel weight of the policies with a travel term; point has none (a setting
+  # nothing in a cell reads is refused): its stays 0
+  alpha: ${oc.select:extra.alpha.${policy.name},0.0}
+extra:
+  alpha: {nats: 1.0, nats_flat: 1.0, nats_exact: 1.0}
 sim:
   speed: 1.0
   sense_time: 10.0
