@@ -243,3 +243,24 @@ def test_teams_are_cell_coordinates(tmp_path):
     write_job(tmp_path / "x", FULL_A, team=x, world={"targets": "stealthy"})
     with pytest.raises(agg.AggregateError, match="appears twice"):
         agg.aggregate([str(tmp_path)], str(tmp_path / "out2"), kind="curves")
+
+
+def test_budget_figure_draws_a_policy_without_travel_term_in_every_panel(monkeypatch):
+    """terrain_targets runs point once at alpha 0 (it reads no travel weight: a swept
+    alpha is refused for it) beside NATS at alpha 0.1 and 1: one panel per NATS setting,
+    point's line in each, no panel of its own."""
+    from nats_jax import plots
+
+    saved = []
+    monkeypatch.setattr(plots, "_save", lambda fig, base: saved.append(fig))
+    row = lambda pol, alpha, b, f: dict(  # noqa: E731
+        policy=pol, alpha=alpha, radius=None, budget_m=b, found_mean=f, found_se=0.1
+    )
+    rows = [row("nats", a, b, b / 100 + a) for a in (0.1, 1.0) for b in (0.0, 50.0, 100.0)]
+    rows += [row("point", 0.0, b, b / 200) for b in (0.0, 50.0, 100.0)]
+    plots.budget_figure(rows, "unused")
+    axes = saved[0].axes
+    assert [ax.get_title() for ax in axes] == ["alpha = 0.1", "alpha = 1"]
+    for ax in axes:
+        assert len(ax.lines) == 2  # nats at the panel's alpha and point
+        np.testing.assert_allclose(ax.lines[1].get_ydata(), [0.0, 0.25, 0.5])
