@@ -85,9 +85,9 @@ def against(check, spec, visible: str, params, predict: bool = False) -> jax.Arr
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params)):
         from nats_jax import config
 
-        config.check_static_params(spec, params, predict)
-        if bool(need):
-            raise ActionError(_variant_message(spec, visible, params))
+        config.check_static_params(spec, params, predict)  # (also inside a jit trace)
+    if not isinstance(need, jax.core.Tracer) and bool(need):
+        raise ActionError(_variant_message(spec, visible, params))
     what = jnp.where(need, VARIANT, jnp.where(static, STATIC, OK)).astype(jnp.int32)
     flag = jnp.stack([what, jnp.int32(0), jnp.int32(-1), jnp.int32(0)])
     return jnp.where((check[0] == OK) & (what != OK), flag, check)
