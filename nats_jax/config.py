@@ -570,7 +570,7 @@ def _check_unused(spec: Spec, v: Mapping):
         v.get("cast.depth", spec.cast_depth),
     )
     _check(
-        spec.policy != "cast" or depth <= sims, "cast.depth", depth,
+        spec.policy not in schema.SEARCH or depth <= sims, "cast.depth", depth,
         f"an integer in [1, cast.simulations={sims}] (each simulation adds one node to "
         f"the tree: no path is longer, and a deeper limit searches as {sims} does)",
     )  # fmt: skip
@@ -634,14 +634,15 @@ READERS = {
     ),
     "risk term": Reader(
         lambda spec, v, sensor: (
-            _policy_named("star")(spec, v, sensor)
-            or (spec.policy in ("nats", "nats_flat") and (v.get("reward.risk") or 0) > 0)
+            _policy_named(*schema.RISKY)(spec, v, sensor)
+            or (spec.policy in schema.READ_BY["reward.risk"] and (v.get("reward.risk") or 0) > 0)
         ),
         "STAR's risk term (policy=star, or nats / nats_flat with reward.risk > 0)",
     ),
     "cast travel": Reader(
         lambda spec, v, sensor: (
-            (spec.policy == "cast" and v.get("sim.speed") is not None) or not _builtin(spec.policy)
+            _policy_named(*schema.SEARCH)(spec, v, sensor)
+            and (v.get("sim.speed") is not None or not _builtin(spec.policy))
         ),
         "policy=cast and sim.speed set (without travel timing a task's duration does not "
         "depend on its distance: the cost cannot price travel)",

@@ -558,6 +558,8 @@ SBL = ("nats", "nats_flat", "star", "cast", "rnd", "point", "ig")  # SBL belief 
 THOMPSON = ("nats", "nats_flat", "star", "cast")  # an SBL Thompson sample (binarized)
 SCORE = ("nats", "nats_flat", "star", "nats_exact", "nats_track")  # model §4's score terms
 TRAVEL = (*SCORE, "cast")  # the travel term and the candidates (cast: its prior)
+SEARCH = ("cast",)  # a search whose steps are priced by their duration (reward.cost)
+RISKY = ("star",)  # a score with STAR's risk term always (others where reward.risk > 0)
 READ_BY: dict[str, tuple[str, ...]] = {
     "k": ("world",),
     "J": ("loop",),
@@ -616,12 +618,12 @@ READ_BY: dict[str, tuple[str, ...]] = {
     "sbl.forget": ("loop",),  # the loop ages every reading's statistics
     "reward.alpha": TRAVEL,
     "reward.radius": TRAVEL,
-    "reward.risk": ("nats", "nats_flat", "star"),
+    "reward.risk": ("nats", "nats_flat", *RISKY),
     "reward.normalize": SCORE,
     "reward.threat_prior": ("risk term",),
     "reward.cost": ("cast travel",),
-    "cast.simulations": ("cast",),
-    "cast.depth": ("cast",),
+    "cast.simulations": SEARCH,
+    "cast.depth": SEARCH,
     "report_T": ("report",),
     "thresholds": ("report",),
     "progress": ("report",),
