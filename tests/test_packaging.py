@@ -22,10 +22,25 @@ def test_version_single_sourced():
 
 
 def test_licence_named_in_pyproject():
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    assert project["license"] == {"text": "MIT"}
+    """As PEP 639 has it: an SPDX expression and the licence file, no licence classifier
+    (setuptools warns about a table and the classifier, and stops building such
+    projects after 2027-02-18), a backend that reads the expression (setuptools 77)."""
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    project = pyproject["project"]
+    assert project["license"] == "MIT" and project["license-files"] == ["LICENSE"]
     assert (ROOT / "LICENSE").read_text().startswith("MIT License")
-    assert "License :: OSI Approved :: MIT License" in project["classifiers"]
+    assert not [c for c in project["classifiers"] if c.startswith("License ::")]
+    (backend,) = pyproject["build-system"]["requires"]
+    assert re.fullmatch(r"setuptools>=(\d+)", backend) and int(backend.split(">=")[1]) >= 77
+
+
+def test_ci_docs_build_fails_on_a_warning():
+    """CI builds the site with --strict and without --quiet: with --quiet a warning no
+    longer aborts a strict build (mkdocs 1.6), and CI passed on a broken reference."""
+    (line,) = [ln for ln in (ROOT / ".ci" / "run").read_text().splitlines() if "mkdocs build" in ln]
+    flags = line.split("mkdocs build", 1)[1].split()
+    assert "--strict" in flags and not {"--quiet", "-q"} & set(flags)
+    assert yaml.safe_load((ROOT / "mkdocs.yml").read_text())["strict"] is True
 
 
 def test_citation_names_the_paper():
