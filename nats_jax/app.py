@@ -3,6 +3,7 @@ program) and writes results.npz, summary.json and recovery.png in the run direct
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 import time
@@ -100,7 +101,8 @@ def _compute(cfg, run_, container: dict, name: str, out_dir: str, multirun: bool
             store.discard_result(out_dir)
         except OSError:
             pass  # what stays is incomplete (no summary.json): never taken for a result
-        _fail(f"cannot write the result in {out_dir}: {e}; nothing was kept")
+        why = write_error(e) if e.errno in ROOM else str(e)
+        _fail(f"cannot write the result in {out_dir}: {why}; nothing was kept")
     _print_summary(summary, out_dir)
     return summary
 
@@ -547,7 +549,8 @@ def _stop_on_interrupt():
     which removes what this process was writing in the folders it holds (temporaries,
     and the files of a result without its summary.json: never complete) and exits
     without the interpreter's teardown (which crashed with SIGSEGV during a compile).
-    Finished results stay: each is complete. Child processes keep default handlers."""
+    Finished results stay: each is complete. The stop happens even where the line
+    cannot be written (stderr a closed pipe). Child processes keep default handlers."""
     import select
     import signal
     import threading
@@ -562,28 +565,128 @@ def _stop_on_interrupt():
         select.select([r], [], [])
         got = os.read(r, 1)[:1]
         sigint = not got or got[0] == signal.SIGINT
-        try:
-            from nats_jax import store
+        try:  # from here on the process stops, whatever fails on the way
+            try:
+                from nats_jax import store
 
-            for folder in list(store._HELD):
-                store.remove_stale_temporaries(folder)
-                if not os.path.exists(os.path.join(folder, store.SUMMARY)):
-                    store.discard_result(folder)
-        except Exception:
-            pass  # what stays is incomplete (no summary.json): never taken for a result
-        try:
-            sys.stdout.flush()
-        except Exception:
-            pass
-        name = "interrupted (Ctrl-C)" if sigint else "terminated (SIGTERM)"
-        os.write(2, f"nats-sim: {name}: stopped; finished results are kept\n".encode())
-        os._exit(130 if sigint else 143)
+                for folder in list(store._HELD):
+                    store.remove_stale_temporaries(folder)
+                    if not os.path.exists(os.path.join(folder, store.SUMMARY)):
+                        store.discard_result(folder)
+            except Exception:
+                pass  # what stays is incomplete (no summary.json): never taken for a result
+            try:
+                sys.stdout.flush()
+            except Exception:
+                pass
+            name = "interrupted (Ctrl-C)" if sigint else "terminated (SIGTERM)"
+            try:
+                os.write(2, f"nats-sim: {name}: stopped; finished results are kept\n".encode())
+            except OSError:
+                pass  # stderr a closed pipe (`nats-sim ... 2>&1 | head`): a stop without its line
+        finally:
+            os._exit(130 if sigint else 143)
 
     threading.Thread(target=wait, name="nats-sim-interrupt", daemon=True).start()
 
 
+GRAMMAR = "https://hydra.cc/docs/advanced/override_grammar/basic/"
+
+
+def grammar_error(override: str) -> str | None:
+    """Why Hydra's override grammar cannot read `override` (`k=[1,2`), in one line
+    naming it, or None where it parses (Hydra's own report: three lines, exit 1)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        OverridesParser.create().parse_override(override)
+    except HydraException as e:
+        why = " ".join(str(e).split())  # the grammar's own words ("missing EQUAL at '<EOF>'")
+        return f"invalid override {override!r}: {why} (the override grammar: {GRAMMAR})"
+    return None
+
+
+def _check_grammar(argv: list[str]):
+    """Each override Hydra's grammar cannot read fails here in one line, exit 2. The
+    overrides are the arguments Hydra's own parser leaves after its flags."""
+    import argparse
+
+    from hydra._internal.utils import get_args_parser
+
+    if "--version" in argv:  # an action that prints and exits: Hydra's
+        return
+    parser = get_args_parser()
+    parser.exit_on_error = False
+    try:
+        overrides = parser.parse_known_args(argv)[0].overrides
+    except argparse.ArgumentError:
+        return  # a bad flag: Hydra reports it
+    for arg in overrides:
+        why = grammar_error(arg)
+        if why is not None:
+            _fail(why)
+
+
+ROOM = (errno.EFBIG, errno.ENOSPC, errno.EDQUOT)  # a file-size limit, a full disk, a quota
+
+
+def write_error(e: OSError) -> str:
+    """Why a write failed for want of room, in one line, with the file-size limit
+    (`ulimit -f`) where that was it."""
+    why = f"[Errno {e.errno}] {e.strerror}"
+    if e.errno == errno.EFBIG:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if soft != resource.RLIM_INFINITY:
+            why += f" (the file-size limit, ulimit -f, is {soft} bytes)"
+    return why
+
+
+def _file_written(e: BaseException) -> str | None:
+    """The name of the open file the innermost frame of e's traceback writes (a write
+    to an open file raises without the file's name), or None."""
+    name, tb = None, e.__traceback__
+    while tb is not None:
+        for v in tb.tb_frame.f_locals.values():
+            if isinstance(getattr(v, "name", None), str) and callable(getattr(v, "write", None)):
+                name = v.name
+        tb = tb.tb_next
+    return name
+
+
+def _one_line_write_errors():
+    """A file Hydra writes (.hydra/*.yaml, multirun.yaml) that does not fit (a file-size
+    limit, a full disk, a quota) fails with one line and exit 2; Hydra's
+    `run_and_report`, which wraps the whole run, would print a traceback and exit 1.
+    The app's own writes report theirs where they happen (`_compute`)."""
+    from hydra._internal import utils as hydra_utils
+
+    report = getattr(hydra_utils, "run_and_report", None)
+    if report is None or getattr(report, "_nats_one_line", False):
+        return  # another Hydra: its own report
+
+    def run_and_report(func):
+        def guarded():
+            try:
+                return func()
+            except OSError as e:
+                if e.errno not in ROOM:
+                    raise
+                name = e.filename or _file_written(e)
+                what = f"cannot write {name}" if name else "cannot write a file of the run"
+                _fail(f"{what}: {write_error(e)}; stopped, finished results are kept")
+
+        return report(guarded)
+
+    run_and_report._nats_one_line = True
+    hydra_utils.run_and_report = run_and_report
+
+
 def cli():
     _stop_on_interrupt()
+    _check_grammar(sys.argv[1:])
     nats_jax.use_host_devices()  # before JAX starts (import nats_jax leaves XLA_FLAGS alone)
     _check_choices(sys.argv[1:])
     sys.argv[1:] = _experiment_sweeper(_policy_overrides(sys.argv[1:]))
@@ -592,4 +695,5 @@ def cli():
     _check_platform()
     _check_output_dir(sys.argv[1:])
     nats_local.register()
+    _one_line_write_errors()
     main()

@@ -41,7 +41,9 @@ def _compose(overrides: list[str], trials: int):
     from hydra import compose, initialize_config_module
 
     from nats_jax import config as config_mod
+    from nats_jax.app import _policy_overrides
 
+    overrides = _policy_overrides(overrides)  # `policy=mylab.policy`, as nats-sim reads it
     with initialize_config_module("nats_jax.conf", version_base="1.3"):
         cfg = compose("config", overrides=overrides + [f"trials={trials}"])
     jax.config.update("jax_enable_x64", cfg.precision == "float64")
@@ -386,15 +388,35 @@ def _line(r: dict) -> str:
 SCALINGS = {"pyramid": scaling, "region": scaling_region}  # --scaling's tables
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line: argparse's would add the 9-line usage
+        self.exit(2, f"{self.prog}: error: {message} (--help lists the options)\n")
+
+
+def _count(low: int):
+    """argparse type: an integer >= low."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = None
+        if n is None or n < low:
+            raise argparse.ArgumentTypeError(f"{text!r}; allowed: an integer >= {low}")
+        return n
+
+    return parse
+
+
 def main(argv: list[str] | None = None):
     t0 = time.perf_counter()
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--trials", type=int, default=1024)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap = _Parser(prog="python -m nats_jax.bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--trials", type=_count(1), default=1024)
+    ap.add_argument("--repeats", type=_count(1), default=3)
     ap.add_argument("--policies", default=None, help="comma-separated; default: the config's")
     ap.add_argument(
         "--numpy",
-        type=int,
+        type=_count(0),
         default=0,
         metavar="N",
         help="also time model §10's NumPy loop over N trials of the same cell",
@@ -423,6 +445,27 @@ def main(argv: list[str] | None = None):
     ap.add_argument("--json", action="store_true", help="print one JSON line per cell")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     args = ap.parse_args(argv)
+    from hydra.errors import HydraException
+
+    from nats_jax import app
+    from nats_jax.schema import ConfigError
+
+    def refuse(why: str):
+        ap.exit(2, f"{ap.prog}: error: {why}\n")
+
+    for arg in args.overrides:  # --study's go to nats-sim, which checks them itself
+        if arg.partition("=")[0].lstrip("+") == "trials" and not args.study:
+            refuse(f"{arg}: set the trials with --trials N (it replaces an override trials=)")
+        why = None if args.study else app.grammar_error(arg)
+        if why is not None:
+            refuse(why)
+    try:
+        _run(args, t0)
+    except (ConfigError, HydraException) as e:  # a bad override: one line, not a traceback
+        refuse(" ".join(str(e).split()))
+
+
+def _run(args, t0: float):
     import nats_jax
 
     nats_jax.use_host_devices()  # before JAX starts: one CPU host device per core

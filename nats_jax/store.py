@@ -210,6 +210,9 @@ def _provenance() -> dict:
                     capture_output=True,
                     text=True,
                     timeout=10,
+                    # read only: no index refresh, whose lock a killed git would leave
+                    # (a file-size limit kills it with SIGXFSZ mid-write)
+                    env=dict(os.environ, GIT_OPTIONAL_LOCKS="0"),
                 ).stdout.strip()
             )
     except (OSError, subprocess.SubprocessError):

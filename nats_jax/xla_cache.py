@@ -51,6 +51,8 @@ def install(folder: str) -> bool:
                 src = os.path.join(str(self.path), src)
                 if os.path.exists(src):
                     os.replace(src, os.path.join(str(self.path), dst))
+        except OSError as e:  # JAX would warn in two lines per program
+            _cannot_write(str(self.path), e)
         finally:
             for src, _ in names:
                 src = os.path.join(str(self.path), src)
@@ -60,6 +62,22 @@ def install(folder: str) -> bool:
     atomic_put._nats_atomic = True
     cls.put = atomic_put
     return True
+
+
+_WARNED: set[str] = set()  # folders warned about by _cannot_write
+
+
+def _cannot_write(folder: str, e: OSError):
+    """One line, once per folder and process, for a cache entry that cannot be written
+    (a full disk, a file-size limit): the program runs, and compiles again next time."""
+    if folder in _WARNED:
+        return
+    _WARNED.add(folder)
+    print(
+        f"nats_jax: warning: cannot write the compilation cache {folder} "
+        f"([Errno {e.errno}] {e.strerror}); programs compile again in the next run",
+        file=sys.stderr,
+    )
 
 
 def _tidy(folder: str):

@@ -177,3 +177,138 @@ def test_summary_is_a_function_of_the_result(tmp_path, sim, compose):
         assert set(r.files) == set(arrays)
         for name, a in arrays.items():
             np.testing.assert_array_equal(r[name], a)
+
+
+# ---------------------------------------------------------------- one line for the rest
+
+TINY = ["T=8", "trials=2", "grid.n1=4", "grid.n2=3", "k=1", "J=2", "progress=false"]
+RESULT_FILES = {"results.npz", "summary.json", "recovery.png"}
+
+
+def one_line(r) -> str:
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "override,why",
+    [("k=[1,2", "no viable alternative"), ('a.b="x', "token recognition error"), ("k", "EQUAL")],
+)
+def test_override_grammar_error_one_line_exit_2(tmp_path, override, why):
+    """An override Hydra's grammar cannot read got Hydra's three lines and exit 1."""
+    line = one_line(nats_sim(override, f"hydra.run.dir={tmp_path / 'o'}"))
+    assert line.startswith(f"nats-sim: error: invalid override {override!r}: ") and why in line
+    assert not (tmp_path / "o").exists()
+
+
+def nats_sim_limited(limit: int, *args):
+    """nats-sim under a file-size limit of `limit` bytes (`ulimit -f`; Python ignores
+    SIGXFSZ, so a write past it fails with OSError 27, File too large)."""
+    import resource
+
+    return subprocess.run(
+        [sys.executable, "-m", "nats_jax", *args],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=600,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
+    )
+
+
+def test_file_size_limit_at_start_one_line(tmp_path):
+    """Hydra's own first file (.hydra/config.yaml, 1.3 kB) past the limit: a traceback
+    from Hydra's handler, exit 1. Now one line naming the file and the limit."""
+    out = tmp_path / "o"
+    line = one_line(nats_sim_limited(1000, *TINY, f"hydra.run.dir={out}"))
+    assert f"cannot write {out}/.hydra/config.yaml: [Errno 27] File too large" in line
+    assert "ulimit -f, is 1000 bytes" in line
+    assert not RESULT_FILES & set(os.listdir(out))
+
+
+def test_file_size_limit_while_writing_one_line_nothing_kept(tmp_path):
+    """The limit lets Hydra's files and results.npz through but not recovery.png (30
+    kB): one line naming the limit, exit 2, no result files. A compilation-cache entry
+    past the limit is one more line at most (test_reliability: JAX warned in two lines
+    per program)."""
+    import matplotlib.font_manager  # noqa: F401  (its font cache, built here if absent)
+
+    out = tmp_path / "o"
+    r = nats_sim_limited(16_000, *TINY, f"hydra.run.dir={out}")
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    *cache, line = lines
+    assert line.startswith(f"nats-sim: error: cannot write the result in {out}: ")
+    assert "[Errno 27] File too large (the file-size limit, ulimit -f, is 16000 bytes)" in line
+    assert len(cache) <= 1 and all("cannot write the compilation cache" in c for c in cache)
+    assert not RESULT_FILES & set(os.listdir(out))
+    assert not [f for f in os.listdir(out) if f.startswith(".tmp")]
+    # The provenance's `git status` takes no index lock (the limit killed git holding it).
+    repo = os.path.join(os.path.dirname(__file__), "..")
+    git = subprocess.run(
+        ["git", "-C", repo, "rev-parse", "--absolute-git-dir"], capture_output=True, text=True
+    )
+    if git.returncode == 0:
+        assert not os.path.exists(os.path.join(git.stdout.strip(), "index.lock"))
+
+
+def test_stop_with_stderr_a_closed_pipe(tmp_path):
+    """`nats-sim ... 2>&1 | head` with head gone, then SIGTERM: the handler's one line
+    failed to write, its thread died and the run went on to write its results (exit 1
+    eleven seconds later). Now it stops at once (exit 143), with no result files."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    args = ["T=4000", "trials=64", "grid.n1=6", "grid.n2=6", "k=1", "J=2", "progress=false"]
+    p = subprocess.Popen(
+        [sys.executable, "-m", "nats_jax", *args, f"hydra.run.dir={out}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=ENV,
+    )  # fmt: skip
+    p.stdout.close()  # the reader is gone: every write to stdout or stderr fails (EPIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / ".lock").exists() and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.1)
+        time.sleep(1)  # compiling or running the cell
+        assert p.poll() is None, p.returncode
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=60)
+        assert time.monotonic() - t0 < 5 and p.returncode == 143, p.returncode
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert not RESULT_FILES & set(os.listdir(out))
+    assert not [f for f in os.listdir(out) if f.startswith(".tmp")]
+
+
+def bench(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "nats_jax.bench", *args],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=600,
+    )
+
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (["--trials", "-5"], "argument --trials: '-5'; allowed: an integer >= 1"),
+        (["--repeats", "0"], "argument --repeats: '0'; allowed: an integer >= 1"),
+        (["k=[1,2"], "invalid override 'k=[1,2'"),
+        (["k=abc"], "invalid config: k='abc'; allowed: an integer"),
+        (["nokey=1"], "Could not override 'nokey'"),
+        (["trials=5"], "trials=5: set the trials with --trials N"),
+    ],
+)
+def test_bench_bad_arguments_one_line(args, says):
+    """`python -m nats_jax.bench --trials -5` ran into a 20-line ConfigError traceback
+    (--repeats 0 and --numpy -3 ran, timing nothing; `trials=5` was replaced silently
+    by --trials). Now one line, exit 2, before any work."""
+    line = one_line(bench(*args))
+    assert line.startswith("python -m nats_jax.bench: error: ") and says in line

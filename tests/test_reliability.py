@@ -346,6 +346,33 @@ def test_failed_write_leaves_no_file_and_no_temporary(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+def test_compile_cache_that_cannot_be_written_warns_once_in_one_line(tmp_path, capsys):
+    """An entry past the file-size limit (OSError 27): JAX warned in two lines for every
+    program; now one line for the folder, and no entry or temporary is left."""
+    import resource
+
+    from jax._src import lru_cache
+
+    from nats_jax import xla_cache
+
+    assert xla_cache.install(str(tmp_path))
+    cache = lru_cache.LRUCache(str(tmp_path), max_size=-1)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, hard))  # Python ignores SIGXFSZ
+    try:
+        for key in ("a", "b"):
+            cache.put(key, b"x" * 10_000)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(
+        f"nats_jax: warning: cannot write the compilation cache {tmp_path} ([Errno 27] File "
+        f"too large); programs compile again in the next run"
+    )
+    assert cache.get("a") is None and not [f for f in os.listdir(tmp_path) if "a" in f]
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp-")]
+
+
 def test_full_disk_while_writing_fails_in_one_line_and_keeps_nothing(
     result, tmp_path, compose, monkeypatch, capsys
 ):
