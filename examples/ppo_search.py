@@ -20,8 +20,10 @@ every measurement after which the estimate is exact, whose sum is T times the ar
 under the trial's full-recovery curve, what the evaluation compares.
 
 As a policy module (`make(spec, sensor)`), it loads the parameters from
-$PPO_SEARCH_PARAMS (default: PARAMS beside this file); the belief and estimate are
-SBL's, as rnd's and nats's.
+$PPO_SEARCH_PARAMS (default: PARAMS beside this file), saved with the grid they were
+trained on (`save`), and refuses in one line a file of another network, another grid
+or with a value that is not finite (`load`); the belief and estimate are SBL's, as
+rnd's and nats's.
 """
 
 from __future__ import annotations
@@ -250,7 +252,8 @@ def make_train(env, params, cfg: Config = DEFAULT):
 
 
 def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
-    """Trains for `minutes` of wall time (compile included); returns (theta, curve)."""
+    """Trains for `minutes` of wall time (compile included) on CELL; returns (theta,
+    curve, spec)."""
     import nats_jax
     from nats_jax.bench import _compose
 
@@ -269,7 +272,7 @@ def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
         curve.append(m)
         if i % 10 == 0 or i == 1:
             log(json.dumps(m), flush=True)
-    return runner[0], curve
+    return runner[0], curve, spec
 
 
 def _features(spec: Spec, sensor: Sensor):
@@ -298,6 +301,47 @@ def _features(spec: Spec, sensor: Sensor):
     return features
 
 
+def save(path: str, theta, spec: Spec):
+    """Writes the network's parameters with the grid they were trained on."""
+    saved = {"grid": [spec.n1, spec.n2], "theta": serialization.to_state_dict(theta)}
+    with open(path, "wb") as f:
+        f.write(serialization.msgpack_serialize(saved))
+
+
+def load(path: str, spec: Spec, template):
+    """The parameters `save` wrote to `path`, checked against this run: ValueError (one
+    line naming the file) where they were trained on another grid, are not this
+    network's (`template`: its parameters' shapes), or hold a value that is not finite
+    (a network that outputs NaN would pick action 0 every time)."""
+    with open(path, "rb") as f:
+        saved = serialization.msgpack_restore(f.read())
+    if not (isinstance(saved, dict) and set(saved) == {"grid", "theta"}):
+        raise ValueError(f"{path}: no training grid recorded (not written by ppo_search.save)")
+    grid = tuple(int(g) for g in saved["grid"])
+    if grid != (spec.n1, spec.n2):
+        raise ValueError(
+            f"{path}: trained on the grid {grid[0]} x {grid[1]}, not this run's "
+            f"{spec.n1} x {spec.n2} (run it with grid.n1={grid[0]} grid.n2={grid[1]})"
+        )
+    want = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(template))[0]
+    got = jax.tree_util.tree_flatten_with_path(saved["theta"])[0]
+    if [k for k, _ in got] != [k for k, _ in want]:
+        raise ValueError(f"{path}: the parameters of another network than ppo_search.Net")
+    for (k, a), (_, b) in zip(got, want):
+        a = np.asarray(a)
+        if a.shape != b.shape:
+            raise ValueError(
+                f"{path}: parameter {jax.tree_util.keystr(k)} has shape {a.shape}, "
+                f"this network's {b.shape} (another action table?)"
+            )
+        if not np.isfinite(a).all():
+            raise ValueError(
+                f"{path}: parameter {jax.tree_util.keystr(k)} holds "
+                f"{int((~np.isfinite(a)).sum())} values that are not finite (NaN or inf)"
+            )
+    return serialization.from_state_dict(template, saved["theta"])
+
+
 def make(spec: Spec, sensor: Sensor) -> Policy:
     """The trained policy: a draw from its action probabilities (as trained), or with
     $PPO_SEARCH_GREEDY=1 the most probable valid action."""
@@ -305,9 +349,7 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     A = int(sensor.table.any_valid.shape[0])
     net = Net(per=A // spec.M)
     x = (jnp.zeros((spec.n2, spec.n1, 4 + A // spec.M)), jnp.zeros((A, 4)))
-    template = net.init(jax.random.PRNGKey(0), *x)
-    with open(path, "rb") as f:
-        theta = serialization.from_bytes(template, f.read())
+    theta = load(path, spec, net.init(jax.random.PRNGKey(0), *x))
     features = _features(spec, sensor)
     model = sensor.model
 
@@ -377,9 +419,8 @@ def main(argv=None):
         runs = dict(r.split("=", 1) for r in args.report)
         print(json.dumps(report(runs, args.curve, args.png)))
         return
-    theta, curve = train(args.minutes, args.seed)
-    with open(args.out, "wb") as f:
-        f.write(serialization.to_bytes(theta))
+    theta, curve, spec = train(args.minutes, args.seed)
+    save(args.out, theta, spec)
     with open(args.curve, "w") as f:
         json.dump(curve, f)
     print(f"{len(curve)} updates; parameters in {args.out}, curve in {args.curve}")

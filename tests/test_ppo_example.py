@@ -1,6 +1,7 @@
 """examples/ppo_search.py (the `rl` extra): a few jitted PPO updates on a small cell give
 a finite loss and move the parameters; the saved parameters load as a user policy whose
-closed-loop decisions are valid actions."""
+closed-loop decisions are valid actions; the loader refuses parameters that are not
+finite, of another grid or of another network."""
 
 import dataclasses
 import os
@@ -42,7 +43,7 @@ def test_ppo_trains_and_loads_as_a_policy(tmp_path, monkeypatch):
     assert max(jax.tree.leaves(moved)) > 1e-4  # every update changes the network
 
     path = tmp_path / "theta.msgpack"
-    path.write_bytes(ppo_search.serialization.to_bytes(runner[0]))
+    ppo_search.save(str(path), runner[0], spec)
     monkeypatch.setenv("PPO_SEARCH_PARAMS", str(path))
     sys.modules.pop("ppo_search", None)
     loop = nats_jax.make(dataclasses.replace(spec, policy="ppo_search"), params)
@@ -50,3 +51,75 @@ def test_ppo_trains_and_loads_as_a_policy(tmp_path, monkeypatch):
     valid = np.asarray(loop.sensor.table.any_valid)
     actions = np.asarray(rec.action)
     assert actions.shape == (spec.T,) and valid[actions].all()
+
+
+SHIPPED = os.path.join(EXAMPLES, "ppo_search_params.msgpack")  # trained on 8 x 8
+
+
+@pytest.fixture
+def ppo(monkeypatch):
+    """make(spec, path): `nats_jax.make` of the ppo_search policy loading `path`."""
+    pytest.importorskip("flax", reason="extra: nats_jax[rl]")
+    monkeypatch.syspath_prepend(EXAMPLES)
+    import ppo_search
+
+    import nats_jax
+
+    def make(spec, path):
+        monkeypatch.setenv("PPO_SEARCH_PARAMS", str(path))
+        return nats_jax.make(dataclasses.replace(spec, policy="ppo_search"), make_params(k=2))
+
+    make.module = ppo_search
+    return make
+
+
+def refusal(ppo, spec, path) -> str:
+    """nats_jax.make's refusal (as nats-sim's config validation gives it), one line."""
+    from nats_jax.schema import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        ppo(spec, path)
+    assert "\n" not in str(e.value) and str(path) in str(e.value)
+    return str(e.value)
+
+
+SPEC8 = Spec(n1=8, n2=8, J=2, T=40, policy="rnd")
+
+
+def test_nan_parameters_refused(ppo, tmp_path):
+    """The shipped parameters with one NaN: every decision was action 0 and recovery 0,
+    exit 0. Now refused in one line naming the parameter."""
+    from flax import serialization
+
+    saved = serialization.msgpack_restore(open(SHIPPED, "rb").read())
+    assert saved["grid"] == [8, 8]
+    kernel = np.array(saved["theta"]["params"]["Dense_3"]["kernel"])
+    kernel[3, 0] = np.nan
+    saved["theta"]["params"]["Dense_3"]["kernel"] = kernel
+    path = tmp_path / "nan.msgpack"
+    path.write_bytes(serialization.msgpack_serialize(saved))
+    why = refusal(ppo, SPEC8, path)
+    assert "['params']['Dense_3']['kernel'] holds 1 values that are not finite" in why
+
+
+def test_parameters_of_another_grid_or_network_refused(ppo, tmp_path):
+    """The network reads any grid (its weights are per cell), so the 8 x 8 parameters ran
+    on 6 x 6 without a word; a file without its grid, or of another network, alike."""
+    why = refusal(ppo, dataclasses.replace(SPEC8, n1=6, n2=6), SHIPPED)
+    assert "trained on the grid 8 x 8, not this run's 6 x 6" in why
+    from flax import serialization
+
+    theta = serialization.msgpack_restore(open(SHIPPED, "rb").read())["theta"]
+    bare = tmp_path / "bare.msgpack"
+    bare.write_bytes(serialization.msgpack_serialize(theta))  # as saved before `save`
+    assert "no training grid recorded" in refusal(ppo, SPEC8, bare)
+    del theta["params"]["Dense_5"]
+    other = tmp_path / "other.msgpack"
+    other.write_bytes(serialization.msgpack_serialize({"grid": [8, 8], "theta": theta}))
+    assert "another network" in refusal(ppo, SPEC8, other)
+
+
+def test_shipped_parameters_load_unchanged(ppo):
+    """The shipped file loads on its own grid, the weights as trained (finite)."""
+    loop = ppo(SPEC8, SHIPPED)
+    assert loop.spec.policy == "ppo_search"
