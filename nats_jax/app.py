@@ -645,8 +645,8 @@ def write_error(e: OSError) -> str:
 
 
 def _file_written(e: BaseException) -> str | None:
-    """The name of the open file the innermost frame of e's traceback writes (a write
-    to an open file raises without the file's name), or None."""
+    """The name of the open file held by the innermost frame of e's traceback that
+    holds one (a write to an open file raises without the file's name), or None."""
     name, tb = None, e.__traceback__
     while tb is not None:
         for v in tb.tb_frame.f_locals.values():
@@ -660,12 +660,14 @@ def _one_line_write_errors():
     """A file Hydra writes (.hydra/*.yaml, multirun.yaml) that does not fit (a file-size
     limit, a full disk, a quota) fails with one line and exit 2; Hydra's
     `run_and_report`, which wraps the whole run, would print a traceback and exit 1.
-    The app's own writes report theirs where they happen (`_compute`)."""
+    Hydra has no hook there (it catches every exception of the run), so its
+    `run_and_report` is wrapped; where a Hydra version has none, its report stays. The
+    app's own writes report theirs where they happen (`_compute`)."""
     from hydra._internal import utils as hydra_utils
 
     report = getattr(hydra_utils, "run_and_report", None)
     if report is None or getattr(report, "_nats_one_line", False):
-        return  # another Hydra: its own report
+        return
 
     def run_and_report(func):
         def guarded():

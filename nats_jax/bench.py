@@ -466,6 +466,7 @@ def main(argv: list[str] | None = None):
 
 
 def _run(args, t0: float):
+    """What main's parsed arguments ask for, printed."""
     import nats_jax
 
     nats_jax.use_host_devices()  # before JAX starts: one CPU host device per core

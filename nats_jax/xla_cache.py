@@ -8,6 +8,8 @@ warns about ("incomplete or truncated stream") and compiles again, for good.
 temporary key in the same folder and it is renamed into place; a rename also replaces
 an entry that is there, so an entry left truncated by an older version heals with the
 next compile of its program. Temporaries of killed writers are removed after an hour.
+An entry that cannot be written (a full disk, a file-size limit) is one warning line
+per folder, where JAX would print two for every program.
 
 The folder holds executables that JAX loads and runs: it must be writable only by its
 user (a warning says so otherwise).
