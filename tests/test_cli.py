@@ -204,16 +204,20 @@ def test_override_grammar_error_one_line_exit_2(tmp_path, override, why):
 
 def nats_sim_limited(limit: int, *args):
     """nats-sim under a file-size limit of `limit` bytes (`ulimit -f`; Python ignores
-    SIGXFSZ, so a write past it fails with OSError 27, File too large)."""
-    import resource
-
+    SIGXFSZ, so a write past it fails with OSError 27, File too large). A child Python
+    sets the limit and becomes nats-sim (a preexec_fn would run Python in a fork of this
+    multithreaded process)."""
+    become = (
+        "import os, resource, sys; n = int(sys.argv[1]); "
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (n, n)); "
+        "os.execv(sys.executable, [sys.executable, '-m', 'nats_jax', *sys.argv[2:]])"
+    )
     return subprocess.run(
-        [sys.executable, "-m", "nats_jax", *args],
+        [sys.executable, "-c", become, str(limit), *args],
         capture_output=True,
         text=True,
         env=ENV,
         timeout=600,
-        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
     )
 
 
