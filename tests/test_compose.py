@@ -133,7 +133,7 @@ def _structures(cells):
 @pytest.mark.parametrize("experiment", [*EXPERIMENTS, "tune_travel"])
 def test_shipped_experiments_cells_validate(experiment):
     """Every structure of every shipped experiment (at a small size) passes `config.build`:
-    no setting that a cell's policy does not read (issue 40: such a setting is refused),
+    no setting that a cell's policy does not read (such a setting is refused),
     so the sweeps run as shipped. tune_travel (Optuna's proposals): its base config."""
     from nats_jax import config
 

@@ -349,7 +349,7 @@ def test_a_state_of_another_spec_is_refused():
 
 
 # ---------------------------------------------------------------- settings nothing reads
-# issue 40: each ran, exited 0 and was stored in summary.json as if it took effect.
+# Each of these used to run, exit 0 and be stored in summary.json as if it took effect.
 # `config.check_readers` refuses a key's value other than its default where no part of
 # the run reads it (schema.READ_BY); the rest are rules across keys (`_check_unused`).
 
@@ -416,7 +416,7 @@ def test_a_setting_something_reads_runs(build, overrides):
 
 
 SPEC_CASES = [
-    # issue 40: the first failed when traced with no key named, the second ran
+    # The first used to fail when traced with no key named, the second to run
     (dict(policy="cast", cast_simulations=2.5), "cast.simulations", "an integer (int)"),
     (dict(policy="cast", cast_depth=1.5), "cast.depth", "an integer (int) (Spec.cast_depth)"),
     (dict(policy="cast", cast_simulations="8"), "cast.simulations", "(Spec.cast_simulations)"),

@@ -104,7 +104,7 @@ def test_cell_keys_are_the_schema_s_columns_in_their_order():
 def test_every_key_declares_its_readers():
     """Each key names the parts of a run that read it (schema.READ_BY): a built-in
     policy or a component `config.READERS` knows. A key added without an entry fails
-    here (issue 40: a setting nothing reads would run as if unset)."""
+    here (a setting nothing reads would run as if unset)."""
     from nats_jax.policies import available
 
     keys = [k for k, _ in schema.leaves()]
