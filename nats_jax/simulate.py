@@ -155,10 +155,6 @@ def visible_source(spec: Spec, params: Params) -> str:
     return "pooled" if float(params.p_drop) == 0 else "received"
 
 
-def _hypot(dx, dy):
-    return jnp.sqrt(dx * dx + dy * dy)  # elementwise: the same bits in any batch
-
-
 def _check_motion(spec: Spec, policy: Policy, model):
     """model §16's static choices (the world's walk, forgetting, the policy's
     prediction) each need running sums to move: region sensing refits its dense belief
@@ -279,7 +275,6 @@ class Simulator:
         self.visible = visible
         _check_motion(spec, self.policy, self.model)
         self._pos = jnp.asarray(self.sensor.table.pos)
-        self._xy = jnp.asarray(self.grid.xy)
         self._parts(spec, visible, keep_history)
 
     def _parts(self, spec: Spec, visible: str, keep_history: bool):
@@ -372,15 +367,12 @@ class Simulator:
         return checks.decide(self.policy, self.spec, kd, view, params, belief)
 
     def task(self, key, s: State, agent, a, params: Params):
-        """(metres to action a's position, the task's duration) for `agent`, timed by
-        the second half of its decision key."""
+        """(metres to action a's position, the task's duration) for `agent`: the
+        sensor's (`Sensor.travel`), the jitter drawn from the second half of its
+        decision key."""
         _, kt = jax.random.split(key)
-        here, there = self._xy[s.pos[agent]], self._xy[self._pos[a]]
-        dist = _hypot(there[0] - here[0], there[1] - here[1])
         u = jax.random.uniform(kt, (), minval=-1.0, maxval=1.0)
-        inv = self.sensor.time_per_metre(agent, params)
-        dur = params.sense_time * (1.0 + params.jitter * u) + dist * inv
-        return dist, dur
+        return self.sensor.travel(agent, s.pos[agent], a, params, u)
 
     def valid_actions(self, s: State, agent, params: Params):
         """bool (A,): the actions `agent` may take from where it stands (the sensor's,

@@ -37,7 +37,7 @@ def _policy(spec, grid, dense, tol):
     p = nats.parts(spec, pyramid.make(spec, grid, dense=dense))
 
     def decide(key, view, post, params):
-        L = jnp.where(p.valid, p.expected(key, view, post, params), jnp.inf)
+        L = jnp.where(p.valid_of(view, params), p.expected(key, view, post, params), jnp.inf)
         low = jnp.min(L)
         return jnp.argmax(L <= low + tol * jnp.abs(low)).astype(jnp.int32)
 

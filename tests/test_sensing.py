@@ -106,6 +106,80 @@ def test_per_agent_candidates_of_a_users_sensor(monkeypatch):
         np.testing.assert_allclose(L[ok], whole[ok], rtol=1e-5)
 
 
+def _manhattan(grid, p, q):
+    """Metres |dx| + |dy| between cells p and q (arrays), from the grid's cell indices."""
+    n1, cs = grid.n1, grid.cell_size
+    return (np.abs(p % n1 - q % n1) + np.abs(p // n1 - q // n1)) * cs
+
+
+def test_a_users_distances_give_the_loops_and_casts_travel(monkeypatch):
+    """tests/sensors_user/manhattan_sensor.py: the pyramid's views, travel in metres
+    |dx| + |dy|. The loop's metres (records' travel, per agent) and completion times
+    (jitter 0: a task lasts sense_time + metres / speed, back to back) equal those
+    computed here from the grid and the actions taken; CAST's imagined step costs
+    sense_time + metres / speed (a child's time, and the reward's cost term); NATS's
+    travel term reads the same metres. Straight-line metres would differ on these moves."""
+    import jax
+    import jax.numpy as jnp
+
+    from nats_jax import sensing, simulate
+    from nats_jax.policies import cast, nats
+    from nats_jax.sensing import CellStats
+    from nats_jax.types import Spec
+    from nats_jax.world import make_grid
+
+    monkeypatch.syspath_prepend(str(REPO / "tests" / "sensors_user"))
+    cs, speed, st = 0.7, 1.3, 0.5
+    spec = Spec(n1=5, n2=4, J=2, T=14, cell_size=cs, sensing="manhattan_sensor", policy="rnd")
+    params = config.make_params(k=1, speed=speed, jitter=0.0, sense_time=st)
+    env = simulate.make(spec, params)
+    grid, pos_of = env.sensor.grid, np.asarray(env.sensor.table.pos)
+    keys = simulate.trial_keys(2, 3)
+    _, rec = jax.jit(jax.vmap(env.rollout, in_axes=(0, None)))(keys, params)
+    agent, action = np.asarray(rec.agent), np.asarray(rec.action)
+    time, travel = np.asarray(rec.time, np.float64), np.asarray(rec.travel, np.float64)
+    straight = []
+    for i in range(keys.shape[0]):
+        here = np.full(spec.J, spec.start_cell)
+        clock, metres = np.zeros(spec.J), np.zeros(spec.J)
+        for t in range(spec.T):
+            j, there = agent[i, t], pos_of[action[i, t]]
+            leg = _manhattan(grid, here[j], there)
+            straight.append(np.hypot(*(grid.xy[there] - grid.xy[here[j]])) != leg)
+            clock[j] += st + leg / speed
+            metres[j] += leg
+            here[j] = there
+            np.testing.assert_allclose(time[i, t], clock[j], rtol=1e-5, err_msg=f"{i}, {t}")
+            np.testing.assert_allclose(travel[i, t], metres, rtol=1e-5, err_msg=f"{i}, {t}")
+    assert np.mean(straight) > 0.3  # most moves are not along one row or column
+
+    # CAST's imagined step from every cell p to every action a (no readings yet).
+    spec = Spec(n1=5, n2=4, J=2, sensing="manhattan_sensor", cell_size=cs, policy="cast")
+    sensor = sensing.load(spec, make_grid(5, 4, cs))
+    m = cast.model(spec, sensor)
+    M, A = sensor.grid.M, pos_of.size
+    stats = CellStats(jnp.zeros(M), jnp.zeros(M))
+    post = sensor.model.posterior(*stats, params)
+    bt = jnp.zeros(M).at[3].set(params.mu_s)
+    P, a = (jnp.asarray(x.ravel()) for x in np.meshgrid(np.arange(M), np.arange(A)))
+
+    def step(p, a, cost):
+        node = cast.Node(stats, p, jnp.zeros(()), jnp.int32(0), jnp.zeros(()), jnp.zeros(m.K, int))
+        priced = params._replace(cost=jnp.asarray(cost, params.cost.dtype))
+        r, child, _ = m.step(jax.random.PRNGKey(0), bt, post, jnp.int32(1), node, a, priced)
+        return r, child.time
+
+    run = jax.jit(jax.vmap(step, in_axes=(0, 0, None)))
+    (r0, dur), (r1, _) = run(P, a, 0.0), run(P, a, 0.25)
+    want = st + _manhattan(sensor.grid, np.asarray(P), pos_of[np.asarray(a)]) / speed
+    np.testing.assert_allclose(np.asarray(dur), want, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(r0 - r1), 0.25 * want, rtol=1e-5, atol=1e-6)
+    p = nats.parts(spec, sensor)
+    for cell in (0, 7, M - 1):
+        got = np.asarray(p.dist_from(jnp.int32(0), jnp.int32(cell), params))
+        np.testing.assert_allclose(got, _manhattan(sensor.grid, cell, pos_of), rtol=1e-6)
+
+
 @pytest.mark.parametrize("policy", ["nats", "rnd", "ig", "bints", "point"])
 def test_disc_sensor_runs_every_policy(monkeypatch, policy):
     """examples/disc_sensor.py with built-in policies, on the path like a user's module;

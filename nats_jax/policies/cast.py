@@ -14,12 +14,13 @@ root's prior variances Gamma held (`BeliefModel.fixed`). The step's reward is
     Err(node) - Err(child) - lambda (dist / speed + sense_time),   Err = ||beta_t - mu||^2
 
 with mu the frozen-Gamma posterior mean, dist the metres from the node's position to
-the action's (the simulator's travel timing: `sim.speed`, a team agent's speed
-multiple; the jitter's mean 0 left out) and lambda = `reward.cost`. Prior logits at
-every node: -L(a) / mean_C(L) over the candidate actions C of that node (model §4's
-expected error under the node's statistics and Gamma; `reward.candidates` with
-`reward.radius`), others masked, minus NATS's travel term alpha dist(a) / mean_C(dist)
-where `reward.alpha` > 0 (0 by default: the prior is model §15's); leaf value 0,
+the action's and the duration the simulator's (`Sensor.travel`: the sensor's
+`distances`, `sim.speed` or a team agent's speed multiple; the jitter at its mean 0)
+and lambda = `reward.cost`. Prior logits at every node: -L(a) / mean_C(L) over the
+candidate actions C of that node (model §4's expected error under the node's
+statistics and Gamma; `reward.candidates` with `reward.radius`), others masked, minus
+NATS's travel term alpha dist(a) / mean_C(dist) where `reward.alpha` > 0 (0 by
+default: the prior is model §15's), dist the same sensor's metres; leaf value 0,
 discount 1.
 
 Modelling choices model §15 leaves open:
@@ -92,7 +93,6 @@ def model(spec: Spec, sensor: Sensor) -> Model:
     p = nats.parts(spec, sensor)
     depth = spec.cast_depth
     K = min(BRANCHES, sensor.table.pos.size)
-    xy = jnp.asarray(sensor.grid.xy)
     at = jnp.asarray(sensor.table.pos)
 
     def expected(bt, post, stats, pos, agent, params):
@@ -101,11 +101,11 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         view = View(stats, pos, agent, jnp.int32(0))
         return p.error(bt, post, stats, view, params), p.valid_of(view, params)
 
-    def logits_of(L, valid, pos, params):
+    def logits_of(L, valid, pos, agent, params):
         """(the node's K actions of highest prior, their prior logits, in C): the prior
         logit of action a is NATS's score -L(a) / mean_C(L) - alpha dist(a) / mean_C(dist)
         (model §4; alpha = reward.alpha, 0 by default), masked outside the candidates C."""
-        dist = p.dist_from(pos)
+        dist = p.dist_from(agent, pos, params)
         cand = reward.candidates(dist, valid, params.radius)
         n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
         mL = reward.fixed_sum(jnp.where(cand, L, 0.0)) / n
@@ -124,7 +124,7 @@ def model(spec: Spec, sensor: Sensor) -> Model:
                 stats,
             )
         L, valid = expected(bt, post, view.stats, view.pos, view.agent, params)
-        acts, logits, ok = logits_of(L, valid, view.pos, params)
+        acts, logits, ok = logits_of(L, valid, view.pos, view.agent, params)
         f = bt.dtype
         err = _sq_err(bt, bm.mean(post))
         node = Node(stats, view.pos, jnp.zeros((), f), jnp.int32(0), err, acts)
@@ -146,13 +146,10 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         stats = add(node.stats, node.n, a, c, w, w * y)
         post = bm.fixed(post0, stats)
         err = _sq_err(bt, bm.mean(post))
-        here, there = xy[node.pos], xy[at[a]]
-        dx, dy = there[0] - here[0], there[1] - here[1]
-        inv = sensor.time_per_metre(agent, params)
-        dur = params.sense_time + jnp.sqrt(dx * dx + dy * dy) * inv
+        _, dur = sensor.travel(agent, node.pos, a, params)  # jitter's mean, 0
         r = node.err - err - params.cost * dur
         L, valid = expected(bt, post, stats, at[a], agent, params)
-        acts, logits, _ = logits_of(L, valid, at[a], params)
+        acts, logits, _ = logits_of(L, valid, at[a], agent, params)
         child = Node(stats, at[a], node.time + dur, node.n + 1, err, acts)
         return r, child, logits
 

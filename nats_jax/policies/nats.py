@@ -48,8 +48,7 @@ class Parts(NamedTuple):
     expected: Callable  # (key, view, posterior, params) -> L (A,), model §4 / 11
     #                     = error(sample(key, view, posterior, params), ...)
     belief_var: Callable  # params -> (B,) the belief's band variances
-    dist_from: Callable  # pos -> (A,) metres
-    valid: jax.Array  # bool (A,)
+    dist_from: Callable  # (agent, pos, params) -> (A,) metres (`Sensor.travel`)
     sensor: Sensor
     valid_of: Callable  # (view, params) -> bool (A,): the deciding agent's valid actions
     sample: Callable  # (key, view, posterior, params) -> beta_t, model §3's Thompson sample
@@ -77,14 +76,15 @@ def parts(spec: Spec, sensor: Sensor, *, flat_noise: bool = False) -> Parts:
     def expected(key, view: View, post, params: Params):
         return error(sample(key, view, post, params), post, view.stats, view, params)
 
-    valid = jnp.asarray(sensor.table.any_valid)
+    def dist_from(agent, pos, params: Params):
+        return sensor.travel(agent, pos, None, params)[0]
 
     def valid_of(view: View, params: Params):
         return sensor.valid_actions(view.agent, view.pos, params)
 
     return Parts(
-        sensor.table, model.posterior, expected, belief_var, sensor.distances, valid, sensor,
-        valid_of, sample, error,
+        sensor.table, model.posterior, expected, belief_var, dist_from, sensor, valid_of,
+        sample, error,
     )  # fmt: skip
 
 
@@ -133,16 +133,16 @@ def make(spec: Spec, sensor: Sensor, *, flat_noise: bool = False, star: bool = F
 
         def plain():
             return reward.choose_travel(
-                L, lambda: p.dist_from(view.pos), valid, params.alpha, params.radius,
-                spec.normalize,
+                L, lambda: p.dist_from(view.agent, view.pos, params), valid, params.alpha,
+                params.radius, spec.normalize,
             )  # fmt: skip
 
         def risky():
             w_v = jnp.where(params.risk > 0, params.risk, 1.0) if star else params.risk
             r = risk(post, view.stats, params)
             return reward.choose_risk(
-                L, p.dist_from(view.pos), r, valid, params.alpha, params.radius, w_v,
-                spec.normalize,
+                L, p.dist_from(view.agent, view.pos, params), r, valid, params.alpha,
+                params.radius, w_v, spec.normalize,
             )  # fmt: skip
 
         if star:

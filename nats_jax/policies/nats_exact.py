@@ -160,8 +160,6 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     keeps the clip evidence and passes it (View.clip)."""
     table, grid = sensor.table, sensor.grid
     view_sum = pyramid.view_sum(grid, table, N_BANDS)
-    valid = jnp.asarray(table.any_valid)
-    dist_from = sensor.distances
     one_sided = spec.one_sided
 
     belief_var = sensor.belief_var  # the world's depth-aware variances
@@ -177,9 +175,9 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
             bt, lo, belief_var(params), params.mu_s, noise_one_sided(one_sided, params)
         )
         L = reward.fixed_sum(current_error(bt, lo)) + view_sum(tab)
-        return reward.choose_travel(
-            L, lambda: dist_from(view.pos), valid, params.alpha, params.radius, spec.normalize
-        )
+        valid = sensor.valid_actions(view.agent, view.pos, params)
+        dist = lambda: sensor.travel(view.agent, view.pos, None, params)[0]  # noqa: E731
+        return reward.choose_travel(L, dist, valid, params.alpha, params.radius, spec.normalize)
 
     def estimate(prec, hy, params: Params, post=None, clip=None):
         lo, _ = belief(prec, hy, params, clip) if post is None else post

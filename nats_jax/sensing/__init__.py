@@ -8,12 +8,13 @@ a user's sensor (`sensing=<dotted.module>`, see `load`). The event loop
 compare its name.
 
 A `Sensor` is the world side: its action table, how the world answers an action
-(`measure`), the distances travel needs, and hints for the runner (`Hints`). Its
-`BeliefModel` is the inference side: the sufficient statistics a belief keeps of the
-readings (how one measurement adds to the running sums, how the statistics of a set
-of measurements are gathered from the history), the SBL posterior of those
-statistics, its Thompson draw, model §4 / 11's expected error of every action and
-IG's information of every action. Policies are built on a sensor
+(`measure`), the distances every metre of travel is taken from (`Sensor.travel`: the
+loop's durations, NATS's travel term, CAST's imagined costs), and hints for the runner
+(`Hints`). Its `BeliefModel` is the inference side: the sufficient statistics a belief
+keeps of the readings (how one measurement adds to the running sums, how the
+statistics of a set of measurements are gathered from the history), the SBL posterior
+of those statistics, its Thompson draw, model §4 / 11's expected error of every action
+and IG's information of every action. Policies are built on a sensor
 (`nats_jax.policies`), so one NATS decision path (draw, binarize, expected error,
 choice) serves every sensor.
 
@@ -118,14 +119,15 @@ class Sensor(NamedTuple):
 
     Per agent. The loop and the policies ask every sensor by agent and position, with
     the methods below (`reading`, `candidates`, `valid_actions`, `expected_error`,
-    `candidate_sum`, `uniform_action`, `time_per_metre`). A sensor whose agents differ
-    (model §13's teams; any user's sensor) supplies up to three hooks: `agent_read`,
-    its agents' readings with their own variances; `agent_candidates`, each agent's
-    candidate actions where it stands (per-cell statistics, a posterior (mu, var,
-    gamma) as `pyramid.cells_model`'s); `agent_pace`, its agents' travel time per
-    metre. Without them (the built-in pyramid and region, examples/disc_sensor.py)
-    every agent reads `measure` with the belief's band variances, its candidates are
-    the table's, and travels at `sim.speed`.
+    `candidate_sum`, `uniform_action`, `time_per_metre`, `travel`): `valid_actions` is
+    the one mask of an agent's actions, `travel` the one source of its metres and task
+    durations. A sensor whose agents differ (model §13's teams; any user's sensor)
+    supplies up to three hooks: `agent_read`, its agents' readings with their own
+    variances; `agent_candidates`, each agent's candidate actions where it stands
+    (per-cell statistics, a posterior (mu, var, gamma) as `pyramid.cells_model`'s);
+    `agent_pace`, its agents' travel time per metre. Without them (the built-in pyramid
+    and region, examples/disc_sensor.py) every agent reads `measure` with the belief's
+    band variances, its candidates are the table's, and travels at `sim.speed`.
     """
 
     name: str  # the module that made it (for messages; the loop never tests it)
@@ -134,7 +136,8 @@ class Sensor(NamedTuple):
     slots: int  # Q: history slots of one reading
     measure: Callable  # see above
     belief_var: Callable  # params -> (B,) the variances a belief assumes by default
-    distances: Callable  # pos -> (A,) metres from cell pos to each action's cell
+    distances: Callable  # pos -> (A,) metres from cell pos to each action's standing cell:
+    #                      every metre of travel (`travel`), any metric the sensor likes
     model: BeliefModel
     hints: Hints = Hints()
     point: Callable | None = None  # () -> (Sensor, (M,) int32 the action that reads cell m
@@ -224,6 +227,20 @@ class Sensor(NamedTuple):
         if self.agent_pace is None:
             return params.inv_speed
         return self.agent_pace(agent, params)
+
+    def travel(self, agent, pos, a, params, jitter=0.0):
+        """(metres, duration) of action a for `agent` standing at cell pos: the one
+        place travel is computed (the loop's tasks and the environment's cost,
+        `Simulator.task`; NATS's travel term; CAST's imagined steps). metres =
+        `distances(pos)[a]` (the sensor's own: straight-line for the built-ins, any
+        metric for a user's); duration = sense_time (1 + params.jitter u) + metres x
+        `time_per_metre(agent)` (model §6), u = jitter in [-1, 1] the task's draw (0:
+        the mean duration, CAST's). a: int32 () or any array of actions; None: all A
+        actions, (A,) each."""
+        d = self.distances(pos)
+        metres = d if a is None else d[a]
+        pace = self.time_per_metre(agent, params)
+        return metres, params.sense_time * (1.0 + params.jitter * jitter) + metres * pace
 
 
 class SensorError(ValueError):

@@ -495,7 +495,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     sq = shapes(grid.n1, grid.n2, sides_of(spec), shapes_of(spec))
     tab = table(grid, sides_of(spec), shapes_of(spec))
     X, bx, A = jnp.asarray(rows(grid, sq)), boxes(grid, sq), tab.pos.size
-    xy, pos = jnp.asarray(grid.xy), jnp.asarray(tab.pos)
+    (x, y), pos = (jnp.asarray(grid.xy[:, i]) for i in (0, 1)), jnp.asarray(tab.pos)
 
     def box(F):
         return box_sums(F, grid.n1, grid.n2, sq.sizes)
@@ -509,9 +509,9 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     def belief_var(params):
         return jnp.broadcast_to(params.sigma2, params.band_scale.shape)
 
-    def distances(p):
-        here, there = xy[p], xy[pos]
-        return jnp.sqrt(jnp.sum((there - here) ** 2, axis=-1))
+    def distances(p):  # dx dx + dy dy, the loop's old bits (a jitted sum rounds otherwise)
+        dx, dy = x[pos] - x[p], y[pos] - y[p]
+        return jnp.sqrt(dx * dx + dy * dy)
 
     def rows_of(hist: History, n_rows: int, seen=None) -> Stats:
         """The first n_rows measurements of the history as rows (action, scale) and
