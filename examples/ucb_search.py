@@ -36,13 +36,13 @@ KAPPA = 1.0  # weight of the uncertainty bonus
 def make(spec: Spec, sensor: Sensor, kappa: float = KAPPA) -> Policy:
     table, model = sensor.table, sensor.model  # the pyramid: 4 M views, occlusion applied
     view_sum = pyramid.view_sum(sensor.grid, table, N_BANDS)  # (M, B) table -> (A,) sums
-    valid = jnp.asarray(table.any_valid)
 
     def decide(key, view: View, post, params: Params):
         mu, var, _ = post  # SBL posterior (M,) each, of this agent's visible data
         s = sensor.belief_var(params)  # (B,) band variances the belief assumes
         gain = var[:, None] / (var[:, None] + s[None, :])  # (M, B)
         value = (mu + kappa * jnp.sqrt(var))[:, None] * gain
+        valid = sensor.valid_actions(view.agent, view.pos, params)  # the agent's mask (A,)
         return reward.argmax_first(jnp.where(valid, view_sum(value), -jnp.inf))
 
     def estimate(post, params: Params):

@@ -157,7 +157,8 @@ class Belief(Protocol):
 
 class Decide(Protocol):
     """decide(key, view, params, belief=None) -> int32 (): an action index into the
-    sensor's table; the action must be valid (table.any_valid)."""
+    sensor's table; the action must be valid for the deciding agent where it stands
+    (`Sensor.valid_actions(view.agent, view.pos, params)`)."""
 
     def __call__(
         self, key: jax.Array, view: View, params: Params, belief: Any = None

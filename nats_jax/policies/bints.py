@@ -75,8 +75,6 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     table, grid = sensor.table, sensor.grid
     M = grid.M
     view_sum = pyramid.view_sum(grid, table, N_BANDS)
-    valid = jnp.asarray(table.any_valid)
-
     belief_var = sensor.belief_var
 
     def belief(prec, hy, params: Params):
@@ -85,6 +83,7 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     def decide(key, view: View, lo, params: Params):
         bt = jnp.where(jax.random.bernoulli(key, jax.nn.sigmoid(lo)), params.mu_s, 0.0)
         d = view_sum(error_table(bt.astype(lo.dtype), lo, belief_var(params), params.mu_s))
+        valid = sensor.valid_actions(view.agent, view.pos, params)
         return reward.argmax_first(jnp.where(valid, -d, -jnp.inf))
 
     def estimate(lo, params: Params):

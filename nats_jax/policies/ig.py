@@ -31,10 +31,10 @@ def gain_table(var, band_var):
 
 def make(spec: Spec, sensor: Sensor) -> Policy:
     model = sensor.model
-    valid = jnp.asarray(sensor.table.any_valid)
 
     def decide(key, view: View, post, params: Params):
         ig = model.information(post, view.stats, sensor.belief_var(params))
+        valid = sensor.valid_actions(view.agent, view.pos, params)
         return reward.argmax_first(jnp.where(valid, ig, -jnp.inf))
 
     def estimate(post, params: Params):
