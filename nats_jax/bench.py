@@ -170,7 +170,6 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     import jax.numpy as jnp
 
     from nats_jax import reward, sbl
-    from nats_jax.sensing.pyramid import cell_distances
     from nats_jax.simulate import Completions, Simulator, trial_keys, visible_source
 
     _, spec, params = _compose(overrides, trials)
@@ -198,7 +197,9 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     tab, cur = jax.vmap(table)(keys, post, prec, hy)
     view_sum = reward.make_view_sum(pol.table, sim.grid, tab.shape[-1])
     L = jax.vmap(view_sum)(tab) + cur[:, None]
-    valid, dist = jnp.asarray(pol.table.any_valid), cell_distances(sim.grid)
+    agent0 = jnp.int32(0)  # NATS's mask and metres, as its decision reads them
+    valid = pol.sensor.valid_actions(agent0, spec.start_cell, params)
+    dist = lambda p: pol.sensor.travel(agent0, p, None, params)[0]  # noqa: E731
 
     def deliver(s):
         key = jax.random.PRNGKey(1)

@@ -441,6 +441,21 @@ def gather_sum(table: ActionTable):
     return view_sum
 
 
+def table_distances(grid: Grid, table: ActionTable):
+    """f(pos) -> (A,) straight-line metres from cell `pos` to each action's standing cell
+    `table.pos` (a gather; the built-in sensors' `distances`). sqrt(dx dx + dy dy)
+    elementwise: the same bits in any batch (a jitted sum over the two axes can round
+    otherwise)."""
+    x, y = (jnp.asarray(grid.xy[:, i]) for i in (0, 1))
+    at = jnp.asarray(table.pos)
+
+    def dist(pos):
+        dx, dy = x[at] - x[pos], y[at] - y[pos]
+        return jnp.sqrt(dx * dx + dy * dy)
+
+    return dist
+
+
 def view_sum(grid: Grid, table: ActionTable, n_bands: int):
     """f(tab (M, B)) -> (A,): the sum over each action's valid slots of tab[cell, band]:
     the stencil of `reward.make_view_sum` for the pyramid views, else `gather_sum`."""
@@ -478,5 +493,6 @@ __all__ = [
     "load",
     "require",
     "scatter",
+    "table_distances",
     "view_sum",
 ]

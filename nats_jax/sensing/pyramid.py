@@ -28,6 +28,7 @@ from nats_jax.sensing import (  # noqa: F401 - gather_sum, view_sum: their names
     Sensor,
     gather_sum,
     scatter,
+    table_distances,
     view_sum,
 )
 from nats_jax.world import (
@@ -51,17 +52,6 @@ def cell_distances(grid: Grid):
     def dist(pos):
         d = jnp.sqrt((x - x[pos]) ** 2 + (y - y[pos]) ** 2)
         return jnp.broadcast_to(d[:, None], (grid.M, 4)).reshape(-1)
-
-    return dist
-
-
-def table_distances(grid: Grid, table: ActionTable):
-    """f(pos) -> (A,) metres from cell `pos` to each action's cell (a gather)."""
-    x, y = (jnp.asarray(grid.xy[:, i]) for i in (0, 1))
-    at = jnp.asarray(table.pos)
-
-    def dist(pos):
-        return jnp.sqrt((x[at] - x[pos]) ** 2 + (y[at] - y[pos]) ** 2)
 
     return dist
 

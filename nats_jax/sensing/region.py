@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.sensing import BeliefModel, Hints, History, Sensor
+from nats_jax.sensing import BeliefModel, Hints, History, Sensor, table_distances
 from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # model §11's default sensing.sides
@@ -495,7 +495,6 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     sq = shapes(grid.n1, grid.n2, sides_of(spec), shapes_of(spec))
     tab = table(grid, sides_of(spec), shapes_of(spec))
     X, bx, A = jnp.asarray(rows(grid, sq)), boxes(grid, sq), tab.pos.size
-    (x, y), pos = (jnp.asarray(grid.xy[:, i]) for i in (0, 1)), jnp.asarray(tab.pos)
 
     def box(F):
         return box_sums(F, grid.n1, grid.n2, sq.sizes)
@@ -508,10 +507,6 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
 
     def belief_var(params):
         return jnp.broadcast_to(params.sigma2, params.band_scale.shape)
-
-    def distances(p):  # dx dx + dy dy, the loop's old bits (a jitted sum rounds otherwise)
-        dx, dy = x[pos] - x[p], y[pos] - y[p]
-        return jnp.sqrt(dx * dx + dy * dy)
 
     def rows_of(hist: History, n_rows: int, seen=None) -> Stats:
         """The first n_rows measurements of the history as rows (action, scale) and
@@ -591,7 +586,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         slots=1,
         measure=measure,
         belief_var=belief_var,
-        distances=distances,
+        distances=table_distances(grid, tab),
         model=model,
         # One cell at a time in chunks of REGION_CHUNK trials per device: the dense E-step's
         # working set stays in cache (16 x 16, T = 128: 187 decisions/s in chunks of 32, 146

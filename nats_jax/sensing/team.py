@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax.sensing import Sensor, pyramid
+from nats_jax.sensing import Sensor, pyramid, table_distances
 from nats_jax.world import ActionTable, Grid, noise_one_sided, observe
 
 KINDS = ("ground", "aerial")
@@ -185,10 +185,6 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         raise NotImplementedError("a team's readings are not rebuilt from the history")
 
     model = base._replace(gather=no_history, expected_error=no_history, information=no_history)
-    x, y = (jnp.asarray(grid.xy[:, i]) for i in (0, 1))
-
-    def distances(pos):
-        return jnp.sqrt((x - x[pos]) ** 2 + (y - y[pos]) ** 2)
 
     def measure(key, beta, a, params):  # agent 0's kind standing at a (no position)
         c, var, ok = read(kind[0], a, a, params)
@@ -212,7 +208,7 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
         slots=Q,
         measure=measure,
         belief_var=lambda params: params.sigma2[None],
-        distances=distances,
+        distances=table_distances(grid, table),
         model=model,
         point=point,
         render=render,
