@@ -272,7 +272,7 @@ def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
         curve.append(m)
         if i % 10 == 0 or i == 1:
             log(json.dumps(m), flush=True)
-    return runner[0], curve, spec
+    return runner[0], curve, run.spec
 
 
 def _features(spec: Spec, sensor: Sensor):
