@@ -3,6 +3,7 @@
     python -m nats_jax.bench [--trials 1024] [--repeats 3] [--policies nats,...] [key=value ...]
     python -m nats_jax.bench --numpy 8          # also model §10's NumPy loop, same run
     python -m nats_jax.bench --env --trials 256 # random actions through make_env vs rnd
+    python -m nats_jax.bench --compile --policies nats,rnd --trials 256  # compile profile
     python -m nats_jax.bench --stages grid.n1=64 grid.n2=64 --trials 64
     python -m nats_jax.bench --scaling          # the README's scaling table
     python -m nats_jax.bench --scaling region   # region sensing, 8 x 8 to 32 x 32
@@ -79,6 +80,67 @@ def bench_cell(overrides: list[str], trials: int, repeats: int, numpy_trials: in
         out["numpy_decisions_per_s"] = round(numpy_rate(cfg, spec, numpy_trials))
         out["speedup_vs_numpy"] = round(out["decisions_per_s"] / out["numpy_decisions_per_s"], 1)
     return out
+
+
+def compile_profile(overrides: list[str], trials: int) -> dict:
+    """One cell's compile, split: trace, lower and XLA compile of the program's init and
+    run (`programs.jitted`, as `programs.program` builds them; cold, no compilation cache),
+    and the run program's size in kernels by the module and by the loop's phase that
+    wrote them (`nats_jax.hlo.profile`)."""
+    import jax
+
+    from nats_jax import hlo, programs
+
+    cfg, spec, params = _compose(overrides, trials)
+    t0 = time.perf_counter()
+    j = programs.jitted(spec, 1, trials, programs.stack_params([params]))
+    out = {
+        "policy": spec.policy,
+        "grid": f"{spec.n1}x{spec.n2}",
+        "J": spec.J,
+        "T": spec.T,
+        "mode": spec.mode,
+        "sensing": spec.sensing,
+        "trials": trials,
+        "build_s": round(time.perf_counter() - t0, 3),
+    }
+    inputs = {"init": (j.keys, j.params)}
+    for name, fn in (("init", j.init), ("run", j.run)):
+        t = [time.perf_counter()]
+        args = inputs[name]
+        traced = fn.trace(*args)
+        t.append(time.perf_counter())
+        lowered = traced.lower()
+        t.append(time.perf_counter())
+        compiled = lowered.compile()
+        t.append(time.perf_counter())
+        for stage, a, b in zip(("trace", "lower", "compile"), t, t[1:]):
+            out[f"{name}_{stage}_s"] = round(b - a, 3)
+        if name == "init":  # the run's input (its shapes, from the trace's cache)
+            inputs["run"] = (jax.eval_shape(fn, *args), j.params)
+        prof = hlo.profile(compiled.as_text())
+        out[f"{name}_kernels"] = prof["kernels"]
+        if name == "run":
+            out["module"] = dict(sorted(prof["module"].items(), key=lambda kv: -kv[1]))
+            out["phase"] = dict(sorted(prof["phase"].items(), key=lambda kv: -kv[1]))
+    out["total_s"] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+def _compile_lines(r: dict) -> list[str]:
+    head = f"{r['policy']:>10} {r['grid']} J={r['J']} T={r['T']} {r['mode']} {r['sensing']}"
+    lines = [
+        f"{head}: {r['total_s']:.2f} s to compiled (build {r['build_s']:.2f} s)",
+        *(
+            f"    {p:>4}: trace {r[p + '_trace_s']:.2f} s, lower {r[p + '_lower_s']:.2f} s, "
+            f"compile {r[p + '_compile_s']:.2f} s, {r[p + '_kernels']} kernels"
+            for p in ("init", "run")
+        ),
+    ]
+    for what in ("module", "phase"):
+        parts = ", ".join(f"{k} {v}" for k, v in r[what].items())
+        lines.append(f"    run kernels by {what}: {parts}")
+    return lines
 
 
 def env_rate(overrides: list[str], trials: int, repeats: int, auto_reset: bool = False) -> dict:
@@ -420,6 +482,11 @@ def main(argv: list[str] | None = None):
         action="store_true",
         help="run the multirun `nats-sim -m OVERRIDES` and split its wall time by stage",
     )
+    ap.add_argument(
+        "--compile",
+        action="store_true",
+        help="per cell: trace, lower and compile times and the program's kernels by component",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON line per cell")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     args = ap.parse_args(argv)
@@ -451,6 +518,11 @@ def main(argv: list[str] | None = None):
     policies = args.policies.split(",") if args.policies else [None]
     for pol in policies:
         ov = list(args.overrides) + ([f"policy={pol}"] if pol else [])
+        if args.compile:
+            r = compile_profile(ov, args.trials)
+            print(json.dumps(r) if args.json else "\n".join(_compile_lines(r)))
+            sys.stdout.flush()
+            continue
         r = bench_cell(ov, args.trials, args.repeats, args.numpy)
         print(json.dumps(r) if args.json else _line(r))
         sys.stdout.flush()

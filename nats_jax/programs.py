@@ -178,6 +178,47 @@ def unrolled_threefry():
     mlir.register_lowering(prim, rule, platform="cpu", inline=False)
 
 
+class Jitted(NamedTuple):
+    """A cell's jitted, not yet compiled, programs and the arguments they compile for."""
+
+    env: object  # nats_jax.make's Env
+    chunk: int  # events per run call
+    init: object  # jax.jit(batched(env.init))
+    run: object  # jax.jit(batched(run_chunk))
+    finish: object  # jax.jit(batched(env.finish)), compiled at its first call
+    keys: jax.Array  # (cells, trials, 2) on by_trial
+    params: Params  # on shared
+    by_trial: jax.sharding.NamedSharding
+    shared: jax.sharding.NamedSharding
+
+
+def jitted(spec: Spec, cells: int, trials: int, params: Params, visible: str = "pooled") -> Jitted:
+    """The jitted init and run of `program` (what it compiles; `bench --compile` times the
+    trace, lowering and compilation of each apart)."""
+    axes = CELL_AXES_TRAVEL if params.alpha.ndim else CELL_AXES  # stack_params(travel=)
+    use_compile_cache()
+    unrolled_threefry()
+    env = make(spec, visible=visible)
+    chunk = chunk_steps(spec)
+
+    def batched(f):  # over trials (params shared), then over cells
+        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, axes))
+
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials)]), ("trials",))
+    by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
+    shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    keys = jax.device_put(jnp.stack([trial_keys(0, trials)] * cells), by_trial)
+    params = jax.device_put(params, shared)
+    init_fn = jax.jit(batched(env.init), in_shardings=(by_trial, shared), out_shardings=by_trial)
+
+    def run_chunk(s, p):  # named: jax.log_compiles reports its traces by this name
+        return env.run(s, p, chunk)
+
+    run_fn = jax.jit(batched(run_chunk), in_shardings=(by_trial, shared), out_shardings=by_trial)
+    finish = jax.jit(batched(env.finish))
+    return Jitted(env, chunk, init_fn, run_fn, finish, keys, params, by_trial, shared)
+
+
 def program(
     spec: Spec, cells: int, trials: int, params: Params, visible: str = "pooled"
 ) -> Program:
@@ -191,34 +232,13 @@ def program(
     key = _cache_key(spec, cells, trials, params, visible)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
-    axes = CELL_AXES_TRAVEL if params.alpha.ndim else CELL_AXES  # stack_params(travel=)
-    use_compile_cache()
-    unrolled_threefry()
-    env = make(spec, visible=visible)
-    chunk = chunk_steps(spec)
-
-    def batched(f):  # over trials (params shared), then over cells
-        return jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(0, axes))
-
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[: devices_for(trials)]), ("trials",))
-    by_trial = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "trials"))
-    shared = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
-    keys = jax.device_put(jnp.stack([trial_keys(0, trials)] * cells), by_trial)
-    params = jax.device_put(params, shared)
-    init_fn = jax.jit(batched(env.init), in_shardings=(by_trial, shared), out_shardings=by_trial)
-    init = init_fn.lower(keys, params).compile()
-    state = jax.eval_shape(init_fn, keys, params)
-
-    def run_chunk(s, p):  # named: jax.log_compiles reports its traces by this name
-        return env.run(s, p, chunk)
-
-    run = (
-        jax.jit(batched(run_chunk), in_shardings=(by_trial, shared), out_shardings=by_trial)
-        .lower(state, params)
-        .compile()
+    j = jitted(spec, cells, trials, params, visible)
+    init = j.init.lower(j.keys, j.params).compile()
+    state = jax.eval_shape(j.init, j.keys, j.params)
+    run = j.run.lower(state, j.params).compile()
+    prog = Program(
+        j.env, init, run, j.finish, j.chunk, time.perf_counter() - t0, j.by_trial, j.shared
     )
-    finish = jax.jit(batched(env.finish))
-    prog = Program(env, init, run, finish, chunk, time.perf_counter() - t0, by_trial, shared)
     _PROGRAMS[key] = prog
     return prog
