@@ -90,6 +90,14 @@ reward:
 cast:                   # cost-aware lookahead (model §15; policy=cast)
   simulations: 32       # policy=cast: tree-search simulations per decision (model §15)
   depth: 3              # policy=cast: imagined actions per search path
+  branches: 16          # policy=cast: a search node's branches: the Pareto front of (expected error,
+                        # task duration) over its valid actions, then the best by error and by the
+                        # cost-weighted score (model §15)
+  branching: pareto     # policy=cast: which actions a node branches over: pareto (the Pareto front of
+                        # (error, duration), then the best by error and by score) or prior (the best by
+                        # the prior alone; the ablation of model §15)
+  prior_cost: true      # policy=cast: the prior carries lambda x duration/mean(duration) (false: the
+                        # ablation, the prior is -L/mean(L) - NATS's alpha term alone)
 
 report_T: null          # recovery printed at these T (in [1, T]); null: T/4, 3T/8, T/2, 3T/4, T
 thresholds: [0.5, 0.7]  # time to mean full recovery > threshold

@@ -450,6 +450,28 @@ class CastConf:
         at_least(1, "an integer"),
         spec="cast_depth",
     )
+    branches: int = key(
+        16,
+        "policy=cast: a search node's branches: the Pareto front of (expected error,\n"
+        "task duration) over its valid actions, then the best by error and by the\n"
+        "cost-weighted score (model §15)",
+        at_least(1, "an integer"),
+        spec="cast_branches",
+    )
+    branching: str = key(
+        "pareto",
+        "policy=cast: which actions a node branches over: pareto (the Pareto front of\n"
+        "(error, duration), then the best by error and by score) or prior (the best by\n"
+        "the prior alone; the ablation of model §15)",
+        one_of("pareto", "prior"),
+        spec="cast_branching",
+    )
+    prior_cost: bool = key(
+        True,
+        "policy=cast: the prior carries lambda x duration/mean(duration) (false: the\n"
+        "ablation, the prior is -L/mean(L) - NATS's alpha term alone)",
+        spec="cast_prior_cost",
+    )
 
 
 AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise", "cost")  # figures

@@ -80,6 +80,9 @@ class Spec:
     forget: float | None = _D.sbl.forget  # tau of model §16's forgetting (None: off)
     cast_simulations: int = _D.cast.simulations  # policy=cast: search simulations (model §15)
     cast_depth: int = _D.cast.depth  # policy=cast: imagined actions per search path
+    cast_branches: int = _D.cast.branches  # policy=cast: a node's branches (model §15)
+    cast_branching: str = _D.cast.branching  # "pareto" or "prior": how they are chosen
+    cast_prior_cost: bool = _D.cast.prior_cost  # the prior carries the duration term
 
     @property
     def M(self) -> int:

@@ -2,6 +2,8 @@
 region statistics), the search's agreement with NATS at depth 1 without cost, its
 determinism, and that it never takes an invalid action."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,6 +30,16 @@ def _hand_L(bt, prec, hy, gamma, cells, band, valid, var):
     return out
 
 
+def _hand_prior(L, grid, tab, pos, valid, lam, speed=2.0, sense=1.0):
+    """model §15's prior logits of every action for an agent at cell pos (alpha 0):
+    -(L/mean(L) + lam dur/mean(dur)) over the valid actions, dur = sense + metres / speed;
+    and the durations."""
+    dist = np.hypot(*(grid.xy[np.asarray(tab.pos)] - grid.xy[pos]).T)
+    dur = sense + dist / speed
+    score = L / L[valid].mean() + lam * dur / dur[valid].mean()
+    return np.where(valid, -score, -np.inf), dur
+
+
 def test_one_imagined_pyramid_step_against_a_hand_computation():
     spec = Spec(n1=4, n2=4, J=1, T=8, policy="cast", cast_depth=2)
     grid = make_grid(4, 4, 1.0)
@@ -47,11 +59,11 @@ def test_one_imagined_pyramid_step_against_a_hand_computation():
     var = np.asarray(params.band_var, np.float64)
     L = _hand_L(bt, prec, hy, gamma, tab.cells, tab.band, tab.valid, var)
     valid = np.asarray(tab.any_valid)
-    want = np.where(valid, -L / L[valid].mean(), -np.inf)
-    acts = np.asarray(node.acts)  # the root's branches: its K = 16 best by the prior
+    want, dur_all = _hand_prior(L, grid, tab, 5, valid, 0.3)
+    acts = np.asarray(node.acts)  # the root's branches: model §15's set of K = 16
     assert m.K == 16 and acts.shape == (16,) and np.all(valid[acts]) and np.all(ok)
     np.testing.assert_allclose(np.asarray(logits), want[acts], rtol=1e-4)
-    np.testing.assert_allclose(np.sort(want)[::-1][:16], want[acts], rtol=1e-4)
+    assert list(acts) == _brute_set(L, dur_all, -want, valid, 16)
 
     a = 10 * 4 + 0  # stand on cell 10 = (h 2, l 2), look north
     step = jax.jit(m.step)
@@ -75,9 +87,9 @@ def test_one_imagined_pyramid_step_against_a_hand_computation():
     np.testing.assert_allclose(float(child.err), err1, rtol=1e-4)
     np.testing.assert_allclose(float(r), float(node.err) - err1 - 0.3 * dur, rtol=1e-4, atol=1e-5)
     L1 = _hand_L(bt, prec1, hy1, gamma, tab.cells, tab.band, tab.valid, var)
-    want1 = np.where(valid, -L1 / L1[valid].mean(), -np.inf)
+    want1, dur1 = _hand_prior(L1, grid, tab, 10, valid, 0.3)
     np.testing.assert_allclose(np.asarray(logits1), want1[np.asarray(child.acts)], rtol=1e-4)
-    np.testing.assert_allclose(np.sort(want1)[::-1][:16], np.asarray(logits1), rtol=1e-4)
+    assert list(np.asarray(child.acts)) == _brute_set(L1, dur1, -want1, valid, 16)
 
 
 def test_one_imagined_region_step_against_a_dense_posterior():
@@ -218,3 +230,105 @@ def test_a_paired_side_picks_its_cell():
     assert not aggregate._same(None, "0") and not aggregate._same(1.0, "0.3")
     with pytest.raises(aggregate.AggregateError, match="POLICY@COLUMN=VALUE"):
         aggregate._side("cast@cost")
+
+
+def _brute_front(L, dur, cand):
+    A = len(L)
+    return np.array(
+        [
+            cand[a] and not any(cand[b] and L[b] < L[a] and dur[b] < dur[a] for b in range(A))
+            for a in range(A)
+        ]
+    )
+
+
+def test_the_pareto_front_against_a_brute_force_search():
+    """cast.pareto_front on 200 random (L, dur, candidates), values drawn from a few levels
+    so that ties in L and in duration are common, against the O(A^2) definition."""
+    rng = np.random.default_rng(0)
+    front = jax.jit(cast.pareto_front)
+    for i in range(200):
+        A = int(rng.integers(1, 40))
+        L = rng.integers(0, 6, A).astype(np.float32) / 3
+        dur = rng.integers(0, 5 if i % 2 else 40, A).astype(np.float32) / 2
+        cand = rng.random(A) < 0.8
+        got = np.asarray(front(jnp.asarray(L), jnp.asarray(dur), jnp.asarray(cand)))
+        np.testing.assert_array_equal(got, _brute_front(L, dur, cand), err_msg=f"case {i}")
+
+
+def _brute_set(L, dur, score, cand, K):
+    """model §15's branch set written out: the front by score, then the r-th best by L and
+    the r-th best by score in turn, then the non-candidates (lowest index first)."""
+    front = _brute_front(L, dur, cand)
+    idx = np.flatnonzero(cand)
+    byL = idx[np.argsort(L[idx], kind="stable")]
+    byS = idx[np.argsort(score[idx], kind="stable")]
+    out = [a for a in byS if front[a]]
+    for a, b in zip(byL, byS):
+        for c in (a, b):
+            if c not in out:
+                out.append(c)
+    out += list(np.flatnonzero(~cand))
+    return out[:K]
+
+
+def test_the_branch_set_against_a_brute_force_construction():
+    """cast.branch_set on random cells: the front first (best score first), then the best
+    by L and by the cost-weighted score in turn; it always holds the best candidate by L
+    and by score, and NATS's travel choice (reward.choose with alpha), which no candidate
+    dominates when the duration grows with the distance."""
+    from nats_jax import reward
+
+    rng = np.random.default_rng(1)
+    bs = jax.jit(cast.branch_set, static_argnums=4)
+    for i in range(100):
+        A, K = int(rng.integers(8, 60)), int(rng.integers(1, 12))
+        L = rng.gamma(2.0, 1.0, A).astype(np.float32)
+        dist = rng.integers(0, 12, A).astype(np.float32)
+        dur = (1.0 + dist / 2.0).astype(np.float32)
+        cand = rng.random(A) < 0.7
+        cand[0] = True
+        lam, alpha = float(rng.choice([0.0, 0.3, 1.0])), float(rng.choice([0.0, 0.3]))
+        s = cast.prior_score(*map(jnp.asarray, (L, dist, dur, cand)), alpha, lam)
+        got = list(np.asarray(bs(jnp.asarray(L), jnp.asarray(dur), s, jnp.asarray(cand), K)))
+        want = _brute_set(L, dur, np.asarray(s), cand, K)
+        assert got == want, f"case {i}: {got} {want} K={K}"
+        assert len(set(got)) == K
+        nats_a = int(reward.choose(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(cand), 0.3))
+        assert _brute_front(L, dur, cand)[nats_a], f"case {i}: NATS's choice dominated"
+        if _brute_front(L, dur, cand).sum() <= K:
+            assert nats_a in got and int(np.argmin(np.where(cand, L, np.inf))) in got
+
+
+@pytest.mark.slow
+def test_the_tuned_nats_action_is_in_the_root_branch_set():
+    """On 200 random views of 16 x 16 (k = 5, travel timing: speed 2, sense time 1, the view's
+    agent at a random cell), the action NATS takes at alpha = 0.3 is among CAST's 16 root
+    branches (same key, so the same Thompson sample; CAST at alpha 0, lambda 0.3).
+    Measured: 1.000 with the Pareto set and the cost in the prior (the default); 1.000
+    with the 16 best by a prior that carries the cost (cast.branching=prior); 0.295 with
+    the 16 best by -L/mean(L) (branching=prior, prior_cost=false: CAST before issue 36).
+    Asserted: >= 0.95, and the old set's share below 0.6."""
+    spec = Spec(n1=16, n2=16, J=1, T=8, policy="cast")
+    sensor = pyramid.make(spec, make_grid(16, 16, 1.0))
+    params = make_params(k=5, cost=0.3, alpha=0.0, speed=2.0, sense_time=1.0)
+    pn = nats.make(spec, sensor)
+    base = nats.parts(spec, sensor)
+    variants = {"pareto": {}, "prior": {"cast_branching": "prior"}}
+    variants["old"] = {"cast_branching": "prior", "cast_prior_cost": False}
+    models = [cast.model(dataclasses.replace(spec, **v), sensor) for v in variants.values()]
+
+    def shares(key):
+        view = _views(sensor, params, key, 48)
+        view = view._replace(pos=jax.random.randint(jax.random.fold_in(key, 3), (), 0, 256))
+        kd = jax.random.fold_in(key, 7)
+        a = pn.decide(kd, view, params._replace(alpha=jnp.float32(0.3)))
+        post = base.belief(*view.stats, params)
+        return a, [m.root(kd, view, post, params)[1].acts for m in models]
+
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(2), i))(jnp.arange(200))
+    a, sets = jax.jit(jax.vmap(shares))(keys)
+    a = np.asarray(a)[:, None]
+    inside = {n: float(np.mean(np.any(np.asarray(s) == a, axis=1))) for n, s in zip(variants, sets)}
+    print("tuned NATS's action in the branch set:", inside)
+    assert inside["pareto"] >= 0.95 and inside["old"] < 0.6

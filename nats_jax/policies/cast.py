@@ -15,18 +15,16 @@ root's prior variances Gamma held (`BeliefModel.fixed`). The step's reward is
 
 with mu the frozen-Gamma posterior mean, dist the metres from the node's position to
 the action's (the simulator's travel timing: `sim.speed`, a team agent's speed
-multiple; the jitter's mean 0 left out) and lambda = `reward.cost`. Prior logits at
-every node: -L(a) / mean_C(L) over the candidate actions C of that node (model §4's
-expected error under the node's statistics and Gamma; `reward.candidates` with
-`reward.radius`), others masked, minus NATS's travel term alpha dist(a) / mean_C(dist)
-where `reward.alpha` > 0 (0 by default: the prior is model §15's); leaf value 0,
-discount 1.
+multiple; the jitter's mean 0 left out) and lambda = `reward.cost`. A node branches over
+`cast.branches` (K) of its candidate actions C (`reward.candidates` with `reward.radius`):
+`branch_set`, the Pareto front of (L, dur) first, then the best by L and by the score in
+turn (`cast.branching=prior`: the K best by the prior alone, the ablation). Prior logits:
+minus `prior_score`, L/mean_C(L) + alpha dist/mean_C(dist) + lambda dur/mean_C(dur)
+(`cast.prior_cost=false` drops the lambda term), others masked; leaf value 0, discount 1.
 
 Modelling choices model §15 leaves open:
-- A node's branches are its K = 16 actions of highest prior (`BRANCHES`, mctx's default
-  number of actions the root considers; fewer where the table has fewer): the search
-  runs over K actions, not A. At the root this is what mctx would consider anyway; an
-  interior node's selection over all A actions would spread over a nearly flat prior
+- A node searches K = `cast.branches` actions (fewer where the table has fewer), not A:
+  an interior node's selection over all A actions would spread over a nearly flat prior
   (L varies little around its mean), and mctx's per-simulation work is O(A) per node:
   with A = 1,024 (16 x 16 pyramid) mctx alone took 8.6 ms per decision in a batch of
   128 trials, 11x the whole search over K = 16.
@@ -72,7 +70,53 @@ class Model(NamedTuple):
     K: int  # branches per node
 
 
-BRANCHES = 16  # a node's branches: its actions of highest prior (mctx's considered number)
+def pareto_front(L, dur, cand):
+    """bool (A,): the candidates that no other candidate beats on both counts, a lower
+    expected error L and a shorter task duration (model §15). O(A log A): sorted by
+    duration, an action is on the front when its L is at most the least L of the
+    candidates strictly shorter than it (ties in duration do not dominate)."""
+    big = jnp.asarray(jnp.inf, L.dtype)
+    Lc, dc = jnp.where(cand, L, big), jnp.where(cand, dur, big)
+    order = jnp.argsort(dc, stable=True)
+    ds, Ls = dc[order], Lc[order]
+    before = jnp.concatenate([big[None], jax.lax.cummin(Ls)[:-1]])  # least L of those before
+    first = jnp.searchsorted(ds, ds, side="left")  # the first of each duration's ties
+    on = Ls <= before[first]
+    return jnp.zeros_like(cand).at[order].set(on) & cand
+
+
+def prior_score(L, dist, dur, cand, alpha, lam):
+    """The cost-weighted one-step score (lower is better) of every action:
+    L/mean_C(L) + alpha dist/mean_C(dist) + lambda dur/mean_C(dur), means over the
+    candidates C; a zero mean leaves its term unscaled (model §15; alpha is NATS's
+    travel weight, lambda = reward.cost). The prior logits are its negation."""
+
+    def n(x):
+        m = reward.fixed_sum(jnp.where(cand, x, 0.0)) / c
+        return x / jnp.where(m > 0, m, 1.0)
+
+    c = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
+    return n(L) + alpha * n(dist) + lam * n(dur)
+
+
+def branch_set(L, dur, score, cand, K: int):
+    """int (K,): a node's branches (model §15): the Pareto front of (L, dur) over the
+    candidates, best score first; then, until K, the rest in turn by rank of L and by rank
+    of score (the r-th best by L, then the r-th best by score, r = 0, 1, ...; an action
+    already in is skipped); candidates before non-candidates, which only fill a set that
+    has fewer than K candidates."""
+    A = L.shape[0]
+    big = jnp.asarray(jnp.inf, L.dtype)
+
+    def rank(x):  # 0 for the best candidate; non-candidates after every candidate
+        return jnp.argsort(jnp.argsort(jnp.where(cand, x, big), stable=True), stable=True)
+
+    rL, rS = rank(L), rank(score)
+    front = pareto_front(L, dur, cand)
+    later = jnp.minimum(2 * rL, 2 * rS + 1)  # the r-th by L, then the r-th by score
+    key = jnp.where(front, rS, A + later)
+    key = jnp.where(cand, key, 4 * A + rS)
+    return jax.lax.top_k(-key, K)[1]
 
 
 def _sq_err(bt, mu):
@@ -91,7 +135,9 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         )
     p = nats.parts(spec, sensor)
     depth = spec.cast_depth
-    K = min(BRANCHES, sensor.table.pos.size)
+    K = min(spec.cast_branches, sensor.table.pos.size)
+    pareto = spec.cast_branching == "pareto"
+    prior_cost = spec.cast_prior_cost
     xy = jnp.asarray(sensor.grid.xy)
     at = jnp.asarray(sensor.table.pos)
 
@@ -101,19 +147,17 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         view = View(stats, pos, agent, jnp.int32(0))
         return p.error(bt, post, stats, view, params), p.valid_of(view, params)
 
-    def logits_of(L, valid, pos, params):
-        """(the node's K actions of highest prior, their prior logits, in C): the prior
-        logit of action a is NATS's score -L(a) / mean_C(L) - alpha dist(a) / mean_C(dist)
-        (model §4; alpha = reward.alpha, 0 by default), masked outside the candidates C."""
+    def logits_of(L, valid, pos, agent, params):
+        """(the node's K branches, their prior logits, in C): `branch_set` over the
+        candidates C (`reward.candidates` with `reward.radius`) of the agent at pos."""
         dist = p.dist_from(pos)
         cand = reward.candidates(dist, valid, params.radius)
-        n = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
-        mL = reward.fixed_sum(jnp.where(cand, L, 0.0)) / n
-        md = reward.fixed_sum(jnp.where(cand, dist, 0.0)) / n
-        s = -L / jnp.where(mL > 0, mL, 1.0) - params.alpha * dist / jnp.where(md > 0, md, 1.0)
-        s = jnp.where(cand, s, jnp.finfo(L.dtype).min)
-        top, acts = jax.lax.top_k(s, K)
-        return acts.astype(jnp.int32), top, cand[acts]
+        dur = params.sense_time + dist * sensor.time_per_metre(agent, params)
+        s = prior_score(L, dist, dur, cand, params.alpha, params.cost if prior_cost else 0.0)
+        acts = branch_set(L, dur, s, cand, K) if pareto else jax.lax.top_k(-s, K)[1]
+        acts = acts.astype(jnp.int32)
+        ok = cand[acts]
+        return acts, jnp.where(ok, -s[acts], jnp.finfo(L.dtype).min), ok
 
     def root(key, view: View, post, params: Params):
         bt = p.sample(key, view, post, params)
@@ -124,7 +168,7 @@ def model(spec: Spec, sensor: Sensor) -> Model:
                 stats,
             )
         L, valid = expected(bt, post, view.stats, view.pos, view.agent, params)
-        acts, logits, ok = logits_of(L, valid, view.pos, params)
+        acts, logits, ok = logits_of(L, valid, view.pos, view.agent, params)
         f = bt.dtype
         err = _sq_err(bt, bm.mean(post))
         node = Node(stats, view.pos, jnp.zeros((), f), jnp.int32(0), err, acts)
@@ -152,7 +196,7 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         dur = params.sense_time + jnp.sqrt(dx * dx + dy * dy) * inv
         r = node.err - err - params.cost * dur
         L, valid = expected(bt, post, stats, at[a], agent, params)
-        acts, logits, _ = logits_of(L, valid, at[a], params)
+        acts, logits, _ = logits_of(L, valid, at[a], agent, params)
         child = Node(stats, at[a], node.time + dur, node.n + 1, err, acts)
         return r, child, logits
 
