@@ -212,7 +212,10 @@ def test_unknown_choices_and_missing_extras_one_line(monkeypatch, capsys):
 
     says(["team=foo"], "invalid config: team=foo; allowed: ground4, ground_aerial, guts4")
     says(["noise=x"], "invalid config: noise=x; allowed: bands, fitted")
-    says(["-m", "experiment=paper_k5,nope"], "experiment=nope; allowed: cast_cost, guts_field,")
+    says(
+        ["-m", "experiment=paper_k5,nope"],
+        "experiment=nope; allowed: cast_cost, cast_region, guts_field,",
+    )
     says(["sensing.radius=3"], "a user's sensor's own keys are added with a +: +sensing.radius=3")
     says(["hydra.launcher.group_size=abc"], "group_size=abc; allowed: null or an integer >= 1")
     app._check_choices(["team=guts4", "noise=fitted", "experiment=paper_k5", "+sensing.radius=3",
