@@ -151,6 +151,7 @@ MAX_STEPS = 100  # world.max_steps
 MAX_EM_ITERS = 1000  # sbl.em_iters
 MAX_SIMULATIONS = 10_000  # cast.simulations
 MAX_DEPTH = 1000  # cast.depth
+MAX_BRANCHES = 1024  # cast.branches
 
 
 @dataclass(frozen=True)
@@ -463,6 +464,30 @@ class CastConf:
         between(1, MAX_DEPTH, "an integer"),
         spec="cast_depth",
     )
+    branches: int = key(
+        16,
+        "policy=cast: a search node's branches: the Pareto front of (expected error,\n"
+        "task duration) over its valid actions, then the best by error and by the\n"
+        "cost-weighted score (model §15; at most 1024)",
+        between(1, MAX_BRANCHES, "an integer"),
+        spec="cast_branches",
+    )
+    branching: str = key(
+        "pareto",
+        "policy=cast: which actions a node branches over: pareto (the Pareto front of\n"
+        "(error, duration), then the best by error and by score) or prior (the best by\n"
+        "the prior alone; the ablation of model §15)",
+        one_of("pareto", "prior"),
+        spec="cast_branching",
+        column=Column("branching", 28),
+    )
+    prior_cost: bool = key(
+        True,
+        "policy=cast: the prior carries lambda x duration/mean(duration) (false: the\n"
+        "ablation, the prior is -L/mean(L) - NATS's alpha term alone)",
+        spec="cast_prior_cost",
+        column=Column("prior_cost", 29),
+    )
 
 
 AGGREGATE_KINDS = ("curves", "agents", "sparsity", "travel", "budget", "noise", "cost")  # figures
@@ -637,6 +662,9 @@ READ_BY: dict[str, tuple[str, ...]] = {
     "reward.cost": ("cast travel",),
     "cast.simulations": SEARCH,
     "cast.depth": SEARCH,
+    "cast.branches": SEARCH,
+    "cast.branching": SEARCH,
+    "cast.prior_cost": SEARCH,
     "report_T": ("report",),
     "thresholds": ("report",),
     "progress": ("report",),
