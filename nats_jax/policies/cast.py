@@ -125,20 +125,23 @@ def branch_set(L, dur, score, cand, K: int):
     """int (K,): a node's branches (model §15): the Pareto front of (L, dur) over the
     candidates, best score first; then, until K, the rest in turn by rank of L and by rank
     of score (the r-th best by L, then the r-th best by score, r = 0, 1, ...; an action
-    already in is skipped); candidates before non-candidates, which only fill a set that
-    has fewer than K candidates."""
-    A = L.shape[0]
-    big = jnp.asarray(jnp.inf, L.dtype)
-
-    def rank(x):  # 0 for the best candidate; non-candidates after every candidate
-        return jnp.argsort(jnp.argsort(jnp.where(cand, x, big), stable=True), stable=True)
-
-    rL, rS = rank(L), rank(score)
+    already in is skipped); candidates before non-candidates (lowest index first), which
+    only fill a set that has fewer than K candidates. One sort of the A actions (the
+    front's); the rest are top-K selections: K of each order suffice, since the first r
+    pairs hold at least r + 1 distinct actions."""
+    low = jnp.asarray(-jnp.inf, L.dtype)
     front = pareto_front(L, dur, cand)
-    later = jnp.minimum(2 * rL, 2 * rS + 1)  # the r-th by L, then the r-th by score
-    key = jnp.where(front, rS, A + later)
-    key = jnp.where(cand, key, 4 * A + rS)
-    return jax.lax.top_k(-key, K)[1]
+    _, f = jax.lax.top_k(jnp.where(front, -score, low), K)  # the front, best score first
+    _, by_l = jax.lax.top_k(jnp.where(cand, -L, low), K)
+    _, by_s = jax.lax.top_k(jnp.where(cand, -score, low), K)
+    order = jnp.concatenate([f, jnp.stack([by_l, by_s], axis=1).reshape(-1)])  # (3K,)
+    keep = jnp.concatenate([front[f], jnp.ones(2 * K, bool)])
+    n = order.shape[0]
+    same = (order[:, None] == order[None, :]) & keep[None, :]
+    earlier = jnp.arange(n)[None, :] < jnp.arange(n)[:, None]
+    keep &= ~jnp.any(same & earlier, axis=1)  # the first of each action only
+    _, pick = jax.lax.top_k(jnp.where(keep, -jnp.arange(n), -n), K)  # the first K kept
+    return order[pick]
 
 
 def _sq_err(bt, mu):
