@@ -122,8 +122,17 @@ def decide(policy, spec, key, view, params, belief):
             f"index of shape () (e.g. jnp.argmax(scores))"
         )
     a = a.astype(jnp.int32)
+    return a, verdict(policy, spec, a, view, belief)
+
+
+def verdict(policy, spec, a, view, belief):
+    """int32 () what of action `a` (int32 ()) decided from `view` and `belief`: OK,
+    RANGE (outside the table), INVALID (no valid slot), BELIEF (`belief` given and not
+    finite) or READING (the view's statistics not finite); OK always when
+    spec.check_actions is false. The one verdict of a decision: the event loop's step
+    (`nats_jax.env`) calls it for every action it applies, whoever chose it."""
     if not spec.check_actions:
-        return a, jnp.int32(OK)
+        return jnp.int32(OK)
     valid = jnp.asarray(np.asarray(policy.table.any_valid, bool))
     inside = (a >= 0) & (a < valid.shape[0])
     what = jnp.where(
@@ -134,7 +143,7 @@ def decide(policy, spec, key, view, params, belief):
     # The statistics of the readings the agent decides from: a non-finite one is the
     # sensor's fault (its measure returned NaN or inf), not the policy's.
     what = jnp.where(_finite(getattr(view, "stats", None)), what, READING)
-    return a, what.astype(jnp.int32)
+    return what.astype(jnp.int32)
 
 
 def _finite(tree):

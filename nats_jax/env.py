@@ -8,24 +8,27 @@ planner steps, with gymnax's signatures.
     records = env.records(state)                # as nats_jax.make's, completion order
 
 A trial pauses wherever an agent must decide: every agent at time 0, then (async) the
-agent whose task completes, or (sync) each agent of a round in turn, the round running
-after the last of them. `step` applies the deciding agent's action and runs the events
-up to the next decision point, or to the end of the trial; `key` is only used to reset
-when the trial is done (auto-reset), the trial's own randomness comes from its key
-streams (model §9), so a trial is the same whoever decides. `step_env` is the same step
-without the reset.
+agent whose task completes, one agent per step, or (sync) every agent of a round at
+once, one joint step of (J,) actions (entries of agents not deciding ignored; the
+observation then has a leading (J,) axis). `step` applies the decisions and runs the
+events up to the next decision point, or to the end of the trial's events; `key` is
+only used to reset when the trial is done (auto-reset, computed only where needed:
+`_auto_reset`), the trial's own randomness comes from its key streams (model §9), so a
+trial is the same whoever decides. `step_env` is the same step without the reset.
 
-The phases are the closed loop's (`nats_jax.simulate.Simulator`: advance = complete,
-deliver, record; choose, task, commit = decide, assign): the closed loop is this
-environment plus `policy_action`, and a plain loop of `policy_action` and `step_env`
-gives `nats_jax.make(spec, params).rollout`'s records bit for bit (tested).
+The closed loop is this environment plus `policy_action`: `nats_jax.make`'s step is
+`policy_action(observe(point))` then `transition`, the one-event step of `core`
+(the verdict of the actions, commit, then the phases complete, deliver, record of
+`nats_jax.simulate.Simulator`); `step_env` is `transition` and then empty ones until
+an agent must decide. A plain loop of `policy_action` and `step_env` gives
+`nats_jax.make(spec, params).rollout`'s records bit for bit (tested).
 
 Reward (a team reward): the decrease, over the events the step ran, of the number of
 cells the pooled estimate gets wrong (model §8), minus `cost` times the chosen task's
 duration (travel and sensing time). Before any measurement the estimate is empty, so
 the mistakes start at k and an episode's return is k - (mistakes at the end) - cost x
 (the summed durations). `done` when no decision remains: all T measurements have
-completed (or every agent has failed).
+completed (all of the trial's events have run: `simulate.n_steps`).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax import checks
-from nats_jax.simulate import Record, Simulator, State, Turn, visible_source
+from nats_jax.simulate import Record, Simulator, State, Turn, n_steps, visible_source
 from nats_jax.types import Params, Spec, View
 
 
@@ -63,20 +66,112 @@ class Observation(NamedTuple):
     #              data (the one the closed loop hands the policy); else None
 
 
-class EnvState(NamedTuple):
-    """The paused trial: the loop's state, the pending turn and what the step has done."""
+class Point(NamedTuple):
+    """A trial paused where its agents decide (the closed loop's carry, and the
+    environment's): the loop's state, the decisions pending and the pooled data they
+    may read."""
 
     loop: State  # the event loop's state (nats_jax.simulate.State)
-    turn: Turn  # the decisions pending (the agents still to decide: `left`)
+    turn: Turn  # the decisions pending: the agents `turn.go` decide (none: all false)
     pooled: Any  # the pooled data's (stats, belief, clip) at the turn (agents that see all)
-    left: jax.Array  # bool (J,) agents of the turn that have not decided yet
-    act: jax.Array  # int32 (J,) the turn's actions so far
-    dist: jax.Array  # (J,) their metres
-    dur: jax.Array  # (J,) their durations
-    bad: jax.Array  # int32 (J,) their checks (checks.FIELDS' what)
-    records: Record  # (T, ...) the records of the completed measurements (rows < loop.done)
+
+    @property
+    def check(self):
+        """int32 (4,) the trial's first bad decision (`State.check`)."""
+        return self.loop.check
+
+    @property
+    def history(self):
+        """The measurement history (`State.history`)."""
+        return self.loop.history
+
+
+class EnvState(NamedTuple):
+    """The paused trial (`Point`) and what the environment keeps beside it."""
+
+    loop: State  # the event loop's state (nats_jax.simulate.State)
+    turn: Turn  # the decisions pending (Point.turn)
+    pooled: Any  # the pooled data at the turn (Point.pooled)
+    records: Record  # (n_steps[, J], ...) the records of the events run (rows < event)
+    event: jax.Array  # int32 () events (sync: rounds) run
+    agents: jax.Array  # int32 () the trial's Params.n_agents (where its records start)
     mistakes: jax.Array  # int32 () cells the pooled estimate gets wrong now
     over: jax.Array  # bool () no decision remains: the trial is done
+
+
+class Core(NamedTuple):
+    """The environment's step as the closed loop and `make_env` share it (`core`)."""
+
+    start: Callable  # (key, params) -> Point: the trial before its first event
+    observe: Callable  # (Point, params, n_rows=T) -> Observation of the deciding agent(s)
+    policy_action: Callable  # (Observation, params) -> the policy's action(s)
+    transition: Callable  # (Point, action, params, n_rows=T) -> (Point, Record, dur (J,))
+    no_action: Any  # the action of a step where nobody decides (int32 () or (J,))
+
+
+def core(sim: Simulator) -> Core:
+    """The one step of the event loop, for the closed loop (`nats_jax.simulate.make`:
+    `policy_action(observe(p))` then `transition`) and the environment (`make_env`).
+
+    `transition(p, action, params)` applies the pending decisions' actions (async: one
+    int32 (), the deciding agent's; sync: (J,), one per agent, entries of agents not
+    deciding ignored) with their verdict (`checks.verdict`), commits them and runs the
+    next event (sync: round), which sets the next pending decisions. Returns the Point,
+    the event's Record and the applied tasks' durations (J,) (0 for agents not
+    deciding). In sync mode observations carry a leading (J,) axis (every agent's view;
+    those of agents not deciding are not used) and `policy_action` decides for each."""
+    spec = sim.spec
+    J, T = spec.J, spec.T
+    sync = spec.mode == "sync"
+    agents = jnp.arange(J)
+    observe_one = _observer(sim)
+
+    def deciding(f, turn: Turn):
+        """f(agent) for the deciding agent (async) or every agent (sync), (J,)-leading."""
+        if sync:
+            return jax.vmap(f)(agents)
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (J,) + x.shape), f(turn.agent))
+
+    def start(key, params: Params) -> Point:
+        return _first_point(sim, sim.init(key, params), params)
+
+    def observe(p: Point, params: Params, n_rows: int = T):
+        if sync:
+            return jax.vmap(lambda j: observe_one(p, j, params, n_rows))(agents)
+        return observe_one(p, p.turn.agent, params, n_rows)
+
+    def policy_one(obs: Observation, params: Params):
+        # Fenced (optimization_barrier): XLA fuses nothing across, so the decision
+        # compiles to the same float32 bits in whatever program it runs (the closed
+        # loop's scan, a learner's loop over `step_env`): unfenced, the fusion of its
+        # inputs changes the last bits of a dense posterior, and NATS's argmax can flip.
+        obs, params = jax.lax.optimization_barrier((obs, params))
+        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
+        a, _ = sim.choose(obs.key, view, obs.belief, params)
+        return jax.lax.optimization_barrier(a)
+
+    def policy_action(obs: Observation, params: Params):
+        """The decision(s) the spec's policy takes from `obs` (with its trial's keys)."""
+        if sync:
+            return jax.vmap(lambda o: policy_one(o, params))(obs)
+        return policy_one(obs, params)
+
+    def transition(p: Point, action, params: Params, n_rows: int = T):
+        s, turn = p.loop, p.turn
+        a = jnp.broadcast_to(jnp.asarray(action, jnp.int32), (J,))
+
+        def task(j):
+            view, belief = sim.view(s, j, turn.now, p.pooled, n_rows)
+            dist, dur = sim.task(turn.key[j], s, j, a[j], params)
+            return dist, dur, checks.verdict(sim.policy, spec, a[j], view, belief)
+
+        dist, dur, bad = deciding(task, turn)
+        s = sim.commit(s, turn, a, dist, dur, bad)
+        s, rec, turn_next, pooled = sim.advance(s, params, n_rows)
+        return Point(s, turn_next, pooled), rec, jnp.where(turn.go, dur, 0.0)
+
+    no_action = jnp.zeros((J,) if sync else (), jnp.int32)
+    return Core(start, observe, policy_action, transition, no_action)
 
 
 class Discrete(NamedTuple):
@@ -119,12 +214,12 @@ class SearchEnv(NamedTuple):
     step: Callable  # (key, EnvState, action, params) -> (obs, state, reward, done, info)
     step_env: Callable  # the same without the auto-reset
     records: Callable  # EnvState -> Record (T, ...), completion order
-    policy_action: Callable  # (Observation, params) -> int32 (): spec.policy's decision
+    policy_action: Callable  # (Observation, params) -> int32 () (sync: (J,)): spec.policy's
     action_space: Callable  # params -> Discrete(A)
     observation_space: Callable  # params -> {field: Box} of the Observation's arrays
     image: Callable  # Observation -> (n2, n1, C) float image (`image_channels`)
     num_actions: int
-    random_action: Callable  # (key, Observation) -> int32 (): uniform over obs.valid
+    random_action: Callable  # (key, Observation) -> int32 () (sync: (J,)): uniform over valid
 
 
 def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, policy=None):
@@ -143,75 +238,77 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
     sim = Simulator(spec, policy=policy, visible=visible_source(spec, params))
     J, T, M = spec.J, spec.T, spec.M
     A = int(sim.sensor.table.any_valid.shape[0])
-    agents = jnp.arange(J)
-    check_valid = jnp.asarray(np.asarray(sim.sensor.table.any_valid, bool))
-    write, remaining = _bookkeeping(spec)
-    verdict = _verdict(spec, A, check_valid)
-    records = _records(T)
+    sync = spec.mode == "sync"
+    c = core(sim)
+    n = n_steps(spec)
     image = _image(sim, spec, A)
-    observation_space = _observation_space(J, M, T, A)
-    policy_action = _policy_action(sim)
+    lead = (J,) if sync else ()
 
-    def commit_and_advance(es: EnvState, params: Params) -> EnvState:
-        """Commits the turn's decisions, then runs the next event (round)."""
-        s = sim.commit(es.loop, es.turn, es.act, es.dist, es.dur, es.bad)
-        done0 = s.done
-        s, rec, turn, pooled = sim.advance(s, params)
-        es = write(es._replace(loop=s), done0, rec)
-        return es._replace(turn=turn, pooled=pooled, left=turn.go)
+    def transition(es: EnvState, action, params: Params):
+        """One event (sync: round) of the loop (`Core.transition`); its record goes to
+        row `event`, as the closed loop's scan puts it."""
+        p, rec, dur = c.transition(es, action, params)
+        row = (jnp.arange(n) == es.event).reshape
+        records = jax.tree.map(
+            lambda b, r: jnp.where(row((n,) + (1,) * r.ndim), r[None], b), es.records, rec
+        )
+        # cells wrong after the event's last completion, from its fraction right
+        # (exact: an integer over M)
+        live = jnp.atleast_1d(rec.agent >= 0)
+        last = jnp.argmax(jnp.where(live, jnp.arange(live.shape[0]), -1))
+        now = (M - jnp.round(jnp.atleast_1d(rec.partial)[last] * M)).astype(jnp.int32)
+        es = EnvState(
+            *p, records=records, event=es.event + 1, agents=es.agents,
+            mistakes=jnp.where(jnp.any(live), now, es.mistakes), over=es.over,
+        )  # fmt: skip
+        return es, dur
 
-    def run_turn(es: EnvState, params: Params) -> EnvState:
-        """Where every agent of the turn has decided: commits the turn and runs events
-        until an agent must decide or none remains (a while loop that runs no step
-        otherwise, so under vmap no trial pays for another's branch)."""
+    def to_decision(es: EnvState, params: Params):
+        """Runs events until an agent must decide or all of the trial's events have run
+        (a while loop that runs no event otherwise, so under vmap no trial pays for
+        another's branch)."""
 
-        def cond(c):
-            e, first = c
-            return first | (~jnp.any(e.left) & remaining(e.loop))
+        def cond(e):
+            return ~jnp.any(e.turn.go) & (e.event < n)
 
-        def body(c):
-            return commit_and_advance(c[0], params), jnp.bool_(False)
-
-        es, _ = jax.lax.while_loop(cond, body, (es, ~jnp.any(es.left)))
-        return es._replace(over=~jnp.any(es.left))
-
-    observe = _observer(sim, T)
+        es = jax.lax.while_loop(cond, lambda e: transition(e, c.no_action, params)[0], es)
+        return es._replace(over=es.event >= n)
 
     def reset_env(key, params: Params):
-        es = _first_state(sim, spec, sim.init(key, params), params)
-        es = run_turn(es, params)
-        return observe(es, params), es
+        p = c.start(key, params)
+        es = to_decision(_first_state(sim, p, params), params)
+        return c.observe(es, params), es
 
     def step_env(key, es: EnvState, action, params: Params):
-        """The deciding agent takes `action`; events run to the next decision point."""
+        """The deciding agent(s) take `action` (async: int32 (); sync: (J,)); events
+        run to the next decision point."""
         del key  # the trial's randomness is its own (model §9)
-        j = jnp.argmax(es.left)
-        a = jnp.asarray(action, jnp.int32)
-        dist, dur = sim.task(es.turn.key[j], es.loop, j, a, params)
-        me = agents == j
-        es = es._replace(
-            left=es.left & ~me,
-            act=jnp.where(me, a, es.act),
-            dist=jnp.where(me, dist, es.dist),
-            dur=jnp.where(me, dur, es.dur),
-            bad=jnp.where(me, verdict(a), es.bad),
-        )
         before = es.mistakes
-        es = run_turn(es, params)
-        reward = (before - es.mistakes).astype(dur.dtype) - cost * dur
-        info = {"duration": dur, "measurements": es.loop.done, "time": es.turn.now}
-        return observe(es, params), es, reward, es.over, info
+        es, dur = transition(es, action, params)
+        es = to_decision(es, params)
+        reward = (before - es.mistakes).astype(dur.dtype) - cost * jnp.sum(dur)
+        duration = dur if sync else jnp.sum(dur)
+        info = {"duration": duration, "measurements": es.loop.done, "time": es.turn.now}
+        return c.observe(es, params), es, reward, es.over, info
+
+    maybe_reset = _auto_reset(reset_env)
 
     def step(key, es: EnvState, action, params: Params):
-        """step_env, and a fresh trial from `key` where the trial is done (gymnax)."""
+        """step_env, and a fresh trial from `key` where the trial is done (gymnax); the
+        reset is computed only where needed (`_auto_reset`)."""
         obs, es, reward, done, info = step_env(key, es, action, params)
-        obs_r, es_r = reset_env(key, params)
-        pick = lambda r, x: jax.tree.map(lambda u, v: jnp.where(done, u, v), r, x)  # noqa: E731
-        return pick(obs_r, obs), pick(es_r, es), reward, done, info
+        obs, es = maybe_reset(key, done, obs, es, params)
+        return obs, es, reward, done, info
+
+    def records(es: EnvState) -> Record:
+        """Records of the completed measurements, completion order (T, ...), as
+        `nats_jax.make`'s (`Simulator.finish_records` of the events' records)."""
+        return sim.finish_records(es.records, es.agents)
 
     def action_space(params: Params | None = None):
         return Discrete(A)
 
+    sample = _sampler(sim)
     return SearchEnv(
         spec=spec,
         sim=sim,
@@ -221,25 +318,61 @@ def make_env(spec: Spec, params: Params | None = None, *, cost: float = 0.0, pol
         step=step,
         step_env=step_env,
         records=records,
-        policy_action=policy_action,
+        policy_action=c.policy_action,
         action_space=action_space,
-        observation_space=observation_space,
-        image=image,
+        observation_space=_observation_space(J, M, T, A, lead),
+        image=jax.vmap(image) if sync else image,
         num_actions=A,
-        random_action=_sampler(sim),
+        random_action=(
+            (lambda key, obs: jax.vmap(sample)(jax.random.split(key, J), obs)) if sync else sample
+        ),
     )
 
 
-def _observer(sim: Simulator, T: int):
+def _auto_reset(reset: Callable):
+    """(key, done, obs, state, params) -> (obs, state): `reset(key, params)` where
+    `done`, else (obs, state) unchanged, computing the reset only when it is needed.
+
+    Alone, a `lax.cond` on done; under vmap (a batch of environments) a cond turns into a
+    select that computes the reset for every environment at every step (about 2.7x the
+    step's cost on 8 x 8). Its batching rule (`jax.custom_batching.custom_vmap`) instead
+    computes the batch's resets under one `lax.cond(jnp.any(done))` and keeps them where
+    done (jumanji's vmapped auto-reset), so a step pays for a reset only where some
+    environment of the batch has finished. Same values either way (tested)."""
+
+    @jax.custom_batching.custom_vmap
+    def maybe_reset(key, done, obs, es, params):
+        return jax.lax.cond(done, lambda: reset(key, params), lambda: (obs, es))
+
+    @maybe_reset.def_vmap
+    def rule(axis_size, in_batched, key, done, obs, es, params):
+        def lift(x, b):  # every argument on the batch axis
+            return x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+
+        key, done, obs, es, params = jax.tree.map(
+            lift, (key, done, obs, es, params), tuple(in_batched)
+        )
+
+        def fresh():
+            new = jax.vmap(reset)(key, params)
+            keep = lambda u, v: jnp.where(done.reshape((-1,) + (1,) * (u.ndim - 1)), u, v)  # noqa: E731
+            return jax.tree.map(keep, new, (obs, es))
+
+        out = jax.lax.cond(jnp.any(done), fresh, lambda: (obs, es))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return maybe_reset
+
+
+def _observer(sim: Simulator):
     # The observation's posterior is the pooled belief the loop has computed where the
     # agent sees the pooled data and the policy's belief is the sensor's posterior.
     belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
     reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
 
-    def observe(es: EnvState, params: Params) -> Observation:
-        s, j = es.loop, jnp.argmax(es.left).astype(jnp.int32)
-        pooled = es.pooled
-        view, belief = sim.view(s, j, es.turn.now, pooled, T)
+    def observe(p: Point, j, params: Params, n_rows: int) -> Observation:
+        s, j = p.loop, jnp.asarray(j, jnp.int32)
+        view, belief = sim.view(s, j, p.turn.now, p.pooled, n_rows)
         post = belief if reuse else sim.model.posterior(*view.stats, params)
         var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
         return Observation(
@@ -252,7 +385,7 @@ def _observer(sim: Simulator, T: int):
             valid=sim.valid_actions(s, j, params),
             stats=view.stats,
             clip=view.clip,
-            key=es.turn.key[j],
+            key=p.turn.key[j],
             belief=belief,
         )
 
@@ -287,126 +420,34 @@ def random_action(key, valid):
     return jnp.where(upto[-1] > 0, a, 0).astype(jnp.int32)
 
 
-def _bookkeeping(spec: Spec):
-    """The environment's record keeping: mistakes of a record, writing an advance's
-    records, whether a trial has tasks left."""
-    T, M = spec.T, spec.M
-
-    def mistakes_of(rec: Record):
-        """Cells wrong, from a record's fraction right (exact: an integer over M)."""
-        return (M - jnp.round(rec.partial * M)).astype(jnp.int32)
-
-    def write(es: EnvState, done0, rec: Record) -> EnvState:
-        """Writes an advance's valid records at rows done0.. and updates the mistakes."""
-        rec = rec if spec.mode == "sync" else jax.tree.map(lambda x: x[None], rec)
-        valid = rec.agent >= 0
-        rows = jnp.where(valid, done0 + jnp.cumsum(valid) - 1, T)  # T: dropped
-        # masked elementwise writes (a scatter at per-trial rows under vmap is slower)
-        at = jnp.arange(T)
-
-        def put(b, r):
-            for n in range(rows.shape[0]):
-                hit = (at == rows[n]).reshape((T,) + (1,) * (b.ndim - 1))
-                b = jnp.where(hit, r[n], b)
-            return b
-
-        records = jax.tree.map(put, es.records, rec)
-        last = jnp.argmax(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
-        now = mistakes_of(jax.tree.map(lambda x: x[last], rec))
-        mistakes = jnp.where(jnp.any(valid), now, es.mistakes)
-        return es._replace(records=records, mistakes=mistakes)
-
-    def remaining(s: State):
-        """Tasks that will still complete or start (the trial is not over)."""
-        return jnp.any(jnp.isfinite(s.finish) & ((s.finish <= s.fail) | (s.action < 0)))
-
-    return write, remaining
-
-
-def _first_state(sim: Simulator, spec: Spec, s: State, params: Params) -> EnvState:
-    """The EnvState of a trial's initial State before its first events run."""
-    J, T = spec.J, spec.T
-    ftype = jnp.result_type(float)
-    _, rec0, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
+def _first_point(sim: Simulator, s: State, params: Params) -> Point:
+    """The Point of a trial's initial State before its first event: nobody decides."""
+    J = sim.spec.J
+    _, _, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
     zeros = lambda x: jnp.zeros(x.shape, x.dtype)  # noqa: E731
-    lead = 0 if spec.mode == "async" else 1  # a sync round's records are (J, ...)
     none = Turn(
         agent=jnp.int32(0),
-        now=jnp.zeros((), ftype),
+        now=jnp.zeros((), jnp.result_type(float)),
         key=jnp.zeros(turn0.key.shape, turn0.key.dtype),
         go=jnp.zeros(J, bool),
         at=jnp.zeros(J, bool),
         keep=jnp.ones(J, bool),
     )
-    es = EnvState(
-        loop=s,
-        turn=none,
-        pooled=jax.tree.map(zeros, pooled0),
-        left=jnp.zeros(J, bool),
-        act=jnp.zeros(J, jnp.int32),
-        dist=jnp.zeros(J, ftype),
-        dur=jnp.zeros(J, ftype),
-        bad=jnp.zeros(J, jnp.int32),
-        records=jax.tree.map(lambda x: jnp.zeros((T,) + x.shape[lead:], x.dtype), rec0),
-        mistakes=jnp.sum(s.beta > 0, dtype=jnp.int32),  # the empty estimate's
+    return Point(s, none, jax.tree.map(zeros, pooled0))
+
+
+def _first_state(sim: Simulator, p: Point, params: Params) -> EnvState:
+    """The EnvState of a trial's first Point, before its first event runs."""
+    n = n_steps(sim.spec)
+    _, rec0 = jax.eval_shape(lambda: sim.advance(p.loop, params))[:2]
+    return EnvState(
+        *p,
+        records=jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), rec0),
+        event=jnp.int32(0),
+        agents=jnp.asarray(params.n_agents, jnp.int32),
+        mistakes=jnp.sum(p.loop.beta > 0, dtype=jnp.int32),  # the empty estimate's
         over=jnp.bool_(False),
     )
-    return es
-
-
-def _policy_action(sim: Simulator):
-    def policy_action(obs: Observation, params: Params):
-        """The decision the spec's policy takes from `obs` (with its trial's key)."""
-        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
-        a, _ = sim.choose(obs.key, view, obs.belief, params)
-        return a
-
-    return policy_action
-
-
-def _verdict(spec: Spec, A: int, check_valid):
-    def verdict(a):
-        if not spec.check_actions:
-            return jnp.int32(checks.OK)
-        inside = (a >= 0) & (a < A)
-        ok = check_valid[jnp.clip(a, 0, A - 1)]
-        return jnp.where(inside, jnp.where(ok, checks.OK, checks.INVALID), checks.RANGE)
-
-    return verdict
-
-
-def _records(T: int):
-    def records(es: EnvState) -> Record:
-        """Records of the completed measurements, completion order (T, ...); rows past
-        the last completion (every agent failed) repeat the last metrics with agent -1,
-        action -1, time inf and exposure 0, as the closed loop's empty events."""
-        r = es.records
-        n = es.loop.done
-        filled = jnp.arange(T) < n
-        last = jax.tree.map(lambda x: x[jnp.maximum(n - 1, 0)], r)
-
-        def fill(x, l, v):
-            v = jnp.broadcast_to(v, x.shape) if np.ndim(v) == 0 else v
-            m = filled.reshape((T,) + (1,) * (x.ndim - 1))
-            return jnp.where(m, x, v)
-
-        return Record(
-            full=fill(r.full, None, last.full),
-            partial=fill(r.partial, None, last.partial),
-            found=fill(r.found, None, last.found),
-            agent=fill(r.agent, None, -1),
-            action=fill(r.action, None, -1),
-            time=fill(r.time, None, jnp.inf),
-            travel=fill(r.travel, None, es.loop.travel),
-            exposure=fill(r.exposure, None, 0.0),
-            **{  # model §16's packed supports (world.motion=walk)
-                f: fill(getattr(r, f), None, getattr(last, f))
-                for f in ("truth", "est")
-                if getattr(r, f) is not None
-            },
-        )
-
-    return records
 
 
 def _image(sim: Simulator, spec: Spec, A: int):
@@ -440,17 +481,18 @@ def _image(sim: Simulator, spec: Spec, A: int):
     return image
 
 
-def _observation_space(J: int, M: int, T: int, A: int):
+def _observation_space(J: int, M: int, T: int, A: int, lead: tuple):
     def observation_space(params: Params | None = None):
+        """{field: Box} of the Observation's arrays (lead: (J,) in sync mode)."""
         f = jnp.result_type(float)
         return {
-            "agent": Box(0, J - 1, (), jnp.int32),
-            "pos": Box(0, M - 1, (), jnp.int32),
-            "count": Box(0, T, (), jnp.int32),
-            "t": Box(0, T, (), jnp.int32),
-            "mean": Box(-jnp.inf, jnp.inf, (M,), f),
-            "var": Box(0.0, jnp.inf, (M,), f),
-            "valid": Box(0, 1, (A,), jnp.bool_),
+            "agent": Box(0, J - 1, lead, jnp.int32),
+            "pos": Box(0, M - 1, lead, jnp.int32),
+            "count": Box(0, T, lead, jnp.int32),
+            "t": Box(0, T, lead, jnp.int32),
+            "mean": Box(-jnp.inf, jnp.inf, lead + (M,), f),
+            "var": Box(0.0, jnp.inf, lead + (M,), f),
+            "valid": Box(0, 1, lead + (A,), jnp.bool_),
         }
 
     return observation_space
