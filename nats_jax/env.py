@@ -107,6 +107,7 @@ class Core(NamedTuple):
     policy_action: Callable  # (Observation, params) -> the policy's action(s)
     transition: Callable  # (Point, action, params, n_rows=T) -> (Point, Record, dur (J,))
     no_action: Any  # the action of a step where nobody decides (int32 () or (J,))
+    repool: Callable  # (Point, params, n_rows) -> Point with its pooled data on n_rows
 
 
 def core(sim: Simulator) -> Core:
@@ -170,8 +171,15 @@ def core(sim: Simulator) -> Core:
         s, rec, turn_next, pooled = sim.advance(s, params, n_rows)
         return Point(s, turn_next, pooled), rec, jnp.where(turn.go, dur, 0.0)
 
+    def repool(p: Point, params: Params, n_rows: int) -> Point:
+        """The pooled data of `p` read on n_rows history rows (`Hints.row_buckets`: a
+        new run of steps that read more rows carries them in the shape it uses)."""
+        s = p.loop
+        stats = sim._pooled(s, s.sums, n_rows)
+        return p._replace(pooled=(stats, sim.belief(stats, params, s.clip), s.clip))
+
     no_action = jnp.zeros((J,) if sync else (), jnp.int32)
-    return Core(start, observe, policy_action, transition, no_action)
+    return Core(start, observe, policy_action, transition, no_action, repool)
 
 
 class Discrete(NamedTuple):

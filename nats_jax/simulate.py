@@ -738,6 +738,8 @@ def make(
             return scan(p, params, start, start + length, spec.T)
         recs = []
         for rows, lo, hi in sim.segments(start, start + length):
+            if jax.tree.leaves(p.pooled)[0].shape[0] != rows:  # the rows the steps read
+                p = env.repool(p, params, rows)
             p, r = scan(p, params, lo, hi, rows)
             recs.append(r)
         return p, jax.tree.map(lambda *xs: jnp.concatenate(xs), *recs)
