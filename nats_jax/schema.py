@@ -479,14 +479,12 @@ class CastConf:
         "the prior alone; the ablation of model §15)",
         one_of("pareto", "prior"),
         spec="cast_branching",
-        column=Column("branching", 28),
     )
     prior_cost: bool = key(
         True,
         "policy=cast: the prior carries lambda x duration/mean(duration) (false: the\n"
         "ablation, the prior is -L/mean(L) - NATS's alpha term alone)",
         spec="cast_prior_cost",
-        column=Column("prior_cost", 29),
     )
 
 
