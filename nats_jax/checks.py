@@ -72,6 +72,12 @@ class ActionError(PolicyError):
     ran on the wrong program variant; str() is one line."""
 
 
+# The CLI's refusals of concrete params against the spec's static choices
+# (`config.check_static_params`), which nats_jax.config registers here when it is
+# imported: the checks import no config (config imports the policies, which import these).
+HOST_CHECKS: list = []
+
+
 def initial(spec, visible: str, params, predict: bool = False) -> jax.Array:
     """int32 (4,) the check of a trial before its first decision: `against` of
     `params_check`'s."""
@@ -87,9 +93,8 @@ def against(check, spec, visible: str, params, predict: bool = False) -> jax.Arr
     need = needs_other_variant(spec, visible, params)
     static = contradicts(spec, params, predict)
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params)):
-        from nats_jax import config
-
-        config.check_static_params(spec, params, predict)  # (also inside a jit trace)
+        for host_check in HOST_CHECKS:  # (also inside a jit trace)
+            host_check(spec, params, predict)
     if not isinstance(need, jax.core.Tracer) and bool(need):
         raise ActionError(_variant_message(spec, visible, params))
     what = jnp.where(need, VARIANT, jnp.where(static, STATIC, OK)).astype(jnp.int32)

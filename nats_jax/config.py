@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nats_jax import schema
+from nats_jax import checks, schema
 from nats_jax.schema import ConfigError  # noqa: F401  (defined beside the rules it reports)
 from nats_jax.types import Params, Spec, TeamSpec, TerrainSpec
 from nats_jax.world import make_grid
@@ -456,6 +456,8 @@ def check_static_params(spec: Spec, params: Params, predict: bool):
     check_readers(spec, {"world.move_rate": rate}, None)
     _check_motion(spec, params, predict)
 
+
+checks.HOST_CHECKS.append(check_static_params)
 
 TEAM_SENSORS = ("ground", "aerial")  # model §13's sensors of a team's agents
 

@@ -307,7 +307,7 @@ def test_the_tuned_nats_action_is_in_the_root_branch_set():
     branches (same key, so the same Thompson sample; CAST at alpha 0, lambda 0.3).
     Measured: 1.000 with the Pareto set and the cost in the prior (the default); 1.000
     with the 16 best by a prior that carries the cost (cast.branching=prior); 0.295 with
-    the 16 best by -L/mean(L) (branching=prior, prior_cost=false: CAST before issue 36).
+    the 16 best by -L/mean(L) (branching=prior, prior_cost=false: CAST before the Pareto set).
     Asserted: >= 0.95, and the old set's share below 0.6."""
     spec = Spec(n1=16, n2=16, J=1, T=8, policy="cast")
     sensor = pyramid.make(spec, make_grid(16, 16, 1.0))

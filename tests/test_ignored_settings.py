@@ -426,8 +426,8 @@ SPEC_CASES = [
     (dict(normalize=None), "reward.normalize", "a non-empty name (str) (Spec.normalize)"),
     # and every field by its key's rule (range, choices), as the CLI checks it
     (dict(normalize="range"), "reward.normalize", "mean, ptp (Spec.normalize)"),
-    (dict(policy="cast", cast_simulations=0), "cast.simulations", "an integer >= 1"),
-    (dict(max_steps=-1), "world.max_steps", "an integer >= 0 (Spec.max_steps)"),
+    (dict(policy="cast", cast_simulations=0), "cast.simulations", "an integer in [1, 10000]"),
+    (dict(max_steps=-1), "world.max_steps", "an integer in [0, 100] (Spec.max_steps)"),
     (dict(forget=-1.0), "sbl.forget", "null (off) or a time > 0 (Spec.forget)"),
     (dict(mode="batch"), "sim.mode", "async, sync (Spec.mode)"),
     (dict(cell_size=0.0), "grid.cell_size", "a number > 0 (Spec.cell_size)"),

@@ -297,7 +297,7 @@ def test_compilation_cache_never_left_truncated(tmp_path):
         return {p.name: p.stat().st_size for p in cache.iterdir()}
 
     err = run(2000)  # the lambda's entry is ~6 kB: its write fails
-    assert "Error writing persistent compilation cache entry" in err
+    assert "cannot write the compilation cache" in err  # one line (xla_cache)
     assert all(size < 2000 for size in entries().values())  # only the small ones, whole
     assert not [n for n in entries() if n.startswith(".tmp-")]
     assert "truncated" not in run(0)

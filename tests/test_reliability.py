@@ -190,7 +190,7 @@ def test_search_tree_and_walk_are_in_the_estimates(build, monkeypatch):
 
     cells = "grid.n1=8 grid.n2=8 k=2 J=2 T=16 trials=2".split()
     run = build(*cells, "policy=cast", "cast.simulations=10000")
-    base = build(*cells, "policy=cast", "cast.simulations=1")
+    base = build(*cells, "policy=cast", "cast.simulations=1", "cast.depth=1")
     M, isz, K = 64, 4, 16
     node = 2 * M * isz + 4 * (4 + K) + 4 * (5 + 6 * K)  # pyramid: running sums (M,) x 2
     grew = bytes_per_trial(run.spec, run.params) - bytes_per_trial(base.spec, base.params)
