@@ -77,7 +77,7 @@ class Model(NamedTuple):
 WORK_PER_SIMULATION = 26 / 32
 
 
-def sizes(spec: Spec, stats_bytes: int, row_bytes: int, K: int | None = None):
+def sizes(spec: Spec, stats_bytes: int, row_bytes: int, K: int):
     """("cast.simulations", work, bytes) of one agent's decision (`Policy.sizes`): the time of
     cast.simulations simulations (WORK_PER_SIMULATION each, in NATS decisions), and
     mctx's tree, held at once: simulations + 1 nodes, each an embedding (`Node`: the
@@ -85,7 +85,6 @@ def sizes(spec: Spec, stats_bytes: int, row_bytes: int, K: int | None = None):
     statistics; 4 scalars and K branches) and 5 numbers per node and 6 per branch of 4
     bytes (visits, values, parents, rewards, ...), twice (the search loop's carry is
     updated out of place)."""
-    K = spec.cast_branches if K is None else K
     nodes = spec.cast_simulations + 1
     node = stats_bytes + spec.cast_depth * row_bytes + 4 * (4 + K)
     per_node = node + 4 * (5 + 6 * K)
@@ -112,12 +111,12 @@ def prior_score(L, dist, dur, cand, alpha, lam):
     L/mean_C(L) + alpha dist/mean_C(dist) + lambda dur/mean_C(dur), means over the
     candidates C; a zero mean leaves its term unscaled (model §15; alpha is NATS's
     travel weight, lambda = reward.cost). The prior logits are its negation."""
+    c = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
 
     def n(x):
         m = reward.fixed_sum(jnp.where(cand, x, 0.0)) / c
         return x / jnp.where(m > 0, m, 1.0)
 
-    c = jnp.maximum(jnp.sum(cand, dtype=jnp.int32), 1).astype(L.dtype)
     return n(L) + alpha * n(dist) + lam * n(dur)
 
 
