@@ -234,19 +234,15 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
     import jax.numpy as jnp
 
     from nats_jax import reward, sbl
-    from nats_jax.simulate import Completions, Simulator, trial_keys, visible_source
+    from nats_jax.simulate import Completions, Simulator, make, trial_keys, visible_source
 
     _, spec, params = _compose(overrides, trials)
     sim = Simulator(spec, visible=visible_source(spec, params))
+    loop = make(spec, params)  # the closed loop's step (its own Simulator, the same phases)
     pol = sim.policy
     keys = trial_keys(0, trials)
-    s = jax.jit(
-        jax.vmap(
-            lambda k: jax.lax.scan(
-                lambda c, _: sim.step(c, params), sim.init(k, params), None, length=40
-            )[0]
-        )
-    )(keys)
+    point = jax.jit(jax.vmap(lambda k: loop.run(loop.init(k, params), params, 40)[0]))(keys)
+    s = point.loop
     prec, hy = s.sums  # the pyramid's per-cell sums
     post = jax.vmap(lambda p, h: pol.belief(p, h, params))(prec, hy)
 
@@ -275,8 +271,8 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
         )  # fmt: skip
         return sim._deliver(s, *done, one, params)[0]
 
-    def scan16(s):
-        return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=16)
+    def scan16(p):
+        return loop.run(p, params, 16, 40)
 
     parts = {
         "posterior (SBL, 30 EM)": (jax.vmap(lambda p, h: pol.belief(p, h, params)), prec, hy),
@@ -300,7 +296,7 @@ def stages(overrides: list[str], trials: int, repeats: int = 7) -> dict:
             s.pos[:, 0],
         ),
         "measure and deliver": (jax.vmap(deliver), s),
-        "whole event step": (jax.vmap(scan16), s),
+        "whole event step": (jax.vmap(scan16), point),
     }
     out = {}
     for name, (f, *args) in parts.items():

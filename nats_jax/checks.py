@@ -160,9 +160,7 @@ def _variant_message(spec, visible, params, trial=None) -> str:
 
 def decide(policy, spec, key, view, params, belief):
     """(action int32 (), what int32 ()) of `policy.decide(key, view, params, belief)`:
-    what is `verdict`'s (RANGE: outside the table; INVALID: not valid for the agent
-    where it stands, `Sensor.valid_actions`) or BELIEF (`belief` given and not
-    finite), or OK always when spec.check_actions is false. Raises PolicyError (one
+    what is `action_check`'s. Raises PolicyError (one
     line naming the module) where decide raises or returns something that is not one
     integer index, at trace time."""
     name = spec.policy
@@ -185,15 +183,25 @@ def decide(policy, spec, key, view, params, belief):
             f"index of shape () (e.g. jnp.argmax(scores))"
         )
     a = a.astype(jnp.int32)
+    return a, action_check(policy, spec, a, view, params, belief)
+
+
+def action_check(policy, spec, a, view, params, belief):
+    """int32 () what of action `a` (int32 ()) applied from `view` and `belief`:
+    `verdict`'s (RANGE: outside the table; INVALID: not valid for the agent where it
+    stands, `Sensor.valid_actions`), or BELIEF (`belief` given and not finite), or
+    READING (the view's statistics not finite); OK always when spec.check_actions is
+    false. The event loop's step (`nats_jax.env.core`) calls it for every action it
+    applies, whoever chose it."""
     if not spec.check_actions:
-        return a, jnp.int32(OK)
+        return jnp.int32(OK)
     what = verdict(policy.sensor.valid_actions(view.agent, view.pos, params), a)
     if belief is not None:
         what = jnp.where((what == OK) & ~_finite(belief), BELIEF, what)
     # The statistics of the readings the agent decides from: a non-finite one is the
     # sensor's fault (its measure returned NaN or inf), not the policy's.
     what = jnp.where(_finite(getattr(view, "stats", None)), what, READING)
-    return a, what.astype(jnp.int32)
+    return what.astype(jnp.int32)
 
 
 def _finite(tree):

@@ -11,15 +11,18 @@ planner steps.
 state, reward, done, info)`: five values, gymnax's `step_env` signature (and gymnax's
 `step` before 1.0); `as_gymnax(env)` is the installed gymnax's `Environment`, whose
 `step` returns six (gymnax 1.1: obs, state, reward, terminated, truncated, info), and
-`as_jaxmarl(env)` a JaxMARL `MultiAgentEnv` (sync mode: every deciding agent at once).
+`as_jaxmarl(env)` a JaxMARL `MultiAgentEnv` (sync mode: the round's agents at once).
 
 A trial pauses wherever an agent must decide: every agent at time 0, then (async) the
-agent whose task completes, or (sync) each agent of a round in turn, the round running
-after the last of them. `step` applies the deciding agent's action and runs the events
-up to the next decision point, or to the end of the trial; `key` is only used to reset
-when the trial is done (auto-reset), the trial's own randomness comes from its key
-streams (model §9), so a trial is the same whoever decides. `step_env` is the same step
-without the reset; a step of a done trial does nothing (reward 0).
+agent whose task completes, one agent per step (turn-based, as PettingZoo's AEC), or
+(sync) every agent of a round at once, one joint step of (J,) actions (entries of agents
+not deciding ignored; the observation then has a leading (J,) axis). `step` applies the
+decisions and runs the events up to the next decision point, or to the end of the
+trial; `key` is only used to reset when the trial is done (auto-reset, computed only
+where some environment of a vmapped batch is done: `_auto_reset`), the trial's own
+randomness comes from its key streams (model §9), so a trial is the same whoever
+decides. `step_env` is the same step without the reset; a step of a done trial does
+nothing (reward 0).
 
 Actions. The observation's `action_mask` (bool (A,)) is the deciding agent's valid
 actions where it stands (`Sensor.valid_actions`, the mask the closed loop's check reads
@@ -33,15 +36,18 @@ rule for an invalid action): no invalid action is ever measured.
 Reward (a team reward): the decrease, over the events the step ran, of the number of
 cells the environment's estimate gets wrong (`estimate`: SBL's support estimate of the
 sensor's posterior of the pooled data by default, whatever the spec's policy; model §8),
-minus `cost` times the chosen task's duration (travel and sensing time). Before any
+minus `cost` times the chosen tasks' durations (travel and sensing time). Before any
 measurement the estimate is empty, so the mistakes start at k and an episode's return
 is k - (mistakes at the end) - cost x (the summed durations). `done` when no decision
-remains: all T measurements have completed (or every agent has failed).
+remains: all of the trial's events have run (`simulate.n_steps`: all T measurements
+completed, or every agent failed).
 
-The phases are the closed loop's (`nats_jax.simulate.Simulator`: advance = complete,
-deliver, record; choose, task, commit = decide, assign): the closed loop is this
-environment plus `policy_action`, and a plain loop of `policy_action` and `step_env`
-gives `nats_jax.make(spec, params).rollout`'s records bit for bit (tested).
+The closed loop is this environment plus `policy_action`: `nats_jax.make`'s step is
+`policy_action(observe(point))` then `transition`, the one-event step of `core` (the
+verdict of the actions, commit, then the phases complete, deliver, record of
+`nats_jax.simulate.Simulator`); `step_env` is `transition` and then empty ones until
+an agent must decide. A plain loop of `policy_action` and `step_env` gives
+`nats_jax.make(spec, params).rollout`'s records bit for bit (tested).
 """
 
 from __future__ import annotations
@@ -55,7 +61,7 @@ import numpy as np
 
 from nats_jax import checks, sbl
 from nats_jax.schema import ConfigError
-from nats_jax.simulate import Record, Simulator, State, Turn, visible_source
+from nats_jax.simulate import Record, Simulator, State, Turn, n_steps, visible_source
 from nats_jax.types import Params, Spec, View
 
 
@@ -82,20 +88,130 @@ class Observation(NamedTuple):
     #              data (the one the closed loop hands the policy); else None
 
 
-class EnvState(NamedTuple):
-    """The paused trial: the loop's state, the pending turn and what the step has done."""
+class Point(NamedTuple):
+    """A trial paused where its agents decide (the closed loop's carry, and the
+    environment's): the loop's state, the decisions pending and the pooled data they
+    may read."""
 
     loop: State  # the event loop's state (nats_jax.simulate.State)
-    turn: Turn  # the decisions pending (the agents still to decide: `left`)
+    turn: Turn  # the decisions pending: the agents `turn.go` decide (none: all false)
     pooled: Any  # the pooled data's (stats, belief, clip) at the turn (agents that see all)
-    left: jax.Array  # bool (J,) agents of the turn that have not decided yet
-    act: jax.Array  # int32 (J,) the turn's actions so far
-    dist: jax.Array  # (J,) their metres
-    dur: jax.Array  # (J,) their durations
-    bad: jax.Array  # int32 (J,) their checks (checks.FIELDS' what)
-    records: Record  # (T, ...) the records of the completed measurements (rows < loop.done)
+
+    @property
+    def check(self):
+        """int32 (4,) the trial's first bad decision (`State.check`)."""
+        return self.loop.check
+
+    @property
+    def history(self):
+        """The measurement history (`State.history`)."""
+        return self.loop.history
+
+
+class EnvState(NamedTuple):
+    """The paused trial (`Point`) and what the environment keeps beside it."""
+
+    loop: State  # the event loop's state (nats_jax.simulate.State)
+    turn: Turn  # the decisions pending (Point.turn)
+    pooled: Any  # the pooled data at the turn (Point.pooled)
+    records: Record  # (n_steps[, J], ...) the records of the events run (rows < event)
+    event: jax.Array  # int32 () events (sync: rounds) run
+    agents: jax.Array  # int32 () the trial's Params.n_agents (where its records start)
     mistakes: jax.Array  # int32 () cells the environment's estimate gets wrong now
     over: jax.Array  # bool () no decision remains (or an invalid action ended it): done
+
+
+class Core(NamedTuple):
+    """The environment's step as the closed loop and `make_env` share it (`core`)."""
+
+    start: Callable  # (key, params) -> Point: the trial before its first event
+    observe: Callable  # (Point, params, n_rows=T) -> Observation of the deciding agent(s)
+    policy_action: Callable  # (Observation, params) -> the policy's action(s)
+    transition: Callable  # (Point, action, params, n_rows=T) -> (Point, Record, dur (J,))
+    no_action: Any  # the action of a step where nobody decides (int32 () or (J,))
+    repool: Callable  # (Point, params, n_rows) -> Point with its pooled data on n_rows
+
+
+def core(sim: Simulator) -> Core:
+    """The one step of the event loop, for the closed loop (`nats_jax.simulate.make`:
+    `policy_action(observe(p))` then `transition`) and the environment (`make_env`).
+
+    `transition(p, action, params)` applies the pending decisions' actions (async: one
+    int32 (), the deciding agent's; sync: (J,), one per agent, entries of agents not
+    deciding ignored) with their verdict (`checks.action_check`), commits them and runs the
+    next event (sync: round), which sets the next pending decisions. Returns the Point,
+    the event's Record and the applied tasks' durations (J,) (0 for agents not
+    deciding). In sync mode observations carry a leading (J,) axis (every agent's view;
+    those of agents not deciding are not used) and `policy_action` decides for each."""
+    spec = sim.spec
+    J, T = spec.J, spec.T
+    sync = spec.mode == "sync"
+    agents = jnp.arange(J)
+    build = observation(spec, sim.sensor)
+    # The observation's posterior is the pooled belief the loop has computed where the
+    # agent sees the pooled data and the policy's belief is the sensor's posterior.
+    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
+    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
+
+    def observe_one(p: Point, j, params: Params, n_rows: int) -> Observation:
+        s, j = p.loop, jnp.asarray(j, jnp.int32)
+        view, belief = sim.view(s, j, p.turn.now, p.pooled, n_rows)
+        post = belief if reuse else sim.model.posterior(*view.stats, params)
+        return build(view, post, params, s.done, key=p.turn.key[j], belief=belief)
+
+    def deciding(f, turn: Turn):
+        """f(agent) for the deciding agent (async) or every agent (sync), (J,)-leading."""
+        if sync:
+            return jax.vmap(f)(agents)
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (J,) + x.shape), f(turn.agent))
+
+    def start(key, params: Params) -> Point:
+        return _first_point(sim, sim.init(key, params), params)
+
+    def observe(p: Point, params: Params, n_rows: int = T):
+        if sync:
+            return jax.vmap(lambda j: observe_one(p, j, params, n_rows))(agents)
+        return observe_one(p, p.turn.agent, params, n_rows)
+
+    def policy_one(obs: Observation, params: Params):
+        # Fenced (optimization_barrier): XLA fuses nothing across, so the decision
+        # compiles to the same float32 bits in whatever program it runs (the closed
+        # loop's scan, a learner's loop over `step_env`): unfenced, the fusion of its
+        # inputs changes the last bits of a dense posterior, and NATS's argmax can flip.
+        obs, params = jax.lax.optimization_barrier((obs, params))
+        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
+        a, _ = sim.choose(obs.key, view, obs.belief, params)
+        return jax.lax.optimization_barrier(a)
+
+    def policy_action(obs: Observation, params: Params):
+        """The decision(s) the spec's policy takes from `obs` (with its trial's keys)."""
+        if sync:
+            return jax.vmap(lambda o: policy_one(o, params))(obs)
+        return policy_one(obs, params)
+
+    def transition(p: Point, action, params: Params, n_rows: int = T):
+        s, turn = p.loop, p.turn
+        a = jnp.broadcast_to(jnp.asarray(action, jnp.int32), (J,))
+
+        def task(j):
+            view, belief = sim.view(s, j, turn.now, p.pooled, n_rows)
+            dist, dur = sim.task(turn.key[j], s, j, a[j], params)
+            return dist, dur, checks.action_check(sim.policy, spec, a[j], view, params, belief)
+
+        dist, dur, bad = deciding(task, turn)
+        s = sim.commit(s, turn, a, dist, dur, bad)
+        s, rec, turn_next, pooled = sim.advance(s, params, n_rows)
+        return Point(s, turn_next, pooled), rec, jnp.where(turn.go, dur, 0.0)
+
+    def repool(p: Point, params: Params, n_rows: int) -> Point:
+        """The pooled data of `p` read on n_rows history rows (`Hints.row_buckets`: a
+        new run of steps that read more rows carries them in the shape it uses)."""
+        s = p.loop
+        stats = sim._pooled(s, s.sums, n_rows)
+        return p._replace(pooled=(stats, sim.belief(stats, params, s.clip), s.clip))
+
+    no_action = jnp.zeros((J,) if sync else (), jnp.int32)
+    return Core(start, observe, policy_action, transition, no_action, repool)
 
 
 class Discrete(NamedTuple):
@@ -128,7 +244,8 @@ class Box(NamedTuple):
 
 
 class SearchEnv(NamedTuple):
-    """A spec's environment (model §14): pure functions, nothing jitted."""
+    """A spec's environment (model §14): pure functions, nothing jitted. In sync mode
+    actions are (J,) and observations (J,)-leading (the round's joint step)."""
 
     spec: Spec
     sim: Simulator  # the event loop whose phases it runs
@@ -142,14 +259,13 @@ class SearchEnv(NamedTuple):
     #                    trial where the state is concrete: `refuse`)
     refuse: Callable  # EnvState (any batch shape) -> None; ActionError, one line, for a
     #                   trial flagged by an invalid action or bad params
-    policy_action: Callable  # (Observation, params) -> int32 (): spec.policy's decision
-    action_space: Callable  # params -> Discrete(A)
+    policy_action: Callable  # (Observation, params) -> int32 () (sync: (J,)): spec.policy's
+    action_space: Callable  # params -> Discrete(A) (of each agent's action in sync mode)
     observation_space: Callable  # params -> {field: Box (or a pytree of them)}, all 11
-    image: Callable  # Observation -> (n2, n1, C) float image (`make_image`)
-    observe: Callable  # (EnvState, params, agent=None) -> Observation of `agent` (None:
-    #                    the deciding one) at the pending turn
+    image: Callable  # Observation -> (n2, n1, C) float image (`make_image`; sync: (J,)-leading)
+    observe: Callable  # (EnvState, params) -> Observation of the deciding agent(s)
     num_actions: int
-    random_action: Callable  # (key, Observation) -> int32 (): uniform over
+    random_action: Callable  # (key, Observation) -> int32 () (sync: (J,)): uniform over
     #                          obs.action_mask, -1 where it is empty (see `random_action`)
 
 
@@ -175,82 +291,97 @@ def make_env(
     sim = Simulator(spec, policy=policy, visible=visible_source(spec, params))
     J, T, M = spec.J, spec.T, spec.M
     A = int(sim.sensor.table.any_valid.shape[0])
+    sync = spec.mode == "sync"
     agents = jnp.arange(J)
-    write, remaining = _bookkeeping(spec)
+    c = core(sim)
+    n = n_steps(spec)
     wrong = _mistakes(sim, estimate)
-    records_of = _records(T)
     image = make_image(spec, sim.sensor)
-    policy_action = _policy_action(sim)
-    observe = _observer(sim, T)
 
-    def commit_and_advance(es: EnvState, params: Params) -> EnvState:
-        """Commits the turn's decisions, then runs the next event (round)."""
-        s = sim.commit(es.loop, es.turn, es.act, es.dist, es.dur, es.bad)
-        done0 = s.done
-        s, rec, turn, pooled = sim.advance(s, params)
-        es = write(es._replace(loop=s), done0, rec)
+    def transition(es: EnvState, action, params: Params):
+        """One event (sync: round) of the loop (`Core.transition`); its record goes to
+        row `event`, as the closed loop's scan puts it."""
+        p, rec, dur = c.transition(es, action, params)
+        row = (jnp.arange(n) == es.event).reshape
+        records = jax.tree.map(
+            lambda b, r: jnp.where(row((n,) + (1,) * r.ndim), r[None], b), es.records, rec
+        )
         live = jnp.any(rec.agent >= 0)  # an empty event (every agent failed) scores nothing
-        es = es._replace(mistakes=jnp.where(live, wrong(s, rec, pooled, params), es.mistakes))
-        return es._replace(turn=turn, pooled=pooled, left=turn.go)
+        now = wrong(p.loop, rec, p.pooled, params)
+        es = EnvState(
+            *p, records=records, event=es.event + 1, agents=es.agents,
+            mistakes=jnp.where(live, now, es.mistakes), over=es.over,
+        )  # fmt: skip
+        return es, dur
 
-    def run_turn(es: EnvState, params: Params) -> EnvState:
-        """Where every agent of the turn has decided: commits the turn and runs events
-        until an agent must decide or none remains (a while loop that runs no step
-        otherwise, so under vmap no trial pays for another's branch). A trial already
-        over (an invalid action) runs nothing."""
+    def to_decision(es: EnvState, params: Params):
+        """Runs events until an agent must decide or all of the trial's events have run
+        (a while loop that runs no event otherwise, so under vmap no trial pays for
+        another's branch)."""
 
-        def cond(c):
-            e, first = c
-            return ~e.over & (first | (~jnp.any(e.left) & remaining(e.loop)))
+        def cond(e):
+            return ~jnp.any(e.turn.go) & (e.event < n)
 
-        def body(c):
-            return commit_and_advance(c[0], params), jnp.bool_(False)
-
-        es, _ = jax.lax.while_loop(cond, body, (es, ~jnp.any(es.left)))
-        return es._replace(over=es.over | ~jnp.any(es.left))
+        es = jax.lax.while_loop(cond, lambda e: transition(e, c.no_action, params)[0], es)
+        return es._replace(over=es.event >= n)
 
     def reset_env(key, params: Params):
-        es = _first_state(sim, spec, sim.init(key, params), params)
-        es = run_turn(es, params)
-        return observe(es, params), es
+        es = to_decision(_first_state(sim, c.start(key, params), params), params)
+        return c.observe(es, params), es
 
     def step_env(key, es: EnvState, action, params: Params):
-        """The deciding agent takes `action`; events run to the next decision point. An
-        invalid action (out of range, or outside the agent's action_mask) ends the
-        episode with no task taken (see the module)."""
+        """The deciding agent(s) take `action` (async: int32 (); sync: (J,)); events run
+        to the next decision point. An invalid action (out of range, or outside the
+        agent's action_mask) ends the episode with no task taken (see the module)."""
         del key  # the trial's randomness is its own (model §9)
-        a = _action(action)
-        s = es.loop
+        a = jnp.broadcast_to(_action(action, (J,) if sync else ()), (J,))
+        s, go = es.loop, es.turn.go & ~es.over
+        what = jax.vmap(lambda j: checks.verdict(sim.valid_actions(s, j, params), a[j]))(agents)
+        invalid = jnp.any(go & (what != checks.OK))
         check = checks.params_check(spec, params)  # params given to this step
-        j = jnp.argmax(es.left)
-        what = checks.verdict(sim.valid_actions(s, j, params), a)
-        invalid = (what != checks.OK) & ~es.over
-        dist, dur = sim.task(es.turn.key[j], s, j, a, params)
-        off = invalid | es.over  # no task is taken
-        dist, dur = jnp.where(off, 0.0, dist), jnp.where(off, 0.0, dur)
-        me = (agents == j) & ~off
         check = jnp.where(s.check[0] == checks.OK, check, s.check)  # the first flag kept
-        s = s._replace(check=checks.merge(check, what, invalid, s.done, j, a))
-        es = es._replace(
-            loop=s,
-            left=es.left & ~me,
-            act=jnp.where(me, a, es.act),
-            dist=jnp.where(me, dist, es.dist),
-            dur=jnp.where(me, dur, es.dur),
-            bad=jnp.where(me, what, es.bad),
-            over=es.over | invalid,
-        )
-        before = es.mistakes
-        es = run_turn(es, params)
-        reward = (before - es.mistakes).astype(dur.dtype) - cost * dur
+        check = checks.merge(check, what, go, s.done, agents, a)
+        es = es._replace(loop=s._replace(check=check))
+        nxt, dur = transition(es, a, params)
+        nxt = to_decision(nxt, params)
+        stay = invalid | es.over  # no task is taken, no event runs
+        gain = jnp.where(stay, 0, es.mistakes - nxt.mistakes)  # mistakes before - after
+        es = jax.tree.map(lambda u, v: jnp.where(stay, u, v), es, nxt)
+        es = es._replace(over=es.over | invalid)
+        dur = jnp.where(stay, 0.0, dur)
+        reward = gain.astype(dur.dtype) - cost * jnp.sum(dur)
         # the time of the next decision; at the end, of the last completion (finite)
         now = jnp.where(es.over, es.loop.clock, es.turn.now).astype(dur.dtype)
-        info = {"duration": dur, "measurements": es.loop.done, "time": now, "invalid": invalid}
-        return observe(es, params), es, reward, es.over, info
+        info = {
+            "duration": dur if sync else jnp.sum(dur),
+            "measurements": es.loop.done,
+            "time": now,
+            "invalid": invalid,
+        }
+        return c.observe(es, params), es, reward, es.over, info
+
+    maybe_reset = _auto_reset(reset_env)
+
+    def step(key, es: EnvState, action, params: Params):
+        """step_env, and a fresh trial from `key` where the trial is done (gymnax); the
+        reset is computed only where needed (`_auto_reset`)."""
+        obs, es, reward, done, info = step_env(key, es, action, params)
+        obs, es = maybe_reset(key, done, obs, es, params)
+        return obs, es, reward, done, info
+
+    def records_of(es: EnvState) -> Record:
+        """Records of the completed measurements, completion order (T, ...), as
+        `nats_jax.make`'s (`Simulator.finish_records` of the events' records)."""
+        return sim.finish_records(es.records, es.agents)
 
     def observation_space(p: Params | None = None):
         obs, _ = jax.eval_shape(reset_env, jax.random.PRNGKey(0), params if p is None else p)
         return _observation_space(obs, J, M, T)
+
+    def draw(key, obs: Observation):
+        if sync:
+            return jax.vmap(random_action)(jax.random.split(key, J), obs.action_mask)
+        return random_action(key, obs.action_mask)
 
     refuse, records = _refusal(spec, A, records_of)
     return SearchEnv(
@@ -260,17 +391,17 @@ def make_env(
         cost=float(cost),
         estimate=estimate,
         reset=reset_env,
-        step=_auto_reset(step_env, reset_env),
+        step=step,
         step_env=step_env,
         records=records,
         refuse=refuse,
-        policy_action=policy_action,
+        policy_action=c.policy_action,
         action_space=lambda params=None: Discrete(A),
         observation_space=observation_space,
-        image=image,
-        observe=observe,
+        image=jax.vmap(image) if sync else image,
+        observe=c.observe,
         num_actions=A,
-        random_action=lambda key, obs: random_action(key, obs.action_mask),
+        random_action=draw,
     )
 
 
@@ -295,15 +426,39 @@ def _check_args(spec: Spec, params: Params | None, cost, estimate: str) -> Param
     return params
 
 
-def _auto_reset(step_env: Callable, reset_env: Callable) -> Callable:
-    def step(key, es: EnvState, action, params: Params):
-        """step_env, and a fresh trial from `key` where the trial is done (gymnax)."""
-        obs, es, reward, done, info = step_env(key, es, action, params)
-        obs_r, es_r = reset_env(key, params)
-        pick = lambda r, x: jax.tree.map(lambda u, v: jnp.where(done, u, v), r, x)  # noqa: E731
-        return pick(obs_r, obs), pick(es_r, es), reward, done, info
+def _auto_reset(reset: Callable):
+    """(key, done, obs, state, params) -> (obs, state): `reset(key, params)` where
+    `done`, else (obs, state) unchanged, computing the reset only when it is needed.
 
-    return step
+    Alone, a `lax.cond` on done; under vmap (a batch of environments) a cond turns into a
+    select that computes the reset for every environment at every step (about 2.7x the
+    step's cost on 8 x 8). Its batching rule (`jax.custom_batching.custom_vmap`) instead
+    computes the batch's resets under one `lax.cond(jnp.any(done))` and keeps them where
+    done (jumanji's vmapped auto-reset), so a step pays for a reset only where some
+    environment of the batch has finished. Same values either way (tested)."""
+
+    @jax.custom_batching.custom_vmap
+    def maybe_reset(key, done, obs, es, params):
+        return jax.lax.cond(done, lambda: reset(key, params), lambda: (obs, es))
+
+    @maybe_reset.def_vmap
+    def rule(axis_size, in_batched, key, done, obs, es, params):
+        def lift(x, b):  # every argument on the batch axis
+            return x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+
+        key, done, obs, es, params = jax.tree.map(
+            lift, (key, done, obs, es, params), tuple(in_batched)
+        )
+
+        def fresh():
+            new = jax.vmap(reset)(key, params)
+            keep = lambda u, v: jnp.where(done.reshape((-1,) + (1,) * (u.ndim - 1)), u, v)  # noqa: E731
+            return jax.tree.map(keep, new, (obs, es))
+
+        out = jax.lax.cond(jnp.any(done), fresh, lambda: (obs, es))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return maybe_reset
 
 
 def _refusal(spec: Spec, A: int, records_of: Callable):
@@ -322,17 +477,18 @@ def _refusal(spec: Spec, A: int, records_of: Callable):
     return refuse, records
 
 
-def _action(action) -> jax.Array:
-    """int32 () of an action index; TypeError (one line, at trace time) for a dtype that
-    is not an integer (a float, a bool) or a shape that is not ()."""
-    dtype, shape = jnp.result_type(action), jnp.shape(action)
+def _action(action, shape: tuple) -> jax.Array:
+    """int32 `shape` of action indices (() async, (J,) sync); TypeError (one line, at
+    trace time) for a dtype that is not an integer (a float, a bool) or another shape."""
+    dtype = jnp.result_type(action)
     if not jnp.issubdtype(dtype, jnp.integer) or dtype == jnp.bool_:
         raise TypeError(
             f"action: dtype {dtype}; allowed: an integer action index (int32 (), e.g. "
             f"jnp.argmax(logits)); a float or bool action is not rounded"
         )
-    if shape != ():
-        raise TypeError(f"action: shape {shape}; allowed: one action index of shape ()")
+    if jnp.shape(action) != shape:
+        what = "one action index of shape ()" if shape == () else f"one per agent, {shape}"
+        raise TypeError(f"action: shape {jnp.shape(action)}; allowed: {what}")
     return jnp.asarray(action).astype(jnp.int32)
 
 
@@ -362,23 +518,6 @@ def _mistakes(sim: Simulator, estimate: str):
         return jnp.sum(est != (s.beta > 0), dtype=jnp.int32)
 
     return from_sbl
-
-
-def _observer(sim: Simulator, T: int):
-    # The observation's posterior is the pooled belief the loop has computed where the
-    # agent sees the pooled data and the policy's belief is the sensor's posterior.
-    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
-    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
-    build = observation(sim.spec, sim.sensor)
-
-    def observe(es: EnvState, params: Params, agent=None) -> Observation:
-        s = es.loop
-        j = jnp.argmax(es.left).astype(jnp.int32) if agent is None else jnp.int32(agent)
-        view, belief = sim.view(s, j, es.turn.now, es.pooled, T)
-        post = belief if reuse else sim.model.posterior(*view.stats, params)
-        return build(view, post, params, s.done, key=es.turn.key[j], belief=belief)
-
-    return observe
 
 
 def observation(spec: Spec, sensor):
@@ -431,107 +570,34 @@ def random_action(key, valid):
     return jnp.where(upto[-1] > 0, a, -1).astype(jnp.int32)
 
 
-def _bookkeeping(spec: Spec):
-    """The environment's record keeping: writing an advance's records, whether a trial
-    has tasks left."""
-    T = spec.T
-
-    def write(es: EnvState, done0, rec: Record) -> EnvState:
-        """Writes an advance's valid records at rows done0..."""
-        rec = rec if spec.mode == "sync" else jax.tree.map(lambda x: x[None], rec)
-        valid = rec.agent >= 0
-        rows = jnp.where(valid, done0 + jnp.cumsum(valid) - 1, T)  # T: dropped
-        # masked elementwise writes (a scatter at per-trial rows under vmap is slower)
-        at = jnp.arange(T)
-
-        def put(b, r):
-            for n in range(rows.shape[0]):
-                hit = (at == rows[n]).reshape((T,) + (1,) * (b.ndim - 1))
-                b = jnp.where(hit, r[n], b)
-            return b
-
-        return es._replace(records=jax.tree.map(put, es.records, rec))
-
-    def remaining(s: State):
-        """Tasks that will still complete or start (the trial is not over)."""
-        return jnp.any(jnp.isfinite(s.finish) & ((s.finish <= s.fail) | (s.action < 0)))
-
-    return write, remaining
-
-
-def _first_state(sim: Simulator, spec: Spec, s: State, params: Params) -> EnvState:
-    """The EnvState of a trial's initial State before its first events run."""
-    J, T = spec.J, spec.T
-    ftype = jnp.result_type(float)
-    _, rec0, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
+def _first_point(sim: Simulator, s: State, params: Params) -> Point:
+    """The Point of a trial's initial State before its first event: nobody decides."""
+    J = sim.spec.J
+    _, _, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
     zeros = lambda x: jnp.zeros(x.shape, x.dtype)  # noqa: E731
-    lead = 0 if spec.mode == "async" else 1  # a sync round's records are (J, ...)
     none = Turn(
         agent=jnp.int32(0),
-        now=jnp.zeros((), ftype),
+        now=jnp.zeros((), jnp.result_type(float)),
         key=jnp.zeros(turn0.key.shape, turn0.key.dtype),
         go=jnp.zeros(J, bool),
         at=jnp.zeros(J, bool),
         keep=jnp.ones(J, bool),
     )
-    es = EnvState(
-        loop=s,
-        turn=none,
-        pooled=jax.tree.map(zeros, pooled0),
-        left=jnp.zeros(J, bool),
-        act=jnp.zeros(J, jnp.int32),
-        dist=jnp.zeros(J, ftype),
-        dur=jnp.zeros(J, ftype),
-        bad=jnp.zeros(J, jnp.int32),
-        records=jax.tree.map(lambda x: jnp.zeros((T,) + x.shape[lead:], x.dtype), rec0),
-        mistakes=jnp.sum(s.beta > 0, dtype=jnp.int32),  # the empty estimate's
+    return Point(s, none, jax.tree.map(zeros, pooled0))
+
+
+def _first_state(sim: Simulator, p: Point, params: Params) -> EnvState:
+    """The EnvState of a trial's first Point, before its first event runs."""
+    n = n_steps(sim.spec)
+    _, rec0 = jax.eval_shape(lambda: sim.advance(p.loop, params))[:2]
+    return EnvState(
+        *p,
+        records=jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), rec0),
+        event=jnp.int32(0),
+        agents=jnp.asarray(params.n_agents, jnp.int32),
+        mistakes=jnp.sum(p.loop.beta > 0, dtype=jnp.int32),  # the empty estimate's
         over=jnp.bool_(False),
     )
-    return es
-
-
-def _policy_action(sim: Simulator):
-    def policy_action(obs: Observation, params: Params):
-        """The decision the spec's policy takes from `obs` (with its trial's key)."""
-        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
-        a, _ = sim.choose(obs.key, view, obs.belief, params)
-        return a
-
-    return policy_action
-
-
-def _records(T: int):
-    def records(es: EnvState) -> Record:
-        """Records of the completed measurements, completion order (T, ...); rows past
-        the last completion (every agent failed) repeat the last metrics with agent -1,
-        action -1, time inf and exposure 0, as the closed loop's empty events."""
-        r = es.records
-        n = es.loop.done
-        filled = jnp.arange(T) < n
-        last = jax.tree.map(lambda x: x[jnp.maximum(n - 1, 0)], r)
-
-        def fill(x, l, v):
-            v = jnp.broadcast_to(v, x.shape) if np.ndim(v) == 0 else v
-            m = filled.reshape((T,) + (1,) * (x.ndim - 1))
-            return jnp.where(m, x, v)
-
-        return Record(
-            full=fill(r.full, None, last.full),
-            partial=fill(r.partial, None, last.partial),
-            found=fill(r.found, None, last.found),
-            agent=fill(r.agent, None, -1),
-            action=fill(r.action, None, -1),
-            time=fill(r.time, None, jnp.inf),
-            travel=fill(r.travel, None, es.loop.travel),
-            exposure=fill(r.exposure, None, 0.0),
-            **{  # model §16's packed supports (world.motion=walk)
-                f: fill(getattr(r, f), None, getattr(last, f))
-                for f in ("truth", "est")
-                if getattr(r, f) is not None
-            },
-        )
-
-    return records
 
 
 def make_image(spec: Spec, sensor):
@@ -571,21 +637,23 @@ def make_image(spec: Spec, sensor):
 
 
 def _observation_space(obs: Observation, J: int, M: int, T: int) -> dict:
-    """{field: Box} of every field of `obs` (abstract shapes): the arrays with their
-    bounds; the sensor's statistics, the clip evidence and the belief as pytrees of
-    unbounded Boxes (None where the observation has none); the key a uint32 Box."""
+    """{field: Box} of every field of `obs` (abstract shapes; sync: each with a leading
+    (J,) axis): the arrays with their bounds; the sensor's statistics, the clip evidence
+    and the belief as pytrees of unbounded Boxes (None where the observation has none);
+    the key a uint32 Box."""
     f = jnp.result_type(float)
-    A = obs.action_mask.shape[0]
+    lead = tuple(obs.agent.shape)
+    A = obs.action_mask.shape[-1]
     free = lambda x: Box(-jnp.inf, jnp.inf, tuple(x.shape), x.dtype)  # noqa: E731
     tree = lambda x: None if x is None else jax.tree.map(free, x)  # noqa: E731
     return {
-        "agent": Box(0, J - 1, (), jnp.int32),
-        "pos": Box(0, M - 1, (), jnp.int32),
-        "count": Box(0, T, (), jnp.int32),
-        "t": Box(0, T, (), jnp.int32),
-        "mean": Box(-jnp.inf, jnp.inf, (M,), f),
-        "var": Box(0.0, jnp.inf, (M,), f),
-        "action_mask": Box(0, 1, (A,), jnp.bool_),
+        "agent": Box(0, J - 1, lead, jnp.int32),
+        "pos": Box(0, M - 1, lead, jnp.int32),
+        "count": Box(0, T, lead, jnp.int32),
+        "t": Box(0, T, lead, jnp.int32),
+        "mean": Box(-jnp.inf, jnp.inf, lead + (M,), f),
+        "var": Box(0.0, jnp.inf, lead + (M,), f),
+        "action_mask": Box(0, 1, lead + (A,), jnp.bool_),
         "stats": tree(obs.stats),
         "clip": tree(obs.clip),
         "key": Box(0, 2**32 - 1, tuple(obs.key.shape), obs.key.dtype),
@@ -604,7 +672,13 @@ def as_gymnax(env: SearchEnv):
     Discrete(A), the state the EnvState, the params nats_jax's Params. Its `step` is the
     installed gymnax's `Environment.step` (gymnax 1.1: six values, obs, state, reward,
     terminated, truncated, info; its `step_env` five, as `SearchEnv.step`); an episode
-    ends when the trial does (terminated; never truncated)."""
+    ends when the trial does (terminated; never truncated). Async mode only: a sync
+    round's decisions are one joint step of (J,) actions, which is `as_jaxmarl`'s form."""
+    if env.spec.mode != "async":
+        raise ConfigError(
+            "sim.mode", env.spec.mode, "async for as_gymnax (a sync round is one joint "
+            "step of every agent's action: use as_jaxmarl, or SearchEnv.step with (J,) actions)",
+        )  # fmt: skip
     from gymnax.environments import environment, spaces
 
     def observe(obs: Observation):
@@ -665,14 +739,15 @@ def as_jaxmarl(env: SearchEnv, params: Params | None = None):
 
     Observations {"agent_j": `env.image` of agent j's observation}; `get_avail_actions`
     {"agent_j": its action_mask}; rewards the team reward for each agent; dones
-    {"agent_j": the trial is over or agent j takes no further task (failed, or the T
-    measurements are all taken), "__all__": the trial is over}. The actions of agents
-    that do not decide in the round are ignored; an invalid action ends the episode as
-    in `SearchEnv.step` (info["invalid"] (J,) says whose). Async mode (one agent decides
-    per step, turn-based) is refused: use `SearchEnv.step` or `as_gymnax` there.
+    {"agent_j": the trial is over or agent j does not decide in the next round (failed,
+    or the T measurements are all taken), "__all__": the trial is over}. The actions of
+    agents that do not decide in the round are ignored; an invalid action ends the
+    episode as in `SearchEnv.step` (info["invalid"] (J,): the agent whose action it was,
+    the lowest index if several). Async mode (one agent decides per step, turn-based) is
+    refused: use `SearchEnv.step` or `as_gymnax` there.
 
-    Today a round's decisions are `env.step_env` of each deciding agent in index order
-    (the environment's turn-based sync step); the adapter holds no other logic."""
+    A round's decisions are one `env.step_env` call with the (J,) actions (the
+    environment's joint sync step); the adapter holds no other logic."""
     spec = env.spec
     if spec.mode != "sync":
         raise ConfigError(
@@ -691,7 +766,7 @@ def as_jaxmarl(env: SearchEnv, params: Params | None = None):
             super().__init__(num_agents=J)
             self.search, self.params = env, params
             obs, _ = jax.eval_shape(env.reset, jax.random.PRNGKey(0), params)
-            shape = jax.eval_shape(env.image, obs).shape
+            shape = jax.eval_shape(env.image, obs).shape[1:]  # one agent's image
             box = MarlBox(-jnp.inf, jnp.inf, shape, jnp.result_type(float))
             self.observation_spaces = {a: box for a in self.agents}
             self.action_spaces = {a: MarlDiscrete(env.num_actions) for a in self.agents}
@@ -705,26 +780,26 @@ def as_jaxmarl(env: SearchEnv, params: Params | None = None):
             return {"agents": list(self.agents)}
 
         def reset(self, key):
-            _, es = env.reset(key, params)
-            return self.get_obs(es), es
+            obs, es = env.reset(key, params)
+            return self.split(obs), es
+
+        def split(self, obs: Observation):
+            images = env.image(obs)  # (J, n2, n1, C)
+            return {a: images[j] for j, a in enumerate(self.agents)}
 
         def get_obs(self, es: EnvState):
-            return {a: env.image(env.observe(es, params, j)) for j, a in enumerate(self.agents)}
+            return self.split(env.observe(es, params))
 
         def get_avail_actions(self, es: EnvState):
             return {a: env.sim.valid_actions(es.loop, j, params) for j, a in enumerate(self.agents)}
 
         def step_env(self, key, es: EnvState, actions):
-            go, reward = es.left, jnp.zeros((), jnp.result_type(float))
-            invalid = jnp.zeros(J, bool)
-            for j, a in enumerate(self.agents):  # the round's deciders, in index order
-                _, nxt, r, _, info = env.step_env(key, es, actions[a], params)
-                es = jax.tree.map(lambda u, v, g=go[j]: jnp.where(g, u, v), nxt, es)
-                reward = reward + jnp.where(go[j], r, 0.0)
-                invalid = invalid.at[j].set(go[j] & info["invalid"])
-            dones = {a: es.over | ~es.left[j] for j, a in enumerate(self.agents)}
-            dones["__all__"] = es.over
-            info = {"invalid": invalid, "measurements": jnp.full(J, es.loop.done)}
-            return self.get_obs(es), es, {a: reward for a in self.agents}, dones, info
+            a = jnp.stack([jnp.asarray(actions[name]) for name in self.agents])
+            obs, es, reward, done, info = env.step_env(key, es, a, params)
+            whose = info["invalid"] & (jnp.arange(J) == es.loop.check[2])
+            dones = {name: done | ~es.turn.go[j] for j, name in enumerate(self.agents)}
+            dones["__all__"] = done
+            info = {"invalid": whose, "measurements": jnp.full(J, info["measurements"])}
+            return self.split(obs), es, {name: reward for name in self.agents}, dones, info
 
     return JaxMARLSearch()

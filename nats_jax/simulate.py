@@ -32,7 +32,6 @@ what is scored, never a decision).
 from __future__ import annotations
 
 import enum
-import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -219,17 +218,6 @@ def _one(f):
     return g
 
 
-def _decide_first(decide, turn: Turn, J: int):
-    """An event's decision: the turn's first agent decides, broadcast over the J slots."""
-    i = turn.agent
-    return tuple(jnp.broadcast_to(x, (J,)) for x in decide(turn.key[i], i))
-
-
-def _decide_all(decide, turn: Turn, J: int):
-    """A round's decisions: every agent decides from the round's data."""
-    return jax.vmap(decide)(turn.key, jnp.arange(J))
-
-
 class Simulator:
     """Builds the pure per-trial functions for one static spec, sensor and policy.
 
@@ -303,10 +291,8 @@ class Simulator:
         self._exposure, self._signal = _exposure(spec), _signal(spec)
         if spec.mode == "async":
             self._take, self._each, self._out = self._take_async, _one, lambda r: r[0]
-            self._decide = _decide_first
         else:
             self._take, self._each, self._out = self._take_sync, jax.vmap, lambda r: r
-            self._decide = _decide_all
 
     # ---- phases -----------------------------------------------------------------
     def _measure(self, key, s: State, agent, now, params: Params, beta=None):
@@ -508,22 +494,10 @@ class Simulator:
         pooled = jax.tree.map(lambda x: x[-1], (stats, posts, clips))  # all the step's data
         return s, jax.tree.map(self._out, rec), turn_of(s), pooled
 
-    def step(self, s: State, params: Params, n_rows: int | None = None):
-        """One scan step of the closed loop: advance, then every agent of the turn decides
-        (`choose`, `task`) and the decisions are committed. n_rows: history rows a sensor
-        that reads the history reads (all T by default; `segments` gives the fewest that
-        hold every measurement by then)."""
-        n_rows = self.spec.T if n_rows is None else n_rows
-        s, rec, turn, pooled = self.advance(s, params, n_rows)
-        J = self.spec.J
-
-        def decide(key, j):
-            view, belief = self.view(s, j, turn.now, pooled, n_rows)
-            a, bad = self.choose(key, view, belief, params)
-            return (a, *self.task(key, s, j, a, params), bad)
-
-        a, dist, dur, bad = self._decide(decide, turn, J)
-        return self.commit(s, turn, a, dist, dur, bad), rec
+    def pending(self, s: State):
+        """bool (J,) the completion test: agents whose task will still complete (it
+        ends before the agent fails) or that are due to start (a first task to take)."""
+        return jnp.isfinite(s.finish) & ((s.finish <= s.fail) | (s.action < 0))
 
     def _take_async(self, s: State, params: Params, km, kd):
         """One event: the earliest finisher completes (ties: lowest index) and is the one
@@ -536,7 +510,7 @@ class Simulator:
         no measurement), whose records `finish_records` drops."""
         T, J = self.spec.T, self.spec.J
         starts = jnp.isfinite(s.finish) & (s.action < 0)  # due to take a first task
-        completes = starts | (jnp.isfinite(s.finish) & (s.finish <= s.fail))
+        completes = self.pending(s)
         eff = jnp.where(completes, s.finish, jnp.inf)
         i = jnp.argmin(eff)
         start = starts[i]  # a start event: no measurement, only the first decision
@@ -566,7 +540,7 @@ class Simulator:
         end, when everything not dropped has arrived (so received sums are exact)."""
         J, T = self.spec.J, self.spec.T
         first = jnp.all(s.action < 0)  # the start round: every agent takes its first task
-        completes = jnp.isfinite(s.finish) & (s.finish <= s.fail) & ~first
+        completes = self.pending(s) & ~first  # after it, every running agent has a task
         eff = jnp.where(completes, s.finish, jnp.inf)
         order = jnp.argsort(eff, stable=True)  # idle or failed agents last
         running = completes[order]
@@ -622,8 +596,10 @@ class Simulator:
                 out.append([b, e, e + 1])
         return [tuple(x) for x in out]
 
-    def finish_records(self, rec: Record, params: Params) -> Record:
-        """(n_steps[, J], ...) per-trial scan output -> (T, ...) in completion order.
+    def finish_records(self, rec: Record, n_agents) -> Record:
+        """(n_steps[, J], ...) records of a trial's events (a scan's output, or the
+        environment's `EnvState.records`) -> (T, ...) in completion order: the one
+        placement of the records. n_agents: int () the trial's `Params.n_agents`.
 
         Async: the start events (one per active agent) come first and are dropped.
         Sync: the start round is dropped; rounds hold J slots each, idle ones (time inf)
@@ -633,7 +609,7 @@ class Simulator:
             rec = jax.tree.map(lambda x: x[1:].reshape((-1,) + x.shape[2:]), rec)
             keep = jnp.argsort(~jnp.isfinite(rec.time), stable=True)[:T]
             return jax.tree.map(lambda x: x[keep], rec)
-        n_start = jnp.minimum(self.spec.J, params.n_agents)
+        n_start = jnp.minimum(self.spec.J, n_agents)
         return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, n_start, T), rec)
 
 
@@ -656,6 +632,8 @@ def n_steps(spec: Spec) -> int:
 class Env(NamedTuple):
     """The pure functions of one trial of a spec (nothing jitted: jit and vmap them).
 
+    The closed loop is the environment (`nats_jax.env`) plus the policy: `step` is
+    `policy_action` of the pending decisions, then the environment's `transition`.
     A whole trial is `rollout(key, params)`, the same as `init`, `run` over `n_steps`
     steps and `finish`; the pieces are there to drive a trial step by step or in chunks.
     """
@@ -663,9 +641,9 @@ class Env(NamedTuple):
     spec: Spec
     policy: Policy
     n_steps: int  # scan steps of a whole trial (see `n_steps`)
-    init: Callable  # (key, params) -> State
-    step: Callable  # (State, params) -> (State, Record of this step; (J,)-leading in sync)
-    run: Callable  # (State, params, length: int, start=0) -> (State, Record (length, ...))
+    init: Callable  # (key, params) -> env.Point (the trial before its first event)
+    step: Callable  # (Point, params) -> (Point, Record of this step; (J,)-leading in sync)
+    run: Callable  # (Point, params, length: int, start=0) -> (Point, Record (length, ...))
     finish: Callable  # (Record (n_steps, ...), params) -> Record (T, ...), completion order
     rollout: Callable  # (key, params) -> (final State, Record (T, ...))
     estimate: Callable  # (stats, clip, params) -> bool (M,): the support the metrics score
@@ -691,6 +669,8 @@ def make(
     policy: a Policy to run instead of `spec.policy`'s (built on `grid`, `visibility`).
     Records come out in completion order, leading axis T (see `Record`).
     """
+    from nats_jax.env import core  # the environment's step (env imports this module)
+
     if visible is None:
         visible = (
             visible_source(spec, params)
@@ -700,62 +680,81 @@ def make(
             else "received"
         )
     sim = Simulator(spec, grid, visibility, policy, visible=visible, keep_history=keep_history)
+    env = core(sim)
     steps = n_steps(spec)
 
-    def own(s: State, params: Params):
-        """Refuse a State this spec's init does not make (e.g. one of a spec with another
+    def own(p, params: Params):
+        """Refuse a state this spec's init does not make (e.g. one of a spec with another
         T): its arrays would be read with this spec's shapes. Shapes are static, so the
         check runs once per trace and costs nothing in the program."""
         abstract = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
         key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-        want = jax.eval_shape(sim.init, key, jax.tree.map(abstract, params))
-        ok = jax.tree.structure(s) == jax.tree.structure(want) and all(
-            jnp.shape(a) == b.shape for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(want))
+        want = jax.eval_shape(env.start, key, jax.tree.map(abstract, params))
+        ok = jax.tree.structure(p) == jax.tree.structure(want) and all(
+            jnp.shape(a) == b.shape for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(want))
         )
         if not ok:
             raise schema.ConfigError(
                 "state", "a State of another spec", f"a State made by this Env's init (T={spec.T})"
             )
 
-    def against(s: State, params: Params) -> State:
-        """s with the params it now runs with checked (`checks.against`): raises where
+    def against(p, params: Params):
+        """p with the params it now runs with checked (`checks.against`): raises where
         they are concrete, flags the trial where traced."""
         predict = sim.policy.predict is not None
-        return s._replace(check=checks.against(s.check, spec, sim.visible, params, predict))
+        check = checks.against(p.loop.check, spec, sim.visible, params, predict)
+        return p._replace(loop=p.loop._replace(check=check))
 
-    def step(s: State, params: Params, n_rows: int | None = None):
-        own(s, params)
-        return sim.step(against(s, params), params, n_rows)
+    def decide(p, params: Params, n_rows):
+        return env.policy_action(env.observe(p, params, n_rows), params)
 
-    def run(s: State, params: Params, length: int, start: int = 0):
+    def step(p, params: Params, n_rows: int | None = None):
+        own(p, params)
+        n_rows = spec.T if n_rows is None else n_rows
+        p, rec, _ = env.transition(against(p, params), decide(p, params, n_rows), params, n_rows)
+        return p, rec
+
+    def run(p, params: Params, length: int, start: int = 0):
         """`length` steps from step `start` (steps done before; a sensor that reads the
         history (`Hints.row_buckets`) reads only the rows that can be filled by then,
         one scan per row count)."""
-        own(s, params)
-        return _run(against(s, params), params, length, start)
+        own(p, params)
+        return _run(against(p, params), params, length, start)
 
-    def _run(s: State, params: Params, length: int, start: int = 0):
+    def scan(p, params: Params, lo: int, hi: int, n_rows: int):
+        def body(p, _):
+            # Step 0 (the trial before its first event) has no decision pending; its
+            # decision is computed and ignored, so that every step is the one body: the
+            # decision in a branch of its own (lax.cond) compiles to other float32 bits
+            # than the environment's step (tests/test_env.py's equality).
+            p, rec, _ = env.transition(p, decide(p, params, n_rows), params, n_rows)
+            return p, rec
+
+        return jax.lax.scan(body, p, None, length=hi - lo)
+
+    def _run(p, params: Params, length: int, start: int = 0):
         if not sim.sensor.hints.row_buckets:
-            return jax.lax.scan(lambda c, _: sim.step(c, params), s, None, length=length)
+            return scan(p, params, start, start + length, spec.T)
         recs = []
         for rows, lo, hi in sim.segments(start, start + length):
-            step = functools.partial(sim.step, params=params, n_rows=rows)
-            s, r = jax.lax.scan(lambda c, _, f=step: f(c), s, None, length=hi - lo)
+            if jax.tree.leaves(p.pooled)[0].shape[0] != rows:  # the rows the steps read
+                p = env.repool(p, params, rows)
+            p, r = scan(p, params, lo, hi, rows)
             recs.append(r)
-        return s, jax.tree.map(lambda *xs: jnp.concatenate(xs), *recs)
+        return p, jax.tree.map(lambda *xs: jnp.concatenate(xs), *recs)
 
     def rollout(key, params: Params):
-        s, rec = _run(sim.init(key, params), params, steps)
-        return s, sim.finish_records(rec, params)
+        p, rec = _run(env.start(key, params), params, steps)
+        return p.loop, sim.finish_records(rec, params.n_agents)
 
     return Env(
         spec=spec,
         policy=sim.policy,
         n_steps=steps,
-        init=sim.init,
+        init=env.start,
         step=step,
         run=run,
-        finish=sim.finish_records,
+        finish=lambda rec, params: sim.finish_records(rec, params.n_agents),
         rollout=rollout,
         estimate=sim.estimate,
         sensor=sim.sensor,

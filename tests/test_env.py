@@ -15,6 +15,7 @@ import nats_jax
 from nats_jax import config
 from nats_jax.config import make_params
 from nats_jax.env import make_env
+from nats_jax.schema import ConfigError
 from nats_jax.simulate import trial_keys
 from nats_jax.types import Spec
 
@@ -34,8 +35,15 @@ def _team(mode):
     return _build(ov + [f"sim.mode={mode}"] + (["sim.latency=0.2"] if mode == "sync" else []))
 
 
+def decisions(spec):
+    """Steps of a trial through the environment: T decisions (async), or a round's
+    decisions each step, ceil(T / J) rounds (sync)."""
+    return spec.T if spec.mode == "async" else -(-spec.T // spec.J)
+
+
 def policy_loop(env, key, params):
-    """The closed loop written as a plain loop over the environment: T decisions."""
+    """The closed loop written as a plain loop over the environment: the policy's
+    decisions, one step each (sync: a round's, one joint step)."""
     obs, es = env.reset(key, params)
 
     def body(c, _):
@@ -43,7 +51,7 @@ def policy_loop(env, key, params):
         obs, es, _, done, _ = env.step_env(key, es, env.policy_action(obs, params), params)
         return (obs, es), done
 
-    (_, es), done = jax.lax.scan(body, (obs, es), None, length=env.spec.T)
+    (_, es), done = jax.lax.scan(body, (obs, es), None, length=decisions(env.spec))
     return env.records(es), done
 
 
@@ -57,7 +65,7 @@ def random_loop(env, key, params):
         obs, es, r, done, info = env.step_env(k, es, a, params)
         return (obs, es), (done, r, info["duration"], obs.t)
 
-    ks = jax.random.split(jax.random.fold_in(key, 7), env.spec.T)
+    ks = jax.random.split(jax.random.fold_in(key, 7), decisions(env.spec))
     (_, es), out = jax.lax.scan(body, (obs, es), ks)
     return (env.records(es), *out)
 
@@ -103,17 +111,7 @@ def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
     _same_as_closed_loop(spec, make_params(k=2, latency=0.3, p_drop=0.3, jitter=0.5))
 
 
-# Region NATS: the environment's loop and make's differ in one record's `full` at the
-# end of a trial (6 x 6, T = 10, drops; the first field compared that differs). The
-# likely cause, not yet confirmed: the float32 dense posterior compiled in two different
-# programs (the decision outside the step against inside it) differs in its last bits.
-# Known, not yet resolved: strict xfail, so a fix shows.
-_REGION_NATS = pytest.mark.xfail(strict=True, reason="dense float32 posterior bits differ")
-
-
-@pytest.mark.parametrize(
-    ("name", "mode"), _cases(["nats", "rnd", "ig", "point"], marks={"nats": [_REGION_NATS]})
-)
+@pytest.mark.parametrize(("name", "mode"), _cases(["nats", "rnd", "ig", "point"]))
 def test_policy_loop_is_the_closed_loop_region(name, mode):
     spec = Spec(n1=6, n2=6, J=2, T=10, policy=name, mode=mode, sensing="region", one_sided=False)
     _same_as_closed_loop(spec, make_params(k=2, p_drop=0.3, **REGION))
@@ -164,9 +162,11 @@ def test_jit_vmap_done_and_return(mode):
         )
         rec, done, r, dur, t = (jax.tree.map(np.asarray, x) for x in (rec, done, r, dur, t))
         T, M = spec.T, spec.M
+        dur = dur.reshape(dur.shape[:2] + (-1,)).sum(-1)  # sync: (J,) per joint step
         assert (rec.agent >= 0).all() and np.isfinite(rec.time).all(), name
         assert (np.diff(rec.time, axis=1) >= 0).all(), name  # completion order
         assert done[:, -1].all() and not done[:, :-1].any(), name
+        t = t.reshape(t.shape[:2] + (-1,))[..., 0]  # sync: every agent's view has t
         assert (t[:, -1] == T).all() and (t[:, :-1] < T).all(), name
         k = int(params.k)
         final = M - np.round(rec.partial[:, -1] * M)
@@ -258,6 +258,8 @@ def test_gymnax_wrappers_run_on_as_gymnax():
     assert not trunc.any() and not np.asarray(info["invalid"]).any()
     assert np.isfinite(np.asarray(info["time"])).all()
     np.testing.assert_allclose(logged[-1], r[: spec.T].sum(), rtol=1e-5)  # the episode's
+    with pytest.raises(ConfigError, match="sim.mode='sync'.*as_jaxmarl"):  # the joint step's
+        as_gymnax(make_env(Spec(n1=5, n2=4, J=2, T=5, policy="rnd", mode="sync"), params))
 
 
 def test_random_action_is_uniform_over_the_valid_actions():
@@ -279,3 +281,38 @@ def test_random_action_is_uniform_over_the_valid_actions():
     p = 1 / 23
     assert np.abs(freq[valid] - p).max() < 5 * np.sqrt(p * (1 - p) / n)
     assert int(random_action(jax.random.PRNGKey(1), jnp.zeros(37, bool))) == -1
+
+
+def test_auto_reset_only_where_done_is_the_plain_reset():
+    """`step`'s reset, computed only when some environment of the batch is done (its
+    batching rule), against the plain auto-reset (a reset for every environment at every
+    step, picked where done): the same observations, rewards and dones, batched and
+    alone; failures (rate 0.3) end the trials at different steps."""
+    spec = Spec(n1=5, n2=4, J=2, T=5, policy="rnd")
+    params = make_params(k=1, fail_rate=0.3)
+    env = make_env(spec, params)
+
+    def plain(key, es, a, params):
+        obs, es, r, d, info = env.step_env(key, es, a, params)
+        o2, e2 = env.reset(key, params)
+        pick = lambda u, v: jax.tree.map(lambda x, y: jnp.where(d, x, y), u, v)  # noqa: E731
+        return pick(o2, obs), pick(e2, es), r, d, info
+
+    def run(step, key):
+        obs, es = env.reset(key, params)
+
+        def body(c, k):
+            obs, es, r, d, _ = step(k, c[1], env.random_action(k, c[0]), params)
+            return (obs, es), (r, d, obs.t, obs.agent, obs.mean)
+
+        return jax.lax.scan(body, (obs, es), jax.random.split(key, 3 * spec.T))[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 6)
+    got = jax.jit(jax.vmap(lambda k: run(env.step, k)))(keys)
+    want = jax.jit(jax.vmap(lambda k: run(plain, k)))(keys)
+    alone = jax.jit(lambda k: run(env.step, k))(keys[0])
+    done = np.asarray(want[1])
+    assert done.any() and not (done == done[:1]).all()  # trials end at different steps
+    for x, y, z in zip(got, want, alone):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_array_equal(np.asarray(z), np.asarray(y)[0])

@@ -237,8 +237,8 @@ def test_import_nats_jax_exposes_env():
 def test_as_jaxmarl_runs_an_ippo_style_loop():
     """JaxMARL's LogWrapper over `as_jaxmarl` (sync, J = 2, T = 6: three rounds), random
     actions drawn from `get_avail_actions`: dones["__all__"] at the third step, rewards the
-    team reward for each agent, and the episode the same as the environment stepped
-    agent by agent with the same actions (rewards summed per round). Async is refused."""
+    team reward for each agent, and the episode the same as the environment's joint step
+    with the same (J,) actions. Async is refused."""
     pytest.importorskip("jaxmarl", reason="extra: nats_jax[rl]")
     from jaxmarl.wrappers.baselines import LogWrapper
 
@@ -272,19 +272,17 @@ def test_as_jaxmarl_runs_an_ippo_style_loop():
     ret = np.asarray(r["agent_0"])[:3].sum()
     np.testing.assert_allclose(np.asarray(logged)[2], [ret, ret], rtol=1e-6)
 
-    def turn_based(key):
+    def joint(key):  # the environment's own joint sync step, the same actions
         obs, es = env.reset(key, params)
         rs = []
         for n in range(3):
-            total = 0.0
-            for a in names:
-                obs, es, rr, done, _ = env.step_env(key, es, acts[a][n], params)
-                total = total + rr
-            rs.append(total)
+            a = jnp.stack([acts[name][n] for name in names])
+            obs, es, rr, done, _ = env.step_env(key, es, a, params)
+            rs.append(rr)
         return jnp.stack(rs), done
 
-    rs, done = jax.jit(turn_based)(jax.random.PRNGKey(0))
+    rs, done = jax.jit(joint)(jax.random.PRNGKey(0))
     assert bool(done)
-    np.testing.assert_allclose(np.asarray(rs), np.asarray(r["agent_0"])[:3], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(rs), np.asarray(r["agent_0"])[:3])
     with pytest.raises(ConfigError, match="sim.mode='async'"):
         as_jaxmarl(make_env(Spec(n1=6, n2=6, J=2, T=6, policy="rnd"), params))
