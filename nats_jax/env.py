@@ -178,9 +178,13 @@ def core(sim: Simulator) -> Core:
         # compiles to the same float32 bits in whatever program it runs (the closed
         # loop's scan, a learner's loop over `step_env`): unfenced, the fusion of its
         # inputs changes the last bits of a dense posterior, and NATS's argmax can flip.
-        obs, params = jax.lax.optimization_barrier((obs, params))
+        # Only what the policy reads passes the fence: the observation's posterior mean
+        # and variance (a learner's) stay dead code in the closed loop.
         view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
-        a, _ = sim.choose(obs.key, view, obs.belief, params)
+        view, key, belief, params = jax.lax.optimization_barrier(
+            (view, obs.key, obs.belief, params)
+        )
+        a, _ = sim.choose(key, view, belief, params)
         return jax.lax.optimization_barrier(a)
 
     def policy_action(obs: Observation, params: Params):
