@@ -150,8 +150,7 @@ def core(sim: Simulator) -> Core:
     build = observation(spec, sim.sensor)
     # The observation's posterior is the pooled belief the loop has computed where the
     # agent sees the pooled data and the policy's belief is the sensor's posterior.
-    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
-    reuse = sim.visible == "pooled" and belief_fn is sim.model.posterior
+    reuse = sim.visible == "pooled" and sim.belief_is_posterior
 
     def observe_one(p: Point, j, params: Params, n_rows: int) -> Observation:
         s, j = p.loop, jnp.asarray(j, jnp.int32)
@@ -512,8 +511,7 @@ def _mistakes(sim: Simulator, estimate: str):
             return (M - jnp.round(rec.partial[last] * M)).astype(jnp.int32)
 
         return from_records
-    belief_fn = getattr(sim.policy.belief, "__wrapped__", sim.policy.belief)
-    reuse = belief_fn is sim.model.posterior and not sim.clip_belief
+    reuse = sim.belief_is_posterior
 
     def from_sbl(s, rec, pooled, params):
         stats, belief, _ = pooled

@@ -258,6 +258,11 @@ class Simulator:
         # A belief that reads the clip evidence (`Policy.clip`, nats_exact) is called
         # belief(*stats, params, clip), and its View carries the agent's clip sums.
         self.clip_belief = bool(self.policy.clip)
+        # The policy's belief is the sensor's posterior (checks.guard keeps the function
+        # as __wrapped__): the pooled belief the loop computes is then the posterior of
+        # the pooled data, which the environment's observation and reward reuse.
+        belief_fn = getattr(self.policy.belief, "__wrapped__", self.policy.belief)
+        self.belief_is_posterior = belief_fn is self.model.posterior and not self.clip_belief
         if visible == "received" and not self.model.running:
             visible = "history"  # no running sums to keep per agent: the same data
         self.visible = visible
