@@ -52,8 +52,7 @@ an agent must decide. A plain loop of `policy_action` and `step_env` gives
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -61,7 +60,7 @@ import numpy as np
 
 from nats_jax import checks, sbl
 from nats_jax.schema import ConfigError
-from nats_jax.simulate import Record, Simulator, State, Turn, n_steps, visible_source
+from nats_jax.simulate import Record, Simulator, Start, State, Turn, n_steps, visible_source
 from nats_jax.types import Params, Spec, View
 
 
@@ -121,15 +120,106 @@ class EnvState(NamedTuple):
     over: jax.Array  # bool () no decision remains (or an invalid action ended it): done
 
 
+# ---- the contracts of the callable fields (`Core`, `SearchEnv`) ----------------------
+# Sync mode: actions (J,), observations (J,)-leading; async: one int32 () action.
+class Observe(Protocol):
+    """observe(p, params, n_rows=T) -> Observation: the view of the deciding agent(s) of
+    the paused trial p (a Point or an EnvState), read on n_rows history rows."""
+
+    def __call__(self, p: Point | EnvState, params: Params, n_rows: int = ...) -> Observation: ...
+
+
+class PolicyAction(Protocol):
+    """policy_action(obs, params) -> int32 () (sync: (J,)): the spec's policy's
+    decision(s) from `obs`, with its trial's keys."""
+
+    def __call__(self, obs: Observation, params: Params) -> jax.Array: ...
+
+
+class Transition(Protocol):
+    """transition(p, action, params, n_rows=T) -> (Point, Record, dur (J,)): the pending
+    decisions' actions applied (their verdict, commit) and the next event (sync: round)
+    run; dur the applied tasks' durations (0 for agents not deciding)."""
+
+    def __call__(
+        self, p: Point, action: jax.Array, params: Params, n_rows: int = ...
+    ) -> tuple[Point, Record, jax.Array]: ...
+
+
+class Repool(Protocol):
+    """repool(p, params, n_rows) -> Point: p with its pooled data read on n_rows history
+    rows (`Hints.row_buckets`)."""
+
+    def __call__(self, p: Point, params: Params, n_rows: int) -> Point: ...
+
+
+class Reset(Protocol):
+    """reset(key, params) -> (Observation, EnvState): a fresh trial of key (2,) run to its
+    first decision."""
+
+    def __call__(self, key: jax.Array, params: Params) -> tuple[Observation, EnvState]: ...
+
+
+class EnvStep(Protocol):
+    """step(key, state, action, params) -> (obs, state, reward, done, info): the deciding
+    agent(s) take `action`, events run to the next decision; reward (), done bool (),
+    info {"duration", "measurements", "time", "invalid"}; key is only used to reset."""
+
+    def __call__(
+        self, key: jax.Array, state: EnvState, action: jax.Array, params: Params
+    ) -> tuple: ...
+
+
+class Records(Protocol):
+    """records(state) -> Record (T, ...): the completed measurements' records in
+    completion order."""
+
+    def __call__(self, state: EnvState) -> Record: ...
+
+
+class Refuse(Protocol):
+    """refuse(state) -> None: ActionError (one line) for a trial of `state` (any batch
+    shape) flagged by an invalid action or bad params."""
+
+    def __call__(self, state: EnvState) -> None: ...
+
+
+class ActionSpace(Protocol):
+    """action_space(params=None) -> Discrete(A): each agent's actions."""
+
+    def __call__(self, params: Params | None = None) -> Discrete: ...
+
+
+class ObservationSpace(Protocol):
+    """observation_space(params=None) -> {field: Box (or a pytree of them)}: the
+    observation's 11 fields, abstract shapes (default params: the environment's)."""
+
+    def __call__(self, params: Params | None = None) -> dict: ...
+
+
+class Image(Protocol):
+    """image(obs) -> (n2, n1, C) float (sync: (J,)-leading): the observation as an image
+    (`make_image`)."""
+
+    def __call__(self, obs: Observation) -> jax.Array: ...
+
+
+class RandomAction(Protocol):
+    """random_action(key, obs) -> int32 () (sync: (J,)): uniform over obs.action_mask,
+    -1 where it is empty (see `random_action`)."""
+
+    def __call__(self, key: jax.Array, obs: Observation) -> jax.Array: ...
+
+
 class Core(NamedTuple):
     """The environment's step as the closed loop and `make_env` share it (`core`)."""
 
-    start: Callable  # (key, params) -> Point: the trial before its first event
-    observe: Callable  # (Point, params, n_rows=T) -> Observation of the deciding agent(s)
-    policy_action: Callable  # (Observation, params) -> the policy's action(s)
-    transition: Callable  # (Point, action, params, n_rows=T) -> (Point, Record, dur (J,))
-    no_action: Any  # the action of a step where nobody decides (int32 () or (J,))
-    repool: Callable  # (Point, params, n_rows) -> Point with its pooled data on n_rows
+    start: Start  # the trial before its first event
+    observe: Observe  # the view of the deciding agent(s)
+    policy_action: PolicyAction  # the policy's action(s)
+    transition: Transition  # the actions applied, the next event run
+    no_action: jax.Array  # the action of a step where nobody decides (int32 () or (J,))
+    repool: Repool  # the pooled data on another number of history rows
 
 
 def core(sim: Simulator) -> Core:
@@ -252,21 +342,18 @@ class SearchEnv(NamedTuple):
     default_params: Params
     cost: float  # reward's price of one unit of task time
     estimate: str  # what the reward scores: "sbl" or "metrics" (see `make_env`)
-    reset: Callable  # (key, params) -> (Observation, EnvState)
-    step: Callable  # (key, EnvState, action, params) -> (obs, state, reward, done, info)
-    step_env: Callable  # the same without the auto-reset
-    records: Callable  # EnvState -> Record (T, ...), completion order (refuses a flagged
-    #                    trial where the state is concrete: `refuse`)
-    refuse: Callable  # EnvState (any batch shape) -> None; ActionError, one line, for a
-    #                   trial flagged by an invalid action or bad params
-    policy_action: Callable  # (Observation, params) -> int32 () (sync: (J,)): spec.policy's
-    action_space: Callable  # params -> Discrete(A) (of each agent's action in sync mode)
-    observation_space: Callable  # params -> {field: Box (or a pytree of them)}, all 11
-    image: Callable  # Observation -> (n2, n1, C) float image (`make_image`; sync: (J,)-leading)
-    observe: Callable  # (EnvState, params) -> Observation of the deciding agent(s)
+    reset: Reset  # a fresh trial, to its first decision
+    step: EnvStep  # one decision's step, auto-reset where the trial is done (gymnax)
+    step_env: EnvStep  # the same without the auto-reset
+    records: Records  # the records (refuses a flagged trial where the state is concrete)
+    refuse: Refuse  # the refusal of a flagged trial
+    policy_action: PolicyAction  # spec.policy's decision(s)
+    action_space: ActionSpace
+    observation_space: ObservationSpace
+    image: Image
+    observe: Observe  # the view of the deciding agent(s) of an EnvState
     num_actions: int
-    random_action: Callable  # (key, Observation) -> int32 () (sync: (J,)): uniform over
-    #                          obs.action_mask, -1 where it is empty (see `random_action`)
+    random_action: RandomAction  # a uniform valid action
 
 
 ESTIMATES = ("sbl", "metrics")
@@ -374,10 +461,6 @@ def make_env(
         `nats_jax.make`'s (`Simulator.finish_records` of the events' records)."""
         return sim.finish_records(es.records, es.agents)
 
-    def observation_space(p: Params | None = None):
-        obs, _ = jax.eval_shape(reset_env, jax.random.PRNGKey(0), params if p is None else p)
-        return _observation_space(obs, J, M, T)
-
     def draw(key, obs: Observation):
         if sync:
             return jax.vmap(random_action)(jax.random.split(key, J), obs.action_mask)
@@ -397,7 +480,7 @@ def make_env(
         refuse=refuse,
         policy_action=c.policy_action,
         action_space=lambda params=None: Discrete(A),
-        observation_space=observation_space,
+        observation_space=_observation_space(reset_env, params, J, M, T),
         image=jax.vmap(image) if sync else image,
         observe=c.observe,
         num_actions=A,
@@ -426,7 +509,7 @@ def _check_args(spec: Spec, params: Params | None, cost, estimate: str) -> Param
     return params
 
 
-def _auto_reset(reset: Callable):
+def _auto_reset(reset: Reset):
     """(key, done, obs, state, params) -> (obs, state): `reset(key, params)` where
     `done`, else (obs, state) unchanged, computing the reset only when it is needed.
 
@@ -461,7 +544,7 @@ def _auto_reset(reset: Callable):
     return maybe_reset
 
 
-def _refusal(spec: Spec, A: int, records_of: Callable):
+def _refusal(spec: Spec, A: int, records_of: Records):
     """(refuse, records): `refuse(state)` raises ActionError (one line) for a flagged
     trial of any batch shape; `records(state)` refuses first where the state is
     concrete (inside jit it cannot: call `refuse` on the result)."""
@@ -636,11 +719,22 @@ def make_image(spec: Spec, sensor):
     return image
 
 
-def _observation_space(obs: Observation, J: int, M: int, T: int) -> dict:
-    """{field: Box} of every field of `obs` (abstract shapes; sync: each with a leading
-    (J,) axis): the arrays with their bounds; the sensor's statistics, the clip evidence
-    and the belief as pytrees of unbounded Boxes (None where the observation has none);
-    the key a uint32 Box."""
+def _observation_space(reset: Reset, default: Params, J: int, M: int, T: int) -> ObservationSpace:
+    """`SearchEnv.observation_space`: {field: Box} of every field of the observation
+    `reset` returns with params (None: `default`) (abstract shapes; sync: each with a
+    leading (J,) axis): the arrays with their bounds; the sensor's statistics, the clip
+    evidence and the belief as pytrees of unbounded Boxes (None where the observation has
+    none); the key a uint32 Box."""
+
+    def observation_space(params: Params | None = None) -> dict:
+        p = default if params is None else params
+        obs, _ = jax.eval_shape(reset, jax.random.PRNGKey(0), p)
+        return _spaces(obs, J, M, T)
+
+    return observation_space
+
+
+def _spaces(obs: Observation, J: int, M: int, T: int) -> dict:
     f = jnp.result_type(float)
     lead = tuple(obs.agent.shape)
     A = obs.action_mask.shape[-1]

@@ -32,8 +32,7 @@ what is scored, never a decision).
 from __future__ import annotations
 
 import enum
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -41,20 +40,22 @@ import jax.numpy as jnp
 from nats_jax import checks, loop, motion, schema
 from nats_jax.policies import build
 from nats_jax.sensing import History, Sensor
-from nats_jax.types import Params, Policy, Spec, View
+from nats_jax.types import Empty, Params, Policy, Spec, View
 from nats_jax.world import Grid, make_grid, sample_signal, sample_weighted
 
 
 class State(NamedTuple):
     """Per-trial carry. J agents, T measurements, Q slots per reading (the sensor's),
     M cells. `sums` are the sensor's running statistics (`BeliefModel.empty`: e.g.
-    `CellStats` (M,) each; () for a sensor that gathers its statistics from the history).
+    `CellStats` (M,) each; `EMPTY` for a sensor that gathers its statistics from the
+    history).
 
     `clip`, `rx` and `log` belong to the loop's components (`nats_jax.loop`) and are
-    `()` where the component keeps nothing: the pooled clip evidence (the llr estimate,
-    or a belief that reads it: `Policy.clip`, e.g. nats_exact), every agent's received
-    sums (decisions read them: visible "received") and the measurement log (visible
-    "history", a sensor without running sums, or `keep_history`).
+    `EMPTY` (`nats_jax.types.Empty`) where the component keeps nothing: the pooled clip
+    evidence (the llr estimate, or a belief that reads it: `Policy.clip`, e.g.
+    nats_exact), every agent's received sums (decisions read them: visible "received")
+    and the measurement log (visible "history", a sensor without running sums, or
+    `keep_history`).
     """
 
     key: jax.Array  # trial key
@@ -68,9 +69,10 @@ class State(NamedTuple):
     fail: jax.Array  # (J,) time the agent stops for good (inf: never)
     done: jax.Array  # int32 () measurements completed
     sums: Any  # the sensor's running statistics of all completed measurements (pooled)
-    clip: Any  # (M,) pooled clip evidence of one-sided readings (llr.clip_evidence), or ()
-    rx: Any  # loop.Received: what each agent has received, or ()
-    log: Any  # loop.Log: the measurement history, or ()
+    clip: jax.Array | Empty  # (M,) pooled clip evidence of one-sided readings
+    #                          (llr.clip_evidence), or EMPTY
+    rx: loop.Received | Empty  # what each agent has received, or EMPTY
+    log: loop.Log | Empty  # the measurement history, or EMPTY
     check: jax.Array  # int32 (4,) the trial's first bad decision (checks.FIELDS); 0: none
     clock: Any = 0.0  # () time the world and the running sums were last moved to
     #                   (model §16: motion and forgetting between events)
@@ -79,7 +81,7 @@ class State(NamedTuple):
     def history(self) -> History | None:
         """The measurement history (`nats_jax.sensing.History`; None where no log is
         kept)."""
-        return None if self.log == () else self.log.history
+        return None if isinstance(self.log, Empty) else self.log.history
 
 
 class Record(NamedTuple):
@@ -298,7 +300,7 @@ class Simulator:
     def _measure(self, key, s: State, agent, now, params: Params, beta=None):
         """Completes `agent`'s task at `now` in the world `beta` (None: the state's): its
         action, per slot the statistics' key (`Sensor.measure`), weights w = 1/s and
-        w y, the clip evidence (where kept, else ()), and arrival times."""
+        w y, the clip evidence (where kept, else EMPTY), and arrival times."""
         ko, kp = jax.random.split(key)
         beta = s.beta if beta is None else beta
         a = jnp.maximum(s.action[agent], 0)  # -1 (no task yet): masked by the caller
@@ -629,6 +631,41 @@ def n_steps(spec: Spec) -> int:
     return 1 + -(-spec.T // (spec.J_min or spec.J))
 
 
+class Start(Protocol):
+    """start(key, params) -> env.Point: the trial of key (2,) before its first event."""
+
+    def __call__(self, key: jax.Array, params: Params) -> Any: ...
+
+
+class Step(Protocol):
+    """step(p, params, n_rows=None) -> (p, Record): one step of the closed loop from the
+    env.Point p (the pending decisions, then the next event; sync: a round, the Record
+    (J,)-leading), reading n_rows history rows (None: T)."""
+
+    def __call__(self, p: Any, params: Params, n_rows: int | None = None) -> tuple: ...
+
+
+class Run(Protocol):
+    """run(p, params, length, start=0) -> (p, Record (length, ...)): `length` steps of
+    the closed loop from step `start` (the steps done before)."""
+
+    def __call__(self, p: Any, params: Params, length: int, start: int = 0) -> tuple: ...
+
+
+class Finish(Protocol):
+    """finish(rec, params) -> Record (T, ...): the records (n_steps[, J], ...) of a
+    trial's steps in completion order (`Simulator.finish_records`)."""
+
+    def __call__(self, rec: Record, params: Params) -> Record: ...
+
+
+class Rollout(Protocol):
+    """rollout(key, params) -> (State, Record (T, ...)): a whole trial of key (2,), its
+    final state and its records in completion order."""
+
+    def __call__(self, key: jax.Array, params: Params) -> tuple[State, Record]: ...
+
+
 class Env(NamedTuple):
     """The pure functions of one trial of a spec (nothing jitted: jit and vmap them).
 
@@ -641,12 +678,12 @@ class Env(NamedTuple):
     spec: Spec
     policy: Policy
     n_steps: int  # scan steps of a whole trial (see `n_steps`)
-    init: Callable  # (key, params) -> env.Point (the trial before its first event)
-    step: Callable  # (Point, params) -> (Point, Record of this step; (J,)-leading in sync)
-    run: Callable  # (Point, params, length: int, start=0) -> (Point, Record (length, ...))
-    finish: Callable  # (Record (n_steps, ...), params) -> Record (T, ...), completion order
-    rollout: Callable  # (key, params) -> (final State, Record (T, ...))
-    estimate: Callable  # (stats, clip, params) -> bool (M,): the support the metrics score
+    init: Start  # the trial before its first event
+    step: Step  # one step: the pending decisions, then the next event (sync: round)
+    run: Run  # `length` steps
+    finish: Finish  # the steps' records in completion order
+    rollout: Rollout  # a whole trial
+    estimate: loop.ScoreEstimate  # the support the metrics score
     sensor: Sensor  # the sensor the trial runs (the policy's)
 
 

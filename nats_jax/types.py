@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
 import jax
@@ -151,9 +150,22 @@ class View(NamedTuple):
         return self.stats.hy
 
 
+class Empty(NamedTuple):
+    """A part that is not there (`EMPTY`): a pytree with no leaves, so jit, vmap, scan
+    and `jax.tree.map` carry it as they carry `()` and it costs nothing in a program
+    (e.g. `simulate.State.log` where no log is kept). Test for it with
+    `isinstance(x, Empty)`: a jit round trip rebuilds the instance, so `x is EMPTY` may
+    be false for an absent part."""
+
+
+EMPTY = Empty()
+
+
 class Belief(Protocol):
     """belief(*stats, params) -> pytree: the policy's posterior of the sensor's
-    statistics (e.g. prec, hy (M,) each -> the SBL (mu, var, gamma), (M,) each)."""
+    statistics (e.g. prec, hy (M,) each -> the SBL (mu, var, gamma), (M,) each); a
+    belief that reads the clip evidence (`Policy.clip`) is called belief(*stats, params,
+    clip), clip (M,)."""
 
     def __call__(self, *stats_and_params) -> Any: ...
 
@@ -181,6 +193,40 @@ class BeliefVar(Protocol):
     band b enters the statistics with weight 1 / belief_var(params)[b]."""
 
     def __call__(self, params: Params) -> jax.Array: ...
+
+
+class DecideFn(Protocol):
+    """decide_fn(key, view, belief, params) -> int32 (): `policy`'s decision from the
+    belief b = belief_fn(*view.stats, params) (computed by `Policy.decide` where the
+    caller passes none)."""
+
+    def __call__(self, key: jax.Array, view: View, belief: Any, params: Params) -> jax.Array: ...
+
+
+class EstimateFn(Protocol):
+    """estimate_fn(belief, params) -> bool (M,): `policy`'s declared support from the
+    belief b = belief_fn(*stats, params)."""
+
+    def __call__(self, belief: Any, params: Params) -> jax.Array: ...
+
+
+class Predict(Protocol):
+    """predict(stats, clip, dt, params) -> (stats, clip): model §16's prediction of
+    moving targets, the statistics (and the clip evidence (M,), None where the belief
+    reads none) dt later; applied by the simulator before each update and decision."""
+
+    def __call__(self, stats: Any, clip: Any, dt: jax.Array, params: Params) -> tuple: ...
+
+
+class Sizes(Protocol):
+    """sizes(spec, stats_bytes, row_bytes) -> (key, work, bytes): one agent's decision's
+    time relative to NATS's (set by the config key `key`: the refusal names it) and the
+    bytes it holds at once beyond the A-sized scores (CAST's search tree), given the
+    bytes of the agent's statistics and of one row of row statistics (0: running sums);
+    read by the memory and time estimates of `config.validate`, before anything is
+    compiled."""
+
+    def __call__(self, spec: Spec, stats_bytes: int, row_bytes: int) -> tuple[str, float, int]: ...
 
 
 class Policy(NamedTuple):
@@ -213,28 +259,21 @@ class Policy(NamedTuple):
     #                     and its View carries the agent's clip sums (View.clip)
     static_noise_model: bool = False  # one program per noise model in a sweep (batch.plan):
     #                                   with the model traced its arrays would differ
-    predict: Callable | None = None  # model §16's prediction of moving targets:
-    #   predict(stats, clip, dt, params) -> (stats, clip), the statistics dt later,
-    #   applied by the simulator before each update and decision (None: static belief)
+    predict: Predict | None = None  # model §16's prediction of moving targets (None:
+    #                                 a static belief)
     label: str | None = None  # its name in figures (None: the policy's name)
     color: str | None = None  # its colour in figures, a matplotlib colour (None: any)
     teams: bool = False  # it reads the per-agent readings of a team (the Sensor methods by
     #                      agent, model §13); a built-in without it is refused with a team
-    sizes: Callable | None = None  # (spec, stats_bytes, row_bytes) -> (key, work, bytes):
-    #   one agent's decision's time relative to NATS's (set by the config key `key`:
-    #   the refusal names it) and the bytes it holds at once beyond
-    #   the A-sized scores (CAST's search tree), given the bytes of the agent's
-    #   statistics and of one row of row statistics (0: running sums); read by the
-    #   memory and time estimates of `config.validate`, before anything is compiled
-    #   (None: work 1, no bytes)
+    sizes: Sizes | None = None  # its decision's time and memory (None: work 1, no bytes)
 
 
 def policy(
     table: ActionTable,
-    belief_fn: Callable,
-    decide_fn: Callable,
-    estimate_fn: Callable,
-    belief_var: Callable,
+    belief_fn: Belief,
+    decide_fn: DecideFn,
+    estimate_fn: EstimateFn,
+    belief_var: BeliefVar,
     *,
     sensor=None,
     needs: str | None = None,
@@ -242,7 +281,7 @@ def policy(
     label: str | None = None,
     color: str | None = None,
     teams: bool = False,
-    sizes: Callable | None = None,
+    sizes: Sizes | None = None,
 ) -> Policy:
     """A Policy from decide_fn(key, view, b, params) and estimate_fn(b, params), which take
     the belief b = belief_fn(*stats, params); it is computed when the caller passes none.

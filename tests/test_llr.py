@@ -11,6 +11,7 @@ from scipy.stats import norm
 import nats_jax
 from nats_jax import llr, sbl, world
 from nats_jax.simulate import make
+from nats_jax.types import Empty
 
 M = 256
 PRIOR = -np.log(M - 1)  # -5.5413
@@ -121,7 +122,7 @@ def test_the_option_changes_only_what_is_scored(small_runs):
         np.testing.assert_array_equal(getattr(r0, f), getattr(r1, f), err_msg=f)
     np.testing.assert_array_equal(s0.sums.prec, s1.sums.prec)
     np.testing.assert_array_equal(s0.sums.hy, s1.sums.hy)
-    assert s0.clip == () and s1.clip.shape == (16, 64)  # kept only for the llr estimate
+    assert isinstance(s0.clip, Empty) and s1.clip.shape == (16, 64)  # kept only for llr
     assert not np.array_equal(r0.full, r1.full)
 
 

@@ -31,8 +31,7 @@ All functions are pure and un-jitted; the simulator vmaps them over agents and t
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +39,7 @@ import numpy as np
 
 from nats_jax import reward
 from nats_jax.checks import module_make
+from nats_jax.types import BeliefVar, Params, Spec
 from nats_jax.world import ActionTable, Grid
 
 BUILTIN = ("pyramid", "region")  # modules of this package (conf/sensing/ has a file each)
@@ -69,6 +69,145 @@ class History(NamedTuple):
     wy: jax.Array  # (T, Q) y/s per slot
 
 
+# ---- the contracts of the callable fields (`Sensor`, `Hints`, `BeliefModel`) --------
+# Shapes: M cells, A actions, Q slots of one reading, B bands, T history rows.
+class Measure(Protocol):
+    """measure(key, beta, a, params) -> (slot, band, valid, y), (Q,) each: the world's
+    reading of action a (int32 ()) under the signal beta (M,): slot int32 (what the
+    reading's statistics are added under, `BeliefModel.add`: the cell for one-hot
+    readings, M for an invalid slot), band int32, valid bool, y float."""
+
+    def __call__(self, key: jax.Array, beta: jax.Array, a: jax.Array, params: Params) -> tuple: ...
+
+
+class Distances(Protocol):
+    """distances(pos) -> (A,): metres from cell pos (int32 ()) to each action's standing
+    cell, every metre of travel (`Sensor.travel`); any metric the sensor likes."""
+
+    def __call__(self, pos: jax.Array) -> jax.Array: ...
+
+
+class PointActions(Protocol):
+    """point() -> (Sensor, int32 (M,)): point sensing, a sensor whose action m[c] reads
+    cell c alone at band 0."""
+
+    def __call__(self) -> tuple[Sensor, jax.Array]: ...
+
+
+class Render(Protocol):
+    """render(a) -> bool (M,): the cells action a (int32 ()) senses."""
+
+    def __call__(self, a: jax.Array) -> jax.Array: ...
+
+
+class OnTable(Protocol):
+    """on_table(table) -> Sensor: the same model over another table of one-hot views (a
+    policy's own table)."""
+
+    def __call__(self, table: ActionTable) -> Sensor: ...
+
+
+class AgentRead(Protocol):
+    """agent_read(key, beta, a, params, agent, pos) -> (cells, var, valid, y), (Q,)
+    each: `agent`'s (int32 ()) reading of action a standing at cell pos, each slot with
+    its own variance var."""
+
+    def __call__(
+        self, key: jax.Array, beta: jax.Array, a: jax.Array, params: Params,
+        agent: jax.Array, pos: jax.Array,
+    ) -> tuple: ...  # fmt: skip
+
+
+class AgentCandidates(Protocol):
+    """agent_candidates(agent, pos, params) -> (cells, var, valid), (A, Q) each: the
+    actions as `agent` reads them from cell pos (per-cell statistics)."""
+
+    def __call__(self, agent: jax.Array, pos: jax.Array, params: Params) -> tuple: ...
+
+
+class AgentPace(Protocol):
+    """agent_pace(agent, params) -> (): `agent`'s travel time per metre (model §6)."""
+
+    def __call__(self, agent: jax.Array, params: Params) -> jax.Array: ...
+
+
+class TempFloats(Protocol):
+    """temp_floats(spec) -> int: the extra per-trial temporaries, in floats (the
+    runner's memory estimate)."""
+
+    def __call__(self, spec: Spec) -> int: ...
+
+
+class EmptySums(Protocol):
+    """empty(dtype) -> sums: the running sums before any reading (`EMPTY` for a model
+    without running sums)."""
+
+    def __call__(self, dtype: Any) -> Any: ...
+
+
+class AddReading(Protocol):
+    """add(cells, w, wy) -> sums: what one reading adds to the running sums (added leaf
+    by leaf); cells int32 (Q,) its slots, w (Q,) 1/s per slot (0: invalid), wy (Q,) y/s."""
+
+    def __call__(self, cells: jax.Array, w: jax.Array, wy: jax.Array) -> Any: ...
+
+
+class Pooled(Protocol):
+    """pooled(sums, hist, n_rows, n_done=None) -> stats: the statistics of the first
+    n_done (int32 ()) readings of all agents (None: all completed; `sums` are theirs),
+    from the running sums or the history's first n_rows (int) rows."""
+
+    def __call__(self, sums: Any, hist: History, n_rows: int, n_done: Any = None) -> Any: ...
+
+
+class Gather(Protocol):
+    """gather(hist, seen, n_rows) -> stats: the statistics of the readings seen (bool
+    (T,)) among the history's first n_rows (int) rows."""
+
+    def __call__(self, hist: History, seen: jax.Array, n_rows: int) -> Any: ...
+
+
+class Posterior(Protocol):
+    """posterior(s1, s2, params) -> posterior pytree: SBL's posterior (model §3) of the
+    statistics' two fields (`CellStats` prec, hy; `RowStats` Z, u)."""
+
+    def __call__(self, s1: Any, s2: Any, params: Params) -> Any: ...
+
+
+class Mean(Protocol):
+    """mean(post) -> (M,): the posterior mean."""
+
+    def __call__(self, post: Any) -> jax.Array: ...
+
+
+class Draw(Protocol):
+    """draw(key, post, stats) -> (M,): a Thompson sample of the posterior (not
+    binarized)."""
+
+    def __call__(self, key: jax.Array, post: Any, stats: Any) -> jax.Array: ...
+
+
+class ExpectedError(Protocol):
+    """expected_error(bt, post, stats, var) -> (A,): model §4 / 11's L(a) of every
+    action under the Thompson sample bt (M,), band variances var (B,)."""
+
+    def __call__(self, bt: jax.Array, post: Any, stats: Any, var: jax.Array) -> jax.Array: ...
+
+
+class Information(Protocol):
+    """information(post, stats, var) -> (A,): IG's information of every action (model
+    §5), band variances var (B,)."""
+
+    def __call__(self, post: Any, stats: Any, var: jax.Array) -> jax.Array: ...
+
+
+class Fixed(Protocol):
+    """fixed(post, stats) -> posterior: the posterior of `stats` with the prior
+    variances Gamma of `post` held fixed (one E-step; model §15's frozen-Gamma model)."""
+
+    def __call__(self, post: Any, stats: Any) -> Any: ...
+
+
 class Hints(NamedTuple):
     """What the runner, the program cache and the tables need to know of a sensor
     (instead of its name). The defaults suit a cheap sensor with running sums."""
@@ -77,7 +216,7 @@ class Hints(NamedTuple):
     #                                 trials per device (fewer: all of them; None: any batch)
     row_buckets: bool = False  # steps read only the history rows that can be filled by
     #                            then (Simulator.segments); a trial runs as one chunk
-    temp_floats: Callable | None = None  # spec -> extra per-trial temporaries, in floats
+    temp_floats: TempFloats | None = None  # extra per-trial temporaries (None: none)
     band_scale: bool = True  # readings follow the world's band variances (model §2); False:
     #                          the cell's band_scale does not apply and tables show none
 
@@ -88,34 +227,30 @@ class BeliefModel(NamedTuple):
     `stats` names the statistics' family ("cells": CellStats, "rows": RowStats). A
     model with running sums (`running`) keeps them per agent and pooled in the loop's
     state; one without gathers its statistics from the history (which the loop then
-    keeps). var (B,) below is the band variances the belief assumes (a policy's
-    `belief_var`: the sensor's, or nats_flat's band-0 for all)."""
+    keeps). Each callable field's signature and shapes are its contract's (`Pooled`,
+    `Posterior`, ...); var (B,) in them is the band variances the belief assumes (a
+    policy's `belief_var`: the sensor's, or nats_flat's band-0 for all)."""
 
     stats: str  # "cells" | "rows": the family of statistics
     running: bool  # statistics are running sums (add, pooled) rather than history reads
-    empty: Callable  # (dtype) -> the running sums before any reading (() when none)
-    add: Callable  # (cells (Q,), w (Q,), wy (Q,)) -> what one reading adds to the sums
-    pooled: Callable  # (sums, History, n_rows, n_done=None) -> stats of the first n_done
-    #                   readings (None: all completed; `sums` are theirs)
-    gather: Callable  # (History, seen bool (T,), n_rows) -> stats of the readings seen
-    posterior: Callable  # (*stats, params) -> posterior pytree (SBL, model §3)
-    mean: Callable  # posterior -> (M,) posterior mean
-    draw: Callable  # (key, posterior, stats) -> (M,) Thompson sample (not binarized)
-    expected_error: Callable  # (beta_t, posterior, stats, var) -> (A,) L(a), model §4 / 11
-    information: Callable  # (posterior, stats, var) -> (A,) IG of each action (model §5)
-    fixed: Callable | None = None  # (posterior, stats) -> the posterior of `stats` with the
-    #                                prior variances Gamma of `posterior` held fixed (one
-    #                                E-step; model §15's frozen-Gamma model); None: none
+    empty: EmptySums  # the running sums before any reading (EMPTY when none)
+    add: AddReading  # what one reading adds to the sums
+    pooled: Pooled  # the statistics of all agents' readings
+    gather: Gather  # the statistics of the readings seen, from the history
+    posterior: Posterior  # SBL's posterior of the statistics (model §3)
+    mean: Mean  # its mean
+    draw: Draw  # its Thompson sample
+    expected_error: ExpectedError  # L(a) of every action, model §4 / 11
+    information: Information  # IG's information of every action (model §5)
+    fixed: Fixed | None = None  # the posterior with Gamma held (None: none)
 
 
 class Sensor(NamedTuple):
     """A sensing model: actions, how the world answers one, and its belief model.
 
-    `measure(key, beta, action, params)` returns the reading of one action:
-    (slot (Q,) int32, band (Q,) int32, valid (Q,) bool, y (Q,)); the slot is what the
-    reading's statistics are added under (`BeliefModel.add`: the cell for one-hot
-    readings, M for an invalid slot). A reading of band b enters the statistics with
-    weight 1 / var[b], var a policy's `belief_var(params)`.
+    Each callable field's signature and shapes are its contract's (`Measure`,
+    `Distances`, ...: the Protocol its field is annotated with). A reading of band b
+    enters the statistics with weight 1 / var[b], var a policy's `belief_var(params)`.
 
     Per agent. The loop and the policies ask every sensor by agent and position, with
     the methods below (`reading`, `candidates`, `valid_actions`, `expected_error`,
@@ -134,25 +269,20 @@ class Sensor(NamedTuple):
     grid: Grid
     table: ActionTable  # the candidate actions: cells, bands, validity, where the agent stands
     slots: int  # Q: history slots of one reading
-    measure: Callable  # see above
-    belief_var: Callable  # params -> (B,) the variances a belief assumes by default
-    distances: Callable  # pos -> (A,) metres from cell pos to each action's standing cell:
-    #                      every metre of travel (`travel`), any metric the sensor likes
+    measure: Measure  # the world's reading of an action
+    belief_var: BeliefVar  # the variances a belief assumes by default
+    distances: Distances  # metres to each action's standing cell: every metre of travel
     model: BeliefModel
     hints: Hints = Hints()
-    point: Callable | None = None  # () -> (Sensor, (M,) int32 the action that reads cell m
-    #                                alone at band 0): point sensing; None: no such actions
-    render: Callable | None = None  # (action) -> bool (M,) the cells an action senses
-    on_table: Callable | None = None  # (ActionTable) -> Sensor: the same model over another
-    #                                   table of one-hot views (a policy's own table)
-    agent_read: Callable | None = None  # (key, beta, a, params, agent, pos) -> (cells (Q,),
-    #   var (Q,), valid (Q,), y (Q,)): `agent`'s reading of action a standing at cell pos,
-    #   each slot with its own variance; None: `measure`, the belief's band variances
-    agent_candidates: Callable | None = None  # (agent, pos, params) -> (cells, var, valid)
-    #   (A, Q): the actions as `agent` reads them from cell pos (per-cell statistics);
-    #   None: the table's, the same for every agent and position
-    agent_pace: Callable | None = None  # (agent, params) -> () travel time per metre of
-    #   `agent` (model §6); None: params.inv_speed for every agent
+    point: PointActions | None = None  # point sensing (None: no single-cell actions)
+    render: Render | None = None  # the cells an action senses
+    on_table: OnTable | None = None  # the same model over another one-hot table
+    agent_read: AgentRead | None = None  # per-agent readings (None: `measure`, the
+    #                                      belief's band variances)
+    agent_candidates: AgentCandidates | None = None  # per-agent candidates (None: the
+    #                                                  table's, for every agent and cell)
+    agent_pace: AgentPace | None = None  # per-agent travel time per metre (None:
+    #                                      params.inv_speed for every agent)
 
     # ---- per agent: what the loop and the policies call (hooks or the table's) ----
     def reading(self, key, beta, a, params, agent, pos, var):
@@ -480,13 +610,32 @@ def candidate_error(bt, post, stats, cells, var, valid):
 
 __all__ = [
     "BUILTIN",
+    "AddReading",
+    "AgentCandidates",
+    "AgentPace",
+    "AgentRead",
     "BeliefModel",
     "CellStats",
+    "Distances",
+    "Draw",
+    "EmptySums",
+    "ExpectedError",
+    "Fixed",
+    "Gather",
     "Hints",
     "History",
+    "Information",
+    "Mean",
+    "Measure",
+    "OnTable",
+    "PointActions",
+    "Pooled",
+    "Posterior",
+    "Render",
     "RowStats",
     "Sensor",
     "SensorError",
+    "TempFloats",
     "candidate_error",
     "check_sensor",
     "gather_sum",

@@ -14,8 +14,6 @@ not the pyramid stencil are summed by a gather over their slots instead.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,6 +21,7 @@ from nats_jax import reward, sbl
 from nats_jax.sensing import (  # noqa: F401 - gather_sum, view_sum: their names here too
     BeliefModel,
     CellStats,
+    Distances,
     Hints,
     History,
     Sensor,
@@ -31,6 +30,7 @@ from nats_jax.sensing import (  # noqa: F401 - gather_sum, view_sum: their names
     table_distances,
     view_sum,
 )
+from nats_jax.types import BeliefVar
 from nats_jax.world import (
     N_BANDS,
     ActionTable,
@@ -161,11 +161,11 @@ def one_hot(
     grid: Grid,
     table: ActionTable,
     *,
-    world_var: Callable,
-    belief_var: Callable,
+    world_var: BeliefVar,
+    belief_var: BeliefVar,
     em_iters: int,
     one_sided: bool,
-    distances: Callable | None = None,
+    distances: Distances | None = None,
     n_bands: int = N_BANDS,
     dense: bool = False,
     hints: Hints = DEFAULT_HINTS,

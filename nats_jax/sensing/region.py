@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nats_jax.sensing import BeliefModel, Hints, History, Sensor, table_distances
+from nats_jax.types import EMPTY
 from nats_jax.world import ActionTable, Grid
 
 SIDES = (1, 2, 4, 8)  # model §11's default sensing.sides
@@ -554,8 +555,8 @@ def make(spec, grid: Grid, visibility=None) -> Sensor:
     model = BeliefModel(
         stats="rows",
         running=False,
-        empty=lambda dtype: (),
-        add=lambda cells, w, wy: (),
+        empty=lambda dtype: EMPTY,  # no running sums: the history is read
+        add=lambda cells, w, wy: EMPTY,
         pooled=pooled,
         gather=gather,
         posterior=posterior,
