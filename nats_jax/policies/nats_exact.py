@@ -167,8 +167,8 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     def belief(prec, hy, params: Params, clip=None):
         return posterior(prec, hy, params, clip)
 
-    def decide(key, view: View, params: Params, post=None):
-        lo, _ = belief(view.prec, view.hy, params, view.clip) if post is None else post
+    def decide(key, view: View, params: Params, belief=None):
+        lo, _ = posterior(view.prec, view.hy, params, view.clip) if belief is None else belief
         bt = jnp.where(jax.random.bernoulli(key, jax.nn.sigmoid(lo)), params.mu_s, 0.0)
         bt = bt.astype(lo.dtype)
         tab = error_table(
@@ -179,8 +179,8 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
         dist = lambda: sensor.travel(view.agent, view.pos, None, params)[0]  # noqa: E731
         return reward.choose_travel(L, dist, valid, params.alpha, params.radius, spec.normalize)
 
-    def estimate(prec, hy, params: Params, post=None, clip=None):
-        lo, _ = belief(prec, hy, params, clip) if post is None else post
+    def estimate(prec, hy, params: Params, belief=None, clip=None):
+        lo, _ = posterior(prec, hy, params, clip) if belief is None else belief
         return lo > 0
 
     return Policy(
