@@ -456,17 +456,7 @@ def make_env(
         obs, es = maybe_reset(key, done, obs, es, params)
         return obs, es, reward, done, info
 
-    def records_of(es: EnvState) -> Record:
-        """Records of the completed measurements, completion order (T, ...), as
-        `nats_jax.make`'s (`Simulator.finish_records` of the events' records)."""
-        return sim.finish_records(es.records, es.agents)
-
-    def draw(key, obs: Observation):
-        if sync:
-            return jax.vmap(random_action)(jax.random.split(key, J), obs.action_mask)
-        return random_action(key, obs.action_mask)
-
-    refuse, records = _refusal(spec, A, records_of)
+    refuse, records = _refusal(sim, A)
     return SearchEnv(
         spec=spec,
         sim=sim,
@@ -484,7 +474,7 @@ def make_env(
         image=jax.vmap(image) if sync else image,
         observe=c.observe,
         num_actions=A,
-        random_action=draw,
+        random_action=_random_actions(sync, J),
     )
 
 
@@ -544,20 +534,34 @@ def _auto_reset(reset: Reset):
     return maybe_reset
 
 
-def _refusal(spec: Spec, A: int, records_of: Records):
+def _refusal(sim: Simulator, A: int) -> tuple[Refuse, Records]:
     """(refuse, records): `refuse(state)` raises ActionError (one line) for a flagged
-    trial of any batch shape; `records(state)` refuses first where the state is
-    concrete (inside jit it cannot: call `refuse` on the result)."""
+    trial of any batch shape; `records(state)`, the records of the completed
+    measurements in completion order (T, ...) as `nats_jax.make`'s
+    (`Simulator.finish_records` of the events' records), refuses first where the state
+    is concrete (inside jit it cannot: call `refuse` on the result)."""
 
     def refuse(es: EnvState):
-        checks.refuse(spec, np.asarray(es.loop.check), actions=A, who="step was given")
+        checks.refuse(sim.spec, np.asarray(es.loop.check), actions=A, who="step was given")
 
     def records(es: EnvState) -> Record:
         if not isinstance(es.loop.check, jax.core.Tracer):
             refuse(es)
-        return records_of(es)
+        return sim.finish_records(es.records, es.agents)
 
     return refuse, records
+
+
+def _random_actions(sync: bool, J: int) -> RandomAction:
+    """`SearchEnv.random_action`: `random_action` of the observation's action mask (sync:
+    one per agent, from J keys split off `key`)."""
+
+    def draw(key, obs: Observation):
+        if sync:
+            return jax.vmap(random_action)(jax.random.split(key, J), obs.action_mask)
+        return random_action(key, obs.action_mask)
+
+    return draw
 
 
 def _action(action, shape: tuple) -> jax.Array:
