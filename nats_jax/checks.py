@@ -191,7 +191,7 @@ def action_check(policy, spec, a, view, params, belief):
     `verdict`'s (RANGE: outside the table; INVALID: not valid for the agent where it
     stands, `Sensor.valid_actions`), or BELIEF (`belief` given and not finite), or
     READING (the view's statistics not finite); OK always when spec.check_actions is
-    false. The event loop's step (`nats_jax.env.core`) calls it for every action it
+    false. The event loop's step (`nats_jax.simulate.core`) calls it for every action it
     applies, whoever chose it."""
     if not spec.check_actions:
         return jnp.int32(OK)

@@ -637,14 +637,14 @@ def n_steps(spec: Spec) -> int:
 
 
 class Start(Protocol):
-    """start(key, params) -> env.Point: the trial of key (2,) before its first event."""
+    """start(key, params) -> Point: the trial of key (2,) before its first event."""
 
     def __call__(self, key: jax.Array, params: Params) -> Any: ...
 
 
 class Step(Protocol):
     """step(p, params, n_rows=None) -> (p, Record): one step of the closed loop from the
-    env.Point p (the pending decisions, then the next event; sync: a round, the Record
+    Point p (the pending decisions, then the next event; sync: a round, the Record
     (J,)-leading), reading n_rows history rows (None: T)."""
 
     def __call__(self, p: Any, params: Params, n_rows: int | None = None) -> tuple: ...
@@ -669,6 +669,222 @@ class Rollout(Protocol):
     final state and its records in completion order."""
 
     def __call__(self, key: jax.Array, params: Params) -> tuple[State, Record]: ...
+
+
+class Observation(NamedTuple):
+    """The deciding agent's view (model §14), from the data visible to it (model §6).
+
+    `stats`, `clip`, `key` and `belief` are what its policy decides from
+    (`SearchEnv.policy_action`); a learner reads the arrays above them (or the
+    `image`). `observation(spec, sensor)` builds it from a `View`, as a deployed policy
+    sees it."""
+
+    agent: jax.Array  # int32 () the deciding agent
+    pos: jax.Array  # int32 () the cell it stands on
+    count: jax.Array  # int32 () decisions it made before this one
+    t: jax.Array  # int32 () measurements completed (all agents)
+    mean: jax.Array  # (M,) SBL posterior mean of its visible data (model §3)
+    var: jax.Array  # (M,) SBL posterior variance (the diagonal, for a dense posterior)
+    action_mask: jax.Array  # bool (A,) the actions it may take where it stands
+    #                         (`Sensor.valid_actions`; an action outside it is invalid)
+    stats: Any  # the sensor's raw statistics of its visible readings (View.stats)
+    clip: Any  # (M,) clip evidence of its readings, for a belief that reads it; else None
+    key: jax.Array  # (2,) its decision key (the trial's: policy_action uses it)
+    belief: Any  # the policy's posterior of the pooled data where the agent sees all
+    #              data (the one the closed loop hands the policy); else None
+
+
+class Point(NamedTuple):
+    """A trial paused where its agents decide (the closed loop's carry, and the
+    environment's): the loop's state, the decisions pending and the pooled data they
+    may read."""
+
+    loop: State  # the event loop's state (nats_jax.simulate.State)
+    turn: Turn  # the decisions pending: the agents `turn.go` decide (none: all false)
+    pooled: Any  # the pooled data's (stats, belief, clip) at the turn (agents that see all)
+
+    @property
+    def check(self):
+        """int32 (4,) the trial's first bad decision (`State.check`)."""
+        return self.loop.check
+
+    @property
+    def history(self):
+        """The measurement history (`State.history`)."""
+        return self.loop.history
+
+
+class Observe(Protocol):
+    """observe(p, params, n_rows=T) -> Observation: the view of the deciding agent(s) of
+    the paused trial p (a Point or an EnvState), read on n_rows history rows."""
+
+    def __call__(self, p: Point, params: Params, n_rows: int = ...) -> Observation: ...
+
+
+class PolicyAction(Protocol):
+    """policy_action(obs, params) -> int32 () (sync: (J,)): the spec's policy's
+    decision(s) from `obs`, with its trial's keys."""
+
+    def __call__(self, obs: Observation, params: Params) -> jax.Array: ...
+
+
+class Transition(Protocol):
+    """transition(p, action, params, n_rows=T) -> (Point, Record, dur (J,)): the pending
+    decisions' actions applied (their verdict, commit) and the next event (sync: round)
+    run; dur the applied tasks' durations (0 for agents not deciding)."""
+
+    def __call__(
+        self, p: Point, action: jax.Array, params: Params, n_rows: int = ...
+    ) -> tuple[Point, Record, jax.Array]: ...
+
+
+class Repool(Protocol):
+    """repool(p, params, n_rows) -> Point: p with its pooled data read on n_rows history
+    rows (`Hints.row_buckets`)."""
+
+    def __call__(self, p: Point, params: Params, n_rows: int) -> Point: ...
+
+
+class Core(NamedTuple):
+    """The environment's step as the closed loop and `make_env` share it (`core`)."""
+
+    start: Start  # the trial before its first event
+    observe: Observe  # the view of the deciding agent(s)
+    policy_action: PolicyAction  # the policy's action(s)
+    transition: Transition  # the actions applied, the next event run
+    no_action: jax.Array  # the action of a step where nobody decides (int32 () or (J,))
+    repool: Repool  # the pooled data on another number of history rows
+
+
+def core(sim: Simulator) -> Core:
+    """The one step of the event loop, for the closed loop (`nats_jax.simulate.make`:
+    `policy_action(observe(p))` then `transition`) and the environment (`make_env`).
+
+    `transition(p, action, params)` applies the pending decisions' actions (async: one
+    int32 (), the deciding agent's; sync: (J,), one per agent, entries of agents not
+    deciding ignored) with their verdict (`checks.action_check`), commits them and runs the
+    next event (sync: round), which sets the next pending decisions. Returns the Point,
+    the event's Record and the applied tasks' durations (J,) (0 for agents not
+    deciding). In sync mode observations carry a leading (J,) axis (every agent's view;
+    those of agents not deciding are not used) and `policy_action` decides for each."""
+    spec = sim.spec
+    J, T = spec.J, spec.T
+    sync = spec.mode == "sync"
+    agents = jnp.arange(J)
+    build = observation(spec, sim.sensor)
+    # The observation's posterior is the pooled belief the loop has computed where the
+    # agent sees the pooled data and the policy's belief is the sensor's posterior.
+    reuse = sim.visible == "pooled" and sim.belief_is_posterior
+
+    def observe_one(p: Point, j, params: Params, n_rows: int) -> Observation:
+        s, j = p.loop, jnp.asarray(j, jnp.int32)
+        view, belief = sim.view(s, j, p.turn.now, p.pooled, n_rows)
+        post = belief if reuse else sim.model.posterior(*view.stats, params)
+        return build(view, post, params, s.done, key=p.turn.key[j], belief=belief)
+
+    def deciding(f, turn: Turn):
+        """f(agent) for the deciding agent (async) or every agent (sync), (J,)-leading."""
+        if sync:
+            return jax.vmap(f)(agents)
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (J,) + x.shape), f(turn.agent))
+
+    def start(key, params: Params) -> Point:
+        return _first_point(sim, sim.init(key, params), params)
+
+    def observe(p: Point, params: Params, n_rows: int = T):
+        if sync:
+            return jax.vmap(lambda j: observe_one(p, j, params, n_rows))(agents)
+        return observe_one(p, p.turn.agent, params, n_rows)
+
+    def policy_one(obs: Observation, params: Params):
+        # Fenced (optimization_barrier): XLA fuses nothing across, so the decision
+        # compiles to the same float32 bits in whatever program it runs (the closed
+        # loop's scan, a learner's loop over `step_env`): unfenced, the fusion of its
+        # inputs changes the last bits of a dense posterior, and NATS's argmax can flip.
+        # Only what the policy reads passes the fence: the observation's posterior mean
+        # and variance (a learner's) stay dead code in the closed loop.
+        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count, clip=obs.clip)
+        view, key, belief, params = jax.lax.optimization_barrier(
+            (view, obs.key, obs.belief, params)
+        )
+        a, _ = sim.choose(key, view, belief, params)
+        return jax.lax.optimization_barrier(a)
+
+    def policy_action(obs: Observation, params: Params):
+        """The decision(s) the spec's policy takes from `obs` (with its trial's keys)."""
+        if sync:
+            return jax.vmap(lambda o: policy_one(o, params))(obs)
+        return policy_one(obs, params)
+
+    def transition(p: Point, action, params: Params, n_rows: int = T):
+        s, turn = p.loop, p.turn
+        a = jnp.broadcast_to(jnp.asarray(action, jnp.int32), (J,))
+
+        def task(j):
+            view, belief = sim.view(s, j, turn.now, p.pooled, n_rows)
+            dist, dur = sim.task(turn.key[j], s, j, a[j], params)
+            return dist, dur, checks.action_check(sim.policy, spec, a[j], view, params, belief)
+
+        dist, dur, bad = deciding(task, turn)
+        s = sim.commit(s, turn, a, dist, dur, bad)
+        s, rec, turn_next, pooled = sim.advance(s, params, n_rows)
+        return Point(s, turn_next, pooled), rec, jnp.where(turn.go, dur, 0.0)
+
+    def repool(p: Point, params: Params, n_rows: int) -> Point:
+        """The pooled data of `p` read on n_rows history rows (`Hints.row_buckets`: a
+        new run of steps that read more rows carries them in the shape it uses)."""
+        s = p.loop
+        stats = sim._pooled(s, s.sums, n_rows)
+        return p._replace(pooled=(stats, sim.belief(stats, params, s.clip), s.clip))
+
+    no_action = jnp.zeros(J, jnp.int32) if sync else jnp.int32(0)
+    return Core(start, observe, policy_action, transition, no_action, repool)
+
+
+def observation(spec: Spec, sensor):
+    """f(view, post, params, t, key=None, belief=None) -> Observation: the observation
+    of a deciding agent from its `View`, `post` the sensor's posterior of its data
+    (`sensor.model.posterior(*view.stats, params)`, what a policy's belief is handed for
+    the SBL policies), t the measurements completed (a policy deciding from a View does
+    not know it: pass an estimate), key and belief as the environment's. The
+    environment builds its observations with it, so a policy that decides from a View
+    (`nats_jax.types.Policy`, in `nats-sim`) reads what a learner read in training;
+    `make_image(spec, sensor)` turns it into the image."""
+    model = sensor.model
+
+    def build(view: View, post, params: Params, t, key=None, belief=None) -> Observation:
+        var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
+        return Observation(
+            agent=jnp.asarray(view.agent, jnp.int32),
+            pos=jnp.asarray(view.pos, jnp.int32),
+            count=jnp.asarray(view.count, jnp.int32),
+            t=jnp.asarray(t, jnp.int32),
+            mean=model.mean(post),
+            var=var,
+            action_mask=sensor.valid_actions(view.agent, view.pos, params),
+            stats=view.stats,
+            clip=view.clip,
+            key=key,
+            belief=belief,
+        )
+
+    return build
+
+
+def _first_point(sim: Simulator, s: State, params: Params) -> Point:
+    """The Point of a trial's initial State before its first event: nobody decides."""
+    J = sim.spec.J
+    _, _, turn0, pooled0 = jax.eval_shape(lambda: sim.advance(s, params))
+    zeros = lambda x: jnp.zeros(x.shape, x.dtype)  # noqa: E731
+    none = Turn(
+        agent=jnp.int32(0),
+        now=jnp.zeros((), jnp.result_type(float)),
+        key=jnp.zeros(turn0.key.shape, turn0.key.dtype),
+        go=jnp.zeros(J, bool),
+        at=jnp.zeros(J, bool),
+        keep=jnp.ones(J, bool),
+    )
+    return Point(s, none, jax.tree.map(zeros, pooled0))
 
 
 class Env(NamedTuple):
@@ -711,8 +927,6 @@ def make(
     policy: a Policy to run instead of `spec.policy`'s (built on `grid`, `visibility`).
     Records come out in completion order, leading axis T (see `Record`).
     """
-    from nats_jax.env import core  # the environment's step (env imports this module)
-
     if visible is None:
         visible = (
             visible_source(spec, params)

@@ -101,7 +101,7 @@ def test_band_scales_are_the_sensor_s_hint():
 # ---- named contracts of the callable fields ------------------------------------------
 CONTRACTED = (
     sensing.Sensor, sensing.BeliefModel, sensing.Hints, Policy, loop.Clip, loop.Keep,
-    loop.Seen, loop.Scoring, loop.World, simulate.Env, env.Core, env.SearchEnv,
+    loop.Seen, loop.Scoring, loop.World, simulate.Env, simulate.Core, env.SearchEnv,
 )  # fmt: skip
 SMALL = Spec(n1=4, n2=4, J=2, T=6)
 
@@ -137,7 +137,7 @@ def _instances():
     params = config.make_params()
     out += [(simulate.Env, simulate.make(SMALL, params))]
     out += [
-        (env.Core, env.core(simulate.Simulator(SMALL))),
+        (simulate.Core, simulate.core(simulate.Simulator(SMALL))),
         (env.SearchEnv, env.make_env(SMALL, params)),
     ]
     return out
