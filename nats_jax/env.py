@@ -253,10 +253,10 @@ def make_env(
         another's branch)."""
 
         def cond(e):
-            return ~jnp.any(e.turn.go) & (e.event < n)
+            return ~e.over & ~jnp.any(e.turn.go) & (e.event < n)
 
         es = jax.lax.while_loop(cond, lambda e: transition(e, c.no_action, params)[0], es)
-        return es._replace(over=es.event >= n)
+        return es._replace(over=es.over | (es.event >= n))
 
     def reset_env(key, params: Params):
         es = to_decision(_first_state(sim, c.start(key, params), params), params)
@@ -275,14 +275,16 @@ def make_env(
         check = jnp.where(s.check[0] == checks.OK, check, s.check)  # the first flag kept
         check = checks.merge(check, what, go, s.done, agents, a)
         es = es._replace(loop=s._replace(check=check))
+        before = es.mistakes
         nxt, dur = transition(es, a, params)
-        nxt = to_decision(nxt, params)
-        stay = invalid | es.over  # no task is taken, no event runs
-        gain = jnp.where(stay, 0, es.mistakes - nxt.mistakes)  # mistakes before - after
+        # A trial that is over, or whose action is invalid, takes no task and runs no
+        # event: its state is kept (selected before the events that follow, so the
+        # select fuses with the transition's writes), and the episode ends.
+        stay = invalid | es.over
         es = jax.tree.map(lambda u, v: jnp.where(stay, u, v), es, nxt)
-        es = es._replace(over=es.over | invalid)
+        es = to_decision(es._replace(over=es.over | invalid), params)
         dur = jnp.where(stay, 0.0, dur)
-        reward = gain.astype(dur.dtype) - cost * jnp.sum(dur)
+        reward = (before - es.mistakes).astype(dur.dtype) - cost * jnp.sum(dur)
         # the time of the next decision; at the end, of the last completion (finite)
         now = jnp.where(es.over, es.loop.clock, es.turn.now).astype(dur.dtype)
         info = {
