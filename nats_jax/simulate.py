@@ -715,10 +715,14 @@ class Point(NamedTuple):
 
 
 class Observe(Protocol):
-    """observe(p, params, n_rows=T) -> Observation: the view of the deciding agent(s) of
-    the paused trial p (a Point or an EnvState), read on n_rows history rows."""
+    """observe(p, params, n_rows=T, posterior=True) -> Observation: the view of the
+    deciding agent(s) of the paused trial p (a Point or an EnvState), read on n_rows
+    history rows; posterior=False leaves its mean and var None (the closed loop's
+    decision, which reads only the view, key and belief)."""
 
-    def __call__(self, p: Point, params: Params, n_rows: int = ...) -> Observation: ...
+    def __call__(
+        self, p: Point, params: Params, n_rows: int = ..., posterior: bool = ...
+    ) -> Observation: ...
 
 
 class PolicyAction(Protocol):
@@ -776,10 +780,12 @@ def core(sim: Simulator) -> Core:
     # agent sees the pooled data and the policy's belief is the sensor's posterior.
     reuse = sim.visible == "pooled" and sim.belief_is_posterior
 
-    def observe_one(p: Point, j, params: Params, n_rows: int) -> Observation:
+    def observe_one(p: Point, j, params: Params, n_rows: int, posterior: bool):
         s, j = p.loop, jnp.asarray(j, jnp.int32)
         view, belief = sim.view(s, j, p.turn.now, p.pooled, n_rows)
-        post = belief if reuse else sim.model.posterior(*view.stats, params)
+        post = None
+        if posterior:
+            post = belief if reuse else sim.model.posterior(*view.stats, params)
         return build(view, post, params, s.done, key=p.turn.key[j], belief=belief)
 
     def deciding(f, turn: Turn):
@@ -791,10 +797,10 @@ def core(sim: Simulator) -> Core:
     def start(key, params: Params) -> Point:
         return _first_point(sim, sim.init(key, params), params)
 
-    def observe(p: Point, params: Params, n_rows: int = T):
+    def observe(p: Point, params: Params, n_rows: int = T, posterior: bool = True):
         if sync:
-            return jax.vmap(lambda j: observe_one(p, j, params, n_rows))(agents)
-        return observe_one(p, p.turn.agent, params, n_rows)
+            return jax.vmap(lambda j: observe_one(p, j, params, n_rows, posterior))(agents)
+        return observe_one(p, p.turn.agent, params, n_rows, posterior)
 
     def policy_one(obs: Observation, params: Params):
         # Fenced (optimization_barrier): XLA fuses nothing across, so the decision
@@ -853,13 +859,16 @@ def observation(spec: Spec, sensor):
     model = sensor.model
 
     def build(view: View, post, params: Params, t, key=None, belief=None) -> Observation:
-        var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
+        if post is None:  # the closed loop's decision: no posterior of its own
+            var = None
+        else:
+            var = post[1] if post[1].ndim == 1 else jnp.diagonal(post[1])
         return Observation(
             agent=jnp.asarray(view.agent, jnp.int32),
             pos=jnp.asarray(view.pos, jnp.int32),
             count=jnp.asarray(view.count, jnp.int32),
             t=jnp.asarray(t, jnp.int32),
-            mean=model.mean(post),
+            mean=None if post is None else model.mean(post),
             var=var,
             action_mask=sensor.valid_actions(view.agent, view.pos, params),
             stats=view.stats,
@@ -962,7 +971,8 @@ def make(
         return p._replace(loop=p.loop._replace(check=check))
 
     def decide(p, params: Params, n_rows):
-        return env.policy_action(env.observe(p, params, n_rows), params)
+        # the decision's inputs only: the observation's posterior is a learner's
+        return env.policy_action(env.observe(p, params, n_rows, posterior=False), params)
 
     def step(p, params: Params, n_rows: int | None = None):
         own(p, params)

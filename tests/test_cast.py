@@ -253,7 +253,30 @@ def test_the_pareto_front_against_a_brute_force_search():
         dur = rng.integers(0, 5 if i % 2 else 40, A).astype(np.float32) / 2
         cand = rng.random(A) < 0.8
         got = np.asarray(front(jnp.asarray(L), jnp.asarray(dur), jnp.asarray(cand)))
-        np.testing.assert_array_equal(got, _brute_front(L, dur, cand), err_msg=f"case {i}")
+        want = _brute_front(L, dur, cand)
+        np.testing.assert_array_equal(got, want, err_msg=f"case {i}")
+        # a given order (a `duration_order` row): any order of non-decreasing duration,
+        # ties in random order, gives the same front without the sort
+        order = np.lexsort((rng.random(A), dur)).astype(np.int32)
+        got = np.asarray(front(*map(jnp.asarray, (L, dur, cand, order))))
+        np.testing.assert_array_equal(got, want, err_msg=f"case {i}, ordered")
+
+
+def test_duration_order_sorts_each_cells_actions_by_travel_time():
+    """cast.duration_order on the pyramid (8 x 8, 256 actions): each row is a permutation
+    of the actions with non-decreasing task duration (`Sensor.travel`) from that cell, at
+    several paces (none included)."""
+    spec = Spec(n1=8, n2=8, J=2, T=8, policy="cast")
+    sensor = pyramid.make(spec, make_grid(8, 8))
+    orders = np.asarray(cast.duration_order(sensor, spec.M))
+    A = sensor.table.pos.size
+    assert orders.shape == (spec.M, A)
+    for inv_speed in (0.0, 0.5, 3.0):
+        params = make_params(speed=1 / inv_speed if inv_speed else None)
+        for pos in range(spec.M):
+            _, dur = sensor.travel(jnp.int32(0), jnp.int32(pos), None, params)
+            d = np.asarray(dur)[orders[pos]]
+            assert sorted(orders[pos]) == list(range(A)) and (np.diff(d) >= 0).all(), pos
 
 
 def _brute_set(L, dur, score, cand, K):

@@ -8,7 +8,7 @@ import pytest
 
 from nats_jax import config, sbl
 from nats_jax.sensing import region
-from nats_jax.simulate import make, trial_keys
+from nats_jax.simulate import Simulator, make, n_steps, trial_keys
 from nats_jax.world import make_grid
 
 
@@ -425,8 +425,14 @@ def test_one_posterior_per_event_where_the_agent_sees_all(monkeypatch):
         env = make(run.spec, run.params, visible=visible)
         jax.eval_shape(env.rollout, trial_keys(0, 1)[0], run.params)
         counts[visible] = len(calls)
-    # one trace of the step per run of steps with the same row count (row buckets)
-    assert counts["history"] == 2 * counts["pooled"] > 0, counts
+    # One trace of the step per run of steps with the same row count (row buckets). In
+    # each, pooled: the event's posterior, which the decision reuses; history: that one
+    # and the deciding agent's own. Beside them, in both: one per new row count (the
+    # pooled data carried onto it, Core.repool) and two shape-only traces of the first
+    # event (the first Point's shapes, make's state check).
+    segs = len(Simulator(run.spec, visible="pooled").segments(0, n_steps(run.spec)))
+    assert segs > 1 and counts["history"] - counts["pooled"] == segs, counts
+    assert counts["pooled"] == segs + (segs - 1) + 2, counts
 
 
 def test_region_32x32_runs_end_to_end():

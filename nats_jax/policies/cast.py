@@ -46,6 +46,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import mctx
+import numpy as np
 
 from nats_jax import reward, sbl
 from nats_jax.policies import nats
@@ -91,19 +92,39 @@ def sizes(spec: Spec, stats_bytes: int, row_bytes: int, K: int):
     return "cast.simulations", WORK_PER_SIMULATION * spec.cast_simulations, 2 * nodes * per_node
 
 
-def pareto_front(L, dur, cand):
+def pareto_front(L, dur, cand, order=None):
     """bool (A,): the candidates that no other candidate beats on both counts, a lower
-    expected error L and a shorter task duration (model §15). O(A log A): sorted by
-    duration, an action is on the front when its L is at most the least L of the
-    candidates strictly shorter than it (ties in duration do not dominate)."""
+    expected error L and a shorter task duration (model §15). Sorted by duration, an
+    action is on the front when its L is at most the least L of the candidates strictly
+    shorter than it (ties in duration do not dominate). order: int (A,) the actions in
+    non-decreasing duration (a row of `duration_order`, which saves the sort: XLA CPU
+    sorts 1,024 floats in 120-240 us, 5-50 times a top-K); None: sorted here."""
     big = jnp.asarray(jnp.inf, L.dtype)
-    Lc, dc = jnp.where(cand, L, big), jnp.where(cand, dur, big)
-    order = jnp.argsort(dc, stable=True)
-    ds, Ls = dc[order], Lc[order]
+    Lc = jnp.where(cand, L, big)  # a non-candidate dominates nothing
+    order = jnp.argsort(dur, stable=True) if order is None else order
+    ds, Ls = dur[order], Lc[order]
     before = jnp.concatenate([big[None], jax.lax.cummin(Ls)[:-1]])  # least L of those before
-    first = jnp.searchsorted(ds, ds, side="left")  # the first of each duration's ties
+    n = ds.shape[0]
+    new = jnp.concatenate([jnp.ones(1, bool), ds[1:] != ds[:-1]])
+    first = jax.lax.cummax(jnp.where(new, jnp.arange(n), 0))  # the first of each tie
     on = Ls <= before[first]
     return jnp.zeros_like(cand).at[order].set(on) & cand
+
+
+ORDER_MAX = 1 << 20  # entries of the largest `duration_order` table kept (4 MiB)
+
+
+def duration_order(sensor: Sensor, M: int):
+    """int32 (M, A): for each cell an agent can stand on, the actions by non-decreasing
+    metres (`Sensor.distances`, stable), hence by task duration, which is affine in the
+    metres with a non-negative time per metre (`Sensor.travel`) for every agent and
+    params; None where M x A > ORDER_MAX (the front then sorts per node)."""
+    A = int(sensor.table.pos.size)
+    if M * A > ORDER_MAX:
+        return None
+    with jax.ensure_compile_time_eval():
+        d = np.asarray(jax.vmap(sensor.distances)(jnp.arange(M, dtype=jnp.int32)))
+    return jnp.asarray(np.argsort(d, axis=1, kind="stable").astype(np.int32))
 
 
 def prior_score(L, dist, dur, cand, alpha, lam):
@@ -120,7 +141,7 @@ def prior_score(L, dist, dur, cand, alpha, lam):
     return n(L) + alpha * n(dist) + lam * n(dur)
 
 
-def branch_set(L, dur, score, cand, K: int):
+def branch_set(L, dur, score, cand, K: int, order=None):
     """int (K,): a node's branches (model §15): the Pareto front of (L, dur) over the
     candidates, best score first; then, until K, the rest in turn by rank of L and by rank
     of score (the r-th best by L, then the r-th best by score, r = 0, 1, ...; an action
@@ -129,7 +150,7 @@ def branch_set(L, dur, score, cand, K: int):
     front's); the rest are top-K selections: K of each order suffice, since the first r
     pairs hold at least r + 1 distinct actions."""
     low = jnp.asarray(-jnp.inf, L.dtype)
-    front = pareto_front(L, dur, cand)
+    front = pareto_front(L, dur, cand, order)
     _, f = jax.lax.top_k(jnp.where(front, -score, low), K)  # the front, best score first
     _, by_l = jax.lax.top_k(jnp.where(cand, -L, low), K)
     _, by_s = jax.lax.top_k(jnp.where(cand, -score, low), K)
@@ -161,6 +182,7 @@ def model(spec: Spec, sensor: Sensor) -> Model:
     depth = spec.cast_depth
     K = min(spec.cast_branches, sensor.table.pos.size)
     pareto = spec.cast_branching == "pareto"
+    orders = duration_order(sensor, spec.M) if pareto else None
     prior_cost = spec.cast_prior_cost
     at = jnp.asarray(sensor.table.pos)
 
@@ -176,7 +198,8 @@ def model(spec: Spec, sensor: Sensor) -> Model:
         dist, dur = sensor.travel(agent, pos, None, params)  # the jitter's mean, 0
         cand = reward.candidates(dist, valid, params.radius)
         s = prior_score(L, dist, dur, cand, params.alpha, params.cost if prior_cost else 0.0)
-        acts = branch_set(L, dur, s, cand, K) if pareto else jax.lax.top_k(-s, K)[1]
+        order = None if orders is None else orders[pos]
+        acts = branch_set(L, dur, s, cand, K, order) if pareto else jax.lax.top_k(-s, K)[1]
         acts = acts.astype(jnp.int32)
         ok = cand[acts]
         return acts, jnp.where(ok, -s[acts], jnp.finfo(L.dtype).min), ok
