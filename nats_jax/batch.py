@@ -71,8 +71,12 @@ def plan(configs: list[dict]) -> list[Group]:
         spec = run.spec
         pad = spec.mode == "async"
         noise = spec.one_sided if _static_noise_model(spec) else None
+        joins = _joins(spec)
         key = (
-            dataclasses.replace(spec, J=0 if pad else spec.J, one_sided=noise, estimate=None),
+            dataclasses.replace(
+                spec, J=0 if pad else spec.J, one_sided=noise, estimate=None,
+                policy="" if joins else spec.policy,
+            ),  # fmt: skip
             run.trials,
             run.precision,
             run.memory_mb,
@@ -86,6 +90,7 @@ def plan(configs: list[dict]) -> list[Group]:
                 J=max(s.J for _, s in members),
                 one_sided=_same(s.one_sided for _, s in members),
                 estimate=_same(s.estimate for _, s in members),
+                policy=_policies(s.policy for _, s in members),
             ),
             trials,
             precision,
@@ -110,6 +115,30 @@ def _static_noise_model(spec: Spec) -> bool:
     return bool(declared(spec).static_noise_model)
 
 
+def _joins(spec: Spec) -> bool:
+    """The cell's policy can share a program with other policies (`policies.joinable`)."""
+    from nats_jax.policies import joinable
+
+    return joinable(spec)
+
+
+def _policies(names):
+    """The members' policy, or the sorted tuple of their policies where they differ: one
+    program for all (`policies.switch`), each cell's Params.policy its index (`params`)."""
+    names = sorted(set(names))
+    return names[0] if len(names) == 1 else tuple(names)
+
+
+def params(group: Group, run):
+    """`run.params` for `group`'s program: Params.policy the index of the cell's policy
+    where the group runs several (Spec.policy a tuple)."""
+    import jax.numpy as jnp
+
+    if not isinstance(group.spec.policy, tuple):
+        return run.params
+    return run.params._replace(policy=jnp.int32(group.spec.policy.index(run.spec.policy)))
+
+
 def _same(values):
     """The members' common value, or None where they differ: the noise model and the
     estimate are then traced, each cell's `Params.one_sided` / `Params.llr` (one program
@@ -126,7 +155,7 @@ def compile_group(group: Group, configs: list[dict]) -> float:
 
     runs = [build(cfg) for cfg in configs]
     return compile_cells(
-        group.spec, [r.params for r in runs], group.trials, group.memory_mb,
+        group.spec, [params(group, r) for r in runs], group.trials, group.memory_mb,
         [r.seed for r in runs],
     )  # fmt: skip
 
@@ -143,12 +172,12 @@ def run_group(
 
     jax.config.update("jax_enable_x64", group.precision == "float64")
     runs = [build(cfg) for cfg in configs]  # dtypes follow x64
-    params = [r.params for r in runs]
+    cells = [params(group, r) for r in runs]
     bar = progress_bar(all(cfg.get("progress", True) for cfg in configs), desc, "chunk")
     t0 = time.perf_counter()
     results = run_cells(
         group.spec,
-        params,
+        cells,
         [r.seed for r in runs],
         group.trials,
         progress=bar,

@@ -406,9 +406,12 @@ def study(args: list[str], t0: float) -> dict:
     }
     out["other"] = wall - sum(out.values())
     cells = int(st["cells"])
+    from nats_jax import programs
+
     out.update(
         wall=wall,
         cells=cells,
+        programs=len(programs._PROGRAMS),  # compiled (init, run) pairs: one per group shape
         compile_threads=st["compile_threads"],
         ms_per_cell_outside=1e3 * (wall - st["compile"] - st["run"] - out["start-up"]) / cells,
         # the launcher thread's CPU in composition, check and writing, per cell: the
@@ -419,7 +422,7 @@ def study(args: list[str], t0: float) -> dict:
 
 
 def _study_lines(r: dict) -> list[str]:
-    lines = [f"{r['cells']} cells, {r['wall']:.1f} s wall:"]
+    lines = [f"{r['cells']} cells, {r['programs']} programs, {r['wall']:.1f} s wall:"]
     for stage, what in STUDY_STAGES.items():
         lines.append(f"  {stage:>11}: {r[stage]:7.2f} s  {what}")
     if r["compile_threads"]:

@@ -1085,6 +1085,7 @@ def make_params(*, n_agents=None, **kwargs) -> Params:
         v = kwargs[name] if name in kwargs else _arg_default(dotted, p)
         fields[p.field] = _as_array(p.to(v) if p.to else v, p.dtype, f)
     fields["n_agents"] = jnp.asarray(2**30 if n_agents is None else n_agents, jnp.int32)
+    fields["policy"] = jnp.asarray(0, jnp.int32)  # set by a sweep's batching (batch.plan)
     return Params(**fields)
 
 

@@ -46,9 +46,12 @@ _PROGRAMS: dict = {}  # _cache_key -> Program
 # radius: NATS's travel branch in every decision) batch them too (`travel=True`): the
 # branch is then a select of two computed sides whose travel side every cell takes, so it
 # costs nothing (runner._plans); a batched risk weight is a select of both sides too.
+# Params.policy, the branch of a program for several policies (Spec.policy a tuple,
+# batch.plan), is never batched: one branch runs, and its cells run apart (run_cells).
 SHARED = ("alpha", "radius", "risk")
-CELL_AXES = Params(**{f: None if f in SHARED else 0 for f in Params._fields})
-CELL_AXES_TRAVEL = Params(**{f: 0 for f in Params._fields})
+UNBATCHED = ("policy",)
+CELL_AXES = Params(**{f: None if f in SHARED + UNBATCHED else 0 for f in Params._fields})
+CELL_AXES_TRAVEL = Params(**{f: None if f in UNBATCHED else 0 for f in Params._fields})
 
 
 def has_travel(p: Params) -> bool:
@@ -60,7 +63,7 @@ def stack_params(params: list[Params], travel: bool = False) -> Params:
     """Cell-batched params (leading axis = cells; SHARED fields from the first cell, all
     cells must agree on them, unless `travel`: batched too); failure lists padded to one
     length."""
-    for f in () if travel else SHARED:
+    for f in UNBATCHED if travel else SHARED + UNBATCHED:
         vals = {float(getattr(p, f)) for p in params}
         if len(vals) > 1:
             raise ValueError(f"cells batched into one program must share {f}; got {vals}")
@@ -74,9 +77,7 @@ def stack_params(params: list[Params], travel: bool = False) -> Params:
         for p in params
     ]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
-    if travel:
-        return stacked
-    return stacked._replace(**{f: getattr(params[0], f) for f in SHARED})
+    return stacked._replace(**{f: getattr(params[0], f) for f in (() if travel else SHARED) + UNBATCHED})
 
 
 def param_shapes(params: Params) -> tuple:

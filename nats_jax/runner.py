@@ -3,6 +3,7 @@ progress between chunks of events (the compiled programs come from `nats_jax.pro
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import NamedTuple
 
@@ -101,7 +102,8 @@ def _plans(spec: Spec, params: list[Params], trials: int, memory_mb: float | Non
     travel = len(values) > 1 and all(programs.has_travel(p) for p in params)
     groups: dict[tuple, list[int]] = {}
     for c, p in enumerate(params):
-        shared = () if travel else tuple(float(getattr(p, f)) for f in programs.SHARED)
+        fields = programs.UNBATCHED + (() if travel else programs.SHARED)
+        shared = tuple(float(getattr(p, f)) for f in fields)
         alone = (c,) if chunk is not None else ()  # Hints.trial_chunk: one cell at a time
         groups.setdefault((visible_source(spec, p),) + shared + alone, []).append(c)
     plans = []
@@ -243,7 +245,10 @@ def _run_cells(
             rec = jax.tree.map(np.asarray, prog.finish(rec, stacked))
             for j in range(len(idx)):  # a bad decision refuses the run (nats_jax.checks)
                 A = prog.env.policy.table.cells.shape[0]
-                checks.refuse(spec, np.asarray(state.check[j, : trials - start]), start, A)
+                checks.refuse(
+                    cell_spec(spec, params[idx[j]]), np.asarray(state.check[j, : trials - start]),
+                    start, A,
+                )  # fmt: skip
             parts.append(jax.tree.map(lambda x, n=trials - start: x[:, :n], rec))
         rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
         run_s = time.perf_counter() - t0
@@ -254,6 +259,14 @@ def _run_cells(
                 r, prog.compile_s / len(idx) if fresh else 0.0, run_s / len(idx), trials * spec.T
             )
     return results
+
+
+def cell_spec(spec: Spec, params: Params) -> Spec:
+    """The spec of one cell of a program for several policies (Spec.policy a tuple,
+    Params.policy the cell's index into it): its own policy's; otherwise `spec`."""
+    if not isinstance(spec.policy, tuple):
+        return spec
+    return dataclasses.replace(spec, policy=spec.policy[int(params.policy)])
 
 
 def run_cell(

@@ -6,6 +6,7 @@ import dataclasses
 from typing import Any, NamedTuple, Protocol
 
 import jax
+import numpy as np
 
 from nats_jax.schema import DEFAULTS as _D
 from nats_jax.world import ActionTable
@@ -53,7 +54,8 @@ class Spec:
     n2: int = _D.grid.n2
     J: int = _D.J
     T: int = _D.T
-    policy: str = _D.policy.name
+    policy: str | tuple[str, ...] = _D.policy.name  # a tuple: one program for those
+    #                                                policies, Params.policy picks (batch.plan)
     mode: str = _D.sim.mode  # "async" | "sync"
     em_iters: int = _D.sbl.em_iters
     binarize: bool = _D.sbl.binarize
@@ -119,6 +121,8 @@ class Params(NamedTuple):
     #                 leaves it to the cell (Spec.estimate None)
     cost: jax.Array  # (): CAST's cost weight lambda (model §15; 0: no cost)
     move_rate: jax.Array = 0.0  # (): model §16's steps per time unit of a walking target
+    policy: jax.Array = np.int32(0)  # int32 (): the cell's policy, an index into the
+    #        program's Spec.policy where that is a tuple (unbatched: one branch runs)
 
     @property
     def band_var(self):

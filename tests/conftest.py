@@ -66,3 +66,58 @@ def pytest_collection_modifyitems(items):
             source = ""
         if module in SUBPROCESS_MODULES or "nats_sim(" in source or "subprocess." in source:
             item.add_marker(pytest.mark.subprocess)
+
+
+_COMPILE = {"backend": 0.0, "trace": 0.0, "lower": 0.0, "n": 0}
+_EVENTS = {
+    "/jax/core/compile/backend_compile_duration": "backend",
+    "/jax/core/compile/jaxpr_trace_duration": "trace",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+}
+
+
+def _on_duration(event, secs, **_):
+    part = _EVENTS.get(event)
+    if part:
+        _COMPILE[part] += secs
+        _COMPILE["n"] += part == "backend"
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    """Each test's time in JAX's trace, lowering and XLA compile (jax.monitoring's
+    duration events; a persistent-cache hit counts no compile), kept on the test's
+    call report for the summary below (it crosses xdist's worker boundary this way;
+    fixtures' programs count to none)."""
+    before = dict(_COMPILE)
+    yield
+    spent = {k: _COMPILE[k] - before[k] for k in _COMPILE}
+    item.user_properties.append(("jax_compile", spent))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The tests that spent longest building programs (trace + lower + XLA compile), and
+    the run's total: where a faster suite is to be found (docs/development.md)."""
+    rows = {}
+    for rep in terminalreporter.stats.get("passed", []) + terminalreporter.stats.get("failed", []):
+        for name, spent in getattr(rep, "user_properties", ()):
+            if name == "jax_compile" and rep.when == "call":
+                rows[rep.nodeid] = spent
+    if not rows:
+        return
+    total = {k: sum(r[k] for r in rows.values()) for k in _COMPILE}
+    build = lambda r: r["backend"] + r["trace"] + r["lower"]  # noqa: E731
+    tr = terminalreporter
+    tr.write_sep("=", "slowest 15 program builds (trace + lower + XLA compile)")
+    for nodeid, r in sorted(rows.items(), key=lambda kv: -build(kv[1]))[:15]:
+        tr.write_line(
+            f"{build(r):7.2f}s  ({r['n']:3d} compiles, {r['backend']:6.2f}s XLA)  {nodeid}"
+        )
+    tr.write_line(
+        f"all tests: {build(total):.0f}s building programs ({total['n']} XLA compiles, "
+        f"{total['backend']:.0f}s of it in XLA, {total['trace']:.0f}s tracing, "
+        f"{total['lower']:.0f}s lowering)"
+    )

@@ -204,3 +204,33 @@ def test_unrolled_threefry_keeps_every_draw():
     assert "stablehlo.while" not in unrolled.as_text()
     for a, b in zip(unrolled.compile()(keys), rolled.compile()(keys)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_sweep_over_policies_is_one_program_with_each_policy_s_arrays():
+    """Cells that differ only in a policy whose belief is the sensor's posterior
+    and its table (`policies.joinable`) are one group (batch.plan): one compiled program for all, the
+    cell's policy an unbatched index (Params.policy, `policies.switch`), each cell's
+    arrays those of its own policy's program, bit for bit; a policy with its own belief
+    (nats_exact's clip evidence) keeps its own program and is refused by the switch."""
+    from nats_jax import batch, policies
+
+    names = ("rnd", "ig", "nats", "nats_exact", "point")
+    cfgs = [{**TINY, "policy": {"name": p}} for p in names]
+    groups = batch.plan(cfgs)
+    got = sorted((str(g.spec.policy), tuple(g.members)) for g in groups)
+    assert got == [("('ig', 'nats', 'rnd')", (0, 1, 2)), ("nats_exact", (3,)), ("point", (4,))]
+    group = batch.plan(cfgs[:2])[0]  # rnd and ig run (cheap to compile)
+    assert group.spec.policy == ("ig", "rnd")
+    runs = [config.build(c) for c in cfgs[:2]]
+    before = set(programs._PROGRAMS)
+    together = runner.run_cells(group.spec, [batch.params(group, r) for r in runs], [4] * 2, 4)
+    assert len(set(programs._PROGRAMS) - before) == 1  # one program for both
+    assert [float(r.compile_s) > 0 for r in together].count(True) == 1
+    for run, got in zip(runs, together):
+        alone = runner.run_cell(run.spec, run.params, 4, 4)
+        for x, y in zip(got.records, alone.records):
+            np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(together[0].records.action, together[1].records.action)
+    spec = dataclasses.replace(group.spec, policy=("rnd", "nats_exact"))
+    with pytest.raises(policies.PolicyError, match="'nats_exact' cannot share a program"):
+        policies.declared.__wrapped__(spec)

@@ -18,8 +18,12 @@ the sensor from the policy (`Policy.sensor`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from importlib import resources
+
+import jax
+import jax.numpy as jnp
 
 from nats_jax import sensing
 from nats_jax.checks import PolicyError, guard, module_make
@@ -60,6 +64,8 @@ def make_policy(spec: Spec, sensor: sensing.Sensor) -> Policy:
     line naming the module) when it cannot be imported, has no `make`, its `make`
     returns something that is not a Policy, or it cannot act with the sensor (`attach`,
     `check_needs`)."""
+    if isinstance(spec.policy, tuple):
+        return switch(spec, sensor)
     name = module_name(spec.policy)
     _, make = module_make(name, "policy", PolicyError, "make(spec, sensor) -> Policy")
     try:
@@ -85,6 +91,67 @@ def make_policy(spec: Spec, sensor: sensing.Sensor) -> Policy:
     pol = attach(pol, spec, sensor)
     check_needs(pol, spec)
     return guard(pol, name, spec.M)  # one line where its functions misbehave
+
+
+def joins(pol: Policy) -> bool:
+    """`pol` can share one program with other policies (`switch`): its belief is its
+    sensor's posterior (the one the loop pools and scores), with no clip evidence
+    (`Policy.clip`), no prediction of moving targets and no static noise model."""
+    belief = getattr(pol.belief, "__wrapped__", pol.belief)
+    return (
+        belief is pol.sensor.model.posterior
+        and not pol.clip
+        and pol.predict is None
+        and not pol.static_noise_model
+    )
+
+
+def switch(spec: Spec, sensor: sensing.Sensor) -> Policy:
+    """One Policy for the policies named by the tuple `spec.policy`, built on one sensor:
+    each cell's `Params.policy` (an index into the tuple, unbatched: one branch runs,
+    `jax.lax.switch`) picks the decision, the declared support and the belief's band
+    variances of its member; the belief is their common one (`joins`). A sweep over
+    built-in policies then compiles one program (`batch.plan`) and each cell's arrays
+    are the ones its policy's own program gives. PolicyError where a member cannot share
+    (`joins`) or acts on another table."""
+    members = [make_policy(dataclasses.replace(spec, policy=name), sensor) for name in spec.policy]
+    for name, m in zip(spec.policy, members):
+        if not joins(m) or m.sensor is not sensor:
+            raise PolicyError(
+                f"policy {name!r} cannot share a program with {', '.join(spec.policy)}: "
+                f"its belief is not the sensor's posterior alone, or it acts on a table of "
+                f"its own (nats_jax.policies.joinable)"
+            )
+
+    def decide(key, view, params, belief=None):
+        branches = [lambda *a, m=m: jnp.asarray(m.decide(*a), jnp.int32) for m in members]
+        return jax.lax.switch(params.policy, branches, key, view, params, belief)
+
+    def estimate(s1, s2, params, belief=None):
+        branches = [lambda *a, m=m: jnp.asarray(m.estimate(*a), bool) for m in members]
+        return jax.lax.switch(params.policy, branches, s1, s2, params, belief)
+
+    def belief_var(params):
+        dtype = jnp.result_type(float)
+        branches = [lambda p, m=m: jnp.asarray(m.belief_var(p), dtype) for m in members]
+        return jax.lax.switch(params.policy, branches, params)
+
+    def sizes(spec_, stats_bytes, row_bytes):  # the largest member's
+        own = [m.sizes(spec_, stats_bytes, row_bytes) for m in members if m.sizes is not None]
+        return max(own, key=lambda s: (s[2], s[1])) if own else ("policy.name", 1.0, 0)
+
+    needs = {m.needs for m in members} - {None}
+    return Policy(
+        table=sensor.table,
+        belief=members[0].belief,
+        decide=decide,
+        estimate=estimate,
+        belief_var=belief_var,
+        sensor=sensor,
+        needs=needs.pop() if len(needs) == 1 else None,
+        teams=all(m.teams for m in members),
+        sizes=sizes,
+    )
 
 
 def attach(pol: Policy, spec: Spec, sensor: sensing.Sensor) -> Policy:
@@ -128,6 +195,21 @@ def declared(spec: Spec) -> Policy:
     and the policy's closures, no compile), so the declarations live only on the Policy,
     beside the code they describe, and are read nowhere else. PolicyError / SensorError
     as make_policy."""
+    return make_policy(spec, _sensor(spec))
+
+
+@functools.lru_cache(maxsize=64)
+def joinable(spec: Spec) -> bool:
+    """`spec`'s policy can share a program with others on the same spec (`joins`, and it
+    acts on the spec's sensor itself, not a table of its own such as point's): read by a
+    sweep's batching (`batch.plan`)."""
+    sensor = _sensor(spec)
+    pol = make_policy(spec, sensor)
+    return joins(pol) and pol.sensor is sensor
+
+
+def _sensor(spec: Spec) -> sensing.Sensor:
+    """The spec's sensor, on its own grid and terrain (`sensing.load`)."""
     from nats_jax.world import make_grid
 
     visibility = None
@@ -136,4 +218,4 @@ def declared(spec: Spec) -> Policy:
 
         visibility = for_spec(spec.terrain)[1]
     grid = make_grid(spec.n1, spec.n2, spec.cell_size)
-    return make_policy(spec, sensing.load(spec, grid, visibility))
+    return sensing.load(spec, grid, visibility)
