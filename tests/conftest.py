@@ -1,5 +1,8 @@
 """Shared fixtures."""
 
+import json
+import os
+
 import hydra
 
 import nats_jax
@@ -9,6 +12,14 @@ nats_jax.use_host_devices()  # as the CLI does, before JAX starts (tests then sh
 import jax  # noqa: E402
 import pytest  # noqa: E402
 from hydra import initialize_config_module  # noqa: E402
+
+from nats_jax import programs  # noqa: E402
+
+# One persistent compilation cache for the whole run, from its first test (as every
+# run of the CLI has): a program that took over a second to compile is loaded, not
+# compiled again, by any later test of either worker that builds the same program
+# (JAX keys it by the program's text, so a fresh closure of the same cell hits).
+programs.use_compile_cache()
 
 
 @pytest.fixture
@@ -68,7 +79,7 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.subprocess)
 
 
-_COMPILE = {"backend": 0.0, "trace": 0.0, "lower": 0.0, "n": 0}
+_COMPILE = {"backend": 0.0, "trace": 0.0, "lower": 0.0, "n": 0, "hits": 0}
 _EVENTS = {
     "/jax/core/compile/backend_compile_duration": "backend",
     "/jax/core/compile/jaxpr_trace_duration": "trace",
@@ -83,7 +94,12 @@ def _on_duration(event, secs, **_):
         _COMPILE["n"] += part == "backend"
 
 
+def _on_event(event, **_):
+    _COMPILE["hits"] += event == "/jax/compilation_cache/cache_hits"
+
+
 jax.monitoring.register_event_duration_secs_listener(_on_duration)
+jax.monitoring.register_event_listener(_on_event)
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -119,5 +135,10 @@ def pytest_terminal_summary(terminalreporter):
     tr.write_line(
         f"all tests: {build(total):.0f}s building programs ({total['n']} XLA compiles, "
         f"{total['backend']:.0f}s of it in XLA, {total['trace']:.0f}s tracing, "
-        f"{total['lower']:.0f}s lowering)"
+        f"{total['lower']:.0f}s lowering; {total['hits']} programs loaded from the "
+        f"persistent cache)"
     )
+    log = os.environ.get("NATS_JAX_BUILD_LOG")  # every test's row, as JSON
+    if log:
+        with open(log, "w") as f:
+            json.dump(rows, f, indent=0)

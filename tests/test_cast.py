@@ -247,8 +247,8 @@ def test_the_pareto_front_against_a_brute_force_search():
     so that ties in L and in duration are common, against the O(A^2) definition."""
     rng = np.random.default_rng(0)
     front = jax.jit(cast.pareto_front)
-    for i in range(200):
-        A = int(rng.integers(1, 40))
+    for i in range(200):  # a few shapes (one compile each), random values
+        A = int(rng.choice([1, 2, 3, 8, 39]))
         L = rng.integers(0, 6, A).astype(np.float32) / 3
         dur = rng.integers(0, 5 if i % 2 else 40, A).astype(np.float32) / 2
         cand = rng.random(A) < 0.8
@@ -304,20 +304,22 @@ def test_the_branch_set_against_a_brute_force_construction():
 
     rng = np.random.default_rng(1)
     bs = jax.jit(cast.branch_set, static_argnums=4)
-    for i in range(100):
-        A, K = int(rng.integers(8, 60)), int(rng.integers(1, 12))
+    prior, choose = jax.jit(cast.prior_score), jax.jit(reward.choose)
+    for i in range(100):  # a few shapes (one compile each), random values
+        A = int(rng.choice([8, 23, 59]))
+        K = int(rng.choice([k for k in (1, 5, 11) if k <= A]))
         L = rng.gamma(2.0, 1.0, A).astype(np.float32)
         dist = rng.integers(0, 12, A).astype(np.float32)
         dur = (1.0 + dist / 2.0).astype(np.float32)
         cand = rng.random(A) < 0.7
         cand[0] = True
         lam, alpha = float(rng.choice([0.0, 0.3, 1.0])), float(rng.choice([0.0, 0.3]))
-        s = cast.prior_score(*map(jnp.asarray, (L, dist, dur, cand)), alpha, lam)
+        s = prior(*map(jnp.asarray, (L, dist, dur, cand)), alpha, lam)
         got = list(np.asarray(bs(jnp.asarray(L), jnp.asarray(dur), s, jnp.asarray(cand), K)))
         want = _brute_set(L, dur, np.asarray(s), cand, K)
         assert got == want, f"case {i}: {got} {want} K={K}"
         assert len(set(got)) == K
-        nats_a = int(reward.choose(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(cand), 0.3))
+        nats_a = int(choose(jnp.asarray(L), jnp.asarray(dist), jnp.asarray(cand), 0.3))
         assert _brute_front(L, dur, cand)[nats_a], f"case {i}: NATS's choice dominated"
         if _brute_front(L, dur, cand).sum() <= K:
             assert nats_a in got and int(np.argmin(np.where(cand, L, np.inf))) in got

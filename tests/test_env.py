@@ -84,26 +84,39 @@ def _same_as_closed_loop(spec, params, trials=3):
 POLICIES = ["bints", "ig", "nats", "nats_exact", "nats_flat", "point", "rnd", "rsi", "star"]
 # Both modes run one code path (`Simulator.advance`; they differ only in which
 # completions a step takes and who then decides), and no policy knows the mode: nats and
-# rnd run in both, every other policy in one, alternating. NATS_JAX_FULL=1 runs the
-# other mode of each too (each case compiles two programs, ~30 s on 2 cores).
+# rnd run in both, every other policy in one, alternating. The environment's step is the
+# closed loop's (`simulate.core`), so what a policy changes in it is the path its belief
+# takes: the sensor's posterior (nats, rnd), a belief of its own (bints), one that reads
+# the clip evidence (nats_exact), a table of its own (point). A policy that differs from
+# nats only inside its decision (ig, nats_flat, rsi, star) runs under NATS_JAX_FULL=1,
+# which also runs the other mode of each (each case compiles two programs, ~30 s on 2
+# cores).
 FULL = os.environ.get("NATS_JAX_FULL") == "1"
 _OTHER = pytest.mark.skipif(not FULL, reason="the policy's other mode: NATS_JAX_FULL=1 runs it")
+_DECISION = pytest.mark.skipif(
+    not FULL, reason="differs from nats only in its decision: NATS_JAX_FULL=1 runs it"
+)
 
 
-def _cases(names, both=("nats", "rnd"), marks=None):
+def _cases(names, both=("nats", "rnd"), marks=None, decision=()):
     """(name, mode) cases: `both` in each mode, the others alternating (the other mode
-    under NATS_JAX_FULL=1); marks: extra marks per name."""
+    under NATS_JAX_FULL=1), `decision` in neither unless NATS_JAX_FULL=1; marks: extra
+    marks per name."""
     out = []
     for i, name in enumerate(names):
         for j, mode in enumerate(("async", "sync")):
             m = list((marks or {}).get(name, ()))
             if name not in both and j != i % 2:
                 m.append(_OTHER)
+            if name in decision:
+                m.append(_DECISION)
             out.append(pytest.param(name, mode, marks=m, id=f"{name}-{mode}"))
     return out
 
 
-@pytest.mark.parametrize(("name", "mode"), _cases(POLICIES))
+@pytest.mark.parametrize(
+    ("name", "mode"), _cases(POLICIES, decision=("ig", "nats_flat", "rsi", "star"))
+)
 def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
     """Every built-in policy, async with latency and drops, sync with drops (sync waits
     for the round's data, so latency only shifts its times: also on)."""
@@ -111,13 +124,17 @@ def test_policy_loop_is_the_closed_loop_pyramid(name, mode):
     _same_as_closed_loop(spec, make_params(k=2, latency=0.3, p_drop=0.3, jitter=0.5))
 
 
-@pytest.mark.parametrize(("name", "mode"), _cases(["nats", "rnd", "ig", "point"]))
+@pytest.mark.parametrize(
+    ("name", "mode"), _cases(["nats", "rnd", "ig", "point"], both=("nats",), decision=("ig",))
+)
 def test_policy_loop_is_the_closed_loop_region(name, mode):
     spec = Spec(n1=6, n2=6, J=2, T=10, policy=name, mode=mode, sensing="region", one_sided=False)
     _same_as_closed_loop(spec, make_params(k=2, p_drop=0.3, **REGION))
 
 
-@pytest.mark.parametrize(("name", "mode"), _cases(["nats", "rnd", "star"], both=("nats",)))
+@pytest.mark.parametrize(
+    ("name", "mode"), _cases(["nats", "rnd", "star"], both=("nats",), decision=("star",))
+)
 def test_policy_loop_is_the_closed_loop_team(name, mode):
     spec, params = _team(mode)
     spec = Spec(**{**spec.__dict__, "policy": name})

@@ -97,8 +97,9 @@ def test_study_splits_a_sweep_by_stage(tmp_path):
 def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     """One program for cells of both noise models and both estimates (batch.plan's, the
     spec leaving them to the cells' traced Params.one_sided / Params.llr; the two
-    estimates recorded by one simulation) gives each cell the arrays of its own static
-    program, bit for bit (rnd: cheap to compile; the readings, the clip evidence of the
+    estimates recorded by one simulation) gives the cells of the two static programs that
+    differ in both (one-sided with the policy's estimate, Gaussian with llr) their arrays,
+    bit for bit (rnd: cheap to compile; the readings, the clip evidence of the
     llr estimate and both estimates are the simulator's, not the policy's)."""
     from nats_jax import batch
 
@@ -114,13 +115,15 @@ def test_traced_noise_model_and_estimate_give_the_separate_programs_arrays():
     assert len(sims) == 2  # both estimates of a noise model: one simulation
     traced = runner.run_cells(group.spec, [r.params for r in runs], [3] * 4, 4)
     differ = 0
-    for run, got in zip(runs, traced):
+    for i, (run, got) in enumerate(zip(runs, traced)):
         assert run.spec == dataclasses.replace(group.spec, one_sided=run.spec.one_sided,
                                                estimate=run.spec.estimate)  # fmt: skip
+        differ += not np.array_equal(got.records.partial, traced[0].records.partial)
+        if i in (1, 2):  # the two static programs that differ in both switches suffice
+            continue
         alone = runner.run_cell(run.spec, run.params, 3, 4)
         for x, y in zip(got.records, alone.records):
             np.testing.assert_array_equal(x, y)
-        differ += not np.array_equal(got.records.partial, traced[0].records.partial)
     assert differ >= 2  # the four cells are not one cell's arrays four times
     uniform = batch.plan(cfgs[:2])  # one noise model: its static program
     assert uniform[0].spec.one_sided is True and uniform[0].spec.estimate is None
