@@ -74,7 +74,10 @@ def plan(configs: list[dict]) -> list[Group]:
         joins = _joins(spec)
         key = (
             dataclasses.replace(
-                spec, J=0 if pad else spec.J, one_sided=noise, estimate=None,
+                spec,
+                J=0 if pad else spec.J,
+                one_sided=noise,
+                estimate=None,
                 policy="" if joins else spec.policy,
             ),  # fmt: skip
             run.trials,

@@ -77,7 +77,8 @@ def stack_params(params: list[Params], travel: bool = False) -> Params:
         for p in params
     ]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
-    return stacked._replace(**{f: getattr(params[0], f) for f in (() if travel else SHARED) + UNBATCHED})
+    fields = (() if travel else SHARED) + UNBATCHED
+    return stacked._replace(**{f: getattr(params[0], f) for f in fields})
 
 
 def param_shapes(params: Params) -> tuple:

@@ -210,9 +210,9 @@ def test_unrolled_threefry_keeps_every_draw():
 
 
 def test_a_sweep_over_policies_is_one_program_with_each_policy_s_arrays():
-    """Cells that differ only in a policy whose belief is the sensor's posterior
-    and its table (`policies.joinable`) are one group (batch.plan): one compiled program for all, the
-    cell's policy an unbatched index (Params.policy, `policies.switch`), each cell's
+    """Cells that differ only in a policy whose belief is the sensor's posterior and its
+    table (`policies.joinable`) are one group (batch.plan): one compiled program for all,
+    the cell's policy an unbatched index (Params.policy, `policies.switch`), each cell's
     arrays those of its own policy's program, bit for bit; a policy with its own belief
     (nats_exact's clip evidence) keeps its own program and is refused by the switch."""
     from nats_jax import batch, policies
