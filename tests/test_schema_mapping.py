@@ -33,7 +33,7 @@ OVERRIDES = [
 def test_every_params_field_has_one_key():
     fields = [p.field for _, p in schema.param_keys()]
     assert len(fields) == len(set(fields))
-    assert set(fields) | {"n_agents"} == set(Params._fields)
+    assert set(fields) | {"n_agents", "policy"} == set(Params._fields)
 
 
 def test_every_spec_field_has_a_key_or_is_built():
