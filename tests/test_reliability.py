@@ -544,14 +544,15 @@ SWEEP = ["T=8", "trials=2", "grid.n1=4", "grid.n2=3", "progress=false", "J=2", "
 
 
 def test_batched_launcher_writes_each_group_when_it_finishes(tmp_path):
-    """Two groups (two policies): killed once the first group's cells are on disk, while
-    the second is still to come; those cells are complete (they used to be written only
-    after every group had run, so such a kill left none)."""
+    """Two groups (two policies that cannot share a program: point acts on a table of its
+    own): killed once the first group's cells are on disk, while the second is still to
+    come; those cells are complete (they used to be written only after every group had
+    run, so such a kill left none)."""
     # One compile thread and no persistent compilation cache: the second group compiles
     # (seconds) only after the first is written, so the kill lands between the groups
-    # (compiled ahead or loaded from the cache, the tiny rnd group can finish within one
+    # (compiled ahead or loaded from the cache, the tiny point group can finish within one
     # poll; cell writes take milliseconds).
-    args = ["-m", *SWEEP, "policy=nats,rnd", f"hydra.sweep.dir={tmp_path}",
+    args = ["-m", *SWEEP, "policy=nats,point", f"hydra.sweep.dir={tmp_path}",
             "hydra.launcher.compile_workers=1"]  # fmt: skip
     proc = subprocess.Popen(
         [sys.executable, "-m", "nats_jax", *args],
