@@ -316,9 +316,10 @@ def test_region_rnd_runs():
     assert rec.full.shape == (8, 24) and (np.asarray(rec.action) >= 0).all()
 
 
-def test_region_sync_latency_drops_and_failures_run():
+def test_region_latency_drops_and_failures_run():
+    """Region cells with latency, drops and failures give finite records (sync mode with
+    drops: tests/test_env.py's region cases)."""
     for kw in (
-        {"sim.mode": "sync"},
         {"sim.latency": 0.7},
         {"sim.p_drop": 0.3},
         {"sim.fail_times": [3.0]},
