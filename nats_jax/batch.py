@@ -2,10 +2,11 @@
 
 `plan` groups a multirun's pending cells by program shape; `run_group` runs one group
 as one program (vmap over cells; in async mode the agent axis is padded to the group's
-largest J) and keeps each cell's result under its config identity. The job for that
-cell then `take`s it instead of simulating, and writes its files as a plain run would.
-The launcher runs the jobs of a group right after the group, so at most one group's
-results are held at a time. Results are identical to unbatched runs.
+largest J; a group of several policies calls it once per policy) and keeps each cell's
+result under its config identity. The job for that cell then `take`s it instead of
+simulating, and writes its files as a plain run would. The launcher runs the jobs of a
+group right after the group, so at most one group's results are held at a time.
+Results are identical to unbatched runs.
 """
 
 from __future__ import annotations
@@ -63,8 +64,10 @@ def take(config: dict):
 
 def plan(configs: list[dict]) -> list[Group]:
     """The cells of `configs` (each valid, see config.build) grouped by the program that
-    runs them: cells that differ only in J (async: padded), the noise model or the
-    estimate share one (those two traced where they differ, see `_same`)."""
+    runs them: cells that differ only in J (async: padded), the noise model, the
+    estimate (those two traced where they differ, see `_same`) or a policy that can
+    share a program (`policies.joinable`; the group's Spec.policy the tuple of their
+    names, each cell's index set by `params`) share one."""
     groups: dict = {}
     for i, cfg in enumerate(configs):
         run = build(cfg)

@@ -61,8 +61,8 @@ def has_travel(p: Params) -> bool:
 
 def stack_params(params: list[Params], travel: bool = False) -> Params:
     """Cell-batched params (leading axis = cells; SHARED fields from the first cell, all
-    cells must agree on them, unless `travel`: batched too); failure lists padded to one
-    length."""
+    cells must agree on them, unless `travel`: batched too; UNBATCHED fields always from
+    the first cell, all cells agreeing); failure lists padded to one length."""
     for f in UNBATCHED if travel else SHARED + UNBATCHED:
         vals = {float(getattr(p, f)) for p in params}
         if len(vals) > 1:
