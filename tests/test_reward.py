@@ -410,8 +410,8 @@ def test_score_mean_is_the_old_evaluation_bit_for_bit():
         )
     )
     old = jax.jit(_old_mean_score)
-    for _ in range(50):
-        A = int(rng.integers(5, 300))
+    for _ in range(50):  # a few shapes (one compile each; odd and vector-sized), random values
+        A = int(rng.choice([5, 64, 131, 299]))
         L, d, r = (jnp.asarray(rng.uniform(0, s, A), jnp.float32) for s in (3.0, 500.0, 40.0))
         c = jnp.asarray(rng.random(A) < 0.8)
         a, w = float(rng.choice([0.0, 0.1, 2.0])), float(rng.choice([0.0, 0.03, 1.0]))
