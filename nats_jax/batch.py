@@ -68,20 +68,21 @@ def plan(configs: list[dict]) -> list[Group]:
     estimate (those two traced where they differ, see `_same`) or a policy that can
     share a program (`policies.joinable`; the group's Spec.policy the tuple of their
     names, each cell's index set by `params`) share one."""
+    from nats_jax.policies import joinable
+
     groups: dict = {}
     for i, cfg in enumerate(configs):
         run = build(cfg)
         spec = run.spec
         pad = spec.mode == "async"
         noise = spec.one_sided if _static_noise_model(spec) else None
-        joins = _joins(spec)
         key = (
             dataclasses.replace(
                 spec,
                 J=0 if pad else spec.J,
                 one_sided=noise,
                 estimate=None,
-                policy="" if joins else spec.policy,
+                policy="" if joinable(spec) else spec.policy,
             ),  # fmt: skip
             run.trials,
             run.precision,
@@ -119,13 +120,6 @@ def _static_noise_model(spec: Spec) -> bool:
     from nats_jax.policies import declared
 
     return bool(declared(spec).static_noise_model)
-
-
-def _joins(spec: Spec) -> bool:
-    """The cell's policy can share a program with other policies (`policies.joinable`)."""
-    from nats_jax.policies import joinable
-
-    return joinable(spec)
 
 
 def _policies(names):

@@ -236,4 +236,4 @@ def test_a_sweep_over_policies_is_one_program_with_each_policy_s_arrays():
     assert not np.array_equal(together[0].records.action, together[1].records.action)
     spec = dataclasses.replace(group.spec, policy=("rnd", "nats_exact"))
     with pytest.raises(policies.PolicyError, match="'nats_exact' cannot share a program"):
-        policies.declared.__wrapped__(spec)
+        policies.declared(spec)

@@ -136,9 +136,10 @@ def switch(spec: Spec, sensor: sensing.Sensor) -> Policy:
         branches = [lambda p, m=m: jnp.asarray(m.belief_var(p), dtype) for m in members]
         return jax.lax.switch(params.policy, branches, params)
 
+    sized = [m.sizes for m in members if m.sizes is not None]
+
     def sizes(spec_, stats_bytes, row_bytes):  # the largest member's
-        own = [m.sizes(spec_, stats_bytes, row_bytes) for m in members if m.sizes is not None]
-        return max(own, key=lambda s: (s[2], s[1])) if own else ("policy.name", 1.0, 0)
+        return max((f(spec_, stats_bytes, row_bytes) for f in sized), key=lambda s: (s[2], s[1]))
 
     needs = {m.needs for m in members} - {None}
     return Policy(
@@ -150,7 +151,7 @@ def switch(spec: Spec, sensor: sensing.Sensor) -> Policy:
         sensor=sensor,
         needs=needs.pop() if len(needs) == 1 else None,
         teams=all(m.teams for m in members),
-        sizes=sizes,
+        sizes=sizes if sized else None,
     )
 
 
@@ -185,7 +186,6 @@ def check_needs(pol: Policy, spec: Spec):
         sensing.require(pol.sensor, "cells", "estimate=llr")
 
 
-@functools.lru_cache(maxsize=64)
 def declared(spec: Spec) -> Policy:
     """The policy of `spec` (`make_policy` on the spec's sensor, on its own grid and
     terrain), built once per spec, for what it declares of itself (`Policy.needs`,
@@ -195,21 +195,21 @@ def declared(spec: Spec) -> Policy:
     and the policy's closures, no compile), so the declarations live only on the Policy,
     beside the code they describe, and are read nowhere else. PolicyError / SensorError
     as make_policy."""
-    return make_policy(spec, _sensor(spec))
+    return _built(spec)[1]
 
 
-@functools.lru_cache(maxsize=64)
 def joinable(spec: Spec) -> bool:
     """`spec`'s policy can share a program with others on the same spec (`joins`, and it
     acts on the spec's sensor itself, not a table of its own such as point's): read by a
     sweep's batching (`batch.plan`)."""
-    sensor = _sensor(spec)
-    pol = make_policy(spec, sensor)
+    sensor, pol = _built(spec)
     return joins(pol) and pol.sensor is sensor
 
 
-def _sensor(spec: Spec) -> sensing.Sensor:
-    """The spec's sensor, on its own grid and terrain (`sensing.load`)."""
+@functools.lru_cache(maxsize=64)
+def _built(spec: Spec) -> tuple[sensing.Sensor, Policy]:
+    """(the spec's sensor on its own grid and terrain, `sensing.load`; the spec's policy
+    built on it), once per spec."""
     from nats_jax.world import make_grid
 
     visibility = None
@@ -218,4 +218,5 @@ def _sensor(spec: Spec) -> sensing.Sensor:
 
         visibility = for_spec(spec.terrain)[1]
     grid = make_grid(spec.n1, spec.n2, spec.cell_size)
-    return sensing.load(spec, grid, visibility)
+    sensor = sensing.load(spec, grid, visibility)
+    return sensor, make_policy(spec, sensor)
