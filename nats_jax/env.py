@@ -269,7 +269,7 @@ def make_env(
         del key  # the trial's randomness is its own (model §9)
         a = jnp.broadcast_to(_action(action, (J,) if sync else ()), (J,))
         s, go = es.loop, es.turn.go & ~es.over
-        what = jax.vmap(lambda j: checks.verdict(sim.valid_actions(s, j, params), a[j]))(agents)
+        what = _verdicts(sim, s, es.turn.agent, a, params)
         invalid = jnp.any(go & (what != checks.OK))
         check = checks.params_check(spec, params)  # params given to this step
         check = jnp.where(s.check[0] == checks.OK, check, s.check)  # the first flag kept
@@ -324,6 +324,19 @@ def make_env(
         num_actions=A,
         random_action=_random_actions(sync, J),
     )
+
+
+def _verdicts(sim, s, agent, a, params: Params):
+    """int32 (J,) `checks.verdict` of each agent's action a (J,) where it stands; async:
+    only the deciding `agent`'s, broadcast (no other agent's action is taken)."""
+    J = sim.spec.J
+
+    def verdict(j):
+        return checks.verdict(sim.valid_actions(s, j, params), a[j])
+
+    if sim.spec.mode == "sync":
+        return jax.vmap(verdict)(jnp.arange(J))
+    return jnp.broadcast_to(verdict(agent), (J,))
 
 
 def _check_args(spec: Spec, params: Params | None, cost, estimate: str) -> Params:
