@@ -357,7 +357,8 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
     per-trial differences of full recovery (a - b) with its standard error and 95%
     interval, beside the unpaired standard error of two independent bands; and the
     difference of the time to full recovery (restricted to T_max, metrics.restricted_time,
-    in time units T/J). Refuses (AggregateError) a pair whose seeds, trial counts or T
+    in time units T/J) and of the area under the mean full-recovery curve
+    (metrics.paired_area). Refuses (AggregateError) a pair whose seeds, trial counts or T
     differ: then trial i of the two is not the same world."""
     sides = [_side(x) for x in (a, b)]
     # seed and trials (columns where they differ) are checked below, not paired on.
@@ -417,6 +418,8 @@ def paired_rows(jobs: list[dict], a: str, b: str) -> tuple[list[dict], list[dict
                 "time_b": float(times[1].mean()),
                 **{k: float(dt[k][0]) for k in ("diff", "se", "lo", "hi", "unpaired_se")},
                 "n": dt["n"],
+                # area under the mean full-recovery curve, paired (bootstrap SE too)
+                **metrics.paired_area(*full),
                 "recovered_a": int(full[0].any(axis=1).sum()),
                 "recovered_b": int(full[1].any(axis=1).sum()),
                 "T_max": full[0].shape[1],

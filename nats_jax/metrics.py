@@ -35,6 +35,26 @@ def paired_difference(a: np.ndarray, b: np.ndarray) -> dict:
     }
 
 
+def paired_area(full_a, full_b, n_boot: int = 1000, seed: int = 0) -> dict:
+    """The area under the mean full-recovery curve (its mean over T) of a and of b, trials
+    paired (trial i of both sees the same world): the difference a - b of the areas,
+    the standard error of the mean per-trial area difference (sd / sqrt(n)) and a paired
+    bootstrap's (the same resampled trials for both; `n_boot` resamples)."""
+    area_a = np.asarray(full_a, float).mean(axis=1)
+    area_b = np.asarray(full_b, float).mean(axis=1)
+    d = area_a - area_b
+    n = d.shape[0]
+    idx = np.random.default_rng(seed).integers(0, n, (n_boot, n))
+    boot = d[idx].mean(axis=1)
+    return {
+        "area_a": float(area_a.mean()),
+        "area_b": float(area_b.mean()),
+        "area_diff": float(d.mean()),
+        "area_se": float(d.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
+        "area_boot_se": float(boot.std(ddof=1)) if n > 1 else 0.0,
+    }
+
+
 def restricted_time(full: np.ndarray) -> np.ndarray:
     """Per trial (trials,): the first T (1-based) with full recovery, or T_max where a
     trial never recovers (a lower bound there: the time restricted to T_max)."""

@@ -54,6 +54,12 @@ def test_paired_difference_by_hand(tmp_path):
     assert t["diff"] == pytest.approx(-0.25)
     assert t["se"] == pytest.approx(np.sqrt(1 / 12) / 2)
     assert (t["recovered_a"], t["recovered_b"], t["T_max"]) == (3, 2, 3)
+    # the area (mean over T) per trial: d = (1/3, 1/3, 1/3, 0), mean 1/4, deviations
+    # (1/12, 1/12, 1/12, -1/4): sd sqrt((3/144 + 9/144) / 3) = 1/6, se 1/12; a bootstrap
+    # over trials estimates the population sd / sqrt(n) = sqrt(1/48) / 2.
+    assert t["area_a"] == pytest.approx(A.mean()) and t["area_b"] == pytest.approx(B.mean())
+    assert t["area_diff"] == pytest.approx(0.25) and t["area_se"] == pytest.approx(1 / 12)
+    assert t["area_boot_se"] == pytest.approx(np.sqrt(1 / 48) / 2, rel=0.1)
 
 
 def test_paired_is_tighter_than_unpaired_when_trials_share_worlds():
@@ -66,6 +72,9 @@ def test_paired_is_tighter_than_unpaired_when_trials_share_worlds():
     d = metrics.paired_difference(a, b)
     assert np.all(d["se"] < 0.75 * d["unpaired_se"])
     np.testing.assert_allclose(d["diff"], a.mean(0) - b.mean(0))
+    area = metrics.paired_area(a, b)  # the bootstrap SE agrees with sd / sqrt(n)
+    assert area["area_boot_se"] == pytest.approx(area["area_se"], rel=0.1)
+    assert area["area_diff"] == pytest.approx(a.mean() - b.mean())
 
 
 @pytest.mark.parametrize("what", ["seed", "trials"])
