@@ -49,8 +49,6 @@ from nats_jax.types import Params, Policy, Spec, View, policy
 HERE = os.path.dirname(os.path.abspath(__file__))
 PARAMS = os.path.join(HERE, "ppo_search_params.msgpack")
 CURVE = os.path.join(HERE, "ppo_search_curve.json")
-CELL = ["grid.n1=8", "grid.n2=8", "k=2", "J=2", "T=40", "noise.model=one_sided"]
-CELL += ["noise.sigma2=0.005"]
 GREEDY = os.environ.get("PPO_SEARCH_GREEDY", "0") == "1"
 
 
@@ -69,10 +67,14 @@ class Net(nn.Module):
     """(image (n2, n1, C), action features (A, F)) -> (logits (A,), value ()), action a at
     cell a // per (the table's order): two 3 x 3 convolutions of the image, then per
     action its cell's features, the image's mean features, its direction and its own
-    features, scored by a small per-action MLP (the same weights for every action)."""
+    features, scored by a small per-action MLP (the same weights for every action),
+    plus `beta` times minus the action's NATS score (feature 4, `action_features`): at
+    a large beta the policy is NATS's, and training moves it from there. Its weights
+    are per cell and per action, so it reads any grid."""
 
     per: int = 4
     width: int = 32
+    beta0: float = 30.0
 
     @nn.compact
     def __call__(self, x, f):
@@ -87,34 +89,52 @@ class Net(nn.Module):
             jax.nn.one_hot(jnp.arange(A) % self.per, self.per), lead + (A, self.per)
         )
         z = nn.relu(nn.Dense(self.width)(jnp.concatenate([cell, f, d], axis=-1)))
+        beta = self.param("beta", nn.initializers.constant(self.beta0), ())
         logits = nn.Dense(1, kernel_init=nn.initializers.orthogonal(0.01))(z)[..., 0]
+        logits = logits - beta * f[..., 4]
         v = jnp.concatenate([h.mean(axis=-2), h.max(axis=-2), f.mean(axis=-2)], axis=-1)
         v = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(nn.relu(nn.Dense(64)(v)))
         return logits, v[..., 0]
 
 
-def action_features(sensor: Sensor):
-    """f(mean, var, params) -> (A, 4): per action the sums over its view of the
-    posterior variance and mean, each also weighted by the Kalman gain var / (var + s_b)
-    of a reading at band variance s_b (the share of a cell's uncertainty the reading
-    would remove), each feature scaled by its largest magnitude over the actions."""
+F = 6  # action features (`action_features`)
+
+
+def action_features(spec: Spec, sensor: Sensor):
+    """f(key, view, post, params) -> (A, F): per action
+    0-3: the sums over its view of the posterior variance and mean, each also weighted
+         by the Kalman gain var / (var + s_b) of a reading at band variance s_b (the
+         share of a cell's uncertainty the reading would remove), each scaled by its
+         largest magnitude over the actions;
+    4:   NATS's score, the expected posterior error after the action for a Thompson
+         sample drawn with `key` (model §4, `nats_jax.policies.nats.parts`), and
+    5:   the same for the binarized posterior mean instead of a sample,
+    both as (L - min) / (max - min) over the valid actions (0 best; 1 at invalid ones)."""
+    from nats_jax.policies import nats
     from nats_jax.sensing import pyramid
     from nats_jax.world import N_BANDS
 
     view_sum = pyramid.view_sum(sensor.grid, sensor.table, N_BANDS)
+    parts = nats.parts(spec, sensor)
 
-    def f(mean, var, params):
+    def rank(L, valid):
+        lo = jnp.min(jnp.where(valid, L, jnp.inf))
+        hi = jnp.max(jnp.where(valid, L, -jnp.inf))
+        return jnp.where(valid, (L - lo) / jnp.maximum(hi - lo, 1e-12), 1.0)
+
+    def f(key, view: View, post, params):
+        mean, var = post[0], post[1]
         s = sensor.belief_var(params)
         gain = var[:, None] / (var[:, None] + s[None, :])
         ones = jnp.ones_like(gain)
-        tabs = [
-            var[:, None] * gain,
-            mean[:, None] * gain,
-            var[:, None] * ones,
-            mean[:, None] * ones,
-        ]
-        out = jnp.stack([view_sum(t) for t in tabs], axis=-1)
-        return out / (jnp.max(jnp.abs(out), axis=0, keepdims=True) + 1e-12)
+        tabs = [var[:, None] * gain, mean[:, None] * gain, var[:, None] * ones]
+        out = jnp.stack([view_sum(t) for t in tabs + [mean[:, None] * ones]], axis=-1)
+        out = out / (jnp.max(jnp.abs(out), axis=0, keepdims=True) + 1e-12)
+        valid = sensor.valid_actions(view.agent, view.pos, params)
+        bm = sbl.binarize(mean, params.mu_s) if spec.binarize else mean
+        nats_ts = rank(parts.expected(key, view, post, params), valid)
+        nats_mean = rank(parts.error(bm, post, view.stats, view, params), valid)
+        return jnp.concatenate([out, nats_ts[:, None], nats_mean[:, None]], axis=-1)
 
     return f
 
@@ -123,24 +143,39 @@ class Config(NamedTuple):
     envs: int = 32  # parallel trials per update
     epochs: int = 4
     minibatches: int = 4
-    lr: float = 1e-3
+    lr: float = 3e-4  # at the start; linear to lr_end over the training time
+    lr_end: float = 3e-5
     gamma: float = 0.95
     lam: float = 0.9
     clip: float = 0.2
-    ent: float = 0.003
+    ent: float = 0.001
     vf: float = 0.5
     max_grad_norm: float = 0.5
+    k: tuple = (1, 4)  # each training trial's k, uniform over k[0]..k[1]
 
 
 DEFAULT = Config()
 
 
-def inputs_of(env, feats, obs, params):
-    """The network's input: `env.image` with t = the agent's decisions times J, and the
-    action features (`action_features`)."""
-    t = jnp.minimum(obs.count * env.spec.J, env.spec.T)
-    x = env.image(obs._replace(t=t.astype(obs.t.dtype)))
-    return x.astype(jnp.float32), feats(obs.mean, obs.var, params).astype(jnp.float32)
+def make_inputs(spec: Spec, sensor: Sensor):
+    """inputs(obs, params) -> ((image, action features), valid actions, policy key) of an
+    Observation (`nats_jax.env`: the environment's in training, `observation`'s of a
+    View in `nats-sim`): `make_image` with t the agent's decisions times J (what a View
+    holds), the action features (`action_features`, its Thompson sample from the
+    first half of obs.key) and the key of the policy's own draw (the second half)."""
+    from nats_jax.env import make_image
+
+    image, feats = make_image(spec, sensor), action_features(spec, sensor)
+
+    def inputs(obs, params):
+        k_ts, k_pi = jax.random.split(obs.key)
+        t = jnp.minimum(obs.count * spec.J, spec.T)
+        x = image(obs._replace(t=t.astype(obs.t.dtype))).astype(jnp.float32)
+        view = View(stats=obs.stats, pos=obs.pos, agent=obs.agent, count=obs.count)
+        f = feats(k_ts, view, obs.belief, params).astype(jnp.float32)
+        return (x, f), obs.action_mask, k_pi
+
+    return inputs
 
 
 def masked(logits, valid):
@@ -148,38 +183,46 @@ def masked(logits, valid):
 
 
 def make_train(env, params, cfg: Config = DEFAULT):
-    """(init(key) -> runner, update(runner) -> (runner, metrics)), update jitted whole.
+    """(init(key) -> runner, update(runner, lr) -> (runner, metrics)), update jitted
+    whole; runner (theta, opt, key) may come from another cell's init (the network
+    reads any grid).
 
     A rollout is one whole trial per environment (T decisions, `step_env`: every trial
-    of a cell lasts T decisions, so no reset is needed within it)."""
+    of a cell lasts T decisions, so no reset is needed within it), each with its own k
+    (`cfg.k`)."""
     net = Net(per=env.num_actions // env.spec.M)
-    feats = action_features(env.sim.sensor)
+    inputs = make_inputs(env.spec, env.sim.sensor)
     T = env.spec.T
     n = cfg.envs * T
-    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr, eps=1e-5))
+    tx = optax.chain(
+        optax.clip_by_global_norm(cfg.max_grad_norm),
+        optax.inject_hyperparams(optax.adam)(learning_rate=cfg.lr, eps=1e-5),
+    )
 
     def init(key):
         kn, kr = jax.random.split(key)
         obs, _ = jax.eval_shape(env.reset, kn, params)
-        x = jax.eval_shape(lambda o: inputs_of(env, feats, o, params), obs)
+        x = jax.eval_shape(lambda o: inputs(o, params)[0], obs)
         theta = net.init(kn, *(jnp.zeros(z.shape) for z in x))
         return theta, tx.init(theta), kr
 
     def rollout(theta, key):
         def one(k):
-            kr, ks = jax.random.split(k)
-            obs, es = env.reset(kr, params)
+            kr, ks, kk = jax.random.split(k, 3)
+            kt = jax.random.randint(kk, (), cfg.k[0], cfg.k[1] + 1)
+            p = params._replace(k=kt.astype(params.k.dtype))
+            obs, es = env.reset(kr, p)
 
-            def body(c, kk):
+            def body(c, key):
                 obs, es = c
-                x = inputs_of(env, feats, obs, params)
+                x, valid, k_pi = inputs(obs, p)
                 logits, v = net.apply(theta, *x)
-                logits = masked(logits, obs.action_mask)
-                a = jax.random.categorical(kk, logits)
+                logits = masked(logits, valid)
+                a = jax.random.categorical(k_pi, logits)
                 logp = jax.nn.log_softmax(logits)[a]
-                obs2, es2, r, done, _ = env.step_env(kk, es, a, params)
-                r = r + (es2.mistakes == 0).astype(r.dtype) * (es2.loop.done > es.loop.done)
-                return (obs2, es2), (x, obs.action_mask, a, logp, v, r, done)
+                obs2, es2, r, done, _ = env.step_env(key, es, a, p)
+                exact = (es2.mistakes == 0).astype(r.dtype) * (es2.loop.done > es.loop.done)
+                return (obs2, es2), (x, valid, a, logp, v, r + exact, done, exact)
 
             _, out = jax.lax.scan(body, (obs, es), jax.random.split(ks, T))
             return out
@@ -215,10 +258,11 @@ def make_train(env, params, cfg: Config = DEFAULT):
         return pg + cfg.vf * vl - cfg.ent * ent, (pg, vl, ent)
 
     @jax.jit
-    def update(runner):
+    def update(runner, lr):
         theta, opt, key = runner
+        opt[1].hyperparams["learning_rate"] = jnp.asarray(lr, jnp.float32)
         key, kr, ke = jax.random.split(key, 3)
-        x, valid, a, logp, v, r, done = rollout(theta, kr)
+        x, valid, a, logp, v, r, done, exact = rollout(theta, kr)
         adv, ret = gae(v, r, done)
         flat = jax.tree.map(lambda z: z.reshape((n,) + z.shape[2:]), (x, valid, a, logp, v))
         batch = (*flat, adv.reshape(n), ret.reshape(n))
@@ -239,81 +283,83 @@ def make_train(env, params, cfg: Config = DEFAULT):
         (theta, opt), (loss, pg, vl, ent) = jax.lax.scan(
             epoch, (theta, opt), jax.random.split(ke, cfg.epochs)
         )
-        # the rollout's episodes: their return and area under the full-recovery curve
         metrics = {
             "loss": loss.mean(),
             "entropy": ent.mean(),
             "value_loss": vl.mean(),
             "episode_return": r.sum(axis=1).mean(),
+            # the rollout's area under the full-recovery curve (exact after a measurement)
+            "area": exact.sum(axis=1).mean() / T,
+            "beta": theta["params"]["beta"],
         }
         return (theta, opt, key), metrics
 
     return init, update
 
 
-def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, log=print):
-    """Trains for `minutes` of wall time (compile included) on CELL; returns (theta,
-    curve, spec)."""
+# Training cells (grid side n, J, T); each trial's k is drawn from Config.k.
+CELLS = tuple((n, J, T) for n, T in ((8, 40), (10, 60), (12, 90)) for J in (2, 3, 4))
+BASE = ["noise.model=one_sided", "noise.sigma2=0.005", "policy=rnd"]
+
+
+def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, cells=CELLS, log=print, out=None):
+    """Trains for `minutes` of wall time (compiling included) over `cells`, one update
+    on each in turn, the learning rate linear in the time spent; returns (theta, curve).
+    out: a path the parameters are saved to every 100 updates (`save`)."""
     import nats_jax
 
-    run = nats_jax.compose(CELL + ["policy=rnd"])
-    env = nats_jax.make_env(run.spec, run.params)
-    params = run.params
-    init, update = make_train(env, params, cfg)
-    runner = init(jax.random.PRNGKey(seed))
+    updates = []
+    for n, J, T in cells:
+        run = nats_jax.compose(BASE + [f"grid.n1={n}", f"grid.n2={n}", f"J={J}", f"T={T}"])
+        env = nats_jax.make_env(run.spec, run.params)
+        updates.append((f"{n}x{n} J={J}", make_train(env, run.params, cfg)))
+    runner = updates[0][1][0](jax.random.PRNGKey(seed))
     t0 = time.perf_counter()
-    curve = []
-    i = 0
-    while time.perf_counter() - t0 < 60 * minutes:
-        runner, m = update(runner)
+    curve, i = [], 0
+    while (spent := time.perf_counter() - t0) < 60 * minutes:
+        name, (_, update) = updates[i % len(updates)]
+        lr = cfg.lr + (cfg.lr_end - cfg.lr) * spent / (60 * minutes)
+        runner, m = update(runner, lr)
         m = {k: float(v) for k, v in m.items()}
         i += 1
-        m.update(update=i, trials=i * cfg.envs, seconds=round(time.perf_counter() - t0, 1))
+        m.update(update=i, cell=name, trials=i * cfg.envs, seconds=round(time.perf_counter() - t0, 1))
         curve.append(m)
-        if i % 10 == 0 or i == 1:
+        if i <= len(updates) or i % 20 == 0:
             log(json.dumps(m), flush=True)
-    return runner[0], curve, run.spec
+        if out and i % 100 == 0:
+            save(out, runner[0], cells, cfg)
+    return runner[0], curve
 
 
-def _features(spec: Spec, sensor: Sensor):
-    """f(view, post, params) -> the network's inputs and the valid actions, as
-    `inputs_of` makes them from the environment's Observation (`nats_jax.env.observation`
-    builds it from the View, t the agent's decisions times J)."""
-    from nats_jax.env import make_image, observation
-
-    observe, image = observation(spec, sensor), make_image(spec, sensor)
-    feats = action_features(sensor)
-
-    def features(view: View, post, params):
-        t = jnp.minimum(view.count * spec.J, spec.T)
-        obs = observe(view, post, params, t)
-        x = (image(obs).astype(jnp.float32), feats(obs.mean, obs.var, params).astype(jnp.float32))
-        return x, obs.action_mask
-
-    return features
-
-
-def save(path: str, theta, spec: Spec):
-    """Writes the network's parameters with the grid they were trained on."""
-    saved = {"grid": [spec.n1, spec.n2], "theta": serialization.to_state_dict(theta)}
+def save(path: str, theta, cells=CELLS, cfg: Config = DEFAULT):
+    """Writes the network's parameters with the cells it was trained on."""
+    saved = {
+        "cells": [list(c) for c in cells],
+        "k": list(cfg.k),
+        "theta": serialization.to_state_dict(theta),
+    }
     with open(path, "wb") as f:
         f.write(serialization.msgpack_serialize(saved))
 
 
 def load(path: str, spec: Spec, template):
     """The parameters `save` wrote to `path`, checked against this run: ValueError (one
-    line naming the file) where they were trained on another grid, are not this
-    network's (`template`: its parameters' shapes), or hold a value that is not finite
-    (a network that outputs NaN would pick action 0 every time)."""
+    line naming the file) where this run's grid is outside the grids they were trained
+    on (unless $PPO_SEARCH_ANY_GRID=1: the network reads any grid, but nothing says how
+    well off its training range), are not this network's (`template`: its parameters'
+    shapes), or hold a value that is not finite (a network that outputs NaN would pick
+    action 0 every time)."""
     with open(path, "rb") as f:
         saved = serialization.msgpack_restore(f.read())
-    if not (isinstance(saved, dict) and set(saved) == {"grid", "theta"}):
-        raise ValueError(f"{path}: no training grid recorded (not written by ppo_search.save)")
-    grid = tuple(int(g) for g in saved["grid"])
-    if grid != (spec.n1, spec.n2):
+    if not (isinstance(saved, dict) and set(saved) == {"cells", "k", "theta"}):
+        raise ValueError(f"{path}: no training cells recorded (not written by ppo_search.save)")
+    sides = sorted({int(c[0]) for c in saved["cells"]})
+    if os.environ.get("PPO_SEARCH_ANY_GRID", "0") != "1" and not (
+        spec.n1 == spec.n2 and sides[0] <= spec.n1 <= sides[-1]
+    ):
         raise ValueError(
-            f"{path}: trained on the grid {grid[0]} x {grid[1]}, not this run's "
-            f"{spec.n1} x {spec.n2} (run it with grid.n1={grid[0]} grid.n2={grid[1]})"
+            f"{path}: trained on square grids of side {sides[0]} to {sides[-1]}, not this "
+            f"run's {spec.n1} x {spec.n2} (PPO_SEARCH_ANY_GRID=1 runs it anyway)"
         )
     want = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(template))[0]
     got = jax.tree_util.tree_flatten_with_path(saved["theta"])[0]
@@ -337,20 +383,23 @@ def load(path: str, spec: Spec, template):
 def make(spec: Spec, sensor: Sensor) -> Policy:
     """The trained policy: a draw from its action probabilities (as trained), or with
     $PPO_SEARCH_GREEDY=1 the most probable valid action."""
+    from nats_jax.env import observation
+
     path = os.environ.get("PPO_SEARCH_PARAMS", PARAMS)
     A = int(sensor.table.any_valid.shape[0])
     net = Net(per=A // spec.M)
-    x = (jnp.zeros((spec.n2, spec.n1, 4 + A // spec.M)), jnp.zeros((A, 4)))
+    x = (jnp.zeros((spec.n2, spec.n1, 4 + A // spec.M)), jnp.zeros((A, F)))
     theta = load(path, spec, net.init(jax.random.PRNGKey(0), *x))
-    features = _features(spec, sensor)
+    observe, inputs = observation(spec, sensor), make_inputs(spec, sensor)
     model = sensor.model
 
     def decide(key, view: View, post, params: Params):
-        x, valid = features(view, post, params)
-        logits, _ = net.apply(theta, *x)
+        obs = observe(view, post, params, 0, key=key, belief=post)  # t: `make_inputs`'s
+        x, valid, k_pi = inputs(obs, params)
+        logits = masked(net.apply(theta, *x)[0], valid)
         if GREEDY:
-            return jnp.argmax(masked(logits, valid)).astype(jnp.int32)
-        return jax.random.categorical(key, masked(logits, valid)).astype(jnp.int32)
+            return jnp.argmax(logits).astype(jnp.int32)
+        return jax.random.categorical(k_pi, logits).astype(jnp.int32)
 
     def estimate(post, params: Params):
         return sbl.support_estimate(model.mean(post))
@@ -393,9 +442,57 @@ def report(runs: dict, curve_path: str, out: str):
     return areas
 
 
+def why(runs: dict, cell: list[str]) -> list[dict]:
+    """Where policies differ on one cell (`runs`: label -> nats-sim output folder, the
+    cell's overrides `cell`): per policy, mean (se over trials) measurements to the
+    first detection (a true target inside the estimate; T where never) and to full
+    recovery (`metrics.restricted_time`), and the duplicate views between agents: the
+    share of a measurement's cells that the other agents' latest views (before it, in
+    completion order) had already covered."""
+    import glob
+
+    import nats_jax
+    from nats_jax import metrics
+
+    run = nats_jax.compose(cell + ["policy=rnd"])
+    table = nats_jax.make(run.spec, run.params).sensor.table
+    M = run.spec.M
+    view = np.zeros((table.cells.shape[0], M + 1), bool)
+    np.put_along_axis(view, np.where(table.valid, table.cells, M), True, axis=1)
+    view = view[:, :M]
+    rows = []
+    for label, d in runs.items():
+        (path,) = glob.glob(os.path.join(d, "**", "results.npz"), recursive=True)
+        z = np.load(path)
+        full, found, agent, action = z["full_recovery"], z["found"], z["agent"], z["action"]
+        n, T = full.shape
+        det = np.where((found >= 1).any(axis=1), np.argmax(found >= 1, axis=1) + 1, T)
+        rec = metrics.restricted_time(full)
+        share = np.full((n, T), np.nan)
+        for i in range(n):
+            latest = {}
+            for t in range(T):
+                a, j = int(action[i, t]), int(agent[i, t])
+                if a < 0:
+                    continue
+                others = [v for q, v in latest.items() if q != j]
+                if others:
+                    seen = np.any([view[b] for b in others], axis=0)
+                    share[i, t] = (view[a] & seen).sum() / max(view[a].sum(), 1)
+                latest[j] = a
+        per_trial = np.nanmean(share, axis=1)
+        row = {"policy": label}
+        for name, x in (("first_detection", det), ("full_recovery", rec), ("duplicate", per_trial)):
+            x = np.asarray(x, float)
+            row[name] = float(x.mean())
+            row[name + "_se"] = float(x.std(ddof=1) / np.sqrt(n))
+        rows.append(row)
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--minutes", type=float, default=15.0)
+    ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=PARAMS)
     ap.add_argument("--curve", default=CURVE)
@@ -406,13 +503,25 @@ def main(argv=None):
         help="no training: the PNG (--png) of the learning curve and nats-sim's runs",
     )
     ap.add_argument("--png", default="learned.png")
+    ap.add_argument(
+        "--why",
+        nargs="+",
+        metavar="LABEL=DIR",
+        help="no training: measurements to the first detection and to full recovery, and "
+        "duplicate views, per nats-sim run of one cell (--cell)",
+    )
+    ap.add_argument("--cell", nargs="*", default=[], help="the --why runs' cell overrides")
     args = ap.parse_args(argv)
+    if args.why:
+        for row in why(dict(r.split("=", 1) for r in args.why), args.cell):
+            print(json.dumps(row))
+        return
     if args.report:
         runs = dict(r.split("=", 1) for r in args.report)
         print(json.dumps(report(runs, args.curve, args.png)))
         return
-    theta, curve, spec = train(args.minutes, args.seed)
-    save(args.out, theta, spec)
+    theta, curve = train(args.minutes, args.seed, out=args.out)
+    save(args.out, theta)
     with open(args.curve, "w") as f:
         json.dump(curve, f)
     print(f"{len(curve)} updates; parameters in {args.out}, curve in {args.curve}")

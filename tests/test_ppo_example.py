@@ -1,7 +1,7 @@
 """examples/ppo_search.py (the `rl` extra): a few jitted PPO updates on a small cell give
 a finite loss and move the parameters; the saved parameters load as a user policy whose
 closed-loop decisions are valid actions; the loader refuses parameters that are not
-finite, of another grid or of another network."""
+finite, a grid outside the training grids (unless asked) or another network."""
 
 import dataclasses
 import os
@@ -37,13 +37,13 @@ def test_ppo_trains_and_loads_as_a_policy(tmp_path, monkeypatch):
     runner = init(jax.random.PRNGKey(0))
     theta0 = runner[0]
     for _ in range(3):
-        runner, m = update(runner)
+        runner, m = update(runner, 1e-3)
         assert all(np.isfinite(float(v)) for v in m.values()), m
     moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a - b)).max()), runner[0], theta0)
     assert max(jax.tree.leaves(moved)) > 1e-4  # every update changes the network
 
     path = tmp_path / "theta.msgpack"
-    ppo_search.save(str(path), runner[0], spec)
+    ppo_search.save(str(path), runner[0], cells=[(4, 2, 6)])
     monkeypatch.setenv("PPO_SEARCH_PARAMS", str(path))
     sys.modules.pop("ppo_search", None)
     loop = nats_jax.make(dataclasses.replace(spec, policy="ppo_search"), params)
@@ -53,7 +53,7 @@ def test_ppo_trains_and_loads_as_a_policy(tmp_path, monkeypatch):
     assert actions.shape == (spec.T,) and valid[actions].all()
 
 
-SHIPPED = os.path.join(EXAMPLES, "ppo_search_params.msgpack")  # trained on 8 x 8
+SHIPPED = os.path.join(EXAMPLES, "ppo_search_params.msgpack")  # trained on 8 x 8 to 12 x 12
 
 
 @pytest.fixture
@@ -92,7 +92,7 @@ def test_nan_parameters_refused(ppo, tmp_path):
     from flax import serialization
 
     saved = serialization.msgpack_restore(open(SHIPPED, "rb").read())
-    assert saved["grid"] == [8, 8]
+    assert sorted({c[0] for c in saved["cells"]}) == [8, 10, 12]
     kernel = np.array(saved["theta"]["params"]["Dense_3"]["kernel"])
     kernel[3, 0] = np.nan
     saved["theta"]["params"]["Dense_3"]["kernel"] = kernel
@@ -102,20 +102,26 @@ def test_nan_parameters_refused(ppo, tmp_path):
     assert "['params']['Dense_3']['kernel'] holds 1 values that are not finite" in why
 
 
-def test_parameters_of_another_grid_or_network_refused(ppo, tmp_path):
-    """The network reads any grid (its weights are per cell), so the 8 x 8 parameters ran
-    on 6 x 6 without a word; a file without its grid, or of another network, alike."""
+def test_parameters_of_another_grid_or_network_refused(ppo, tmp_path, monkeypatch):
+    """The network reads any grid (its weights are per cell), so parameters ran on a
+    grid far from their training grids without a word; now refused there unless
+    PPO_SEARCH_ANY_GRID=1 asks for it; a file without its training cells, or of another
+    network, refused alike."""
     why = refusal(ppo, dataclasses.replace(SPEC8, n1=6, n2=6), SHIPPED)
-    assert "trained on the grid 8 x 8, not this run's 6 x 6" in why
+    assert "trained on square grids of side 8 to 12, not this run's 6 x 6" in why
+    monkeypatch.setenv("PPO_SEARCH_ANY_GRID", "1")
+    assert ppo(dataclasses.replace(SPEC8, n1=6, n2=6), SHIPPED).spec.n1 == 6
+    monkeypatch.delenv("PPO_SEARCH_ANY_GRID")
     from flax import serialization
 
     theta = serialization.msgpack_restore(open(SHIPPED, "rb").read())["theta"]
     bare = tmp_path / "bare.msgpack"
     bare.write_bytes(serialization.msgpack_serialize(theta))  # as saved before `save`
-    assert "no training grid recorded" in refusal(ppo, SPEC8, bare)
+    assert "no training cells recorded" in refusal(ppo, SPEC8, bare)
     del theta["params"]["Dense_5"]
     other = tmp_path / "other.msgpack"
-    other.write_bytes(serialization.msgpack_serialize({"grid": [8, 8], "theta": theta}))
+    saved = {"cells": [[8, 2, 40]], "k": [1, 4], "theta": theta}
+    other.write_bytes(serialization.msgpack_serialize(saved))
     assert "another network" in refusal(ppo, SPEC8, other)
 
 
