@@ -107,15 +107,19 @@ def action_features(spec: Spec, sensor: Sensor):
          share of a cell's uncertainty the reading would remove), each scaled by its
          largest magnitude over the actions;
     4:   NATS's score, the expected posterior error after the action for a Thompson
-         sample drawn with `key` (model §4, `nats_jax.policies.nats.parts`), and
+         sample drawn with `key` (model §4: the sensor model's draw, binarized, and the
+         sensor's expected error, what NATS's decision minimizes), and
     5:   the same for the binarized posterior mean instead of a sample,
     both as (L - min) / (max - min) over the valid actions (0 best; 1 at invalid ones)."""
-    from nats_jax.policies import nats
     from nats_jax.sensing import pyramid
     from nats_jax.world import N_BANDS
 
     view_sum = pyramid.view_sum(sensor.grid, sensor.table, N_BANDS)
-    parts = nats.parts(spec, sensor)
+
+    def score(bt, view: View, post, params):
+        bt = sbl.binarize(bt, params.mu_s) if spec.binarize else bt
+        s = sensor.belief_var(params)
+        return sensor.expected_error(bt, post, view.stats, s, view.agent, view.pos, params)
 
     def rank(L, valid):
         lo = jnp.min(jnp.where(valid, L, jnp.inf))
@@ -131,9 +135,9 @@ def action_features(spec: Spec, sensor: Sensor):
         out = jnp.stack([view_sum(t) for t in tabs + [mean[:, None] * ones]], axis=-1)
         out = out / (jnp.max(jnp.abs(out), axis=0, keepdims=True) + 1e-12)
         valid = sensor.valid_actions(view.agent, view.pos, params)
-        bm = sbl.binarize(mean, params.mu_s) if spec.binarize else mean
-        nats_ts = rank(parts.expected(key, view, post, params), valid)
-        nats_mean = rank(parts.error(bm, post, view.stats, view, params), valid)
+        draw = sensor.model.draw(key, post, view.stats)
+        nats_ts = rank(score(draw, view, post, params), valid)
+        nats_mean = rank(score(mean, view, post, params), valid)
         return jnp.concatenate([out, nats_ts[:, None], nats_mean[:, None]], axis=-1)
 
     return f
@@ -322,7 +326,9 @@ def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, cells=CELLS, log
         runner, m = update(runner, lr)
         m = {k: float(v) for k, v in m.items()}
         i += 1
-        m.update(update=i, cell=name, trials=i * cfg.envs, seconds=round(time.perf_counter() - t0, 1))
+        m.update(
+            update=i, cell=name, trials=i * cfg.envs, seconds=round(time.perf_counter() - t0, 1)
+        )
         curve.append(m)
         if i <= len(updates) or i % 20 == 0:
             log(json.dumps(m), flush=True)
@@ -410,6 +416,16 @@ def make(spec: Spec, sensor: Sensor) -> Policy:
     )  # fmt: skip
 
 
+def _results(d: str) -> str:
+    """The results.npz of a nats-sim run's folder (a run's, or a one-job multirun's)."""
+    import glob
+
+    found = glob.glob(os.path.join(d, "**", "results.npz"), recursive=True)
+    if len(found) != 1:
+        raise SystemExit(f"{d}: {len(found)} results.npz files, not 1 (one nats-sim run)")
+    return found[0]
+
+
 def report(runs: dict, curve_path: str, out: str):
     """The learning curve and the evaluated full-recovery curves (`runs`: label ->
     nats-sim output folder) in one PNG; returns {label: area under the mean curve}."""
@@ -420,16 +436,18 @@ def report(runs: dict, curve_path: str, out: str):
 
     with open(curve_path) as f:
         curve = json.load(f)
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
-    sec = np.array([c["seconds"] for c in curve]) / 60
-    ret = np.array([c["episode_return"] for c in curve])
-    w = max(len(ret) // 50, 1)
-    a.plot(sec, ret, color="0.8", lw=0.8)
-    a.plot(sec[w - 1 :], np.convolve(ret, np.ones(w) / w, mode="valid"), color="tab:olive")
-    a.set(xlabel="training wall time (min)", ylabel="mean episode return (training)")
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    for name in dict.fromkeys(c.get("cell", "") for c in curve):
+        mine = [c for c in curve if c.get("cell", "") == name]
+        sec = np.array([c["seconds"] for c in mine]) / 60
+        y = np.array([c.get("area", np.nan) for c in mine])
+        w = max(len(y) // 10, 1)
+        a.plot(sec[w - 1 :], np.convolve(y, np.ones(w) / w, mode="valid"), label=name, lw=1)
+    a.set(xlabel="training wall time (min)", ylabel="training area (running mean, k 1..4)")
+    a.legend(fontsize=7, ncol=3, loc="lower right")
     areas = {}
     for label, d in runs.items():
-        z = np.load(os.path.join(d, "results.npz"))
+        z = np.load(_results(d))
         m, se = z["full_mean"], z["full_se"]
         t = np.arange(1, m.size + 1)
         areas[label] = float(m.mean())
@@ -449,8 +467,6 @@ def why(runs: dict, cell: list[str]) -> list[dict]:
     recovery (`metrics.restricted_time`), and the duplicate views between agents: the
     share of a measurement's cells that the other agents' latest views (before it, in
     completion order) had already covered."""
-    import glob
-
     import nats_jax
     from nats_jax import metrics
 
@@ -462,8 +478,7 @@ def why(runs: dict, cell: list[str]) -> list[dict]:
     view = view[:, :M]
     rows = []
     for label, d in runs.items():
-        (path,) = glob.glob(os.path.join(d, "**", "results.npz"), recursive=True)
-        z = np.load(path)
+        z = np.load(_results(d))
         full, found, agent, action = z["full_recovery"], z["found"], z["agent"], z["action"]
         n, T = full.shape
         det = np.where((found >= 1).any(axis=1), np.argmax(found >= 1, axis=1) + 1, T)
