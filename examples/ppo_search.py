@@ -537,8 +537,10 @@ def main(argv=None):
         return
     theta, curve = train(args.minutes, args.seed, out=args.out)
     save(args.out, theta)
+    keep = ("area", "beta", "entropy", "episode_return", "update", "cell", "seconds")
+    curve = [{k: round(m[k], 4) if isinstance(m[k], float) else m[k] for k in keep} for m in curve]
     with open(args.curve, "w") as f:
-        json.dump(curve, f)
+        json.dump(curve, f, separators=(",", ":"))
     print(f"{len(curve)} updates; parameters in {args.out}, curve in {args.curve}")
 
 
