@@ -1,29 +1,34 @@
 """A learned search policy: PPO on nats_jax's environment (model §14), then evaluated
-through `nats-sim` as a user policy.
+through `nats-sim` as a user policy (docs/results/learned.md).
 
 Train (PureJaxRL's structure: vmapped environments, one jitted update of rollout, GAE
-and minibatch epochs; optax, a flax network), then evaluate beside the built-ins:
+and minibatch epochs; optax, a flax network) over the 9 shapes of CELLS in turn, each
+trial's k drawn from Config.k, then evaluate beside the built-ins:
 
-    .venv/bin/python examples/ppo_search.py --minutes 15         # writes PARAMS, CURVE
+    .venv/bin/python examples/ppo_search.py --minutes 60         # writes PARAMS, CURVE
     PYTHONPATH=examples nats-sim policy=ppo_search grid.n1=8 grid.n2=8 k=2 J=2 T=40 \\
         trials=500
+    bash examples/ppo_search_eval.sh                             # the page's comparison
 
-One network is shared by all agents: it reads the deciding agent's observation as
-`SearchEnv.image` (n2, n1, C) plus four view-summed posterior features per action
-(`action_features`) and scores every action with one small MLP shared by the actions
-(`Net`: action 4 c + d is direction d at cell c, the table's order), invalid actions
-masked, and a value head on the pooled features.
-The image's t channel is the agent's own decisions times J over T (what a `View`
-holds, so the policy reads the same image in `nats-sim`, where it decides from the
-View). Reward: the environment's (the decrease in misclassified cells) plus 1 for
-every measurement after which the estimate is exact, whose sum is T times the area
-under the trial's full-recovery curve, what the evaluation compares.
+One network is shared by all agents and all grids: it reads the deciding agent's
+observation as `SearchEnv.image` (n2, n1, C) plus six features per action
+(`action_features`: four view sums of the posterior, and NATS's score for a Thompson
+sample and for the posterior mean) and scores every action with one small MLP shared by
+the actions (`Net`: action 4 c + d is direction d at cell c, the table's order) minus
+beta times NATS's score, so it starts as a softened NATS; invalid actions are masked,
+and a value head reads the pooled features. The image's t channel is the agent's own
+decisions times J over T (what a `View` holds, so the policy reads the same inputs in
+`nats-sim`, where it decides from the View). Reward: the environment's (the decrease in
+misclassified cells) plus 1 for every measurement after which the estimate is exact,
+whose sum is T times the area under the trial's full-recovery curve, what the
+evaluation compares.
 
 As a policy module (`make(spec, sensor)`), it loads the parameters from
-$PPO_SEARCH_PARAMS (default: PARAMS beside this file), saved with the grid they were
-trained on (`save`), and refuses in one line a file of another network, another grid
-or with a value that is not finite (`load`); the belief and estimate are SBL's, as
-rnd's and nats's.
+$PPO_SEARCH_PARAMS (default: PARAMS beside this file), saved with the cells they were
+trained on (`save`), and refuses in one line a grid outside the training grids (unless
+$PPO_SEARCH_ANY_GRID=1), a file of another network or with a value that is not finite
+(`load`); the belief and estimate are SBL's, as rnd's and nats's. `--report` draws the
+learning curves beside evaluated runs; `--why` measures where policies differ.
 """
 
 from __future__ import annotations
