@@ -5,7 +5,7 @@ Train (PureJaxRL's structure: vmapped environments, one jitted update of rollout
 and minibatch epochs; optax, a flax network) over the 9 shapes of CELLS in turn, each
 trial's k drawn from Config.k, then evaluate beside the built-ins:
 
-    .venv/bin/python examples/ppo_search.py --minutes 60         # writes PARAMS, CURVE
+    .venv/bin/python examples/ppo_search.py --minutes 50         # writes PARAMS, CURVE
     PYTHONPATH=examples nats-sim policy=ppo_search grid.n1=8 grid.n2=8 k=2 J=2 T=40 \\
         trials=500
     bash examples/ppo_search_eval.sh                             # the page's comparison
@@ -152,8 +152,8 @@ class Config(NamedTuple):
     envs: int = 32  # parallel trials per update
     epochs: int = 4
     minibatches: int = 4
-    lr: float = 3e-4  # at the start; linear to lr_end over the training time
-    lr_end: float = 3e-5
+    lr: float = 6e-4  # at the start; linear to lr_end over the training time
+    lr_end: float = 6e-5
     gamma: float = 0.95
     lam: float = 0.9
     clip: float = 0.2
@@ -161,6 +161,7 @@ class Config(NamedTuple):
     vf: float = 0.5
     max_grad_norm: float = 0.5
     k: tuple = (1, 4)  # each training trial's k, uniform over k[0]..k[1]
+    balance: str = "time"  # `train`: each shape the same wall time, or "updates": updates
 
 
 DEFAULT = Config()
@@ -313,8 +314,10 @@ BASE = ["noise.model=one_sided", "noise.sigma2=0.005", "policy=rnd"]
 
 def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, cells=CELLS, log=print, out=None):
     """Trains for `minutes` of wall time (compiling included) over `cells`, one update
-    on each in turn, the learning rate linear in the time spent; returns (theta, curve).
-    out: a path the parameters are saved to every 100 updates (`save`)."""
+    at a time: each cell in turn (cfg.balance "updates") or the cell that has had the
+    least wall time so far ("time": a cheap cell gets more updates); the learning rate
+    linear in the time spent. Returns (theta, curve). out: a path the parameters are
+    saved to every 100 updates (`save`)."""
     import nats_jax
 
     updates = []
@@ -324,12 +327,14 @@ def train(minutes: float, seed: int = 0, cfg: Config = DEFAULT, cells=CELLS, log
         updates.append((f"{n}x{n} J={J}", make_train(env, run.params, cfg)))
     runner = updates[0][1][0](jax.random.PRNGKey(seed))
     t0 = time.perf_counter()
-    curve, i = [], 0
+    curve, i, used = [], 0, [0.0] * len(updates)
     while (spent := time.perf_counter() - t0) < 60 * minutes:
-        name, (_, update) = updates[i % len(updates)]
+        j = i % len(updates) if cfg.balance == "updates" else int(np.argmin(used))
+        name, (_, update) = updates[j]
         lr = cfg.lr + (cfg.lr_end - cfg.lr) * spent / (60 * minutes)
         runner, m = update(runner, lr)
-        m = {k: float(v) for k, v in m.items()}
+        m = {k: float(v) for k, v in m.items()}  # waits for the update
+        used[j] += time.perf_counter() - t0 - spent
         i += 1
         m.update(
             update=i, cell=name, trials=i * cfg.envs, seconds=round(time.perf_counter() - t0, 1)
@@ -512,8 +517,10 @@ def why(runs: dict, cell: list[str]) -> list[dict]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--minutes", type=float, default=50.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lr", type=float, default=DEFAULT.lr, help="the starting learning rate")
+    ap.add_argument("--balance", choices=("updates", "time"), default=DEFAULT.balance)
     ap.add_argument("--out", default=PARAMS)
     ap.add_argument("--curve", default=CURVE)
     ap.add_argument(
@@ -540,7 +547,8 @@ def main(argv=None):
         runs = dict(r.split("=", 1) for r in args.report)
         print(json.dumps(report(runs, args.curve, args.png)))
         return
-    theta, curve = train(args.minutes, args.seed, out=args.out)
+    cfg = DEFAULT._replace(lr=args.lr, lr_end=args.lr / 10, balance=args.balance)
+    theta, curve = train(args.minutes, args.seed, cfg, out=args.out)
     save(args.out, theta)
     keep = ("area", "beta", "entropy", "episode_return", "update", "cell", "seconds")
     curve = [{k: round(m[k], 4) if isinstance(m[k], float) else m[k] for k in keep} for m in curve]
