@@ -18,9 +18,9 @@ declare -A cells=(
   [held_k6]="grid.n1=8 grid.n2=8 k=6 J=2 T=40 noise.sigma2=0.005"
   [held_sigma2_0.02]="grid.n1=8 grid.n2=8 k=2 J=2 T=40 noise.sigma2=0.02"
 )
+IFS=, read -ra ps <<< "$policies"
 for cell in train_8x8_k2_J2 train_10x10_k3_J3 train_12x12_k4_J4 held_grid_14x14 held_k6 \
   held_sigma2_0.02; do
-  IFS=, read -ra ps <<< "$policies"
   for p in "${ps[@]}"; do
     # the learned policy runs on grids outside its training range here, on purpose
     PYTHONPATH=examples PPO_SEARCH_ANY_GRID=1 python -m nats_jax -m policy="$p" \

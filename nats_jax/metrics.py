@@ -42,15 +42,15 @@ def paired_area(full_a, full_b, n_boot: int = 1000, seed: int = 0) -> dict:
     bootstrap's (the same resampled trials for both; `n_boot` resamples)."""
     area_a = np.asarray(full_a, float).mean(axis=1)
     area_b = np.asarray(full_b, float).mean(axis=1)
-    d = area_a - area_b
-    n = d.shape[0]
+    p = paired_difference(area_a[:, None], area_b[:, None])
+    d, n = area_a - area_b, area_a.shape[0]
     idx = np.random.default_rng(seed).integers(0, n, (n_boot, n))
     boot = d[idx].mean(axis=1)
     return {
         "area_a": float(area_a.mean()),
         "area_b": float(area_b.mean()),
-        "area_diff": float(d.mean()),
-        "area_se": float(d.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0,
+        "area_diff": float(p["diff"][0]),
+        "area_se": float(p["se"][0]),
         "area_boot_se": float(boot.std(ddof=1)) if n > 1 else 0.0,
     }
 
