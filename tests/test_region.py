@@ -332,7 +332,7 @@ def test_region_latency_drops_and_failures_run():
         assert (np.asarray(rec.found) <= 1).all()
 
 
-@pytest.mark.parametrize("n", [5, 16, 48, 128])
+@pytest.mark.parametrize("n", [5, 16, 48, 100, 128])
 def test_inverse_cholesky_is_the_inverse_factor(x64, n):
     """W = L^-1 of K's lower Cholesky factor, by halves with looped leaves (float64 to
     1e-10 of numpy's; float32: W K W^T = I to 1e-5 at condition numbers up to ~1e6)."""

@@ -234,8 +234,11 @@ def inverse_cholesky(K) -> jax.Array:
     Schur complement S = C - L_21 L_21^T, W_S = L_S^-1 (recursively) and
     W = [[W_A, 0], [-W_S L_21 W_A, W_S]]. Blocks of at most LEAF rows are inverted by
     `_leaf_inverse`; the rest is batched matrix products, so no library call: region
-    programs run on every CPU host device. ||W K W^T - I|| ~ 4e-7 in float32 at 64-128
-    rows (LAPACK's Cholesky and triangular solve: 3e-7).
+    programs run on every CPU host device. Two equal halves are inverted by one traced
+    block (a scan of two steps), so a program holds one copy of each level of the
+    recursion, not one per block (a 128-row factor: 4 levels and one leaf, not 15
+    products and 16 leaves; the same arithmetic, so the same bits). ||W K W^T - I|| ~
+    4e-7 in float32 at 64-128 rows (LAPACK's Cholesky and triangular solve: 3e-7).
 
     Every Schur complement S of K satisfies S >= I (K >= I, so (K^-1)_22 <= I), so every
     pivot is >= 1; where float32 rounding leaves one below 1 (K's condition grows with
@@ -246,9 +249,25 @@ def inverse_cholesky(K) -> jax.Array:
         return _leaf_inverse(K)
     h = n // 2
     A, B, C = K[..., :h, :h], K[..., h:, :h], K[..., h:, h:]
-    WA = inverse_cholesky(A)
-    L21 = B @ jnp.swapaxes(WA, -1, -2)
-    WS = inverse_cholesky(C - L21 @ jnp.swapaxes(L21, -1, -2))
+    T = lambda X: jnp.swapaxes(X, -1, -2)  # noqa: E731
+    if n != 2 * h:
+        WA = inverse_cholesky(A)
+        L21 = B @ T(WA)
+        WS = inverse_cholesky(C - L21 @ T(L21))
+    else:
+        # Equal halves: step 0 inverts A, step 1 the Schur complement of step 0's W_A.
+        def schur(WA):
+            L21 = B @ T(WA)
+            return C - L21 @ T(L21), L21
+
+        def half(carry, i):
+            X, L21 = jax.lax.cond(i == 0, lambda WA: (A, jnp.zeros_like(B)), schur, carry[0])
+            W = inverse_cholesky(X)
+            return (W, L21), W
+
+        zero = jnp.zeros_like(A)
+        (_, L21), Ws = jax.lax.scan(half, (zero, jnp.zeros_like(B)), jnp.arange(2))
+        WA, WS = Ws[0], Ws[1]
     top = jnp.concatenate([WA, jnp.zeros(K.shape[:-2] + (h, n - h), K.dtype)], axis=-1)
     return jnp.concatenate([top, jnp.concatenate([-(WS @ L21) @ WA, WS], axis=-1)], axis=-2)
 
@@ -348,14 +367,19 @@ def posterior_rows(
     c = 1.0 + 2.0 * a
     gram = _dense_gram(Z) if gram is None else gram
 
-    def em(gamma, _):
-        mu, var, _, _ = _e_step(Z, u, gamma, gram)
-        return (var + mu * mu + 2.0 * b) / c, None
+    def em(carry, _):
+        # One E-step per sweep and the final one in the same body: the posterior of
+        # the gamma it read is carried, so the program holds one E-step, not two.
+        gamma = carry[0]
+        mu, var, D, W = _e_step(Z, u, gamma, gram)
+        return ((var + mu * mu + 2.0 * b) / c, Posterior(mu, var, gamma, D, W)), None
 
-    g0 = jnp.full(Z.shape[-1], gamma0, Z.dtype)
-    gamma, _ = jax.lax.scan(em, g0, None, length=em_iters)
-    mu, var, D, W = _e_step(Z, u, gamma, gram)
-    return Posterior(mu, var, gamma, D, W)
+    R, M = Z.shape[-2:]
+    g0 = jnp.full(M, gamma0, Z.dtype)
+    zero = jnp.zeros((M,), Z.dtype)
+    empty = Posterior(zero, zero, zero, jnp.zeros((R, M), Z.dtype), jnp.zeros((R, R), Z.dtype))
+    (_, post), _ = jax.lax.scan(em, (g0, empty), None, length=em_iters + 1)
+    return post
 
 
 def posterior_cov(post: Posterior) -> jax.Array:
