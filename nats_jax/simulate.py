@@ -58,7 +58,7 @@ class State(NamedTuple):
     `keep_history`).
     """
 
-    key: jax.Array  # trial key
+    key: jax.Array  # (len(Stream), 2) the trial key's streams (`streams`)
     beta: jax.Array  # (M,) true signal
     finish: jax.Array  # (J,) finish time of the current task (inf: idle for good)
     action: jax.Array  # int32 (J,) current task's action index
@@ -130,6 +130,12 @@ class Stream(enum.IntEnum):
 def stream(key, name: Stream):
     """The key of stream `name` of a trial key."""
     return jax.random.fold_in(key, int(name))
+
+
+def streams(key):
+    """(len(Stream), 2) every stream's key of a trial key, `stream(key, name)` at row
+    `name`: made once per trial (`State.key`), so a step derives no stream key."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(len(Stream)))
 
 
 def _per_agent_uniform(key, J):
@@ -409,7 +415,7 @@ class Simulator:
 
     def _first_key(self, s: State, agent):
         """Key of an agent's first decision (at its start event)."""
-        return jax.random.fold_in(stream(s.key, Stream.FIRST_DECISION), agent)
+        return jax.random.fold_in(s.key[Stream.FIRST_DECISION], agent)
 
     # ---- trial ------------------------------------------------------------------
     def init(self, key, params: Params) -> State:
@@ -421,16 +427,17 @@ class Simulator:
         # Every active agent takes its first task at a start event at time 0 (the first
         # steps of the scan), so the decision is compiled once, in the step.
         active = jnp.arange(J) < params.n_agents  # padded agent slots stay idle for good
+        keys = streams(key)
         return State(
-            key=key,
-            beta=self._signal(stream(key, Stream.SIGNAL), params),
+            key=keys,
+            beta=self._signal(keys[Stream.SIGNAL], params),
             finish=jnp.where(active, 0.0, jnp.inf).astype(ftype),
             action=jnp.full(J, -1, jnp.int32),
             pos=jnp.full(J, spec.start_cell, jnp.int32),
             count=jnp.zeros(J, jnp.int32),
             travel=jnp.zeros(J, ftype),
             leg=jnp.zeros(J, ftype),
-            fail=self._failure_times(stream(key, Stream.FAILURE), params).astype(ftype),
+            fail=self._failure_times(keys[Stream.FAILURE], params).astype(ftype),
             done=jnp.int32(0),
             sums=sums,
             clip=clip,
@@ -475,7 +482,7 @@ class Simulator:
         clip) that agents seeing all data decide from)."""
         n_rows = self.spec.T if n_rows is None else n_rows
         J, each = self.spec.J, self._each
-        key = jax.random.fold_in(stream(s.key, Stream.EVENT), s.done)
+        key = jax.random.fold_in(s.key[Stream.EVENT], s.done)
         km, kd = jax.random.split(key)
         c, turn_of = self._take(s, params, km, kd)
         betas = self.world.moves(c.motion, s.beta, s.clock, c.time, c.live, params)
@@ -523,7 +530,7 @@ class Simulator:
         start = starts[i]  # a start event: no measurement, only the first decision
         valid = completes[i] & ~start
         now = eff[i]
-        kw = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
+        kw = jax.random.fold_in(s.key[Stream.MOTION], s.done)
         c = Completions(
             agent=i[None], live=valid[None], time=now[None], key=km[None], motion=kw[None],
             row=jnp.where(valid, s.done, T)[None], n_done=None,
@@ -555,7 +562,7 @@ class Simulator:
         R = jnp.where(
             first, 0.0, jnp.max(jnp.where(completes, s.finish, -jnp.inf)) + params.latency
         )
-        kw = jax.random.fold_in(stream(s.key, Stream.MOTION), s.done)
+        kw = jax.random.fold_in(s.key[Stream.MOTION], s.done)
         n = jnp.arange(J)
         c = Completions(
             agent=order, live=running, time=s.finish[order],
