@@ -354,12 +354,15 @@ def world_part(walk: bool, n1: int, n2: int, max_steps) -> World:
         return jnp.where(occ, jnp.max(beta), 0.0).astype(beta.dtype)
 
     def moves(keys, beta, t, times, live, params):
-        out = []
-        for n in range(times.shape[0]):
-            beta = move(keys[n], beta, t, times[n], live[n], params)
-            t = jnp.where(live[n], times[n], t)
-            out.append(beta)
-        return jnp.stack(out)
+        def one(carry, x):  # a round's completions: one traced move, not one per completion
+            beta, t = carry
+            key, time, lv = x
+            beta = move(key, beta, t, time, lv, params)
+            return (beta, jnp.where(lv, time, t).astype(t.dtype)), beta
+
+        if times.shape[0] == 1:
+            return one((beta, t), (keys[0], times[0], live[0]))[1][None]
+        return jax.lax.scan(one, (beta, t), (keys, times, live))[1]
 
     def supports(beta, ests, pick):  # for the host's OSPA and the tracks
         return dict(truth=jnp.packbits(beta > 0), est=pick([jnp.packbits(e) for e in ests]))

@@ -329,21 +329,29 @@ class Simulator:
         the clip evidence, to every receiver's data (`seen`), and writes them to the log
         at rows `c.row` (row T and beyond: dropped). Elementwise adds in measurement
         order; the clock moves to each completion time and the sums age to it (model
-        §16; no aging: unchanged). Returns (state, [(pooled sums, clip) after each])."""
-        sums, clip, rx = s.sums, s.clip, s.rx
-        after = []
-        clock = s.clock
-        for n in range(cells.shape[0]):
-            dt = jnp.where(c.live[n], c.time[n] - clock, 0.0)
+        §16; no aging: unchanged). Returns (state, (pooled sums, clip) after each, on a
+        leading axis n)."""
+
+        def one(carry, x):
+            sums, clip, rx, clock = carry
+            cells, w, wy, wc, arr, live, time = x
+            dt = jnp.where(live, time - clock, 0.0)
             sums, clip, rx = self.age(sums, clip, rx, dt, params)
-            clock = jnp.where(c.live[n], c.time[n], clock)
-            d = self.model.add(cells[n], w[n], wy[n])
+            clock = jnp.where(live, time, clock).astype(clock.dtype)
+            d = self.model.add(cells, w, wy)
             sums = jax.tree.map(jnp.add, sums, d)
-            clip, dc = self.clipc.add(clip, cells[n], jax.tree.map(lambda x, n=n: x[n], wc))
-            after.append((sums, clip))
-            rx = self.seen.deliver(rx, d, dc, arr[n])
+            clip, dc = self.clipc.add(clip, cells, wc)
+            return (sums, clip, self.seen.deliver(rx, d, dc, arr), clock), (sums, clip)
+
+        carry, xs = (s.sums, s.clip, s.rx, s.clock), (cells, w, wy, wc, arr, c.live, c.time)
+        if cells.shape[0] == 1:  # async: one completion
+            carry, after = one(carry, jax.tree.map(lambda x: x[0], xs))
+            after = jax.tree.map(lambda x: x[None], after)
+        else:  # a round: one traced delivery, not one per completion
+            carry, after = jax.lax.scan(one, carry, xs)
+        sums, clip, rx, clock = carry
         log = self.keep.write(s.log, c.row, loop.Log(acts, w, wy, arr, wc))
-        s = s._replace(sums=sums, clip=clip, rx=rx, log=log, clock=clock.astype(s.clock.dtype))
+        s = s._replace(sums=sums, clip=clip, rx=rx, log=log, clock=clock)
         return s, after
 
     def _pooled(self, s: State, sums, n_rows, n_done=None):
@@ -499,7 +507,7 @@ class Simulator:
             done=s.done + jnp.sum(c.live, dtype=jnp.int32),
         )
         # record, from the pooled data after each completion
-        sums, clips = (jax.tree.map(lambda *x: jnp.stack(x), *z) for z in zip(*after))
+        sums, clips = after
         stats = each(lambda x, n: self._pooled(s, x, n_rows, n))(sums, c.n_done)
         posts = each(lambda x, cl: self.belief(x, params, cl))(stats, clips)
         rec = each(lambda x, cl, b, j, v, t, w: self._record(s, x, cl, b, j, t, params, v, w))(
