@@ -348,6 +348,17 @@ def test_inverse_cholesky_is_the_inverse_factor(x64, n):
     assert np.abs(W32 @ K @ W32.swapaxes(-1, -2) - np.eye(n)).max() < 1e-5
 
 
+def test_inverse_cholesky_traces_one_block_per_level():
+    """Equal halves share one traced block (a scan of two steps): a 128-row factor holds
+    one leaf loop and 4 levels, not 16 leaves and 15 products, so its program does not
+    grow with the number of blocks (lowering only)."""
+    text = jax.jit(region.inverse_cholesky).lower(jnp.eye(128)).as_text()
+    loops = text.count("stablehlo.while")
+    assert loops == 5, loops  # 4 two-step scans and the leaf's fori_loop
+    text = jax.jit(region.inverse_cholesky).lower(jnp.eye(100)).as_text()
+    assert text.count("stablehlo.while") < 16  # 100 -> 50 -> 25: then unequal halves
+
+
 @pytest.mark.parametrize("kind", ["squares", "rectangles"])
 def test_ig_quad_forms_and_reward_are_the_dense_ones(x64, kind):
     """x_a . V x_a of every box by window sums equals the dense V's (float64, 1e-9), and
