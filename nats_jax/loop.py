@@ -37,6 +37,16 @@ from nats_jax.types import EMPTY, Empty, Params, Predict
 from nats_jax.world import noise_one_sided
 
 
+def in_order(one, carry, xs):
+    """`jax.lax.scan(one, carry, xs)` over xs's leading axis (a step's completions, in
+    order): one traced body however many a sync round has; a single completion (async)
+    calls `one` once, unscanned, so its program holds no loop."""
+    if jax.tree.leaves(xs)[0].shape[0] == 1:
+        carry, y = one(carry, jax.tree.map(lambda x: x[0], xs))
+        return carry, jax.tree.map(lambda x: x[None], y)
+    return jax.lax.scan(one, carry, xs)
+
+
 class Log(NamedTuple):
     """The measurement history (`State.log`): T rows in completion order (rows not yet
     written weigh 0)."""
@@ -354,15 +364,13 @@ def world_part(walk: bool, n1: int, n2: int, max_steps) -> World:
         return jnp.where(occ, jnp.max(beta), 0.0).astype(beta.dtype)
 
     def moves(keys, beta, t, times, live, params):
-        def one(carry, x):  # a round's completions: one traced move, not one per completion
+        def one(carry, x):
             beta, t = carry
             key, time, lv = x
             beta = move(key, beta, t, time, lv, params)
             return (beta, jnp.where(lv, time, t).astype(t.dtype)), beta
 
-        if times.shape[0] == 1:
-            return one((beta, t), (keys[0], times[0], live[0]))[1][None]
-        return jax.lax.scan(one, (beta, t), (keys, times, live))[1]
+        return in_order(one, (beta, t), (keys, times, live))[1]
 
     def supports(beta, ests, pick):  # for the host's OSPA and the tracks
         return dict(truth=jnp.packbits(beta > 0), est=pick([jnp.packbits(e) for e in ests]))

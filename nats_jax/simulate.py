@@ -343,13 +343,9 @@ class Simulator:
             clip, dc = self.clipc.add(clip, cells, wc)
             return (sums, clip, self.seen.deliver(rx, d, dc, arr), clock), (sums, clip)
 
-        carry, xs = (s.sums, s.clip, s.rx, s.clock), (cells, w, wy, wc, arr, c.live, c.time)
-        if cells.shape[0] == 1:  # async: one completion
-            carry, after = one(carry, jax.tree.map(lambda x: x[0], xs))
-            after = jax.tree.map(lambda x: x[None], after)
-        else:  # a round: one traced delivery, not one per completion
-            carry, after = jax.lax.scan(one, carry, xs)
-        sums, clip, rx, clock = carry
+        (sums, clip, rx, clock), after = loop.in_order(
+            one, (s.sums, s.clip, s.rx, s.clock), (cells, w, wy, wc, arr, c.live, c.time)
+        )
         log = self.keep.write(s.log, c.row, loop.Log(acts, w, wy, arr, wc))
         s = s._replace(sums=sums, clip=clip, rx=rx, log=log, clock=clock)
         return s, after

@@ -356,7 +356,8 @@ def test_inverse_cholesky_traces_one_block_per_level():
     loops = text.count("stablehlo.while")
     assert loops == 5, loops  # 4 two-step scans and the leaf's fori_loop
     text = jax.jit(region.inverse_cholesky).lower(jnp.eye(100)).as_text()
-    assert text.count("stablehlo.while") < 16  # 100 -> 50 -> 25: then unequal halves
+    loops = text.count("stablehlo.while")  # 100 -> 50 -> 25, then unequal halves:
+    assert loops == 6, loops  # 2 scans, 12's scan and leaf, 13's two leaves (was 16)
 
 
 @pytest.mark.parametrize("kind", ["squares", "rectangles"])

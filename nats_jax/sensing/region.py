@@ -265,8 +265,7 @@ def inverse_cholesky(K) -> jax.Array:
             W = inverse_cholesky(X)
             return (W, L21), W
 
-        zero = jnp.zeros_like(A)
-        (_, L21), Ws = jax.lax.scan(half, (zero, jnp.zeros_like(B)), jnp.arange(2))
+        (_, L21), Ws = jax.lax.scan(half, (jnp.zeros_like(A), jnp.zeros_like(B)), jnp.arange(2))
         WA, WS = Ws[0], Ws[1]
     top = jnp.concatenate([WA, jnp.zeros(K.shape[:-2] + (h, n - h), K.dtype)], axis=-1)
     return jnp.concatenate([top, jnp.concatenate([-(WS @ L21) @ WA, WS], axis=-1)], axis=-2)
